@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make demo` (set-up + a real run) and `make test`.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+RUNS    ?= runs
+export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+
+.PHONY: install demo test bench dashboard clean
+
+install: $(STAMP)
+
+# Reinstall only when the project's dependency list changes.
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: install
+	$(BIN)/tirl run --preset exp3 --sparsity 0.6 --seed 0 --out $(RUNS)
+	@echo
+	@echo "Look at it:  $(BIN)/tirl runs --out $(RUNS)      (list the store)"
+	@echo "             $(BIN)/tirl open <run_id> --out $(RUNS)   (Rerun viewer)"
+	@echo "             make dashboard                          (Streamlit on http://127.0.0.1:8501)"
+
+test: install
+	$(BIN)/python -m pytest -q
+
+bench: install
+	$(BIN)/python bench/bench.py
+
+dashboard: install
+	$(BIN)/streamlit run dashboard/app.py --server.address 127.0.0.1 --server.port 8501 --server.headless true -- --runs $(RUNS)
+
+clean:
+	rm -rf $(VENV) .numba_cache .pytest_cache

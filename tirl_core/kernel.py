@@ -1,0 +1,407 @@
+"""The compiled step loop (Algorithms 1-6) and the small update rules it is made of. Nothing else.
+
+Every function is ``@njit(cache=True)``. The update rules are separate functions so tests can
+check each against hand-computed values; the kernel inlines them. The kernel fills preallocated
+column buffers and returns when the chunk is full or an episode ended: Python never runs per step.
+
+Randomness comes from a splitmix64 generator whose state lives in a uint64 array owned by the run,
+so results depend only on (config, seed), never on chunk size, process or other numba code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# Option codes (tirl_core.engine maps the config strings onto them).
+GATE_SIGNED, GATE_ABS, GATE_NONE = 0, 1, 2
+NOFB_SKIP, NOFB_ZERO = 0, 1
+TRUST_AT_S, TRUST_AT_SPREV = 0, 1
+WRONG_FIXED, WRONG_RANDOM = 0, 1
+SAMPLE_WITH, SAMPLE_WITHOUT = 0, 1
+APPLY_SEQUENTIAL, APPLY_BATCH = 0, 1
+TRUST_MODEL, TRUST_OFF, TRUST_ORACLE = 0, 1, 2
+BEH_EXPERT, BEH_ERRONEOUS, BEH_SILENT = 0, 1, 2
+ACTOR = -1  # chooser code of the actor; teachers are 0..K-1
+
+# Indexes into the kernel's small parameter/context vectors.
+HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR = range(10)
+OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST = range(9)
+ENV_START, ENV_GOAL, ENV_CUT = range(3)
+CTX_STATE, CTX_STEP, CTX_GLOBAL, CTX_EPISODE, CTX_HAS_PREV, CTX_SPREV, CTX_APREV, CTX_COUNT, CTX_WRITE = range(9)
+CNT_INSTR, CNT_FOLLOWED, CNT_IGNORED, CNT_FB_POS, CNT_FB_NEG, CNT_TRUST_UPD = range(6)
+RB_HAS_PREV, RB_SPREV, RB_APREV, RB_S, RB_A, RB_S2, RB_DONE = range(7)
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
+_INV53 = 1.0 / 9007199254740992.0
+
+
+# ----------------------------------------------------------------------------- randomness
+
+@njit(cache=True)
+def rng_seed(state, seed):
+    """Seed a splitmix64 state (uint64[1]) from a non-negative integer seed."""
+    state[0] = np.uint64(seed) ^ np.uint64(0x5DEECE66D)
+    rng_next(state)
+
+
+@njit(cache=True)
+def rng_next(state):
+    state[0] = state[0] + _GOLDEN
+    z = state[0]
+    z = (z ^ (z >> _S30)) * _MIX1
+    z = (z ^ (z >> _S27)) * _MIX2
+    return z ^ (z >> _S31)
+
+
+@njit(cache=True)
+def rng_uniform(state):
+    """Uniform float in [0, 1) with 53 random bits."""
+    return np.float64(rng_next(state) >> _S11) * _INV53
+
+
+@njit(cache=True)
+def rng_below(state, n):
+    """Uniform integer in [0, n)."""
+    return min(int(rng_uniform(state) * n), n - 1)
+
+
+# ----------------------------------------------------------------------------- update rules
+
+@njit(cache=True)
+def softmax_row(prefs, temperature, out):
+    """out = softmax(prefs / temperature), numerically stable."""
+    m = prefs[0]
+    for a in range(1, prefs.shape[0]):
+        if prefs[a] > m:
+            m = prefs[a]
+    total = 0.0
+    for a in range(prefs.shape[0]):
+        out[a] = np.exp((prefs[a] - m) / temperature)
+        total += out[a]
+    for a in range(prefs.shape[0]):
+        out[a] /= total
+
+
+@njit(cache=True)
+def critic_td(r, v_s, v_next, gamma, done):
+    """delta_agent = r + gamma * V(s') - V(s); V(s') = 0 at the terminal goal."""
+    return r + (0.0 if done else gamma * v_next) - v_s
+
+
+@njit(cache=True)
+def safsa_td(f_prev, h_s_a, h_prev, gamma_teacher):
+    """delta_H = f_prev + gamma_teacher * H(s, a) - H(s_prev, a_prev) (Algorithm 3)."""
+    return f_prev + gamma_teacher * h_s_a - h_prev
+
+
+@njit(cache=True)
+def trust_value(h_dist, pi):
+    """exp(-Bhattacharyya distance) = sum_k sqrt(Hdist(k) * pi(k)) (Section III-E)."""
+    total = 0.0
+    for a in range(h_dist.shape[0]):
+        total += np.sqrt(h_dist[a] * pi[a])
+    return total
+
+
+@njit(cache=True)
+def gate_passes(gate, delta_agent, delta_teacher, agent_thr, teacher_thr):
+    """The TD-error gate of Algorithm 4 in the chosen reading."""
+    if gate == GATE_NONE:
+        return True
+    if gate == GATE_ABS:
+        return abs(delta_agent) <= agent_thr and abs(delta_teacher) <= teacher_thr
+    return delta_agent <= agent_thr and delta_teacher <= teacher_thr
+
+
+@njit(cache=True)
+def mtis_probabilities(instructed, trust, threshold, trust_off, out):
+    """Algorithm 5: softmax of trust over validated teachers (instructed and T > Tthr).
+
+    Writes the selection probability of every teacher into ``out`` and returns the number of
+    validated teachers (0: none validated, the actor acts).
+    """
+    n_valid = 0
+    m = -1e300
+    for k in range(trust.shape[0]):
+        out[k] = 0.0
+        if instructed[k] and (trust_off or trust[k] > threshold):
+            n_valid += 1
+            if trust[k] > m:
+                m = trust[k]
+    if n_valid == 0:
+        return 0
+    total = 0.0
+    for k in range(trust.shape[0]):
+        if instructed[k] and (trust_off or trust[k] > threshold):
+            out[k] = np.exp(trust[k] - m)
+            total += out[k]
+    for k in range(trust.shape[0]):
+        out[k] /= total
+    return n_valid
+
+
+@njit(cache=True)
+def sample_index(probs, u):
+    """Index drawn from a probability vector with the uniform number u."""
+    acc = 0.0
+    last = 0
+    for i in range(probs.shape[0]):
+        if probs[i] > 0.0:
+            last = i
+            acc += probs[i]
+            if u < acc:
+                return i
+    return last
+
+
+@njit(cache=True)
+def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode):
+    """The instruction a teacher gives at a state: an optimal action, or a wrong one in its zone."""
+    n_act = opt_row.shape[0]
+    if not erroneous:
+        n_opt = 0
+        for a in range(n_act):
+            if opt_row[a]:
+                n_opt += 1
+        pick = rng_below(rng, n_opt)
+        for a in range(n_act):
+            if opt_row[a]:
+                if pick == 0:
+                    return a
+                pick -= 1
+        return 0
+    if wrong_mode == WRONG_FIXED:
+        return wrong_fixed
+    # A fresh wrong action each time, from the same candidates as the fixed table (non-optimal).
+    n_wrong = 0
+    for a in range(n_act):
+        if not opt_row[a]:
+            n_wrong += 1
+    pick = rng_below(rng, max(n_wrong, 1))
+    for a in range(n_act):
+        if not opt_row[a]:
+            if pick == 0:
+                return a
+            pick -= 1
+    return wrong_fixed
+
+
+# ----------------------------------------------------------------------------- the step loop
+
+@njit(cache=True)
+def run_chunk(nxt, opt, env_i, env_f, hp, opts,
+              zone, wrong, p_instr, p_fb, behaviour,
+              prefs, pi, v, h, h_dist, trust,
+              rb_i, rb_r, rb_f, rb_fg,
+              ctx, ctx_f, ctx_fg, ep_f, counters, rng,
+              o_episode, o_step, o_global, o_state, o_action, o_reward, o_next, o_terminal,
+              o_chooser, o_td_agent,
+              o_instr, o_fb, o_trust, o_in_zone, o_td_teacher, o_trust_upd,
+              max_steps):
+    """Run steps until ``max_steps`` records are written or the current episode ends.
+
+    Returns (records written, episode ended). All learned state, the replay buffer, the episode
+    context and the RNG live in the arrays passed in, so calling again continues exactly.
+    """
+    n_teachers = zone.shape[0]
+    gamma, tau = hp[HP_GAMMA], hp[HP_TAU]
+    a_actor, a_critic, a_teacher, g_teacher = hp[HP_A_ACTOR], hp[HP_A_CRITIC], hp[HP_A_TEACHER], hp[HP_G_TEACHER]
+    ifr, tthr, da_thr, dt_thr = hp[HP_IFR], hp[HP_TTHR], hp[HP_DA_THR], hp[HP_DT_THR]
+    batch, buf_size = opts[OPT_BATCH], opts[OPT_BUFFER]
+    gate, nofb, trust_state, wrong_mode = opts[OPT_GATE], opts[OPT_NOFB], opts[OPT_TRUST_STATE], opts[OPT_WRONG]
+    sampling, apply_mode, trust_mode = opts[OPT_SAMPLING], opts[OPT_APPLY], opts[OPT_TRUST]
+    start, goal, cut = env_i[ENV_START], env_i[ENV_GOAL], env_i[ENV_CUT]
+    step_reward, goal_reward = env_f[0], env_f[1]
+
+    instr = np.empty(n_teachers, dtype=np.int64)
+    instructed = np.zeros(n_teachers, dtype=np.bool_)
+    trust_now = np.empty(n_teachers, dtype=np.float64)
+    sel_probs = np.empty(n_teachers, dtype=np.float64)
+    idx = np.empty(batch, dtype=np.int64)
+    d_agent = np.empty(batch, dtype=np.float64)
+    d_teacher = np.empty(batch, dtype=np.float64)
+    usable = np.empty(batch, dtype=np.bool_)
+
+    written = 0
+    while written < max_steps:
+        s = ctx[CTX_STATE]
+        # ---- teachers' instructions (Algorithm 1, first loop)
+        for k in range(n_teachers):
+            instr[k] = -1
+            instructed[k] = False
+            if behaviour[k] != BEH_SILENT and rng_uniform(rng) < p_instr[k]:
+                erroneous = behaviour[k] == BEH_ERRONEOUS and zone[k, s]
+                instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, wrong_mode)
+                instructed[k] = True
+            if trust_mode == TRUST_MODEL:
+                trust_now[k] = trust[k, s]
+            elif trust_mode == TRUST_ORACLE:
+                trust_now[k] = 0.0 if (behaviour[k] == BEH_ERRONEOUS and zone[k, s]) else 1.0
+            else:
+                trust_now[k] = 1.0
+        # ---- action selection (Algorithms 5 and 6)
+        chosen = ACTOR
+        if n_teachers == 1:
+            if instructed[0] and (trust_mode == TRUST_OFF or trust_now[0] >= tthr):
+                chosen = 0
+        elif n_teachers > 1:
+            if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:
+                chosen = sample_index(sel_probs, rng_uniform(rng))
+        x = rng_uniform(rng)
+        if chosen != ACTOR and x <= ifr:
+            a = instr[chosen]
+        else:
+            chosen = ACTOR
+            a = sample_index(pi[s], rng_uniform(rng))
+        # ---- environment
+        s2 = nxt[s, a]
+        done = s2 == goal
+        r = goal_reward if done else step_reward
+        # ---- the record (TD errors seen at step time, before this step's updates)
+        o_episode[written] = ctx[CTX_EPISODE]
+        o_step[written] = ctx[CTX_STEP]
+        o_global[written] = ctx[CTX_GLOBAL]
+        o_state[written] = s
+        o_action[written] = a
+        o_reward[written] = r
+        o_next[written] = s2
+        o_terminal[written] = done
+        o_chooser[written] = chosen
+        o_td_agent[written] = critic_td(r, v[s], v[s2], gamma, done)
+        # ---- teachers' evaluative feedback on (s, a)
+        for k in range(n_teachers):
+            f = 0
+            if behaviour[k] != BEH_SILENT and rng_uniform(rng) < p_fb[k]:
+                good = opt[s, a]
+                if behaviour[k] == BEH_ERRONEOUS and zone[k, s]:
+                    good = not good
+                f = 1 if good else -1
+                counters[k, CNT_FB_POS if good else CNT_FB_NEG] += 1
+            o_instr[k, written] = instr[k]
+            o_fb[k, written] = f
+            o_trust[k, written] = trust_now[k]
+            o_in_zone[k, written] = zone[k, s]
+            if ctx[CTX_HAS_PREV] == 1 and (ctx_fg[k] or nofb == NOFB_ZERO):
+                o_td_teacher[k, written] = safsa_td(ctx_f[k], h[k, s, a], h[k, ctx[CTX_SPREV], ctx[CTX_APREV]], g_teacher)
+            else:
+                o_td_teacher[k, written] = np.nan
+            if instructed[k]:
+                counters[k, CNT_INSTR] += 1
+                if chosen == k:
+                    counters[k, CNT_FOLLOWED] += 1
+                else:
+                    counters[k, CNT_IGNORED] += 1
+            # feedback of this step becomes f_prev of the next stored transition
+        # ---- store (s_prev, a_prev, f_prev, s, a, r, s') in the replay buffer
+        pos = ctx[CTX_WRITE]
+        rb_i[pos, RB_HAS_PREV] = ctx[CTX_HAS_PREV]
+        rb_i[pos, RB_SPREV] = ctx[CTX_SPREV]
+        rb_i[pos, RB_APREV] = ctx[CTX_APREV]
+        rb_i[pos, RB_S] = s
+        rb_i[pos, RB_A] = a
+        rb_i[pos, RB_S2] = s2
+        rb_i[pos, RB_DONE] = 1 if done else 0
+        rb_r[pos] = r
+        for k in range(n_teachers):
+            rb_f[k, pos] = ctx_f[k]
+            rb_fg[k, pos] = ctx_fg[k]
+            ctx_f[k] = o_fb[k, written]
+            ctx_fg[k] = o_fb[k, written] != 0
+        ctx[CTX_WRITE] = (pos + 1) % buf_size
+        if ctx[CTX_COUNT] < buf_size:
+            ctx[CTX_COUNT] += 1
+        ctx[CTX_SPREV] = s
+        ctx[CTX_APREV] = a
+        ctx[CTX_HAS_PREV] = 1
+        ep_f[0] += r
+
+        # ---- sample the mini-batch
+        count = ctx[CTX_COUNT]
+        n_batch = batch
+        if sampling == SAMPLE_WITH:
+            for j in range(n_batch):
+                idx[j] = rng_below(rng, count)
+        else:
+            n_batch = min(batch, count)
+            for j in range(n_batch):  # rejection: batch << buffer, so this ends at once
+                while True:
+                    cand = rng_below(rng, count)
+                    fresh = True
+                    for i in range(j):
+                        if idx[i] == cand:
+                            fresh = False
+                            break
+                    if fresh:
+                        idx[j] = cand
+                        break
+
+        # ---- Algorithm 2: critic and actor
+        for j in range(n_batch):
+            b = idx[j]
+            sj = rb_i[b, RB_S]
+            d_agent[j] = critic_td(rb_r[b], v[sj], v[rb_i[b, RB_S2]], gamma, rb_i[b, RB_DONE] == 1)
+            if apply_mode == APPLY_SEQUENTIAL:
+                v[sj] += a_critic * d_agent[j]
+                prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
+                softmax_row(prefs[sj], tau, pi[sj])
+        if apply_mode == APPLY_BATCH:
+            for j in range(n_batch):
+                b = idx[j]
+                sj = rb_i[b, RB_S]
+                v[sj] += a_critic * d_agent[j]
+                prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
+            for j in range(n_batch):
+                sj = rb_i[idx[j], RB_S]
+                softmax_row(prefs[sj], tau, pi[sj])
+
+        # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust
+        for k in range(n_teachers):
+            for j in range(n_batch):
+                b = idx[j]
+                usable[j] = rb_i[b, RB_HAS_PREV] == 1 and (rb_fg[k, b] or nofb == NOFB_ZERO)
+                if not usable[j]:
+                    continue
+                sp, ap = rb_i[b, RB_SPREV], rb_i[b, RB_APREV]
+                d_teacher[j] = safsa_td(rb_f[k, b], h[k, rb_i[b, RB_S], rb_i[b, RB_A]], h[k, sp, ap], g_teacher)
+                if apply_mode == APPLY_SEQUENTIAL:
+                    h[k, sp, ap] += a_teacher * d_teacher[j]
+                    softmax_row(h[k, sp], 1.0, h_dist[k, sp])
+            if apply_mode == APPLY_BATCH:
+                for j in range(n_batch):
+                    if usable[j]:
+                        b = idx[j]
+                        h[k, rb_i[b, RB_SPREV], rb_i[b, RB_APREV]] += a_teacher * d_teacher[j]
+                for j in range(n_batch):
+                    if usable[j]:
+                        sp = rb_i[idx[j], RB_SPREV]
+                        softmax_row(h[k, sp], 1.0, h_dist[k, sp])
+            fired = 0
+            for j in range(n_batch):
+                if not usable[j]:
+                    continue
+                if gate_passes(gate, d_agent[j], d_teacher[j], da_thr, dt_thr):
+                    b = idx[j]
+                    st = rb_i[b, RB_S] if trust_state == TRUST_AT_S else rb_i[b, RB_SPREV]
+                    trust[k, st] = trust_value(h_dist[k, st], pi[st])
+                    fired += 1
+            o_trust_upd[k, written] = fired
+            counters[k, CNT_TRUST_UPD] += fired
+
+        written += 1
+        ctx[CTX_GLOBAL] += 1
+        ctx[CTX_STEP] += 1
+        if done or ctx[CTX_STEP] >= cut:
+            ctx[CTX_STATE] = start
+            ctx[CTX_STEP] = 0
+            ctx[CTX_EPISODE] += 1
+            ctx[CTX_HAS_PREV] = 0
+            for k in range(n_teachers):
+                ctx_f[k] = 0
+                ctx_fg[k] = False
+            return written, True
+        ctx[CTX_STATE] = s2
+    return written, False

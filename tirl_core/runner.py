@@ -1,0 +1,335 @@
+"""The Python side of a run: build the environment, drive the kernel per chunk, feed a sink.
+
+Sink protocol (GUIDE): ``start(meta)`` once, then ``chunk(columns)`` and ``episode(summary)`` in
+the order they happen, then ``end(status, info)`` once. A chunk holds whole steps of one or several
+episodes, in order; an episode's summary is delivered once its last step has been delivered in a
+chunk. Arrays handed to a sink are only valid during the call: a sink that keeps them copies them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from . import kernel as K
+from .config import RunConfig, to_dict
+from .maze import N_ACTIONS, Maze, build_maze
+from .records import STEP_COLUMNS, TEACHER_COLUMNS, step_column_names, teacher_column
+from .teachers import BEHAVIOUR_NAMES, TeacherTables, build_teachers
+
+CHOICES = {
+    "td_gate": {"signed": K.GATE_SIGNED, "abs": K.GATE_ABS, "none": K.GATE_NONE},
+    "no_feedback": {"skip": K.NOFB_SKIP, "zero": K.NOFB_ZERO},
+    "trust_state": {"s": K.TRUST_AT_S, "s_prev": K.TRUST_AT_SPREV},
+    "wrong_instruction": {"fixed": K.WRONG_FIXED, "random": K.WRONG_RANDOM},
+    "replay_sampling": {"with_replacement": K.SAMPLE_WITH, "without_replacement": K.SAMPLE_WITHOUT},
+    "replay_apply": {"sequential": K.APPLY_SEQUENTIAL, "batch": K.APPLY_BATCH},
+    "trust": {"model": K.TRUST_MODEL, "off": K.TRUST_OFF, "oracle": K.TRUST_ORACLE},
+}
+COUNTER_NAMES = ("instructions", "followed", "ignored", "feedback_pos", "feedback_neg", "trust_updates")
+RESULT_CONFIG_EXCLUDE = (("train", "chunk_steps"),)  # fields that never change results
+
+
+# ----------------------------------------------------------------------------- run identity
+
+def config_fingerprint(cfg: RunConfig) -> str:
+    """sha256 of the resolved config (seed included) minus fields that cannot change results."""
+    data = to_dict(cfg)
+    for section, key in RESULT_CONFIG_EXCLUDE:
+        data[section].pop(key, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def sparsity_label(cfg: RunConfig) -> str:
+    if not cfg.teachers:
+        return "none"
+    return f"{cfg.teachers[0].sparsity:g}"
+
+
+def run_id_for(cfg: RunConfig) -> str:
+    """Readable and unique: experiment, sparsity, seed and a hash of everything else."""
+    return f"{cfg.experiment}-sp{sparsity_label(cfg)}-s{cfg.seed}-{config_fingerprint(cfg)[:10]}"
+
+
+# ----------------------------------------------------------------------------- sink protocol
+
+@dataclass
+class RunMeta:
+    run_id: str
+    config: RunConfig
+    maze: Maze
+    optimal_path: list
+    teachers: TeacherTables
+    column_names: list
+
+    @property
+    def n_teachers(self) -> int:
+        return self.teachers.n_teachers
+
+
+@dataclass
+class EpisodeSummary:
+    episode: int
+    length: int
+    success: bool
+    reached_goal: bool
+    episode_return: float
+    wall_time_s: float
+    steps_total: int
+    counters: np.ndarray         # (K, 6) int64, COUNTER_NAMES
+    phase: np.ndarray            # (K,) int: index into each teacher's schedule
+    behaviour: list              # (K,) behaviour names
+    trust_in_zone: np.ndarray    # (K,) mean trust over free cells inside the zone (NaN without zone)
+    trust_out_zone: np.ndarray   # (K,) mean trust over free cells outside the zone
+    trust: np.ndarray            # (K, S) float32 trust map
+    h: np.ndarray                # (K, S, 4) float32 teacher value H
+    v: np.ndarray                # (S,) float32 critic
+    policy: np.ndarray           # (S, 4) float32 actor pi(s, .)
+
+
+class Sink(Protocol):
+    def start(self, meta: RunMeta) -> None: ...
+    def chunk(self, columns: dict[str, np.ndarray]) -> None: ...
+    def episode(self, summary: EpisodeSummary) -> None: ...
+    def end(self, status: str, info: dict) -> None: ...
+
+
+class NullSink:
+    """Discards everything (benchmarks, dry runs)."""
+
+    def start(self, meta: RunMeta) -> None: ...
+    def chunk(self, columns: dict[str, np.ndarray]) -> None: ...
+    def episode(self, summary: EpisodeSummary) -> None: ...
+    def end(self, status: str, info: dict) -> None: ...
+
+
+class MemorySink:
+    """Keeps every record in memory: concatenated step columns and the list of episode summaries."""
+
+    def __init__(self) -> None:
+        self.meta: RunMeta | None = None
+        self._chunks: list[dict[str, np.ndarray]] = []
+        self.episodes: list[EpisodeSummary] = []
+        self.status: str | None = None
+        self.info: dict = {}
+
+    def start(self, meta: RunMeta) -> None:
+        self.meta = meta
+
+    def chunk(self, columns: dict[str, np.ndarray]) -> None:
+        self._chunks.append({k: v.copy() for k, v in columns.items()})
+
+    def episode(self, summary: EpisodeSummary) -> None:
+        self.episodes.append(summary)
+
+    def end(self, status: str, info: dict) -> None:
+        self.status, self.info = status, info
+
+    @property
+    def steps(self) -> dict[str, np.ndarray]:
+        if not self._chunks:
+            return {}
+        return {k: np.concatenate([c[k] for c in self._chunks]) for k in self._chunks[0]}
+
+
+class MultiSink:
+    """Fans every call out to several sinks (the CLI composes Parquet + Rerun with it)."""
+
+    def __init__(self, *sinks: Any) -> None:
+        self.sinks = sinks
+
+    def start(self, meta: RunMeta) -> None:
+        for s in self.sinks:
+            s.start(meta)
+
+    def chunk(self, columns: dict[str, np.ndarray]) -> None:
+        for s in self.sinks:
+            s.chunk(columns)
+
+    def episode(self, summary: EpisodeSummary) -> None:
+        for s in self.sinks:
+            s.episode(summary)
+
+    def end(self, status: str, info: dict) -> None:
+        for s in self.sinks:
+            s.end(status, info)
+
+
+# ----------------------------------------------------------------------------- the engine state
+
+@dataclass
+class Engine:
+    """All arrays of one run: environment tables, learned values, replay buffer, buffers, RNG."""
+
+    cfg: RunConfig
+    maze: Maze
+    teachers: TeacherTables
+    arrays: dict = field(default_factory=dict)
+    out: dict = field(default_factory=dict)
+    capacity: int = 0
+
+    @classmethod
+    def build(cls, cfg: RunConfig, maze: Maze | None = None) -> Engine:
+        maze = maze if maze is not None else build_maze(cfg.maze)
+        teachers = build_teachers(cfg.teachers, maze, cfg.seed)
+        eng = cls(cfg, maze, teachers)
+        eng._allocate()
+        return eng
+
+    def _allocate(self) -> None:
+        cfg, maze, tt = self.cfg, self.maze, self.teachers
+        n_s, n_k, a = maze.n_states, tt.n_teachers, cfg.agent
+        nxt = maze.transitions()
+        rd = cfg.reading
+        rng = np.zeros(1, dtype=np.uint64)
+        K.rng_seed(rng, cfg.seed)
+        self.arrays = dict(
+            nxt=nxt, opt=maze.optimal_actions(),
+            env_i=np.array([maze.start_state, maze.goal_state, cfg.train.step_cut_factor * maze.size ** 2], dtype=np.int64),
+            env_f=np.array([-0.1 / maze.size ** 2, 1.0], dtype=np.float64),
+            hp=np.array([a.gamma, a.tau, a.alpha_actor, a.alpha_critic, a.alpha_teacher, a.gamma_teacher,
+                         a.ifr, a.trust_threshold, a.delta_agent_threshold, a.delta_teacher_threshold]),
+            opts=np.array([a.batch_size, a.buffer_size, CHOICES["td_gate"][rd.td_gate],
+                           CHOICES["no_feedback"][rd.no_feedback], CHOICES["trust_state"][rd.trust_state],
+                           CHOICES["wrong_instruction"][rd.wrong_instruction],
+                           CHOICES["replay_sampling"][rd.replay_sampling], CHOICES["replay_apply"][rd.replay_apply],
+                           CHOICES["trust"][rd.trust]], dtype=np.int64),
+            zone=tt.zone, wrong=tt.wrong_action, p_instr=tt.p_instruction, p_fb=tt.p_feedback,
+            behaviour=np.zeros(n_k, dtype=np.int8),
+            prefs=np.zeros((n_s, N_ACTIONS)), pi=np.full((n_s, N_ACTIONS), 1.0 / N_ACTIONS),
+            v=np.zeros(n_s), h=np.zeros((n_k, n_s, N_ACTIONS)),
+            h_dist=np.full((n_k, n_s, N_ACTIONS), 1.0 / N_ACTIONS), trust=np.ones((n_k, n_s)),
+            rb_i=np.zeros((a.buffer_size, 7), dtype=np.int32), rb_r=np.zeros(a.buffer_size),
+            rb_f=np.zeros((n_k, a.buffer_size), dtype=np.int8), rb_fg=np.zeros((n_k, a.buffer_size), dtype=np.bool_),
+            ctx=np.array([maze.start_state, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.int64),
+            ctx_f=np.zeros(n_k, dtype=np.int8), ctx_fg=np.zeros(n_k, dtype=np.bool_),
+            ep_f=np.zeros(1), counters=np.zeros((n_k, len(COUNTER_NAMES)), dtype=np.int64), rng=rng,
+        )
+        self.capacity = cfg.train.chunk_steps
+        cap = self.capacity
+        self.out = {name: np.zeros(cap, dtype=dt) for name, dt, _ in STEP_COLUMNS}
+        for name, dt, _ in TEACHER_COLUMNS:
+            self.out[name] = np.zeros((n_k, cap), dtype=dt)
+
+    def step(self) -> tuple[int, bool]:
+        """Run the kernel into the step buffers; returns (rows written, episode ended)."""
+        a, o = self.arrays, self.out
+        return K.run_chunk(
+            a["nxt"], a["opt"], a["env_i"], a["env_f"], a["hp"], a["opts"],
+            a["zone"], a["wrong"], a["p_instr"], a["p_fb"], a["behaviour"],
+            a["prefs"], a["pi"], a["v"], a["h"], a["h_dist"], a["trust"],
+            a["rb_i"], a["rb_r"], a["rb_f"], a["rb_fg"],
+            a["ctx"], a["ctx_f"], a["ctx_fg"], a["ep_f"], a["counters"], a["rng"],
+            *(o[name] for name, _, _ in STEP_COLUMNS), *(o[name] for name, _, _ in TEACHER_COLUMNS),
+            self.capacity)
+
+    def columns(self, n: int) -> dict[str, np.ndarray]:
+        """The first n buffered rows as flat named columns (views), derived columns added."""
+        o = self.out
+        cols = {name: o[name][:n] for name, _, _ in STEP_COLUMNS}
+        for k in range(self.teachers.n_teachers):
+            for name, _, _ in TEACHER_COLUMNS:
+                cols[teacher_column(name, k)] = o[name][k, :n]
+            cols[teacher_column("followed", k)] = o["chooser"][:n] == k
+        return cols
+
+    def zone_trust_means(self) -> tuple[np.ndarray, np.ndarray]:
+        free = ~self.maze.walls.ravel()
+        trust = self.arrays["trust"]
+        inside, outside = [], []
+        for k in range(self.teachers.n_teachers):
+            zin = self.teachers.zone[k] & free
+            zout = ~self.teachers.zone[k] & free
+            inside.append(float(trust[k, zin].mean()) if zin.any() else float("nan"))
+            outside.append(float(trust[k, zout].mean()) if zout.any() else float("nan"))
+        return np.array(inside), np.array(outside)
+
+
+# ----------------------------------------------------------------------------- run
+
+@dataclass
+class RunResult:
+    run_id: str
+    status: str            # converged | fixed_episodes | max_episodes | failed
+    episodes: int
+    total_steps: int
+    wall_time_s: float
+    converged: bool
+    final_streak: int
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.total_steps / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+
+def run(cfg: RunConfig, sink: Sink | None = None, progress: Callable[[int, int, int], None] | None = None,
+        run_id: str | None = None) -> RunResult:
+    """Train one agent under ``cfg``, handing every record to ``sink``. Deterministic in (cfg, seed).
+
+    ``progress(episode, total_steps, streak)`` is called after each episode.
+    A failure inside the run reaches the sink as ``end('failed', {'error': ...})`` before it propagates.
+    """
+    sink = sink if sink is not None else NullSink()
+    rid = run_id or run_id_for(cfg)
+    eng = Engine.build(cfg)
+    meta = RunMeta(rid, cfg, eng.maze, eng.maze.optimal_path(), eng.teachers,
+                   step_column_names(eng.teachers.n_teachers))
+    sink.start(meta)
+    t0 = time.perf_counter()
+    try:
+        result = _train(cfg, eng, sink, progress, rid, t0)
+    except BaseException as exc:
+        sink.end("failed", {"error": f"{type(exc).__name__}: {exc}",
+                            "wall_time_s": time.perf_counter() - t0})
+        raise
+    sink.end(result.status, {"episodes": result.episodes, "total_steps": result.total_steps,
+                             "wall_time_s": result.wall_time_s, "converged": result.converged,
+                             "final_streak": result.final_streak})
+    return result
+
+
+def _train(cfg: RunConfig, eng: Engine, sink: Sink, progress, rid: str, t0: float) -> RunResult:
+    arrays, tt = eng.arrays, eng.teachers
+    size2 = eng.maze.size ** 2
+    fixed = cfg.train.episodes
+    limit = fixed if fixed > 0 else cfg.train.max_episodes
+    streak, episode = 0, 0
+    status = "fixed_episodes" if fixed > 0 else "max_episodes"
+    while episode < limit:
+        arrays["behaviour"][:] = tt.behaviours(episode)
+        arrays["counters"][:] = 0
+        arrays["ep_f"][:] = 0.0
+        start_global = int(arrays["ctx"][K.CTX_GLOBAL])
+        t_ep = time.perf_counter()
+        ended = False
+        while not ended:  # one call per full buffer; the episode's steps reach the sink before its summary
+            written, ended = eng.step()
+            reached = bool(eng.out["terminal"][written - 1])
+            sink.chunk(eng.columns(written))
+        length = int(arrays["ctx"][K.CTX_GLOBAL]) - start_global
+        success = reached and length <= size2
+        streak = streak + 1 if success else 0
+        inside, outside = eng.zone_trust_means()
+        phases = np.array([tt.phase_index(k, episode) for k in range(tt.n_teachers)], dtype=np.int64)
+        sink.episode(EpisodeSummary(
+            episode=episode, length=length, success=success, reached_goal=reached,
+            episode_return=float(arrays["ep_f"][0]), wall_time_s=time.perf_counter() - t_ep,
+            steps_total=int(arrays["ctx"][K.CTX_GLOBAL]), counters=arrays["counters"].copy(), phase=phases,
+            behaviour=[BEHAVIOUR_NAMES[int(b)] for b in arrays["behaviour"]],
+            trust_in_zone=inside, trust_out_zone=outside,
+            trust=arrays["trust"].astype(np.float32), h=arrays["h"].astype(np.float32),
+            v=arrays["v"].astype(np.float32), policy=arrays["pi"].astype(np.float32)))
+        episode += 1
+        if progress is not None:
+            progress(episode, int(arrays["ctx"][K.CTX_GLOBAL]), streak)
+        if fixed == 0 and streak >= cfg.train.success_streak:
+            status = "converged"
+            break
+    wall = time.perf_counter() - t0
+    return RunResult(rid, status, episode, int(arrays["ctx"][K.CTX_GLOBAL]), wall,
+                     streak >= cfg.train.success_streak, streak)

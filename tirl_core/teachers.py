@@ -1,0 +1,126 @@
+"""Simulated non-expert teachers: erroneous zones, behaviour schedules, the kernel's teacher tables.
+
+A teacher gives, at each step and each with its own sparsity, an instruction (an action for the
+current state) and evaluative feedback on the action just played (+1 if it was optimal, -1 if not).
+Inside an erroneous zone, while the teacher's phase is ``erroneous``, instructions are never optimal
+and feedback is flipped, which is exactly the paper's definition of an erroneous signal (III-C).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ConfigError, TeacherConfig, ZoneConfig
+from .maze import Maze
+
+BEHAVIOUR_CODES = {"expert": 0, "erroneous": 1, "silent": 2}
+BEHAVIOUR_NAMES = {v: k for k, v in BEHAVIOUR_CODES.items()}
+
+
+def zone_mask(zone: ZoneConfig, maze: Maze, where: str = "zone") -> tuple[np.ndarray, dict]:
+    """Boolean cell mask of one zone and its resolved geometry (for logging and drawing)."""
+    n = maze.size
+    mask = np.zeros((n, n), dtype=bool)
+    if zone.kind == "square":
+        edge = zone.edge
+        if edge > n:
+            raise ConfigError(f"{where}: edge {edge} is larger than the {n}x{n} maze")
+        row, col = zone.row, zone.col
+        if row < 0 or col < 0:
+            path = maze.optimal_path()
+            pr, pc = path[min(len(path) - 1, int(round(zone.path_fraction * (len(path) - 1))))]
+            row = int(np.clip(pr - edge // 2, 0, n - edge)) if zone.row < 0 else row
+            col = int(np.clip(pc - edge // 2, 0, n - edge)) if zone.col < 0 else col
+        if row + edge > n or col + edge > n:
+            raise ConfigError(f"{where}: square at row {row}, col {col} with edge {edge} "
+                              f"extends outside the {n}x{n} maze")
+        mask[row:row + edge, col:col + edge] = True
+        geometry = {"kind": "square", "row": row, "col": col, "edge": edge}
+    elif zone.kind == "diagonal":
+        rows, cols = np.indices((n, n))
+        diff = cols - rows - zone.offset
+        mask = (diff >= -(zone.width // 2)) & (diff < zone.width - zone.width // 2)
+        geometry = {"kind": "diagonal", "width": zone.width, "offset": zone.offset}
+    else:
+        for i, cell in enumerate(zone.cells):
+            if not (isinstance(cell, (list, tuple)) and len(cell) == 2
+                    and all(isinstance(v, int) for v in cell)):
+                raise ConfigError(f"{where}.cells.{i}={cell!r}: a cell is [row, col]")
+            r, c = cell
+            if not (0 <= r < n and 0 <= c < n):
+                raise ConfigError(f"{where}.cells.{i}={cell!r} is outside the {n}x{n} maze")
+            mask[r, c] = True
+        geometry = {"kind": "mask", "cells": [list(c) for c in zone.cells]}
+    if not (mask & ~maze.walls).any():
+        raise ConfigError(f"{where}: the zone covers only wall cells")
+    return mask, geometry
+
+
+@dataclass
+class TeacherTables:
+    """Per-teacher arrays the kernel reads (K teachers, S states)."""
+
+    zone: np.ndarray            # (K, S) bool: cell inside one of the teacher's erroneous zones
+    wrong_action: np.ndarray    # (K, S) int8: the fixed wrong instruction per state
+    p_instruction: np.ndarray   # (K,) float64
+    p_feedback: np.ndarray      # (K,) float64
+    phase_starts: list          # per teacher: list of start episodes
+    phase_codes: list           # per teacher: list of behaviour codes
+    geometries: list            # per teacher: list of resolved zone geometries
+    names: list
+
+    @property
+    def n_teachers(self) -> int:
+        return self.zone.shape[0]
+
+    def phase_index(self, k: int, episode: int) -> int:
+        starts = self.phase_starts[k]
+        return int(np.searchsorted(starts, episode, side="right") - 1)
+
+    def behaviours(self, episode: int) -> np.ndarray:
+        """Behaviour code of every teacher at ``episode`` (the schedule in force)."""
+        return np.array([self.phase_codes[k][self.phase_index(k, episode)]
+                         for k in range(self.n_teachers)], dtype=np.int8)
+
+
+def fixed_wrong_actions(maze: Maze, rng: np.random.Generator) -> np.ndarray:
+    """One wrong action per state, drawn uniformly from its non-optimal actions.
+
+    Non-optimal includes bumping into a wall: the paper calls any action "different from the
+    optimal policy" erroneous. (Only lures that move, e.g. always "go back" in a corridor, trap a
+    Table-I agent for the 100*size^2 step cut in most episodes; we measured it, see docs/readings.md.)
+    """
+    opt = maze.optimal_actions()
+    wrong = np.zeros(maze.n_states, dtype=np.int8)
+    for s in range(maze.n_states):
+        candidates = np.flatnonzero(~opt[s])
+        if len(candidates):
+            wrong[s] = candidates[rng.integers(len(candidates))]
+    return wrong
+
+
+def build_teachers(teachers: list[TeacherConfig], maze: Maze, seed: int) -> TeacherTables:
+    """Resolve teacher configs against a maze into kernel tables; zone errors name the teacher."""
+    k_count = len(teachers)
+    zone = np.zeros((k_count, maze.n_states), dtype=bool)
+    wrong = np.zeros((k_count, maze.n_states), dtype=np.int8)
+    geometries, starts, codes = [], [], []
+    for k, teacher in enumerate(teachers):
+        geo_k = []
+        for z, zc in enumerate(teacher.zones):
+            mask, geo = zone_mask(zc, maze, where=f"teachers.{k}.zones.{z}")
+            zone[k] |= mask.ravel()
+            geo_k.append(geo)
+        geometries.append(geo_k)
+        rng = np.random.default_rng([seed, 7919, k])
+        wrong[k] = fixed_wrong_actions(maze, rng)
+        starts.append([p.start_episode for p in teacher.schedule])
+        codes.append([BEHAVIOUR_CODES[p.behaviour] for p in teacher.schedule])
+    return TeacherTables(
+        zone=zone, wrong_action=wrong,
+        p_instruction=np.array([t.p_instruction for t in teachers], dtype=np.float64),
+        p_feedback=np.array([t.p_feedback for t in teachers], dtype=np.float64),
+        phase_starts=starts, phase_codes=codes, geometries=geometries,
+        names=[t.name for t in teachers])
