@@ -1,0 +1,250 @@
+"""The ``tirl`` command: the composition root, the only module that picks concrete sinks.
+
+Every user error ends as one line on stderr and a non-zero exit; ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+from pathlib import Path
+
+from .config import ConfigError, field_docs, load_config, preset_names, to_dict
+from .maze import MazeError, build_maze
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A user-facing failure: printed as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+        raise CliError(message)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def _add_config_args(p: argparse.ArgumentParser, seed_default: int | None = 0) -> None:
+    p.add_argument("--preset", help=f"a preset config ({', '.join(preset_names())})")
+    p.add_argument("--config", help="a TOML file merged over the preset")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any field, e.g. --set agent.tau=2.0 --set teachers.0.sparsity=0.2")
+    p.add_argument("--sparsity", type=float, help="sparsity of every teacher (instructions and feedback)")
+    p.add_argument("--seed", type=int, default=seed_default, help="run seed")
+    p.add_argument("--no-teacher", action="store_true", help="drop all teachers (actor-critic baseline)")
+
+
+def _config_from(args: argparse.Namespace):
+    sets = list(args.sets)
+    if getattr(args, "no_teacher", False):
+        sets.append("teachers=[]")
+    return load_config(args.preset, args.config, sets, args.sparsity, args.seed)
+
+
+class ProgressBar:
+    """One self-rewriting stderr line, redrawn at most 10 times a second."""
+
+    def __init__(self, total: int, label: str, enabled: bool) -> None:
+        self.total, self.label, self.enabled = total, label, enabled and sys.stderr.isatty()
+        self.t0 = self.last = time.perf_counter()
+
+    def __call__(self, episode: int, steps: int, streak: int) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 0.1 and episode < self.total):
+            return
+        self.last = now
+        frac = min(1.0, episode / self.total)
+        bar = "#" * int(frac * 24)
+        sys.stderr.write(f"\r{self.label} [{bar:<24}] episode {episode}/{self.total}  steps {steps:,}"
+                         f"  streak {streak}  {now - self.t0:5.1f}s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _summary(result, cfg, run_dir) -> str:
+    lines = [
+        f"run        {result.run_id}",
+        f"experiment {cfg.experiment}   seed {cfg.seed}   teachers {len(cfg.teachers)}"
+        + (f"   sparsity {cfg.teachers[0].sparsity:g}" if cfg.teachers else ""),
+        f"status     {result.status}" + ("" if result.converged else
+                                          f"  (not converged: final streak {result.final_streak}/{cfg.train.success_streak})"),
+        f"episodes   {result.episodes}",
+        f"steps      {result.total_steps:,}",
+        f"wall time  {result.wall_time_s:.2f} s   ({result.steps_per_s / 1e6:.2f} M steps/s)",
+    ]
+    if run_dir is not None:
+        lines.append(f"stored in  {run_dir}")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- commands
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from . import runner
+    cfg = _config_from(args)
+    sink, run_dir = runner.NullSink(), None
+    if not (args.no_parquet and args.no_rerun):
+        import tirl_logging  # the composition root picks the concrete sinks
+        sink = tirl_logging.make_run_sink(args.out, parquet=not args.no_parquet, rerun=not args.no_rerun)
+    total = cfg.train.episodes or cfg.train.max_episodes
+    bar = ProgressBar(total, cfg.experiment, enabled=not args.quiet)
+    try:
+        result = runner.run(cfg, sink, progress=bar)
+    finally:
+        bar.close()
+    run_dir = getattr(sink, "run_dir", None)
+    if not args.quiet:
+        print(_summary(result, cfg, run_dir))
+    return 0
+
+
+def cmd_maze(args: argparse.Namespace) -> int:
+    from .teachers import build_teachers
+    cfg = _config_from(args)
+    maze = build_maze(cfg.maze)
+    if args.action == "show":
+        zones = build_teachers(cfg.teachers, maze, cfg.seed).zone.any(axis=0) if cfg.teachers else None
+        print(maze.render(zones=zones), end="")
+        print(f"{maze.size}x{maze.size}, {int((~maze.walls).sum())} free cells, optimal path "
+              f"{len(maze.optimal_path()) - 1} moves" + ("; z = erroneous zone" if zones is not None else ""))
+        return 0
+    if not args.file:
+        raise CliError("maze export needs a FILE (.txt or .npy)")
+    path = Path(args.file)
+    if path.suffix not in (".txt", ".npy"):
+        raise CliError(f"maze export: {path} must end in .txt or .npy")
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    maze.save(tmp)
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    if args.action == "fields":
+        for name, tp, default, doc in field_docs():
+            print(f"{name:36} {tp:6} {default!r:>14}  {doc}")
+        return 0
+    print(json.dumps(to_dict(_config_from(args)), indent=2))
+    return 0
+
+
+def cmd_presets(args: argparse.Namespace) -> int:
+    for name in preset_names():
+        cfg = load_config(name)
+        print(f"{name:6} teachers={len(cfg.teachers)} episodes={cfg.train.episodes or 'until converged'} "
+              f"maze={cfg.maze.size}x{cfg.maze.size} {cfg.maze.generator}")
+    return 0
+
+
+def cmd_runs(args: argparse.Namespace) -> int:
+    import tirl_logging
+    store = tirl_logging.open_store(args.out)
+    table = store.runs()
+    if table.height == 0:
+        print(f"no runs in {args.out}")
+        return 0
+    cols = [c for c in ("run_id", "experiment", "status", "sparsity", "seed", "episodes", "total_steps")
+            if c in table.columns]
+    with __import__("polars").Config(tbl_rows=-1, tbl_width_chars=200):
+        print(table.select(cols))
+    return 0
+
+
+def cmd_open(args: argparse.Namespace) -> int:
+    import subprocess
+
+    import tirl_logging
+    path = tirl_logging.open_store(args.out).recording_path(args.run_id)
+    if path is None:
+        raise CliError(f"run {args.run_id!r} has no recording.rrd in {args.out}")
+    cmd = ["rerun", str(path)]
+    if args.print_only:
+        print(" ".join(cmd))
+        return 0
+    return subprocess.call(cmd)
+
+
+# ----------------------------------------------------------------------------- entry point
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="tirl", description="Trust-based interactive RL workbench")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser("run", help="train one agent and store the run")
+    _add_config_args(r)
+    r.add_argument("--out", default="runs", help="store root (default runs/)")
+    r.add_argument("--no-parquet", action="store_true", help="do not write the Parquet tables")
+    r.add_argument("--no-rerun", action="store_true", help="do not write the Rerun recording")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.set_defaults(func=cmd_run)
+
+    m = sub.add_parser("maze", help="show or export the maze of a config")
+    m.add_argument("action", choices=("show", "export"))
+    m.add_argument("file", nargs="?", help="export: output file (.txt or .npy)")
+    _add_config_args(m)
+    m.set_defaults(func=cmd_maze)
+
+    c = sub.add_parser("config", help="print the resolved config (show) or every field with its doc (fields)")
+    c.add_argument("action", choices=("show", "fields"))
+    _add_config_args(c)
+    c.set_defaults(func=cmd_config)
+
+    pr = sub.add_parser("presets", help="list the presets")
+    pr.set_defaults(func=cmd_presets)
+
+    ls = sub.add_parser("runs", help="list the runs of a store")
+    ls.add_argument("--out", default="runs", help="store root")
+    ls.set_defaults(func=cmd_runs)
+
+    o = sub.add_parser("open", help="open a run's recording in the Rerun viewer")
+    o.add_argument("run_id")
+    o.add_argument("--out", default="runs", help="store root")
+    o.add_argument("--print-only", action="store_true", help="print the viewer command instead of running it")
+    o.set_defaults(func=cmd_open)
+    return p
+
+
+def _known_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [CliError, ConfigError, MazeError]
+    try:
+        from tirl_logging import StoreError
+        errors.append(StoreError)
+    except ImportError:
+        pass
+    return tuple(errors)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("tirl: interrupted", file=sys.stderr)
+        return 130
+    except _known_errors() as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"tirl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"tirl: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
