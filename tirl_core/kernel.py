@@ -87,6 +87,49 @@ def softmax_row(prefs, temperature, out):
 
 
 @njit(cache=True)
+def softmax_at(prefs, row, temperature, out):
+    """out[row] = softmax(prefs[row] / temperature) for 2-D tables (no slice views in the hot loop)."""
+    n = prefs.shape[1]
+    m = prefs[row, 0]
+    for a in range(1, n):
+        if prefs[row, a] > m:
+            m = prefs[row, a]
+    total = 0.0
+    for a in range(n):
+        e = np.exp((prefs[row, a] - m) / temperature)
+        out[row, a] = e
+        total += e
+    for a in range(n):
+        out[row, a] /= total
+
+
+@njit(cache=True)
+def softmax_at3(h, k, row, out):
+    """out[k, row] = softmax(h[k, row]) for the per-teacher 3-D tables."""
+    n = h.shape[2]
+    m = h[k, row, 0]
+    for a in range(1, n):
+        if h[k, row, a] > m:
+            m = h[k, row, a]
+    total = 0.0
+    for a in range(n):
+        e = np.exp(h[k, row, a] - m)
+        out[k, row, a] = e
+        total += e
+    for a in range(n):
+        out[k, row, a] /= total
+
+
+@njit(cache=True)
+def trust_at(h_dist, k, pi, st):
+    """trust_value(h_dist[k, st], pi[st]) without slice views."""
+    total = 0.0
+    for a in range(pi.shape[1]):
+        total += np.sqrt(h_dist[k, st, a] * pi[st, a])
+    return total
+
+
+@njit(cache=True)
 def critic_td(r, v_s, v_next, gamma, done):
     """delta_agent = r + gamma * V(s') - V(s); V(s') = 0 at the terminal goal."""
     return r + (0.0 if done else gamma * v_next) - v_s
@@ -347,7 +390,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
             if apply_mode == APPLY_SEQUENTIAL:
                 v[sj] += a_critic * d_agent[j]
                 prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
-                softmax_row(prefs[sj], tau, pi[sj])
+                softmax_at(prefs, sj, tau, pi)
         if apply_mode == APPLY_BATCH:
             for j in range(n_batch):
                 b = idx[j]
@@ -356,7 +399,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
                 prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
             for j in range(n_batch):
                 sj = rb_i[idx[j], RB_S]
-                softmax_row(prefs[sj], tau, pi[sj])
+                softmax_at(prefs, sj, tau, pi)
 
         # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust
         for k in range(n_teachers):
@@ -369,7 +412,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
                 d_teacher[j] = safsa_td(rb_f[k, b], h[k, rb_i[b, RB_S], rb_i[b, RB_A]], h[k, sp, ap], g_teacher)
                 if apply_mode == APPLY_SEQUENTIAL:
                     h[k, sp, ap] += a_teacher * d_teacher[j]
-                    softmax_row(h[k, sp], 1.0, h_dist[k, sp])
+                    softmax_at3(h, k, sp, h_dist)
             if apply_mode == APPLY_BATCH:
                 for j in range(n_batch):
                     if usable[j]:
@@ -378,7 +421,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
                 for j in range(n_batch):
                     if usable[j]:
                         sp = rb_i[idx[j], RB_SPREV]
-                        softmax_row(h[k, sp], 1.0, h_dist[k, sp])
+                        softmax_at3(h, k, sp, h_dist)
             fired = 0
             for j in range(n_batch):
                 if not usable[j]:
@@ -386,7 +429,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
                 if gate_passes(gate, d_agent[j], d_teacher[j], da_thr, dt_thr):
                     b = idx[j]
                     st = rb_i[b, RB_S] if trust_state == TRUST_AT_S else rb_i[b, RB_SPREV]
-                    trust[k, st] = trust_value(h_dist[k, st], pi[st])
+                    trust[k, st] = trust_at(h_dist, k, pi, st)
                     fired += 1
             o_trust_upd[k, written] = fired
             counters[k, CNT_TRUST_UPD] += fired

@@ -1,0 +1,163 @@
+"""The TIRL step written plainly in Python/numpy: the benchmark baseline and an executable spec.
+
+It consumes the same splitmix64 stream in the same order as ``kernel.run_chunk``, so on the same
+engine state it plays the same actions; the tests compare the two step for step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import kernel as K
+
+_MASK = (1 << 64) - 1
+
+
+class PyRng:
+    """splitmix64, bit-identical to ``kernel.rng_next`` (state shared through the same uint64[1])."""
+
+    def __init__(self, state: np.ndarray) -> None:
+        self.state = state
+
+    def next(self) -> int:
+        x = (int(self.state[0]) + 0x9E3779B97F4A7C15) & _MASK
+        self.state[0] = np.uint64(x)
+        z = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK
+        return z ^ (z >> 31)
+
+    def uniform(self) -> float:
+        return (self.next() >> 11) * (1.0 / 9007199254740992.0)
+
+    def below(self, n: int) -> int:
+        return min(int(self.uniform() * n), n - 1)
+
+
+def _softmax(row: np.ndarray, temperature: float) -> np.ndarray:
+    e = np.exp((row - row.max()) / temperature)
+    return e / e.sum()
+
+
+def _sample(probs: np.ndarray, u: float) -> int:
+    acc, last = 0.0, 0
+    for i, p in enumerate(probs):
+        if p > 0.0:
+            last = i
+            acc += p
+            if u < acc:
+                return i
+    return last
+
+
+def python_steps(eng, n_steps: int) -> list[int]:
+    """Advance ``eng`` (a runner.Engine) by up to n_steps plain-Python steps; returns the actions.
+
+    Single-teacher or no-teacher engines, sequential replay with replacement (the defaults).
+    Stops early at an episode end, like the kernel.
+    """
+    a = eng.arrays
+    hp, opts, ctx = a["hp"], a["opts"], a["ctx"]
+    gamma, tau, a_actor, a_critic, a_teacher, g_teacher, ifr, tthr, da_thr, dt_thr = (float(x) for x in hp)
+    batch, buf_size, gate, nofb, trust_state, wrong_mode = (int(x) for x in opts[:6])
+    assert opts[K.OPT_SAMPLING] == K.SAMPLE_WITH and opts[K.OPT_APPLY] == K.APPLY_SEQUENTIAL
+    assert opts[K.OPT_TRUST] == K.TRUST_MODEL and a["zone"].shape[0] <= 1
+    nxt, opt, zone, wrong = a["nxt"], a["opt"], a["zone"], a["wrong"]
+    prefs, pi, v, h, h_dist, trust = a["prefs"], a["pi"], a["v"], a["h"], a["h_dist"], a["trust"]
+    rb_i, rb_r, rb_f, rb_fg = a["rb_i"], a["rb_r"], a["rb_f"], a["rb_fg"]
+    beh, p_instr, p_fb = a["behaviour"], a["p_instr"], a["p_fb"]
+    start, goal, cut = (int(x) for x in a["env_i"])
+    step_reward, goal_reward = (float(x) for x in a["env_f"])
+    rng = PyRng(a["rng"])
+    n_teachers = zone.shape[0]
+    actions = []
+    for _ in range(n_steps):
+        s = int(ctx[K.CTX_STATE])
+        instr, chosen = -1, K.ACTOR
+        if n_teachers:
+            if beh[0] != K.BEH_SILENT and rng.uniform() < p_instr[0]:
+                erroneous = beh[0] == K.BEH_ERRONEOUS and zone[0, s]
+                if not erroneous:
+                    optimal = np.flatnonzero(opt[s])
+                    instr = int(optimal[rng.below(len(optimal))])
+                elif wrong_mode == K.WRONG_FIXED:
+                    instr = int(wrong[0, s])
+                else:
+                    wrongs = np.flatnonzero(~opt[s])
+                    instr = int(wrongs[rng.below(max(len(wrongs), 1))])
+            if instr >= 0 and trust[0, s] >= tthr:
+                chosen = 0
+        x = rng.uniform()
+        if chosen != K.ACTOR and x <= ifr:
+            act = instr
+        else:
+            chosen = K.ACTOR
+            act = _sample(pi[s], rng.uniform())
+        actions.append(act)
+        s2 = int(nxt[s, act])
+        done = s2 == goal
+        r = goal_reward if done else step_reward
+        f = 0
+        if n_teachers and beh[0] != K.BEH_SILENT and rng.uniform() < p_fb[0]:
+            good = bool(opt[s, act])
+            if beh[0] == K.BEH_ERRONEOUS and zone[0, s]:
+                good = not good
+            f = 1 if good else -1
+        # store the transition
+        pos = int(ctx[K.CTX_WRITE])
+        rb_i[pos] = (ctx[K.CTX_HAS_PREV], ctx[K.CTX_SPREV], ctx[K.CTX_APREV], s, act, s2, int(done))
+        rb_r[pos] = r
+        if n_teachers:
+            rb_f[0, pos], rb_fg[0, pos] = a["ctx_f"][0], a["ctx_fg"][0]
+            a["ctx_f"][0], a["ctx_fg"][0] = f, f != 0
+        ctx[K.CTX_WRITE] = (pos + 1) % buf_size
+        ctx[K.CTX_COUNT] = min(ctx[K.CTX_COUNT] + 1, buf_size)
+        ctx[K.CTX_SPREV], ctx[K.CTX_APREV], ctx[K.CTX_HAS_PREV] = s, act, 1
+        count = int(ctx[K.CTX_COUNT])
+        idx = [rng.below(count) for _ in range(batch)]
+        # Algorithm 2
+        d_agent = []
+        for b in idx:
+            sj, aj, s2j = int(rb_i[b, K.RB_S]), int(rb_i[b, K.RB_A]), int(rb_i[b, K.RB_S2])
+            delta = rb_r[b] + (0.0 if rb_i[b, K.RB_DONE] else gamma * v[s2j]) - v[sj]
+            v[sj] += a_critic * delta
+            prefs[sj, aj] += a_actor * delta
+            pi[sj] = _softmax(prefs[sj], tau)
+            d_agent.append(delta)
+        # Algorithms 3 and 4
+        for k in range(n_teachers):
+            d_teacher, usable = [], []
+            for b in idx:
+                ok = rb_i[b, K.RB_HAS_PREV] == 1 and (rb_fg[k, b] or nofb == K.NOFB_ZERO)
+                usable.append(ok)
+                if not ok:
+                    d_teacher.append(math.nan)
+                    continue
+                sp, ap = int(rb_i[b, K.RB_SPREV]), int(rb_i[b, K.RB_APREV])
+                dh = rb_f[k, b] + g_teacher * h[k, rb_i[b, K.RB_S], rb_i[b, K.RB_A]] - h[k, sp, ap]
+                h[k, sp, ap] += a_teacher * dh
+                h_dist[k, sp] = _softmax(h[k, sp], 1.0)
+                d_teacher.append(dh)
+            for j, b in enumerate(idx):
+                if not usable[j]:
+                    continue
+                if gate == K.GATE_NONE:
+                    passes = True
+                elif gate == K.GATE_ABS:
+                    passes = abs(d_agent[j]) <= da_thr and abs(d_teacher[j]) <= dt_thr
+                else:
+                    passes = d_agent[j] <= da_thr and d_teacher[j] <= dt_thr
+                if passes:
+                    st = int(rb_i[b, K.RB_S] if trust_state == K.TRUST_AT_S else rb_i[b, K.RB_SPREV])
+                    trust[k, st] = float(np.sum(np.sqrt(h_dist[k, st] * pi[st])))
+        ctx[K.CTX_GLOBAL] += 1
+        ctx[K.CTX_STEP] += 1
+        if done or ctx[K.CTX_STEP] >= cut:
+            ctx[K.CTX_STATE], ctx[K.CTX_STEP], ctx[K.CTX_HAS_PREV] = start, 0, 0
+            ctx[K.CTX_EPISODE] += 1
+            if n_teachers:
+                a["ctx_f"][0], a["ctx_fg"][0] = 0, False
+            break
+        ctx[K.CTX_STATE] = s2
+    return actions
