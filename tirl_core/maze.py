@@ -160,7 +160,10 @@ class Maze:
             if len(where) != 1:
                 raise MazeError(f"{source}: expected exactly one '{mark}', found {len(where)}")
             found[mark] = tuple(int(v) for v in where[0])
-        return cls(grid == "#", found["S"], found["G"])
+        try:
+            return cls(grid == "#", found["S"], found["G"])
+        except MazeError as exc:  # name the file in the one-line message
+            raise MazeError(f"{source}: {exc}") from None
 
     def save(self, path: str | Path) -> None:
         """Save as text (.txt) or as an int8 array (.npy: 1 wall, 0 free, 2 start, 3 goal)."""
@@ -187,7 +190,10 @@ class Maze:
             starts, goals = np.argwhere(arr == 2), np.argwhere(arr == 3)
             if len(starts) != 1 or len(goals) != 1:
                 raise MazeError(f"{path}: expected exactly one start (2) and one goal (3)")
-            return cls(arr == 1, tuple(starts[0]), tuple(goals[0]))
+            try:
+                return cls(arr == 1, tuple(starts[0]), tuple(goals[0]))
+            except MazeError as exc:
+                raise MazeError(f"{path}: {exc}") from None
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
