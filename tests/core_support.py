@@ -1,0 +1,91 @@
+"""Shared helpers of the tirl_core tests (test_core_*.py): small configs, runs, digests, bounds.
+
+Not a test module; imported by the test files (pytest puts ``tests/`` on ``sys.path``) and by the
+child process of the cross-process determinism test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+
+import numpy as np
+
+from tirl_core.config import load_config
+from tirl_core.runner import MemorySink, run
+
+# A small Exp-3-like set-up: 11x11 dfs maze, one 3x3 zone on the optimal path.
+SMALL_MAZE = ["maze.size=11", "maze.loops=0.2"]
+SMALL_ZONE = ["teachers.0.zones.0.edge=3"]
+# Binomial bound: |successes - n p| <= Z sqrt(n p (1 - p)). With fixed seeds the counts are fixed;
+# 4.5 sigma means a correct implementation would fail for ~1 seed in 150 000.
+Z_BOUND = 4.5
+
+
+def small(preset: str | None = None, sets: list[str] | tuple = (), sparsity: float | None = None,
+          seed: int | None = None):
+    """load_config on an 11x11 maze (preset zones shrunk to edge 3)."""
+    extra = list(SMALL_MAZE)
+    if preset in ("exp2", "exp3", "exp4"):
+        extra += SMALL_ZONE
+    if preset == "exp4":
+        extra += ["teachers.1.zones.0.edge=3"]
+    return load_config(preset, sets=extra + list(sets), sparsity=sparsity, seed=seed)
+
+
+def run_memory(cfg):
+    sink = MemorySink()
+    result = run(cfg, sink)
+    return result, sink
+
+
+def within_binomial(successes: int, n: int, p: float, z: float = Z_BOUND) -> bool:
+    """True when a Binomial(n, p) count is within z standard deviations of its mean."""
+    sigma = math.sqrt(n * p * (1 - p))
+    return abs(successes - n * p) <= z * sigma
+
+
+def binomial_message(successes: int, n: int, p: float) -> str:
+    sigma = math.sqrt(n * p * (1 - p))
+    return f"{successes}/{n} = {successes / n:.4f}, expected p={p} +- {Z_BOUND} sigma ({Z_BOUND * sigma / n:.4f})"
+
+
+def summary_bytes(summary) -> bytes:
+    """Every field of an EpisodeSummary except its wall time, as bytes (arrays bit for bit)."""
+    parts = []
+    for f in dataclasses.fields(summary):
+        if f.name == "wall_time_s":
+            continue
+        value = getattr(summary, f.name)
+        if isinstance(value, np.ndarray):
+            parts.append(f"{f.name}:{value.dtype}:{value.shape}".encode() + np.ascontiguousarray(value).tobytes())
+        else:
+            parts.append(f"{f.name}:{value!r}".encode())
+    return b"|".join(parts)
+
+
+def steps_bytes(steps: dict) -> bytes:
+    parts = []
+    for name in sorted(steps):
+        col = np.ascontiguousarray(steps[name])
+        parts.append(f"{name}:{col.dtype}:{col.shape}".encode() + col.tobytes())
+    return b"|".join(parts)
+
+
+def run_digest(sink: MemorySink, result) -> str:
+    """sha256 over every step column, every episode summary (minus wall time) and the result."""
+    h = hashlib.sha256()
+    h.update(steps_bytes(sink.steps))
+    for summary in sink.episodes:
+        h.update(summary_bytes(summary))
+    h.update(f"{result.status}:{result.episodes}:{result.total_steps}:{result.final_streak}".encode())
+    return h.hexdigest()
+
+
+def free_graph(walls: np.ndarray) -> tuple[int, int]:
+    """(number of free cells, number of 4-neighbour edges between free cells)."""
+    free = ~np.asarray(walls, dtype=bool)
+    nodes = int(free.sum())
+    edges = int((free[:, 1:] & free[:, :-1]).sum() + (free[1:, :] & free[:-1, :]).sum())
+    return nodes, edges
