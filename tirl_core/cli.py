@@ -13,7 +13,7 @@ import time
 import traceback
 from pathlib import Path
 
-from .config import ConfigError, field_docs, load_config, preset_names, to_dict
+from .config import ConfigError, field_docs, load_config, preset_names, render_config_docs, to_dict
 from .maze import MazeError, build_maze
 
 EXIT_USAGE = 2
@@ -107,6 +107,48 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _float_list(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CliError(f"--sparsity {text!r}: expected comma-separated numbers like 0,0.2,0.6") from None
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    import functools
+
+    import tirl_logging
+
+    from .sweep import expand_grid, run_sweep
+    presets = [p.strip() for p in ",".join(args.preset or [""]).split(",")] or [None]
+    presets = [p or None for p in presets]
+    sparsities = _float_list(args.sparsity) if args.sparsity else [None]
+    if args.seeds < 1:
+        raise CliError(f"--seeds {args.seeds}: need at least one seed")
+    if args.jobs is not None and args.jobs < 1:
+        raise CliError(f"--jobs {args.jobs}: need at least one process")
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    fixed = ["teachers=[]"] if args.no_teacher else []
+    points = expand_grid(presets, sparsities, seeds, args.sets, fixed, args.config)
+    store = tirl_logging.open_store(args.out, create=True)
+    sink_factory = functools.partial(tirl_logging.make_run_sink, args.out,
+                                     parquet=not args.no_parquet, rerun=not args.no_rerun)
+    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id),
+                       jobs=args.jobs, progress=not args.quiet, executor=args.executor,
+                       ray_address=args.address)
+    ran = len(result.outcomes)
+    locked = sum(o.status == "skipped_locked" for o in result.outcomes)
+    print(f"sweep: {len(points)} runs in grid, {len(result.skipped_complete)} already complete, {ran} run "
+          f"({len(result.failed)} failed, {locked} left to another sweep holding their lock) "
+          f"in {result.wall_time_s:.1f} s -> {args.out}")
+    for o in result.failed[:10]:
+        print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
+    if result.interrupted:
+        print("sweep: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+    return 1 if result.failed else 0
+
+
 def cmd_maze(args: argparse.Namespace) -> int:
     from .teachers import build_teachers
     cfg = _config_from(args)
@@ -131,8 +173,11 @@ def cmd_maze(args: argparse.Namespace) -> int:
 
 def cmd_config(args: argparse.Namespace) -> int:
     if args.action == "fields":
-        for name, tp, default, doc in field_docs():
-            print(f"{name:36} {tp:6} {default!r:>14}  {doc}")
+        for name, tp, default, doc, allowed in field_docs():
+            print(f"{name:36} {tp:6} {default!r:>14}  {doc}" + (f" [{allowed}]" if allowed else ""))
+        return 0
+    if args.action == "docs":
+        print(render_config_docs(), end="")
         return 0
     print(json.dumps(to_dict(_config_from(args)), indent=2))
     return 0
@@ -189,14 +234,32 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.set_defaults(func=cmd_run)
 
+    sw = sub.add_parser("sweep", help="run a grid: presets x sparsities x seeds x --set values, in parallel, resumable")
+    sw.add_argument("--preset", action="append", help="preset(s), repeat or comma-separate: --preset exp1,exp3")
+    sw.add_argument("--config", help="a TOML file merged over each preset")
+    sw.add_argument("--sparsity", help="comma-separated sparsities, e.g. 0,0.2,0.6")
+    sw.add_argument("--seeds", type=int, default=20, help="seeds per condition (default 20, as in the paper)")
+    sw.add_argument("--seed-start", type=int, default=0, help="first seed")
+    sw.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V1,V2",
+                    help="a grid axis over any field, e.g. --set agent.tau=2.0,2.5 (cartesian product)")
+    sw.add_argument("--no-teacher", action="store_true", help="drop all teachers")
+    sw.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    sw.add_argument("--out", default="runs", help="store root (default runs/)")
+    sw.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or a Ray cluster")
+    sw.add_argument("--address", default=None, help="Ray address (auto, ray://host:port); default: a local Ray")
+    sw.add_argument("--no-parquet", action="store_true", help="do not write the Parquet tables")
+    sw.add_argument("--no-rerun", action="store_true", help="do not write Rerun recordings")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
+
     m = sub.add_parser("maze", help="show or export the maze of a config")
     m.add_argument("action", choices=("show", "export"))
     m.add_argument("file", nargs="?", help="export: output file (.txt or .npy)")
     _add_config_args(m)
     m.set_defaults(func=cmd_maze)
 
-    c = sub.add_parser("config", help="print the resolved config (show) or every field with its doc (fields)")
-    c.add_argument("action", choices=("show", "fields"))
+    c = sub.add_parser("config", help="print the resolved config (show), every field with its doc (fields), or docs/config.md (docs)")
+    c.add_argument("action", choices=("show", "fields", "docs"))
     _add_config_args(c)
     c.set_defaults(func=cmd_config)
 
@@ -234,6 +297,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("tirl: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `tirl ... | head`: the reader left, nothing to report
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except _known_errors() as exc:
         if debug:
             traceback.print_exc()
