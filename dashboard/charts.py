@@ -1,0 +1,196 @@
+"""Chart definitions (Altair / Vega-Lite), one per figure kind, used by the dashboard and the report.
+
+The dashboard renders them with ``st.altair_chart``; the report saves the same objects to PNG and
+SVG offline through vl-convert (``save_chart``). Inputs are plain arrays and polars frames, never
+store paths, so a chart looks the same wherever its data came from.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import altair as alt
+import numpy as np
+import polars as pl
+
+PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
+WALL_COLOR = "#2b2b2b"
+TEACHER_COLORS = ["#ff7f0e", "#17becf", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22"]
+TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green
+SWAP_COLOR = "#444444"
+
+alt.data_transformers.disable_max_rows()  # trust maps are 3600 cells; curves a few thousand points
+
+
+# ----------------------------------------------------------------------------- curves
+
+def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
+                 swap_episode: int | None = None, per_run: pl.DataFrame | None = None,
+                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300) -> alt.Chart:
+    """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
+
+    ``curves``: columns group, episode, center, lo, hi (dashboard.stats.group_curves).
+    ``per_run``: columns group, run_id, episode, value (thin lines, one per seed).
+    """
+    data = curves.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
+    scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
+    color = alt.Color("group:N", title=group, sort=None)
+    base = alt.Chart(data)
+    band = base.mark_area(opacity=0.22).encode(
+        x=alt.X("episode:Q", title="episode"),
+        y=alt.Y("lo:Q", scale=scale, title=y_title), y2="hi:Q", color=color)
+    line = base.mark_line(strokeWidth=2).encode(
+        x="episode:Q", y=alt.Y("center:Q", scale=scale), color=color,
+        tooltip=[alt.Tooltip("group:N", title=group), "episode:Q",
+                 alt.Tooltip("center:Q", format=",.0f", title="center"),
+                 alt.Tooltip("lo:Q", format=",.0f"), alt.Tooltip("hi:Q", format=",.0f"), "n_runs:Q"])
+    layers = [band, line]
+    if per_run is not None and per_run.height:
+        runs = per_run.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
+        layers.insert(0, alt.Chart(runs).mark_line(strokeWidth=0.6, opacity=0.35).encode(
+            x="episode:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N"))
+    if swap_episode is not None:
+        rule = pl.DataFrame({"episode": [swap_episode], "label": [f"teacher swap (episode {swap_episode})"]})
+        layers.append(alt.Chart(rule).mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="episode:Q"))
+        layers.append(alt.Chart(rule).mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11)
+                      .encode(x="episode:Q", y=alt.value(8), text="label:N"))
+    return alt.layer(*layers).properties(title=title, width=width, height=height)
+
+
+def bars_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str, *, title: str = "",
+               log_x: bool = False, width: int = 420) -> alt.Chart:
+    """Horizontal bars with 95% CI whiskers (summary tables, claims)."""
+    data = table.with_columns(pl.col(category).cast(pl.Utf8))
+    scale = alt.Scale(type="log") if log_x else alt.Scale(zero=True)
+    base = alt.Chart(data).encode(y=alt.Y(f"{category}:N", sort=None, title=category))
+    bars = base.mark_bar(opacity=0.75).encode(x=alt.X(f"{value}:Q", scale=scale, title=value))
+    whiskers = base.mark_rule(color="black").encode(x=f"{lo}:Q", x2=f"{hi}:Q")
+    return alt.layer(bars, whiskers).properties(title=title, width=width)
+
+
+# ----------------------------------------------------------------------------- maze and trust maps
+
+def _cells_frame(values: np.ndarray, walls: np.ndarray) -> pl.DataFrame:
+    n = walls.shape[0]
+    rows, cols = np.divmod(np.arange(n * n), n)
+    # NaN is not JSON: missing values travel as null
+    return pl.DataFrame({"row": rows, "col": cols, "value": values.ravel().astype(np.float64),
+                         "wall": walls.ravel()}).with_columns(pl.col("value").fill_nan(None))
+
+
+def zone_rects(zones: list[list[dict]], size: int) -> pl.DataFrame:
+    """One rectangle per square zone and per cell of other zones; teacher index and label attached.
+
+    ``zones[k]`` is teacher k's list of zone geometries ({'kind': 'square', row, col, edge} or a
+    'mask' with 'mask' (n, n) bool / 'cells' list). Rectangles are in cell units, [x0, x1) x [y0, y1).
+    """
+    out = {"teacher": [], "x0": [], "x1": [], "y0": [], "y1": []}
+
+    def add(k: int, r0: int, c0: int, r1: int, c1: int) -> None:
+        out["teacher"].append(k)
+        out["x0"].append(c0)
+        out["x1"].append(c1)
+        out["y0"].append(r0)
+        out["y1"].append(r1)
+
+    for k, geos in enumerate(zones):
+        for geo in geos:
+            if geo.get("kind") == "square":
+                add(k, geo["row"], geo["col"], geo["row"] + geo["edge"], geo["col"] + geo["edge"])
+            else:
+                mask = np.asarray(geo["mask"]) if "mask" in geo else None
+                if mask is None and "cells" in geo:
+                    mask = np.zeros((size, size), dtype=bool)
+                    for r, c in geo["cells"]:
+                        mask[r, c] = True
+                if mask is None:
+                    continue
+                for r, c in np.argwhere(mask):
+                    add(k, int(r), int(c), int(r) + 1, int(c) + 1)
+    return pl.DataFrame(out, schema={"teacher": pl.Int64, "x0": pl.Int64, "x1": pl.Int64,
+                                     "y0": pl.Int64, "y1": pl.Int64})
+
+
+def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path: list | None = None,
+                    zones: list[list[dict]] | None = None, trajectory: list | None = None,
+                    trajectory_values: np.ndarray | None = None, title: str = "", value_title: str = "trust",
+                    domain: tuple[float, float] = (0.0, 1.0), scheme: str = TRUST_SCHEME, cell: int = 7,
+                    show_path: bool = True, teacher_names: list[str] | None = None) -> alt.Chart:
+    """The maze as a heatmap (Fig 5-7): walls, a value per free cell, zones, optimal path, trajectory.
+
+    ``values``: (n, n) map (trust, V, ...) drawn on free cells; ``trajectory`` with
+    ``trajectory_values``: the episode's visited cells coloured by trust, as the paper shows it
+    ("trust towards the teacher along the trajectory"). Row 0 is at the top, like the paper.
+    """
+    n = walls.shape[0]
+    px = n * cell
+    x = alt.X("col:O", axis=None, scale=alt.Scale(paddingInner=0, paddingOuter=0))
+    y = alt.Y("row:O", axis=None, scale=alt.Scale(paddingInner=0, paddingOuter=0))
+    base_vals = values if values is not None else np.full(walls.shape, np.nan)
+    cells = _cells_frame(base_vals, walls)
+    color_scale = alt.Scale(scheme=scheme, domain=list(domain))
+    layers = []
+    free = cells.filter(~pl.col("wall"))
+    if values is not None:
+        layers.append(alt.Chart(free).mark_rect().encode(
+            x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
+            tooltip=["row:O", "col:O", alt.Tooltip("value:Q", format=".3f", title=value_title)]))
+    else:
+        layers.append(alt.Chart(free).mark_rect(color="#f4f4f4").encode(x=x, y=y))
+    layers.append(alt.Chart(cells.filter(pl.col("wall"))).mark_rect(color=WALL_COLOR).encode(x=x, y=y))
+    if trajectory is not None and len(trajectory):
+        traj = pl.DataFrame({"row": [int(r) for r, _ in trajectory], "col": [int(c) for _, c in trajectory],
+                             "value": np.asarray(trajectory_values if trajectory_values is not None
+                                                 else np.full(len(trajectory), np.nan), dtype=np.float64)})
+        traj = traj.group_by("row", "col").agg(pl.col("value").last()).with_columns(pl.col("value").fill_nan(None))
+        layers.append(alt.Chart(traj).mark_square(size=cell * cell * 0.9, opacity=1.0, stroke="black",
+                                                  strokeWidth=0.3).encode(
+            x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
+            tooltip=["row:O", "col:O", alt.Tooltip("value:Q", format=".3f", title=f"{value_title} on trajectory")]))
+    # Continuous overlays use a quantitative scale in cell units, independent of the ordinal grid.
+    qx = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
+    qy = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
+    if show_path and path:
+        p = pl.DataFrame({"order": np.arange(len(path)), "x": [c + 0.5 for _, c in path],
+                          "y": [r + 0.5 for r, _ in path]})
+        layers.append(alt.Chart(p).mark_line(color=PATH_COLOR, strokeWidth=1.6, opacity=0.9).encode(
+            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), order="order:Q"))
+    if zones:
+        rects = zone_rects(zones, n)
+        names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
+        rects = rects.with_columns(pl.col("teacher").map_elements(lambda k: names[k], return_dtype=pl.Utf8).alias("zone of"))
+        layers.append(alt.Chart(rects).mark_rect(fillOpacity=0.0, strokeWidth=2.2).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
+            stroke=alt.Stroke("zone of:N", scale=alt.Scale(domain=names, range=TEACHER_COLORS[:len(names)]),
+                              title="erroneous zone", legend=alt.Legend(symbolFillColor="transparent", symbolStrokeWidth=2.2))))
+    return alt.layer(*layers).resolve_scale(x="independent", y="independent").properties(
+        title=title, width=px, height=px)
+
+
+# ----------------------------------------------------------------------------- export
+
+def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("png", "svg"), scale: float = 2.0) -> list[Path]:
+    """Write ``base.png`` / ``base.svg`` offline (vl-convert), each atomically; returns the paths."""
+    base = Path(base)
+    base.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for fmt in formats:
+        final = base.with_suffix(f".{fmt}")
+        tmp = final.with_name(f".{final.name}.tmp")
+        data = chart_bytes(chart, fmt, scale)
+        tmp.write_bytes(data)
+        os.replace(tmp, final)
+        written.append(final)
+    return written
+
+
+def chart_bytes(chart: alt.Chart, fmt: str, scale: float = 2.0) -> bytes:
+    """PNG or SVG bytes of a chart (dashboard download buttons and the report share this)."""
+    import vl_convert as vlc
+    spec = chart.to_json()
+    if fmt == "svg":
+        return vlc.vegalite_to_svg(spec).encode()
+    if fmt == "png":
+        return vlc.vegalite_to_png(spec, scale=scale)
+    raise ValueError(f"unknown chart format {fmt!r} (png or svg)")

@@ -1,0 +1,146 @@
+"""Aggregates over seeds: mean or IQM with 95% bootstrap bands, per episode and per run.
+
+Pure numpy/polars; shared by the dashboard views and the reproduce report so both show the same
+numbers. Bootstraps resample *runs* (seeds), the unit the paper repeats 20 times.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import polars as pl
+
+N_BOOT = 1000
+PAD_LAST = "last"
+PAD_NONE = "none"
+
+
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean (mean of the middle 50%) along ``axis``, ignoring NaN."""
+    sorted_vals = np.sort(values, axis=axis)  # NaN sort last
+    n_valid = np.sum(~np.isnan(values), axis=axis, keepdims=True)
+    ranks = np.arange(values.shape[axis]).reshape([-1 if i == (axis % values.ndim) else 1 for i in range(values.ndim)])
+    lo, hi = np.floor(n_valid * 0.25), np.ceil(n_valid * 0.75)
+    keep = (ranks >= lo) & (ranks < np.maximum(hi, lo + 1)) & (ranks < n_valid)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.nansum(np.where(keep, sorted_vals, 0.0), axis=axis) / np.sum(keep, axis=axis)
+
+
+def _estimate(m: np.ndarray, estimator: str) -> np.ndarray:
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: no run reached that episode
+        return iqm(m, axis=-2) if estimator == "iqm" else np.nanmean(m, axis=-2)
+
+
+def bootstrap_band(matrix: np.ndarray, estimator: str = "mean", ci: float = 0.95, n_boot: int = N_BOOT,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(center, low, high) per column of a runs x episodes matrix (NaN = no data), resampling rows."""
+    rng = np.random.default_rng(seed)
+    n_runs = matrix.shape[0]
+    center = _estimate(matrix, estimator)
+    if n_runs < 2:
+        return center, center.copy(), center.copy()
+    idx = rng.integers(0, n_runs, size=(n_boot, n_runs))
+    boots = _estimate(matrix[idx], estimator)  # (n_boot, episodes)
+    alpha = (1.0 - ci) / 2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanquantile(boots, [alpha, 1.0 - alpha], axis=0)
+    return center, lo, hi
+
+
+def run_matrix(episodes: pl.DataFrame, value: str = "length", pad: str = PAD_LAST, smooth: int = 1,
+               episode_range: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Runs x episodes matrix of ``value`` (rows = run_id), optionally smoothed and padded.
+
+    ``pad='last'``: a run that stopped (converged after 100 successes) keeps contributing its mean
+    over its last 10 episodes, so the curve does not drift up when only slow seeds remain.
+    """
+    runs = sorted(episodes["run_id"].unique().to_list())
+    if not runs:
+        return np.zeros((0, 0)), np.zeros(0, dtype=np.int64), []
+    n_ep = int(episodes["episode"].max()) + 1
+    m = np.full((len(runs), n_ep), np.nan)
+    row = {r: i for i, r in enumerate(runs)}
+    rows = np.array([row[r] for r in episodes["run_id"].to_list()], dtype=np.int64)
+    m[rows, episodes["episode"].to_numpy()] = episodes[value].cast(pl.Float64).to_numpy()
+    if smooth > 1:
+        m = _rolling_mean(m, smooth)
+    if pad == PAD_LAST:
+        for i in range(len(runs)):
+            valid = np.flatnonzero(~np.isnan(m[i]))
+            if len(valid) and valid[-1] < n_ep - 1:
+                m[i, valid[-1] + 1:] = np.nanmean(m[i, valid[-10:]])
+    episodes_idx = np.arange(n_ep)
+    if episode_range is not None:
+        lo, hi = episode_range
+        keep = (episodes_idx >= lo) & (episodes_idx <= hi)
+        m, episodes_idx = m[:, keep], episodes_idx[keep]
+    return m, episodes_idx, runs
+
+
+def _rolling_mean(m: np.ndarray, window: int) -> np.ndarray:
+    """Trailing rolling mean along episodes, NaN-aware (a window of all-NaN stays NaN)."""
+    filled = np.nan_to_num(m)
+    counts = (~np.isnan(m)).astype(float)
+    csum = np.cumsum(filled, axis=1)
+    ccount = np.cumsum(counts, axis=1)
+    csum[:, window:] = csum[:, window:] - csum[:, :-window]
+    ccount[:, window:] = ccount[:, window:] - ccount[:, :-window]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = csum / ccount
+    out[np.isnan(m)] = np.nan
+    return out
+
+
+def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
+                 ci: float = 0.95, smooth: int = 1, pad: str = PAD_LAST,
+                 episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
+    """Per group and episode: center (mean or IQM), 95% bootstrap band over runs, number of runs."""
+    frames = []
+    groups = episodes.select(group).unique().sort(group)[group].to_list()
+    for g in groups:
+        sub = episodes.filter(pl.col(group) == g) if g is not None else episodes.filter(pl.col(group).is_null())
+        m, eps, runs = run_matrix(sub, value, pad, smooth, episode_range)
+        if not runs:
+            continue
+        center, lo, hi = bootstrap_band(m, estimator, ci, n_boot)
+        frames.append(pl.DataFrame({
+            group: [g] * len(eps), "episode": eps, "center": center, "lo": lo, "hi": hi,
+            "n_runs": np.sum(~np.isnan(m), axis=0)}, schema_overrides={group: episodes.schema[group]}))
+    if not frames:
+        return pl.DataFrame(schema={group: episodes.schema.get(group, pl.Utf8), "episode": pl.Int64,
+                                    "center": pl.Float64, "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64})
+    return pl.concat(frames).drop_nulls("center")
+
+
+def mean_ci(values: np.ndarray, ci: float = 0.95, n_boot: int = N_BOOT, seed: int = 0,
+            estimator: str = "mean") -> tuple[float, float, float]:
+    """(center, low, high) of one number per run, bootstrap over runs; NaN-free input expected."""
+    values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
+    if len(values) == 0:
+        return float("nan"), float("nan"), float("nan")
+    center, lo, hi = bootstrap_band(values[:, None], estimator, ci, n_boot, seed)
+    return float(center[0]), float(lo[0]), float(hi[0])
+
+
+def summary_table(episodes: pl.DataFrame, runs: pl.DataFrame, group: str, success_window: int = 10) -> pl.DataFrame:
+    """Per group: runs, total steps, episodes to convergence (converged runs), final success rate; with CIs."""
+    per_run = (episodes.sort("run_id", "episode").group_by("run_id", maintain_order=True)
+               .agg(pl.col("length").sum().alias("total_steps"), pl.len().alias("episodes"),
+                    pl.col("success").cast(pl.Float64).tail(success_window).mean().alias("final_success")))
+    per_run = per_run.join(runs.select("run_id", group, "converged"), on="run_id", how="inner")
+    rows = []
+    for g in per_run.select(group).unique().sort(group)[group].to_list():
+        sub = per_run.filter(pl.col(group) == g) if g is not None else per_run.filter(pl.col(group).is_null())
+        conv = sub.filter(pl.col("converged"))
+        ts, ts_lo, ts_hi = mean_ci(sub["total_steps"].to_numpy())
+        ec, ec_lo, ec_hi = mean_ci(conv["episodes"].to_numpy()) if conv.height else (np.nan,) * 3
+        fs, fs_lo, fs_hi = mean_ci(sub["final_success"].to_numpy())
+        rows.append({group: g, "runs": sub.height, "converged": conv.height,
+                     "total_steps": ts, "total_steps_lo": ts_lo, "total_steps_hi": ts_hi,
+                     "episodes_to_converge": ec, "episodes_to_converge_lo": ec_lo, "episodes_to_converge_hi": ec_hi,
+                     "final_success_rate": fs, "final_success_rate_lo": fs_lo, "final_success_rate_hi": fs_hi})
+    return pl.DataFrame(rows, schema_overrides={group: per_run.schema[group]}) if rows else pl.DataFrame()
