@@ -149,6 +149,40 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    import functools
+
+    import tirl_logging
+
+    from .reproduce import reproduction_blocks
+    from .sweep import expand_grid, run_sweep
+    t0 = time.perf_counter()
+    store = tirl_logging.open_store(args.out, create=True)
+    total_runs = failed = 0
+    for block in reproduction_blocks(args.quick):
+        points = expand_grid(block.presets, block.sparsities, range(block.seeds), (), block.sets + args.sets)
+        sink_factory = functools.partial(tirl_logging.make_run_sink, args.out, parquet=True,
+                                         rerun=block.rerun and not args.no_rerun)
+        if not args.quiet:
+            print(f"reproduce: block {block.name}: {len(points)} runs", file=sys.stderr)
+        result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id),
+                           jobs=args.jobs, progress=not args.quiet)
+        total_runs += len(points)
+        failed += len(result.failed)
+        for o in result.failed[:5]:
+            print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
+        if result.interrupted:
+            print("reproduce: interrupted; re-run the same command to resume", file=sys.stderr)
+            return 130
+    runs_s = time.perf_counter() - t0
+    from dashboard.report import build_report  # the composition root calls the report
+    report_dir = Path(args.report) if args.report else Path(args.out) / "report"
+    report_path = build_report(args.out, report_dir, quick=args.quick)
+    print(f"reproduce: {total_runs} runs ({failed} failed) in {runs_s:.0f} s, report in "
+          f"{time.perf_counter() - t0 - runs_s:.0f} s -> {report_path}")
+    return 1 if failed else 0
+
+
 def cmd_maze(args: argparse.Namespace) -> int:
     from .teachers import build_teachers
     cfg = _config_from(args)
@@ -251,6 +285,17 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-rerun", action="store_true", help="do not write Rerun recordings")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser("reproduce", help="run Exp 1-4, baselines and readings, then write the report from the store")
+    rp.add_argument("--quick", action="store_true", help="a small grid (3 seeds, sparsities 0, 0.6, 1.0)")
+    rp.add_argument("--out", default="runs", help="store root (default runs/)")
+    rp.add_argument("--report", default=None, help="report folder (default <out>/report)")
+    rp.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="applied to every run, e.g. --set maze.size=15 for a fast check")
+    rp.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    rp.add_argument("--no-rerun", action="store_true", help="no Rerun recordings, even for the paper runs")
+    rp.add_argument("--quiet", action="store_true", help="no progress output")
+    rp.set_defaults(func=cmd_reproduce)
 
     m = sub.add_parser("maze", help="show or export the maze of a config")
     m.add_argument("action", choices=("show", "export"))
