@@ -131,7 +131,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     fixed = ["teachers=[]"] if args.no_teacher else []
     points = expand_grid(presets, sparsities, seeds, args.sets, fixed, args.config)
     store = tirl_logging.open_store(args.out, create=True)
-    sink_factory = functools.partial(tirl_logging.make_run_sink, args.out,
+    # absolute: Ray workers do not share the driver's working directory
+    sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out),
                                      parquet=not args.no_parquet, rerun=not args.no_rerun)
     result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id),
                        jobs=args.jobs, progress=not args.quiet, executor=args.executor,
@@ -161,7 +162,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     total_runs = failed = 0
     for block in reproduction_blocks(args.quick):
         points = expand_grid(block.presets, block.sparsities, range(block.seeds), (), block.sets + args.sets)
-        sink_factory = functools.partial(tirl_logging.make_run_sink, args.out, parquet=True,
+        sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out), parquet=True,
                                          rerun=block.rerun and not args.no_rerun)
         if not args.quiet:
             print(f"reproduce: block {block.name}: {len(points)} runs", file=sys.stderr)
