@@ -19,8 +19,12 @@ from tirl_core.runner import MemorySink, run
 SMALL_MAZE = ["maze.size=11", "maze.loops=0.2"]
 SMALL_ZONE = ["teachers.0.zones.0.edge=3"]
 # Binomial bound: |successes - n p| <= Z sqrt(n p (1 - p)). With fixed seeds the counts are fixed;
-# 4.5 sigma means a correct implementation would fail for ~1 seed in 150 000.
-Z_BOUND = 4.5
+# the bound matters when the kernel's draw order changes (every stream changes). 5 sigma: a correct
+# implementation fails one check in ~1.7 million, the ~60 checks of the suite one time in ~30 000.
+# (4.5 sigma was tried first: seed 1 of the 11x11 rate test drew feedback at 4.64 sigma, a genuine
+# fluctuation of the splitmix64 stream -- an independent numpy model of the same draw sequence gives
+# the same 4.64 and, over 3000 seeds, z-scores with sd 1.03 and no other value above 3.6.)
+Z_BOUND = 5.0
 
 
 def small(preset: str | None = None, sets: list[str] | tuple = (), sparsity: float | None = None,
