@@ -170,7 +170,10 @@ def _coerce(path: str, value: Any, tp: Any) -> Any:
             return int(value)
     elif tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
+            try:
+                return float(value)
+            except OverflowError:  # a TOML integer beyond the float range
+                raise ConfigError(f"{path}={value!r} is too large for a float") from None
     elif tp is str:
         if isinstance(value, str):
             return value
@@ -326,6 +329,8 @@ def apply_set(data: dict, assignment: str) -> dict:
             else:
                 node = node[idx]
             continue
+        if not isinstance(node, dict):  # an earlier --set put a value where a table belongs
+            raise ConfigError(f"--set {key}: {'.'.join(parts[:i])} holds {node!r}, not a table")
         names = {f.name: f for f in dataclasses.fields(cls)} if cls else {}
         if cls is not None and part not in names:
             raise ConfigError(f"--set {key}: unknown config key {part!r} (known: {', '.join(sorted(names))})")
