@@ -192,7 +192,9 @@ def from_dict(cls: type, data: dict, path: str = "") -> Any:
     for key in data:
         if key not in names:
             where = f"{path}." if path else ""
-            raise ConfigError(f"unknown config key {where}{key!r} (known: {', '.join(sorted(names))})")
+            name = f"{where}{key}"
+            shown = name if name.isprintable() else repr(name)  # the message stays one line
+            raise ConfigError(f"unknown config key {shown} (known: {', '.join(sorted(names))})")
     obj = cls()
     for f in dataclasses.fields(cls):
         if f.name not in data:

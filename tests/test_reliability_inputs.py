@@ -1,0 +1,146 @@
+"""Bad input never escapes as a traceback: validators either accept or raise the project's own error.
+
+Property tests (hypothesis) over the maze text format, the zone geometry and the CLI, plus the
+issue's list of concrete bad inputs, each checked for one 'tirl: error:' line and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tirl_core.cli import main
+from tirl_core.config import ConfigError, TeacherConfig, ZoneConfig, from_dict
+from tirl_core.maze import Maze, MazeError
+from tirl_core.teachers import build_teachers
+
+SMALL_MAZE = Maze.from_text("S..#\n.#..\n....\n#..G\n")
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet="#.SGx* \n\r\t", max_size=80))
+def test_any_maze_text_loads_or_raises_maze_error(text):
+    try:
+        maze = Maze.from_text(text)
+    except MazeError as exc:
+        assert "\n" not in str(exc)
+        return
+    # a maze that loads is usable: square, start and goal free, goal reachable
+    assert maze.walls.shape[0] == maze.walls.shape[1]
+    assert maze.distance[maze.start] >= 0
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(kind=st.sampled_from(["square", "diagonal", "mask"]),
+       row=st.integers(-3, 8), col=st.integers(-3, 8), edge=st.integers(-2, 8),
+       width=st.integers(-2, 8), offset=st.integers(-6, 6), fraction=st.one_of(st.floats(-0.5, 1.5), st.just(float("nan"))),
+       cells=st.lists(st.lists(st.integers(-2, 6), min_size=0, max_size=3), max_size=4))
+def test_any_zone_builds_or_raises_config_error(kind, row, col, edge, width, offset, fraction, cells):
+    data = {"kind": kind, "row": row, "col": col, "edge": edge, "width": width, "offset": offset,
+            "path_fraction": fraction, "cells": cells}
+    try:
+        zone = from_dict(ZoneConfig, data, "zone")
+        from tirl_core.config import _validate_tree
+        _validate_tree(zone, "zone")
+        tables = build_teachers([TeacherConfig(zones=[zone])], SMALL_MAZE, seed=0)
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+        return
+    # an accepted zone covers at least one free cell and lies inside the maze
+    assert (tables.zone[0] & ~SMALL_MAZE.walls.ravel()).any()
+    assert tables.zone.shape == (1, SMALL_MAZE.n_states)
+
+
+@pytest.fixture
+def maze_files(tmp_path):
+    files = {
+        "ragged": "S..\n..\n..G\n",
+        "unknown": "S.x\n...\n..G\n",
+        "nostart": "...\n...\n..G\n",
+        "unreachable": "S.#\n.##\n#.G\n",
+        "start_wall": None,
+    }
+    paths = {}
+    for name, text in files.items():
+        if text is not None:
+            paths[name] = tmp_path / f"{name}.txt"
+            paths[name].write_text(text)
+    arr = np.array([[2, 1, 0], [0, 0, 0], [0, 0, 3]], dtype=np.int8)
+    paths["npy_ok"] = tmp_path / "ok.npy"
+    np.save(paths["npy_ok"], arr)
+    paths["npy_bad"] = tmp_path / "bad.npy"
+    paths["npy_bad"].write_bytes(b"not an array")
+    paths["toml_syntax"] = tmp_path / "syntax.toml"
+    paths["toml_syntax"].write_text("[agent\ntau = 2\n")
+    paths["toml_unknown"] = tmp_path / "unknown.toml"
+    paths["toml_unknown"].write_text("[agent]\ntemperature = 2\n")
+    return paths
+
+
+BAD_RUNS = {
+    "sparsity above 1": ["--preset", "exp3", "--sparsity", "1.5"],
+    "negative sparsity via set": ["--preset", "exp3", "--set", "teachers.0.sparsity=-0.1"],
+    "ifr above 1": ["--preset", "exp3", "--set", "agent.ifr=2"],
+    "zero learning rate": ["--preset", "exp3", "--set", "agent.alpha_critic=0"],
+    "negative temperature": ["--preset", "exp3", "--set", "agent.tau=-2.5"],
+    "zero maze size": ["--preset", "exp3", "--set", "maze.size=0"],
+    "zone partly outside": ["--preset", "exp3", "--set", "maze.size=12", "--set", "teachers.0.zones.0.row=8",
+                            "--set", "teachers.0.zones.0.col=0"],
+    "zone wholly outside": ["--preset", "exp3", "--set", "maze.size=12", "--set", "teachers.0.zones.0.row=40",
+                            "--set", "teachers.0.zones.0.col=40"],
+    "zone on walls only": ["--preset", "exp3", "--set", "maze.size=12", "--set", "teachers.0.zones=[{kind='mask', cells=[[1,1]]}]"],
+    "unknown preset": ["--preset", "exp9"],
+    "unknown option": ["--preset", "exp3", "--frobnicate"],
+    "unknown set key": ["--preset", "exp3", "--set", "agent.temperature=2"],
+    "set value of wrong type": ["--preset", "exp3", "--set", "agent.batch_size=ten"],
+    "set without value": ["--preset", "exp3", "--set", "agent.tau"],
+    "set index out of range": ["--preset", "exp3", "--set", "teachers.3.sparsity=0.1"],
+    "schedule not starting at 0": ["--preset", "exp3", "--set", "teachers.0.schedule=[{start_episode=5}]"],
+    "unknown behaviour": ["--preset", "exp3", "--set", "teachers.0.schedule=[{start_episode=0, behaviour='evil'}]"],
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RUNS))
+def test_bad_run_input_is_one_line_and_nonzero(case, capsys, tmp_path):
+    code = main(["run", *BAD_RUNS[case], "--out", str(tmp_path), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0
+    assert len(err) == 1 and err[0].startswith("tirl: error:"), err
+    assert not any(tmp_path.iterdir()), "a rejected run must not leave anything in the store"
+
+
+@pytest.mark.parametrize("case", ["ragged", "unknown", "nostart", "unreachable", "npy_bad", "toml_syntax",
+                                  "toml_unknown"])
+def test_bad_files_are_one_line_and_nonzero(case, maze_files, capsys, tmp_path):
+    if case.startswith("toml"):
+        argv = ["run", "--preset", "exp3", "--config", str(maze_files[case]), "--out", str(tmp_path), "--quiet"]
+    else:
+        argv = ["maze", "show", "--set", "maze.generator='file'", "--set", f"maze.file='{maze_files[case]}'"]
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0
+    assert len(err) == 1 and err[0].startswith("tirl: error:"), err
+    # the line names what is wrong: the unknown key, or the offending file
+    expected = "agent.temperature" if case == "toml_unknown" else maze_files[case].name
+    assert expected in err[0], err
+
+
+def test_start_on_wall_and_npy_round_trip(maze_files):
+    with pytest.raises(MazeError, match="start .* is on a wall"):
+        Maze(np.ones((3, 3), dtype=bool), (0, 0), (2, 2))
+    maze = Maze.load(maze_files["npy_ok"])
+    assert maze.start == (0, 0) and maze.goal == (2, 2) and maze.walls[0, 1]
+
+
+def test_missing_config_file_is_one_line(capsys, tmp_path):
+    code = main(["run", "--preset", "exp3", "--config", str(tmp_path / "nope.toml"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "nope.toml" in err[0]
+
+
+def test_sweep_grid_of_zero_runs_is_an_error(capsys, tmp_path):
+    code = main(["sweep", "--preset", "exp3", "--sparsity", ",", "--seeds", "1", "--out", str(tmp_path), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and err[0].startswith("tirl: error:"), err
