@@ -194,3 +194,82 @@ def chart_bytes(chart: alt.Chart, fmt: str, scale: float = 2.0) -> bytes:
     if fmt == "png":
         return vlc.vegalite_to_png(spec, scale=scale)
     raise ValueError(f"unknown chart format {fmt!r} (png or svg)")
+
+
+# ----------------------------------------------------------------------------- teachers (dashboard)
+
+ARROWS = ("↑", "→", "↓", "←")   # actions 0 up, 1 right, 2 down, 3 left
+GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR = "#1a9850", "#d73027", "#9e9e9e"
+
+
+def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *, zones: list[list[dict]] | None = None,
+                 path: list | None = None, title: str = "", cell: int = 9, highlight: tuple[int, int] | None = None,
+                 teacher_names: list[str] | None = None) -> alt.Chart:
+    """Greedy action per free cell as an arrow, green where it is optimal, red where not.
+
+    ``actions``: (n, n) int, -1 where there is no preference (untouched H, uniform policy);
+    ``optimal``: (n, n, 4) bool, the expert's actions. Zones and the optimal path as in trust maps.
+    """
+    n = walls.shape[0]
+    base = trust_map_chart(walls, path=path, zones=zones, title=title, cell=cell, show_path=bool(path),
+                           teacher_names=teacher_names)
+    rows, cols = np.nonzero(~walls)
+    acts = actions[rows, cols]
+    good = np.where(acts >= 0, optimal[rows, cols, np.clip(acts, 0, 3)], False)
+    kind = np.where(acts < 0, "no preference", np.where(good, "optimal", "not optimal"))
+    frame = pl.DataFrame({"row": rows, "col": cols, "x": cols + 0.5, "y": rows + 0.5,
+                          "arrow": [ARROWS[a] if a >= 0 else "·" for a in acts], "action": kind})
+    qx = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
+    qy = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
+    arrows = alt.Chart(frame).mark_text(fontSize=max(6, int(cell * 1.1)), fontWeight="bold", baseline="middle").encode(
+        x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
+        color=alt.Color("action:N", title="greedy action",
+                        scale=alt.Scale(domain=["optimal", "not optimal", "no preference"],
+                                        range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR])),
+        tooltip=["row:O", "col:O", "arrow:N", "action:N"])
+    layers = [base, arrows]
+    if highlight is not None:
+        r, c = highlight
+        box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})
+        layers.append(alt.Chart(box).mark_rect(fillOpacity=0, stroke="black", strokeWidth=2.5).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q"))
+    return alt.layer(*layers).resolve_scale(x="independent", y="independent", color="independent",
+                                            stroke="independent").properties(title=title)
+
+
+def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, title: str = "",
+                        width: int = 150, height: int = 150) -> alt.Chart:
+    """Side-by-side bars of per-action values at one state (H_k(s, .), pi(. | s)); optimal bars green."""
+    rows = []
+    for name, vals in values.items():
+        for a, v in enumerate(np.asarray(vals, dtype=float)):
+            rows.append({"table": name, "action": f"{ARROWS[a]} {('up', 'right', 'down', 'left')[a]}",
+                         "value": None if np.isnan(v) else float(v),
+                         "optimal": "optimal" if optimal[a] else "not optimal"})
+    frame = pl.DataFrame(rows)
+    return alt.Chart(frame).mark_bar().encode(
+        x=alt.X("action:N", sort=None, title=None),
+        y=alt.Y("value:Q", title=None),
+        color=alt.Color("optimal:N", scale=alt.Scale(domain=["optimal", "not optimal"], range=[GOOD_COLOR, BAD_COLOR]),
+                        title="action"),
+        tooltip=["table:N", "action:N", alt.Tooltip("value:Q", format=".4f"), "optimal:N"],
+    ).properties(width=width, height=height).facet(column=alt.Column("table:N", title=title or None, sort=None)
+                                                   ).resolve_scale(y="independent")
+
+
+def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | None = None, title: str = "",
+                  swap_episode: int | None = None, y_title: str = "per episode", width: int = 560,
+                  height: int = 200, log_y: bool = False, columns: int = 2) -> alt.Chart:
+    """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``)."""
+    scale = alt.Scale(type="symlog") if log_y else alt.Scale(zero=True)
+    base = alt.Chart(frame)
+    layers = [base.mark_line(strokeWidth=1.6).encode(
+        x=alt.X("episode:Q", title="episode"), y=alt.Y("value:Q", title=y_title, scale=scale),
+        color=alt.Color(f"{color}:N", title=color, sort=None),
+        tooltip=["episode:Q", f"{color}:N", alt.Tooltip("value:Q", format=",.3g")])]
+    if swap_episode is not None:  # a datum rule shares the lines' data, so it survives faceting
+        layers.append(base.mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))
+    if facet is None:
+        return alt.layer(*layers).properties(title=title, width=width, height=height)
+    return alt.layer(*layers).properties(width=width // columns, height=height).facet(
+        facet=alt.Facet(f"{facet}:N", title=None, sort=None), columns=columns).properties(title=title)

@@ -1,0 +1,46 @@
+"""TIRL workbench dashboard: ``streamlit run dashboard/app.py -- --runs DIR`` (or ``TIRL_RUNS=DIR``).
+
+Views live in ``dashboard/views/`` (Streamlit ignores ``pages/`` under ``st.navigation``). The
+selection of runs made in Runs is kept in ``st.session_state`` and read by every other view.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# `streamlit run dashboard/app.py` puts dashboard/ on sys.path, not the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import streamlit as st  # noqa: E402
+
+from dashboard import data  # noqa: E402
+
+VIEWS = Path(__file__).parent / "views"
+
+st.set_page_config(page_title="TIRL workbench", page_icon=":material/grid_on:", layout="wide")
+
+PAGES = [
+    st.Page(VIEWS / "runs.py", title="Runs", icon=":material/table_rows:", url_path="runs", default=True),
+    st.Page(VIEWS / "compare.py", title="Compare", icon=":material/monitoring:", url_path="compare"),
+    st.Page(VIEWS / "trust.py", title="Trust", icon=":material/grid_on:", url_path="trust"),
+    st.Page(VIEWS / "teachers.py", title="Teachers", icon=":material/school:", url_path="teachers"),
+    st.Page(VIEWS / "replay.py", title="Replay", icon=":material/play_circle:", url_path="replay"),
+    st.Page(VIEWS / "report.py", title="Report", icon=":material/article:", url_path="report"),
+]
+page = st.navigation(PAGES)
+
+root = data.store_root()
+with st.sidebar:
+    st.caption("Store")
+    st.code(str(root), language=None, wrap_lines=True)
+    if not root.is_dir():
+        st.warning(f"{root} does not exist yet.")
+    selected = data.selected_runs()
+    st.caption(f"{len(selected)} run{'s' if len(selected) != 1 else ''} selected in Runs"
+               if selected else "No runs selected: views use every run of the store.")
+    if st.button("Reload store", icon=":material/refresh:", help="forget cached reads"):
+        st.cache_data.clear()
+        data.forget_store()
+
+page.run()

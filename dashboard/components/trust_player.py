@@ -1,0 +1,368 @@
+"""Trust-map player: every episode's map sent once, animated in the browser on a <canvas>.
+
+Why a custom component: an ``st.slider`` + rerun per frame costs a server round trip and a Vega
+re-render (~0.3-1 s) per episode, so the Exp 2 swap cannot be *watched*. Here the maps of all
+episodes are quantised to uint8 (0..254 = trust 0..1, 255 = no value), base64-encoded into one
+HTML document, and a requestAnimationFrame loop draws them with ``putImageData`` (a few ms per
+frame for a 60x60 maze), with walls, optimal path, zones and the trajectory drawn on the canvas.
+
+The HTML is rendered with ``st.iframe(html)``; every string from the store reaches the page
+through ``JSON`` + ``textContent`` only, never as markup.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dashboard.charts import PATH_COLOR, TEACHER_COLORS, WALL_COLOR, zone_rects
+
+NO_VALUE = 255                 # quantised code of a free cell without a value (NaN)
+MAX_FRAMES = 600               # ~2 MB of base64 for a 60x60 maze; longer runs are subsampled
+# The same scheme as Vega's "redyellowgreen" (d3 RdYlGn, 11 stops), so the canvas and the
+# Altair charts agree on what a colour means.
+RDYLGN = ["#a50026", "#d73027", "#f46d43", "#fdae61", "#fee08b", "#ffffbf",
+          "#d9ef8b", "#a6d96a", "#66bd63", "#1a9850", "#006837"]
+
+
+def quantise(maps: np.ndarray, domain: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+    """float maps -> uint8 codes 0..254 over ``domain``; NaN -> NO_VALUE."""
+    lo, hi = domain
+    scaled = (np.asarray(maps, dtype=np.float64) - lo) / (hi - lo) * 254.0
+    codes = np.clip(np.rint(np.nan_to_num(scaled, nan=0.0)), 0, 254).astype(np.uint8)
+    codes[np.isnan(maps)] = NO_VALUE
+    return codes
+
+
+def frame_indices(episodes: np.ndarray, keep_episodes: list[int], max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Indices of the frames to send: all of them, or an even subsample that keeps the episodes
+    around each ``keep_episodes`` entry (the swap) at full resolution."""
+    n = len(episodes)
+    if n <= max_frames:
+        return np.arange(n)
+    picked = set(np.linspace(0, n - 1, max_frames - 40).round().astype(int).tolist())
+    for e in keep_episodes:
+        i = int(np.searchsorted(episodes, e))
+        picked.update(range(max(0, i - 5), min(n, i + 15)))
+    return np.array(sorted(picked))
+
+
+def visited_cells(episode_of_step: np.ndarray, state_of_step: np.ndarray, value_of_step: np.ndarray,
+                  episodes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per episode in ``episodes``: the distinct visited states and the value at their last visit.
+
+    Returns (offsets (E+1,), cells, values) in CSR layout: episode i owns cells[offsets[i]:offsets[i+1]].
+    """
+    wanted = np.isin(episode_of_step, episodes)
+    ep, st, val = episode_of_step[wanted], state_of_step[wanted], value_of_step[wanted]
+    order = np.lexsort((np.arange(len(ep)), ep))       # by episode, then step order
+    ep, st, val = ep[order], st[order], val[order]
+    key = ep.astype(np.int64) * (int(st.max(initial=0)) + 1) + st
+    # the last visit of a (episode, state): first occurrence in the reversed sequence
+    _, first_rev = np.unique(key[::-1], return_index=True)
+    last = len(key) - 1 - first_rev
+    last.sort()
+    ep, st, val = ep[last], st[last], val[last]
+    pos = {int(e): i for i, e in enumerate(episodes)}
+    counts = np.zeros(len(episodes), dtype=np.int64)
+    idx, n_per = np.unique(ep, return_counts=True)
+    for e, c in zip(idx.tolist(), n_per.tolist()):
+        counts[pos[e]] = c
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    return offsets, st, val
+
+
+@dataclass
+class PlayerPanel:
+    """One maze panel of the player (a teacher of a run). Panels may show different mazes."""
+
+    title: str
+    walls: np.ndarray                         # (n, n) bool
+    episodes: np.ndarray                      # (E,) episode of each map, sorted
+    maps: np.ndarray                          # (E, n, n) float trust (NaN = no value)
+    path: list = field(default_factory=list)  # optimal path [(r, c)]
+    start: tuple | None = None
+    goal: tuple | None = None
+    teacher: int = 0                          # whose colour the panel's own zone gets
+    zones: list = field(default_factory=list)  # per teacher: resolved zone geometries (charts.zone_rects)
+    teacher_names: list = field(default_factory=list)
+    swaps: list = field(default_factory=list)  # episodes where the panel's teacher changes behaviour
+    phases: list = field(default_factory=list)  # [(start_episode, behaviour)] of the panel's teacher
+    series: dict = field(default_factory=dict)  # name -> (episodes, values): sparkline under the map
+    trajectory: tuple | None = None           # (episode_of_step, state_of_step, trust_at_visit) arrays
+
+
+def _b64(a: np.ndarray) -> str:
+    return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
+
+
+def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
+    n = int(p.walls.shape[0])
+    keep = frame_indices(p.episodes, p.swaps, max_frames)
+    episodes = p.episodes[keep]
+    frames = quantise(p.maps[keep])
+    rects = zone_rects(p.zones, n) if p.zones else None
+    names = p.teacher_names or [f"teacher {k}" for k in range(len(p.zones))]
+    zones = [] if rects is None else [
+        {"x0": r["x0"], "y0": r["y0"], "x1": r["x1"], "y1": r["y1"],
+         "color": TEACHER_COLORS[r["teacher"] % len(TEACHER_COLORS)], "own": r["teacher"] == p.teacher,
+         "label": names[r["teacher"]] if r["teacher"] < len(names) else f"teacher {r['teacher']}"}
+        for r in rects.iter_rows(named=True)]
+    out = {"title": p.title, "n": n, "cell": max(2, canvas_px // n), "walls": _b64(p.walls.astype(np.uint8).ravel()),
+           "path": [[int(r), int(c)] for r, c in (p.path or [])],
+           "start": [int(v) for v in p.start] if p.start is not None else None,
+           "goal": [int(v) for v in p.goal] if p.goal is not None else None,
+           "episodes": episodes.astype(int).tolist(), "frames": _b64(frames),
+           "zones": zones, "swaps": [int(s) for s in p.swaps],
+           "phases": [[int(s), str(b)] for s, b in p.phases], "series": {}}
+    for name, (eps, vals) in p.series.items():
+        vals = np.asarray(vals, dtype=np.float64)
+        out["series"][name] = {"episodes": np.asarray(eps).astype(int).tolist(),
+                               "values": [None if np.isnan(v) else round(float(v), 4) for v in vals]}
+    if p.trajectory is not None:
+        ep_step, st_step, val_step = (np.asarray(a) for a in p.trajectory)
+        offsets, cells, values = visited_cells(ep_step, st_step, val_step, episodes)
+        cell_dtype = np.uint16 if n * n <= 65535 else np.uint32
+        out["trajectory"] = {"offsets": offsets.astype(int).tolist(), "cells": _b64(cells.astype(cell_dtype)),
+                             "cell_bytes": np.dtype(cell_dtype).itemsize,
+                             "values": _b64(quantise(values.astype(np.float64)))}
+    return out
+
+
+def player_payload(panels: list[PlayerPanel], *, start_episode: int = 0, fps: int = 10, canvas_px: int = 420,
+                   max_frames: int = MAX_FRAMES, mode: str = "map") -> dict:
+    return {"start_episode": int(start_episode), "fps": int(fps), "mode": mode,
+            "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "scheme": RDYLGN, "none": "#e8e8e8"},
+            "panels": [_panel_payload(p, canvas_px, max_frames) for p in panels]}
+
+
+def player_height(payload: dict) -> int:
+    """Iframe height that fits the controls, the titles, the canvas, the sparkline and the legend."""
+    canvas = max((p["n"] * p["cell"] for p in payload["panels"]), default=0)
+    spark = 78 if any(p["series"] for p in payload["panels"]) else 0
+    return canvas + spark + 130
+
+
+def player_html(payload: dict) -> str:
+    # "</" inside a JSON string would end the <script> element early; "<\/" is the same JSON string.
+    data = json.dumps(payload, separators=(",", ":")).replace("</", "<\\/")
+    return _TEMPLATE.replace("__PAYLOAD__", data)
+
+
+_TEMPLATE = r"""<!doctype html>
+<html><head><meta charset="utf-8">
+<style>
+  body { margin: 0; font: 13px/1.35 "Source Sans Pro", system-ui, sans-serif; color: #262730; background: #fff; }
+  .controls { display: flex; align-items: center; gap: 10px; padding: 4px 2px 8px; flex-wrap: wrap; }
+  .controls button { font: inherit; padding: 3px 12px; border: 1px solid #c9cad1; border-radius: 6px; background: #fff; cursor: pointer; min-width: 70px; }
+  .controls button:hover { border-color: #ff4b4b; color: #ff4b4b; }
+  .controls input[type=range] { flex: 1 1 260px; accent-color: #ff4b4b; }
+  .controls select { font: inherit; }
+  .episode { font-variant-numeric: tabular-nums; min-width: 120px; font-weight: 600; }
+  .fps { color: #808495; font-variant-numeric: tabular-nums; min-width: 54px; }
+  .panels { display: flex; gap: 18px; flex-wrap: wrap; }
+  .panel { display: flex; flex-direction: column; gap: 3px; }
+  .title { font-weight: 600; }
+  .phase { color: #808495; min-height: 18px; }
+  .phase.erroneous { color: #c0392b; font-weight: 600; }
+  canvas { display: block; }
+  .legend { display: flex; align-items: center; gap: 6px; color: #555; margin-top: 6px; }
+</style></head>
+<body>
+<div class="controls">
+  <button id="play" title="play / pause (space)">&#9654; Play</button>
+  <input id="slider" type="range" min="0" max="0" step="1" value="0" aria-label="episode">
+  <span class="episode" id="label"></span>
+  <label>speed <select id="speed"><option>2</option><option>5</option><option>10</option><option>20</option><option>30</option><option>60</option></select> ep/s</label>
+  <label>show <select id="mode"><option value="map">trust map</option><option value="map+trajectory">map + trajectory</option><option value="trajectory">along the trajectory</option></select></label>
+  <label><input id="loop" type="checkbox" checked> loop</label>
+  <span class="fps" id="fps"></span>
+</div>
+<div class="panels" id="panels"></div>
+<div class="legend"><span>trust 0</span><canvas id="legend" width="160" height="10"></canvas><span>1</span>
+  <span style="margin-left:14px"><svg width="22" height="8"><line x1="0" y1="4" x2="22" y2="4" stroke-width="2" id="pathswatch"/></svg> optimal path</span>
+  <span id="zonelegend"></span></div>
+<script id="payload" type="application/json">__PAYLOAD__</script>
+<script>
+(function () {
+  "use strict";
+  const P = JSON.parse(document.getElementById("payload").textContent);
+  const b64 = (s) => { const bin = atob(s); const a = new Uint8Array(bin.length); for (let i = 0; i < bin.length; i++) a[i] = bin.charCodeAt(i); return a; };
+  const hex = (h) => [parseInt(h.slice(1, 3), 16), parseInt(h.slice(3, 5), 16), parseInt(h.slice(5, 7), 16)];
+  // 255-entry colour table of the scheme (code 0..254), interpolated between the 11 stops
+  const stops = P.colors.scheme.map(hex), lut = new Uint8ClampedArray(256 * 3);
+  for (let v = 0; v < 255; v++) {
+    const t = v / 254 * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(t)), f = t - i;
+    for (let c = 0; c < 3; c++) lut[v * 3 + c] = stops[i][c] + (stops[i + 1][c] - stops[i][c]) * f;
+  }
+  const WALL = hex(P.colors.wall), NONE = hex(P.colors.none);
+  document.getElementById("pathswatch").setAttribute("stroke", P.colors.path);
+
+  let lo = Infinity, hi = -Infinity;
+  const panels = P.panels.map((pp) => {
+    const n = pp.n, cell = pp.cell, px = n * cell;
+    const el = document.createElement("div"); el.className = "panel";
+    const title = document.createElement("div"); title.className = "title"; title.textContent = pp.title;
+    const phase = document.createElement("div"); phase.className = "phase";
+    const canvas = document.createElement("canvas"); canvas.width = px; canvas.height = px; canvas.className = "trustmap";
+    el.append(title, phase, canvas);
+    let spark = null;
+    if (Object.keys(pp.series).length) { spark = document.createElement("canvas"); spark.width = px; spark.height = 70; spark.className = "spark"; el.append(spark); }
+    document.getElementById("panels").append(el);
+    const off = document.createElement("canvas"); off.width = n; off.height = n;
+    const p = { pp, n, cell, px, walls: b64(pp.walls), canvas, ctx: canvas.getContext("2d"), off, octx: off.getContext("2d"), img: null, phase, spark,
+                frames: b64(pp.frames), episodes: pp.episodes, traj: null };
+    p.img = p.octx.createImageData(n, n);
+    if (pp.trajectory) {
+      const raw = b64(pp.trajectory.cells);
+      p.traj = { offsets: pp.trajectory.offsets, values: b64(pp.trajectory.values),
+                 cells: pp.trajectory.cell_bytes === 2 ? new Uint16Array(raw.buffer) : new Uint32Array(raw.buffer) };
+    }
+    if (p.episodes.length) { lo = Math.min(lo, p.episodes[0]); hi = Math.max(hi, p.episodes[p.episodes.length - 1]); }
+    return p;
+  });
+  if (!isFinite(lo)) { lo = 0; hi = 0; }
+
+  const slider = document.getElementById("slider"), label = document.getElementById("label");
+  const playBtn = document.getElementById("play"), speed = document.getElementById("speed"), modeSel = document.getElementById("mode");
+  slider.min = lo; slider.max = hi;
+  slider.value = Math.max(lo, Math.min(hi, P.start_episode));
+  speed.value = String(P.fps); if (!speed.value) speed.value = "10";
+  modeSel.value = P.mode;
+  if (!panels.some((p) => p.traj)) { for (const o of modeSel.options) if (o.value !== "map") o.disabled = true; modeSel.value = "map"; }
+
+  // frame index of the last map at or before episode e (binary search)
+  function frameAt(p, e) {
+    let a = 0, b = p.episodes.length - 1, r = -1;
+    while (a <= b) { const m = (a + b) >> 1; if (p.episodes[m] <= e) { r = m; a = m + 1; } else b = m - 1; }
+    return r;
+  }
+  function behaviourAt(pp, e) { let b = null; for (const [s, beh] of pp.phases) if (s <= e) b = beh; return b; }
+
+  function drawPanel(p, e) {
+    const n = p.n, cell = p.cell, px = p.px, walls = p.walls;
+    const fi = frameAt(p, e), mode = modeSel.value, d = p.img.data, nn = n * n;
+    const base = fi < 0 ? -1 : fi * nn;
+    let onTraj = null, trajVal = null;
+    if (p.traj && fi >= 0 && mode !== "map") {
+      onTraj = new Uint8Array(nn); trajVal = new Uint8Array(nn).fill(255);
+      const s = p.traj.offsets[fi], t = p.traj.offsets[fi + 1];
+      for (let j = s; j < t; j++) { onTraj[p.traj.cells[j]] = 1; trajVal[p.traj.cells[j]] = p.traj.values[j]; }
+    }
+    for (let i = 0; i < nn; i++) {
+      let r, g, b;
+      if (walls[i]) { [r, g, b] = WALL; }
+      else {
+        let v = base < 0 ? 255 : p.frames[base + i];
+        if (mode === "trajectory") v = onTraj && onTraj[i] ? trajVal[i] : 255;
+        if (v === 255) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
+      }
+      d[i * 4] = r; d[i * 4 + 1] = g; d[i * 4 + 2] = b; d[i * 4 + 3] = 255;
+    }
+    p.octx.putImageData(p.img, 0, 0);
+    const ctx = p.ctx;
+    ctx.imageSmoothingEnabled = false;
+    ctx.clearRect(0, 0, px, px);
+    ctx.drawImage(p.off, 0, 0, px, px);
+    if (mode === "map+trajectory" && onTraj) {      // visited cells: a dark dot on top of the map
+      ctx.fillStyle = "rgba(20,20,20,0.75)";
+      const s = Math.max(1, cell * 0.34);
+      for (let i = 0; i < nn; i++) if (onTraj[i]) ctx.fillRect((i % n) * cell + (cell - s) / 2, Math.floor(i / n) * cell + (cell - s) / 2, s, s);
+    }
+    if (p.pp.path.length) {
+      ctx.strokeStyle = P.colors.path; ctx.lineWidth = Math.max(1.2, cell * 0.25); ctx.globalAlpha = 0.9; ctx.beginPath();
+      p.pp.path.forEach(([r, c], k) => { const x = (c + 0.5) * cell, y = (r + 0.5) * cell; k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+      ctx.stroke(); ctx.globalAlpha = 1;
+    }
+    for (const z of p.pp.zones) {
+      ctx.strokeStyle = z.color; ctx.lineWidth = z.own ? 2.6 : 1.4; ctx.setLineDash(z.own ? [] : [4, 3]);
+      ctx.strokeRect(z.x0 * cell + 1, z.y0 * cell + 1, (z.x1 - z.x0) * cell - 2, (z.y1 - z.y0) * cell - 2);
+    }
+    ctx.setLineDash([]);
+    for (const [pt, col] of [[p.pp.start, "#1f77b4"], [p.pp.goal, "#000"]]) {
+      if (!pt) continue;
+      ctx.fillStyle = col; ctx.beginPath(); ctx.arc((pt[1] + 0.5) * cell, (pt[0] + 0.5) * cell, Math.max(2.5, cell * 0.6), 0, 6.3); ctx.fill();
+    }
+    const beh = behaviourAt(p.pp, e), shown = fi < 0 ? null : p.episodes[fi];
+    p.phase.textContent = (shown === null ? "no map yet" : `map of episode ${shown}`) + (beh ? ` \u00b7 teacher ${beh}` : "");
+    p.phase.className = "phase" + (beh === "erroneous" ? " erroneous" : "");
+    if (p.spark) drawSpark(p, e);
+  }
+
+  const SERIES_COLORS = { "trust in zone": "#d62728", "trust outside zone": "#2ca02c" };
+  function drawSpark(p, e) {
+    const c = p.spark.getContext("2d"), w = p.spark.width, h = p.spark.height, padT = 12, padB = 10;
+    c.clearRect(0, 0, w, h);
+    const x = (ep) => (hi > lo ? (ep - lo) / (hi - lo) : 0) * (w - 2) + 1, y = (v) => padT + (1 - v) * (h - padT - padB);
+    for (let k = 0; k < p.pp.phases.length; k++) {          // erroneous phases shaded
+      const [s, beh] = p.pp.phases[k], end = k + 1 < p.pp.phases.length ? p.pp.phases[k + 1][0] : hi + 1;
+      if (beh === "erroneous") { c.fillStyle = "rgba(214,39,40,0.08)"; c.fillRect(x(s), padT, x(end) - x(s), h - padT - padB); }
+    }
+    let lx = 2;
+    for (const [name, s] of Object.entries(p.pp.series)) {
+      const col = SERIES_COLORS[name] || "#555";
+      c.strokeStyle = col; c.lineWidth = 1.4; c.beginPath(); let pen = false;
+      s.episodes.forEach((ep, i) => { const v = s.values[i]; if (v === null) { pen = false; return; } pen ? c.lineTo(x(ep), y(v)) : c.moveTo(x(ep), y(v)); pen = true; });
+      c.stroke(); c.fillStyle = col; c.font = "11px sans-serif"; c.fillText(name, lx, 10); lx += c.measureText(name).width + 12;
+    }
+    c.strokeStyle = "#444"; c.setLineDash([4, 3]); c.lineWidth = 1;
+    for (const s of p.pp.swaps) { c.beginPath(); c.moveTo(x(s), padT - 2); c.lineTo(x(s), h - padB + 2); c.stroke(); c.fillStyle = "#444"; c.fillText(`swap ${s}`, Math.min(w - 50, x(s) + 3), h - 1); }
+    c.setLineDash([]); c.strokeStyle = "#ff4b4b"; c.lineWidth = 1.5;
+    c.beginPath(); c.moveTo(x(e), padT - 2); c.lineTo(x(e), h - padB + 2); c.stroke();
+  }
+
+  let current = Number(slider.value), playing = false, last = 0, acc = 0, drawn = 0, fpsT0 = performance.now(), fpsN = 0;
+  const stats = { framesDrawn: 0, fps: 0, episode: current, playing: false, drawMs: 0 };
+  window.tirlPlayer = stats;                        // read by the browser test
+  function render(e) {
+    const t0 = performance.now();
+    current = e; slider.value = e;
+    panels.forEach((p) => drawPanel(p, e));
+    const swapNote = panels.some((p) => p.pp.swaps.includes(e)) ? "  \u2190 swap" : "";
+    label.textContent = `episode ${e}${swapNote}`;
+    stats.framesDrawn++; stats.episode = e; stats.drawMs = performance.now() - t0; fpsN++;
+  }
+  function tick(now) {
+    if (!playing) return;
+    acc += now - last; last = now;
+    const period = 1000 / Number(speed.value);
+    if (acc >= period) {
+      acc = Math.min(acc - period, period);
+      let e = current + 1;
+      if (e > hi) { if (document.getElementById("loop").checked) e = lo; else { setPlaying(false); return; } }
+      render(e);
+    }
+    if (now - fpsT0 >= 1000) { stats.fps = fpsN * 1000 / (now - fpsT0); document.getElementById("fps").textContent = `${stats.fps.toFixed(1)} fps`; fpsT0 = now; fpsN = 0; }
+    requestAnimationFrame(tick);
+  }
+  function setPlaying(on) {
+    playing = on; stats.playing = on;
+    playBtn.innerHTML = on ? "&#10074;&#10074; Pause" : "&#9654; Play";
+    if (on) { last = performance.now(); acc = 0; fpsT0 = last; fpsN = 0; requestAnimationFrame(tick); }
+    else document.getElementById("fps").textContent = "";
+  }
+  playBtn.addEventListener("click", () => setPlaying(!playing));
+  slider.addEventListener("input", () => render(Number(slider.value)));
+  modeSel.addEventListener("change", () => render(current));
+  document.addEventListener("keydown", (ev) => {
+    if (ev.code === "Space") { ev.preventDefault(); setPlaying(!playing); }
+    else if (ev.code === "ArrowRight") render(Math.min(hi, current + 1));
+    else if (ev.code === "ArrowLeft") render(Math.max(lo, current - 1));
+  });
+  // legend: the colour ramp and one swatch per teacher whose zone is drawn
+  const lg = document.getElementById("legend").getContext("2d");
+  for (let i = 0; i < 160; i++) { const v = Math.round(i / 159 * 254); lg.fillStyle = `rgb(${lut[v * 3]},${lut[v * 3 + 1]},${lut[v * 3 + 2]})`; lg.fillRect(i, 0, 1, 10); }
+  const seen = new Map(); panels.forEach((p) => p.pp.zones.forEach((z) => seen.set(z.label, z.color)));
+  const zl = document.getElementById("zonelegend");
+  for (const [name, col] of seen) {
+    const s = document.createElement("span"); s.style.marginLeft = "12px";
+    const box = document.createElement("span"); box.style.cssText = `display:inline-block;width:10px;height:10px;border:2px solid ${col};vertical-align:-1px;margin-right:4px`;
+    s.append(box, document.createTextNode(`zone of ${name}`)); zl.append(s);
+  }
+  render(current);
+})();
+</script></body></html>
+"""

@@ -1,0 +1,471 @@
+"""Cached reads of the run store for the views, and the state the views share.
+
+Every read goes through ``tirl_logging.open_store(root)``; the views never build a path. Reads are
+keyed by ``(root, signature)``: the signature changes when a manifest appears or is rewritten
+(a run starts, finishes or fails), so an open dashboard picks up new runs on its next rerun while
+every other rerun is served from ``st.cache_data``. Filters (run ids, columns, episode range) are
+pushed into the polars scan before ``collect``.
+
+Run ids reaching a read come from the store's own runs table (``known_run``), never straight
+from a query parameter or a widget, so no request can name a path outside the store root.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import polars as pl
+import streamlit as st
+
+import tirl_logging
+from tirl_core.reproduce import variant_of
+
+_log = logging.getLogger("tirl.dashboard")
+RUNS_ENV = "TIRL_RUNS"
+DEFAULT_ROOT = "runs"
+SELECTION_KEY = "tirl_selected_runs"
+COMPLETE = "complete"
+LIVE_REFRESH_S = 15
+# What a damaged or half-written store can raise while read: shown as a message, never a traceback.
+READ_ERRORS: tuple[type[BaseException], ...] = (tirl_logging.StoreError, pl.exceptions.PolarsError, OSError,
+                                                ValueError, KeyError, IndexError)
+try:  # pyarrow errors are ValueError/OSError subclasses; named here only for clarity when present
+    import pyarrow as _pa
+    READ_ERRORS += (_pa.ArrowException,)
+except ImportError:  # pragma: no cover
+    pass
+
+
+# ----------------------------------------------------------------------------- the store root
+
+def store_root() -> Path:
+    """``streamlit run dashboard/app.py -- --runs DIR``, else ``$TIRL_RUNS``, else ``runs/``."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--runs")
+    args, _ = parser.parse_known_args(sys.argv[1:])
+    root = args.runs or os.environ.get(RUNS_ENV) or DEFAULT_ROOT
+    return Path(root).expanduser().resolve()
+
+
+def store_signature(root: Path) -> str:
+    """Names and mtimes of every manifest (hidden working folders included), hashed.
+
+    A stat per run: ~2 ms for 500 runs, cheaper than any read it saves.
+    """
+    h = hashlib.sha1()
+    live = False
+    try:
+        experiments = sorted((e for e in os.scandir(root) if e.is_dir(follow_symlinks=False)), key=lambda e: e.name)
+    except OSError:
+        return "missing"
+    for exp in experiments:
+        try:
+            entries = sorted(os.scandir(exp.path), key=lambda e: e.name)
+        except OSError:
+            continue
+        for run in entries:
+            try:
+                st_ = os.stat(os.path.join(run.path, "run.json"))
+            except OSError:
+                continue
+            h.update(f"{exp.name}/{run.name}:{st_.st_mtime_ns}:{st_.st_size};".encode())
+            live = live or run.name.startswith(".")
+    if live:  # a run being written turns stale when its process dies, without touching its manifest
+        h.update(str(int(time.time() // LIVE_REFRESH_S)).encode())
+    return h.hexdigest()
+
+
+class _SnapshotStore(tirl_logging.Store):
+    """A Store that lists the run folders once. ``Store`` re-reads every manifest on each call, and
+    ``episodes(run_ids)`` looks each id up with a fresh listing: 25 s for 500 ids. A store object
+    here lives for one signature (the manifests it would re-read have not changed), so one listing
+    is the same answer."""
+
+    def _entries(self):
+        cached = getattr(self, "_dashboard_entries", None)
+        if cached is None:
+            cached = self._dashboard_entries = super()._entries()
+        return cached
+
+
+@st.cache_resource(max_entries=4, show_spinner=False)
+def _open_store(root: str, signature: str):
+    if not Path(root).is_dir():
+        raise tirl_logging.StoreError(f"store root {root} does not exist (yet)")
+    return _SnapshotStore(root)
+
+
+def store(root: Path | str | None = None):
+    root = Path(root) if root is not None else store_root()
+    return _open_store(str(root), store_signature(root))
+
+
+@dataclass(frozen=True)
+class StoreKey:
+    """What every cached read is keyed by."""
+
+    root: str
+    signature: str
+
+
+def key(root: Path | None = None) -> StoreKey:
+    root = root if root is not None else store_root()
+    return StoreKey(str(root), store_signature(root))
+
+
+def _store_for(k: StoreKey):
+    return _open_store(k.root, k.signature)
+
+
+# ----------------------------------------------------------------------------- errors
+
+def attempt(what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args)``, or None with a clear message in the page when the store cannot answer.
+
+    A damaged store raises StoreError/polars/pyarrow errors (expected, one line); anything else is
+    a reader or view bug on some odd run: the page still says what failed and goes on, and the
+    traceback goes to the server log.
+    """
+    try:
+        return fn(*args, **kwargs)
+    except READ_ERRORS as exc:
+        st.error(f"Could not read {what}: {one_line(exc)}", icon=":material/error:")
+    except Exception as exc:  # noqa: BLE001 - one odd run must not take the page down
+        _log.exception("reading %s failed", what)
+        st.error(f"Could not read {what} (unexpected {one_line(exc)}; traceback in the server log)",
+                 icon=":material/bug_report:")
+    return None
+
+
+def one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"[:400]
+
+
+# ----------------------------------------------------------------------------- runs
+
+RUN_ID_COLUMNS = ("run_id", "experiment", "status", "variant", "sparsity", "seed", "teacher_setup", "n_teachers")
+
+
+@st.cache_data(max_entries=8, show_spinner=False)
+def runs_table(k: StoreKey) -> pl.DataFrame:
+    """One row per run of any status, plus ``variant`` (the reproduction label of its reading)."""
+    runs = _store_for(k).runs()
+    if runs.height == 0:
+        return runs
+    reading_cols = [c for c in runs.columns if c.startswith("reading_")]
+    if "variant" not in runs.columns:
+        variants = []
+        for row in runs.select(reading_cols + ["n_teachers"]).iter_rows(named=True):
+            reading = {c.removeprefix("reading_"): row[c] for c in reading_cols if row[c] is not None}
+            variants.append(variant_of(reading, int(row["n_teachers"] or 0)))
+        runs = runs.with_columns(pl.Series("variant", variants, dtype=pl.String))
+    first = [c for c in RUN_ID_COLUMNS if c in runs.columns]
+    return runs.select(first + [c for c in runs.columns if c not in first]).sort("experiment", "run_id")
+
+
+def known_run(k: StoreKey, run_id: str | None) -> str | None:
+    """``run_id`` if the store lists it, else None: the gate for ids from query params and widgets."""
+    if not run_id or not isinstance(run_id, str):
+        return None
+    runs = runs_table(k)
+    if runs.height == 0:
+        return None
+    return run_id if run_id in set(runs["run_id"].to_list()) else None
+
+
+def run_row(k: StoreKey, run_id: str) -> dict:
+    rows = runs_table(k).filter(pl.col("run_id") == run_id)
+    return rows.row(0, named=True) if rows.height else {}
+
+
+def run_label(row: dict) -> str:
+    sp = row.get("sparsity")
+    sp_text = "no teacher" if sp is None else f"sparsity {sp:g}"
+    return f"{row.get('experiment')} · {sp_text} · seed {row.get('seed')} · {row.get('variant', '')}"
+
+
+# ----------------------------------------------------------------------------- selection shared by the views
+
+def selected_runs() -> list[str]:
+    return list(st.session_state.get(SELECTION_KEY, []))
+
+
+def set_selected(run_ids: list[str]) -> None:
+    st.session_state[SELECTION_KEY] = list(dict.fromkeys(run_ids))
+
+
+def keep(widget_key: str, default: Any) -> Any:
+    """The last value of a widget on another visit of the page (Streamlit drops the state of widgets
+    that were not drawn in a run; a plain session key survives page switches)."""
+    return st.session_state.get(f"_keep_{widget_key}", default)
+
+
+def remember(widget_key: str) -> None:
+    st.session_state[f"_keep_{widget_key}"] = st.session_state.get(widget_key)
+
+
+# ----------------------------------------------------------------------------- tables
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def episodes(k: StoreKey, run_ids: tuple[str, ...], columns: tuple[str, ...] | None = None,
+             episode_range: tuple[int, int] | None = None) -> tuple[pl.DataFrame, dict[str, str]]:
+    """Episode rows of ``run_ids`` (only ``columns``, only ``episode_range``), and the runs that could
+    not be read with the reason. One damaged file costs its run, not the whole comparison."""
+    def scan(ids: list[str]) -> pl.DataFrame:
+        lf = _store_for(k).episodes(run_ids=ids)
+        if columns is not None:
+            names = lf.collect_schema().names()
+            lf = lf.select([c for c in dict.fromkeys(("run_id", "episode") + tuple(columns)) if c in names])
+        if episode_range is not None:
+            lf = lf.filter(pl.col("episode").is_between(episode_range[0], episode_range[1]))
+        return lf.collect()
+
+    if not run_ids:
+        return pl.DataFrame(), {}
+    try:
+        frame = scan(list(run_ids))
+        return frame.sort("run_id", "episode"), {}
+    except READ_ERRORS:
+        pass
+    good, bad = [], {}
+    for rid in run_ids:  # find the damaged ones; the rest still make a comparison
+        try:
+            good.append(scan([rid]))
+        except READ_ERRORS as exc:
+            bad[rid] = one_line(exc)
+    frame = pl.concat(good, how="diagonal_relaxed") if good else pl.DataFrame()
+    return (frame.sort("run_id", "episode") if frame.height else frame), bad
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def maze(k: StoreKey, run_id: str) -> dict:
+    return _store_for(k).maze(run_id)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def trust_maps(k: StoreKey, run_id: str, teacher: int) -> tuple[np.ndarray, np.ndarray]:
+    episodes_, maps = _store_for(k).trust_maps(run_id, teacher)
+    return np.asarray(episodes_), np.asarray(maps, dtype=np.float32)
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def trajectories(k: StoreKey, run_id: str, teacher: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(episode, state, trust_t{teacher}) of every step of the run: the trust used along the way."""
+    col = f"trust_t{teacher}"
+    lf = _store_for(k).steps(run_ids=[run_id])
+    frame = lf.select("episode", "step", "state", col).collect().sort("episode", "step")
+    return (frame["episode"].to_numpy(), frame["state"].to_numpy(),
+            frame[col].cast(pl.Float64).to_numpy())
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def episode_steps(k: StoreKey, run_id: str, episode: int, columns: tuple[str, ...]) -> pl.DataFrame:
+    lf = _store_for(k).steps(run_ids=[run_id]).filter(pl.col("episode") == episode)
+    return lf.select(("step",) + tuple(c for c in columns if c != "step")).collect().sort("step")
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def h_table(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarray:
+    return np.asarray(_store_for(k).h_table(run_id, episode, teacher), dtype=np.float32)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def policy(k: StoreKey, run_id: str, episode: int) -> np.ndarray:
+    return np.asarray(_store_for(k).policy(run_id, episode), dtype=np.float32)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def trust_map(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarray:
+    return np.asarray(_store_for(k).trust_map(run_id, episode, teacher), dtype=np.float32)
+
+
+def recording_path(k: StoreKey, run_id: str) -> Path | None:
+    path = _store_for(k).recording_path(run_id)
+    if path is None:
+        return None
+    path = Path(path)
+    return path if path.resolve().is_relative_to(Path(k.root).resolve()) else None
+
+
+# ----------------------------------------------------------------------------- maze helpers
+
+def swap_episodes(maze_doc: dict, teacher: int | None = None) -> list[int]:
+    """Episodes where a teacher's behaviour changes (a schedule phase starting after episode 0)."""
+    out = set()
+    for k, t in enumerate(maze_doc.get("teachers", [])):
+        if teacher is not None and k != teacher:
+            continue
+        for phase in t.get("schedule", []):
+            start = int(phase.get("start_episode", 0))
+            if start > 0:
+                out.add(start)
+    return sorted(out)
+
+
+def phases(maze_doc: dict, teacher: int) -> list[tuple[int, str]]:
+    teachers = maze_doc.get("teachers", [])
+    if teacher >= len(teachers):
+        return []
+    return [(int(p.get("start_episode", 0)), str(p.get("behaviour", ""))) for p in teachers[teacher].get("schedule", [])]
+
+
+def teacher_names(maze_doc: dict) -> list[str]:
+    return [str(t.get("name", f"teacher {k}")) for k, t in enumerate(maze_doc.get("teachers", []))]
+
+
+def teacher_zones(maze_doc: dict) -> list[list[dict]]:
+    """Per teacher, zone geometries ``charts.zone_rects`` can draw: squares as they are, any other
+    shape as its cells (from the teacher's zone mask)."""
+    n = int(np.asarray(maze_doc["walls"]).shape[0])
+    out = []
+    for t in maze_doc.get("teachers", []):
+        geos = []
+        mask = t.get("zone_mask")
+        for geo in t.get("zones", []):
+            if geo.get("kind") == "square":
+                geos.append(geo)
+            elif geo.get("kind") == "mask" and geo.get("cells"):
+                geos.append({"kind": "mask", "cells": geo["cells"]})
+        if any(g.get("kind") not in ("square", "mask") for g in t.get("zones", [])) and mask is not None:
+            m = np.asarray(mask, dtype=bool).reshape(n, n)
+            geos.append({"kind": "mask", "mask": m})
+        out.append(geos)
+    return out
+
+
+def zone_mask(maze_doc: dict, teacher: int) -> np.ndarray:
+    n = int(np.asarray(maze_doc["walls"]).shape[0])
+    teachers = maze_doc.get("teachers", [])
+    if teacher < len(teachers) and teachers[teacher].get("zone_mask") is not None:
+        return np.asarray(teachers[teacher]["zone_mask"], dtype=bool).reshape(n, n)
+    return np.zeros((n, n), dtype=bool)
+
+
+def goal_distances(walls: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
+    """BFS steps to the goal from every free cell (inf for walls and unreachable cells)."""
+    n = walls.shape[0]
+    dist = np.full((n, n), np.inf)
+    dist[goal] = 0
+    frontier = [tuple(goal)]
+    d = 0
+    while frontier:
+        d += 1
+        nxt = []
+        for r, c in frontier:
+            for dr, dc in ((-1, 0), (0, 1), (1, 0), (0, -1)):
+                rr, cc = r + dr, c + dc
+                if 0 <= rr < n and 0 <= cc < n and not walls[rr, cc] and dist[rr, cc] == np.inf:
+                    dist[rr, cc] = d
+                    nxt.append((rr, cc))
+        frontier = nxt
+    return dist
+
+
+# Actions as the engine numbers them: 0 up, 1 right, 2 down, 3 left.
+ACTIONS = ("up", "right", "down", "left")
+MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
+
+
+def optimal_actions(walls: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
+    """(n, n, 4) bool: actions that reduce the distance to the goal (the expert's choices)."""
+    n = walls.shape[0]
+    dist = goal_distances(walls, goal)
+    out = np.zeros((n, n, 4), dtype=bool)
+    padded = np.pad(dist, 1, constant_values=np.inf)
+    for a, (dr, dc) in enumerate(MOVES):
+        neighbour = padded[1 + dr:1 + dr + n, 1 + dc:1 + dc + n]
+        out[:, :, a] = np.isfinite(dist) & (neighbour < dist)
+    return out
+
+
+def forget_store() -> None:
+    """Drop the opened stores (the Reload button); the Rerun viewer process is not a cache entry."""
+    _open_store.clear()
+
+
+# ----------------------------------------------------------------------------- comparisons (cached numbers)
+
+BOOT_BUDGET = 20_000_000  # floats a bootstrap may hold at once (runs x episodes x resamples): ~160 MB
+
+
+def n_boot_for(n_runs: int, n_episodes: int) -> int:
+    """Resamples for a band: 1000 (the report's) unless a huge group would need gigabytes."""
+    from dashboard.stats import N_BOOT
+    return int(np.clip(BOOT_BUDGET // max(1, n_runs * n_episodes), 200, N_BOOT))
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
+                 episode_range: tuple[int, int] | None, label: str) -> tuple[pl.DataFrame, pl.DataFrame, int, dict]:
+    """Center and 95% band per group (dashboard.stats.group_curves), the per-run lines, the number
+    of resamples used, and the runs that could not be read. ``labels``: (run_id, group label)."""
+    from dashboard import stats
+    run_ids = tuple(r for r, _ in labels)
+    frame, bad = episodes(k, run_ids, ("length", "success", value))
+    if frame.height == 0 or value not in frame.columns:
+        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
+                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64})
+        return empty, pl.DataFrame(), 0, bad
+    groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
+    frame = frame.join(groups, on="run_id", how="inner").filter(pl.col(value).is_not_null())
+    sizes = frame.group_by(label).agg(pl.col("run_id").n_unique().alias("n"), pl.col("episode").max().alias("e"))
+    n_boot = n_boot_for(int(sizes["n"].max()), int(sizes["e"].max()) + 1) if sizes.height else 0
+    curves = stats.group_curves(frame, label, value=value, estimator=estimator, smooth=smooth,
+                                episode_range=episode_range, n_boot=n_boot)
+    per_run = []
+    for g in sorted(frame[label].unique().to_list()):
+        m, eps, runs = stats.run_matrix(frame.filter(pl.col(label) == g), value, stats.PAD_NONE, smooth, episode_range)
+        if not runs:
+            continue
+        rr, ee = np.nonzero(~np.isnan(m))
+        per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr], "episode": eps[ee],
+                                     "value": m[rr, ee]}))
+    per_run_frame = pl.concat(per_run) if per_run else pl.DataFrame()
+    return curves, per_run_frame, n_boot, bad
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], converged: tuple[bool, ...], label: str) -> pl.DataFrame:
+    """dashboard.stats.summary_table per group: total steps, episodes to convergence, final success."""
+    from dashboard import stats
+    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success"))
+    if frame.height == 0:
+        return pl.DataFrame()
+    runs = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels],
+                         "converged": list(converged)})
+    return stats.summary_table(frame, runs, label)
+
+
+# ----------------------------------------------------------------------------- trust player
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tuple[str, ...],
+                   with_trajectory: bool, canvas_px: int) -> dict:
+    """Everything the in-browser trust player needs for ``panels`` ((run_id, teacher) pairs), once."""
+    from dashboard.components.trust_player import PlayerPanel, player_payload as build
+    built = []
+    for (run_id, teacher), title in zip(panels, titles):
+        doc = maze(k, run_id)
+        eps, maps = trust_maps(k, run_id, teacher)
+        maps = np.where(doc["walls"][None], np.nan, maps) if len(eps) else maps
+        frame, _ = episodes(k, (run_id,), (f"trust_in_zone_t{teacher}", f"trust_out_zone_t{teacher}"))
+        series = {}
+        for name, col in (("trust in zone", f"trust_in_zone_t{teacher}"), ("trust outside zone", f"trust_out_zone_t{teacher}")):
+            if col in frame.columns:
+                series[name] = (frame["episode"].to_numpy(), frame[col].cast(pl.Float64).fill_null(np.nan).to_numpy())
+        traj = trajectories(k, run_id, teacher) if with_trajectory else None
+        built.append(PlayerPanel(title=title, walls=doc["walls"], episodes=eps, maps=maps, path=doc["optimal_path"],
+                                 start=doc["start"], goal=doc["goal"], teacher=teacher, zones=teacher_zones(doc),
+                                 teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
+                                 phases=phases(doc, teacher), series=series, trajectory=traj))
+    return build(built, canvas_px=canvas_px)

@@ -1,0 +1,82 @@
+"""Replay: a run's Rerun recording in the embedded Rerun web viewer (served on 127.0.0.1), and the
+command that opens it in the native viewer."""
+
+from __future__ import annotations
+
+import shlex
+
+import polars as pl
+import streamlit as st
+
+from dashboard import data, ui
+from dashboard.rerun_viewer import VIEWER, rerun_executable
+
+st.title("Replay")
+k = data.key()
+runs = data.attempt("the runs of the store", data.runs_table, k)
+if runs is None:
+    st.stop()
+if runs.height == 0:
+    st.info(f"No runs in `{k.root}` yet. `tirl run --preset exp2 --out {k.root}` records one (with its .rrd).",
+            icon=":material/info:")
+    st.stop()
+
+# Failed runs keep their recording (up to the failure): they can be replayed too.
+playable = runs.filter(pl.col("status").is_in([data.COMPLETE, "failed"]))
+chosen = set(data.selected_runs())
+scope = playable.filter(pl.col("run_id").is_in(list(chosen))) if chosen else playable
+if scope.height == 0:
+    scope = playable
+if scope.height == 0:
+    st.info("No complete or failed run to replay yet.", icon=":material/info:")
+    st.stop()
+if "has_recording" in scope.columns:
+    recorded = scope.filter(pl.col("has_recording").fill_null(False))
+    st.caption(f"{recorded.height} of {scope.height} run(s) have a recording.")
+    prefer = [{"has_recording": True, "experiment": "exp2"}, {"has_recording": True}]
+else:
+    prefer = [{"experiment": "exp2"}]
+run_id = ui.pick_run(k, scope, "replay_run", prefer)
+
+path = data.attempt(f"the recording of {run_id}", data.recording_path, k, run_id)
+if path is None:
+    st.warning(f"Run `{run_id}` has no recording (`recording.rrd`): it was run with `--no-rerun`, or by a sweep "
+               "that records only the paper runs. Re-run it without `--no-rerun` to get one, e.g. "
+               f"`tirl run --preset {data.run_row(k, run_id).get('experiment', 'exp2')} --seed "
+               f"{data.run_row(k, run_id).get('seed', 0)} --out {k.root}`.", icon=":material/videocam_off:")
+    st.stop()
+
+size_mb = path.stat().st_size / 1e6
+st.markdown(f"Recording: `{path}` ({size_mb:.1f} MB). Open it in the native viewer:")
+st.code(f"rerun {shlex.quote(str(path))}", language="bash")
+
+served = VIEWER.served
+showing = served is not None and served.file == path.resolve()
+c1, c2, _ = st.columns([1.4, 1, 4])
+if c1.button("Show in the embedded viewer" if not showing else "Restart the viewer", key="replay_start",
+             icon=":material/play_circle:", type="primary" if not showing else "secondary"):
+    if showing:
+        VIEWER.stop()
+    if rerun_executable() is None:
+        st.error("The `rerun` command is not installed in this environment (it comes with rerun-sdk).")
+    else:
+        try:
+            with st.spinner("starting the Rerun web viewer on 127.0.0.1…"):
+                served = VIEWER.serve(path)
+            showing = True
+        except (RuntimeError, OSError) as exc:
+            st.error(f"Could not start the Rerun viewer: {exc}")
+            showing = False
+if served is not None and c2.button("Stop the viewer", key="replay_stop", icon=":material/stop_circle:"):
+    VIEWER.stop()
+    served, showing = None, False
+
+if showing and served is not None:
+    st.iframe(served.url, height=720, alt=f"Rerun web viewer showing {run_id}")
+    st.caption(f"Rerun web viewer on http://127.0.0.1:{served.web_port} (recording served on gRPC port "
+               f"{served.grpc_port}); one viewer process for the dashboard, reused while this recording is shown. "
+               "Software WebGL in a headless browser is slow but correct.")
+elif served is not None:
+    st.caption(f"The viewer is showing another recording ({served.file.parent.name}); press the button to switch.")
+else:
+    st.caption("The viewer starts on demand: it is a separate process that serves the recording to the page.")
