@@ -1,0 +1,108 @@
+"""Session fixtures shared by the logging and dashboard tests.
+
+``small_store`` builds, once per session, a real run store on 12x12 mazes: exp1-exp4 with seeds 0
+and 1 at sparsity 0.6, exp2 at sparsity 0.3 (seed 0), the no-teacher baseline (seed 0), one run
+that failed mid-way and one whose writer is still "running" (this process, so it stays alive).
+Every complete run is also kept in a MemorySink, for round-trip tests. ``store_root`` is its path.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from tirl_core.config import load_config
+from tirl_core.runner import MemorySink, MultiSink, run, run_id_for
+
+SMALL_MAZE = ["maze.size=12"]
+# The presets' 10x10 zones would cover most of a 12x12 maze.
+SMALL_ZONES = {"exp2": ["teachers.0.zones.0.edge=4"], "exp3": ["teachers.0.zones.0.edge=4"],
+               "exp4": ["teachers.0.zones.0.edge=4", "teachers.1.zones.0.edge=4"]}
+
+
+def small_config(preset: str, seed: int = 0, sparsity: float | None = None, sets: list[str] | tuple = ()):
+    """A preset on a 12x12 maze (zones shrunk to 4x4)."""
+    return load_config(preset, sets=SMALL_MAZE + SMALL_ZONES.get(preset, []) + list(sets),
+                       sparsity=sparsity, seed=seed)
+
+
+class StopHere(Exception):
+    """Raised by the tests to stop a run mid-way."""
+
+
+class _Abandon:
+    """Forwards to a sink but never ends it, as if the process had died after a few episodes."""
+
+    def __init__(self, sink, episodes: int) -> None:
+        self.sink, self.episodes = sink, episodes
+
+    def start(self, meta):
+        self.sink.start(meta)
+
+    def chunk(self, columns):
+        self.sink.chunk(columns)
+
+    def episode(self, summary):
+        self.sink.episode(summary)
+        if summary.episode + 1 >= self.episodes:
+            raise StopHere("abandoned on purpose")
+
+    def end(self, status, info):
+        pass
+
+
+@dataclasses.dataclass
+class SmallStore:
+    root: Path
+    complete: dict          # run_id -> config
+    memory: dict            # run_id -> MemorySink with every record of the run
+    by_preset: dict         # preset -> [run_id, ...]
+    failed_id: str
+    running_id: str
+    running_sink: object    # kept alive so the 'running' writer is never finalized
+
+
+def build_small_store(root: Path) -> SmallStore:
+    import tirl_logging
+    root.mkdir(parents=True, exist_ok=True)
+    complete, memory, by_preset = {}, {}, {}
+    plan = [(p, s, 0.6) for p in ("exp1", "exp2", "exp3", "exp4") for s in (0, 1)]
+    plan += [("exp2", 0, 0.3), ("none", 0, None)]
+    for preset, seed, sparsity in plan:
+        cfg = small_config(preset, seed, sparsity)
+        mem = MemorySink()
+        run(cfg, MultiSink(mem, tirl_logging.make_run_sink(root)))
+        rid = run_id_for(cfg)
+        complete[rid], memory[rid] = cfg, mem
+        by_preset.setdefault(preset, []).append(rid)
+
+    failed_cfg = small_config("exp3", seed=7)
+
+    def explode(episode, steps, streak):
+        if episode == 3:
+            raise StopHere("stopped on purpose by the test fixture")
+    try:
+        run(failed_cfg, tirl_logging.make_run_sink(root), progress=explode)
+    except StopHere:
+        pass
+
+    running_cfg = small_config("exp1", seed=8)
+    running_sink = _Abandon(tirl_logging.make_run_sink(root), episodes=2)
+    try:
+        run(running_cfg, running_sink)
+    except StopHere:
+        pass
+    return SmallStore(root, complete, memory, by_preset, run_id_for(failed_cfg), run_id_for(running_cfg),
+                      running_sink)
+
+
+@pytest.fixture(scope="session")
+def small_store(tmp_path_factory) -> SmallStore:
+    return build_small_store(tmp_path_factory.mktemp("store") / "runs")
+
+
+@pytest.fixture(scope="session")
+def store_root(small_store) -> Path:
+    return small_store.root

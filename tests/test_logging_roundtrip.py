@@ -1,0 +1,200 @@
+"""What the engine handed to the sink is what the Parquet readers return: every column, every row."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import pytest
+
+import tirl_logging
+from tirl_core.runner import COUNTER_NAMES, MemorySink, MultiSink, run, run_id_for
+from tirl_logging import schema as S
+
+from conftest import small_config
+
+
+def _stored_floats(values: np.ndarray, half: bool) -> np.ndarray:
+    """What a step float column holds after the documented float16 storage."""
+    return values.astype(np.float16).astype(np.float32) if half else values.astype(np.float32)
+
+
+def _check_steps(store, rid: str, mem: MemorySink, step_floats: str = "float16") -> None:
+    df = store.steps(rid).collect()
+    steps = mem.steps
+    assert df.height == len(steps["step"]) == mem.info["total_steps"]
+    key = S.key_values(mem.meta.config, rid)
+    for col in S.STEPS.expanded(mem.meta.n_teachers):
+        got = df[col.name]
+        if col in S.KEY_COLUMNS:
+            assert got.n_unique() == 1 and got[0] == key[col.name], col.name
+            continue
+        want = steps[col.name]
+        if col.half or col.null_for_nan:
+            want = _stored_floats(want, col.half and step_floats == "float16")
+            nan = np.isnan(want)
+            if col.null_for_nan:
+                assert np.array_equal(got.is_null().to_numpy(), nan), col.name
+            arr = got.to_numpy().astype(np.float32)
+            assert np.array_equal(arr[~nan], want[~nan]), col.name
+        else:
+            assert np.array_equal(got.to_numpy(), want), col.name
+            assert got.dtype == col.dtype, col.name
+
+
+def test_steps_round_trip_every_column_every_row(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    for rid, mem in small_store.memory.items():
+        _check_steps(store, rid, mem)
+
+
+def test_float32_step_storage_is_exact(tmp_path):
+    cfg = small_config("exp3", seed=3)
+    mem = MemorySink()
+    run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, rerun=False,
+                                                      parquet_options={"step_floats": "float32"})))
+    rid = run_id_for(cfg)
+    store = tirl_logging.open_store(tmp_path)
+    _check_steps(store, rid, mem, step_floats="float32")
+    assert store.manifest(rid)["writers"]["parquet"]["step_floats"] == "float32"
+
+
+def test_float16_error_stays_within_the_documented_bound(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp3"][0]
+    mem = small_store.memory[rid]
+    df = store.steps(rid).collect()
+    for name in ("td_agent", "trust_t0"):
+        exact = mem.steps[name].astype(np.float64)
+        stored = df[name].to_numpy().astype(np.float64)
+        normal = np.abs(exact) >= 6.1e-5
+        rel = np.abs(stored[normal] - exact[normal]) / np.abs(exact[normal])
+        assert rel.max() <= 2 ** -11 + 1e-9
+        assert np.abs(stored[~normal] - exact[~normal]).max(initial=0) <= 3e-8
+
+
+def test_episodes_round_trip(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    for rid, mem in small_store.memory.items():
+        df = store.episodes(rid).collect()
+        eps = mem.episodes
+        assert df.height == len(eps) == mem.info["episodes"]
+        assert df["episode"].to_list() == [e.episode for e in eps]
+        assert df["length"].to_list() == [e.length for e in eps]
+        assert df["success"].to_list() == [e.success for e in eps]
+        assert df["reached_goal"].to_list() == [e.reached_goal for e in eps]
+        assert df["return"].to_list() == [e.episode_return for e in eps]
+        assert df["steps_total"].to_list() == [e.steps_total for e in eps]
+        assert df["wall_time_s"].to_list() == [e.wall_time_s for e in eps]
+        for k in range(mem.meta.n_teachers):
+            for i, name in enumerate(COUNTER_NAMES):
+                assert df[f"{name}_t{k}"].to_list() == [int(e.counters[k, i]) for e in eps]
+            assert df[f"phase_t{k}"].to_list() == [int(e.phase[k]) for e in eps]
+            assert df[f"behaviour_t{k}"].to_list() == [e.behaviour[k] for e in eps]
+            for side in ("in", "out"):
+                want = np.array([getattr(e, f"trust_{side}_zone")[k] for e in eps])
+                got = df[f"trust_{side}_zone_t{k}"]
+                assert np.array_equal(got.is_null().to_numpy(), np.isnan(want))
+                assert np.array_equal(got.to_numpy()[~np.isnan(want)], want[~np.isnan(want)])
+
+
+def test_zone_split_counts_match_the_steps_and_the_engine_counters(small_store):
+    """The in/out-of-zone counts (computed per row group) equal a per-episode recount of the
+    memory steps, and inside + outside equals the engine's own counters."""
+    store = tirl_logging.open_store(small_store.root)
+    for rid, mem in small_store.memory.items():
+        n_k = mem.meta.n_teachers
+        if not n_k:
+            continue
+        df = store.episodes(rid).collect()
+        steps = pl.DataFrame(mem.steps)
+        for k in range(n_k):
+            z = pl.col(f"in_zone_t{k}")
+            events = {"steps": pl.lit(True), "instructions": pl.col(f"instruction_t{k}") >= 0,
+                      "followed": pl.col(f"followed_t{k}"), "feedback_pos": pl.col(f"feedback_t{k}") > 0,
+                      "feedback_neg": pl.col(f"feedback_t{k}") < 0}
+            recount = steps.group_by("episode").agg(
+                *[(e & z).sum().alias(f"{n}_in") for n, e in events.items()],
+                *[(e & ~z).sum().alias(f"{n}_out") for n, e in events.items()]).sort("episode")
+            for name in events:
+                assert df[f"{name}_in_zone_t{k}"].to_list() == recount[f"{name}_in"].to_list()
+                assert df[f"{name}_out_zone_t{k}"].to_list() == recount[f"{name}_out"].to_list()
+            for name in ("instructions", "followed", "feedback_pos", "feedback_neg"):
+                total = df[f"{name}_in_zone_t{k}"] + df[f"{name}_out_zone_t{k}"]
+                assert total.to_list() == df[f"{name}_t{k}"].to_list(), name
+            assert (df["steps_in_zone_t0"] + df["steps_out_zone_t0"]).to_list() == df["length"].to_list()
+
+
+def test_maps_round_trip(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    for rid, mem in small_store.memory.items():
+        n = mem.meta.maze.size
+        for e in mem.episodes[:3] + mem.episodes[-2:]:
+            assert np.array_equal(store.v_map(rid, e.episode), e.v.reshape(n, n))
+            assert np.array_equal(store.policy(rid, e.episode), e.policy.reshape(n, n, 4))
+            for k in range(mem.meta.n_teachers):
+                assert np.array_equal(store.trust_map(rid, e.episode, k), e.trust[k].reshape(n, n))
+                assert np.array_equal(store.h_table(rid, e.episode, k), e.h[k].reshape(n, n, 4))
+        for k in range(mem.meta.n_teachers):
+            episodes, frames = store.trust_maps(rid, k)
+            assert episodes.tolist() == [e.episode for e in mem.episodes]
+            assert np.array_equal(frames, np.stack([e.trust[k].reshape(n, n) for e in mem.episodes]))
+        maps = store.maps(rid).collect()
+        per_episode = 2 * mem.meta.n_teachers + 2
+        assert maps.height == per_episode * len(mem.episodes)
+
+
+def test_teacher_by_name_and_key_columns_on_every_table(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp4"][0]
+    mem = small_store.memory[rid]
+    assert np.array_equal(store.trust_map(rid, 2, "teacher B"), store.trust_map(rid, 2, 1))
+    key = S.key_values(mem.meta.config, rid)
+    for lf in (store.steps(rid), store.episodes(rid), store.maps(rid)):
+        df = lf.select([c.name for c in S.KEY_COLUMNS]).unique().collect()
+        assert df.height == 1 and df.row(0, named=True) == key
+
+
+def test_maze_document_matches_the_engine(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp2"][0]
+    mem = small_store.memory[rid]
+    doc = store.maze(rid)
+    assert np.array_equal(doc["walls"], mem.meta.maze.walls)
+    assert doc["start"] == mem.meta.maze.start and doc["goal"] == mem.meta.maze.goal
+    assert doc["optimal_path"] == [tuple(c) for c in mem.meta.optimal_path]
+    (teacher,) = doc["teachers"]
+    n = mem.meta.maze.size
+    assert np.array_equal(teacher["zone_mask"], mem.meta.teachers.zone[0].reshape(n, n))
+    assert teacher["zones"] == mem.meta.teachers.geometries[0]
+    assert [(p["start_episode"], p["end_episode"], p["behaviour"], p["zones_active"]) for p in teacher["schedule"]] \
+        == [(0, 120, "expert", False), (120, None, "erroneous", True)]
+
+
+@pytest.mark.parametrize("every", [3, 7])
+def test_thinned_maps_keep_every_nth_and_the_last_episode(tmp_path, every):
+    cfg = small_config("exp3", seed=4)
+    mem = MemorySink()
+    run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, rerun=False,
+                                                      parquet_options={"maps_every": every})))
+    rid = run_id_for(cfg)
+    episodes, frames = tirl_logging.open_store(tmp_path).trust_maps(rid, 0)
+    last = mem.episodes[-1].episode
+    assert episodes.tolist() == sorted(set(range(0, last + 1, every)) | {last})
+    assert np.array_equal(frames[-1], mem.episodes[-1].trust[0].reshape(12, 12))
+    with pytest.raises(tirl_logging.StoreError, match="no trust map at episode 1"):
+        tirl_logging.open_store(tmp_path).trust_map(rid, 1, 0)
+
+
+def test_small_row_groups_split_chunks_without_losing_rows(tmp_path):
+    cfg = small_config("exp1", seed=5)
+    mem = MemorySink()
+    run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, rerun=False,
+                                                      parquet_options={"row_group_rows": 1000,
+                                                                       "maps_group_episodes": 3})))
+    rid = run_id_for(cfg)
+    store = tirl_logging.open_store(tmp_path)
+    _check_steps(store, rid, mem)
+    import pyarrow.parquet as pq
+    meta = pq.read_metadata(store.run_dir(rid) / "steps.parquet")
+    assert meta.num_row_groups == -(-mem.info["total_steps"] // 1000)
+    assert store.maps(rid).collect().height == 4 * len(mem.episodes)

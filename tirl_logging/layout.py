@@ -1,0 +1,180 @@
+"""The run folder: names, atomic file writes, the manifest, the maze document, process identity.
+
+Shared by the writer (``run_sink``) and the readers (``store``) so both agree on what a complete run is.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from .errors import StoreError
+
+MANIFEST = "run.json"
+MAZE = "maze.json"
+RECORDING = "recording.rrd"
+TABLE_FILES = {"steps": "steps.parquet", "episodes": "episodes.parquet", "maps": "maps.parquet"}
+PART_SUFFIX = ".part"        # a table while it is written
+PARTIAL_SUFFIX = ".partial"  # a table of a failed run (closed, readable, outside result globs)
+TMP_PREFIX = ".tmp-"
+OLD_PREFIX = ".old-"
+
+STATUS_RUNNING, STATUS_COMPLETE, STATUS_FAILED, STATUS_STALE = "running", "complete", "failed", "stale"
+
+# Folder names come from the config (experiment) and the run id: keep them plain names.
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+=-]{0,199}$")
+
+
+def check_name(value: str, what: str) -> str:
+    if not isinstance(value, str) or not _SAFE_NAME.match(value) or ".." in value:
+        raise StoreError(f"{what} {value!r} cannot name a store folder "
+                         "(letters, digits and . _ + = - only, no '..', not starting with a dot)")
+    return value
+
+
+def inside(root: Path, path: Path) -> bool:
+    """True when ``path`` (symlinks resolved) lies inside ``root``."""
+    try:
+        return path.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError):
+        return False
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+# ----------------------------------------------------------------------------- atomic writes
+
+def write_json(path: Path, data: dict) -> None:
+    """Write then rename, so a reader never sees half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def read_json(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise StoreError(f"{path}: missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise StoreError(f"{path}: unreadable JSON ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict):
+        raise StoreError(f"{path}: expected a JSON object")
+    return data
+
+
+# ----------------------------------------------------------------------------- process identity
+
+def _pid_start(pid: int) -> int | None:
+    """Start time of a process in clock ticks (Linux), to tell a live writer from a reused pid."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def process_identity() -> dict:
+    pid = os.getpid()
+    return {"host": socket.gethostname(), "pid": pid, "pid_start": _pid_start(pid)}
+
+
+def writer_alive(manifest: dict) -> bool:
+    """Is the process that wrote a 'running' manifest still there? Unknown hosts count as alive."""
+    if manifest.get("host") != socket.gethostname():
+        return True
+    pid = manifest.get("pid")
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    start = manifest.get("pid_start")
+    return start is None or _pid_start(pid) in (None, start)
+
+
+# ----------------------------------------------------------------------------- provenance
+
+@lru_cache(maxsize=1)
+def versions() -> dict:
+    from importlib import metadata
+    out = {"python": sys.version.split()[0]}
+    for dist in ("numpy", "numba", "pyarrow", "polars", "rerun-sdk", "tirl"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+@lru_cache(maxsize=1)
+def git_state() -> dict:
+    """Commit of the source tree (once per process: a subprocess per run would cost a run's time)."""
+    src = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip() != ""
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": commit or None, "dirty": dirty if commit else None}
+
+
+# ----------------------------------------------------------------------------- maze document
+
+def _rows(mask: np.ndarray, on: str) -> list[str]:
+    return ["".join(on if v else "." for v in row) for row in mask]
+
+
+def maze_document(meta) -> dict:
+    """maze.json: the environment and every teacher's zones and schedule, readable without the engine."""
+    maze, tt, cfg = meta.maze, meta.teachers, meta.config
+    n = maze.size
+    teachers = []
+    for k in range(tt.n_teachers):
+        starts, codes = tt.phase_starts[k], tt.phase_codes[k]
+        behaviours = [p.behaviour for p in cfg.teachers[k].schedule]
+        phases = [{"start_episode": int(s), "end_episode": int(starts[i + 1]) if i + 1 < len(starts) else None,
+                   "behaviour": behaviours[i], "zones_active": behaviours[i] == "erroneous"}
+                  for i, s in enumerate(starts)]
+        assert len(codes) == len(phases)
+        teachers.append({
+            "index": k, "name": tt.names[k], "zones": tt.geometries[k],
+            "zone_mask": _rows(tt.zone[k].reshape(n, n), "z"), "schedule": phases,
+            "p_instruction": float(tt.p_instruction[k]), "p_feedback": float(tt.p_feedback[k]),
+        })
+    return {
+        "size": n, "walls": _rows(maze.walls, "#"), "start": list(maze.start), "goal": list(maze.goal),
+        "optimal_path": [list(map(int, c)) for c in meta.optimal_path], "teachers": teachers,
+    }
+
+
+def parse_rows(rows: list, n: int, on: str, where: str) -> np.ndarray:
+    if not isinstance(rows, list) or len(rows) != n or any(not isinstance(r, str) or len(r) != n for r in rows):
+        raise StoreError(f"{where}: expected {n} rows of {n} characters")
+    return np.array([[ch == on for ch in r] for r in rows], dtype=bool)

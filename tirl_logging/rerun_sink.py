@@ -1,0 +1,448 @@
+"""The Rerun writer: one RecordingStream per run, saved to ``recording.rrd`` with a default blueprint.
+
+Static things (walls, optimal path, zones, styling, config) are logged once as static. Everything
+else goes through ``send_columns`` in batches: per-episode data (maps, curves) every
+``episodes_per_batch`` episodes, step data (agent position, trajectories) in blocks of episodes,
+never ``log`` per step. Entity paths are documented in ``schema.RERUN_ENTITIES``.
+
+Size budget: step-level data is kept for at most ``step_budget`` steps (see ``StepSelection``);
+per-episode data is kept for every episode. The selection is written into the recording (/notes).
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import StoreError
+from .layout import RECORDING
+
+ACTION_NAMES = ("up", "right", "down", "left")
+ACTOR_COLOR = (150, 150, 150)
+TEACHER_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
+                  (148, 103, 189), (140, 86, 75), (227, 119, 194), (188, 189, 34))
+# 2-D draw order: heatmaps under the walls, then path, zones, trajectory, agent on top.
+DRAW_HEATMAP, DRAW_WALLS, DRAW_PATH, DRAW_ZONES, DRAW_TRAJECTORY, DRAW_AGENT = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
+
+
+def teacher_color(k: int) -> tuple[int, int, int]:
+    return TEACHER_COLORS[k % len(TEACHER_COLORS)]
+
+
+def cell_centres(states: np.ndarray, n: int) -> np.ndarray:
+    """(x, y) = (col + 0.5, row + 0.5) of each state, float32 (image pixel (col, row) spans [col, col+1])."""
+    rows, cols = np.divmod(states.astype(np.int64), n)
+    return np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- step selection
+
+@dataclass
+class EpisodeSteps:
+    episode: int
+    first_step: int            # global step of the episode's first step
+    states: np.ndarray         # int32, the states where actions were chosen (possibly cut)
+    chooser: np.ndarray        # int8
+    last_state: int            # s' of the episode's last step (the goal when reached)
+    length: int                # full length of the episode
+    @property
+    def kept(self) -> int:
+        return len(self.states)
+
+
+@dataclass
+class StepSelection:
+    """Which episodes keep step-level data in the recording, decided while the run streams.
+
+    Head: episodes from 0 on, while they fit in half the budget (episode 0 always, cut to half the
+    budget if longer). Tail: the most recent episodes that fit in what the head left. A run within
+    the budget keeps every step. Memory stays bounded by about 1.5 budgets of int32 states.
+    """
+
+    budget: int
+    head_open: bool = True
+    head_steps: int = 0
+    head_episodes: list = field(default_factory=list)
+    tail: deque = field(default_factory=deque)
+    tail_steps: int = 0
+    dropped: list = field(default_factory=list)
+    cut: list = field(default_factory=list)
+
+    @property
+    def episode_cap(self) -> int:
+        return max(1, self.budget // 2)
+
+    def add(self, ep: EpisodeSteps) -> EpisodeSteps | None:
+        """Returns the episode if it goes to the head (send it now); tail episodes wait for the end."""
+        if ep.kept < ep.length:
+            self.cut.append(ep.episode)
+        if self.head_open and (ep.episode == 0 or self.head_steps + ep.kept <= self.budget // 2):
+            self.head_steps += ep.kept
+            self.head_episodes.append(ep.episode)
+            return ep
+        self.head_open = False
+        self.tail.append(ep)
+        self.tail_steps += ep.kept
+        while self.tail_steps > self.budget - self.head_steps and len(self.tail) > 1:
+            old = self.tail.popleft()
+            self.tail_steps -= old.kept
+            self.dropped.append(old.episode)
+        return None
+
+    def kept_episodes(self) -> list[int]:
+        return self.head_episodes + [ep.episode for ep in self.tail]
+
+
+def ranges_text(values: list[int]) -> str:
+    """[0, 1, 2, 5, 7, 8] -> '0-2, 5, 7-8'."""
+    if not values:
+        return "none"
+    out, start, prev = [], values[0], values[0]
+    for v in values[1:] + [None]:
+        if v is not None and v == prev + 1:
+            prev = v
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if v is not None:
+            start = prev = v
+    return ", ".join(out)
+
+
+# ----------------------------------------------------------------------------- blueprint
+
+def make_blueprint(meta):
+    import rerun.blueprint as rrb
+    names = meta.teachers.names
+    maze_views = []
+    for k, name in enumerate(names):
+        maze_views.append(rrb.Spatial2DView(
+            name=f"maze · trust in {name}", origin="/maze",
+            contents=["+ /maze/**", "- /maze/trust/**", f"+ /maze/trust/t{k}", "- /maze/value"]))
+    maze_views.append(rrb.Spatial2DView(name="maze · V", origin="/maze",
+                                        contents=["+ /maze/**", "- /maze/trust/**"]))
+    h_tabs = [rrb.Spatial2DView(name=f"H · {name} (quadrant per action)", origin=f"/h/t{k}")
+              for k, name in enumerate(names)]
+    curves = [rrb.TimeSeriesView(name="episode length", origin="/curves/episode_length")]
+    if names:
+        curves += [rrb.TimeSeriesView(name="instructions", origin="/curves/instructions"),
+                   rrb.TimeSeriesView(name="feedback", origin="/curves/feedback"),
+                   rrb.TimeSeriesView(name="mean trust in / out of zone", origin="/curves/trust",
+                                      axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
+    texts = rrb.Tabs(rrb.TextDocumentView(name="config", origin="/config"),
+                     rrb.TextDocumentView(name="notes", origin="/notes"))
+    left = rrb.Vertical(rrb.Tabs(*maze_views, name="maze"), *( [rrb.Tabs(*h_tabs, name="H")] if h_tabs else []),
+                        row_shares=[3, 2] if h_tabs else None)
+    right = rrb.Vertical(*curves, texts)
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
+                         rrb.TimePanel(timeline="episode"), collapse_panels=False)
+
+
+# ----------------------------------------------------------------------------- static logging
+
+def log_config(rec, meta) -> None:
+    import rerun as rr
+    from tirl_core.config import to_dict
+    text = (f"# {meta.run_id}\n\nexperiment `{meta.config.experiment}`, seed {meta.config.seed}, "
+            f"{meta.n_teachers} teacher(s), maze {meta.maze.size}x{meta.maze.size}\n\n"
+            f"```json\n{json.dumps(to_dict(meta.config), indent=2)}\n```\n")
+    rec.log("/config", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def log_maze(rec, meta) -> None:
+    import rerun as rr
+    maze = meta.maze
+    rgba = np.zeros(maze.walls.shape + (4,), dtype=np.uint8)
+    rgba[maze.walls] = (45, 45, 45, 255)
+    rec.log("/maze/walls", rr.Image(rgba, draw_order=DRAW_WALLS), static=True)
+    path = np.array([(c + 0.5, r + 0.5) for r, c in meta.optimal_path], dtype=np.float32)
+    rec.log("/maze/optimal_path", rr.LineStrips2D([path], colors=[(255, 255, 255)], radii=[0.08],
+                                                  labels=["optimal path"], draw_order=DRAW_PATH), static=True)
+    ends = np.array([(maze.start[1] + 0.5, maze.start[0] + 0.5), (maze.goal[1] + 0.5, maze.goal[0] + 0.5)],
+                    dtype=np.float32)
+    rec.log("/maze/start_goal", rr.Points2D(ends, labels=["start", "goal"], colors=[(0, 200, 0), (230, 30, 30)],
+                                            radii=[0.4], draw_order=DRAW_AGENT), static=True)
+
+
+def zone_boxes(geometries: list, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (mins, sizes) of a teacher's zones: one per square, row runs of the mask otherwise."""
+    mins, sizes = [], []
+    for g in geometries:
+        if g["kind"] == "square":
+            mins.append((g["col"], g["row"]))
+            sizes.append((g["edge"], g["edge"]))
+    if any(g["kind"] != "square" for g in geometries):
+        rest = mask.copy()
+        for g in geometries:
+            if g["kind"] == "square":
+                rest[g["row"]:g["row"] + g["edge"], g["col"]:g["col"] + g["edge"]] = False
+        for r, row in enumerate(rest):
+            padded = np.concatenate(([False], row, [False])).astype(np.int8)
+            starts = np.flatnonzero(np.diff(padded) == 1)
+            stops = np.flatnonzero(np.diff(padded) == -1)
+            for a, b in zip(starts, stops):
+                mins.append((a, r))
+                sizes.append((b - a, 1))
+    return np.array(mins, dtype=np.float32).reshape(-1, 2), np.array(sizes, dtype=np.float32).reshape(-1, 2)
+
+
+def log_zones(rec, meta) -> None:
+    import rerun as rr
+    tt, n, cfg = meta.teachers, meta.maze.size, meta.config
+    for k in range(tt.n_teachers):
+        mins, sizes = zone_boxes(tt.geometries[k], tt.zone[k].reshape(n, n))
+        if not len(mins):
+            continue
+        phases = ", ".join(f"{p.behaviour} from episode {p.start_episode}" for p in cfg.teachers[k].schedule)
+        label = f"{tt.names[k]} zone ({phases})"
+        rec.log(f"/maze/zones/t{k}", rr.Boxes2D(mins=mins, sizes=sizes, colors=[teacher_color(k)], radii=[0.12],
+                                                labels=[label] * len(mins), show_labels=False,
+                                                draw_order=DRAW_ZONES), static=True)
+
+
+def log_styles(rec, meta) -> None:
+    """Static styling: heatmap formats and colormaps, agent classes, series names and colours."""
+    import rerun as rr
+    n, names = meta.maze.size, meta.teachers.names
+    # Heatmaps are float16 in the recording (3 significant digits on hover, half the bytes to encode);
+    # the exact float32 tables are in maps.parquet.
+    fmt = rr.components.ImageFormat(width=n, height=n, color_model="L", channel_datatype="F16")
+    fmt_h = rr.components.ImageFormat(width=2 * n, height=2 * n, color_model="L", channel_datatype="F16")
+    # |H| <= 1 / (1 - gamma_teacher): the discounted sum of +-1 feedback.
+    bound = 1.0 / max(1e-6, 1.0 - meta.config.agent.gamma_teacher)
+    quadrant_mins = np.array([(0, 0), (n, 0), (0, n), (n, n)], dtype=np.float32)
+    for k, name in enumerate(names):
+        rec.log(f"/maze/trust/t{k}", rr.DepthImage.from_fields(format=fmt, colormap="viridis", depth_range=[0.0, 1.0],
+                                                               draw_order=DRAW_HEATMAP), static=True)
+        rec.log(f"/h/t{k}/values", rr.DepthImage.from_fields(format=fmt_h, colormap=rr.components.Colormap.CyanToYellow,
+                                                             depth_range=[-bound, bound]), static=True)
+        rec.log(f"/h/t{k}/quadrants", rr.Boxes2D(mins=quadrant_mins, sizes=[(n, n)] * 4, labels=list(ACTION_NAMES),
+                                                 colors=[(200, 200, 200)], radii=[0.1], show_labels=True), static=True)
+    rec.log("/maze/value", rr.DepthImage.from_fields(format=fmt, colormap="viridis", depth_range=[0.0, 1.0],
+                                                     draw_order=DRAW_HEATMAP), static=True)
+    classes = [rr.AnnotationInfo(id=0, label="actor", color=ACTOR_COLOR)]
+    classes += [rr.AnnotationInfo(id=k + 1, label=name, color=teacher_color(k)) for k, name in enumerate(names)]
+    rec.log("/maze/agent", rr.AnnotationContext(classes), static=True)
+    rec.log("/maze/agent", rr.Points2D.from_fields(radii=[0.35], draw_order=DRAW_AGENT), static=True)
+    rec.log("/maze/trajectory", rr.LineStrips2D.from_fields(colors=[(255, 80, 80)], radii=[0.1],
+                                                            draw_order=DRAW_TRAJECTORY), static=True)
+    rec.log("/curves/episode_length/steps", rr.SeriesLines(names=["episode length"], colors=[(90, 90, 90)]),
+            static=True)
+    rec.log("/curves/episode_length/log10", rr.SeriesLines(names=["log10 episode length"], colors=[(200, 60, 60)]),
+            static=True)
+    for k, name in enumerate(names):
+        color = teacher_color(k)
+        light = tuple(int(c + (255 - c) * 0.55) for c in color)
+        rec.log(f"/curves/instructions/t{k}", rr.SeriesLines(names=[f"{name}: given", f"{name}: followed"],
+                                                             colors=[light, color]), static=True)
+        rec.log(f"/curves/feedback/t{k}", rr.SeriesLines(names=[f"{name}: +1", f"{name}: -1"],
+                                                         colors=[color, light]), static=True)
+        if meta.teachers.zone[k].any():
+            rec.log(f"/curves/trust/t{k}", rr.SeriesLines(names=[f"{name}: in zone", f"{name}: out of zone"],
+                                                          colors=[color, light]), static=True)
+        else:
+            rec.log(f"/curves/trust/t{k}", rr.SeriesLines(names=[f"{name}: everywhere"], colors=[light]), static=True)
+
+
+# ----------------------------------------------------------------------------- columnar logging
+
+def h_mosaic(h: np.ndarray, n: int) -> np.ndarray:
+    """(E, S, 4) teacher values -> (E, 2n, 2n) images, one maze-shaped quadrant per action in action
+    order: top-left up, top-right right, bottom-left down, bottom-right left."""
+    h = h.reshape(len(h), n, n, 4)
+    top = np.concatenate([h[..., 0], h[..., 1]], axis=2)
+    bottom = np.concatenate([h[..., 2], h[..., 3]], axis=2)
+    return np.concatenate([top, bottom], axis=1)
+
+
+def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None:
+    """Maps and curves of a batch of episodes: one send_columns per entity (the Python cost of a
+    call is paid per call, not per episode)."""
+    import rerun as rr
+    idx = [rr.TimeColumn("episode", sequence=[b["episode"] for b in batch]),
+           rr.TimeColumn("step", sequence=[b["steps_total"] for b in batch])]
+
+    def images(path: str, stack: np.ndarray) -> None:
+        buf = np.ascontiguousarray(stack, dtype=np.float16).reshape(len(batch), -1).view(np.uint8)
+        rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=buf))
+
+    def scalars(path: str, values: np.ndarray) -> None:
+        rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
+
+    images("/maze/value", np.stack([b["v"] for b in batch]).reshape(-1, n, n))
+    length = np.array([b["length"] for b in batch], dtype=np.float64)
+    scalars("/curves/episode_length/steps", length)
+    scalars("/curves/episode_length/log10", np.log10(np.maximum(length, 1)))
+    for k, has_zone in enumerate(zoned):
+        images(f"/maze/trust/t{k}", np.stack([b["trust"][k] for b in batch]).reshape(-1, n, n))
+        images(f"/h/t{k}/values", h_mosaic(np.stack([b["h"][k] for b in batch]), n))
+        counters = np.stack([b["counters"][k] for b in batch])  # COUNTER_NAMES order
+        scalars(f"/curves/instructions/t{k}", counters[:, [0, 1]])
+        scalars(f"/curves/feedback/t{k}", counters[:, [3, 4]])
+        trust = [[b["trust_in_zone"][k], b["trust_out_zone"][k]] if has_zone else [b["trust_out_zone"][k]]
+                 for b in batch]
+        scalars(f"/curves/trust/t{k}", np.array(trust, dtype=np.float64))
+
+
+def log_step_block(rec, episodes: list[EpisodeSteps], n: int) -> None:
+    """Agent positions on the step timeline and one trajectory strip per episode."""
+    import rerun as rr
+    if not episodes:
+        return
+    states = np.concatenate([ep.states for ep in episodes])
+    steps = np.concatenate([ep.first_step + np.arange(ep.kept, dtype=np.int64) for ep in episodes])
+    classes = (np.concatenate([ep.chooser for ep in episodes]).astype(np.int16) + 1).astype(np.uint16)
+    rec.send_columns("/maze/agent", indexes=[rr.TimeColumn("step", sequence=steps)],
+                     columns=rr.Points2D.columns(positions=cell_centres(states, n), class_ids=classes))
+    strips = []
+    for ep in episodes:
+        path = ep.states if ep.kept < ep.length else np.append(ep.states, ep.last_state)
+        strips.append(cell_centres(path, n))
+    rec.send_columns("/maze/trajectory",
+                     indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
+                              rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],
+                     columns=rr.LineStrips2D.columns(strips=strips).partition([1] * len(strips)))
+
+
+def log_notes(rec, text: str) -> None:
+    import rerun as rr
+    rec.log("/notes", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+# ----------------------------------------------------------------------------- the sink
+
+class RerunSink:
+    """Writes ``recording.rrd`` into ``directory`` (recording id = run id)."""
+
+    def __init__(self, directory: str | Path | None = None, *, step_budget: int = 1_000_000,
+                 episodes_per_batch: int = 32, steps_per_block: int = 131_072, application_id: str = "tirl") -> None:
+        if step_budget < 0 or episodes_per_batch < 1 or steps_per_block < 1:
+            raise StoreError("step_budget must be >= 0, episodes_per_batch and steps_per_block >= 1")
+        self.directory = Path(directory) if directory is not None else None
+        self.step_budget, self.episodes_per_batch = step_budget, episodes_per_batch
+        self.steps_per_block, self.application_id = steps_per_block, application_id
+        self.summary: dict = {}
+        self.rec = None
+
+    def start(self, meta) -> None:
+        import rerun as rr
+        if self.directory is None or not self.directory.is_dir():
+            raise StoreError(f"RerunSink: directory {self.directory} does not exist")
+        self.meta, self.n, self.n_teachers = meta, meta.maze.size, meta.n_teachers
+        self.zoned = [bool(z.any()) for z in meta.teachers.zone]
+        self.path = self.directory / RECORDING
+        rec = rr.RecordingStream(self.application_id, recording_id=meta.run_id, send_properties=True)
+        rec.set_log_time_enabled(False)   # static and styling logs are the only row-wise logs
+        rec.set_log_tick_enabled(False)
+        rec.save(self.path, default_blueprint=make_blueprint(meta))
+        rec.send_recording_name(meta.run_id)
+        self.rec = rec
+        log_config(rec, meta)
+        log_maze(rec, meta)
+        log_zones(rec, meta)
+        log_styles(rec, meta)
+        self.selection = StepSelection(self.step_budget)
+        self._episode_batch: list[dict] = []
+        self._head_block: list[EpisodeSteps] = []
+        self._head_block_steps = 0
+        self._parts: list[tuple[np.ndarray, np.ndarray]] = []
+        self._part_steps = 0
+        self._first_step: int | None = None
+        self._last_state = -1
+        self.episodes_logged = 0
+
+    def chunk(self, columns: dict[str, np.ndarray]) -> None:
+        n = len(columns["state"])
+        if n == 0:
+            return
+        if self._first_step is None:
+            self._first_step = int(columns["global_step"][0])
+        self._last_state = int(columns["next_state"][n - 1])
+        take = min(n, self.selection.episode_cap - self._part_steps) if self.step_budget else 0
+        if take > 0:  # copies: the runner's arrays are only valid during the call
+            self._parts.append((columns["state"][:take].astype(np.int32), columns["chooser"][:take].copy()))
+            self._part_steps += take
+
+    def episode(self, summary) -> None:
+        first = self._first_step if self._first_step is not None else summary.steps_total - summary.length
+        if self.step_budget:
+            ep = EpisodeSteps(summary.episode, first,
+                              np.concatenate([p[0] for p in self._parts]) if self._parts else np.zeros(0, np.int32),
+                              np.concatenate([p[1] for p in self._parts]) if self._parts else np.zeros(0, np.int8),
+                              self._last_state, summary.length)
+            if self.selection.add(ep) is not None:
+                self._head_block.append(ep)
+                self._head_block_steps += ep.kept
+                if self._head_block_steps >= self.steps_per_block:
+                    self._send_head_block()
+        self._parts, self._part_steps, self._first_step = [], 0, None
+        # The summary's arrays are fresh per episode, but the protocol says copy what you keep.
+        self._episode_batch.append({
+            "episode": summary.episode, "steps_total": summary.steps_total, "length": summary.length,
+            "counters": summary.counters.copy(), "trust_in_zone": np.array(summary.trust_in_zone, dtype=float),
+            "trust_out_zone": np.array(summary.trust_out_zone, dtype=float), "trust": summary.trust.copy(),
+            "h": summary.h.copy(), "v": summary.v.copy()})
+        if len(self._episode_batch) >= self.episodes_per_batch:
+            self._send_episode_batch()
+
+    def end(self, status: str, info: dict) -> None:
+        if self.rec is None:
+            return
+        try:
+            self._send_episode_batch()
+            self._send_head_block()
+            log_step_block(self.rec, list(self.selection.tail), self.n)
+            notes = self._notes(status, info)
+            log_notes(self.rec, notes)
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()  # closes the file (footer included)
+            self.rec = None
+        sel = self.selection
+        self.summary = {
+            "file": RECORDING, "bytes": self.path.stat().st_size if self.path.exists() else None,
+            "step_budget": self.step_budget, "episodes": self.episodes_logged,
+            "step_episodes": ranges_text(sel.kept_episodes()), "step_rows": sel.head_steps + sel.tail_steps,
+            "episodes_without_steps": len(sel.dropped) + (0 if self.step_budget else self.episodes_logged),
+            "cut_episodes": ranges_text(sel.cut),
+        }
+
+    # ------------------------------------------------------------------ internals
+    def _send_episode_batch(self) -> None:
+        if self._episode_batch:
+            log_episode_batch(self.rec, self._episode_batch, self.n, self.zoned)
+            self.episodes_logged += len(self._episode_batch)
+            self._episode_batch = []
+
+    def _send_head_block(self) -> None:
+        log_step_block(self.rec, self._head_block, self.n)
+        self._head_block, self._head_block_steps = [], 0
+
+    def _notes(self, status: str, info: dict) -> str:
+        sel = self.selection
+        total = info.get("total_steps")
+        kept = sel.head_steps + sel.tail_steps
+        lines = [f"# {self.meta.run_id}", "",
+                 f"status: **{status}**" + (f" ({info['error']})" if info.get("error") else ""),
+                 f"episodes: {self.episodes_logged}" + (f", steps: {total:,}" if isinstance(total, int) else ""), "",
+                 "## Step-level data", ""]
+        if not self.step_budget:
+            lines.append("Step-level data is off (step_budget=0): only per-episode data is recorded.")
+        elif not sel.dropped and not sel.cut:
+            lines.append(f"Every step is recorded ({kept:,} steps, budget {self.step_budget:,}).")
+        else:
+            lines += [f"The run exceeds the recording budget of {self.step_budget:,} steps, so step-level data "
+                      "(/maze/agent, /maze/trajectory) is kept for a selection of episodes: the first episodes "
+                      "while they fit in half the budget, then the last episodes that fit in the rest. "
+                      "Per-episode data (maps, curves) is recorded for every episode. Every step is in "
+                      "steps.parquet.", "",
+                      f"- episodes with step data: {ranges_text(sel.kept_episodes())} ({kept:,} steps)",
+                      f"- episodes cut to their first {sel.episode_cap:,} steps: {ranges_text(sel.cut)}",
+                      f"- episodes without step data: {ranges_text(sorted(sel.dropped))}"]
+        lines += ["", "## Values", "",
+                  "Maps are float32 at the end of each episode; on the step timeline they appear at the step "
+                  "the next episode starts. Agent class id: 0 actor, k+1 teacher k chose the action."]
+        return "\n".join(lines) + "\n"

@@ -1,0 +1,156 @@
+"""The store writer: one run folder, its manifest and maze, and the writers that fill it.
+
+``start`` creates ``root/<experiment>/.tmp-<run_id>-<pid>/`` with a manifest saying ``running``;
+``end`` closes every writer, writes the final manifest and renames the folder into place. A run
+that fails keeps ``status: failed``; a killed one leaves a hidden folder whose manifest says
+``running`` and whose process is gone (readers report it ``stale``). Neither is ever a result.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from tirl_core.config import to_dict
+
+from . import layout as L
+from . import schema as S
+from .errors import StoreError
+
+
+class RunSink:
+    """A Sink writing one run folder through ``writers`` (ParquetSink, RerunSink, ...).
+
+    Writers get ``directory`` set to the run's working folder before their ``start``. After
+    ``end`` the folder is at ``run_dir``.
+    """
+
+    def __init__(self, root: str | Path, writers: dict) -> None:
+        self.root = Path(root)
+        self.writers = dict(writers)
+        self.run_dir: Path | None = None
+        self.work_dir: Path | None = None
+        self.manifest: dict = {}
+
+    # ------------------------------------------------------------------ sink protocol
+    def start(self, meta) -> None:
+        cfg = meta.config
+        exp_dir = self.root / L.check_name(cfg.experiment, "experiment")
+        L.check_name(meta.run_id, "run id")
+        self.final_dir = exp_dir / meta.run_id
+        self.work_dir = exp_dir / f"{L.TMP_PREFIX}{meta.run_id}-{os.getpid()}"
+        try:
+            if self.work_dir.exists():  # a previous attempt of this very process
+                shutil.rmtree(self.work_dir)
+            self.work_dir.mkdir(parents=True)
+        except OSError as exc:
+            raise StoreError(f"cannot create run folder {self.work_dir}: {exc.strerror or exc}") from None
+        self.manifest = {
+            "schema_version": S.SCHEMA_VERSION, "run_id": meta.run_id, "experiment": cfg.experiment,
+            "seed": cfg.seed, "status": L.STATUS_RUNNING, "outcome": None,
+            "key": S.key_values(cfg, meta.run_id), "config": to_dict(cfg),
+            "n_teachers": meta.n_teachers, "column_names": list(meta.column_names),
+            "started": L.now_iso(), "finished": None, **L.process_identity(),
+            "versions": L.versions(), "git": L.git_state(), "writers": {name: None for name in self.writers},
+        }
+        try:
+            L.write_json(self.work_dir / L.MANIFEST, self.manifest)
+            L.write_json(self.work_dir / L.MAZE, L.maze_document(meta))
+            for writer in self.writers.values():
+                writer.directory = self.work_dir
+                writer.start(meta)
+        except BaseException as exc:
+            # The runner calls end() only after a successful start: clean up here.
+            self._abort_writers(f"{type(exc).__name__}: {exc}")
+            shutil.rmtree(self.work_dir, ignore_errors=True)
+            if isinstance(exc, (StoreError, KeyboardInterrupt)):
+                raise
+            raise StoreError(f"cannot start writing run {meta.run_id}: {type(exc).__name__}: {exc}") from exc
+
+    def chunk(self, columns) -> None:
+        for writer in self.writers.values():
+            writer.chunk(columns)
+
+    def episode(self, summary) -> None:
+        for writer in self.writers.values():
+            writer.episode(summary)
+
+    def end(self, status: str, info: dict) -> None:
+        """Close the writers, then finalize; a writer failing turns a finished run into a failed one."""
+        failed = status == "failed"
+        errors = []
+        for name, writer in self.writers.items():  # queue background work first, then close one by one
+            if hasattr(writer, "begin_end") and not failed:
+                try:
+                    writer.begin_end()
+                except BaseException as exc:
+                    errors.append(f"{name}: {type(exc).__name__}: {exc}")
+        for name, writer in self.writers.items():
+            try:
+                writer.end("failed" if (failed or errors) else status, info)
+            except BaseException as exc:
+                errors.append(f"{name}: {type(exc).__name__}: {exc}")
+            self.manifest["writers"][name] = getattr(writer, "summary", None)
+        self.manifest.update({k: v for k, v in info.items() if k != "error"})
+        self.manifest["finished"] = L.now_iso()
+        if failed or errors:
+            self.manifest["status"] = L.STATUS_FAILED
+            self.manifest["outcome"] = "failed"
+            self.manifest["error"] = info.get("error") if failed else "logging failed: " + "; ".join(errors)
+            if failed and errors:
+                self.manifest["logging_errors"] = errors
+        else:
+            self.manifest["status"] = L.STATUS_COMPLETE
+            self.manifest["outcome"] = status
+        self._finalize()
+        if errors and not failed:
+            raise StoreError(f"run {self.manifest['run_id']} was not stored: {errors[0]}")
+
+    # ------------------------------------------------------------------ finalize
+    def _finalize(self) -> None:
+        """Manifest first (inside the hidden folder), then one rename makes the run visible."""
+        try:
+            L.write_json(self.work_dir / L.MANIFEST, self.manifest)
+            complete = self.manifest["status"] == L.STATUS_COMPLETE
+            if self.final_dir.exists():
+                if not complete and _is_complete(self.final_dir):
+                    # Never replace a stored result by a failed attempt: the failure stays hidden-named.
+                    self.run_dir = self.work_dir
+                    return
+                old = self.final_dir.with_name(f"{L.OLD_PREFIX}{self.final_dir.name}-{os.getpid()}")
+                os.replace(self.final_dir, old)
+                os.replace(self.work_dir, self.final_dir)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(self.work_dir, self.final_dir)
+            self.run_dir = self.final_dir
+        except OSError as exc:
+            raise StoreError(f"cannot finalize run folder {self.work_dir}: {exc.strerror or exc}") from None
+
+    def _abort_writers(self, error: str) -> None:
+        for writer in self.writers.values():
+            try:
+                writer.end("failed", {"error": error})
+            except BaseException:
+                pass
+
+
+def _is_complete(folder: Path) -> bool:
+    try:
+        return L.read_json(folder / L.MANIFEST).get("status") == L.STATUS_COMPLETE
+    except StoreError:
+        return False
+
+
+def make_run_sink(root: str | Path, *, parquet: bool = True, rerun: bool = True,
+                  parquet_options: dict | None = None, rerun_options: dict | None = None) -> RunSink:
+    """The sink ``tirl run`` uses: a run folder under ``root`` with Parquet tables and a Rerun recording."""
+    writers: dict = {}
+    if parquet:
+        from .parquet_sink import ParquetSink
+        writers["parquet"] = ParquetSink(**(parquet_options or {}))
+    if rerun:
+        from .rerun_sink import RerunSink
+        writers["rerun"] = RerunSink(**(rerun_options or {}))
+    return RunSink(root, writers)
