@@ -134,7 +134,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     # absolute: Ray workers do not share the driver's working directory
     sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out),
                                      parquet=not args.no_parquet, rerun=not args.no_rerun)
-    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id),
+    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
                        jobs=args.jobs, progress=not args.quiet, executor=args.executor,
                        ray_address=args.address)
     ran = len(result.outcomes)
@@ -166,7 +166,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                                          rerun=block.rerun and not args.no_rerun)
         if not args.quiet:
             print(f"reproduce: block {block.name}: {len(points)} runs", file=sys.stderr)
-        result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id),
+        result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
                            jobs=args.jobs, progress=not args.quiet)
         total_runs += len(points)
         failed += len(result.failed)

@@ -176,6 +176,21 @@ class Store:
     def run_dir(self, run_id: str) -> Path:
         return self._entry(run_id).path
 
+    def is_complete(self, run_id: str, experiment: str | None = None) -> bool:
+        """True when the run has a complete manifest. With its experiment, one file read (sweeps ask
+        this for every grid point, so no listing of the store)."""
+        if experiment is None:
+            try:
+                return self._entry(run_id).status == L.STATUS_COMPLETE
+            except StoreError:
+                return False
+        L.check_name(run_id, "run id")
+        L.check_name(experiment, "experiment")
+        try:
+            return L.read_json(self.root / experiment / run_id / L.MANIFEST).get("status") == L.STATUS_COMPLETE
+        except StoreError:
+            return False
+
     def manifest(self, run_id: str) -> dict:
         entry = self._entry(run_id)
         if entry.error:
@@ -367,5 +382,11 @@ def _status(manifest: dict, hidden: bool, error: str | None) -> str:
     return L.STATUS_STALE
 
 
-def open_store(root: str | Path) -> Store:
+def open_store(root: str | Path, *, create: bool = False) -> Store:
+    """The store at ``root``; ``create=True`` makes the folder first (sweeps writing a new store)."""
+    if create:
+        try:
+            Path(root).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"cannot create store root {root}: {exc.strerror or exc}") from None
     return Store(root)
