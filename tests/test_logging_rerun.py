@@ -1,0 +1,158 @@
+"""The recording read back with Rerun's own reader, `rerun rrd verify`, and the step budget."""
+
+from __future__ import annotations
+
+import collections
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.chunk as rc
+
+import tirl_logging
+from tirl_core.runner import MemorySink, MultiSink, run, run_id_for
+from tirl_logging.rerun_sink import StepSelection, EpisodeSteps, h_mosaic, ranges_text, zone_boxes
+
+from conftest import small_config
+
+RERUN = Path(sys.executable).with_name("rerun")
+
+
+def read_recording(path: Path) -> dict:
+    reader = rc.RrdReader(path)
+    rows, timelines, static, text = collections.Counter(), collections.defaultdict(set), set(), {}
+    for chunk in reader.stream().to_chunks():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+        else:
+            rows[chunk.entity_path] += chunk.num_rows
+            timelines[chunk.entity_path] |= set(chunk.timeline_names)
+        if chunk.entity_path in ("/notes", "/config"):
+            batch = chunk.to_record_batch()
+            text[chunk.entity_path] = str(batch.column(batch.schema.names.index("TextDocument:text"))[0])
+    return {"recordings": [(s.application_id, s.recording_id) for s in reader.recordings()],
+            "blueprints": len(reader.blueprints()), "rows": rows, "timelines": timelines, "static": static,
+            "text": text}
+
+
+def test_recording_holds_the_expected_entities_timelines_and_counts(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    for preset in ("exp2", "exp4", "none"):
+        rid = small_store.by_preset[preset][0]
+        mem = small_store.memory[rid]
+        rec = read_recording(store.recording_path(rid))
+        assert rec["recordings"] == [("tirl", rid)] and rec["blueprints"] == 1
+        n_eps, n_steps, n_k = len(mem.episodes), mem.info["total_steps"], mem.meta.n_teachers
+        rows, tls = rec["rows"], rec["timelines"]
+        assert rows["/maze/agent"] == n_steps and tls["/maze/agent"] == {"step"}
+        assert rows["/maze/trajectory"] == n_eps and tls["/maze/trajectory"] == {"episode", "step"}
+        per_episode = ["/maze/value", "/curves/episode_length/steps", "/curves/episode_length/log10"]
+        for k in range(n_k):
+            per_episode += [f"/maze/trust/t{k}", f"/h/t{k}/values", f"/curves/instructions/t{k}",
+                            f"/curves/feedback/t{k}", f"/curves/trust/t{k}"]
+        for entity in per_episode:
+            assert rows[entity] == n_eps, entity
+            assert tls[entity] == {"episode", "step"}, entity
+        statics = {"/config", "/notes", "/maze/walls", "/maze/optimal_path", "/maze/start_goal"}
+        statics |= {f"/maze/zones/t{k}" for k in range(n_k) if mem.meta.teachers.zone[k].any()}
+        assert statics <= rec["static"]
+        assert not any(e.startswith("/maze/zones/t") for e in rows)  # zones are static only
+        assert rid in rec["text"]["/config"] and "Every step is recorded" in rec["text"]["/notes"]
+
+
+def test_rerun_rrd_verify_passes(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    paths = [str(store.recording_path(small_store.by_preset[p][0])) for p in ("exp1", "exp4", "none")]
+    env = dict(os.environ, CI="1")  # no analytics prompt or network call
+    result = subprocess.run([str(RERUN), "rrd", "verify", *paths], capture_output=True, text=True, env=env,
+                            timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_a_run_over_the_budget_keeps_a_documented_selection(tmp_path):
+    cfg = small_config("none", seed=21)
+    mem = MemorySink()
+    budget = 2000
+    run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, parquet=False,
+                                                      rerun_options={"step_budget": budget})))
+    rid = run_id_for(cfg)
+    store = tirl_logging.open_store(tmp_path)
+    rec = read_recording(store.recording_path(rid))
+    lengths = [e.length for e in mem.episodes]
+    assert sum(lengths) > budget
+    # replay the documented rule on the true episode lengths
+    sel = StepSelection(budget)
+    for e in mem.episodes:
+        kept = min(e.length, budget // 2)
+        sel.add(EpisodeSteps(e.episode, e.steps_total - e.length, np.zeros(kept, np.int32),
+                             np.zeros(kept, np.int8), 0, e.length))
+    kept = sel.kept_episodes()
+    assert kept[0] == 0 and kept[-1] == mem.episodes[-1].episode
+    assert rec["rows"]["/maze/agent"] == sel.head_steps + sel.tail_steps <= budget
+    assert rec["rows"]["/maze/trajectory"] == len(kept)
+    assert rec["rows"]["/maze/value"] == len(mem.episodes)  # per-episode data: every episode
+    notes = rec["text"]["/notes"]
+    assert "exceeds the recording budget of 2,000 steps" in notes
+    assert f"episodes with step data: {ranges_text(kept)}" in notes
+    summary = store.manifest(rid)["writers"]["rerun"]
+    assert summary["step_episodes"] == ranges_text(kept) and summary["step_rows"] == rec["rows"]["/maze/agent"]
+
+
+def test_agent_positions_follow_the_steps(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp3"][0]
+    mem = small_store.memory[rid]
+    reader = rc.RrdReader(store.recording_path(rid))
+    chunks = [c for c in reader.stream().to_chunks() if c.entity_path == "/maze/agent" and not c.is_static]
+    import pyarrow as pa
+    table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
+    steps = table.column("step").to_numpy()
+    order = np.argsort(steps)
+    # one point per row: list<fixed_size_list<float32, 2>> flattened twice
+    pos = table.column("Points2D:positions").combine_chunks().flatten().flatten().to_numpy().reshape(-1, 2)[order]
+    n = mem.meta.maze.size
+    state = mem.steps["state"]
+    assert np.array_equal(steps[order], mem.steps["global_step"])
+    assert np.array_equal(pos[:, 0], state % n + 0.5) and np.array_equal(pos[:, 1], state // n + 0.5)
+    classes = table.column("Points2D:class_ids").combine_chunks().flatten().to_numpy()[order]
+    assert np.array_equal(classes.astype(np.int64), mem.steps["chooser"].astype(np.int64) + 1)
+
+
+def test_step_selection_rule():
+    sel = StepSelection(100)
+
+    def ep(e, n):
+        return EpisodeSteps(e, 0, np.zeros(min(n, 50), np.int32), np.zeros(min(n, 50), np.int8), 0, n)
+    assert sel.add(ep(0, 80)) is not None           # episode 0 always, cut to half the budget
+    assert sel.add(ep(1, 10)) is None                # the head is full: tail
+    for e, n in ((2, 30), (3, 30), (4, 20)):
+        sel.add(ep(e, n))
+    assert sel.kept_episodes() == [0, 3, 4] and sel.dropped == [1, 2] and sel.cut == [0]
+    assert sel.head_steps + sel.tail_steps <= 100
+    small = StepSelection(1000)
+    for e in range(10):
+        small.add(ep(e, 30))
+    assert small.kept_episodes() == list(range(10)) and not small.dropped
+    assert ranges_text([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8" and ranges_text([]) == "none"
+
+
+def test_h_mosaic_puts_each_action_in_its_quadrant():
+    n = 3
+    h = np.arange(n * n * 4, dtype=np.float32).reshape(1, n * n, 4)
+    img = h_mosaic(h, n)[0]
+    grid = h[0].reshape(n, n, 4)
+    assert np.array_equal(img[:n, :n], grid[..., 0]) and np.array_equal(img[:n, n:], grid[..., 1])
+    assert np.array_equal(img[n:, :n], grid[..., 2]) and np.array_equal(img[n:, n:], grid[..., 3])
+
+
+def test_zone_boxes_square_and_masks():
+    mins, sizes = zone_boxes([{"kind": "square", "row": 2, "col": 3, "edge": 4}], np.zeros((8, 8), bool))
+    assert mins.tolist() == [[3, 2]] and sizes.tolist() == [[4, 4]]
+    mask = np.zeros((4, 4), bool)
+    mask[1, 0:3] = True
+    mask[2, 3] = True
+    mins, sizes = zone_boxes([{"kind": "mask", "cells": []}], mask)
+    assert mins.tolist() == [[0, 1], [3, 2]] and sizes.tolist() == [[3, 1], [1, 1]]
