@@ -233,7 +233,7 @@ def cmd_runs(args: argparse.Namespace) -> int:
     if table.height == 0:
         print(f"no runs in {args.out}")
         return 0
-    cols = [c for c in ("run_id", "experiment", "status", "sparsity", "seed", "episodes", "total_steps")
+    cols = [c for c in ("run_id", "experiment", "status", "outcome", "sparsity", "seed", "episodes", "total_steps")
             if c in table.columns]
     with __import__("polars").Config(tbl_rows=-1, tbl_width_chars=200):
         print(table.select(cols))
@@ -247,7 +247,9 @@ def cmd_open(args: argparse.Namespace) -> int:
     path = tirl_logging.open_store(args.out).recording_path(args.run_id)
     if path is None:
         raise CliError(f"run {args.run_id!r} has no recording.rrd in {args.out}")
-    cmd = ["rerun", str(path)]
+    # The viewer installed next to this interpreter (the venv's), else whatever `rerun` is on PATH.
+    local = Path(sys.executable).with_name("rerun")
+    cmd = [str(local) if local.is_file() else "rerun", str(path)]
     if args.print_only:
         print(" ".join(cmd))
         return 0
