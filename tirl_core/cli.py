@@ -155,26 +155,24 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     import tirl_logging
 
-    from .reproduce import reproduction_blocks
-    from .sweep import expand_grid, run_sweep
+    from .reproduce import reproduction_points
+    from .sweep import run_sweep
     t0 = time.perf_counter()
     store = tirl_logging.open_store(args.out, create=True)
-    total_runs = failed = 0
-    for block in reproduction_blocks(args.quick):
-        points = expand_grid(block.presets, block.sparsities, range(block.seeds), (), block.sets + args.sets)
-        sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out), parquet=True,
-                                         rerun=block.rerun and not args.no_rerun)
-        if not args.quiet:
-            print(f"reproduce: block {block.name}: {len(points)} runs", file=sys.stderr)
-        result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
-                           jobs=args.jobs, progress=not args.quiet)
-        total_runs += len(points)
-        failed += len(result.failed)
-        for o in result.failed[:5]:
-            print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
-        if result.interrupted:
-            print("reproduce: interrupted; re-run the same command to resume", file=sys.stderr)
-            return 130
+    points = reproduction_points(args.quick, args.sets, rerun=not args.no_rerun)
+    if not args.quiet:
+        print(f"reproduce: {len(points)} runs (paper grid, no-teacher baseline, readings and baselines)",
+              file=sys.stderr)
+    # One sweep over every block: one worker pool, one progress bar, one resume.
+    sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out), parquet=True)
+    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
+                       jobs=args.jobs, progress=not args.quiet)
+    total_runs, failed = len(points), len(result.failed)
+    for o in result.failed[:5]:
+        print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
+    if result.interrupted:
+        print("reproduce: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
     runs_s = time.perf_counter() - t0
     from dashboard.report import build_report  # the composition root calls the report
     report_dir = Path(args.report) if args.report else Path(args.out) / "report"

@@ -71,3 +71,17 @@ def variant_of(reading: dict, n_teachers: int) -> str:
         if changed == expected:
             return name
     return "custom"
+
+
+def reproduction_points(quick: bool = False, sets: list[str] | tuple = (), rerun: bool = True) -> list:
+    """Every grid point of every block, resolved, each once; recordings only where the block wants them."""
+    from .sweep import expand_grid
+    points, seen = [], set()
+    for block in reproduction_blocks(quick):
+        for p in expand_grid(block.presets, block.sparsities, range(block.seeds), (), list(block.sets) + list(sets)):
+            if p.run_id in seen:
+                continue
+            seen.add(p.run_id)
+            p.sink_options = {"rerun": block.rerun and rerun}
+            points.append(p)
+    return points

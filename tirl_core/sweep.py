@@ -19,7 +19,7 @@ import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Iterable
@@ -59,6 +59,7 @@ class GridPoint:
     sets: tuple[str, ...]
     config: RunConfig
     run_id: str
+    sink_options: dict = field(default_factory=dict)  # keyword arguments for the sink factory of this point
 
     @property
     def experiment(self) -> str:
@@ -122,7 +123,7 @@ def execute_point(point: GridPoint, root: str, sink_factory: Callable) -> RunOut
         except BlockingIOError:
             return RunOutcome(point.run_id, "skipped_locked")
         try:
-            result = run(point.config, sink_factory(), run_id=point.run_id)
+            result = run(point.config, sink_factory(**point.sink_options), run_id=point.run_id)
         except Exception as exc:  # reported per run; the sweep goes on
             return RunOutcome(point.run_id, "failed", error=f"{type(exc).__name__}: {exc}")
         return RunOutcome(point.run_id, result.status, result.total_steps, result.wall_time_s)

@@ -1,0 +1,109 @@
+"""The Ray executor: same grid, same seeds, identical tables to the local executor; resume after a kill.
+
+A real local Ray cluster (2 CPUs) is started by the test (``ray start --head``) and the sweep
+connects to it by address, as on a real cluster.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import polars as pl
+import pytest
+
+ray = pytest.importorskip("ray", reason="the ray extra is not installed (make install installs it)")
+
+import tirl_logging  # noqa: E402
+from tirl_core.cli import main  # noqa: E402
+
+GRID = ["--preset", "exp3,exp4", "--sparsity", "0.2,0.6", "--seeds", "2", "--set", "maze.size=12",
+        "--set", "train.max_episodes=150", "--no-rerun", "--quiet"]
+# Columns that measure time, not behaviour.
+TIMING = {"wall_time_s", "started", "finished"}
+
+
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    """A 2-CPU Ray head on loopback, stopped at the end (its processes too)."""
+    tmp = tmp_path_factory.mktemp("ray")
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "CI": "1"}
+    ray_bin = str(Path(sys.executable).with_name("ray"))
+    port = "6391"
+    subprocess.run([ray_bin, "start", "--head", "--num-cpus=2", f"--port={port}", "--node-ip-address=127.0.0.1",
+                    "--include-dashboard=false", f"--temp-dir={tmp}", "--disable-usage-stats"],
+                   check=True, env=env, capture_output=True, timeout=120)
+    yield f"127.0.0.1:{port}"
+    subprocess.run([ray_bin, "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+
+def _tables(root: Path) -> dict[str, pl.DataFrame]:
+    store = tirl_logging.open_store(root)
+    out = {}
+    for table in ("steps", "episodes", "maps"):
+        frame = getattr(store, table)().collect()
+        out[table] = frame.drop([c for c in frame.columns if c in TIMING]).sort(
+            [c for c in ("run_id", "episode", "step", "map", "teacher") if c in frame.columns])
+    runs = store.runs()
+    out["runs"] = runs.select("run_id", "status", "episodes", "total_steps", "converged").sort("run_id")
+    return out
+
+
+def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster):
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    assert main(["sweep", *GRID, "--out", str(local), "--jobs", "2"]) == 0
+    assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
+    a, b = _tables(local), _tables(remote)
+    assert a["runs"].height == 8 and (a["runs"]["status"] == "complete").all()
+    for name in a:
+        assert a[name].equals(b[name]), f"{name} differs between the local and the Ray executor"
+    # resuming a complete sweep on Ray runs nothing
+    t0 = time.perf_counter()
+    assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
+    assert time.perf_counter() - t0 < 30
+    assert _tables(remote)["runs"].height == 8
+
+
+def test_killed_ray_worker_leaves_run_failed_then_redone(tmp_path, ray_cluster):
+    """Kill the worker running a long run; the run is reported failed, not complete; resume redoes it."""
+    out = tmp_path / "store"
+    # one slow run (no teacher on a 20x20 maze: a few seconds) among fast ones
+    grid = ["--preset", "none", "--seeds", "1", "--set", "maze.size=24", "--no-rerun", "--quiet"]
+    cmd = [sys.executable, "-m", "tirl_core.cli", "sweep", *grid, "--out", str(out), "--executor", "ray",
+           "--address", ray_cluster]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    worker = _wait_for_worker_writing(out, timeout=60)
+    os.kill(worker, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1, (stdout, stderr)
+    assert "failed" in stderr
+    store = tirl_logging.open_store(out)
+    assert not (store.runs()["status"] == "complete").any()
+    # resume: the same command completes the run
+    assert main(["sweep", *grid, "--out", str(out), "--executor", "ray", "--address", ray_cluster]) == 0
+    runs = tirl_logging.open_store(out).runs()
+    assert (runs["status"] == "complete").sum() == 1
+
+
+def _wait_for_worker_writing(out: Path, timeout: float) -> int:
+    """The pid of the process writing a run folder (its manifest names the writer)."""
+    import json
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        for manifest in out.glob("*/.*/run.json"):
+            try:
+                data = json.loads(manifest.read_text())
+            except (OSError, ValueError):
+                continue
+            pid = data.get("pid")
+            if pid:
+                return int(pid)
+        time.sleep(0.05)
+    shutil.rmtree(out, ignore_errors=True)
+    raise AssertionError("no run started writing in time")
