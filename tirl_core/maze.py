@@ -259,15 +259,23 @@ def generate_dfs(size: int, loops: float, rng: np.random.Generator) -> np.ndarra
     return walls
 
 
-def generate_walls(size: int, ratio: float, rng: np.random.Generator, max_tries: int = 1000) -> np.ndarray:
-    """Random wall cells at ``ratio``, resampled until every free cell can reach the goal."""
+def generate_walls(size: int, ratio: float, rng: np.random.Generator, max_tries: int = 1000,
+                   clean_tries: int = 20) -> np.ndarray:
+    """Random wall cells at ``ratio``, resampled until every free cell can reach the goal.
+
+    On large mazes such a sample is all but impossible (60x60 at ratio 0.25 has ~10 isolated free
+    cells on average), so after ``clean_tries`` draws the first sample whose start reaches the goal is
+    kept with its cut-off free pockets turned into walls: every free cell still reaches the goal.
+    """
     goal = (size - 1, size - 1)
-    for _ in range(max_tries):
+    for i in range(max_tries):
         walls = rng.random((size, size)) < ratio
         walls[0, 0] = walls[goal] = False
         dist = bfs_distance(walls, goal)
         if ((dist >= 0) | walls).all():
             return walls
+        if i >= clean_tries and dist[0, 0] >= 0:
+            return walls | (dist < 0)
     raise MazeError(f"maze.wall_ratio={ratio}: no maze with every free cell reaching the goal in {max_tries} tries")
 
 
