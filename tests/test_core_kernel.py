@@ -173,6 +173,18 @@ def test_success_means_goal_within_size_squared_steps():
         assert e.episode_return == pytest.approx(float(st["reward"][rows].astype(np.float64).sum()), rel=1e-5)
 
 
+def test_success_boundary_is_inclusive():
+    # A near-random walker (alpha_actor 1e-6) on an open 3x3 grid: episodes of exactly 3**2 = 9
+    # steps that reach the goal count as successes, 10 steps do not.
+    cfg = load_config(sets=["maze.size=3", "maze.generator=open", "train.episodes=60", "agent.alpha_actor=0.000001"])
+    _, sink = run_memory(cfg)
+    nine = [e for e in sink.episodes if e.length == 9]
+    ten = [e for e in sink.episodes if e.length == 10]
+    assert nine and ten, "no boundary episode to check"
+    assert all(e.reached_goal and e.success for e in nine)
+    assert all(e.reached_goal and not e.success for e in ten)
+
+
 # ----------------------------------------------------------------------------- ifr coin
 
 @pytest.mark.parametrize("ifr", [0.0, 0.3, 0.6, 1.0])

@@ -196,6 +196,17 @@ def test_generators_are_seeded():
     assert not np.array_equal(w1, w2)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_walls_generator_on_the_default_maze_size(seed):
+    # 60x60 at the default ratio 0.25: ~10 isolated free cells per sample, so a pocket-free sample
+    # (what the generator first looks for) practically never comes; the maze must still be built.
+    maze = build_maze(MazeConfig(size=60, generator="walls", seed=seed))
+    free = ~maze.walls
+    assert (maze.distance[free] >= 0).all()
+    # Sealing pockets adds a few walls: 0.25 +- 5 sigma (0.036) plus well under 1 % of cells.
+    assert 0.21 < maze.walls.mean() < 0.30
+
+
 def test_walls_generator_impossible_ratio_raises():
     with pytest.raises(MazeError, match="wall_ratio"):
         from tirl_core.maze import generate_walls
