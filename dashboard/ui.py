@@ -72,3 +72,11 @@ def pick_episode(label: str, episodes: np.ndarray, default: int, key: str, *, wh
     else:
         value = where.select_slider(label, episodes.tolist(), nearest, key=key, on_change=data.remember, args=(key,))
     return int(value)
+
+
+def maze_chart(chart, key: str, where=st) -> None:
+    """A maze chart at its own pixel size. Streamlit renders Altair with autosize "fit", which squeezes
+    the cell grid to make room for the legends while the path/zone overlays keep their pixel
+    scale; "pad" keeps the chart as defined (as the report's PNG/SVG export draws it)."""
+    import altair as alt
+    where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key)

@@ -1,107 +1,63 @@
-"""A small real run store for the dashboard tests, and a big one for timing Compare.
+"""Stores and servers for the dashboard tests.
 
-Every run is a real engine run (``tirl_core.runner.run``) written by the real sink
-(``tirl_logging.make_run_sink``), on small mazes so the whole store takes seconds. On top of the
-complete runs the store holds the cases the dashboard must survive: a failed run, a run still
-running (its writer is this very process, so it stays "running"), and, in a copy, a corrupt
-Parquet file and a run without recording.
+The small real store is ``conftest.small_store`` (real engine runs on 12x12 mazes, a failed and a
+running run). Here: copies of it with the damage the dashboard must survive (a corrupt Parquet
+file, a run without recording, a report folder), a 500-run store for timing Compare, and the real
+Streamlit server for the browser tests.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
-from tirl_core.config import load_config
 from tirl_core.runner import run, run_id_for
 
-SMALL = ["maze.size=12"]
 
-
-def config(preset: str | None, sparsity: float | None, seed: int, sets: list[str] = ()):
-    return load_config(preset, None, list(SMALL) + list(sets), sparsity, seed)
-
-
-def add_run(root: Path, preset: str | None, sparsity: float | None, seed: int, sets: list[str] = (),
-            rerun: bool = False) -> str:
-    import tirl_logging
-    cfg = config(preset, sparsity, seed, sets)
-    sink = tirl_logging.make_run_sink(root, parquet=True, rerun=rerun)
-    run(cfg, sink)
-    return run_id_for(cfg)
-
-
-class _Boom(Exception):
-    pass
-
-
-def add_failed_run(root: Path) -> str:
-    """A run that raises in the middle: the sink records ``failed`` with the error."""
-    import tirl_logging
-    cfg = config("exp3", 0.6, 99)
-    sink = tirl_logging.make_run_sink(root, parquet=True, rerun=False)
-
-    def explode(episode: int, steps: int, streak: int) -> None:
-        if episode == 3:
-            raise _Boom("engine stopped on purpose by the dashboard tests")
-    try:
-        run(cfg, sink, progress=explode)
-    except _Boom:
-        pass
-    return run_id_for(cfg)
-
-
-def add_running_run(root: Path):
-    """Start a run and never end it: its manifest says running and this process is alive."""
-    import tirl_logging
-    from tirl_core.runner import Engine, RunMeta
-    cfg = config("exp1", 0.6, 98)
-    sink = tirl_logging.make_run_sink(root, parquet=True, rerun=False)
-    eng = Engine.build(cfg)
-    rid = run_id_for(cfg)
-    sink.start(RunMeta(rid, cfg, eng.maze, eng.maze.optimal_path(), eng.teachers,
-                       __import__("tirl_core.records", fromlist=["x"]).step_column_names(eng.teachers.n_teachers)))
-    return rid, sink
-
-
-def build_small_store(root: Path) -> dict:
-    """exp1-exp4 (+ no teacher) at two sparsities, 2 seeds, one recording, a failed and a running run."""
-    root.mkdir(parents=True, exist_ok=True)
-    ids: dict = {"complete": []}
-    for preset in ("exp1", "exp2", "exp3", "exp4"):
-        for sparsity in (0.2, 0.6):
-            for seed in (0, 1):
-                rerun = preset == "exp2" and sparsity == 0.6 and seed == 0
-                rid = add_run(root, preset, sparsity, seed, rerun=rerun)
-                ids["complete"].append(rid)
-                if rerun:
-                    ids["recorded"] = rid
-    ids["complete"].append(add_run(root, "exp3", 0.6, 0, ["reading.td_gate=abs"]))
-    ids["failed"] = add_failed_run(root)
-    ids["running"], ids["_running_sink"] = add_running_run(root)
-    return ids
-
-
-def corrupt_copy(src: Path, dst: Path, run_id: str) -> Path:
-    """A copy of the store in which ``run_id``'s episodes.parquet is truncated garbage."""
-    shutil.copytree(src, dst, symlinks=True)
-    hits = list(dst.glob(f"*/{run_id}/episodes.parquet"))
-    assert hits, run_id
+def corrupt_parquet(root: Path, run_id: str, table: str = "episodes") -> Path:
+    """Overwrite ``run_id``'s table with a truncated, footer-less copy of itself."""
+    hits = list(root.glob(f"*/{run_id}/{table}.parquet"))
+    assert hits, (root, run_id)
     data = hits[0].read_bytes()
     hits[0].write_bytes(b"PAR1" + data[100:len(data) // 2])
     return hits[0]
 
 
+def drop_recording(root: Path, run_id: str) -> None:
+    for hit in root.glob(f"*/{run_id}/recording.rrd"):
+        hit.unlink()
+
+
+def write_report(root: Path) -> Path:
+    """A report folder like dashboard/report.py writes: report.md with one real figure, one missing."""
+    import numpy as np
+    import polars as pl
+
+    from dashboard import charts, stats
+    report = root / "report"
+    (report / "figures").mkdir(parents=True, exist_ok=True)
+    eps = pl.DataFrame({"run_id": ["a"] * 5 + ["b"] * 5, "episode": list(range(5)) * 2,
+                        "length": np.arange(10, 0, -1).tolist(), "g": ["x"] * 10})
+    charts.save_chart(charts.curves_chart(stats.group_curves(eps, "g"), "g", title="test figure"),
+                      report / "figures" / "fig4", formats=("png",))
+    (report / "report.md").write_text(
+        "# Reproduction report\n\nClaims table.\n\n| claim | holds |\n|---|---|\n| Exp 2 recovers | yes |\n\n"
+        "![Episode length, Exp 1](figures/fig4.png)\n\nText after the figure.\n\n"
+        "![gone](figures/missing.png)\n\n![escape](../../../../etc/passwd)\n")
+    return report / "report.md"
+
+
 # ----------------------------------------------------------------------------- big store (timing)
 
 def _one(args) -> str:
+    import tirl_logging
+    from conftest import small_config
     root, preset, sparsity, seed = args
-    return add_run(Path(root), preset, sparsity, seed)
+    cfg = small_config(preset, seed, sparsity)
+    run(cfg, tirl_logging.make_run_sink(root, rerun=False))
+    return run_id_for(cfg)
 
 
 def build_big_store(root: Path, seeds: int = 20, jobs: int | None = None) -> int:
@@ -113,17 +69,6 @@ def build_big_store(root: Path, seeds: int = 20, jobs: int | None = None) -> int
     with ProcessPoolExecutor(jobs or os.cpu_count()) as pool:
         done = list(pool.map(_one, points, chunksize=8))
     return len(done)
-
-
-if __name__ == "__main__":  # python tests/dashboard_support.py big /tmp/store500 [seeds]
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    kind, where = sys.argv[1], Path(sys.argv[2])
-    if kind == "big":
-        print(build_big_store(where, int(sys.argv[3]) if len(sys.argv) > 3 else 20), "runs in", where)
-    else:
-        ids = build_small_store(where)
-        print({k: v for k, v in ids.items() if not k.startswith("_")})
-        np.seterr()
 
 
 # ----------------------------------------------------------------------------- the real server (browser tests)
@@ -180,3 +125,9 @@ def stop_server(proc) -> None:
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(5)
+
+
+if __name__ == "__main__":  # python tests/dashboard_support.py /tmp/store500 [seeds]
+    sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
+    where = Path(sys.argv[1])
+    print(build_big_store(where, int(sys.argv[2]) if len(sys.argv) > 2 else 20), "runs in", where)

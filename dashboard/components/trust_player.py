@@ -273,7 +273,7 @@ _TEMPLATE = r"""<!doctype html>
       for (let i = 0; i < nn; i++) if (onTraj[i]) ctx.fillRect((i % n) * cell + (cell - s) / 2, Math.floor(i / n) * cell + (cell - s) / 2, s, s);
     }
     if (p.pp.path.length) {
-      ctx.strokeStyle = P.colors.path; ctx.lineWidth = Math.max(1.2, cell * 0.25); ctx.globalAlpha = 0.9; ctx.beginPath();
+      ctx.strokeStyle = P.colors.path; ctx.lineWidth = Math.min(3, Math.max(1.2, cell * 0.22)); ctx.globalAlpha = 0.9; ctx.beginPath();
       p.pp.path.forEach(([r, c], k) => { const x = (c + 0.5) * cell, y = (r + 0.5) * cell; k ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
       ctx.stroke(); ctx.globalAlpha = 1;
     }
@@ -284,7 +284,7 @@ _TEMPLATE = r"""<!doctype html>
     ctx.setLineDash([]);
     for (const [pt, col] of [[p.pp.start, "#1f77b4"], [p.pp.goal, "#000"]]) {
       if (!pt) continue;
-      ctx.fillStyle = col; ctx.beginPath(); ctx.arc((pt[1] + 0.5) * cell, (pt[0] + 0.5) * cell, Math.max(2.5, cell * 0.6), 0, 6.3); ctx.fill();
+      ctx.fillStyle = col; ctx.beginPath(); ctx.arc((pt[1] + 0.5) * cell, (pt[0] + 0.5) * cell, Math.max(2.5, Math.min(7, cell * 0.32)), 0, 6.3); ctx.fill();
     }
     const beh = behaviourAt(p.pp, e), shown = fi < 0 ? null : p.episodes[fi];
     p.phase.textContent = (shown === null ? "no map yet" : `map of episode ${shown}`) + (beh ? ` \u00b7 teacher ${beh}` : "");

@@ -170,7 +170,7 @@ if table is not None and table.height:
     with st.expander("Total steps per group (bars with 95% CI)"):
         st.altair_chart(charts.bars_chart(table, label, "total_steps", "total_steps_lo", "total_steps_hi",
                                           title="total steps to the end of training", log_x=True),
-                        key="compare_bars")
+                        key="compare_bars", width="content")
 elif table is not None:
     st.info("No summary: these runs have no readable episodes.")
 

@@ -72,10 +72,11 @@ elif h is not None and pi is not None:
         m[3].metric("argmax π", charts.ARROWS[int(np.argmax(pi[state]))])
     st.altair_chart(charts.action_values_chart(
         {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state],
-        title=f"state {state} after episode {episode} ({where} the zone)"), key="teachers_state_chart")
+        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone)"),
+        key="teachers_state_chart", width="content")
     st.dataframe(pl.DataFrame({"action": [f"{charts.ARROWS[a]} {data.ACTIONS[a]}" for a in range(4)],
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
-                               "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table")
+                               "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content")
 
 # ----------------------------------------------------------------------------- policies over the maze
 st.subheader("The H-derived policy vs the actor's policy")
@@ -83,15 +84,12 @@ if h is not None and pi is not None:
     free = ~walls
     h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
     pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
-    cell = max(4, min(10, 340 // n))
+    cell = max(4, min(26, 360 // n))
     pc = st.columns(2)
-    pc[0].altair_chart(charts.policy_chart(walls, h_actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
-                                           highlight=state, teacher_names=names,
-                                           title=f"argmax H of {names[teacher]} (episode {episode})"),
-                       key="teachers_h_policy")
-    pc[1].altair_chart(charts.policy_chart(walls, pi_actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
-                                           highlight=state, teacher_names=names,
-                                           title=f"argmax π, the actor (episode {episode})"), key="teachers_pi_policy")
+    for where, actions, title, key_ in ((pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
+                                        (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
+        ui.maze_chart(charts.policy_chart(walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
+                                          highlight=state, teacher_names=names, title=title), key=key_, where=where)
 
     def share(actions: np.ndarray, mask: np.ndarray) -> str:
         cells = mask & free & (actions >= 0)
@@ -105,7 +103,7 @@ if h is not None and pi is not None:
         "policy": [f"argmax H ({names[teacher]})", "argmax π (actor)"],
         "optimal inside the zone": [share(h_actions, zone), share(pi_actions, zone)],
         "optimal outside the zone": [share(h_actions, ~zone), share(pi_actions, ~zone)],
-    }), hide_index=True, key="teachers_policy_table")
+    }), hide_index=True, key="teachers_policy_table", width="content")
     st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
                f"{agree.sum()} free cells where both have a preference. Optimal = moves closer to the goal (BFS).")
 
@@ -136,7 +134,7 @@ if got is not None:
         long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
             .unpivot(index="episode", variable_name="signal", value_name="value")
         st.altair_chart(charts.signals_chart(long, title=f"signals of {names[t]} per episode", swap_episode=swaps[0] if swaps else None,
-                                             width=760, log_y=True), key="teachers_signals")
+                                             width=760, log_y=True), key="teachers_signals", width="content")
         if all(c in frame.columns for c in split_cols):
             parts = []
             for c in split:
@@ -151,11 +149,11 @@ if got is not None:
                                                  swap_episode=swaps[0] if swaps else None,
                                                  y_title="per step there" if rate else "per episode",
                                                  title=f"inside vs outside the zone of {names[t]}"),
-                            key="teachers_zone_signals")
+                            key="teachers_zone_signals", width="content")
             totals = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
             st.dataframe(pl.DataFrame({"signal": [labels[c] for c in split],
                                        "inside the zone": [totals[f"{c}_in_zone_t{t}"] for c in split],
                                        "outside the zone": [totals[f"{c}_out_zone_t{t}"] for c in split]}),
-                         hide_index=True, key="teachers_totals")
+                         hide_index=True, key="teachers_totals", width="content")
         st.download_button("Signals CSV", frame.write_csv(), file_name=f"{run_id}_teacher{t}_signals.csv",
                            mime="text/csv", on_click="ignore", icon=":material/table:", key="teachers_csv")

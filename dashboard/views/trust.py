@@ -103,31 +103,35 @@ if payload is not None:
 
 # ----------------------------------------------------------------------------- the chosen episode (Fig 5)
 st.subheader(f"Episode {episode}")
-cols = st.columns(len(panels))
-for (rid, t), where, title in zip(panels, cols, titles):
-    with where:
+st.caption("Left: the trust map after the episode. Right: the cells the agent visited in the episode, coloured by the "
+           "trust it had in the teacher there when it chose its action (the paper's Fig 5 view).")
+for (rid, t), title in zip(panels, titles):
+    if len(panels) > 1:
+        st.markdown(f"**{title}**")
+    left, right = st.columns(2)
+    with st.container():
         doc = maze_doc if rid == run_id else data.maze(k, rid)
         tmap = data.attempt(f"the trust map of {rid} at episode {episode}", data.trust_map, k, rid, episode, t)
         steps = data.attempt(f"the steps of {rid} at episode {episode}", data.episode_steps, k, rid, episode,
                              ("state", f"trust_t{t}"))
         zones = data.teacher_zones(doc)
         n = int(doc["walls"].shape[0])
-        cell = max(3, min(9, 330 // n))
+        cell = max(3, min(24, 340 // n))
         if tmap is not None:
-            st.altair_chart(charts.trust_map_chart(
+            ui.maze_chart(charts.trust_map_chart(
                 doc["walls"], values=np.where(doc["walls"], np.nan, tmap), path=doc["optimal_path"], zones=zones,
                 title=f"trust in {data.teacher_names(doc)[t]} after episode {episode}",
-                teacher_names=data.teacher_names(doc), cell=cell), key=f"trust_map_{rid}_{t}")
+                teacher_names=data.teacher_names(doc), cell=cell), key=f"trust_map_{rid}_{t}", where=left)
         if steps is not None and steps.height:
             states = steps["state"].to_numpy()
             traj = list(zip(*np.divmod(states, n)))
-            st.altair_chart(charts.trust_map_chart(
+            ui.maze_chart(charts.trust_map_chart(
                 doc["walls"], path=doc["optimal_path"], zones=zones, trajectory=traj,
                 trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
                 title=f"trust along the trajectory of episode {episode} ({steps.height} steps)",
-                teacher_names=data.teacher_names(doc), cell=cell), key=f"trust_traj_{rid}_{t}")
+                teacher_names=data.teacher_names(doc), cell=cell), key=f"trust_traj_{rid}_{t}", where=right)
         elif steps is not None:
-            st.info(f"No steps stored for episode {episode}.")
+            right.info(f"No steps stored for episode {episode}.")
         ep_rows = data.attempt("the episode table", data.episodes, k, (rid,),
                                (f"trust_in_zone_t{t}", f"trust_out_zone_t{t}", f"behaviour_t{t}"))
         if ep_rows is not None and ep_rows[0].height:

@@ -1,0 +1,283 @@
+"""Every dashboard view under streamlit.testing (AppTest) over the small real store (conftest).
+
+Each test checks that the view runs without exception, shows the widgets and charts it promises,
+and that changing a filter / slider / choice changes what is shown. Damaged stores (corrupt
+Parquet, missing recording, empty or missing root) must give a message, never a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from dashboard_support import corrupt_parquet, drop_recording, write_report
+from streamlit.testing.v1 import AppTest
+
+from dashboard import data
+
+APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
+VIEWS = ("runs", "compare", "trust", "teachers", "replay", "report")
+
+
+def open_view(root: Path, view: str, monkeypatch, *, session: dict | None = None, query: dict | None = None) -> AppTest:
+    monkeypatch.setenv(data.RUNS_ENV, str(root))
+    at = AppTest.from_file(str(APP), default_timeout=90)
+    for key, value in (session or {}).items():
+        at.session_state[key] = value
+    for key, value in (query or {}).items():
+        at.query_params[key] = value
+    if view != "runs":
+        at.switch_page(f"views/{view}.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    return at
+
+
+def texts(at: AppTest, kind: str) -> str:
+    return " | ".join(str(e.value) for e in getattr(at, kind))
+
+
+def charts(at: AppTest) -> list[dict]:
+    return [json.loads(c.proto.spec) for c in at.get("vega_lite_chart")]
+
+
+def iframe_html(at: AppTest) -> list[str]:
+    return [f.proto.srcdoc for f in at.get("iframe") if f.proto.srcdoc]
+
+
+def player(at: AppTest) -> dict:
+    """The payload of the trust player embedded in the page."""
+    html = iframe_html(at)
+    assert html, "no trust player in the page"
+    start = html[0].index('<script id="payload" type="application/json">') + len('<script id="payload" type="application/json">')
+    return json.loads(html[0][start:html[0].index("</script>", start)].replace("<\\/", "</"))
+
+
+def table_with(at: AppTest, column: str):
+    """The first st.dataframe of the page that has ``column`` (plain dataframes carry no key here)."""
+    for frame in at.dataframe:
+        if column in frame.value.columns:
+            return frame.value
+    raise AssertionError(f"no table with a {column!r} column")
+
+
+def by_preset(small_store, preset: str, seed: int = 0) -> str:
+    return next(r for r in small_store.by_preset[preset] if f"-s{seed}-" in r)
+
+
+@pytest.fixture(scope="module")
+def damaged_store(small_store, tmp_path_factory) -> dict:
+    """A copy of the small store with one corrupt episodes.parquet and one run without recording."""
+    root = tmp_path_factory.mktemp("damaged") / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    corrupt = by_preset(small_store, "exp3", 1)
+    corrupt_parquet(root, corrupt, "episodes")
+    unrecorded = by_preset(small_store, "exp4", 0)
+    drop_recording(root, unrecorded)
+    return {"root": root, "corrupt": corrupt, "unrecorded": unrecorded}
+
+
+# ----------------------------------------------------------------------------- Runs
+
+def test_runs_view_counts_filters_and_selection(store_root, small_store, monkeypatch):
+    at = open_view(store_root, "runs", monkeypatch)
+    metrics = {m.label: m.value for m in at.metric}
+    assert metrics["complete"] == str(len(small_store.complete))
+    assert metrics["failed"] == "1" and metrics["running"] == "1"
+    total = int(metrics["runs"])
+    assert f"{total} of {total} runs" in texts(at, "subheader")
+    for col in ("experiment", "sparsity", "seed", "variant", "teacher_setup", "status"):
+        assert at.multiselect(key=f"runs_filter_{col}") is not None
+    # the failed run's error and the running run are explained
+    problems = texts(at, "markdown")
+    assert small_store.failed_id in problems and "stopped on purpose" in problems
+    assert small_store.running_id in problems and "still running" in problems
+
+    at.multiselect(key="runs_filter_experiment").select("exp2").run()
+    exp2 = small_store.by_preset["exp2"]
+    assert f"{len(exp2)} of {total} runs" in texts(at, "subheader")
+    at.button(key="select_filtered").click().run()
+    assert sorted(at.session_state[data.SELECTION_KEY]) == sorted(exp2)
+    assert sorted(at.multiselect(key="runs_selection_widget").value) == sorted(exp2)
+    # status filter narrows to the failed run
+    at.multiselect(key="runs_filter_experiment").set_value([]).run()
+    at.multiselect(key="runs_filter_status").select("failed").run()
+    assert f"1 of {total} runs" in texts(at, "subheader")
+    at.button(key="clear_selection").click().run()
+    assert at.session_state[data.SELECTION_KEY] == []
+
+
+def test_selection_persists_into_the_other_views(store_root, small_store, monkeypatch):
+    chosen = small_store.by_preset["exp4"]
+    at = open_view(store_root, "compare", monkeypatch, session={data.SELECTION_KEY: chosen})
+    scope = at.radio(key="compare_scope")
+    assert scope.value == "selected runs" and f"({len(chosen)})" in scope.format_func(scope.value)
+    assert table_with(at, "total_steps")["runs"].sum() == len(chosen)
+    at.switch_page("views/trust.py").run()
+    assert not at.exception
+    assert at.selectbox(key="trust_run").value in chosen
+
+
+# ----------------------------------------------------------------------------- Compare
+
+def test_compare_view_curves_bands_summary_and_controls(store_root, small_store, monkeypatch):
+    at = open_view(store_root, "compare", monkeypatch)
+    specs = charts(at)
+    assert specs, "no chart"
+    curve = json.dumps(specs[0])
+    assert '"type": "log"' in curve and '"type": "rule"' in curve  # log y, Exp 2 swap marked
+    assert "teacher swap at episode 120 (exp2)" in texts(at, "caption")
+    summary = table_with(at, "total_steps")
+    assert {"total_steps", "episodes_to_converge", "final_success_rate"} <= set(summary.columns)
+    assert summary["runs"].sum() == len(small_store.complete)
+    assert {"Figure PNG", "Figure SVG", "Table CSV"} <= {b.proto.label for b in at.get("download_button")}
+
+    at.toggle(key="compare_log_length").set_value(False).run()
+    assert '"type": "log"' not in json.dumps(charts(at)[0])
+    at.toggle(key="compare_per_seed").set_value(True).run()
+    assert '"detail"' in json.dumps(charts(at)[0])  # one thin line per run
+    at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
+    assert not at.exception
+    grouped = table_with(at, "total_steps")
+    assert "teacher_setup" in grouped.columns and "expert" in set(grouped["teacher_setup"])
+    at.radio(key="compare_estimator").set_value("iqm").run()
+    assert "IQM" in json.dumps(charts(at)[0])
+    at.slider(key="compare_smooth").set_value(5).run()
+    at.slider(key="compare_range").set_value((10, 60)).run()
+    assert not at.exception
+    assert "smoothed over 5 episodes" in texts(at, "caption")
+    at.multiselect(key="compare_experiments").set_value(["exp1"]).run()
+    assert '"type": "rule"' not in json.dumps(charts(at)[0])   # no swap in Exp 1
+
+
+def test_compare_leaves_out_a_corrupt_run_and_says_so(damaged_store, monkeypatch):
+    at = open_view(damaged_store["root"], "compare", monkeypatch)
+    errors = texts(at, "error") + texts(at, "markdown")
+    assert "unreadable episode tables" in errors and damaged_store["corrupt"] in errors
+    assert charts(at), "the other runs are still compared"
+
+
+# ----------------------------------------------------------------------------- Trust
+
+def test_trust_view_opens_on_exp2_swap_and_slider_changes_the_maps(store_root, small_store, monkeypatch):
+    at = open_view(store_root, "trust", monkeypatch)
+    run_id = at.selectbox(key="trust_run").value
+    assert run_id.startswith("exp2-sp0.6-s0")
+    slider = at.slider(key=f"trust_episode_{run_id}")
+    assert slider.value == 120
+    assert "swap at episode 120" in texts(at, "caption")
+    p = player(at)
+    assert p["start_episode"] == 120 and len(p["panels"]) == 1
+    panel = p["panels"][0]
+    assert panel["swaps"] == [120] and panel["zones"] and panel["path"] and len(panel["episodes"]) == 240
+    assert "trajectory" in panel and panel["series"]["trust in zone"]["values"]
+    specs = [json.dumps(s) for s in charts(at)]
+    assert any("after episode 120" in s for s in specs) and any("trajectory of episode 120" in s for s in specs)
+
+    slider.set_value(200).run()
+    assert not at.exception
+    assert player(at)["start_episode"] == 200
+    specs = [json.dumps(s) for s in charts(at)]
+    assert any("after episode 200" in s for s in specs) and any("trajectory of episode 200" in s for s in specs)
+
+
+def test_trust_side_by_side_two_teachers_and_two_runs(store_root, small_store, monkeypatch):
+    exp4 = by_preset(small_store, "exp4")
+    at = open_view(store_root, "trust", monkeypatch, query={"run": exp4})
+    assert at.selectbox(key="trust_run").value == exp4
+    assert at.radio(key=f"trust_layout_{exp4}").value == "two teachers"
+    panels = player(at)["panels"]
+    assert len(panels) == 2 and "teacher A" in panels[0]["title"] and "teacher B" in panels[1]["title"]
+    assert [z["own"] for z in panels[0]["zones"]] == [True, False]   # each panel outlines its own zone solid
+    at.radio(key=f"trust_layout_{exp4}").set_value("two runs").run()
+    assert not at.exception
+    partner = at.selectbox(key=f"trust_partner_{exp4}").value
+    panels = player(at)["panels"]
+    assert len(panels) == 2 and partner != exp4 and len(charts(at)) >= 4
+
+
+def test_trust_query_param_cannot_name_a_path(store_root, monkeypatch):
+    at = open_view(store_root, "trust", monkeypatch, query={"run": "../../../../etc/passwd"})
+    assert at.selectbox(key="trust_run").value.startswith("exp2-")
+    assert not at.error
+
+
+# ----------------------------------------------------------------------------- Teachers
+
+def test_teachers_view_h_policy_and_signals(store_root, small_store, monkeypatch):
+    exp4 = by_preset(small_store, "exp4")
+    at = open_view(store_root, "teachers", monkeypatch, query={"run": exp4})
+    assert at.selectbox(key="teachers_run").value == exp4
+    assert len(charts(at)) >= 5   # H/pi bars, two policy maps, signals, signals in/out of zone
+    state_spec = json.dumps(charts(at)[0])
+    assert "H of teacher A and the actor" in state_spec
+    table = table_with(at, "H(s, a)")
+    assert list(table["action"].str.slice(2)) == ["up", "right", "down", "left"]
+    policies = table_with(at, "optimal inside the zone")
+    assert "optimal inside the zone" in policies.columns
+    totals = table_with(at, "inside the zone")
+    assert {"inside the zone", "outside the zone"} <= set(totals.columns)
+
+    row = at.number_input(key=f"teachers_row_{exp4}_0")
+    col = at.number_input(key=f"teachers_col_{exp4}_0")
+    before = json.dumps(charts(at)[0])
+    start = small_store.memory[exp4].meta.maze.start
+    row.set_value(int(start[0])).run()
+    at.number_input(key=f"teachers_col_{exp4}_0").set_value(int(start[1])).run()
+    assert not at.exception
+    assert json.dumps(charts(at)[0]) != before and f"state ({start[0]}, {start[1]})" in json.dumps(charts(at)[0])
+    at.selectbox(key=f"teachers_teacher_{exp4}").set_value(1).run()
+    assert "H of teacher B" in json.dumps(charts(at)[0])
+    at.toggle(key="teachers_rate").set_value(True).run()
+    assert not at.exception and any("per step there" in json.dumps(s) for s in charts(at))
+    assert col is not None
+
+
+# ----------------------------------------------------------------------------- Replay
+
+def test_replay_view_command_and_missing_recording(damaged_store, small_store, monkeypatch):
+    recorded = by_preset(small_store, "exp2")
+    at = open_view(damaged_store["root"], "replay", monkeypatch, query={"run": recorded})
+    assert at.selectbox(key="replay_run").value == recorded
+    code = " ".join(c.value for c in at.code)
+    assert code.startswith("rerun ") or "rerun /" in code or "rerun '" in code
+    assert "recording.rrd" in code
+    assert at.button(key="replay_start").label.startswith("Show in the embedded viewer")
+
+    at = open_view(damaged_store["root"], "replay", monkeypatch, query={"run": damaged_store["unrecorded"]})
+    assert "has no recording" in texts(at, "warning")
+
+
+# ----------------------------------------------------------------------------- Report
+
+def test_report_view_missing_then_present(small_store, tmp_path, monkeypatch):
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    at = open_view(root, "report", monkeypatch)
+    assert "tirl reproduce --quick" in texts(at, "info")
+    write_report(root)
+    at = open_view(root, "report", monkeypatch)
+    assert "Reproduction report" in texts(at, "markdown")
+    assert len(at.get("image")) == 1   # the real figure; the missing one and the escape are captions
+    captions = texts(at, "caption")
+    assert "figures/missing.png" in captions and "etc/passwd" in captions and "outside the report folder" in captions
+
+
+# ----------------------------------------------------------------------------- empty / missing store
+
+@pytest.mark.parametrize("view", VIEWS)
+def test_every_view_on_an_empty_store(view, tmp_path, monkeypatch):
+    (tmp_path / "runs").mkdir()
+    at = open_view(tmp_path / "runs", view, monkeypatch)
+    said = texts(at, "info") + texts(at, "warning") + texts(at, "error")
+    assert said, f"{view}: nothing tells the user the store is empty"
+    assert "Traceback" not in said
+
+
+def test_missing_store_root_says_so(tmp_path, monkeypatch):
+    at = open_view(tmp_path / "nowhere", "runs", monkeypatch)
+    assert "does not exist" in texts(at, "warning") + texts(at, "error")
+    at.switch_page("views/trust.py").run()
+    assert not at.exception
