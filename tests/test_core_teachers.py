@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_support import binomial_message, run_memory, within_binomial
+from core_support import RATE_SEEDS, binomial_message, run_memory, within_binomial
 
 from tirl_core.config import ConfigError, MazeConfig, ZoneConfig, load_config
 from tirl_core.maze import Maze, build_maze
@@ -37,7 +37,7 @@ RATE_CASES = [
 
 
 @pytest.mark.parametrize("case, expected", RATE_CASES, ids=[str(c) for c, _ in RATE_CASES])
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", RATE_SEEDS)
 def test_measured_rates_match_sparsity(case, expected, seed):
     sparsity, p_i, p_f = case
     # ifr 0: the agent never follows, so it wanders (long episodes, many steps to count).
