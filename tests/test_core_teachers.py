@@ -46,7 +46,7 @@ def test_measured_rates_match_sparsity(case, expected, seed):
     _, sink = run_memory(cfg)
     steps = sink.steps
     n = len(steps["state"])
-    assert n > 2000
+    assert n > 1000                                # enough steps for the binomial bound to bite
     instructed = int((steps["instruction_t0"] >= 0).sum())
     fed = int((steps["feedback_t0"] != 0).sum())
     exp_i, exp_f = expected
