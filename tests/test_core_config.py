@@ -343,7 +343,7 @@ def test_any_dict_gives_a_valid_config_or_config_error(data):
         assert math.isfinite(f)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True)
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.one_of(
     st.builds(lambda k, v: f"{k}={v}", st.sampled_from(["maze", "maze.size", "agent.tau", "teachers", "teachers.0",
                                                         "teachers.0.zones", "teachers.0.zones.0.edge", "train",

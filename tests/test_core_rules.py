@@ -24,7 +24,6 @@ from tirl_core.maze import DOWN, LEFT, RIGHT, Maze
 from tirl_core.runner import Engine
 
 R = -1.0 / 90.0           # step reward on the 3x3 maze
-UP_ = 0
 
 # ----------------------------------------------------------------------------- helpers alone
 
