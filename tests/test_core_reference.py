@@ -33,3 +33,36 @@ def test_kernel_matches_python_reference(reading, seed):
     for name in ("v", "prefs", "pi", "h", "h_dist", "trust", "rb_i", "ctx", "rng"):
         np.testing.assert_allclose(compiled.arrays[name].astype(float), plain.arrays[name].astype(float),
                                    rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
+    import numpy as np
+
+    from tirl_core import kernel as K
+    from tirl_core.config import MazeConfig
+    from tirl_core.maze import build_maze
+    from tirl_core.teachers import fixed_wrong_actions
+
+    maze = build_maze(MazeConfig(seed=12))  # state 1358 of this maze has four optimal moves
+    opt = maze.optimal_actions()
+    all_optimal = np.flatnonzero(opt.all(axis=1))
+    assert 1358 in all_optimal
+    wrong = fixed_wrong_actions(maze, np.random.default_rng(0))
+    assert (wrong[all_optimal] == -1).all() and (wrong[~opt.all(axis=1)] >= 0).all()
+    rng = np.zeros(1, dtype=np.uint64)
+    K.rng_seed(rng, 1)
+    for mode in (K.WRONG_FIXED, K.WRONG_RANDOM):
+        assert K._teacher_action(rng, opt[1358], wrong[1358], True, mode) == -1
+
+
+def test_oracle_blocks_the_zone_even_with_a_zero_threshold():
+    from tirl_core.runner import MemorySink, run
+
+    cfg = load_config("exp3", sets=SMALL + ["reading.trust=oracle", "agent.trust_threshold=0",
+                                            "train.max_episodes=20"], sparsity=1.0, seed=0)
+    sink = MemorySink()
+    run(cfg, sink)
+    steps = sink.steps
+    assert steps["in_zone_t0"].any()
+    assert not (steps["followed_t0"] & steps["in_zone_t0"]).any()
+    assert (steps["followed_t0"] & ~steps["in_zone_t0"]).any()

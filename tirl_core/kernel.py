@@ -203,7 +203,10 @@ def sample_index(probs, u):
 
 @njit(cache=True)
 def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode):
-    """The instruction a teacher gives at a state: an optimal action, or a wrong one in its zone."""
+    """The instruction a teacher gives at a state: an optimal action, or a wrong one in its zone.
+
+    Returns -1 (no instruction) where an erroneous teacher cannot be wrong: every action optimal.
+    """
     n_act = opt_row.shape[0]
     if not erroneous:
         n_opt = 0
@@ -224,13 +227,15 @@ def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode):
     for a in range(n_act):
         if not opt_row[a]:
             n_wrong += 1
-    pick = rng_below(rng, max(n_wrong, 1))
+    if n_wrong == 0:
+        return -1
+    pick = rng_below(rng, n_wrong)
     for a in range(n_act):
         if not opt_row[a]:
             if pick == 0:
                 return a
             pick -= 1
-    return wrong_fixed
+    return -1
 
 
 # ----------------------------------------------------------------------------- the step loop
@@ -279,7 +284,7 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
             if behaviour[k] != BEH_SILENT and rng_uniform(rng) < p_instr[k]:
                 erroneous = behaviour[k] == BEH_ERRONEOUS and zone[k, s]
                 instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, wrong_mode)
-                instructed[k] = True
+                instructed[k] = instr[k] >= 0
             if trust_mode == TRUST_MODEL:
                 trust_now[k] = trust[k, s]
             elif trust_mode == TRUST_ORACLE:
@@ -289,7 +294,9 @@ def run_chunk(nxt, opt, env_i, env_f, hp, opts,
         # ---- action selection (Algorithms 5 and 6)
         chosen = ACTOR
         if n_teachers == 1:
-            if instructed[0] and (trust_mode == TRUST_OFF or trust_now[0] >= tthr):
+            # the oracle's 0 must block even with Tthr = 0 (>= would let it through)
+            if instructed[0] and (trust_mode == TRUST_OFF or (trust_now[0] >= tthr and
+                                                            (trust_mode != TRUST_ORACLE or trust_now[0] > 0.0))):
                 chosen = 0
         elif n_teachers > 1:
             if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:

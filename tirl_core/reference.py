@@ -85,7 +85,7 @@ def python_steps(eng, n_steps: int) -> list[int]:
                     instr = int(wrong[0, s])
                 else:
                     wrongs = np.flatnonzero(~opt[s])
-                    instr = int(wrongs[rng.below(max(len(wrongs), 1))])
+                    instr = int(wrongs[rng.below(len(wrongs))]) if len(wrongs) else -1
             if instr >= 0 and trust[0, s] >= tthr:
                 chosen = 0
         x = rng.uniform()

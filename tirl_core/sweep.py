@@ -131,9 +131,18 @@ def execute_point(point: GridPoint, root: str, sink_factory: Callable) -> RunOut
         os.close(fd)  # closing drops the flock
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int) -> None:
     # Ctrl-C goes to the whole process group: the parent decides, workers must not die mid-write.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A worker outliving a killed sweep would keep its run's lock and make the resumed sweep skip
+    # that run: ask Linux to kill us with the parent (PR_SET_PDEATHSIG), then close the race.
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
 
 
 # ----------------------------------------------------------------------------- the sweep
@@ -211,7 +220,7 @@ def _run_points_local(todo: list[GridPoint], root: str, sink_factory: Callable, 
         return outcomes, False
     # spawn, not fork: the parent may hold polars/arrow thread pools that fork would corrupt.
     pool = ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=get_context("spawn"),
-                               initializer=_worker_init)
+                               initializer=_worker_init, initargs=(os.getpid(),))
     pending: set[Future] = set()
     queue = list(todo)
     try:

@@ -91,9 +91,10 @@ def fixed_wrong_actions(maze: Maze, rng: np.random.Generator) -> np.ndarray:
     Non-optimal includes bumping into a wall: the paper calls any action "different from the
     optimal policy" erroneous. (Only lures that move, e.g. always "go back" in a corridor, trap a
     Table-I agent for the 100*size^2 step cut in most episodes; we measured it, see docs/readings.md.)
+    A state where every action is optimal gets -1: the teacher gives no instruction there.
     """
     opt = maze.optimal_actions()
-    wrong = np.zeros(maze.n_states, dtype=np.int8)
+    wrong = np.full(maze.n_states, -1, dtype=np.int8)
     for s in range(maze.n_states):
         candidates = np.flatnonzero(~opt[s])
         if len(candidates):
