@@ -28,7 +28,7 @@ def sweep_all(root: Path, executor: str, jobs: int, sets: list[str]) -> tuple[fl
     points = reproduction_points(quick=True, sets=sets)
     factory = functools.partial(tirl_logging.make_run_sink, str(root.resolve()), parquet=True)
     t0 = time.perf_counter()
-    result = run_sweep(points, str(root), factory, lambda p: store.is_complete(p.run_id, p.experiment),
+    result = run_sweep(points, str(root), factory, functools.partial(tirl_logging.is_complete_in, store.root),
                        jobs=jobs, progress=False, executor=executor)
     assert not result.failed, result.failed[:3]
     return time.perf_counter() - t0, len(points)

@@ -134,13 +134,15 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     # absolute: Ray workers do not share the driver's working directory
     sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out),
                                      parquet=not args.no_parquet, rerun=not args.no_rerun)
-    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
+    result = run_sweep(points, args.out, sink_factory, functools.partial(tirl_logging.is_complete_in, store.root),
                        jobs=args.jobs, progress=not args.quiet, executor=args.executor,
                        ray_address=args.address)
     ran = len(result.outcomes)
     locked = sum(o.status == "skipped_locked" for o in result.outcomes)
-    print(f"sweep: {len(points)} runs in grid, {len(result.skipped_complete)} already complete, {ran} run "
-          f"({len(result.failed)} failed, {locked} left to another sweep holding their lock) "
+    done_elsewhere = sum(o.status == "skipped_complete" for o in result.outcomes)
+    ran -= locked + done_elsewhere
+    print(f"sweep: {len(points)} runs in grid, {len(result.skipped_complete) + done_elsewhere} already complete, "
+          f"{ran} run ({len(result.failed)} failed, {locked} left to another sweep running them) "
           f"in {result.wall_time_s:.1f} s -> {args.out}")
     for o in result.failed[:10]:
         print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
@@ -165,7 +167,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
               file=sys.stderr)
     # One sweep over every block: one worker pool, one progress bar, one resume.
     sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out), parquet=True)
-    result = run_sweep(points, args.out, sink_factory, lambda p: store.is_complete(p.run_id, p.experiment),
+    result = run_sweep(points, args.out, sink_factory, functools.partial(tirl_logging.is_complete_in, store.root),
                        jobs=args.jobs, progress=not args.quiet)
     total_runs, failed = len(points), len(result.failed)
     for o in result.failed[:5]:

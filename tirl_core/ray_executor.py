@@ -28,7 +28,8 @@ def _ray():
 
 
 def run_points_ray(todo: list[GridPoint], root: str, sink_factory: Callable, bar: SweepProgress,
-                   address: str | None = None, num_cpus: int | None = None) -> tuple[list[RunOutcome], bool]:
+                   address: str | None = None, num_cpus: int | None = None,
+                   is_complete: Callable | None = None) -> tuple[list[RunOutcome], bool]:
     """Submit every point, collect outcomes as they finish; Ctrl-C cancels what has not started."""
     ray = _ray()
     outcomes: list[RunOutcome] = []
@@ -44,7 +45,7 @@ def run_points_ray(todo: list[GridPoint], root: str, sink_factory: Callable, bar
             ray.init(num_cpus=num_cpus or os.cpu_count(), **kwargs)
     task = ray.remote(num_cpus=1, max_retries=0)(execute_point)
     root_abs = os.path.abspath(root)
-    by_ref = {task.remote(p, root_abs, sink_factory): p for p in todo}
+    by_ref = {task.remote(p, root_abs, sink_factory, is_complete): p for p in todo}
     pending = list(by_ref)
     try:
         while pending:

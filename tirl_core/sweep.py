@@ -109,8 +109,13 @@ def lock_path(root: str | Path, run_id: str) -> Path:
     return Path(root) / ".locks" / f"{run_id}.lock"
 
 
-def execute_point(point: GridPoint, root: str, sink_factory: Callable) -> RunOutcome:
-    """Run one grid point under its store lock; never raises (errors become a failed outcome)."""
+def execute_point(point: GridPoint, root: str, sink_factory: Callable,
+                  is_complete: Callable[[GridPoint], bool] | None = None) -> RunOutcome:
+    """Run one grid point under its store lock; never raises (errors become a failed outcome).
+
+    ``is_complete`` is asked again once the lock is held: another sweep may have finished the run
+    between this sweep's start and now, and must not see it redone.
+    """
     lock_file = lock_path(root, point.run_id)
     try:
         lock_file.parent.mkdir(parents=True, exist_ok=True)
@@ -122,6 +127,8 @@ def execute_point(point: GridPoint, root: str, sink_factory: Callable) -> RunOut
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             return RunOutcome(point.run_id, "skipped_locked")
+        if is_complete is not None and is_complete(point):
+            return RunOutcome(point.run_id, "skipped_complete")
         try:
             result = run(point.config, sink_factory(**point.sink_options), run_id=point.run_id)
         except Exception as exc:  # reported per run; the sweep goes on
@@ -190,7 +197,11 @@ class SweepResult:
 def run_sweep(points: list[GridPoint], root: str, sink_factory: Callable, is_complete: Callable[[GridPoint], bool],
               jobs: int | None = None, progress: bool = True, executor: str = "local",
               ray_address: str | None = None) -> SweepResult:
-    """Run every point not yet complete in the store, ``jobs`` processes at a time (default: all cores)."""
+    """Run every point not yet complete in the store, ``jobs`` processes at a time (default: all cores).
+
+    ``is_complete`` must be picklable (a module-level function or a partial of one): workers call it
+    too, under the run's lock.
+    """
     t0 = time.perf_counter()
     todo = [p for p in points if not is_complete(p)]
     skipped = [p.run_id for p in points if p not in todo]
@@ -198,22 +209,23 @@ def run_sweep(points: list[GridPoint], root: str, sink_factory: Callable, is_com
     bar.update()
     if executor == "ray":
         from .ray_executor import run_points_ray
-        outcomes, interrupted = run_points_ray(todo, root, sink_factory, bar, ray_address)
+        outcomes, interrupted = run_points_ray(todo, root, sink_factory, bar, ray_address, is_complete=is_complete)
     else:
-        outcomes, interrupted = _run_points_local(todo, root, sink_factory, bar, jobs or os.cpu_count() or 1)
+        outcomes, interrupted = _run_points_local(todo, root, sink_factory, bar, jobs or os.cpu_count() or 1,
+                                                  is_complete)
     bar.close()
     return SweepResult(outcomes, skipped, time.perf_counter() - t0, interrupted)
 
 
 def _run_points_local(todo: list[GridPoint], root: str, sink_factory: Callable, bar: SweepProgress,
-                      jobs: int) -> tuple[list[RunOutcome], bool]:
+                      jobs: int, is_complete: Callable | None = None) -> tuple[list[RunOutcome], bool]:
     outcomes: list[RunOutcome] = []
     if not todo:
         return outcomes, False
     if jobs == 1:  # in-process: no pool start-up, easiest to debug
         try:
             for p in todo:
-                outcomes.append(execute_point(p, root, sink_factory))
+                outcomes.append(execute_point(p, root, sink_factory, is_complete))
                 bar.update(outcomes[-1])
         except KeyboardInterrupt:
             return outcomes, True
@@ -226,7 +238,7 @@ def _run_points_local(todo: list[GridPoint], root: str, sink_factory: Callable, 
     try:
         while queue or pending:
             while queue and len(pending) < 2 * jobs:  # a short queue keeps Ctrl-C responsive
-                pending.add(pool.submit(execute_point, queue.pop(0), root, sink_factory))
+                pending.add(pool.submit(execute_point, queue.pop(0), root, sink_factory, is_complete))
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 outcomes.append(fut.result())

@@ -13,7 +13,7 @@ from .parquet_sink import ParquetSink
 from .rerun_sink import RerunSink
 from .run_sink import RunSink, make_run_sink
 from .schema import SCHEMA_VERSION
-from .store import Store, open_store
+from .store import Store, is_complete_in, open_store
 
-__all__ = ["SCHEMA_VERSION", "ParquetSink", "RerunSink", "RunSink", "Store", "StoreError", "make_run_sink",
-           "open_store"]
+__all__ = ["SCHEMA_VERSION", "ParquetSink", "RerunSink", "RunSink", "Store", "StoreError", "is_complete_in",
+           "make_run_sink", "open_store"]

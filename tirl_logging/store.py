@@ -382,6 +382,15 @@ def _status(manifest: dict, hidden: bool, error: str | None) -> str:
     return L.STATUS_STALE
 
 
+def is_complete_in(root: str | Path, point) -> bool:
+    """Is the run of a sweep point (anything with run_id and experiment) complete in the store at root?
+
+    A module-level function so sweeps can hand ``functools.partial(is_complete_in, root)`` to
+    worker processes, which ask again under the run's lock.
+    """
+    return Store(root).is_complete(point.run_id, point.experiment)
+
+
 def open_store(root: str | Path, *, create: bool = False) -> Store:
     """The store at ``root``; ``create=True`` makes the folder first (sweeps writing a new store)."""
     if create:
