@@ -76,7 +76,9 @@ elif h is not None and pi is not None:
         key="teachers_state_chart", width="content")
     st.dataframe(pl.DataFrame({"action": [f"{charts.ARROWS[a]} {data.ACTIONS[a]}" for a in range(4)],
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
-                               "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content")
+                               "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content",
+                 column_config={"H(s, a)": st.column_config.NumberColumn(format="%.4f"),
+                                "π(a | s)": st.column_config.NumberColumn(format="%.4f")})
 
 # ----------------------------------------------------------------------------- policies over the maze
 st.subheader("The H-derived policy vs the actor's policy")

@@ -1,0 +1,226 @@
+"""End to end in a real Chromium: the real Streamlit server over the small store, every view opened,
+the trust animation played and its sliders moved, pixels of the heatmap / zone overlay / curves
+checked, screenshots saved to test-artifacts/dashboard/ (git-ignored; CI keeps them)."""
+
+from __future__ import annotations
+
+import shutil
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from dashboard_support import CHROMIUM, CHROMIUM_ARGS, REPO, drop_recording, free_port, start_server, stop_server
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
+                                 "(apt-get install -y chromium; CI installs it)")]
+
+ARTIFACTS = REPO / "test-artifacts" / "dashboard"
+PLAYER = 'iframe[title="trust map animation over episodes"]'
+VIEWPORT = {"width": 1400, "height": 1800}
+
+
+@pytest.fixture(scope="module")
+def served_store(small_store, tmp_path_factory):
+    """A copy of the small store (one run without recording) behind a real server on a free port."""
+    root = tmp_path_factory.mktemp("browser") / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    unrecorded = next(r for r in small_store.by_preset["exp3"])
+    drop_recording(root, unrecorded)
+    port = free_port()
+    log = tmp_path_factory.mktemp("logs") / "streamlit.log"
+    proc = start_server(root, port, log)
+    try:
+        yield {"url": f"http://127.0.0.1:{port}", "root": root, "unrecorded": unrecorded, "log": log, "proc": proc}
+    finally:
+        stop_server(proc)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def page(browser):
+    context = browser.new_context(viewport=VIEWPORT)
+    pg = context.new_page()
+    pg.errors = []
+    pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
+    yield pg
+    context.close()
+
+
+def open_view(page, served, path: str, ready: str, timeout: float = 60_000) -> None:
+    page.goto(f"{served['url']}/{path}")
+    page.wait_for_selector(ready, timeout=timeout)
+    settle(page)
+
+
+def settle(page, timeout: float = 30.0) -> None:
+    """Wait until the script run is over (no 'Running...' status) and the page stopped changing."""
+    deadline = time.time() + timeout
+    page.wait_for_timeout(300)
+    while time.time() < deadline:
+        if page.locator('[data-testid="stStatusWidget"]').count() == 0:
+            break
+        page.wait_for_timeout(150)
+    page.wait_for_timeout(400)
+    assert not page.locator('[data-testid="stException"]').count(), page.locator('[data-testid="stException"]').first.inner_text()
+
+
+def shot(page, name: str, full_page: bool = True) -> Path:
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=full_page)
+    return path
+
+
+def player_frame(page):
+    handle = page.wait_for_selector(PLAYER, timeout=60_000)
+    frame = handle.content_frame()
+    frame.wait_for_function("window.tirlPlayer && window.tirlPlayer.framesDrawn > 0", timeout=30_000)
+    return frame
+
+
+COLOR_COUNT_JS = """([selector, rgb, tol]) => {
+  const c = document.querySelector(selector); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+  let n = 0; for (let i = 0; i < d.length; i += 4)
+    if (Math.abs(d[i]-rgb[0]) <= tol && Math.abs(d[i+1]-rgb[1]) <= tol && Math.abs(d[i+2]-rgb[2]) <= tol) n++;
+  return n; }"""
+DISTINCT_JS = """(selector) => { const c = document.querySelector(selector);
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; const s = new Set();
+  for (let i = 0; i < d.length; i += 16) s.add((d[i] << 16) | (d[i+1] << 8) | d[i+2]); return s.size; }"""
+HASH_JS = """(selector) => { const c = document.querySelector(selector);
+  const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let h = 0;
+  for (let i = 0; i < d.length; i += 4) h = (h * 31 + d[i] + 7 * d[i+1] + 13 * d[i+2]) | 0; return h; }"""
+
+
+def vega_drawn(page) -> int:
+    """Vega charts actually rendered (a canvas with painted pixels, or an svg with marks)."""
+    return page.evaluate("""() => { let n = 0;
+      for (const el of document.querySelectorAll('[data-testid="stVegaLiteChart"]')) {
+        const c = el.querySelector('canvas');
+        if (c && c.width > 0) { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          for (let i = 3; i < d.length; i += 400) if (d[i] > 0) { n++; break; } }
+        else if (el.querySelector('svg .mark-line, svg .mark-rect, svg path')) n++; }
+      return n; }""")
+
+
+def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
+    open_view(page, served_store, "", '[data-testid="stDataFrame"]')
+    assert page.get_by_text("Filters (empty = all)").count() == 1
+    assert page.locator('[data-testid="stMetric"]').count() >= 4
+    shot(page, "runs")
+    open_view(page, served_store, "compare", '[data-testid="stVegaLiteChart"]')
+    page.wait_for_function("document.querySelectorAll('[data-testid=stVegaLiteChart] canvas, [data-testid=stVegaLiteChart] svg').length > 0")
+    settle(page)
+    assert vega_drawn(page) >= 1, "the curves are not drawn"
+    assert page.get_by_text("Summary per group").count() == 1
+    assert page.get_by_text("teacher swap at episode 120", exact=False).count() >= 1
+    shot(page, "compare")
+    assert not page.errors
+
+
+def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
+    open_view(page, served_store, "trust", PLAYER)
+    frame = player_frame(page)
+    stats = frame.evaluate("window.tirlPlayer")
+    assert stats["episode"] == 120                                  # opens on the Exp 2 swap
+    assert "swap" in frame.inner_text("#label")
+    canvas = "canvas.trustmap"
+    zone_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0xff, 0x7f, 0x0e], 30])   # teacher 0's zone outline
+    path_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0xd6, 0x24, 0x9f], 40])   # optimal path, magenta
+    wall_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0x2b, 0x2b, 0x2b], 4])
+    assert zone_px > 50 and path_px > 50 and wall_px > 1000, (zone_px, path_px, wall_px)
+    assert frame.evaluate(DISTINCT_JS, canvas) > 5, "the heatmap has no colour variation"
+    shot(page, "trust_swap_episode_120")
+
+    # the in-browser slider: another episode, another picture, no server round trip
+    before = frame.evaluate(HASH_JS, canvas)
+    frame.evaluate("""() => { const s = document.getElementById('slider'); s.value = 239;
+                              s.dispatchEvent(new Event('input')); }""")
+    assert frame.evaluate("window.tirlPlayer.episode") == 239
+    assert frame.evaluate(HASH_JS, canvas) != before
+
+    # play: frames advance in the browser at the chosen rate
+    frame.select_option("#speed", "30")
+    frame.click("#play")
+    page.wait_for_timeout(2500)
+    stats = frame.evaluate("window.tirlPlayer")
+    frame.click("#play")
+    assert stats["playing"] and stats["framesDrawn"] > 40 and stats["fps"] > 20, stats
+    frame.select_option("#mode", "trajectory")
+    assert frame.evaluate(DISTINCT_JS, canvas) > 3
+
+    # the Streamlit episode slider: a rerun, the static maps and the player's start move to the new episode
+    thumb = page.locator('[data-testid="stSlider"] input[type="range"]').first
+    thumb.focus()
+    for _ in range(5):
+        thumb.press("ArrowRight")
+    settle(page)
+    page.wait_for_function("() => document.body.innerText.includes('Episode 125')", timeout=30_000)
+    frame = player_frame(page)
+    assert frame.evaluate("window.tirlPlayer.episode") == 125
+    assert vega_drawn(page) >= 2                                      # trust map + trajectory (Fig 5)
+    shot(page, "trust_episode_125")
+    assert not page.errors
+
+
+def test_trust_two_teachers_side_by_side(page, served_store, small_store):
+    exp4 = small_store.by_preset["exp4"][0]
+    open_view(page, served_store, f"trust?run={exp4}", PLAYER)
+    frame = player_frame(page)
+    assert frame.locator("canvas.trustmap").count() == 2
+    teal = frame.evaluate(COLOR_COUNT_JS, ["canvas.trustmap", [0x17, 0xbe, 0xcf], 30])   # teacher B's zone
+    assert teal > 20
+    shot(page, "trust_exp4_two_teachers")
+
+
+def test_teachers_view_draws_h_policies_and_signals(page, served_store, small_store):
+    exp4 = small_store.by_preset["exp4"][0]
+    open_view(page, served_store, f"teachers?run={exp4}", '[data-testid="stVegaLiteChart"]')
+    page.wait_for_function("document.querySelectorAll('[data-testid=stVegaLiteChart]').length >= 5", timeout=30_000)
+    settle(page)
+    assert vega_drawn(page) >= 5
+    assert page.get_by_text("The H-derived policy vs the actor's policy").count() == 1
+    shot(page, "teachers")
+    assert not page.errors
+
+
+def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
+    recorded = small_store.by_preset["exp2"][0]
+    open_view(page, served_store, f"replay?run={recorded}", '[data-testid="stMain"] [data-testid="stCode"]')
+    assert "rerun " in page.locator('[data-testid="stMain"] [data-testid="stCode"]').first.inner_text()
+    page.get_by_role("button", name="Show in the embedded viewer").click()
+    viewer = page.wait_for_selector('iframe[title^="Rerun web viewer"]', timeout=60_000)
+    src = viewer.get_attribute("src")
+    assert src.startswith("http://127.0.0.1:") and "url=rerun%2Bhttp%3A%2F%2F127.0.0.1" in src
+    with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
+        assert r.status == 200
+    page.wait_for_timeout(3000)   # software WebGL: give the viewer a moment before the screenshot
+    shot(page, "replay_viewer", full_page=False)   # a full-page capture re-renders the WebGL canvas: ~20 s
+    # the same recording again: the viewer process is reused, not started once more
+    page.reload()
+    page.wait_for_selector('iframe[title^="Rerun web viewer"]', timeout=60_000)
+    assert page.wait_for_selector('iframe[title^="Rerun web viewer"]').get_attribute("src") == src
+    page.get_by_role("button", name="Stop the viewer").click()
+    settle(page)
+    assert page.locator('iframe[title^="Rerun web viewer"]').count() == 0
+
+    open_view(page, served_store, f"replay?run={served_store['unrecorded']}", '[data-testid="stAlert"]')
+    assert "has no recording" in page.locator('[data-testid="stAlert"]').first.inner_text()
+    shot(page, "replay_missing_recording")
+
+
+def test_report_view_explains_how_to_make_the_report(page, served_store):
+    open_view(page, served_store, "report", '[data-testid="stAlert"]')
+    assert "tirl reproduce --quick" in page.locator('[data-testid="stAlert"]').first.inner_text()
+    shot(page, "report_missing")
