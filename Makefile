@@ -19,9 +19,8 @@ $(STAMP): pyproject.toml
 demo: install
 	$(BIN)/tirl run --preset exp3 --sparsity 0.6 --seed 0 --out $(RUNS)
 	@echo
-	@echo "Look at it:  $(BIN)/tirl runs --out $(RUNS)      (list the store)"
-	@echo "             $(BIN)/tirl open <run_id> --out $(RUNS)   (Rerun viewer)"
-	@echo "             make dashboard                          (Streamlit on http://127.0.0.1:8501)"
+	@echo "Look at it:  make dashboard                     (Streamlit on http://127.0.0.1:8501: trust maps, curves, replay)"
+	@echo "             $(BIN)/tirl runs --out $(RUNS)      (list the store; tirl open <run_id> opens the Rerun viewer)"
 
 test: install
 	$(BIN)/python -m pytest -q
