@@ -83,7 +83,8 @@ def _summary(result, cfg, run_dir) -> str:
     ]
     if run_dir is not None:
         lines.append(f"stored in  {run_dir}")
-        lines.append(f"replay     tirl open {result.run_id} --out {run_dir.parent.parent}")
+        if (Path(run_dir) / "recording.rrd").exists():
+            lines.append(f"replay     tirl open {result.run_id} --out {Path(run_dir).parent.parent}")
     return "\n".join(lines)
 
 
