@@ -198,3 +198,18 @@ def test_small_row_groups_split_chunks_without_losing_rows(tmp_path):
     meta = pq.read_metadata(store.run_dir(rid) / "steps.parquet")
     assert meta.num_row_groups == -(-mem.info["total_steps"] // 1000)
     assert store.maps(rid).collect().height == 4 * len(mem.episodes)
+
+
+def test_float16_conversion_is_bit_identical_to_numpy():
+    from tirl_logging.parquet_sink import float16_bits
+    rng = np.random.default_rng(0)
+    bits = rng.integers(0, 2 ** 32, 1_000_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, 65504, 65519, 65520, 6.1e-5, 5.96e-8, 2.98e-8, 2.99e-8,
+                        -1e-9, -2.8e-5], dtype=np.float32)
+    for values in (bits, special, (rng.standard_normal(10_000) * 1e-5).astype(np.float32)):
+        with np.errstate(over="ignore"):
+            want = values.astype(np.float16)
+        got = float16_bits(values)
+        nan = np.isnan(want)
+        assert np.array_equal(np.isnan(got), nan)
+        assert np.array_equal(got[~nan].view(np.uint16), want[~nan].view(np.uint16))

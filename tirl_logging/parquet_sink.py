@@ -57,17 +57,52 @@ class BackgroundWriter:
         self._raise()
 
 
-def key_arrays(columns: list[S.Column], values: dict, n: int, schema: pa.Schema) -> dict[str, pa.Array]:
+def float16_bits(values: np.ndarray) -> np.ndarray:
+    """float32 -> float16, round half to even, bit-identical to ``astype(np.float16)``.
+
+    numpy converts values that become float16 subnormals (|x| < 6.1e-5, most TD errors here) one
+    at a time, ~70 ns each; this integer version (after F. Giesen's float_to_half_fast3_rtne)
+    takes ~10 ns for every value."""
+    f = np.ascontiguousarray(values, dtype=np.float32).view(np.uint32)
+    sign = f & np.uint32(0x80000000)
+    a = f ^ sign
+    magic = np.uint32(((127 - 15) + (23 - 10) + 1) << 23)
+    with np.errstate(invalid="ignore", over="ignore"):
+        # subnormal or zero result: a float add aligns the 10 mantissa bits (hardware RNE rounds)
+        small = (a.view(np.float32) + magic.view(np.float32)).view(np.uint32) - magic
+    # normal result: rebias the exponent, add the round-half-to-even bias, drop 13 bits
+    normal = (a + np.uint32((((15 - 127) << 23) + 0xFFF) & 0xFFFFFFFF) + ((a >> np.uint32(13)) & np.uint32(1))) \
+        >> np.uint32(13)
+    out = np.where(a < np.uint32(113 << 23), small, normal)
+    out = np.where(a >= np.uint32((127 + 16) << 23),
+                   np.where(a > np.uint32(255 << 23), np.uint32(0x7E00), np.uint32(0x7C00)), out)
+    return (out | (sign >> np.uint32(16))).astype(np.uint16).view(np.float16)
+
+
+def to_arrow(values: np.ndarray, typ: pa.DataType, null: np.ndarray | None = None) -> pa.Array:
+    """A numpy column as an Arrow array; ``null`` marks missing values. float16 goes through the
+    buffers: ``pa.array`` converts half floats one by one."""
+    if not pa.types.is_float16(typ):
+        return pa.array(values, type=typ, mask=null)
+    half = float16_bits(values)
+    validity, nulls = None, 0
+    if null is not None and null.any():
+        validity = pa.py_buffer(np.packbits(~null, bitorder="little"))
+        nulls = int(null.sum())
+    return pa.Array.from_buffers(pa.float16(), len(half), [validity, pa.py_buffer(half)], null_count=nulls)
+
+
+def key_arrays(values: dict, n: int, schema: pa.Schema) -> dict[str, pa.Array]:
     """The constant key columns of a run for n rows (dictionary arrays: one value, n int32 zeros)."""
     out = {}
-    for col in columns:
+    for col in S.KEY_COLUMNS:
         typ, value = schema.field(col.name).type, values[col.name]
         if value is None:
             out[col.name] = pa.nulls(n, typ)
         elif pa.types.is_dictionary(typ):
             out[col.name] = pa.DictionaryArray.from_arrays(pa.array(np.zeros(n, np.int32)), pa.array([value]))
         else:
-            out[col.name] = pa.array(np.full(n, value, dtype=typ.to_pandas_dtype()), type=typ)
+            out[col.name] = pa.array(np.full(n, value, dtype=S.numpy_dtype(col)), type=typ)
     return out
 
 
@@ -109,7 +144,6 @@ class ParquetSink:
         if sorted(names) != sorted(meta.column_names):
             raise StoreError("the engine's step columns differ from tirl_logging.schema: "
                              f"{sorted(set(names) ^ set(meta.column_names))}")
-        self._half = {c.name for c in self._step_cols if c.half and self.step_floats == "float16"}
         self.schemas = {name: S.arrow_schema(t, n_k, self.step_floats) for name, t in S.TABLES.items()}
         self.paths = {name: self.directory / (TABLE_FILES[name] + PART_SUFFIX) for name in TABLE_FILES}
         self.writers = {name: pq.ParquetWriter(self.paths[name], self.schemas[name], compression="zstd",
@@ -206,26 +240,26 @@ class ParquetSink:
     def _new_step_buffer(self) -> None:
         # A fresh buffer per row group: the previous one belongs to the background writer now.
         rows = self.row_group_rows
-        self._buf = {c.name: np.empty(rows, dtype=np.float16 if c.name in self._half else S.numpy_dtype(c))
-                     for c in self._step_cols}
+        self._buf = {c.name: np.empty(rows, dtype=S.numpy_dtype(c)) for c in self._step_cols}
         self._fill = 0
 
     def _flush_steps(self) -> None:
         buf, n = self._buf, self._fill
         self._new_step_buffer()
-        self._count_zones(buf, n)
         self.steps_written += n
-        # The table is built here and only encoded in the background: the writer thread then needs
-        # the GIL twice per job, which matters while the kernel holds it.
+        self._count_zones(buf, n)
+        # Built here, encoded on the writer thread. The kernel holds the GIL while it runs, so a
+        # thread waiting for the GIL gets it only every switch interval (5 ms): a job that needs
+        # it twice (enter and leave write_table) keeps up, one that needs it per column does not.
         self.background.submit(self._write, "steps", self._steps_table(buf, n))
 
     def _steps_table(self, buf: dict[str, np.ndarray], n: int) -> pa.Table:
         schema = self.schemas["steps"]
-        arrays = key_arrays(list(S.KEY_COLUMNS), self.key, n, schema)
+        arrays = key_arrays(self.key, n, schema)
         for col in self._step_cols:
             values = buf[col.name][:n]
-            mask = np.isnan(values) if col.null_for_nan else None
-            arrays[col.name] = pa.array(values, type=schema.field(col.name).type, mask=mask)
+            arrays[col.name] = to_arrow(values, schema.field(col.name).type,
+                                        np.isnan(values) if col.null_for_nan else None)
         return pa.Table.from_pydict(arrays, schema=schema)
 
     def _count_zones(self, buf: dict[str, np.ndarray], n: int) -> None:
@@ -256,7 +290,7 @@ class ParquetSink:
         ep, n_k = self._episodes, self.n_teachers
         n = len(ep["episode"])
         schema = self.schemas["episodes"]
-        arrays = key_arrays(list(S.KEY_COLUMNS), self.key, n, schema)
+        arrays = key_arrays(self.key, n, schema)
         values: dict[str, np.ndarray | list] = {name: np.asarray(ep[name]) for name in
                                                 ("episode", "length", "success", "reached_goal", "return",
                                                  "steps_total", "wall_time_s")}
@@ -280,7 +314,7 @@ class ParquetSink:
             if pa.types.is_dictionary(typ):
                 arrays[col.name] = pa.array(v, type=pa.string()).dictionary_encode()
             else:
-                v = np.asarray(v).astype(typ.to_pandas_dtype(), copy=False)
+                v = np.asarray(v).astype(S.numpy_dtype(col), copy=False)
                 arrays[col.name] = pa.array(v, type=typ, mask=np.isnan(v) if col.null_for_nan else None)
         return pa.Table.from_pydict(arrays, schema=schema)
 
@@ -319,7 +353,7 @@ class ParquetSink:
     def _maps_table(self, values: np.ndarray, rows: list) -> pa.Table:
         schema = self.schemas["maps"]
         n = len(rows)
-        arrays = key_arrays(list(S.KEY_COLUMNS), self.key, n, schema)
+        arrays = key_arrays(self.key, n, schema)
         arrays["episode"] = pa.array(np.array([r[0] for r in rows], np.int32))
         arrays["map"] = pa.array([r[1] for r in rows], type=pa.string()).dictionary_encode()
         arrays["teacher"] = pa.array(np.array([r[2] for r in rows], np.int8))

@@ -29,6 +29,11 @@ TEACHER_COLORS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40),
 DRAW_HEATMAP, DRAW_WALLS, DRAW_PATH, DRAW_ZONES, DRAW_TRAJECTORY, DRAW_AGENT = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
 
 
+# Heatmaps are float32 in the recording: hover shows the stored value, and converting to float16
+# would cost more CPU than encoding the extra bytes.
+IMAGE_DTYPE, IMAGE_CHANNEL = np.float32, "F32"
+
+
 def teacher_color(k: int) -> tuple[int, int, int]:
     return TEACHER_COLORS[k % len(TEACHER_COLORS)]
 
@@ -207,10 +212,8 @@ def log_styles(rec, meta) -> None:
     """Static styling: heatmap formats and colormaps, agent classes, series names and colours."""
     import rerun as rr
     n, names = meta.maze.size, meta.teachers.names
-    # Heatmaps are float16 in the recording (3 significant digits on hover, half the bytes to encode);
-    # the exact float32 tables are in maps.parquet.
-    fmt = rr.components.ImageFormat(width=n, height=n, color_model="L", channel_datatype="F16")
-    fmt_h = rr.components.ImageFormat(width=2 * n, height=2 * n, color_model="L", channel_datatype="F16")
+    fmt = rr.components.ImageFormat(width=n, height=n, color_model="L", channel_datatype=IMAGE_CHANNEL)
+    fmt_h = rr.components.ImageFormat(width=2 * n, height=2 * n, color_model="L", channel_datatype=IMAGE_CHANNEL)
     # |H| <= 1 / (1 - gamma_teacher): the discounted sum of +-1 feedback.
     bound = 1.0 / max(1e-6, 1.0 - meta.config.agent.gamma_teacher)
     quadrant_mins = np.array([(0, 0), (n, 0), (0, n), (n, n)], dtype=np.float32)
@@ -266,7 +269,7 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None
            rr.TimeColumn("step", sequence=[b["steps_total"] for b in batch])]
 
     def images(path: str, stack: np.ndarray) -> None:
-        buf = np.ascontiguousarray(stack, dtype=np.float16).reshape(len(batch), -1).view(np.uint8)
+        buf = np.ascontiguousarray(stack, dtype=IMAGE_DTYPE).reshape(len(batch), -1).view(np.uint8)
         rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=buf))
 
     def scalars(path: str, values: np.ndarray) -> None:
@@ -297,10 +300,11 @@ def log_step_block(rec, episodes: list[EpisodeSteps], n: int) -> None:
     classes = (np.concatenate([ep.chooser for ep in episodes]).astype(np.int16) + 1).astype(np.uint16)
     rec.send_columns("/maze/agent", indexes=[rr.TimeColumn("step", sequence=steps)],
                      columns=rr.Points2D.columns(positions=cell_centres(states, n), class_ids=classes))
-    strips = []
-    for ep in episodes:
-        path = ep.states if ep.kept < ep.length else np.append(ep.states, ep.last_state)
-        strips.append(cell_centres(path, n))
+    # one strip per episode: its states, then s' of its last step unless the episode was cut
+    paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
+                            for ep in episodes])
+    bounds = np.cumsum([ep.kept + (ep.kept == ep.length) for ep in episodes])[:-1]
+    strips = np.split(cell_centres(paths, n), bounds)
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
                               rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],
@@ -317,7 +321,7 @@ def log_notes(rec, text: str) -> None:
 class RerunSink:
     """Writes ``recording.rrd`` into ``directory`` (recording id = run id)."""
 
-    def __init__(self, directory: str | Path | None = None, *, step_budget: int = 1_000_000,
+    def __init__(self, directory: str | Path | None = None, *, step_budget: int = 500_000,
                  episodes_per_batch: int = 32, steps_per_block: int = 131_072, application_id: str = "tirl") -> None:
         if step_budget < 0 or episodes_per_batch < 1 or steps_per_block < 1:
             raise StoreError("step_budget must be >= 0, episodes_per_batch and steps_per_block >= 1")
@@ -353,6 +357,7 @@ class RerunSink:
         self._first_step: int | None = None
         self._last_state = -1
         self.episodes_logged = 0
+        self._sent_all = False
 
     def chunk(self, columns: dict[str, np.ndarray]) -> None:
         n = len(columns["state"])
@@ -388,13 +393,20 @@ class RerunSink:
         if len(self._episode_batch) >= self.episodes_per_batch:
             self._send_episode_batch()
 
+    def begin_end(self) -> None:
+        """Send what is still buffered; Rerun encodes it on its own threads while other writers close."""
+        if self.rec is None or self._sent_all:
+            return
+        self._send_episode_batch()
+        self._send_head_block()
+        log_step_block(self.rec, list(self.selection.tail), self.n)
+        self._sent_all = True
+
     def end(self, status: str, info: dict) -> None:
         if self.rec is None:
             return
         try:
-            self._send_episode_batch()
-            self._send_head_block()
-            log_step_block(self.rec, list(self.selection.tail), self.n)
+            self.begin_end()
             notes = self._notes(status, info)
             log_notes(self.rec, notes)
             self.rec.flush()

@@ -86,7 +86,8 @@ class RunSink:
                     writer.begin_end()
                 except BaseException as exc:
                     errors.append(f"{name}: {type(exc).__name__}: {exc}")
-        for name, writer in self.writers.items():
+        # Writers with background work (Parquet) close last, so it overlaps the others' closing.
+        for name, writer in reversed(self.writers.items()):
             try:
                 writer.end("failed" if (failed or errors) else status, info)
             except BaseException as exc:

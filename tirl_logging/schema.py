@@ -258,10 +258,11 @@ def polars_schema(table: Table, n_teachers: int) -> pl.Schema:
 def writer_options(table: Table, n_teachers: int) -> dict:
     """pyarrow.parquet.ParquetWriter keyword arguments for the table's encodings."""
     cols = table.expanded(n_teachers)
+    encodings = {c.name: {DELTA: "DELTA_BINARY_PACKED", SPLIT: "BYTE_STREAM_SPLIT"}[c.storage]
+                 for c in cols if c.storage in (DELTA, SPLIT)}
     return dict(
         use_dictionary=[c.name for c in cols if c.storage == DICTIONARY],
-        column_encoding={c.name: "DELTA_BINARY_PACKED" for c in cols if c.storage == DELTA} or None,
-        use_byte_stream_split=[c.name for c in cols if c.storage == SPLIT] or False,
+        column_encoding=encodings or None,
         # Statistics let a glob scan skip files and row groups by key or episode; a map blob has none worth keeping.
         write_statistics=[c.name for c in cols if c.dtype != pl.Binary],
     )
@@ -313,9 +314,9 @@ RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
     ("/maze/optimal_path", "LineStrips2D", "static", "the optimal path through cell centres"),
     ("/maze/zones/t{k}", "Boxes2D", "static", "teacher k's erroneous zones, in the teacher's colour, schedule in the label"),
     ("/maze/start_goal", "Points2D", "static", "start and goal cells"),
-    ("/maze/trust/t{k}", "DepthImage (float16)", "episode, step",
+    ("/maze/trust/t{k}", "DepthImage", "episode, step",
      "trust map of teacher k at the end of the episode, colormap viridis in [0, 1]"),
-    ("/maze/value", "DepthImage (float16)", "episode, step", "critic V at the end of the episode, viridis in [0, 1]"),
+    ("/maze/value", "DepthImage", "episode, step", "critic V at the end of the episode, viridis in [0, 1]"),
     ("/maze/trajectory", "LineStrips2D", "episode, step", "the episode's path (episodes with step data only)"),
     ("/maze/agent", "Points2D", "step", "agent cell per step; class id = who chose the action (0 actor, k+1 teacher k)"),
     ("/h/t{k}/values", "DepthImage (2n x 2n)", "episode, step",
@@ -453,7 +454,7 @@ def render_markdown() -> str:
         *[f"| `{p}` | {a} | {t} | {c} |" for p, a, t, c in RERUN_ENTITIES],
         "",
         "Size budget: step-level data (`/maze/agent`, `/maze/trajectory`) is kept for at most "
-        "`RerunSink(step_budget=1_000_000)` steps. Runs within the budget keep every step. Longer runs (a "
+        "`RerunSink(step_budget=500_000)` steps (about 8 MB). Runs within the budget keep every step. Longer runs (a "
         "no-teacher 60x60 run has 3-4 M steps) keep the first episodes while they fit in half the budget "
         "(episode 0 always, cut to half the budget if longer) and the last episodes that fit in the rest; "
         "per-episode data (maps, curves) is kept for every episode. The selection is written into the "

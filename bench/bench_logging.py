@@ -1,0 +1,134 @@
+"""Logging cost, side by side: null sink vs Parquet + Rerun, bytes per step, a 100-run store scan.
+
+    python bench/bench_logging.py                 # exp3 and the no-teacher preset on 60x60, 100-run scan
+    python bench/bench_logging.py --repeats 5 --scan-runs 100 --keep /tmp/bench-store
+
+Wall times are the minimum over repeats, null and logged runs interleaved (so a burst of load on a
+shared machine hits both); the logged run includes everything up to the folder renamed into place.
+CPU is the process's user + system time (all threads: the Parquet writer and Rerun's encoders run
+beside the kernel), which a busy machine inflates less than wall time. The machine's load average
+is printed: on 2 cores, other processes make the background writers wait and the wall ratio grow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import polars as pl  # noqa: E402
+
+import tirl_logging  # noqa: E402
+from tirl_core.config import load_config  # noqa: E402
+from tirl_core.runner import NullSink, run, run_id_for  # noqa: E402
+
+
+def cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def timed(cfg, sink) -> tuple[float, float, object]:
+    c, t = cpu_seconds(), time.perf_counter()
+    result = run(cfg, sink)
+    return time.perf_counter() - t, cpu_seconds() - c, result
+
+
+def compare(preset: str, repeats: int, root: Path) -> dict:
+    cfg = load_config(preset)
+    rows = {"null": [], "parquet": [], "rerun": [], "both": []}
+    sinks = {"null": NullSink, "parquet": lambda: tirl_logging.make_run_sink(root, rerun=False),
+             "rerun": lambda: tirl_logging.make_run_sink(root, parquet=False),
+             "both": lambda: tirl_logging.make_run_sink(root)}
+    result = None
+    for _ in range(repeats):
+        for name, make in sinks.items():
+            wall, cpu, result = timed(cfg, make())
+            rows[name].append((wall, cpu))
+    run_dir = tirl_logging.open_store(root).run_dir(run_id_for(cfg))
+    size = {p.name: p.stat().st_size for p in run_dir.iterdir()}
+    steps = result.total_steps
+    best = {k: (min(w for w, _ in v), min(c for _, c in v)) for k, v in rows.items()}
+    return {"preset": preset, "steps": steps, "episodes": result.episodes, "best": best,
+            "median": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
+            "steps_bytes": size["steps.parquet"] / steps,
+            "parquet_bytes": sum(v for k, v in size.items() if k.endswith(".parquet")) / steps,
+            "rrd_bytes": size["recording.rrd"] / steps, "size": size}
+
+
+def build_scan_store(root: Path, n_runs: int) -> float:
+    """n complete runs (exp1 and exp3 on 60x60, five sparsities, seeds), Parquet only."""
+    t = time.perf_counter()
+    plan = [(p, sp, seed) for seed in range(n_runs) for p in ("exp3", "exp1") for sp in (0.2, 0.4, 0.6, 0.8, 1.0)]
+    done = {r for r in tirl_logging.open_store(root).runs(status="complete")["run_id"]} if root.exists() else set()
+    for preset, sp, seed in plan[:n_runs]:
+        cfg = load_config(preset, sparsity=sp, seed=seed)
+        if run_id_for(cfg) not in done:
+            run(cfg, tirl_logging.make_run_sink(root, rerun=False))
+    return time.perf_counter() - t
+
+
+def scan_query(root: Path) -> pl.DataFrame:
+    """A typical cross-run question: mean episode length per experiment and sparsity, episodes 0-50."""
+    store = tirl_logging.open_store(root)  # a fresh store: manifests and footers are read again
+    return (store.episodes(sort=False).filter(pl.col("episode") <= 50)
+            .group_by("experiment", "sparsity").agg(pl.col("length").mean(), pl.len()).collect())
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--presets", nargs="+", default=["exp3", "none"])
+    p.add_argument("--scan-runs", type=int, default=100)
+    p.add_argument("--keep", help="folder for the scan store (reused when it exists; default: a temp folder)")
+    args = p.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-logging-"))
+    try:
+        print(f"load average at start: {', '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
+        t = time.perf_counter()
+        run(load_config("exp3", sets=["maze.size=12", "teachers.0.zones.0.edge=4"]),
+            tirl_logging.make_run_sink(tmp / "warm"))  # compile the kernel, start Rerun once
+        print(f"warm-up (kernel compile or cache load, first Rerun recording of the process): "
+              f"{time.perf_counter() - t:.2f} s\n")
+        results = [compare(preset, args.repeats, tmp / preset) for preset in args.presets]
+        print(f"{'60x60 preset':14}{'steps':>11}{'episodes':>9}{'null s':>9}{'parquet':>9}{'rerun':>9}"
+              f"{'both':>9}{'ratio':>7}{'cpu ratio':>10}{'median ratio':>13}")
+        for r in results:
+            b, m = r["best"], r["median"]
+            print(f"{r['preset']:14}{r['steps']:>11,}{r['episodes']:>9}{b['null'][0]:>9.3f}{b['parquet'][0]:>9.3f}"
+                  f"{b['rerun'][0]:>9.3f}{b['both'][0]:>9.3f}{b['both'][0] / b['null'][0]:>7.2f}"
+                  f"{b['both'][1] / b['null'][1]:>10.2f}{m['both'] / m['null']:>13.2f}")
+        print(f"\n{'bytes per step':14}{'steps.parquet':>15}{'all parquet':>13}{'recording.rrd':>15}")
+        for r in results:
+            print(f"{r['preset']:14}{r['steps_bytes']:>15.2f}{r['parquet_bytes']:>13.2f}{r['rrd_bytes']:>15.2f}")
+        for r in results:
+            print(f"  {r['preset']}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sorted(r["size"].items())
+                                                   if not k.endswith(".json")))
+        if args.scan_runs:
+            root = Path(args.keep) if args.keep else tmp / "scan"
+            built = build_scan_store(root, args.scan_runs)
+            n = tirl_logging.open_store(root).runs(status="complete").height
+            times = []
+            for _ in range(5):
+                t = time.perf_counter()
+                out = scan_query(root)
+                times.append(time.perf_counter() - t)
+            print(f"\nscan of a {n}-run store (built in {built:.1f} s): episodes <= 50, mean length per experiment "
+                  f"x sparsity ({out.height} groups): median {statistics.median(times) * 1e3:.0f} ms, "
+                  f"best {min(times) * 1e3:.0f} ms (fresh Store each time: manifests, footers, scan)")
+        print(f"load average at end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
