@@ -7,6 +7,7 @@ writing overlaps the compiled kernel. Encodings come from ``schema`` (see docs/s
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import queue
 import threading
@@ -19,6 +20,8 @@ import pyarrow.parquet as pq
 from . import schema as S
 from .errors import StoreError
 from .layout import PART_SUFFIX, PARTIAL_SUFFIX, TABLE_FILES
+
+MAPS_GROUP_BYTES = 32 << 20
 
 
 class BackgroundWriter:
@@ -44,7 +47,8 @@ class BackgroundWriter:
 
     def _raise(self) -> None:
         if self._error is not None:
-            raise StoreError(f"writing Parquet failed: {type(self._error).__name__}: {self._error}")
+            first = (str(self._error).splitlines() or [""])[0]
+            raise StoreError(f"writing Parquet failed: {type(self._error).__name__}: {first}")
 
     def submit(self, fn, *args) -> None:
         self._raise()
@@ -328,7 +332,9 @@ class ParquetSink:
 
     def _new_maps_buffer(self) -> None:
         per_episode = sum(n for _, _, n in self._maps_layout)
-        self._maps_values = np.empty(self.maps_group_episodes * per_episode, dtype=np.float32)
+        # A row group holds maps_group_episodes episodes, fewer on big mazes (about 32 MB at most).
+        self._maps_group = max(1, min(self.maps_group_episodes, MAPS_GROUP_BYTES // (4 * per_episode)))
+        self._maps_values = np.empty(self._maps_group * per_episode, dtype=np.float32)
         self._maps_fill = 0
         self._maps_rows: list[tuple[int, str, int, int]] = []
 
@@ -342,7 +348,7 @@ class ParquetSink:
             self._maps_rows.append((episode, kind, k, n))
         self._maps_fill = fill
         self._last_maps_episode = episode
-        if len(self._maps_rows) >= self.maps_group_episodes * len(self._maps_layout):
+        if len(self._maps_rows) >= self._maps_group * len(self._maps_layout):
             self._flush_maps()
 
     def _flush_maps(self) -> None:
@@ -377,6 +383,5 @@ class ParquetSink:
 
 def _copy_maps(summary):
     """A copy of a summary's tables (the runner's arrays are only valid during the call)."""
-    from dataclasses import replace
-    return replace(summary, trust=summary.trust.copy(), h=summary.h.copy(), v=summary.v.copy(),
+    return dataclasses.replace(summary, trust=summary.trust.copy(), h=summary.h.copy(), v=summary.v.copy(),
                    policy=summary.policy.copy())
