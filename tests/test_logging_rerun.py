@@ -156,3 +156,26 @@ def test_zone_boxes_square_and_masks():
     mask[2, 3] = True
     mins, sizes = zone_boxes([{"kind": "mask", "cells": []}], mask)
     assert mins.tolist() == [[0, 1], [3, 2]] and sizes.tolist() == [[3, 1], [1, 1]]
+
+
+def test_the_default_blueprint_lays_out_maze_h_curves_and_text(small_store):
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp4"][0]
+    reader = rc.RrdReader(store.recording_path(rid))
+    views, queries, timeline = {}, {}, None
+    for chunk in reader.stream(store=reader.blueprints()[0]).to_chunks():
+        batch = chunk.to_record_batch()
+        row = {name: batch.column(name)[0].as_py() for name in batch.schema.names}
+        if "ViewBlueprint:space_origin" in row:
+            views[row["ViewBlueprint:display_name"][0]] = row["ViewBlueprint:space_origin"][0]
+        if "ViewContents:query" in row:
+            queries[chunk.entity_path.rsplit("/", 1)[0]] = row["ViewContents:query"]
+        if "TimePanelBlueprint:timeline" in row:
+            timeline = row["TimePanelBlueprint:timeline"][0]
+    assert timeline == "episode"
+    assert views["maze · trust in teacher A"] == "/maze" and views["maze · trust in teacher B"] == "/maze"
+    assert views["H · teacher B (quadrant per action)"] == "/h/t1"
+    assert {views[v] for v in ("episode length", "instructions", "feedback", "mean trust in / out of zone")} == {
+        "/curves/episode_length", "/curves/instructions", "/curves/feedback", "/curves/trust"}
+    assert views["config"] == "/config" and views["notes"] == "/notes"
+    assert ["+ /maze/**", "- /maze/trust/**", "+ /maze/trust/t1", "- /maze/value"] in queries.values()
