@@ -182,8 +182,9 @@ def _episode_columns() -> tuple[Column, ...]:
     cols = [
         Column("episode", pl.Int32, "episode index, 0-based"),
         Column("length", pl.Int64, "steps in the episode"),
-        Column("success", pl.Boolean, "the goal was reached within size^2 steps"),
-        Column("reached_goal", pl.Boolean, "the goal was reached (false: cut after step_cut_factor * size^2 steps)"),
+        Column("success", pl.Boolean, "the goal was reached within size^2 steps", storage=PLAIN),
+        Column("reached_goal", pl.Boolean, "the goal was reached (false: cut after step_cut_factor * size^2 steps)",
+               storage=PLAIN),
         Column("return", pl.Float64, "sum of environment rewards of the episode", storage=SPLIT),
         Column("steps_total", pl.Int64, "steps of the run up to the end of this episode (global_step of its last step + 1)",
                storage=DELTA),
@@ -426,6 +427,7 @@ def render_markdown() -> str:
         "- `dictionary`: RLE_DICTIONARY. Small integer codes and the constant key columns cost almost nothing.",
         "- `delta`: DELTA_BINARY_PACKED for counters and states (consecutive states differ by 0, +-1 or +-n).",
         "- `byte_stream_split`: BYTE_STREAM_SPLIT for floats, which lets zstd compress their exponent bytes.",
+        "- `plain`: booleans (bit-packed) and the map blobs.",
         "- Step-level floats (`td_agent`, `trust_t{k}`, `td_teacher_t{k}`) are stored as IEEE float16 by "
         "default and read back as Float32: 11 significant bits, relative error <= 2^-11 (4.9e-4); trust in "
         "[0.5, 1] to within 2.4e-4; magnitudes below 6.1e-5 (subnormal) to within 3e-8 absolute. The decisions "
