@@ -69,6 +69,26 @@ def bars_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str,
     return alt.layer(bars, whiskers).properties(title=title, width=width)
 
 
+def points_ci_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str, *, title: str = "",
+                    log_x: bool = False, width: int = 300, value_title: str | None = None,
+                    color: str | None = None) -> alt.Chart:
+    """A dot per category with its 95% CI as a whisker (works on a log axis, unlike bars from zero).
+
+    ``color``: optional column coloring the dots (e.g. a highlighted reference row)."""
+    data = table.with_columns(pl.col(category).cast(pl.Utf8))
+    scale = alt.Scale(type="log") if log_x else alt.Scale(zero=False)
+    base = alt.Chart(data).encode(y=alt.Y(f"{category}:N", sort=None, title=None))
+    whiskers = base.mark_rule(color="#555555", strokeWidth=1.5).encode(
+        x=alt.X(f"{lo}:Q", scale=scale, title=value_title or value), x2=f"{hi}:Q")
+    enc = {"x": alt.X(f"{value}:Q", scale=scale),
+           "tooltip": [f"{category}:N", alt.Tooltip(f"{value}:Q", format=",.0f"),
+                       alt.Tooltip(f"{lo}:Q", format=",.0f"), alt.Tooltip(f"{hi}:Q", format=",.0f")]}
+    if color:
+        enc["color"] = alt.Color(f"{color}:N", legend=None, scale=alt.Scale(range=["#1f77b4", "#d62728"]))
+    dots = base.mark_point(filled=True, size=60, color="#1f77b4").encode(**enc)
+    return alt.layer(whiskers, dots).properties(title=title, width=width)
+
+
 # ----------------------------------------------------------------------------- maze and trust maps
 
 def _cells_frame(values: np.ndarray, walls: np.ndarray) -> pl.DataFrame:
