@@ -395,20 +395,12 @@ def forget_store() -> None:
 
 # ----------------------------------------------------------------------------- comparisons (cached numbers)
 
-BOOT_BUDGET = 20_000_000  # floats a bootstrap may hold at once (runs x episodes x resamples): ~160 MB
-
-
-def n_boot_for(n_runs: int, n_episodes: int) -> int:
-    """Resamples for a band: 1000 (the report's) unless a huge group would need gigabytes."""
-    from dashboard.stats import N_BOOT
-    return int(np.clip(BOOT_BUDGET // max(1, n_runs * n_episodes), 200, N_BOOT))
-
-
 @st.cache_data(max_entries=64, show_spinner=False)
 def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
                  episode_range: tuple[int, int] | None, label: str) -> tuple[pl.DataFrame, pl.DataFrame, int, dict]:
-    """Center and 95% band per group (dashboard.stats.group_curves), the per-run lines, the number
-    of resamples used, and the runs that could not be read. ``labels``: (run_id, group label)."""
+    """Center and 95% band per group, the per-run lines, the number of resamples, and the runs that
+    could not be read. ``labels``: (run_id, group label). stats.group_curves_fast gives the
+    report's numbers (group_curves, 1000 resamples) at interactive speed."""
     from dashboard import stats
     run_ids = tuple(r for r, _ in labels)
     frame, bad = episodes(k, run_ids, ("length", "success", value))
@@ -418,13 +410,13 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
         return empty, pl.DataFrame(), 0, bad
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
     frame = frame.join(groups, on="run_id", how="inner").filter(pl.col(value).is_not_null())
-    sizes = frame.group_by(label).agg(pl.col("run_id").n_unique().alias("n"), pl.col("episode").max().alias("e"))
-    n_boot = n_boot_for(int(sizes["n"].max()), int(sizes["e"].max()) + 1) if sizes.height else 0
-    curves = stats.group_curves(frame, label, value=value, estimator=estimator, smooth=smooth,
-                                episode_range=episode_range, n_boot=n_boot)
+    n_boot = stats.N_BOOT
+    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
+                                     episode_range=episode_range, n_boot=n_boot)
     per_run = []
+    parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
-        m, eps, runs = stats.run_matrix(frame.filter(pl.col(label) == g), value, stats.PAD_NONE, smooth, episode_range)
+        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, smooth, episode_range)
         if not runs:
             continue
         rr, ee = np.nonzero(~np.isnan(m))
@@ -469,3 +461,15 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
                                  phases=phases(doc, teacher), series=series, trajectory=traj))
     return build(built, canvas_px=canvas_px)
+
+
+def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:
+    """Every k-th episode of each line when the chart would draw more than ``max_points`` points
+    (the browser's Vega render grows with them), keeping each line's last episode and ``keep``.
+    Statistics are computed on every episode before this; only the drawing is thinned (as W&B
+    samples long lines). Returns the frame and k."""
+    if frame.height <= max_points:
+        return frame, 1
+    k = -(-frame.height // max_points)
+    last = pl.col("episode") == pl.col("episode").max().over(by)
+    return frame.filter((pl.col("episode") % k == 0) | last | pl.col("episode").is_in(list(keep))), k

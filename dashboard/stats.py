@@ -144,3 +144,104 @@ def summary_table(episodes: pl.DataFrame, runs: pl.DataFrame, group: str, succes
                      "episodes_to_converge": ec, "episodes_to_converge_lo": ec_lo, "episodes_to_converge_hi": ec_hi,
                      "final_success_rate": fs, "final_success_rate_lo": fs_lo, "final_success_rate_hi": fs_hi})
     return pl.DataFrame(rows, schema_overrides={group: per_run.schema[group]}) if rows else pl.DataFrame()
+
+
+# ----------------------------------------------------------------------------- the same bands, faster (dashboard)
+#
+# ``bootstrap_band`` materialises every resample, (n_boot, runs, episodes), and reduces it with
+# nanmean / nanquantile: ~1.4 s (mean) and ~4 s (IQM) for 500 runs, too slow for an interactive
+# control. The functions below draw the very same resamples (same generator, same calls) but use
+# only how often each run was drawn: the mean is a matrix product, the IQM a weighted mean over
+# ranks, the quantiles np.quantile on NaN-free columns. Results equal bootstrap_band's up to
+# floating-point summation order (tests/test_dashboard_parts.py checks it).
+
+_FAST_CHUNK = 2_000_000   # resample-by-run-by-episode cells handled at once by the IQM path
+
+
+def _resample_counts(n_runs: int, n_boot: int, seed: int) -> np.ndarray:
+    """(n_boot, n_runs) how often each run is drawn in each resample, from bootstrap_band's draws."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n_runs, size=(n_boot, n_runs))
+    flat = idx + (np.arange(n_boot) * n_runs)[:, None]
+    return np.bincount(flat.ravel(), minlength=n_boot * n_runs).reshape(n_boot, n_runs)
+
+
+def _weighted_mean(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    valid = ~np.isnan(matrix)
+    total = counts @ np.where(valid, matrix, 0.0)
+    n = counts @ valid.astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return total / n
+
+
+def _weighted_iqm(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """iqm() of every resample, from the sorted runs and their draw counts (ranks as in iqm)."""
+    order = np.argsort(matrix, axis=0, kind="stable")                       # NaN last, like np.sort
+    values = np.take_along_axis(matrix, order, axis=0)
+    valid = ~np.isnan(values)
+    clean = np.where(valid, values, 0.0)
+    n_boot, n_runs = counts.shape
+    n_ep = matrix.shape[1]
+    small = np.int16 if n_runs < 2 ** 15 else np.int64                     # counts never exceed n_runs
+    counts = counts.astype(small)
+    gappy = not valid.all()
+    out = np.empty((n_boot, n_ep))
+    step = max(1, _FAST_CHUNK // max(1, n_runs * n_ep))
+    for b0 in range(0, n_boot, step):
+        w = counts[b0:b0 + step][:, order]                                   # (b, runs sorted, episodes)
+        n_valid = (np.einsum("bje,je->be", w, valid.astype(small)) if gappy
+                   else np.full((w.shape[0], n_ep), n_runs, dtype=small))
+        lo = np.floor(n_valid * 0.25).astype(small)[:, None, :]
+        hi = np.minimum(np.maximum(np.ceil(n_valid * 0.75).astype(small), lo[:, 0] + 1), n_valid)[:, None, :]
+        upto = np.cumsum(w, axis=1, dtype=small)
+        kept = np.minimum(upto, hi)
+        np.subtract(upto, w, out=upto)                                       # ranks before each run
+        np.maximum(upto, lo, out=upto)
+        np.subtract(kept, upto, out=kept)
+        np.maximum(kept, 0, out=kept)                                        # ranks of each run kept
+        if gappy:
+            kept *= valid
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[b0:b0 + step] = np.einsum("bje,je->be", kept, clean) / kept.sum(axis=1)
+    return out
+
+
+def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float = 0.95, n_boot: int = N_BOOT,
+                        seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """bootstrap_band's (center, low, high), computed from resample counts (see above)."""
+    n_runs = matrix.shape[0]
+    center = _estimate(matrix, estimator)
+    if n_runs < 2:
+        return center, center.copy(), center.copy()
+    counts = _resample_counts(n_runs, n_boot, seed)
+    boots = _weighted_iqm(counts, matrix) if estimator == "iqm" else _weighted_mean(counts, matrix)
+    alpha = (1.0 - ci) / 2.0
+    lo, hi = np.full(matrix.shape[1], np.nan), np.full(matrix.shape[1], np.nan)
+    clean = ~np.isnan(boots).any(axis=0)
+    if clean.any():
+        lo[clean], hi[clean] = np.quantile(boots[:, clean], [alpha, 1.0 - alpha], axis=0)
+    if (~clean).any():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            lo[~clean], hi[~clean] = np.nanquantile(boots[:, ~clean], [alpha, 1.0 - alpha], axis=0)
+    return center, lo, hi
+
+
+def group_curves_fast(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
+                      ci: float = 0.95, smooth: int = 1, pad: str = PAD_LAST,
+                      episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
+    """group_curves with bootstrap_band_fast: the same frame, the same numbers, interactive speed."""
+    frames = []
+    parts = episodes.partition_by(group, as_dict=True, maintain_order=False)   # one pass, not a filter per group
+    for g in episodes.select(group).unique().sort(group)[group].to_list():
+        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range)
+        if not runs:
+            continue
+        center, lo, hi = bootstrap_band_fast(m, estimator, ci, n_boot)
+        frames.append(pl.DataFrame({
+            group: [g] * len(eps), "episode": eps, "center": center, "lo": lo, "hi": hi,
+            "n_runs": np.sum(~np.isnan(m), axis=0)}, schema_overrides={group: episodes.schema[group]}))
+    if not frames:
+        return pl.DataFrame(schema={group: episodes.schema.get(group, pl.Utf8), "episode": pl.Int64,
+                                    "center": pl.Float64, "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64})
+    return pl.concat(frames).drop_nulls("center")

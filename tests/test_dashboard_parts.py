@@ -112,10 +112,33 @@ def test_teacher_zones_draw_any_geometry():
     assert data.phases(doc, 1) == [(0, "expert"), (30, "erroneous")]
 
 
-def test_bootstrap_budget_bounds_memory():
-    assert data.n_boot_for(20, 240) == 1000
-    assert data.n_boot_for(500, 3000) == 200
-    assert 200 <= data.n_boot_for(100, 1000) < 1000
+@pytest.mark.parametrize("estimator", ["mean", "iqm"])
+def test_fast_bands_equal_the_reports_bands(estimator):
+    from dashboard import stats
+    rng = np.random.default_rng(3)
+    m = rng.lognormal(4, 1, (17, 130))
+    m[2, 90:] = np.nan                                  # a run that stopped early (pad='none')
+    m[:, 125:] = np.nan                                 # episodes nobody reached
+    m[5, 10] = m[6, 10]                                 # ties
+    for a, b in zip(stats.bootstrap_band(m, estimator, n_boot=300, seed=4),
+                    stats.bootstrap_band_fast(m, estimator, n_boot=300, seed=4)):
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        np.testing.assert_allclose(a[~np.isnan(a)], b[~np.isnan(b)], rtol=1e-12)
+
+
+def test_fast_group_curves_equal_group_curves(small_store):
+    import tirl_logging
+
+    from dashboard import stats
+    eps = tirl_logging.open_store(small_store.root).episodes().select("run_id", "experiment", "episode", "length",
+                                                                       "success").collect()
+    for estimator in ("mean", "iqm"):
+        slow = stats.group_curves(eps, "experiment", estimator=estimator, smooth=5, episode_range=(3, 150))
+        fast = stats.group_curves_fast(eps, "experiment", estimator=estimator, smooth=5, episode_range=(3, 150))
+        assert slow.columns == fast.columns and slow.height == fast.height
+        for col in ("center", "lo", "hi"):
+            np.testing.assert_allclose(slow[col].to_numpy(), fast[col].to_numpy(), rtol=1e-12)
+        assert slow["n_runs"].to_list() == fast["n_runs"].to_list()
 
 
 def test_episodes_read_survives_a_corrupt_file(small_store, tmp_path):

@@ -38,6 +38,9 @@ if left_out:
     st.caption(f"{len(left_out)} selected run(s) are not complete (running, failed or stale) and are left out.")
 
 experiments = sorted(scope_runs["experiment"].unique().to_list())
+# Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
+MAX_CURVE_POINTS = 4000
+MAX_SEED_POINTS = 20000
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version"}
 
@@ -129,24 +132,40 @@ all_swaps = sorted({e for s in swaps.values() for e in s})
 swap_episode = next((e for e in all_swaps if ep_range[0] <= e <= ep_range[1]), None)
 
 title = f"{VALUES[value]} ({'IQM' if estimator == 'iqm' else 'mean'}, 95% bootstrap band over seeds)"
-chart = charts.curves_chart(curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
-                            per_run=per_run if per_seed and per_run.height else None,
-                            y_title=VALUES[value], width=760, height=380)
+shown_curves, every = data.thin_for_display(curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
+shown_runs = None
+if per_seed and per_run.height:
+    shown_runs, _ = data.thin_for_display(per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
+chart = charts.curves_chart(shown_curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
+                            per_run=shown_runs, y_title=VALUES[value], width=760, height=380)
 st.altair_chart(chart, key="compare_chart")
 notes = [f"{len(labels)} runs in {curves[label].n_unique()} group(s); bands from {n_boot} bootstrap resamples of the runs"]
 if smooth > 1:
     notes.append(f"smoothed over {smooth} episodes")
+if every > 1:
+    notes.append(f"drawn every {every} episodes (statistics use all; the exports and the curves CSV have every one)")
 if swaps:
     notes.append("teacher swap at episode " + ", ".join(f"{e} ({exp})" for exp, s in swaps.items() for e in s))
 notes.append("a run that stopped (converged) keeps its last-10-episode mean in the band")
 st.caption("; ".join(notes) + ".")
 
 stem = f"compare_{value}_by_{'_'.join(group_cols) or 'all'}"
-e1, e2, _ = st.columns([1, 1, 5])
-e1.download_button("Figure PNG", lambda: charts.chart_bytes(chart, "png"), file_name=f"{stem}.png",
+
+
+def full_chart():
+    """The exported figure: every episode (the page may draw a thinned copy)."""
+    return charts.curves_chart(curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
+                               per_run=per_run if per_seed and per_run.height else None, y_title=VALUES[value],
+                               width=760, height=380)
+
+
+e1, e2, e3, _ = st.columns([1, 1, 1, 4])
+e1.download_button("Figure PNG", lambda: charts.chart_bytes(full_chart(), "png"), file_name=f"{stem}.png",
                    mime="image/png", on_click="ignore", icon=":material/image:", key="compare_png")
-e2.download_button("Figure SVG", lambda: charts.chart_bytes(chart, "svg"), file_name=f"{stem}.svg",
+e2.download_button("Figure SVG", lambda: charts.chart_bytes(full_chart(), "svg"), file_name=f"{stem}.svg",
                    mime="image/svg+xml", on_click="ignore", icon=":material/draw:", key="compare_svg")
+e3.download_button("Curves CSV", lambda: curves.write_csv(), file_name=f"{stem}_curves.csv", mime="text/csv",
+                   on_click="ignore", icon=":material/table:", key="compare_curves_csv")
 
 # ----------------------------------------------------------------------------- summary per group
 st.subheader("Summary per group")
@@ -164,10 +183,11 @@ if table is not None and table.height:
                  column_config={"total_steps": "total steps [95% CI]",
                                 "episodes_to_converge": "episodes to convergence [95% CI] (converged runs)",
                                 "final_success_rate": "final success rate [95% CI] (last 10 episodes)"})
-    t1, t2, _ = st.columns([1, 1, 5])
+    t1, t2, _ = st.columns([1, 2, 4])
     t1.download_button("Table CSV", table.write_csv(), file_name=f"{stem}_summary.csv", mime="text/csv",
                        on_click="ignore", icon=":material/table:", key="compare_csv")
-    with st.expander("Total steps per group (bars with 95% CI)"):
+    # A second chart only on demand: every Vega chart on the page costs the browser its render.
+    if t2.toggle("total steps as bars (95% CI)", value=False, key="compare_bars_on"):
         st.altair_chart(charts.bars_chart(table, label, "total_steps", "total_steps_lo", "total_steps_hi",
                                           title="total steps to the end of training", log_x=True),
                         key="compare_bars", width="content")

@@ -1,0 +1,115 @@
+"""Time the Compare view over a big store, server side (AppTest) and in a real browser.
+
+    PYTHONPATH=.:tests .venv/bin/python tests/dashboard_support.py /tmp/store500 20   # 500 real runs, ~1 min
+    .venv/bin/python bench/bench_dashboard.py /tmp/store500 [--browser]
+
+Server side: one AppTest session; the first run of Compare reads the store, later runs hit the
+caches (st.cache_data) or recompute only what a changed control needs. Browser: the real server and
+Chromium; time from navigation (or from a control change) until the script run is over and the
+chart is painted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(REPO), str(REPO / "tests")]
+
+
+def server_side(root: Path, repeats: int) -> None:
+    from streamlit.testing.v1 import AppTest
+    os.environ["TIRL_RUNS"] = str(root)
+    at = AppTest.from_file(str(REPO / "dashboard" / "app.py"), default_timeout=600)
+    at.switch_page("views/compare.py")
+
+    def timed(label: str, action) -> float:
+        t = time.perf_counter()
+        action()
+        dt = time.perf_counter() - t
+        assert not at.exception, [e.value for e in at.exception]
+        print(f"  {label:44s} {dt:6.2f} s")
+        return dt
+
+    runs = None
+    print(f"Compare over {root} (AppTest, server side)")
+    timed("first load (cold caches)", at.run)
+    caption = next(c.value for c in at.caption if "runs in" in c.value)
+    runs = caption.split(" runs in")[0]
+    warm = [timed(f"rerun, warm ({i + 1})", at.run) for i in range(repeats)]
+    timed("smoothing 1 -> 11 (curves recomputed)", lambda: at.slider(key="compare_smooth").set_value(11).run())
+    timed("group by variant (curves + summary)", lambda: at.multiselect(key="compare_group").set_value(["variant"]).run())
+    timed("group by experiment, sparsity again (cached)",
+          lambda: at.multiselect(key="compare_group").set_value(["experiment", "sparsity"]).run())
+    timed("IQM", lambda: at.radio(key="compare_estimator").set_value("iqm").run())
+    timed("per-seed lines on", lambda: at.toggle(key="compare_per_seed").set_value(True).run())
+    timed("experiment = exp2 only", lambda: at.multiselect(key="compare_experiments").set_value(["exp2"]).run())
+    print(f"  ({runs} runs; warm rerun median {statistics.median(warm):.2f} s)")
+
+
+def browser(root: Path) -> None:
+    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
+    from playwright.sync_api import sync_playwright
+    port = free_port()
+    proc = start_server(root, port, Path("/tmp/bench_dashboard_streamlit.log"))
+    # the run is over and the curves chart is painted (Vega draws on a canvas, or an svg)
+    painted = """() => { if (document.querySelector('[data-testid="stStatusWidget"]')) return false;
+        const el = document.querySelector('[data-testid="stVegaLiteChart"]'); if (!el) return false;
+        const c = el.querySelector('canvas');
+        if (c && c.width) { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+          for (let i = 3; i < d.length; i += 400) if (d[i] > 0) return true; return false; }
+        return !!el.querySelector('svg path'); }"""
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            page = b.new_page(viewport={"width": 1400, "height": 1400})
+            print(f"Compare over {root} (real server + Chromium)")
+            for label in ("first load (cold server caches)", "reload (new session, warm caches)", "reload again"):
+                t = time.perf_counter()
+                page.goto(f"http://127.0.0.1:{port}/compare")
+                page.wait_for_timeout(150)
+                page.wait_for_function(painted, timeout=600_000, polling=50)
+                print(f"  {label:44s} {time.perf_counter() - t:6.2f} s")
+            # switching views inside the app (sidebar link): no page load, the usual way to arrive
+            for label in ("Runs -> Compare (sidebar)", "Runs -> Compare again"):
+                page.goto(f"http://127.0.0.1:{port}/")
+                page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]') && "
+                                       "document.querySelector('[data-testid=\"stDataFrame\"]')", timeout=600_000)
+                t = time.perf_counter()
+                page.locator('[data-testid="stSidebarNav"] a', has_text="Compare").click()
+                page.wait_for_timeout(100)
+                page.wait_for_function(painted, timeout=600_000, polling=50)
+                print(f"  {label:44s} {time.perf_counter() - t:6.2f} s")
+            # what a page load costs before any view code: the Report view without a report
+            t = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{port}/report")
+            page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]') && "
+                                   "document.querySelector('[data-testid=\"stAlert\"]')", timeout=600_000, polling=50)
+            print(f"  {'(baseline: page load of the empty Report view)':44s} {time.perf_counter() - t:6.2f} s")
+            page.goto(f"http://127.0.0.1:{port}/compare")
+            page.wait_for_function(painted, timeout=600_000, polling=50)
+            toggle = page.get_by_text("log y")
+            t = time.perf_counter()
+            toggle.click()
+            page.wait_for_timeout(150)
+            page.wait_for_function(painted, timeout=600_000, polling=50)
+            print(f"  {'toggle log y (rerun, cached data)':44s} {time.perf_counter() - t:6.2f} s")
+            b.close()
+    finally:
+        stop_server(proc)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("root", type=Path)
+    ap.add_argument("--browser", action="store_true", help="also time the real server in Chromium")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    server_side(args.root, args.repeats)
+    if args.browser:
+        browser(args.root)
