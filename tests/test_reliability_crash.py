@@ -25,7 +25,7 @@ from tirl_core.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 # A dozen small runs, some of a few seconds (sparsity 0 is slow), so kills land mid-run and mid-write.
-GRID = ["--preset", "exp3,exp4", "--sparsity", "0,0.2,0.6", "--seeds", "2", "--set", "maze.size=14",
+GRID = ["--preset", "exp3,exp4", "--sparsity", "0,0.2,0.6", "--seeds", "2", "--set", "maze.size=16",
         "--no-rerun", "--quiet"]
 N_RUNS = 12
 TIMING = {"wall_time_s", "started", "finished"}
@@ -58,23 +58,39 @@ def reference_store(tmp_path_factory) -> Path:
     return out
 
 
+def _wait_for_run_in_flight(out: Path, proc: subprocess.Popen, timeout: float = 60) -> bool:
+    """True once some run folder is being written (hidden .tmp- folder), False if the sweep ended."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if any(out.glob("*/.tmp-*")):
+            return True
+        time.sleep(0.02)
+    return False
+
+
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path, reference_store):
     out = tmp_path / "store"
     rng = random.Random(7)
     kills = 0
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    for _ in range(4):
+    for _ in range(6):
         proc = subprocess.Popen(_sweep_cmd(out, "--jobs", "2"), env=env, start_new_session=True,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(1.5, 4.0))
+        # kill while a run is in flight, at a random point of its life (start, steps, finalize)
+        if _wait_for_run_in_flight(out, proc):
+            time.sleep(rng.uniform(0.0, 0.4))
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at once, mid-whatever
+            os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, at once
             kills += 1
         proc.wait()
-        # whatever the moment, no folder is reported complete unless it is a whole result
-        for run_id in _complete_ids(out) if out.exists() else []:
-            tirl_logging.open_store(out).manifest(run_id)
-    assert kills >= 2, "the sweep finished before most kills: make the grid slower"
+        # whatever the moment, every run reported complete reads back whole
+        store = tirl_logging.open_store(out)
+        for run_id in _complete_ids(out):
+            store.episodes(run_id).collect()
+        if kills >= 3 and len(_complete_ids(out)) < N_RUNS:
+            break
+    assert kills >= 3, f"only {kills} kills landed before the sweep finished"
+    assert len(_complete_ids(out)) < N_RUNS, "the kills left nothing to resume"
     assert main(["sweep", *GRID, "--out", str(out), "--jobs", "2"]) == 0
     complete = _complete_ids(out)
     assert complete == _complete_ids(reference_store)
