@@ -225,7 +225,8 @@ GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR = "#1a9850", "#d73027", "#9e9e9e"
 def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *, zones: list[list[dict]] | None = None,
                  path: list | None = None, title: str = "", cell: int = 9, highlight: tuple[int, int] | None = None,
                  teacher_names: list[str] | None = None) -> alt.Chart:
-    """Greedy action per free cell as an arrow, green where it is optimal, red where not.
+    """Greedy action per free cell as an arrow (a coloured cell when cells are under 9 px), green
+    where it is optimal, red where not, grey where there is no preference.
 
     ``actions``: (n, n) int, -1 where there is no preference (untouched H, uniform policy);
     ``optimal``: (n, n, 4) bool, the expert's actions. Zones and the optimal path as in trust maps.
@@ -241,13 +242,21 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
                           "arrow": [ARROWS[a] if a >= 0 else "·" for a in acts], "action": kind})
     qx = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
     qy = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
-    arrows = alt.Chart(frame).mark_text(fontSize=max(6, int(cell * 1.1)), fontWeight="bold", baseline="middle").encode(
-        x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
-        color=alt.Color("action:N", title="greedy action",
-                        scale=alt.Scale(domain=["optimal", "not optimal", "no preference"],
-                                        range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR])),
-        tooltip=["row:O", "col:O", "arrow:N", "action:N"])
-    layers = [base, arrows]
+    color = alt.Color("action:N", title="greedy action",
+                      scale=alt.Scale(domain=["optimal", "not optimal", "no preference"],
+                                      range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR]))
+    tooltip = ["row:O", "col:O", "arrow:N", "action:N"]
+    if cell >= 9:   # arrows are legible
+        marks = alt.Chart(frame).mark_text(fontSize=int(cell * 1.1), fontWeight="bold", baseline="middle").encode(
+            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
+            color=color, tooltip=tooltip)
+    else:           # a big maze: one coloured cell per state (the arrow in the tooltip)
+        frame = frame.with_columns((pl.col("x") - 0.5).alias("x0"), (pl.col("x") + 0.5).alias("x1"),
+                                   (pl.col("y") - 0.5).alias("y0"), (pl.col("y") + 0.5).alias("y1"))
+        marks = alt.Chart(frame).mark_rect(opacity=0.85).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
+            color=color, tooltip=tooltip)
+    layers = [base, marks]
     if highlight is not None:
         r, c = highlight
         box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})

@@ -118,6 +118,12 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
     open_view(page, served_store, "", '[data-testid="stDataFrame"]')
     assert page.get_by_text("Filters (empty = all)").count() == 1
     assert page.locator('[data-testid="stMetric"]').count() >= 4
+    # tick the first two rows of the table (the grid is a canvas: click its row-marker column)
+    box = page.locator('[data-testid="stDataFrame"]').first.bounding_box()
+    for row in (0, 1):
+        page.mouse.click(box["x"] + 18, box["y"] + 35 * (row + 1) + 17)
+        settle(page)
+    page.wait_for_function("() => document.body.innerText.includes('2 selected')", timeout=30_000)
     shot(page, "runs")
     open_view(page, served_store, "compare", '[data-testid="stVegaLiteChart"]')
     page.wait_for_function("document.querySelectorAll('[data-testid=stVegaLiteChart] canvas, [data-testid=stVegaLiteChart] svg').length > 0")

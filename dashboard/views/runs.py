@@ -3,6 +3,9 @@ the other views work on."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
+
 import polars as pl
 import streamlit as st
 
@@ -74,7 +77,7 @@ def from_widget() -> None:
 
 
 st.subheader(f"{filtered.height} of {runs.height} runs")
-b = st.columns([1.3, 1.3, 1, 4])
+b = st.columns([1.3, 1.9, 1.4, 2])
 b[0].button(f"Select these {filtered.height}", key="select_filtered", icon=":material/check_box:",
             on_click=select, args=(filtered_ids,))
 b[1].button("Add them to the selection", key="add_filtered", icon=":material/add:", on_click=add, args=(filtered_ids,))
@@ -85,17 +88,34 @@ selected = [r for r in data.selected_runs() if r in known]
 st.session_state[SELECTION_WIDGET] = selected
 st.multiselect("Selected runs (used by Compare, Trust, Teachers, Replay)", all_ids, key=SELECTION_WIDGET,
                on_change=from_widget, placeholder="none: the other views use every complete run",
-               help="Pick runs one by one here, or with the buttons above from the filtered table.")
+               help="Tick rows in the table, pick runs here one by one, or take the filtered table with the buttons.")
 
 shown_cols = [c for c in ("run_id", "experiment", "status", "variant", "sparsity", "seed", "teacher_setup",
                           "episodes", "total_steps", "converged", "outcome", "wall_time_s", "error")
               if c in filtered.columns]
-table = filtered.with_columns(pl.col("run_id").is_in(selected).alias("selected")).select(["selected"] + shown_cols)
-st.dataframe(table, hide_index=True, width="stretch", key="runs_table",
-             column_config={"selected": st.column_config.CheckboxColumn("sel", width="small"),
-                            "wall_time_s": st.column_config.NumberColumn("wall time (s)", format="%.2f"),
+
+
+def from_table(table_key: str, ids: list[str]) -> None:
+    """Ticked rows of the (filtered) table replace the selection among those rows; selected runs
+    hidden by the filters stay selected."""
+    ticked = {ids[i] for i in st.session_state[table_key].selection.rows if i < len(ids)}
+    shown = set(ids)
+    data.set_selected([r for r in data.selected_runs() if r not in shown] + [r for r in ids if r in ticked])
+
+
+# The table's ticks show the shared selection: a new key whenever the selection or the rows change,
+# so the table is drawn again from ``selection_default`` instead of keeping stale ticks.
+chosen = set(selected)
+table_key = "runs_table_" + hashlib.sha1(("|".join(filtered_ids) + "#" + "|".join(sorted(chosen))).encode()).hexdigest()[:12]
+st.dataframe(filtered.select(shown_cols), hide_index=True, width="stretch", key=table_key,
+             on_select=functools.partial(from_table, table_key, filtered_ids), selection_mode="multi-row",
+             selection_default={"selection": {"rows": [i for i, r in enumerate(filtered_ids) if r in chosen],
+                                              "columns": []}},
+             column_config={"wall_time_s": st.column_config.NumberColumn("wall time (s)", format="%.2f"),
                             "total_steps": st.column_config.NumberColumn("total steps", format="localized"),
                             "sparsity": st.column_config.NumberColumn("sparsity", format="%g")})
+st.caption(f"{len(chosen)} selected" + (f" ({len(chosen - set(filtered_ids))} hidden by the filters)"
+                                         if chosen - set(filtered_ids) else "") + ". Tick rows to select them.")
 
 problems = filtered.filter(pl.col("status") != data.COMPLETE)
 if problems.height:
@@ -107,5 +127,5 @@ if problems.height:
 
 with st.expander("Every column (flattened config)"):
     st.dataframe(filtered, hide_index=True, width="stretch")
-    st.download_button("Download the filtered runs (CSV)", filtered.write_csv(), file_name="runs.csv",
+    st.download_button("Download the filtered runs (CSV)", lambda: filtered.write_csv(), file_name="runs.csv",
                        mime="text/csv", on_click="ignore", icon=":material/download:")

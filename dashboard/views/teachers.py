@@ -86,7 +86,7 @@ if h is not None and pi is not None:
     free = ~walls
     h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
     pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
-    cell = max(4, min(26, 360 // n))
+    cell = max(4, min(26, 380 // n))
     pc = st.columns(2)
     for where, actions, title, key_ in ((pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
                                         (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
