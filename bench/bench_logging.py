@@ -64,13 +64,18 @@ def compare(preset: str, repeats: int, root: Path) -> dict:
             "rrd_bytes": size["recording.rrd"] / steps, "size": size}
 
 
+SCAN_GUARD = ["train.max_episodes=400", "train.step_cut_factor=20"]  # bounds a run that never converges
+
+
 def build_scan_store(root: Path, n_runs: int) -> float:
-    """n complete runs (exp1 and exp3 on 60x60, five sparsities, seeds), Parquet only."""
+    """n complete runs (exp1 and exp3 on 60x60, sparsities 0.2-1.0, seeds), Parquet only. A guard
+    caps episodes (400) and episode length (20 size^2): some seeds of exp3 at sparsity 1.0 never
+    converge (100 M steps and counting), which would time the engine, not the scan."""
     t = time.perf_counter()
     plan = [(p, sp, seed) for seed in range(n_runs) for p in ("exp3", "exp1") for sp in (0.2, 0.4, 0.6, 0.8, 1.0)]
-    done = {r for r in tirl_logging.open_store(root).runs(status="complete")["run_id"]} if root.exists() else set()
+    done = set(tirl_logging.open_store(root).runs(status="complete")["run_id"]) if root.exists() else set()
     for preset, sp, seed in plan[:n_runs]:
-        cfg = load_config(preset, sparsity=sp, seed=seed)
+        cfg = load_config(preset, sets=SCAN_GUARD, sparsity=sp, seed=seed)
         if run_id_for(cfg) not in done:
             run(cfg, tirl_logging.make_run_sink(root, rerun=False))
     return time.perf_counter() - t

@@ -14,7 +14,6 @@ from typing import Any, Iterable
 
 import numpy as np
 import polars as pl
-import pyarrow.parquet as pq
 
 from . import layout as L
 from . import schema as S
@@ -216,19 +215,23 @@ class Store:
         return [self._entry(rid, result=True, by_id=by_id) for rid in dict.fromkeys(run_ids)]
 
     def _check_parquet(self, path: Path) -> None:
-        """Read the footer once per file version, so a truncated or foreign file is a StoreError now,
-        not a polars error deep inside someone's query."""
+        """A truncated or foreign file is a StoreError now, not a polars error deep inside someone's
+        query. Checks the magic bytes and footer length (12 bytes read, once per file version);
+        damage inside a file that keeps its footer surfaces as a polars error when read."""
         try:
             st = path.stat()
-        except OSError:
-            raise StoreError(f"{path}: missing") from None
-        key = (str(path), st.st_size, st.st_mtime_ns)
-        if key in self._checked:
-            return
-        try:
-            pq.read_metadata(path)
-        except Exception as exc:
-            raise StoreError(f"{path}: corrupt Parquet file ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+            key = (str(path), st.st_size, st.st_mtime_ns)
+            if key in self._checked:
+                return
+            with open(path, "rb") as fh:
+                head = fh.read(4)
+                fh.seek(max(0, st.st_size - 8))
+                tail = fh.read(8)
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        footer = int.from_bytes(tail[:4], "little") if len(tail) == 8 else -1
+        if head != b"PAR1" or tail[4:] != b"PAR1" or not 0 < footer <= st.st_size - 12:
+            raise StoreError(f"{path}: corrupt Parquet file (truncated or not Parquet: {st.st_size} bytes)")
         self._checked[key] = None
 
     def _scan(self, table: str, run_ids, sort: bool) -> pl.LazyFrame:
@@ -311,7 +314,7 @@ class Store:
                 return episodes, np.zeros((0,), np.float32)
             n = int(df["size"][0])
             flat = float32_blobs(df["values"])
-        except pl.exceptions.PolarsError as exc:
+        except (pl.exceptions.PolarsError, OSError, ValueError) as exc:
             raise StoreError(f"{path}: cannot read maps ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
         shape = (len(df), n, n) if kind in ("trust", "v") else (len(df), n, n, 4)
         if flat.size != int(np.prod(shape)):
