@@ -455,7 +455,13 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
         for name, col in (("trust in zone", f"trust_in_zone_t{teacher}"), ("trust outside zone", f"trust_out_zone_t{teacher}")):
             if col in frame.columns:
                 series[name] = (frame["episode"].to_numpy(), frame[col].cast(pl.Float64).fill_null(np.nan).to_numpy())
-        traj = trajectories(k, run_id, teacher) if with_trajectory else None
+        traj = None
+        if with_trajectory:
+            try:
+                traj = trajectories(k, run_id, teacher)
+            except READ_ERRORS as exc:   # the maps still animate; the page says why the paths are missing
+                _log.warning("no trajectories for %s: %s", run_id, one_line(exc))
+                title = f"{title} (no trajectories: steps unreadable)"
         built.append(PlayerPanel(title=title, walls=doc["walls"], episodes=eps, maps=maps, path=doc["optimal_path"],
                                  start=doc["start"], goal=doc["goal"], teacher=teacher, zones=teacher_zones(doc),
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),

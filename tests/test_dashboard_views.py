@@ -76,7 +76,11 @@ def damaged_store(small_store, tmp_path_factory) -> dict:
     corrupt_parquet(root, corrupt, "episodes")
     unrecorded = by_preset(small_store, "exp4", 0)
     drop_recording(root, unrecorded)
-    return {"root": root, "corrupt": corrupt, "unrecorded": unrecorded}
+    no_steps = by_preset(small_store, "exp2", 1)
+    corrupt_parquet(root, no_steps, "steps")
+    no_maps = by_preset(small_store, "exp4", 1)
+    corrupt_parquet(root, no_maps, "maps")
+    return {"root": root, "corrupt": corrupt, "unrecorded": unrecorded, "no_steps": no_steps, "no_maps": no_maps}
 
 
 # ----------------------------------------------------------------------------- Runs
@@ -196,6 +200,19 @@ def test_trust_side_by_side_two_teachers_and_two_runs(store_root, small_store, m
     partner = at.selectbox(key=f"trust_partner_{exp4}").value
     panels = player(at)["panels"]
     assert len(panels) == 2 and partner != exp4 and len(charts(at)) >= 4
+
+
+def test_trust_and_teachers_survive_corrupt_steps_and_maps(damaged_store, monkeypatch):
+    at = open_view(damaged_store["root"], "trust", monkeypatch, query={"run": damaged_store["no_steps"]})
+    assert at.selectbox(key="trust_run").value == damaged_store["no_steps"]
+    assert "no trajectories" in player(at)["panels"][0]["title"]       # the maps still animate
+    assert "Could not read the steps" in texts(at, "error")             # Fig 5 says why it is missing
+    assert any("after episode 120" in json.dumps(s) for s in charts(at))
+    for view in ("trust", "teachers"):
+        at = open_view(damaged_store["root"], view, monkeypatch, query={"run": damaged_store["no_maps"]})
+        assert "corrupt Parquet" in texts(at, "error")
+    at.selectbox(key="teachers_run").set_value(damaged_store["unrecorded"]).run()   # another run still works
+    assert not at.exception and len(charts(at)) >= 5
 
 
 def test_trust_query_param_cannot_name_a_path(store_root, monkeypatch):
