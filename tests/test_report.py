@@ -1,0 +1,244 @@
+"""`tirl reproduce --quick` end to end on a small maze, and the report's numbers checked against
+direct polars queries over the same store (no dashboard.report helper in the recomputation).
+
+One quick reproduction (20x20 maze, 3 seeds, 129 runs) is made per module; every test reads it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from dashboard import report, stats
+from tirl_core.cli import main
+from tirl_core.config import ReadingConfig
+
+pytestmark = pytest.mark.slow
+
+QUICK = ["reproduce", "--quick", "--set", "maze.size=20", "--jobs", "2", "--no-rerun", "--quiet"]
+FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig5b", "fig5c", "fig6", "fig7a",
+           "fig7b", "fig8_exp2_readings", "fig8_exp3_readings", "fig8_exp4_readings"]
+# A loose bound: the quick grid takes ~1-2 min on 2 idle cores; a trapped run without the episode
+# budget (tirl_core/reproduce.py) would take far longer.
+MAX_SECONDS = 900
+
+
+@dataclasses.dataclass
+class Reproduction:
+    root: Path
+    report_dir: Path
+    seconds: float
+    exit_code: int
+
+
+@pytest.fixture(scope="module")
+def repro(tmp_path_factory) -> Reproduction:
+    root = tmp_path_factory.mktemp("repro") / "runs"
+    t0 = time.perf_counter()
+    code = main([*QUICK, "--out", str(root)])
+    seconds = time.perf_counter() - t0
+    print(f"\nquick reproduce (20x20): {seconds:.0f} s")
+    return Reproduction(root, root / "report", seconds, code)
+
+
+@pytest.fixture(scope="module")
+def measurements(repro) -> pl.DataFrame:
+    return report.claim_measurements(repro.root)
+
+
+def paper_filter() -> pl.Expr:
+    """The paper reading: every reading_* key column at its default (straight from the config)."""
+    default = dataclasses.asdict(ReadingConfig())
+    return pl.all_horizontal([pl.col(f"reading_{k}") == v for k, v in default.items()])
+
+
+def scan(root: Path, experiment: str, table: str) -> pl.LazyFrame:
+    return pl.scan_parquet(str(root / experiment / "*" / f"{table}.parquet"), missing_columns="insert",
+                           extra_columns="ignore")
+
+
+def reported(meas: pl.DataFrame, claim: str, quantity: str, variant: str = "paper") -> pl.DataFrame:
+    out = meas.filter((pl.col("claim") == claim) & (pl.col("variant") == variant)
+                      & (pl.col("quantity") == quantity))
+    assert out.height, f"no {claim} / {quantity} rows for {variant}"
+    return out
+
+
+# ----------------------------------------------------------------------------- end to end
+
+def test_quick_reproduce_runs_end_to_end(repro):
+    assert repro.exit_code == 0
+    assert repro.seconds < MAX_SECONDS, f"quick reproduce took {repro.seconds:.0f} s"
+    assert (repro.report_dir / "report.md").is_file()
+
+
+def test_every_figure_is_written_as_png_and_svg_and_linked(repro):
+    text = (repro.report_dir / "report.md").read_text()
+    for name in FIGURES:
+        png, svg = repro.report_dir / f"{name}.png", repro.report_dir / f"{name}.svg"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert png.stat().st_size > 5_000, name
+        assert "<svg" in svg.read_text()[:2000], name
+        assert f"]({name}.png)" in text and f"({name}.svg)" in text, f"{name} not linked from report.md"
+
+
+def test_report_states_every_claim_with_a_verdict_per_reading(repro, measurements):
+    text = (repro.report_dir / "report.md").read_text()
+    verdicts = report.claim_verdicts(measurements)
+    for claim in report.CLAIMS:
+        assert f"### {claim.id} — {claim.title}" in text
+        assert claim.criterion[:60] in text
+        paper = verdicts.filter((pl.col("claim") == claim.id) & (pl.col("variant") == "paper"))
+        assert paper.height == 1, claim.id
+        assert paper["verdict"][0] in report.VERDICT_MARK
+    # the readings and baselines are judged too (quick grid: Exp 2-4 at sparsity 0.6)
+    for variant in ("literal", "td_gate=abs", "trust=off", "trust=oracle"):
+        assert verdicts.filter(pl.col("variant") == variant).height > 0, variant
+    # grid and store size are stated
+    n_runs = len(list(repro.root.glob("*/*/run.json")))
+    assert f"{n_runs} run folders" in text and "on disk" in text
+
+
+def test_claims_csv_is_what_claim_measurements_returns(repro, measurements):
+    written = pl.read_csv(repro.report_dir / "claims.csv", schema_overrides=report.MEASUREMENT_SCHEMA)
+    assert written.height == measurements.height
+    for col in ("value", "lo", "hi"):
+        a, b = written[col].to_numpy(), measurements[col].to_numpy()
+        assert np.allclose(np.nan_to_num(a, nan=-1e300), np.nan_to_num(b, nan=-1e300), rtol=1e-12, atol=0), col
+
+
+def test_verdicts_follow_from_the_test_rows(measurements):
+    verdicts = report.claim_verdicts(measurements)
+    for row in verdicts.iter_rows(named=True):
+        tests = measurements.filter((pl.col("claim") == row["claim"]) & (pl.col("variant") == row["variant"])
+                                    & pl.col("test").is_not_null() & pl.col("passes").is_not_null())
+        cells = tests.group_by("unit").agg(pl.col("passes").all())
+        passed = int(cells["passes"].sum()) if cells.height else 0
+        assert row["units_judged"] == cells.height
+        assert row["units_passed"] == passed
+        expected = (report.NOT_MEASURABLE if cells.height == 0 else report.REPRODUCED if passed == cells.height
+                    else report.PARTLY if passed else report.NOT_REPRODUCED)
+        assert row["verdict"] == expected
+
+
+# ----------------------------------------------------------------------------- numbers vs direct queries
+
+def test_exp1_total_steps_and_rho_match_a_direct_query(repro, measurements):
+    per_run = (scan(repro.root, "exp1", "episodes").filter(paper_filter())
+               .group_by("run_id", "sparsity", "seed").agg(pl.col("length").sum().alias("total"))
+               .collect().sort("sparsity", "seed"))
+    assert per_run.height == 9
+    rows = reported(measurements, "E1.faster", "mean total steps")
+    for s in (0.0, 0.6, 1.0):
+        values = per_run.filter(pl.col("sparsity") == s)["total"].cast(pl.Float64).to_numpy()
+        row = rows.filter(pl.col("sparsity") == s).row(0, named=True)
+        assert row["value"] == pytest.approx(values.mean(), rel=1e-12)
+        assert row["n"] == len(values)
+        _, lo, hi = stats.mean_ci(values, 0.95, 1000, 0)  # same resamples: same seed, same run order
+        assert (row["lo"], row["hi"]) == pytest.approx((lo, hi), rel=1e-12)
+    # the manifests agree with the episode table
+    manifests = pl.concat([pl.read_json(p).select("run_id", "total_steps")
+                           for p in (repro.root / "exp1").glob("*/run.json")], how="diagonal_relaxed")
+    joined = per_run.join(manifests, on="run_id")
+    assert (joined["total"] == joined["total_steps"]).all()
+    # Spearman's rho over all runs, ranks by polars
+    xs = per_run["sparsity"].rank("average").to_numpy()
+    ys = per_run["total"].rank("average").to_numpy()
+    rho = float(np.corrcoef(xs, ys)[0, 1])
+    reported_rho = reported(measurements, "E1.faster", "Spearman rho(sparsity, total steps)")["value"][0]
+    assert reported_rho == pytest.approx(rho, abs=1e-12)
+    text = (repro.report_dir / "report.md").read_text()
+    assert report._fmt(reported_rho) in text
+
+
+def test_exp3_trajectory_trust_in_zone_matches_a_direct_query(repro, measurements):
+    steps = scan(repro.root, "exp3", "steps").filter(paper_filter() & (pl.col("sparsity") > 0))
+    last = steps.group_by("run_id").agg(pl.col("episode").max())
+    cells = (steps.join(last, on=["run_id", "episode"], how="semi")
+             .sort("run_id", "step")
+             .group_by("run_id", "sparsity", "state")
+             .agg(pl.col("trust_t0").last().cast(pl.Float64), pl.col("in_zone_t0").first()))
+    per_run = (cells.group_by("run_id", "sparsity", "in_zone_t0").agg(pl.col("trust_t0").mean())
+               .collect().sort("sparsity", "run_id"))
+    for quantity, inside in (("trust on last-episode trajectory cells inside the zone", True),
+                             ("trust on last-episode trajectory cells outside the zone", False)):
+        rows = reported(measurements, "E3.trust", quantity)
+        for s in (0.6, 1.0):
+            values = per_run.filter((pl.col("sparsity") == s) & (pl.col("in_zone_t0") == inside))["trust_t0"]
+            row = rows.filter(pl.col("sparsity") == s).row(0, named=True)
+            if values.len() < 2:
+                assert row["value"] is None
+                continue
+            assert row["n"] == values.len()
+            assert row["value"] == pytest.approx(float(values.mean()), rel=1e-9)
+            # the verdict's rule, applied by hand: low inside / high outside the zone vs Tthr = 0.6
+            assert row["passes"] == (row["hi"] < 0.6 if inside else row["lo"] > 0.6)
+
+
+def test_exp2_drop_matches_a_direct_query(repro, measurements):
+    eps = scan(repro.root, "exp2", "episodes").filter(paper_filter() & (pl.col("sparsity") > 0))
+    per_run = (eps.group_by("run_id", "sparsity").agg(
+        pl.col("length").filter(pl.col("episode").is_between(120, 129)).mean().alias("post"),
+        pl.col("length").filter(pl.col("episode").is_between(110, 119)).mean().alias("pre"))
+        .with_columns((pl.col("post") / pl.col("pre")).log10().alias("drop")).collect())
+    rows = reported(measurements, "E2.drop", "mean log10(length 120-129 / length 110-119)")
+    for s in (0.6, 1.0):
+        values = per_run.filter(pl.col("sparsity") == s)["drop"].to_numpy()
+        row = rows.filter(pl.col("sparsity") == s).row(0, named=True)
+        assert row["value"] == pytest.approx(values.mean(), rel=1e-9)
+        assert row["passes"] == (row["lo"] > 0)
+
+
+def test_trust_model_benefit_matches_a_direct_query(repro, measurements):
+    """B.trust-model for the paper reading: mean total steps with trust off / with the trust model."""
+    def totals(filter_expr: pl.Expr, experiment: str) -> np.ndarray:
+        return (scan(repro.root, experiment, "episodes").filter(filter_expr & (pl.col("sparsity") == 0.6))
+                .group_by("run_id").agg(pl.col("length").sum()).collect()["length"].cast(pl.Float64).to_numpy())
+    off = pl.col("reading_trust") == "off"
+    for exp in ("exp2", "exp3", "exp4"):
+        ratio = totals(off, exp).mean() / totals(paper_filter(), exp).mean()
+        row = measurements.filter((pl.col("claim") == "B.trust-model") & (pl.col("variant") == "paper")
+                                  & (pl.col("experiment") == exp)).row(0, named=True)
+        assert row["value"] == pytest.approx(ratio, rel=1e-12)
+
+
+def test_report_rebuilds_from_the_store_alone(repro, tmp_path):
+    """A second report from the same store (no engine) gives the same claims table."""
+    path = report.build_report(repro.root, tmp_path / "again", quick=True)
+    again = pl.read_csv(path.parent / "claims.csv", schema_overrides=report.MEASUREMENT_SCHEMA)
+    first = pl.read_csv(repro.report_dir / "claims.csv", schema_overrides=report.MEASUREMENT_SCHEMA)
+    assert again.equals(first)
+
+
+def test_trajectory_metrics_handle_a_run_that_never_enters_the_zone():
+    cells = pl.DataFrame({"run_id": ["a", "a"], "state": [0, 1], "trust_t0": [0.9, 0.8],
+                          "in_zone_t0": [False, False]})
+    out = report.trajectory_summary(cells, pl.DataFrame({"run_id": ["a"], "n_teachers": [1]}), 1)
+    row = out.row(0, named=True)
+    assert row["traj_own_t0"] is None and row["traj_out_t0"] == pytest.approx(0.85)
+    assert row["traj_zone_frac"] == 0.0
+
+
+def test_greedy_path_stops_at_goal_or_loop():
+    walls = np.zeros((3, 3), dtype=bool)
+    policy = np.zeros((3, 3, 4))
+    policy[:, :, 1] = 1.0            # always right ...
+    policy[:, 2, :] = [0, 0, 1, 0]   # ... then down the last column
+    path, reached = report.greedy_path(policy, walls, (0, 0), (2, 2))
+    assert reached and path == [(0, 0), (0, 1), (0, 2), (1, 2), (2, 2)]
+    policy[0, 1] = [0, 0, 0, 1]      # (0, 1) points back left: a loop
+    path, reached = report.greedy_path(policy, walls, (0, 0), (2, 2))
+    assert not reached and path == [(0, 0), (0, 1)]
+
+
+def test_spearman_and_stratified_bootstrap():
+    assert report.spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert math.isnan(report.spearman([1, 1, 1], [1, 2, 3]))
+    value, lo, hi = report.stratified_bootstrap({0: np.arange(10.0)}, lambda g: g[0].mean())
+    assert value == 4.5 and lo < 4.5 < hi
