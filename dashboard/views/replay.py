@@ -41,9 +41,8 @@ run_id = ui.pick_run(k, scope, "replay_run", prefer)
 path = data.attempt(f"the recording of {run_id}", data.recording_path, k, run_id)
 if path is None:
     st.warning(f"Run `{run_id}` has no recording (`recording.rrd`): it was run with `--no-rerun`, or by a sweep "
-               "that records only the paper runs. Re-run it without `--no-rerun` to get one, e.g. "
-               f"`tirl run --preset {data.run_row(k, run_id).get('experiment', 'exp2')} --seed "
-               f"{data.run_row(k, run_id).get('seed', 0)} --out {k.root}`.", icon=":material/videocam_off:")
+               "that records only the paper runs. Run the same command again without `--no-rerun` to record it "
+               "(the run id, derived from the config and seed, stays the same).", icon=":material/videocam_off:")
     st.stop()
 
 size_mb = path.stat().st_size / 1e6
