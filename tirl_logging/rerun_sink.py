@@ -254,11 +254,28 @@ def log_styles(rec, meta) -> None:
 
 def h_mosaic(h: np.ndarray, n: int) -> np.ndarray:
     """(E, S, 4) teacher values -> (E, 2n, 2n) images, one maze-shaped quadrant per action in action
-    order: top-left up, top-right right, bottom-left down, bottom-right left."""
-    h = h.reshape(len(h), n, n, 4)
-    top = np.concatenate([h[..., 0], h[..., 1]], axis=2)
-    bottom = np.concatenate([h[..., 2], h[..., 3]], axis=2)
-    return np.concatenate([top, bottom], axis=1)
+    order: top-left up, top-right right, bottom-left down, bottom-right left (one transposed copy)."""
+    quads = np.asarray(h).reshape(len(h), n, n, 2, 2)           # action a = 2 * quadrant_row + quadrant_col
+    return np.ascontiguousarray(quads.transpose(0, 3, 1, 4, 2)).reshape(len(h), 2 * n, 2 * n)
+
+
+def image_buffers(stack: np.ndarray):
+    """E images (any shape, contiguous float32) as Rerun's ImageBuffer column, without a copy:
+    ``DepthImage.columns(buffer=ndarray)`` copies each image twice on the way to Arrow."""
+    import pyarrow as pa
+    import rerun as rr
+    flat = np.ascontiguousarray(stack, dtype=IMAGE_DTYPE).reshape(-1).view(np.uint8)
+    per = flat.size // len(stack)
+    offsets = pa.array(np.arange(0, flat.size + 1, per, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, pa.array(flat), type=rr.components.ImageBufferBatch._ARROW_DATATYPE)
+
+
+def positions(points: np.ndarray):
+    """(N, 2) float32 points as Rerun's Position2D column, without a copy."""
+    import pyarrow as pa
+    import rerun as rr
+    flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
+    return pa.FixedSizeListArray.from_arrays(flat, type=rr.components.Position2DBatch._ARROW_DATATYPE)
 
 
 def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None:
@@ -269,8 +286,7 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None
            rr.TimeColumn("step", sequence=[b["steps_total"] for b in batch])]
 
     def images(path: str, stack: np.ndarray) -> None:
-        buf = np.ascontiguousarray(stack, dtype=IMAGE_DTYPE).reshape(len(batch), -1).view(np.uint8)
-        rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=buf))
+        rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=image_buffers(stack)))
 
     def scalars(path: str, values: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
@@ -299,7 +315,7 @@ def log_step_block(rec, episodes: list[EpisodeSteps], n: int) -> None:
     steps = np.concatenate([ep.first_step + np.arange(ep.kept, dtype=np.int64) for ep in episodes])
     classes = (np.concatenate([ep.chooser for ep in episodes]).astype(np.int16) + 1).astype(np.uint16)
     rec.send_columns("/maze/agent", indexes=[rr.TimeColumn("step", sequence=steps)],
-                     columns=rr.Points2D.columns(positions=cell_centres(states, n), class_ids=classes))
+                     columns=rr.Points2D.columns(positions=positions(cell_centres(states, n)), class_ids=classes))
     # one strip per episode: its states, then s' of its last step unless the episode was cut
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
