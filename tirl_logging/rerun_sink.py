@@ -271,7 +271,7 @@ def image_buffers(stack: np.ndarray):
 
 
 def positions(points: np.ndarray):
-    """(N, 2) float32 points as Rerun's Position2D column, without a copy."""
+    """(N, 2) float32 points as an Arrow fixed-size list array (the items of a line strip column)."""
     import pyarrow as pa
     import rerun as rr
     flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).reshape(-1))
@@ -312,19 +312,26 @@ def log_step_block(rec, episodes: list[EpisodeSteps], n: int) -> None:
     if not episodes:
         return
     states = np.concatenate([ep.states for ep in episodes])
-    steps = np.concatenate([ep.first_step + np.arange(ep.kept, dtype=np.int64) for ep in episodes])
+    kept = np.array([ep.kept for ep in episodes], dtype=np.int64)
+    before = np.concatenate(([0], np.cumsum(kept)[:-1]))
+    steps = np.repeat(np.array([ep.first_step for ep in episodes], dtype=np.int64) - before, kept) \
+        + np.arange(len(states), dtype=np.int64)
     classes = (np.concatenate([ep.chooser for ep in episodes]).astype(np.int16) + 1).astype(np.uint16)
+    # positions as an (N, 2) array: Points2D.columns takes numpy's fast path (an Arrow array here
+    # would be shape-probed by numpy, element by element)
     rec.send_columns("/maze/agent", indexes=[rr.TimeColumn("step", sequence=steps)],
-                     columns=rr.Points2D.columns(positions=positions(cell_centres(states, n)), class_ids=classes))
+                     columns=rr.Points2D.columns(positions=cell_centres(states, n), class_ids=classes))
     # one strip per episode: its states, then s' of its last step unless the episode was cut
+    import pyarrow as pa
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
-    bounds = np.cumsum([ep.kept + (ep.kept == ep.length) for ep in episodes])[:-1]
-    strips = np.split(cell_centres(paths, n), bounds)
+    offsets = np.concatenate(([0], np.cumsum([ep.kept + (ep.kept == ep.length) for ep in episodes])))
+    strips = pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), positions(cell_centres(paths, n)),
+                                      type=rr.components.LineStrip2DBatch._ARROW_DATATYPE)
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
                               rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],
-                     columns=rr.LineStrips2D.columns(strips=strips).partition([1] * len(strips)))
+                     columns=rr.LineStrips2D.columns(strips=strips).partition([1] * len(episodes)))
 
 
 def log_notes(rec, text: str) -> None:
