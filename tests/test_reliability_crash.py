@@ -21,6 +21,7 @@ import polars as pl
 import pytest
 
 import tirl_logging
+from store_support import store_tables
 from tirl_core.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -28,21 +29,11 @@ REPO = Path(__file__).resolve().parents[1]
 GRID = ["--preset", "exp3,exp4", "--sparsity", "0,0.2,0.6", "--seeds", "2", "--set", "maze.size=16",
         "--no-rerun", "--quiet"]
 N_RUNS = 12
-TIMING = {"wall_time_s", "started", "finished"}
 
 
 def _sweep_cmd(out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "tirl_core.cli", "sweep", *GRID, "--out", str(out), *extra]
 
-
-def _tables(root: Path) -> dict[str, pl.DataFrame]:
-    store = tirl_logging.open_store(root)
-    out = {}
-    for table in ("steps", "episodes", "maps"):
-        frame = getattr(store, table)().collect()
-        out[table] = frame.drop([c for c in frame.columns if c in TIMING]).sort(
-            [c for c in ("run_id", "episode", "step", "map", "teacher") if c in frame.columns])
-    return out
 
 
 def _complete_ids(root: Path) -> list[str]:
@@ -95,7 +86,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path, reference_store):
     complete = _complete_ids(out)
     assert complete == _complete_ids(reference_store)
     assert len(complete) == len(set(complete)) == N_RUNS
-    ours, ref = _tables(out), _tables(reference_store)
+    ours, ref = store_tables(out), store_tables(reference_store)
     for name in ref:
         assert ours[name].equals(ref[name]), f"{name} differs from the uninterrupted sweep"
 
@@ -110,7 +101,7 @@ def test_two_sweeps_at_once_run_each_run_once(tmp_path, reference_store):
     ran = [int(o[0].split(" run (")[0].rsplit(", ", 1)[1]) for o in outputs]
     assert sum(ran) == N_RUNS, outputs  # nobody ran a run twice, nobody skipped one
     assert _complete_ids(out) == _complete_ids(reference_store)
-    ours, ref = _tables(out), _tables(reference_store)
+    ours, ref = store_tables(out), store_tables(reference_store)
     for name in ref:
         assert ours[name].equals(ref[name])
 

@@ -14,18 +14,16 @@ import sys
 import time
 from pathlib import Path
 
-import polars as pl
 import pytest
 
 ray = pytest.importorskip("ray", reason="the ray extra is not installed (make install installs it)")
 
 import tirl_logging  # noqa: E402
+from store_support import store_tables  # noqa: E402
 from tirl_core.cli import main  # noqa: E402
 
 GRID = ["--preset", "exp3,exp4", "--sparsity", "0.2,0.6", "--seeds", "2", "--set", "maze.size=12",
         "--set", "train.max_episodes=150", "--no-rerun", "--quiet"]
-# Columns that measure time, not behaviour.
-TIMING = {"wall_time_s", "started", "finished"}
 
 
 @pytest.fixture(scope="module")
@@ -42,23 +40,12 @@ def ray_cluster(tmp_path_factory):
     subprocess.run([ray_bin, "stop", "--force"], env=env, capture_output=True, timeout=120)
 
 
-def _tables(root: Path) -> dict[str, pl.DataFrame]:
-    store = tirl_logging.open_store(root)
-    out = {}
-    for table in ("steps", "episodes", "maps"):
-        frame = getattr(store, table)().collect()
-        out[table] = frame.drop([c for c in frame.columns if c in TIMING]).sort(
-            [c for c in ("run_id", "episode", "step", "map", "teacher") if c in frame.columns])
-    runs = store.runs()
-    out["runs"] = runs.select("run_id", "status", "episodes", "total_steps", "converged").sort("run_id")
-    return out
-
 
 def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster):
     local, remote = tmp_path / "local", tmp_path / "ray"
     assert main(["sweep", *GRID, "--out", str(local), "--jobs", "2"]) == 0
     assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
-    a, b = _tables(local), _tables(remote)
+    a, b = store_tables(local), store_tables(remote)
     assert a["runs"].height == 8 and (a["runs"]["status"] == "complete").all()
     for name in a:
         assert a[name].equals(b[name]), f"{name} differs between the local and the Ray executor"
@@ -66,7 +53,7 @@ def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster):
     t0 = time.perf_counter()
     assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
     assert time.perf_counter() - t0 < 30
-    assert _tables(remote)["runs"].height == 8
+    assert store_tables(remote)["runs"].height == 8
 
 
 def test_killed_ray_worker_leaves_run_failed_then_redone(tmp_path, ray_cluster):
