@@ -2,6 +2,8 @@
 
     PYTHONPATH=.:tests .venv/bin/python tests/dashboard_support.py /tmp/store500 20   # 500 real runs, ~1 min
     .venv/bin/python bench/bench_dashboard.py /tmp/store500 [--browser]
+    .venv/bin/tirl run --preset exp2 --seed 0 --out /tmp/exp2-60      # a 60x60 Exp 2 run (python -m tirl_core.cli)
+    .venv/bin/python bench/bench_dashboard.py /tmp/exp2-60 --trust    # the trust animation's frame rate
 
 Server side: one AppTest session; the first run of Compare reads the store, later runs hit the
 caches (st.cache_data) or recompute only what a changed control needs. Browser: the real server and
@@ -104,12 +106,51 @@ def browser(root: Path) -> None:
         stop_server(proc)
 
 
+def trust_player(root: Path) -> None:
+    """Open Trust (it opens on Exp 2 when the store has it) and time the in-browser animation."""
+    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
+    from playwright.sync_api import sync_playwright
+    port = free_port()
+    proc = start_server(root, port, Path("/tmp/bench_dashboard_streamlit.log"))
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            page = b.new_page(viewport={"width": 1400, "height": 1600})
+            t = time.perf_counter()
+            page.goto(f"http://127.0.0.1:{port}/trust")
+            handle = page.wait_for_selector('iframe[title="trust map animation over episodes"]', timeout=600_000)
+            frame = handle.content_frame()
+            frame.wait_for_function("window.tirlPlayer && window.tirlPlayer.framesDrawn > 0")
+            panels = frame.evaluate("document.querySelectorAll('canvas.trustmap').length")
+            print(f"Trust player over {root}: ready {time.perf_counter() - t:.2f} s after navigation, "
+                  f"page {len(handle.get_attribute('srcdoc') or '') / 1e6:.2f} MB, {panels} panel(s)")
+            for mode in ("map", "trajectory"):
+                frame.select_option("#mode", mode)
+                for fps in ("10", "30", "60"):
+                    frame.select_option("#speed", fps)
+                    n0, t0 = frame.evaluate("window.tirlPlayer.framesDrawn"), time.perf_counter()
+                    frame.click("#play")
+                    page.wait_for_timeout(4000)
+                    frame.click("#play")
+                    n1, dt = frame.evaluate("window.tirlPlayer.framesDrawn"), time.perf_counter() - t0
+                    st = frame.evaluate("window.tirlPlayer")
+                    print(f"  {mode:10s} at {fps:>2s} episodes/s: {(n1 - n0) / dt:5.1f} frames/s drawn "
+                          f"(player's own count {st['fps']:.1f}/s), a frame draws in {st['drawMs']:.1f} ms")
+            b.close()
+    finally:
+        stop_server(proc)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("root", type=Path)
     ap.add_argument("--browser", action="store_true", help="also time the real server in Chromium")
+    ap.add_argument("--trust", action="store_true", help="only time the trust animation in Chromium")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    if args.trust:
+        trust_player(args.root)
+        sys.exit(0)
     server_side(args.root, args.repeats)
     if args.browser:
         browser(args.root)
