@@ -52,7 +52,6 @@ FINAL_WINDOW = 10            # a run's final level: mean length of its last 10 e
 FINAL_TOL = 1.25             # "near-identical": the largest per-sparsity final level <= 1.25 x the smallest
 SAME_TOL = 0.10              # Exp 2 first episodes "identical" to Exp 1: ratio CI inside [0.9, 1.1]
 NARROW_EPISODES = (0, 100)   # band height measured over episodes [0, 100)
-NARROW_BOOT = 200            # outer resamples for the CI of the band-height correlation (inner: 200)
 NEAR_OPTIMUM = 0.2           # "an optimum near 0.6": the argmin lies within 0.2 of 0.6, strictly inside the grid
 PAPER_OPTIMUM = 0.6
 MIN_RUNS = 2                 # fewer runs with data in a cell: the test is not measurable
@@ -101,17 +100,22 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def stratified_bootstrap(groups: dict, statistic, ci: float = 0.95, n_boot: int = N_BOOT,
-                         seed: int = 0) -> tuple[float, float, float]:
+                         seed: int = 0, vectorized: bool = False) -> tuple[float, float, float]:
     """(value, low, high) of ``statistic(groups)`` where ``groups`` maps a level (e.g. a sparsity) to
     the per-run values (1-D arrays, or 2-D runs x episodes); each resample draws runs with
-    replacement *within* every level, independently. Percentile interval; NaN replicates dropped."""
+    replacement *within* every level, independently. Percentile interval; NaN replicates dropped.
+
+    ``vectorized``: the statistic takes every resample at once ({level: (n_boot, n_runs, ...)}) and
+    returns (n_boot,) values; the point value is then ``statistic({level: values[None]})[0]``."""
     rng = np.random.default_rng(seed)
-    value = float(statistic(groups))
     arrays = {k: np.asarray(v) for k, v in groups.items()}
-    reps = np.empty(n_boot)
-    for b in range(n_boot):
-        sample = {k: (v[rng.integers(0, len(v), len(v))] if len(v) else v) for k, v in arrays.items()}
-        reps[b] = statistic(sample)
+    idx = {k: rng.integers(0, len(v), size=(n_boot, len(v))) for k, v in arrays.items()}
+    if vectorized:
+        value = float(np.asarray(statistic({k: v[None] for k, v in arrays.items()}))[0])
+        reps = np.asarray(statistic({k: v[idx[k]] for k, v in arrays.items()}), dtype=float)
+    else:
+        value = float(statistic(arrays))
+        reps = np.array([statistic({k: v[idx[k][b]] for k, v in arrays.items()}) for b in range(n_boot)], dtype=float)
     reps = reps[~np.isnan(reps)]
     if len(reps) == 0:
         return value, float("nan"), float("nan")
@@ -127,7 +131,8 @@ def diff_ci(a: np.ndarray, b: np.ndarray, ci: float = 0.95, n_boot: int = N_BOOT
     a, b = a[~np.isnan(a)], b[~np.isnan(b)]
     if not len(a) or not len(b):
         return float("nan"), float("nan"), float("nan")
-    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean() - g[1].mean(), ci, n_boot, seed)
+    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean(axis=-1) - g[1].mean(axis=-1), ci, n_boot,
+                                seed, vectorized=True)
 
 
 def ratio_ci(a: np.ndarray, b: np.ndarray, ci: float = 0.95, n_boot: int = N_BOOT,
@@ -137,7 +142,8 @@ def ratio_ci(a: np.ndarray, b: np.ndarray, ci: float = 0.95, n_boot: int = N_BOO
     a, b = a[~np.isnan(a)], b[~np.isnan(b)]
     if not len(a) or not len(b):
         return float("nan"), float("nan"), float("nan")
-    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean() / g[1].mean(), ci, n_boot, seed)
+    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean(axis=-1) / g[1].mean(axis=-1), ci, n_boot,
+                                seed, vectorized=True)
 
 
 # ----------------------------------------------------------------------------- runs and per-run metrics
@@ -190,7 +196,8 @@ def episode_table(store, run_ids: list[str], n_teachers: int) -> pl.DataFrame:
     lf = store.episodes(run_ids, sort=False)
     names = lf.collect_schema().names()
     extra = [c for k in range(n_teachers) for c in (f"trust_in_zone_t{k}", f"trust_out_zone_t{k}") if c in names]
-    return lf.select("run_id", "episode", "length", "success", *extra).collect().sort("run_id", "episode")
+    base = [c for c in ("reached_goal",) if c in names]
+    return lf.select("run_id", "episode", "length", "success", *base, *extra).collect().sort("run_id", "episode")
 
 
 def trajectory_cells(store, pairs: pl.DataFrame, n_teachers: int) -> pl.DataFrame:
@@ -203,16 +210,35 @@ def trajectory_cells(store, pairs: pl.DataFrame, n_teachers: int) -> pl.DataFram
     if pairs.height == 0:
         return pl.DataFrame(schema=schema)
     pairs = pairs.select(pl.col("run_id").cast(pl.String), pl.col("episode").cast(pl.Int32)).unique()
-    lf = store.steps(pairs["run_id"].unique().to_list(), sort=False)
-    names = lf.collect_schema().names()
-    tcols = [c for k in range(n_teachers) for c in (f"trust_t{k}", f"in_zone_t{k}") if c in names]
-    lf = (lf.select("run_id", "episode", "step", "state", *tcols)
-          .filter(pl.col("episode").is_in(pairs["episode"].unique().implode()))
-          .join(pairs.lazy(), on=["run_id", "episode"], how="semi"))
-    aggs = [pl.len().alias("visits")]
-    for c in tcols:
-        aggs.append(pl.col(c).sort_by("step").last().cast(pl.Float64 if c.startswith("trust") else pl.Boolean))
-    return lf.group_by("run_id", "episode", "state").agg(aggs).collect().sort("run_id", "episode", "state")
+    n_k = n_teachers
+    frames = []
+    # One scan per episode value with a literal predicate: Parquet row-group statistics then skip
+    # every row group of other episodes (a trapped run has ~200 of them).
+    for (episode,), grp in pairs.group_by("episode"):
+        lf = store.steps(sorted(grp["run_id"].to_list()), sort=False)
+        names = lf.collect_schema().names()
+        tcols = [c for k in range(n_k) for c in (f"trust_t{k}", f"in_zone_t{k}") if c in names]
+        aggs = [pl.len().alias("visits")]
+        for c in tcols:
+            aggs.append(pl.col(c).sort_by("step").last().cast(pl.Float64 if c.startswith("trust") else pl.Boolean))
+        frames.append(lf.filter(pl.col("episode") == int(episode)).select("run_id", "episode", "step", "state", *tcols)
+                      .group_by("run_id", "episode", "state").agg(aggs))
+    out = pl.concat(pl.collect_all(frames), how="diagonal_relaxed") if frames else pl.DataFrame(schema=schema)
+    return out.sort("run_id", "episode", "state")
+
+
+def last_policies(store, pairs: pl.DataFrame) -> dict[str, np.ndarray]:
+    """run_id -> the actor's policy (n, n, 4) at the end of the given episode (maps.parquet), one scan
+    per episode value (row-group statistics skip the other episodes)."""
+    out = {}
+    for (episode,), grp in pairs.group_by("episode"):
+        df = (store.maps(sorted(grp["run_id"].to_list()), sort=False)
+              .filter((pl.col("episode") == int(episode)) & (pl.col("map") == "policy"))
+              .select("run_id", "size", "values").collect())
+        for rid, size, blob in df.iter_rows():
+            n = int(size)
+            out[rid] = np.frombuffer(blob, dtype="<f4").reshape(n, n, 4) if blob is not None else None
+    return out
 
 
 def greedy_path(policy: np.ndarray, walls: np.ndarray, start, goal) -> tuple[list, bool]:
@@ -263,6 +289,8 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
         pl.col("length").sum().alias("total_steps_episodes"),
         pl.len().alias("n_episodes"),
         pl.col("episode").max().alias("last_episode"),
+        (~pl.col("reached_goal")).sum().cast(pl.Int64).alias("cut_episodes") if "reached_goal" in eps.columns
+        else pl.lit(None, pl.Int64).alias("cut_episodes"),
         pl.col("length").filter(pl.col("episode") < AREA_EPISODES).sum().alias("area100"),
         pl.col("length").filter(pl.col("episode").is_between(EARLY[0], EARLY[1] - 1)).mean().alias("early10"),
         pl.col("length").sort_by("episode").tail(FINAL_WINDOW).mean().alias("final10"),
@@ -272,7 +300,7 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
           for c in eps.columns if c.startswith("trust_")],
     ).with_columns((pl.col("post") / pl.col("pre")).log10().alias("drop"))
     out = runs.select("run_id", "variant", "experiment", "sparsity", "seed", "n_teachers", "tthr", "converged",
-                      "outcome", "total_steps").join(per_run, on="run_id", how="left")
+                      "outcome", "total_steps", "wall_time_s").join(per_run, on="run_id", how="left")
 
     # the last episode's trajectory, per teacher
     mazes = MazeCache(store, runs)
@@ -285,9 +313,14 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
                            .alias("opt_zone_frac"))
     if greedy:
         rows = []
-        for rid, last in taught.filter(pl.col("experiment") == "exp3").select("run_id", "last_episode").iter_rows():
+        e3 = taught.filter(pl.col("experiment") == "exp3").select("run_id", pl.col("last_episode").alias("episode"))
+        policies = last_policies(store, e3)
+        for rid, last in e3.iter_rows():
             doc = mazes(rid)
-            path, reached = greedy_path(store.policy(rid, int(last)), doc["walls"], doc["start"], doc["goal"])
+            policy = policies.get(rid)
+            if policy is None:
+                policy = store.policy(rid, int(last))
+            path, reached = greedy_path(policy, doc["walls"], doc["start"], doc["goal"])
             mask = doc["teachers"][0]["zone_mask"] if doc["teachers"] else np.zeros_like(doc["walls"])
             rows.append({"run_id": rid, "greedy_zone_frac": _zone_fraction(path, mask),
                          "greedy_reaches_goal": reached, "greedy_cells": len(path)})
@@ -363,10 +396,12 @@ def _levels(df: pl.DataFrame, column: str, *, positive: bool = False) -> dict[fl
     return out
 
 
-def _pooled_spearman(groups: dict) -> float:
-    xs = np.concatenate([np.full(len(v), k, dtype=float) for k, v in groups.items()]) if groups else np.zeros(0)
-    ys = np.concatenate([np.asarray(v, dtype=float) for v in groups.values()]) if groups else np.zeros(0)
-    return spearman(xs, ys)
+def _pooled_spearman(groups: dict) -> np.ndarray:
+    """Spearman's rho between the level (sparsity) and the per-run values pooled over the levels;
+    ``groups``: level -> (n_boot, n_runs) resamples -> (n_boot,)."""
+    xs = np.concatenate([np.full(np.shape(v)[-1], k, dtype=float) for k, v in groups.items()])
+    ys = np.concatenate([np.asarray(v, dtype=float) for v in groups.values()], axis=-1)
+    return _spearman_rows(xs, ys)
 
 
 def _rho_rows(claim, variant, exp, groups: dict, quantity: str, sign: str, *, label: str) -> list[dict]:
@@ -376,7 +411,7 @@ def _rho_rows(claim, variant, exp, groups: dict, quantity: str, sign: str, *, la
     if len(groups) < 2 or sum(len(v) for v in groups.values()) < 3:
         return [_row(claim, variant, exp, "all sparsities", None, f"Spearman rho(sparsity, {label})", None,
                      test=f"needs >= 2 sparsities (has {len(groups)})")]
-    rho, lo, hi = stratified_bootstrap(groups, _pooled_spearman, CI, N_BOOT, BOOT_SEED)
+    rho, lo, hi = stratified_bootstrap(groups, _pooled_spearman, CI, N_BOOT, BOOT_SEED, vectorized=True)
     n = sum(len(v) for v in groups.values())
     if sign == "-":
         test, ok = "CI upper bound < 0", hi < 0
@@ -430,7 +465,7 @@ def _faster(claim, exp):
 
 
 def _band_height(matrices: dict) -> dict:
-    """sparsity -> mean over episodes of log10(hi / lo) of the 95% bootstrap band of the mean."""
+    """sparsity -> mean over episodes of log10(hi / lo) of the 95% bootstrap band of the mean (Fig 4's band)."""
     out = {}
     for s, m in matrices.items():
         _, lo, hi = stats.bootstrap_band(m, "mean", CI, N_BOOT, BOOT_SEED)
@@ -438,34 +473,53 @@ def _band_height(matrices: dict) -> dict:
     return out
 
 
+def _spread(matrix: np.ndarray) -> np.ndarray:
+    """Mean over episodes of the across-seed coefficient of variation (sd / mean) of the episode
+    length; ``matrix``: (..., runs, episodes) -> (...)."""
+    with np.errstate(invalid="ignore", divide="ignore"), __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+        cv = np.nanstd(matrix, axis=-2, ddof=1) / np.nanmean(matrix, axis=-2)
+        return np.nanmean(cv, axis=-1)
+
+
+def _rank_rows(values: np.ndarray) -> np.ndarray:
+    """Average ranks along the last axis, row by row."""
+    return np.apply_along_axis(rank_average, -1, values)
+
+
+def _spearman_rows(x: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Spearman's rho of a fixed x against each row of ys (NaN where a row is constant)."""
+    rx = rank_average(np.asarray(x, dtype=float))
+    rx = rx - rx.mean()
+    ry = _rank_rows(np.atleast_2d(ys))
+    ry = ry - ry.mean(axis=1, keepdims=True)
+    den = np.sqrt((rx * rx).sum() * (ry * ry).sum(axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (ry * rx).sum(axis=1) / den, np.nan)
+
+
 def _narrower(claim, exp):
     def measure(ctx, variant, m):
         matrices = ctx.length_matrices(m, NARROW_EPISODES)
-        if len(matrices) < 2:
-            return [_row(claim, variant, exp, "all sparsities", None, "Spearman rho(sparsity, band height)", None,
-                         test=f"needs >= 2 sparsities (has {len(matrices)})")]
-        heights = _band_height(matrices)
+        matrices = {s: v for s, v in matrices.items() if len(v) >= MIN_RUNS}
         rows = []
-        rng = np.random.default_rng(BOOT_SEED)
-        reps, rep_h = [], {s: [] for s in matrices}
-        for _ in range(NARROW_BOOT):
-            hs = {}
-            for s, mat in matrices.items():
-                sample = mat[rng.integers(0, len(mat), len(mat))]
-                _, lo, hi = stats.bootstrap_band(sample, "mean", CI, 200, int(rng.integers(1 << 31)))
-                hs[s] = float(np.nanmean(np.log10(hi / lo)))
-                rep_h[s].append(hs[s])
-            reps.append(spearman(list(hs), list(hs.values())))
-        for s, h in heights.items():
-            lo, hi = np.nanquantile(rep_h[s], [(1 - CI) / 2, 1 - (1 - CI) / 2])
-            rows.append(_row(claim, variant, exp, _unit(s), s, "band height (decades, mean over episodes 0-99)",
-                             h, lo, hi, len(matrices[s])))
-        rho = spearman(list(heights), list(heights.values()))
-        reps = np.array(reps)
-        reps = reps[~np.isnan(reps)]
-        lo, hi = (np.quantile(reps, [(1 - CI) / 2, 1 - (1 - CI) / 2]) if len(reps) else (np.nan, np.nan))
-        rows.append(_row(claim, variant, exp, "all sparsities", None, "Spearman rho(sparsity, band height)", rho,
-                         lo, hi, len(heights), "CI upper bound < 0", bool(hi < 0)))
+        for s, h in _band_height(matrices).items():
+            rows.append(_row(claim, variant, exp, _unit(s), s, "Fig 4 band height (decades, mean over episodes 0-99)",
+                             h, None, None, len(matrices[s])))
+        for s, mat in matrices.items():
+            v, lo, hi = stratified_bootstrap({0: mat}, lambda g: _spread(g[0]), CI, N_BOOT, BOOT_SEED,
+                                             vectorized=True)
+            rows.append(_row(claim, variant, exp, _unit(s), s, "seed-to-seed CV of episode length (mean over "
+                             "episodes 0-99)", v, lo, hi, len(mat)))
+        if len(matrices) < 2:
+            return rows + [_row(claim, variant, exp, "all sparsities", None, "Spearman rho(sparsity, CV)", None,
+                                test=f"needs >= 2 sparsities with >= {MIN_RUNS} runs (has {len(matrices)})")]
+
+        def rho(g):
+            return _spearman_rows(list(g), np.stack([_spread(v) for v in g.values()], axis=-1))
+        r, lo, hi = stratified_bootstrap(matrices, rho, CI, N_BOOT, BOOT_SEED, vectorized=True)
+        rows.append(_row(claim, variant, exp, "all sparsities", None, "Spearman rho(sparsity, CV) over sparsity levels",
+                         r, lo, hi, len(matrices), "CI upper bound < 0", hi < 0))
         return rows
     return measure
 
@@ -479,9 +533,9 @@ def _final_level(claim, exp):
                                 test="needs >= 2 sparsities")]
 
         def spread(g):
-            means = [np.mean(v) for v in g.values()]
-            return max(means) / min(means)
-        r, lo, hi = stratified_bootstrap(groups, spread, CI, N_BOOT, BOOT_SEED)
+            means = np.stack([v.mean(axis=-1) for v in g.values()])
+            return means.max(axis=0) / means.min(axis=0)
+        r, lo, hi = stratified_bootstrap(groups, spread, CI, N_BOOT, BOOT_SEED, vectorized=True)
         rows.append(_row(claim, variant, exp, "all sparsities", None,
                          "largest / smallest per-sparsity final level", r, lo, hi, len(groups),
                          f"CI upper bound <= {FINAL_TOL}", hi <= FINAL_TOL))
@@ -501,8 +555,8 @@ def _e2_same(ctx, variant, m):
         p = pairs.filter(pl.col("sparsity") == s)
         a1, a2 = p["a1"].cast(pl.Float64).to_numpy(), p["a2"].cast(pl.Float64).to_numpy()
         both = np.stack([a2, a1], axis=1)
-        r, lo, hi = stratified_bootstrap({0: both}, lambda g: g[0][:, 0].mean() / g[0][:, 1].mean(),
-                                               CI, N_BOOT, BOOT_SEED)
+        r, lo, hi = stratified_bootstrap({0: both}, lambda g: g[0][..., 0].mean(-1) / g[0][..., 1].mean(-1),
+                                         CI, N_BOOT, BOOT_SEED, vectorized=True)
         rows.append(_row(claim, variant, "exp2", _unit(s), s,
                          "Exp 2 / Exp 1 steps in episodes 0-99 (same seeds, paired)", r, lo, hi, len(p),
                          f"CI inside [{1 - SAME_TOL:g}, {1 + SAME_TOL:g}]", lo >= 1 - SAME_TOL and hi <= 1 + SAME_TOL))
@@ -528,18 +582,21 @@ def _e2_larger(ctx, variant, m):
                      label="log10 drop")
 
 
-def _recovery(matrix: np.ndarray) -> float:
+def _recovery(matrix: np.ndarray) -> np.ndarray:
     """Episodes after the swap until the mean curve's 10-episode window is within 20 % of its
-    pre-swap level (episodes 110-119); the number of windows + 1 when it never is."""
-    pre = np.nanmean(matrix[:, PRE[0]:PRE[1]])
-    means = np.nanmean(matrix, axis=0)
-    n_windows = matrix.shape[1] - SWAP_EPISODE - RECOVERY_WINDOW + 1
+    pre-swap level (episodes 110-119); the number of windows + 1 when it never is.
+    ``matrix``: (..., runs, episodes) -> (...)."""
+    with __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("ignore", RuntimeWarning)
+        means = np.nanmean(matrix, axis=-2)                       # (..., episodes)
+    pre = means[..., PRE[0]:PRE[1]].mean(axis=-1)
+    n_windows = matrix.shape[-1] - SWAP_EPISODE - RECOVERY_WINDOW + 1
     if n_windows < 1:
-        return float("nan")
-    csum = np.concatenate([[0.0], np.cumsum(means[SWAP_EPISODE:])])
-    windows = (csum[RECOVERY_WINDOW:] - csum[:-RECOVERY_WINDOW]) / RECOVERY_WINDOW
-    ok = np.flatnonzero(windows[:n_windows] <= RECOVERY_TOL * pre)
-    return float(ok[0]) if len(ok) else float(n_windows + 1)
+        return np.full(means.shape[:-1], np.nan)
+    csum = np.concatenate([np.zeros(means.shape[:-1] + (1,)), np.cumsum(means[..., SWAP_EPISODE:], axis=-1)], axis=-1)
+    windows = (csum[..., RECOVERY_WINDOW:] - csum[..., :-RECOVERY_WINDOW])[..., :n_windows] / RECOVERY_WINDOW
+    ok = windows <= RECOVERY_TOL * pre[..., None]
+    return np.where(ok.any(axis=-1), ok.argmax(axis=-1), n_windows + 1).astype(float)
 
 
 def _recovery_rows(ctx, variant, m):
@@ -548,7 +605,8 @@ def _recovery_rows(ctx, variant, m):
     for s, mat in matrices.items():
         if mat.shape[1] < SWAP_EPISODE + RECOVERY_WINDOW:
             continue
-        out[s] = (stratified_bootstrap({0: mat}, lambda g: _recovery(g[0]), CI, N_BOOT, BOOT_SEED), len(mat),
+        out[s] = (stratified_bootstrap({0: mat}, lambda g: _recovery(g[0]), CI, N_BOOT, BOOT_SEED, vectorized=True),
+                  len(mat),
                   mat.shape[1] - SWAP_EPISODE - RECOVERY_WINDOW + 2)
     return matrices, out
 
@@ -578,8 +636,8 @@ def _e2_slower(ctx, variant, m):
     mats = {s: matrices[s] for s in rec}
 
     def rho(g):
-        return spearman(list(g), [_recovery(v) for v in g.values()])
-    r, lo, hi = stratified_bootstrap(mats, rho, CI, N_BOOT, BOOT_SEED)
+        return _spearman_rows(list(g), np.stack([_recovery(v) for v in g.values()], axis=-1))
+    r, lo, hi = stratified_bootstrap(mats, rho, CI, N_BOOT, BOOT_SEED, vectorized=True)
     return [_row(claim, variant, "exp2", "all sparsities", None, "Spearman rho(sparsity, recovery episodes)", r, lo,
                  hi, len(mats), "CI lower bound > 0", lo > 0)]
 
@@ -771,10 +829,12 @@ CLAIMS: list[Claim] = [
           ("fig4a_exp1",)),
     Claim("E1.narrower", "exp1", "Exp 1: the higher the sparsity, the narrower the confidence band",
           "the higher the sparsity rate, the narrower the confidence interval band",
-          "Band height = mean over episodes 0-99 of log10(hi / lo) of the 95% bootstrap band of the mean episode "
-          "length across seeds (the band of Fig 4a as drawn on its log axis, in decades). Reproduced if Spearman's "
-          f"rho between sparsity and band height has a 95% CI entirely below 0 (CI: {NARROW_BOOT} resamples of the "
-          "seeds within each sparsity, band recomputed each time with 200 inner resamples).",
+          "The band of Fig 4a is the 95% CI of the mean episode length over seeds; on its log axis its height is "
+          "~2·1.96·CV/(√n·ln 10) decades, where CV is the seed-to-seed coefficient of variation (sd / mean) of the "
+          "episode length and n the number of seeds (equal for every sparsity). Measured: CV per episode, averaged "
+          "over episodes 0-99. Reproduced if Spearman's rho between sparsity and this CV, over the sparsity levels, "
+          "has a 95% CI entirely below 0 (resampling the seeds within each sparsity). The band height as drawn is "
+          "shown for context.",
           ("fig4a_exp1",)),
     Claim("E2.first-half", "exp2", "Exp 2: the first 120 episodes are those of Exp 1",
           "for the 120 first episodes, results are identical to the first experiment",
@@ -1223,14 +1283,42 @@ def _grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> li
         sp = sorted(grp["sparsity"].drop_nulls().unique().to_list())
         seeds = sorted(grp["seed"].unique().to_list())
         nc = grp.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != "fixed_episodes"))
+        mm = ctx.metrics.filter(pl.col("run_id").is_in(grp["run_id"].implode()))
+        cut = int((mm["cut_episodes"].fill_null(0) > 0).sum()) if "cut_episodes" in mm.columns else 0
+        budgets = sorted(grp["train.max_episodes"].drop_nulls().unique().to_list()) if "train.max_episodes" in grp.columns else []
         rows.append([variant, exp, grp.height, ", ".join(f"{s:g}" for s in sp) or "–",
-                     f"{len(seeds)} ({seeds[0]}–{seeds[-1]})", nc.height,
+                     f"{len(seeds)} ({seeds[0]}–{seeds[-1]})", ", ".join(str(b) for b in budgets) or "–",
+                     nc.height, cut, f"{int(grp['total_steps'].sum() or 0):,}",
                      f"{float(grp['wall_time_s'].sum() or 0):.0f}"])
-    lines += _table(["reading", "experiment", "runs", "sparsities", "seeds", "not converged", "engine s"], rows)
-    lines += ["", "*not converged*: runs trained until convergence that hit `train.max_episodes` instead (their "
-              "total steps are a lower bound); Exp 2 runs have a fixed 240 episodes. *engine s*: summed run wall "
-              "time from the manifests.", ""]
+    lines += _table(["reading", "experiment", "runs", "sparsities", "seeds", "max episodes", "not converged",
+                     "runs with cut episodes", "steps", "engine s"], rows)
+    lines += ["", "*max episodes*: `train.max_episodes` (the reproduction's episode budget, `tirl_core/reproduce.py`: "
+              "150 for runs with a teacher trained until convergence; the engine's guard otherwise). *not converged*: "
+              "runs that hit it (their total steps are a lower bound); Exp 2 runs have a fixed 240 episodes. *runs "
+              "with cut episodes*: runs with at least one episode cut at `step_cut_factor`·size² steps without "
+              "reaching the goal (a run whose every episode is cut is *trapped*). *engine s*: summed run wall time "
+              "from the manifests.", ""]
+    lines += _timing_lines(runs)
     return lines
+
+
+def _timing_lines(runs: pl.DataFrame) -> list[str]:
+    """Wall time per reading block from the manifests (first start to last finish; one sweep runs the
+    blocks one after another, so the spans add up to the sweep's wall time)."""
+    if "started" not in runs.columns or runs["started"].drop_nulls().len() == 0:
+        return []
+    t = runs.with_columns(pl.col("started").str.to_datetime(time_zone="UTC", strict=False),
+                          pl.col("finished").str.to_datetime(time_zone="UTC", strict=False))
+    rows, total = [], 0.0
+    for (variant,), grp in sorted(t.group_by("variant"), key=lambda kv: _vkey(kv[0][0])):
+        span = (grp["finished"].max() - grp["started"].min()).total_seconds()
+        total += span
+        rows.append([f"`{variant}`", grp.height, f"{int(grp['total_steps'].sum() or 0):,}",
+                     f"{float(grp['wall_time_s'].sum() or 0):.0f}", f"{span:.0f}"])
+    whole = (t["finished"].max() - t["started"].min()).total_seconds()
+    lines = ["Wall time per block (from the run manifests):", ""]
+    lines += _table(["block", "runs", "steps", "engine s (sum over runs)", "wall s (first start → last finish)"], rows)
+    return lines + ["", f"First run started → last run finished: {whole:.0f} s.", ""]
 
 
 def _vkey(v: str) -> int:
@@ -1256,6 +1344,15 @@ def _summary_section(verdicts: pl.DataFrame) -> list[str]:
                                                     if hit["verdict"][0] == PARTLY else "") if hit.height else "")
         rows.append(row)
     lines += _table(["claim"] + [f"`{v}`" for v in variants], rows)
+    lines += ["", "Per reading, the claims in each verdict class:", ""]
+    for v in variants:
+        sub = verdicts.filter(pl.col("variant") == v)
+        parts = []
+        for verdict in (REPRODUCED, PARTLY, NOT_REPRODUCED, NOT_MEASURABLE):
+            ids = [c.id for c in CLAIMS if c.id in set(sub.filter(pl.col("verdict") == verdict)["claim"].to_list())]
+            if ids:
+                parts.append(f"{verdict} ({len(ids)}): " + ", ".join(ids))
+        lines.append(f"- `{v}` — " + "; ".join(parts) + ".")
     return lines + [""]
 
 
@@ -1358,6 +1455,32 @@ METHOD = f"""## How the numbers are made
 """
 
 
+PROTOCOL = """## Protocol, and where it departs from the paper
+
+- **Maze.** The paper shows a 60×60 maze but gives no generator: a depth-first maze with 10 % of the remaining
+  interior walls knocked down (`maze.generator = dfs`, `loops = 0.1`, fixed maze seed), start top-left, goal
+  bottom-right. Zones are 10×10 squares centred on optimal-path cells (Exp 2/3: halfway; Exp 4: 30 % and 70 %).
+- **Episodes and budget.** An episode succeeds within size² steps and is cut after 100·size² steps (paper, IV-A);
+  training ends after 100 successes in a row. Exp 2 runs exactly 240 episodes (the swap at 120; the paper's last
+  episode is 239). Runs with a teacher trained until convergence stop after `train.max_episodes` episodes (the
+  grid table above): some runs never converge — every episode is cut — and without a budget one such run costs
+  ~1 G steps. Their total steps are therefore lower bounds, and they count as *not converged*.
+- **Readings.** `paper` is the engine's default reading of the open points (`docs/readings.md`): signed TD gate,
+  no H/trust update from steps without feedback, trust rewritten at s_j, one fixed wrong instruction per state,
+  replay with replacement applied sequentially. `literal` is the most literal reading of the text (|δ| gate,
+  f = 0 when silent, s_j, a random wrong action each time). The readings grid uses fewer seeds and sparsities
+  than the paper grid (`tirl_core/reproduce.py` says why); its CIs are wider.
+- **What "trust on the trajectory" is.** The trust value the agent used for its decision at each step
+  (`steps.trust_t{k}`, stored as float16: ±0.0005 around 0.6), per distinct cell at its last visit. The whole-map
+  values come from `maps.parquet` (float32, end of episode).
+- **Where the paper contradicts itself** (each reading of it is tested separately): Exp 2 says the drop is bigger
+  and *slower* to vanish at higher sparsity, but explains it by trust being lost more slowly when the signal is
+  *more sparse* (lower sparsity rate); Exp 3 puts the optimum at 0.6 but also says speed grows with sparsity up to
+  0.8. Section V never names the sparsity of Figs 5–7: they show the paper-reading run at sparsity 0.6, seed 0
+  (the lowest seed at the sparsity closest to 0.6), chosen before looking at it.
+"""
+
+
 def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = False) -> Path:
     """Write Figs 4-8 (PNG + SVG), claims.csv, run_metrics.csv and report.md into ``report_dir``
     from the store at ``store_root``; returns the path of report.md."""
@@ -1381,6 +1504,7 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     lines += _grid_section(ctx, root, report_dir, quick)
     lines += _summary_section(verdicts)
     lines += METHOD.splitlines() + [""]
+    lines += PROTOCOL.splitlines() + [""]
     lines += ["## Claims", ""]
     for claim in CLAIMS:
         lines += _claim_section(claim, meas, verdicts, figures)
