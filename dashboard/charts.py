@@ -35,7 +35,9 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     """
     data = curves.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
     scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
-    color = alt.Color("group:N", title=group, sort=None)
+    # opaque line swatches: taken from the translucent bands, the legend colours would read pale
+    color = alt.Color("group:N", title=group, sort=None,
+                      legend=alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3))
     base = alt.Chart(data)
     band = base.mark_area(opacity=0.22).encode(
         x=alt.X("episode:Q", title="episode"),

@@ -79,4 +79,5 @@ def maze_chart(chart, key: str, where=st) -> None:
     the cell grid to make room for the legends while the path/zone overlays keep their pixel
     scale; "pad" keeps the chart as defined (as the report's PNG/SVG export draws it)."""
     import altair as alt
-    where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key)
+    where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key,
+                       theme=None)

@@ -138,7 +138,7 @@ if per_seed and per_run.height:
     shown_runs, _ = data.thin_for_display(per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
 chart = charts.curves_chart(shown_curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
                             per_run=shown_runs, y_title=VALUES[value], width=760, height=380)
-st.altair_chart(chart, key="compare_chart")
+st.altair_chart(chart, key="compare_chart", theme=None)  # the exported figure's colours
 notes = [f"{len(labels)} runs in {curves[label].n_unique()} group(s); bands from {n_boot} bootstrap resamples of the runs"]
 if smooth > 1:
     notes.append(f"smoothed over {smooth} episodes")
