@@ -143,6 +143,7 @@ class ParquetSink:
         self.meta, n_k = meta, meta.n_teachers
         self.n_teachers, self.size = n_k, meta.maze.size
         self.key = S.key_values(meta.config, meta.run_id)
+        self._key_cache: dict[int, dict] = {}
         self._step_cols = [c for c in S.STEPS.expanded(n_k) if c not in S.KEY_COLUMNS]
         names = [c.name for c in self._step_cols]
         if sorted(names) != sorted(meta.column_names):
@@ -259,7 +260,7 @@ class ParquetSink:
 
     def _steps_table(self, buf: dict[str, np.ndarray], n: int) -> pa.Table:
         schema = self.schemas["steps"]
-        arrays = key_arrays(self.key, n, schema)
+        arrays = self._key_arrays(n, schema)
         for col in self._step_cols:
             values = buf[col.name][:n]
             arrays[col.name] = to_arrow(values, schema.field(col.name).type,
@@ -294,7 +295,7 @@ class ParquetSink:
         ep, n_k = self._episodes, self.n_teachers
         n = len(ep["episode"])
         schema = self.schemas["episodes"]
-        arrays = key_arrays(self.key, n, schema)
+        arrays = self._key_arrays(n, schema)
         values: dict[str, np.ndarray | list] = {name: np.asarray(ep[name]) for name in
                                                 ("episode", "length", "success", "reached_goal", "return",
                                                  "steps_total", "wall_time_s")}
@@ -359,7 +360,7 @@ class ParquetSink:
     def _maps_table(self, values: np.ndarray, rows: list) -> pa.Table:
         schema = self.schemas["maps"]
         n = len(rows)
-        arrays = key_arrays(self.key, n, schema)
+        arrays = self._key_arrays(n, schema)
         arrays["episode"] = pa.array(np.array([r[0] for r in rows], np.int32))
         arrays["map"] = pa.array([r[1] for r in rows], type=pa.string()).dictionary_encode()
         arrays["teacher"] = pa.array(np.array([r[2] for r in rows], np.int8))
@@ -368,6 +369,12 @@ class ParquetSink:
         arrays["values"] = pa.Array.from_buffers(pa.large_binary(), n, [None, pa.py_buffer(offsets),
                                                                         pa.py_buffer(values.view(np.uint8))])
         return pa.Table.from_pydict(arrays, schema=schema)
+
+    def _key_arrays(self, n: int, schema: pa.Schema) -> dict[str, pa.Array]:
+        """key_arrays, built once per row count (the maps row groups and full step row groups repeat)."""
+        if n not in self._key_cache:  # the key columns have the same types in every table
+            self._key_cache[n] = key_arrays(self.key, n, schema)
+        return dict(self._key_cache[n])
 
     # ------------------------------------------------------------------ files
     def _write(self, name: str, table: pa.Table) -> None:
