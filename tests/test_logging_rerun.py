@@ -130,7 +130,7 @@ def test_step_selection_rule():
     assert sel.add(ep(1, 10)) is None                # the head is full: tail
     for e, n in ((2, 30), (3, 30), (4, 20)):
         sel.add(ep(e, n))
-    assert sel.kept_episodes() == [0, 3, 4] and sel.dropped == [1, 2] and sel.cut == [0]
+    assert sel.kept_episodes() == [0, 3, 4] and sel.dropped == [1, 2] and sel.cut == [0] == sel.cut_kept()
     assert sel.head_steps + sel.tail_steps <= 100
     small = StepSelection(1000)
     for e in range(10):

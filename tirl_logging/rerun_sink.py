@@ -101,6 +101,11 @@ class StepSelection:
     def kept_episodes(self) -> list[int]:
         return self.head_episodes + [ep.episode for ep in self.tail]
 
+    def cut_kept(self) -> list[int]:
+        """Episodes whose step data is recorded but cut to episode_cap steps."""
+        kept = set(self.kept_episodes())
+        return [e for e in self.cut if e in kept]
+
 
 def ranges_text(values: list[int]) -> str:
     """[0, 1, 2, 5, 7, 8] -> '0-2, 5, 7-8'."""
@@ -442,7 +447,7 @@ class RerunSink:
             "step_budget": self.step_budget, "episodes": self.episodes_logged,
             "step_episodes": ranges_text(sel.kept_episodes()), "step_rows": sel.head_steps + sel.tail_steps,
             "episodes_without_steps": len(sel.dropped) + (0 if self.step_budget else self.episodes_logged),
-            "cut_episodes": ranges_text(sel.cut),
+            "cut_episodes": ranges_text(sel.cut_kept()),
         }
 
     # ------------------------------------------------------------------ internals
@@ -466,16 +471,17 @@ class RerunSink:
                  "## Step-level data", ""]
         if not self.step_budget:
             lines.append("Step-level data is off (step_budget=0): only per-episode data is recorded.")
-        elif not sel.dropped and not sel.cut:
+        elif not sel.dropped and not sel.cut_kept():
             lines.append(f"Every step is recorded ({kept:,} steps, budget {self.step_budget:,}).")
         else:
             lines += [f"The run exceeds the recording budget of {self.step_budget:,} steps, so step-level data "
                       "(/maze/agent, /maze/trajectory) is kept for a selection of episodes: the first episodes "
                       "while they fit in half the budget, then the last episodes that fit in the rest. "
-                      "Per-episode data (maps, curves) is recorded for every episode. Every step is in "
-                      "steps.parquet.", "",
+                      "Per-episode data (maps, curves) is recorded for every episode; the Parquet steps "
+                      "table, when written, holds every step.", "",
                       f"- episodes with step data: {ranges_text(sel.kept_episodes())} ({kept:,} steps)",
-                      f"- episodes cut to their first {sel.episode_cap:,} steps: {ranges_text(sel.cut)}",
+                      f"- episodes recorded up to their first {sel.episode_cap:,} steps only: "
+                      f"{ranges_text(sel.cut_kept())}",
                       f"- episodes without step data: {ranges_text(sorted(sel.dropped))}"]
         lines += ["", "## Values", "",
                   "Maps are float32 at the end of each episode; on the step timeline they appear at the step "
