@@ -36,10 +36,11 @@ def cpu_seconds() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def timed(cfg, sink) -> tuple[float, float, object]:
-    c, t = cpu_seconds(), time.perf_counter()
+def timed(cfg, sink) -> tuple[float, float, float, object]:
+    """(wall, process CPU, main-thread CPU, result) of one run."""
+    c, m, t = cpu_seconds(), time.thread_time(), time.perf_counter()
     result = run(cfg, sink)
-    return time.perf_counter() - t, cpu_seconds() - c, result
+    return time.perf_counter() - t, cpu_seconds() - c, time.thread_time() - m, result
 
 
 def compare(preset: str, repeats: int, root: Path) -> dict:
@@ -51,14 +52,14 @@ def compare(preset: str, repeats: int, root: Path) -> dict:
     result = None
     for _ in range(repeats):
         for name, make in sinks.items():
-            wall, cpu, result = timed(cfg, make())
-            rows[name].append((wall, cpu))
+            wall, cpu, main, result = timed(cfg, make())
+            rows[name].append((wall, cpu, main))
     run_dir = tirl_logging.open_store(root).run_dir(run_id_for(cfg))
     size = {p.name: p.stat().st_size for p in run_dir.iterdir()}
     steps = result.total_steps
-    best = {k: (min(w for w, _ in v), min(c for _, c in v)) for k, v in rows.items()}
+    best = {k: tuple(min(r[i] for r in v) for i in range(3)) for k, v in rows.items()}
     return {"preset": preset, "steps": steps, "episodes": result.episodes, "best": best,
-            "median": {k: statistics.median(w for w, _ in v) for k, v in rows.items()},
+            "median": {k: statistics.median(r[0] for r in v) for k, v in rows.items()},
             "steps_bytes": size["steps.parquet"] / steps,
             "parquet_bytes": sum(v for k, v in size.items() if k.endswith(".parquet")) / steps,
             "rrd_bytes": size["recording.rrd"] / steps, "size": size}
@@ -105,12 +106,15 @@ def main(argv: list[str] | None = None) -> int:
               f"{time.perf_counter() - t:.2f} s\n")
         results = [compare(preset, args.repeats, tmp / preset) for preset in args.presets]
         print(f"{'60x60 preset':14}{'steps':>11}{'episodes':>9}{'null s':>9}{'parquet':>9}{'rerun':>9}"
-              f"{'both':>9}{'ratio':>7}{'cpu ratio':>10}{'median ratio':>13}")
+              f"{'both':>9}{'ratio':>7}{'median':>8}{'cpu':>7}{'main':>7}")
         for r in results:
             b, m = r["best"], r["median"]
             print(f"{r['preset']:14}{r['steps']:>11,}{r['episodes']:>9}{b['null'][0]:>9.3f}{b['parquet'][0]:>9.3f}"
                   f"{b['rerun'][0]:>9.3f}{b['both'][0]:>9.3f}{b['both'][0] / b['null'][0]:>7.2f}"
-                  f"{b['both'][1] / b['null'][1]:>10.2f}{m['both'] / m['null']:>13.2f}")
+                  f"{m['both'] / m['null']:>8.2f}{b['both'][1] / b['null'][1]:>7.2f}{b['both'][2] / b['null'][2]:>7.2f}")
+        print("ratio = best logged / best null wall time (both sinks); median = the same on medians; cpu = "
+              "process CPU (all threads); main = main-thread CPU, what the ratio tends to when the writer "
+              "threads have a core of their own")
         print(f"\n{'bytes per step':14}{'steps.parquet':>15}{'all parquet':>13}{'recording.rrd':>15}")
         for r in results:
             print(f"{r['preset']:14}{r['steps_bytes']:>15.2f}{r['parquet_bytes']:>13.2f}{r['rrd_bytes']:>15.2f}")
