@@ -170,7 +170,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     # One sweep over every block: one worker pool, one progress bar, one resume.
     sink_factory = functools.partial(tirl_logging.make_run_sink, os.path.abspath(args.out), parquet=True)
     result = run_sweep(points, args.out, sink_factory, functools.partial(tirl_logging.is_complete_in, store.root),
-                       jobs=args.jobs, progress=not args.quiet)
+                       jobs=args.jobs, progress=not args.quiet, executor=args.executor, ray_address=args.address)
     total_runs, failed = len(points), len(result.failed)
     for o in result.failed[:5]:
         print(f"  failed {o.run_id}: {o.error}", file=sys.stderr)
@@ -299,6 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="applied to every run, e.g. --set maze.size=15 for a fast check")
     rp.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     rp.add_argument("--no-rerun", action="store_true", help="no Rerun recordings, even for the paper runs")
+    rp.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or a Ray cluster")
+    rp.add_argument("--address", default=None, help="Ray address (auto, ray://host:port); default: a local Ray")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=cmd_reproduce)
 
