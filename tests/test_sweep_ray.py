@@ -30,6 +30,9 @@ GRID = ["--preset", "exp3,exp4", "--sparsity", "0.2,0.6", "--seeds", "2", "--set
 def ray_cluster(tmp_path_factory):
     """A 2-CPU Ray head on loopback, stopped at the end (its processes too)."""
     tmp = tmp_path_factory.mktemp("ray")
+    # No token auth: another Ray on this machine (a bench, a second test run) may rewrite
+    # ~/.ray/auth_token between `ray start` and the sweep's connection.
+    os.environ["RAY_AUTH_MODE"] = "disabled"
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "CI": "1"}
     ray_bin = str(Path(sys.executable).with_name("ray"))
     port = "6391"

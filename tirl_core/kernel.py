@@ -240,7 +240,7 @@ def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode):
 
 # ----------------------------------------------------------------------------- the step loop
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # only arrays inside: the sinks' writer threads run beside it
 def run_chunk(nxt, opt, env_i, env_f, hp, opts,
               zone, wrong, p_instr, p_fb, behaviour,
               prefs, pi, v, h, h_dist, trust,
