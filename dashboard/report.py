@@ -46,7 +46,8 @@ EARLY = (0, 10)              # "the beginning of training": episodes [0, 10)
 PRE = (110, 120)             # Exp 2 before the swap: episodes [110, 120)
 POST = (120, 130)            # Exp 2 just after the swap: episodes [120, 130)
 RECOVERY_WINDOW = 10         # Exp 2 recovery: a 10-episode window of the mean curve ...
-RECOVERY_TOL = 1.2           # ... back within 20 % of the pre-swap level
+RECOVERY_TOL = 1.05          # ... back within 5 % of the pre-swap level
+DROP_MIN = 1.05              # a "drop": episodes 120-129 at least 5 % longer than 110-119 (CI lower bound)
 RECOVERY_MAX = 48            # "a few dozen episodes": at most four dozen
 FINAL_WINDOW = 10            # a run's final level: mean length of its last 10 episodes
 FINAL_TOL = 1.25             # "near-identical": the largest per-sparsity final level <= 1.25 x the smallest
@@ -54,6 +55,7 @@ SAME_TOL = 0.10              # Exp 2 first episodes "identical" to Exp 1: ratio 
 NARROW_EPISODES = (0, 100)   # band height measured over episodes [0, 100)
 NEAR_OPTIMUM = 0.2           # "an optimum near 0.6": the argmin lies within 0.2 of 0.6, strictly inside the grid
 PAPER_OPTIMUM = 0.6
+AVOID_FACTOR = 0.5           # "avoids the zone": at most half the optimal path's fraction of cells in the zone
 MIN_RUNS = 2                 # fewer runs with data in a cell: the test is not measurable
 
 EXPERIMENTS = ("exp1", "exp2", "exp3", "exp4")
@@ -291,6 +293,9 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
         pl.col("episode").max().alias("last_episode"),
         (~pl.col("reached_goal")).sum().cast(pl.Int64).alias("cut_episodes") if "reached_goal" in eps.columns
         else pl.lit(None, pl.Int64).alias("cut_episodes"),
+        pl.col("reached_goal").sort_by("episode").last().alias("last_reached") if "reached_goal" in eps.columns
+        else pl.col("success").sort_by("episode").last().alias("last_reached"),
+        pl.col("length").sort_by("episode").last().alias("last_length"),
         pl.col("length").filter(pl.col("episode") < AREA_EPISODES).sum().alias("area100"),
         pl.col("length").filter(pl.col("episode").is_between(EARLY[0], EARLY[1] - 1)).mean().alias("early10"),
         pl.col("length").sort_by("episode").tail(FINAL_WINDOW).mean().alias("final10"),
@@ -571,10 +576,14 @@ def _e2_drop(ctx, variant, m):
     for s, v in _levels(m, "drop", positive=True).items():
         d, lo, hi = _mean_ci(v)
         rows.append(_row(claim, variant, "exp2", _unit(s), s,
-                         "mean log10(length 120-129 / length 110-119)", d, lo, hi, len(v), "CI lower bound > 0", lo > 0))
-        rows.append(_row(claim, variant, "exp2", _unit(s), s, "as a factor (10^mean)", 10 ** d, 10 ** lo, 10 ** hi,
-                         len(v)))
+                         "length of episodes 120-129 / length of episodes 110-119 (10^mean of per-run log10 ratios)",
+                         10 ** d, 10 ** lo, 10 ** hi, len(v), f"CI lower bound > {DROP_MIN:g}", 10 ** lo > DROP_MIN))
     return rows
+
+
+def _has_drop(m: pl.DataFrame, s: float) -> bool:
+    v = _levels(m, "drop", positive=True).get(s)
+    return v is not None and 10 ** _mean_ci(v)[1] > DROP_MIN
 
 
 def _e2_larger(ctx, variant, m):
@@ -614,15 +623,13 @@ def _recovery_rows(ctx, variant, m):
 def _e2_vanish(ctx, variant, m):
     claim = "E2.vanishes"
     _, rec = _recovery_rows(ctx, variant, m)
-    drops = _levels(m, "drop", positive=True)
     rows = []
     for s, ((r, lo, hi), n, never) in rec.items():
-        d_lo = _mean_ci(drops[s])[1] if s in drops else float("nan")
-        has_drop = d_lo > 0
+        has_drop = _has_drop(m, s)
         rows.append(_row(claim, variant, "exp2", _unit(s), s,
                          f"recovery: episodes after 120 until the mean curve is within {RECOVERY_TOL:g}x its "
                          f"episodes-110-119 level ({never:g} = never)", r, lo, hi, n,
-                         f"a drop (E2.drop) and CI upper bound <= {RECOVERY_MAX}",
+                         f"CI upper bound <= {RECOVERY_MAX} (judged where E2.drop finds a drop)",
                          (hi <= RECOVERY_MAX) if has_drop else None))
     return rows
 
@@ -707,6 +714,8 @@ def _optimum(ctx, variant, m):
                      f"in {{{', '.join(f'{s:g}' for s in near)}}} (inside the grid, within {NEAR_OPTIMUM:g} of 0.6)",
                      best in near))
     for end in (levels[0], levels[-1]):
+        if end == best:
+            continue
         d, lo, hi = diff_ci(groups[end], groups[best], CI, N_BOOT, BOOT_SEED)
         rows.append(_row(claim, variant, "exp3", "all sparsities", None,
                          f"total steps at sparsity {end:g} minus at the optimum {best:g}", d, lo, hi,
@@ -748,24 +757,40 @@ def _e3_avoid(ctx, variant, m):
         sub = m.filter(pl.col("sparsity") == s)
         f_opt = float(sub["opt_zone_frac"].drop_nulls().mean()) if sub["opt_zone_frac"].drop_nulls().len() else np.nan
         rows.append(_row(claim, variant, "exp3", _unit(s), s, "optimal path: fraction of cells in the zone", f_opt))
-        for col, label in (("traj_zone_frac", "last-episode trajectory: fraction of distinct cells in the zone"),
-                           ("greedy_zone_frac", "greedy policy path: fraction of cells in the zone")):
-            if col not in sub.columns:
+        # A policy that never reaches the goal (a trapped run) avoids nothing: only goal-reaching paths count.
+        reached = sub.filter(pl.col("last_reached").fill_null(False))
+        greedy_ok = sub.filter(pl.col("greedy_reaches_goal").fill_null(False)) if "greedy_reaches_goal" in sub.columns \
+            else sub.clear()
+        for frame, col, label in ((reached, "traj_zone_frac", "last-episode trajectory (episodes that reached the "
+                                   "goal): fraction of distinct cells in the zone"),
+                                  (greedy_ok, "greedy_zone_frac", "greedy policy path (paths that reach the goal): "
+                                   "fraction of cells in the zone")):
+            if col not in frame.columns:
                 continue
-            v = sub[col].cast(pl.Float64).to_numpy()
+            v = frame[col].cast(pl.Float64).to_numpy()
             v = v[~np.isnan(v)]
             if len(v) < MIN_RUNS:
-                rows.append(_row(claim, variant, "exp3", _unit(s), s, label, None, n=len(v), test="needs >= 2 runs"))
+                rows.append(_row(claim, variant, "exp3", _unit(s), s, label, None, n=len(v),
+                                 test=f"needs >= {MIN_RUNS} runs"))
                 continue
             mm, lo, hi = _mean_ci(v)
             rows.append(_row(claim, variant, "exp3", _unit(s), s, label, mm, lo, hi, len(v),
-                             f"CI upper bound < optimal path's {f_opt:.3f}", hi < f_opt))
+                             f"CI upper bound < {AVOID_FACTOR:g} x the optimal path's {f_opt:.3f}",
+                             hi < AVOID_FACTOR * f_opt))
         if "greedy_reaches_goal" in sub.columns:
             g = sub["greedy_reaches_goal"].drop_nulls().cast(pl.Float64).to_numpy()
             if len(g):
                 mm, lo, hi = _mean_ci(g)
                 rows.append(_row(claim, variant, "exp3", _unit(s), s, "greedy policy path reaches the goal (fraction)",
                                  mm, lo, hi, len(g)))
+        rows.append(_row(claim, variant, "exp3", _unit(s), s, "last episode reached the goal (runs)",
+                         float(reached.height), None, None, sub.height))
+        if reached.height and "last_length" in reached.columns:
+            n_opt = ctx.optimal_moves(reached["run_id"][0])
+            if n_opt:
+                mm, lo, hi = _mean_ci(reached["last_length"].cast(pl.Float64).to_numpy() / n_opt)
+                rows.append(_row(claim, variant, "exp3", _unit(s), s, "last-episode length / optimal path length "
+                                 "(the paper: 'the agent policy is not optimal')", mm, lo, hi, reached.height))
     return rows
 
 
@@ -810,6 +835,18 @@ def _versus(claim, reference: str, experiments: tuple[str, ...], label: str):
                 rows.append(_row(claim, variant, exp, f"{exp} sparsity {s:g}", s,
                                  f"total steps {label} / total steps with this reading", r, lo, hi, len(v) + len(ref),
                                  "CI lower bound > 1", lo > 1))
+                if exp != "exp2":  # a fixed-length experiment has no convergence
+                    cell = mine.filter(pl.col("sparsity") == s)
+                    nc = int((~cell["converged"].fill_null(False)).sum())
+                    rows.append(_row(claim, variant, exp, f"{exp} sparsity {s:g}", s,
+                                     "runs not converged within the budget, with this reading", nc, None, None,
+                                     cell.height))
+                    if reference != "no-teacher":
+                        refc = ctx.metrics.filter((pl.col("experiment") == exp) & (pl.col("variant") == reference)
+                                                  & (pl.col("sparsity") == s))
+                        rows.append(_row(claim, variant, exp, f"{exp} sparsity {s:g}", s,
+                                         f"runs not converged within the budget, {label}",
+                                         int((~refc["converged"].fill_null(False)).sum()), None, None, refc.height))
         return rows
     return measure
 
@@ -844,15 +881,17 @@ CLAIMS: list[Claim] = [
           ("fig4a_exp1", "fig4b_exp2")),
     Claim("E2.drop", "exp2", "Exp 2: performance drops after the swap at episode 120",
           "we identify a performance drop at the beginning of the 120 last episodes",
-          "Per run, drop = log10(mean length of episodes 120-129 / mean length of episodes 110-119). Reproduced at a "
-          "sparsity > 0 if the 95% CI of the mean drop is above 0; the claim is reproduced if this holds at every "
-          "sparsity > 0 (partly: at some).", ("fig4b_exp2",)),
+          "Per run, drop = log10(mean length of episodes 120-129 / mean length of episodes 110-119); per sparsity the "
+          "mean over seeds, shown as a factor 10^mean. Reproduced at a sparsity > 0 if the factor's 95% CI lies above "
+          f"{DROP_MIN:g} (episodes at least 5 % longer: a drop, not a fluctuation); the claim is reproduced if this "
+          "holds at every sparsity > 0 (partly: at some).", ("fig4b_exp2", "fig4b_exp2_zoom")),
     Claim("E2.vanishes", "exp2", "Exp 2: the drop vanishes within a few dozen episodes",
           "which vanishes in a few dozen episodes",
           f"Recovery = the first k >= 0 such that the mean curve (over seeds), averaged over episodes "
           f"[120+k, 130+k), is <= {RECOVERY_TOL:g} x its mean over episodes 110-119; CI by resampling seeds. "
           f"Reproduced at a sparsity if there is a drop there (E2.drop) and the CI's upper bound is <= "
-          f"{RECOVERY_MAX} episodes (four dozen). Not measurable at a sparsity without a drop.", ("fig4b_exp2",)),
+          f"{RECOVERY_MAX} episodes (four dozen): the drop has vanished within about {RECOVERY_MAX + RECOVERY_WINDOW} "
+          "episodes. Not measurable at a sparsity without a drop.", ("fig4b_exp2", "fig4b_exp2_zoom")),
     Claim("E2.larger", "exp2", "Exp 2: the higher the sparsity, the bigger the drop",
           "The higher the sparsity rates, the bigger is the performance drop",
           "Spearman's rho between sparsity (> 0) and the per-run drop (E2.drop). Reproduced if its 95% CI is "
@@ -893,10 +932,12 @@ CLAIMS: list[Claim] = [
           "The whole-map means (every free cell, visited or not) are shown for context.", ("fig6",)),
     Claim("E3.avoids", "exp3", "Exp 3: the final policy avoids the erroneous zone",
           "the agent's policy avoided the teacher's erroneous zone (and is therefore not optimal)",
-          "Fraction of cells inside the zone: of the last episode's distinct trajectory cells, and of the greedy "
-          "path of the last episode's actor (argmax action from the start until the goal or a loop), against the "
-          "optimal path's fraction. Reproduced at a sparsity if both CIs' upper bounds are below the optimal path's "
-          "fraction.", ("fig6",)),
+          "Fraction of cells inside the zone: of the last episode's distinct trajectory cells (runs whose last "
+          "episode reached the goal), and of the greedy path of the last episode's actor (argmax action from the "
+          "start until the goal or a loop; paths that reach the goal), against the optimal path's fraction. "
+          f"Reproduced at a sparsity if both CIs' upper bounds are below {AVOID_FACTOR:g} x the optimal path's fraction "
+          "(at least half of the zone cells the optimal path crosses are bypassed). A run that "
+          "never reaches the goal (trapped) avoids nothing and is left out; the counts are shown.", ("fig6",)),
     Claim("E4.faster", "exp4", "Exp 4: the higher the sparsity, the faster the training",
           "the higher the sparsity, the faster ... the training", "As E1.faster, on Exp 4.", ("fig4d_exp4",)),
     Claim("E4.narrower", "exp4", "Exp 4: the higher the sparsity, the narrower the band",
@@ -962,6 +1003,11 @@ class Context:
         ids = self.runs["run_id"].to_list()
         self.episodes = episode_table(store, ids, 0) if ids else pl.DataFrame()
         self._exp2 = None
+
+    def optimal_moves(self, run_id: str) -> int:
+        if not hasattr(self, "_mazes"):
+            self._mazes = MazeCache(self.store, self.runs)
+        return len(self._mazes(run_id)["optimal_path"]) - 1
 
     def length_matrices(self, m: pl.DataFrame, episode_range: tuple[int, int] | None,
                         positive: bool = False) -> dict[float, np.ndarray]:
@@ -1122,6 +1168,14 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
                      "caption": f"Fig 4{letters[exp]}: {titles[exp]}. Steps to complete each episode (log scale) vs "
                                 "episode, mean over seeds and 95% bootstrap band, per sparsity; a run that has "
                                 "converged keeps its last-10-episode mean."}
+        if exp == "exp2":
+            zoom = stats.group_curves(eps, "sparsity", value="length", n_boot=N_BOOT, episode_range=(100, 180))
+            chart = charts.curves_chart(zoom, "sparsity", title="Fig 4b (zoom). Exp 2, episodes 100-180, linear axis",
+                                        log_y=False, swap_episode=SWAP_EPISODE, width=620, height=300)
+            out["fig4b_exp2_zoom"] = {
+                "files": charts.save_chart(chart, report_dir / "fig4b_exp2_zoom"),
+                "caption": "Fig 4b zoomed on the swap: episodes 100-180 on a linear axis, where the drop of E2.drop "
+                           "and its recovery (E2.vanishes) are visible."}
     maps = []
     rid = pick_run(runs, "exp2")
     if rid is not None:
@@ -1451,7 +1505,13 @@ METHOD = f"""## How the numbers are made
   cell passes when all its tests pass. ✅ every judged cell passes, ◐ some, ❌ none, – no cell could be judged.
   Thresholds: trust "low"/"high" means below/above the trust threshold Tthr (0.6, Table I), the value at which the
   agent stops/starts following the teacher; "a few dozen episodes" ≤ {RECOVERY_MAX}; "near-identical" ≤ ×{FINAL_TOL};
-  "identical" within ±{SAME_TOL:.0%}.
+  "identical" within ±{SAME_TOL:.0%}; a "drop" ≥ ×{DROP_MIN}; "avoids the zone" ≤ {AVOID_FACTOR}× the optimal path's share.
+  Where the paper describes an effect (a drop, avoiding the zone, low/high trust, near-identical), the test has a
+  size threshold as well as a CI, so a 2 % effect measured precisely does not count as the paper's effect; trends
+  (ρ) and benefits (ratios of total steps) are tested for their direction only, the sizes are in the tables.
+- **Spearman ρ with few levels.** Across sparsity levels, ρ takes few values (with 3 levels: ±1, ±0.5, 0), and when
+  the levels are well separated every resample gives the same ρ: the CI collapses to a point, which may differ
+  from the full-sample value when resampling creates ties.
 """
 
 

@@ -187,12 +187,13 @@ def test_exp2_drop_matches_a_direct_query(repro, measurements):
         pl.col("length").filter(pl.col("episode").is_between(120, 129)).mean().alias("post"),
         pl.col("length").filter(pl.col("episode").is_between(110, 119)).mean().alias("pre"))
         .with_columns((pl.col("post") / pl.col("pre")).log10().alias("drop")).collect())
-    rows = reported(measurements, "E2.drop", "mean log10(length 120-129 / length 110-119)")
+    rows = reported(measurements, "E2.drop", "length of episodes 120-129 / length of episodes 110-119 "
+                    "(10^mean of per-run log10 ratios)")
     for s in (0.6, 1.0):
         values = per_run.filter(pl.col("sparsity") == s)["drop"].to_numpy()
         row = rows.filter(pl.col("sparsity") == s).row(0, named=True)
-        assert row["value"] == pytest.approx(values.mean(), rel=1e-9)
-        assert row["passes"] == (row["lo"] > 0)
+        assert row["value"] == pytest.approx(10 ** values.mean(), rel=1e-9)
+        assert row["passes"] == (row["lo"] > report.DROP_MIN)
 
 
 def test_trust_model_benefit_matches_a_direct_query(repro, measurements):
