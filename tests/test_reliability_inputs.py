@@ -144,3 +144,72 @@ def test_sweep_grid_of_zero_runs_is_an_error(capsys, tmp_path):
     code = main(["sweep", "--preset", "exp3", "--sparsity", ",", "--seeds", "1", "--out", str(tmp_path), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and err[0].startswith("tirl: error:"), err
+
+
+# ----------------------------------------------------------------------------- store inputs
+
+@pytest.fixture
+def store_copy(small_store, tmp_path):
+    import shutil
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    return root
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("tirl: error:"), err
+    return err[0]
+
+
+def test_a_recording_that_is_not_a_recording(store_copy, small_store, capsys):
+    import tirl_logging
+    run_id = small_store.by_preset["exp2"][0]
+    rrd = tirl_logging.open_store(store_copy).run_dir(run_id) / "recording.rrd"
+    rrd.write_bytes(b"PK\x03\x04 a zip, not a recording")
+    assert main(["open", run_id, "--out", str(store_copy), "--print-only"]) != 0
+    assert "not a Rerun recording" in _one_error(capsys)
+
+
+def test_a_run_of_another_schema_version_is_listed_not_read(store_copy, small_store, capsys):
+    import json
+
+    import tirl_logging
+    from tirl_logging.store import STATUS_INCOMPATIBLE
+    run_id = small_store.by_preset["exp3"][0]
+    store = tirl_logging.open_store(store_copy)
+    manifest_path = store.run_dir(run_id) / "run.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["schema_version"] = 99
+    manifest_path.write_text(json.dumps(manifest))
+    runs = tirl_logging.open_store(store_copy).runs()
+    assert runs.filter(runs["run_id"] == run_id)["status"].to_list() == [STATUS_INCOMPATIBLE]
+    with pytest.raises(tirl_logging.StoreError, match="schema version 99"):
+        tirl_logging.open_store(store_copy).episodes(run_id)
+    assert run_id not in tirl_logging.open_store(store_copy).episodes().collect()["run_id"].to_list()
+    assert not tirl_logging.open_store(store_copy).is_complete(run_id, "exp3")  # a sweep redoes it
+
+
+def test_a_run_folder_without_manifest_is_not_a_run(store_copy, small_store, capsys):
+    import tirl_logging
+    run_id = small_store.by_preset["exp1"][0]
+    (tirl_logging.open_store(store_copy).run_dir(run_id) / "run.json").unlink()
+    store = tirl_logging.open_store(store_copy)
+    assert run_id not in store.runs()["run_id"].to_list()
+    assert not store.is_complete(run_id, "exp1")
+    assert main(["open", run_id, "--out", str(store_copy), "--print-only"]) != 0
+    assert run_id in _one_error(capsys)
+
+
+@pytest.mark.parametrize("out_kind", ["file", "missing"])
+def test_store_paths_that_are_files_or_missing(out_kind, tmp_path, capsys):
+    out = tmp_path / "store"
+    if out_kind == "file":
+        out.write_text("I am a file")
+    assert main(["runs", "--out", str(out)]) != 0
+    assert str(out) in _one_error(capsys)
+
+
+def test_sweep_with_zero_jobs_is_an_error(capsys, tmp_path):
+    assert main(["sweep", "--preset", "exp3", "--seeds", "1", "--jobs", "0", "--out", str(tmp_path)]) != 0
+    assert "--jobs" in _one_error(capsys)

@@ -22,7 +22,9 @@ from .errors import StoreError
 # Sort keys of each table: polars' streaming engine does not keep file or row order.
 SORT_KEYS = {"steps": ["run_id", "global_step"], "episodes": ["run_id", "episode"],
              "maps": ["run_id", "episode", "map", "teacher"]}
-STATUS_PREFERENCE = (L.STATUS_COMPLETE, L.STATUS_FAILED, L.STATUS_RUNNING, L.STATUS_STALE, "corrupt")
+STATUS_INCOMPATIBLE = "incompatible"  # written by another schema version: listed, never read as a result
+STATUS_PREFERENCE = (L.STATUS_COMPLETE, L.STATUS_FAILED, L.STATUS_RUNNING, L.STATUS_STALE, STATUS_INCOMPATIBLE,
+                     "corrupt")
 
 RUN_COLUMNS: dict[str, pl.DataType] = {
     "run_id": pl.String, "experiment": pl.String, "status": pl.String, "outcome": pl.String,
@@ -167,6 +169,9 @@ class Store:
         if not matches:
             raise StoreError(f"no run {run_id!r} in {self.root}")
         entry = min(matches, key=lambda e: STATUS_PREFERENCE.index(e.status))
+        if result and entry.status == STATUS_INCOMPATIBLE:
+            raise StoreError(f"run {run_id!r} was written with store schema version "
+                             f"{entry.manifest.get('schema_version')!r}; this reader reads version {S.SCHEMA_VERSION}")
         if result and entry.status != L.STATUS_COMPLETE:
             raise StoreError(f"run {run_id!r} is {entry.status}, not a complete result"
                              + (f" ({entry.manifest.get('error')})" if entry.manifest.get("error") else ""))
@@ -186,9 +191,11 @@ class Store:
         L.check_name(run_id, "run id")
         L.check_name(experiment, "experiment")
         try:
-            return L.read_json(self.root / experiment / run_id / L.MANIFEST).get("status") == L.STATUS_COMPLETE
+            manifest = L.read_json(self.root / experiment / run_id / L.MANIFEST)
         except StoreError:
             return False
+        # a run of another schema version is redone by a resumed sweep, not counted as done
+        return manifest.get("status") == L.STATUS_COMPLETE and manifest.get("schema_version") == S.SCHEMA_VERSION
 
     def manifest(self, run_id: str) -> dict:
         entry = self._entry(run_id)
@@ -197,9 +204,21 @@ class Store:
         return entry.manifest
 
     def recording_path(self, run_id: str) -> Path | None:
-        """The run's recording.rrd (complete or failed runs), or None when it was not recorded."""
+        """The run's recording.rrd (complete or failed runs), or None when it was not recorded.
+
+        A file that does not start like a Rerun recording (``RRF2``) is a StoreError, so neither
+        ``tirl open`` nor the dashboard hands garbage to the viewer."""
         path = self._entry(run_id).path / L.RECORDING
-        return path if path.is_file() and L.inside(self.root, path) else None
+        if not (path.is_file() and L.inside(self.root, path)):
+            return None
+        try:
+            with open(path, "rb") as fh:
+                magic = fh.read(4)
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot read ({exc.strerror or exc})") from None
+        if magic != b"RRF2":
+            raise StoreError(f"{path}: not a Rerun recording (starts with {magic!r}, expected b'RRF2')")
+        return path
 
     # ------------------------------------------------------------------ tables
     def _results(self, run_ids: str | Iterable[str] | None) -> list[RunEntry]:
@@ -374,6 +393,8 @@ def float32_blobs(values: pl.Series) -> np.ndarray:
 def _status(manifest: dict, hidden: bool, error: str | None) -> str:
     if error is not None:
         return "corrupt"
+    if manifest.get("schema_version") != S.SCHEMA_VERSION:
+        return STATUS_INCOMPATIBLE
     status = manifest.get("status")
     if status == L.STATUS_FAILED:
         return L.STATUS_FAILED
