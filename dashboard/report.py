@@ -1352,6 +1352,19 @@ def _grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> li
               "with cut episodes*: runs with at least one episode cut at `step_cut_factor`·size² steps without "
               "reaching the goal (a run whose every episode is cut is *trapped*). *engine s*: summed run wall time "
               "from the manifests.", ""]
+    nc = (ctx.metrics.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != "fixed_episodes")
+                             & (pl.col("variant") != "no-teacher"))
+          .group_by("variant", "experiment", "sparsity").agg(pl.len().alias("n"),
+                                                              pl.col("cut_episodes").mean().alias("cut")))
+    if nc.height:
+        totals = ctx.metrics.group_by("variant", "experiment", "sparsity").len()
+        nc = nc.join(totals, on=["variant", "experiment", "sparsity"])
+        cells = [f"`{r['variant']}` {r['experiment']} sparsity {r['sparsity']:g}: {r['n']}/{r['len']} "
+                 f"(mean {r['cut']:.0f} cut episodes)"
+                 for r in sorted(nc.iter_rows(named=True), key=lambda r: (_vkey(r["variant"]), r["experiment"],
+                                                                          r["sparsity"]))]
+        lines += ["**Runs that did not converge within the budget** (most of them *trapped*: nearly every episode "
+                  "cut): " + "; ".join(cells) + ".", ""]
     lines += _timing_lines(runs)
     return lines
 
@@ -1533,7 +1546,7 @@ PROTOCOL = """## Protocol, and where it departs from the paper
 - **What "trust on the trajectory" is.** The trust value the agent used for its decision at each step
   (`steps.trust_t{k}`, stored as float16: ±0.0005 around 0.6), per distinct cell at its last visit. The whole-map
   values come from `maps.parquet` (float32, end of episode).
-- **Where the paper contradicts itself** (each reading of it is tested separately): Exp 2 says the drop is bigger
+- **Where the paper contradicts itself** (the tests follow the claims as stated): Exp 2 says the drop is bigger
   and *slower* to vanish at higher sparsity, but explains it by trust being lost more slowly when the signal is
   *more sparse* (lower sparsity rate); Exp 3 puts the optimum at 0.6 but also says speed grows with sparsity up to
   0.8. Section V never names the sparsity of Figs 5–7: they show the paper-reading run at sparsity 0.6, seed 0
