@@ -456,7 +456,7 @@ def _faster(claim, exp):
         rows += _rho_rows(claim, variant, exp, groups, "total_steps", "-", label="total steps")
         levels = list(groups)
         if len(levels) >= 2:
-            reversals, worst = [], None
+            reversals = []
             for a, b in zip(levels, levels[1:]):
                 d, lo, hi = diff_ci(groups[b], groups[a], CI, N_BOOT, BOOT_SEED)
                 if lo > 0:
@@ -703,7 +703,6 @@ def _optimum(ctx, variant, m):
     def p_near(g):
         mm = {s: np.mean(v) for s, v in g.items()}
         return float(min(mm, key=mm.get) in near)
-    _, _, _ = 0, 0, 0
     rng = np.random.default_rng(BOOT_SEED)
     hits = np.mean([p_near({s: v[rng.integers(0, len(v), len(v))] for s, v in groups.items()})
                     for _ in range(N_BOOT)])
@@ -1319,7 +1318,6 @@ def _grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> li
         any_run = runs.row(0, named=True)
         maze_cols = {k: any_run.get(k) for k in ("maze.size", "maze.generator", "maze.loops", "maze.seed")}
         sizes = sorted(runs["maze_size"].unique().to_list())
-        doc = ctx.metrics  # noqa: F841 (kept for symmetry)
         rid = pick_run(runs, "exp3") or str(runs["run_id"][0])
         mdoc = MazeCache(ctx.store, runs)(rid)
         lines.append(f"- Maze: {maze_cols['maze.size']}×{maze_cols['maze.size']} ({'sizes ' + str(sizes) if len(sizes) > 1 else 'every run'}), "
