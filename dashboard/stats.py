@@ -96,16 +96,21 @@ def _rolling_mean(m: np.ndarray, window: int) -> np.ndarray:
 
 def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
                  ci: float = 0.95, smooth: int = 1, pad: str = PAD_LAST,
-                 episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
-    """Per group and episode: center (mean or IQM), 95% bootstrap band over runs, number of runs."""
+                 episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT,
+                 band=None) -> pl.DataFrame:
+    """Per group and episode: center (mean or IQM), 95% bootstrap band over runs, number of runs.
+
+    ``band`` computes (center, lo, hi) of a runs x episodes matrix: bootstrap_band by default,
+    bootstrap_band_fast in group_curves_fast (same draws, same numbers, interactive speed).
+    """
+    band = band or bootstrap_band
     frames = []
-    groups = episodes.select(group).unique().sort(group)[group].to_list()
-    for g in groups:
-        sub = episodes.filter(pl.col(group) == g) if g is not None else episodes.filter(pl.col(group).is_null())
-        m, eps, runs = run_matrix(sub, value, pad, smooth, episode_range)
+    parts = episodes.partition_by(group, as_dict=True, maintain_order=False)   # one pass, not a filter per group
+    for g in episodes.select(group).unique().sort(group)[group].to_list():
+        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range)
         if not runs:
             continue
-        center, lo, hi = bootstrap_band(m, estimator, ci, n_boot)
+        center, lo, hi = band(m, estimator, ci, n_boot)
         frames.append(pl.DataFrame({
             group: [g] * len(eps), "episode": eps, "center": center, "lo": lo, "hi": hi,
             "n_runs": np.sum(~np.isnan(m), axis=0)}, schema_overrides={group: episodes.schema[group]}))
@@ -231,17 +236,5 @@ def group_curves_fast(episodes: pl.DataFrame, group: str, value: str = "length",
                       ci: float = 0.95, smooth: int = 1, pad: str = PAD_LAST,
                       episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
     """group_curves with bootstrap_band_fast: the same frame, the same numbers, interactive speed."""
-    frames = []
-    parts = episodes.partition_by(group, as_dict=True, maintain_order=False)   # one pass, not a filter per group
-    for g in episodes.select(group).unique().sort(group)[group].to_list():
-        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range)
-        if not runs:
-            continue
-        center, lo, hi = bootstrap_band_fast(m, estimator, ci, n_boot)
-        frames.append(pl.DataFrame({
-            group: [g] * len(eps), "episode": eps, "center": center, "lo": lo, "hi": hi,
-            "n_runs": np.sum(~np.isnan(m), axis=0)}, schema_overrides={group: episodes.schema[group]}))
-    if not frames:
-        return pl.DataFrame(schema={group: episodes.schema.get(group, pl.Utf8), "episode": pl.Int64,
-                                    "center": pl.Float64, "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64})
-    return pl.concat(frames).drop_nulls("center")
+    return group_curves(episodes, group, value, estimator, ci, smooth, pad, episode_range, n_boot,
+                        band=bootstrap_band_fast)
