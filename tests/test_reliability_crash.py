@@ -86,6 +86,9 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path, reference_store):
     complete = _complete_ids(out)
     assert complete == _complete_ids(reference_store)
     assert len(complete) == len(set(complete)) == N_RUNS
+    # the killed attempts are gone once their run is stored: the same listing as uninterrupted
+    assert tirl_logging.open_store(out).runs().height == N_RUNS
+    assert not list(out.glob("*/.tmp-*"))
     ours, ref = store_tables(out), store_tables(reference_store)
     for name in ref:
         assert ours[name].equals(ref[name]), f"{name} differs from the uninterrupted sweep"

@@ -95,6 +95,13 @@ def _pid_start(pid: int) -> int | None:
         return None
 
 
+def _is_zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return False
+
+
 def process_identity() -> dict:
     pid = os.getpid()
     return {"host": socket.gethostname(), "pid": pid, "pid_start": _pid_start(pid)}
@@ -113,6 +120,8 @@ def writer_alive(manifest: dict) -> bool:
         return False
     except PermissionError:
         pass
+    if _is_zombie(pid):  # killed, not yet reaped (an orphan whose new parent does not reap): dead
+        return False
     start = manifest.get("pid_start")
     return start is None or _pid_start(pid) in (None, start)
 
