@@ -128,6 +128,17 @@ def _store_for(k: StoreKey):
 
 # ----------------------------------------------------------------------------- errors
 
+def runs_or_stop(k: StoreKey, empty_hint: str) -> pl.DataFrame:
+    """The store's runs table; an unreadable or empty store shows its message and stops the page."""
+    runs = attempt("the runs of the store", runs_table, k)
+    if runs is None:
+        st.stop()
+    if runs.height == 0:
+        st.info(f"No runs in `{k.root}` yet. {empty_hint}", icon=":material/info:")
+        st.stop()
+    return runs
+
+
 def attempt(what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """``fn(*args)``, or None with a clear message in the page when the store cannot answer.
 

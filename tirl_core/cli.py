@@ -40,6 +40,13 @@ def _add_config_args(p: argparse.ArgumentParser, seed_default: int | None = 0) -
     p.add_argument("--no-teacher", action="store_true", help="drop all teachers (actor-critic baseline)")
 
 
+def _add_execution_args(p: argparse.ArgumentParser) -> None:
+    """Where a grid runs: shared by sweep and reproduce."""
+    p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or a Ray cluster")
+    p.add_argument("--address", default=None, help="Ray address (auto, ray://host:port); default: a local Ray")
+
+
 def _config_from(args: argparse.Namespace):
     sets = list(args.sets)
     if getattr(args, "no_teacher", False):
@@ -282,10 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=V1,V2",
                     help="a grid axis over any field, e.g. --set agent.tau=2.0,2.5 (cartesian product)")
     sw.add_argument("--no-teacher", action="store_true", help="drop all teachers")
-    sw.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     sw.add_argument("--out", default="runs", help="store root (default runs/)")
-    sw.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or a Ray cluster")
-    sw.add_argument("--address", default=None, help="Ray address (auto, ray://host:port); default: a local Ray")
+    _add_execution_args(sw)
     sw.add_argument("--no-parquet", action="store_true", help="do not write the Parquet tables")
     sw.add_argument("--no-rerun", action="store_true", help="do not write Rerun recordings")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -297,10 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--report", default=None, help="report folder (default <out>/report)")
     rp.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                     help="applied to every run, e.g. --set maze.size=15 for a fast check")
-    rp.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    _add_execution_args(rp)
     rp.add_argument("--no-rerun", action="store_true", help="no Rerun recordings, even for the paper runs")
-    rp.add_argument("--executor", choices=("local", "ray"), default="local", help="local processes or a Ray cluster")
-    rp.add_argument("--address", default=None, help="Ray address (auto, ray://host:port); default: a local Ray")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=cmd_reproduce)
 

@@ -13,13 +13,7 @@ from dashboard import charts, data
 t_start = time.perf_counter()
 st.title("Compare")
 k = data.key()
-runs = data.attempt("the runs of the store", data.runs_table, k)
-if runs is None:
-    st.stop()
-if runs.height == 0:
-    st.info(f"No runs in `{k.root}` yet: nothing to compare. Make some with `tirl reproduce --quick --out {k.root}`.",
-            icon=":material/info:")
-    st.stop()
+runs = data.runs_or_stop(k, f"Nothing to compare: make some with `tirl reproduce --quick --out {k.root}`.")
 
 complete = runs.filter(pl.col("status") == data.COMPLETE)
 selected = data.selected_runs()

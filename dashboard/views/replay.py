@@ -13,13 +13,7 @@ from dashboard.rerun_viewer import VIEWER, rerun_executable
 
 st.title("Replay")
 k = data.key()
-runs = data.attempt("the runs of the store", data.runs_table, k)
-if runs is None:
-    st.stop()
-if runs.height == 0:
-    st.info(f"No runs in `{k.root}` yet. `tirl run --preset exp2 --out {k.root}` records one (with its .rrd).",
-            icon=":material/info:")
-    st.stop()
+runs = data.runs_or_stop(k, f"`tirl run --preset exp2 --out {k.root}` records one (with its .rrd).")
 
 # Failed runs keep their recording (up to the failure): they can be replayed too.
 playable = runs.filter(pl.col("status").is_in([data.COMPLETE, "failed"]))

@@ -13,14 +13,9 @@ from dashboard import data
 
 st.title("Runs")
 k = data.key()
-runs = data.attempt("the runs of the store", data.runs_table, k)
-if runs is None:
-    st.stop()
-if runs.height == 0:
-    st.info(f"No runs in `{k.root}` yet. Make some with `tirl run --preset exp2 --out {k.root}`, "
-            f"`tirl sweep --preset exp1,exp2 --sparsity 0,0.6 --seeds 3 --out {k.root}`, or "
-            f"`tirl reproduce --quick --out {k.root}`; then press *Reload store*.", icon=":material/info:")
-    st.stop()
+runs = data.runs_or_stop(k, f"Make some with `tirl run --preset exp2 --out {k.root}`, "
+                            f"`tirl sweep --preset exp1,exp2 --sparsity 0,0.6 --seeds 3 --out {k.root}`, or "
+                            f"`tirl reproduce --quick --out {k.root}`; then press *Reload store*.")
 
 status_counts = dict(runs.group_by("status").len().iter_rows())
 cols = st.columns(5)
