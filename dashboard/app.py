@@ -29,6 +29,7 @@ PAGES = [
     st.Page(VIEWS / "report.py", title="Report", icon=":material/article:", url_path="report"),
     st.Page(VIEWS / "launch.py", title="Launch", icon=":material/rocket_launch:", url_path="launch"),
     st.Page(VIEWS / "live.py", title="Live", icon=":material/monitoring:", url_path="live"),
+    st.Page(VIEWS / "teach.py", title="Teach", icon=":material/touch_app:", url_path="teach"),
 ]
 page = st.navigation(PAGES)
 

@@ -17,6 +17,7 @@ from .config import ConfigError, load_config, preset_names, to_dict
 from .config_docs import field_docs, render_config_docs
 from .maze import MazeError, build_maze
 from .cli_errors import EXIT_USAGE, CliError, _fail, _Parser, one_line
+from .cli_teach import add_teach_parser
 from .progress import ProgressBar
 
 MAX_JOBS = 256      # worker processes of one sweep: each holds a numba engine (~150 MB)
@@ -444,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--out", default="runs", help="store root")
     o.add_argument("--print-only", action="store_true", help="print the viewer command instead of running it")
     o.set_defaults(func=cmd_open)
+    add_teach_parser(sub)
     return p
 
 

@@ -27,6 +27,8 @@ PRESET_DIR = Path(__file__).parent / "presets"
 # behaviour's kernel code is its index here (records.BEHAVIOUR_CODES); what each does:
 # teachers.BEHAVIOURS (the table) and teacher_signals.teacher_behaviour (the code).
 BEHAVIOURS = ("expert", "erroneous", "silent")
+SIMULATED, HUMAN = "simulated", "human"     # teacher kinds (a human teaches through the Session)
+TEACHER_KINDS = (SIMULATED, HUMAN)
 
 
 
@@ -107,6 +109,9 @@ class PhaseConfig:
 class TeacherConfig:
     name: str = param("teacher", "label of the teacher in logs and plots (it reaches legends and the store's key "
                                  "columns)", max_len=MAX_NAME_LENGTH)
+    kind: str = param("simulated", "who gives the signals: simulated (the engine draws them) or human (a person in the "
+                                   "Teach view: the engine never speaks for it, its sparsities are the measured ones)",
+                      choices=TEACHER_KINDS)
     sparsity: float = param(0.0, "probability per step of a teaching signal (0 = silent, 1 = every step)", ge=0, le=1)
     instruction_sparsity: float = param(-1.0, "probability per step of an instruction; -1 = use sparsity", ge=-1, le=1)
     feedback_sparsity: float = param(-1.0, "probability per step of evaluative feedback; -1 = use sparsity", ge=-1, le=1)
@@ -118,11 +123,15 @@ class TeacherConfig:
     error: ErrorConfig = param(factory=ErrorConfig, doc="how the teacher is wrong in its erroneous phases")
 
     @property
-    def p_instruction(self) -> float:
+    def p_instruction(self) -> float:      # what the engine draws with: never for a person
+        if self.kind == HUMAN:
+            return 0.0
         return self.sparsity if self.instruction_sparsity < 0 else self.instruction_sparsity
 
     @property
     def p_feedback(self) -> float:
+        if self.kind == HUMAN:
+            return 0.0
         return self.sparsity if self.feedback_sparsity < 0 else self.feedback_sparsity
 
 

@@ -64,6 +64,7 @@ COUNTER_NAMES = ("instructions", "followed", "ignored", "feedback_pos", "feedbac
 # Teacher k is drawn in TEACHER_PALETTE[k % 8] everywhere: Rerun recording, dashboard, report figures.
 TEACHER_PALETTE = ("#ff7f0e", "#17becf", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22")
 ACTOR_COLOR = "#969696"
+START_COLOR, GOAL_COLOR = "#1f77b4", "#000000"    # the trust player's start and goal marks
 
 
 def teacher_color(k: int) -> str:

@@ -6,6 +6,10 @@ measurements behind them (bench/bench_logging.py, bench/bench_maps_layout.py, be
 
 from __future__ import annotations
 
+import numpy as np
+
+from tirl_core.teaching import SIGNAL_COLUMNS
+
 from .schema import (KEY_COLUMNS, MANIFEST_FIELDS, MAP_KINDS, MAZE_FIELDS, RERUN_ENTITIES, SCHEMA_HISTORY,
                      SCHEMA_VERSION, TABLES, Column, Table)
 
@@ -61,10 +65,12 @@ LAYOUT = [
     "  maps.parquet      the learned tables (trust, H per teacher; V, policy) per cell, as changes per episode",
     "  recording.rrd     the Rerun recording with its default blueprint",
     "  progress.json     what the run published while in flight (tirl_logging/live.py), its last version",
+    "  human_signals.parquet, counterpart.toml   a teaching session only (docs/human-teacher.md): below",
     "runs/<experiment>/.tmp-<run_id>-<pid>/   a run being written (or killed while written)",
     "runs/.sweeps/<sweep_id>.json   a sweep's grid, outcomes so far and state (running | complete | interrupted | failed)",
     "runs/.launches/                designs (config.toml + maze.txt) and launches of the dashboard's Launch view",
     "runs/.locks/                   run locks (<run_id>.lock) and the launch lock (.launch.lock)",
+    "runs/.teach/<run_id>.json      the signal log of a teaching session in flight (or whose process died)",
     "```",
     "",
     "`progress.json` is rewritten whole (write, then rename) at most once a second while the run trains: "
@@ -182,6 +188,23 @@ PRECISION = [
 ]
 
 
+HUMAN_SIGNALS = [
+    "## human_signals.parquet (teaching sessions)",
+    "",
+    "A run whose teacher 0 is a person (`config.teachers[0].kind = \"human\"`, the Teach view) holds every "
+    "instruction, feedback and stop the person gave, one row per event, with `run_id` first; the manifest's "
+    "`teaching` section sums it up (counts, sittings, measured sparsities, which also stand in the human "
+    "teacher's config fields and so in `key.sparsity`). The run's tables are a replay of these events through "
+    "the Session (`tirl teach verify RUN_ID` checks it); `counterpart.toml` is the run's config with teacher 0 "
+    "simulated at the measured sparsities (`tirl sweep --config` it to compare). When each event applies: "
+    "docs/human-teacher.md.",
+    "",
+    "| column | dtype | meaning |", "|---|---|---|",
+    *[f"| `{n}` | {'string' if dt is str else np.dtype(dt).name} | {_cell(m)} |" for n, dt, m in SIGNAL_COLUMNS],
+    "",
+]
+
+
 def render_markdown() -> str:
     """docs/schema.md, generated from the schema module."""
     old = "; ".join(f"version {v}: {what}" for v, what in SCHEMA_HISTORY.items() if v != SCHEMA_VERSION)
@@ -224,6 +247,7 @@ def render_markdown() -> str:
         "| field | type | meaning |", "|---|---|---|",
         *[f"| `{n}` | {t} | {m} |" for n, t, m in MAZE_FIELDS],
         "",
+        *HUMAN_SIGNALS,
         "## recording.rrd (Rerun)",
         "",
         "Recording id = run id, application id `tirl`. Cell (row, col) spans [col, col+1] x [row, row+1] in "

@@ -1,0 +1,184 @@
+"""Teach: you are the teacher. Pick a preset's maze (and, if you like, some of its simulated teachers
+to teach beside you, MTIS), then instruct the agent with the arrow keys and judge its last action
+with + / -, while the trust model judges you. Stopping stores the session as a run (teacher kind
+``human``) that Runs, Compare, Trust and Replay show like any other; a stopped session resumes.
+
+The engine runs in its own ``tirl teach serve`` process (``dashboard/teaching.py``); the canvas
+(``components/teach_canvas.py``) batches steps and key presses so no step costs a page rerun.
+Controls, timing and how to compare yourself with the simulated teachers: docs/human-teacher.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import streamlit as st
+
+from dashboard import data, design as D
+from dashboard.components.teach_canvas import request_of, teach_canvas
+from dashboard.components.trust_player import RDYLGN
+from dashboard.teaching import TeachError, TeachProcess, serve_argv
+from tirl_core.config import HUMAN, load_config, preset_names
+from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, teacher_color)
+from tirl_logging.human_signals import journals
+from tirl_report.figures import PATH_COLOR, WALL_COLOR
+
+PROC, REPLY, ERROR, STORED, CANVAS = "teach_proc", "teach_reply", "teach_error", "teach_stored", "teach_canvas"
+FREE_COLOR = "#f6f6f6"
+
+st.title("Teach")
+root = data.store_root()
+
+
+def teaching_runs(k: data.StoreKey) -> pl.DataFrame:
+    """Complete runs whose teacher 0 is a person (from the runs table's flattened config)."""
+    runs = data.attempt("the runs of the store", data.runs_table, k)
+    if runs is None or runs.height == 0 or "teachers.0.kind" not in runs.columns:
+        return pl.DataFrame()
+    return runs.filter((pl.col("teachers.0.kind") == HUMAN) & (pl.col("status") == data.COMPLETE))
+
+
+def start(argv: list[str]) -> None:
+    old = st.session_state.get(PROC)
+    if old is not None and old.alive():
+        old.abandon()                         # what it was taught is stored by the process itself
+    st.session_state.pop(REPLY, None)
+    st.session_state.pop(ERROR, None)
+    st.session_state.pop(STORED, None)
+    try:
+        with st.spinner("starting the engine (loading the compiled kernel)..."):
+            st.session_state[PROC] = TeachProcess(argv)
+    except TeachError as exc:
+        st.session_state.pop(PROC, None)
+        st.session_state[ERROR] = str(exc)
+
+
+# ----------------------------------------------------------------------------- the set-up
+
+proc: TeachProcess | None = st.session_state.get(PROC)
+if proc is None or not proc.alive():
+    stored = st.session_state.get(STORED)
+    if stored:
+        st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episodes, "
+                   f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
+        with st.expander("fingerprints of the live session's tables (a replay of the stored signals gives the same)"):
+            st.json(stored["fingerprints"])
+    if st.session_state.get(ERROR):
+        st.error(st.session_state[ERROR], icon=":material/error:")
+    new, resume = st.tabs(["New session", "Resume a session"])
+    with new:
+        presets = [p for p in preset_names() if p != "none"]
+        c = st.columns([2, 1, 1, 1])
+        preset = c[0].selectbox("preset (its maze, agent and teachers)", presets,
+                                index=presets.index("exp1") if "exp1" in presets else 0, key="teach_preset")
+        base = load_config(preset)
+        size = c[1].number_input("maze size", 5, int(base.maze.size), min(15, int(base.maze.size)), key="teach_size",
+                                 help="edge of the maze in cells; the preset's zones are placed by the maze's geometry")
+        seed = c[2].number_input("seed", 0, 2**31 - 1, 0, key="teach_seed")
+        blind = c[3].toggle("blind", value=False, key="teach_blind",
+                            help="hide the optimal path and the simulated teachers' erroneous zones: teach as a "
+                                 "person who does not know the way")
+        names = [t.name for t in base.teachers]
+        keep = st.multiselect("simulated teachers beside you (MTIS)", list(range(len(names))),
+                              format_func=lambda k: f"{names[k]} (sparsity {base.teachers[k].sparsity:g}, "
+                                                    f"{len(base.teachers[k].zones)} zone(s))", key="teach_keep")
+        if st.button("Start teaching", icon=":material/school:", type="primary"):
+            sets = {"maze.size": int(size)} if size != base.maze.size else {}
+            start(serve_argv(root, preset=preset, sets=sets, keep=list(keep), seed=int(seed)))
+            st.session_state["teach_blind_on"] = blind
+            st.rerun()
+    with resume:
+        k = data.key(root) if root.is_dir() else None
+        stopped = teaching_runs(k) if k else pl.DataFrame()
+        ids = (stopped["run_id"].to_list() if stopped.height else []) + [j for j in journals(root)
+                                                                          if stopped.height == 0 or j not in stopped["run_id"].to_list()]
+        if not ids:
+            st.caption("No stopped teaching session in this store yet.")
+        else:
+            rid = st.selectbox("session", ids, key="teach_resume_id",
+                               help="a stored teaching run, or the journal of a session whose process died")
+            if st.button("Resume", icon=":material/play_arrow:"):
+                start(serve_argv(root, resume=rid))
+                st.session_state["teach_blind_on"] = False
+                st.rerun()
+    st.stop()
+
+
+# ----------------------------------------------------------------------------- the session
+
+hello = proc.hello
+cfg_doc = hello["config"]
+preview = D.preview(cfg_doc)
+if preview.maze is None:
+    st.error(preview.error or "the maze cannot be drawn")
+    st.stop()
+blind = bool(st.session_state.get("teach_blind_on"))
+n = preview.n
+teachers = hello["teachers"]
+zones = []
+if not blind:
+    for k, masks in enumerate(preview.zone_masks):
+        if k == 0:
+            continue
+        union = np.zeros((n, n), bool)
+        for m in masks:
+            if m is not None:
+                union |= m
+        if union.any():
+            zones.append({"fill": teacher_color(k) + "55", "mask": D.edge_rows(union)})
+
+st.caption(f"Run `{hello['run_id']}` · sitting {hello['sitting'] + 1} · teachers: "
+           + ", ".join(f"{t}{' (you)' if k == 0 else ''}" for k, t in enumerate(teachers))
+           + f" · Tthr {hello['trust_threshold']:g}, ifr {hello['ifr']:g}"
+           + (" · blind: the optimal path and the zones are hidden" if blind else ""))
+st.caption("Keys: arrows instruct the next action · `+`/`-` judge the last action · space plays/pauses · "
+           "`.` one step. The agent's colour says who chose its action (grey: its own policy).")
+
+
+def on_request() -> None:
+    req = request_of(CANVAS)
+    p: TeachProcess | None = st.session_state.get(PROC)
+    if req is None or p is None:
+        return
+    try:
+        if req.get("stop"):
+            if req.get("events"):
+                p.advance(req["events"], 0)
+            st.session_state[STORED] = p.stop()
+            return
+        view = p.advance(req.get("events") or [], int(req.get("n") or 0))
+        st.session_state[REPLY] = {**view, "seq": req.get("seq"), "session": req.get("session")}
+        st.session_state.pop(ERROR, None)
+    except TeachError as exc:
+        st.session_state[ERROR] = str(exc)
+        st.session_state[REPLY] = {**(st.session_state.get(REPLY) or {}), "steps": [], "seq": req.get("seq"),
+                                   "session": req.get("session")}
+
+
+@st.fragment
+def canvas() -> None:
+    p: TeachProcess | None = st.session_state.get(PROC)
+    if st.session_state.get(STORED) or p is None or not p.alive():
+        st.rerun(scope="app")
+    if st.session_state.get(ERROR):
+        st.error(st.session_state[ERROR], icon=":material/error:")
+    cell = int(max(6, min(32, 440 // n)))
+    payload = {
+        "session": hello["run_id"] + f"/{hello['sitting']}", "n": n, "cell": cell,
+        "east": D.edge_rows(preview.east), "south": D.edge_rows(preview.south), "walls": D.edge_rows(preview.walls),
+        "start": list(map(int, preview.start)), "goal": list(map(int, preview.goal)),
+        "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
+        "state": p.view["state"], "trust_codes": p.view["trust_codes"],
+        "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
+        "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
+                   "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN,
+                   "teachers": [teacher_color(k) for k in range(len(teachers))]},
+        "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR),
+    }
+    teach_canvas(payload, CANVAS, on_request)
+    v = p.view
+    st.caption(f"{v['global']} steps · {v['signals']} signals · your measured sparsity: instructions "
+               f"{v['instruction_sparsity']:.3f}, feedback {v['feedback_sparsity']:.3f} per step")
+
+
+canvas()

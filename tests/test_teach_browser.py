@@ -1,0 +1,196 @@
+"""Teach end to end in a real Chromium over a real Streamlit server on an empty store: start a
+session on an 8x8 maze, teach with key presses (paused single steps, where timing is exact, then a
+stretch of play at 20 steps/s), stop, and check the stored run: the pressed instructions and
+feedback are the stored ones (and at the steps the timing rules say while paused), the steps table
+carries them, and the trust/H the live session reached equal a replay through a plain Session with
+the same signals, bit for bit. Then resume it from the store. One browser, one page."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from dashboard_support import CHROMIUM, CHROMIUM_ARGS, REPO, free_port, start_server, stop_server
+
+import tirl_logging
+from tirl_core.config import RunConfig, from_dict
+from tirl_core.session import Session
+from tirl_core.teach import fingerprint
+from tirl_logging.human_signals import read_signals
+
+pytestmark = [pytest.mark.browser,
+              pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
+                                 "(apt-get install -y chromium; CI installs it)")]
+
+ARTIFACTS = REPO / "test-artifacts" / "dashboard"
+ARROWS = {"ArrowUp": 0, "ArrowRight": 1, "ArrowDown": 2, "ArrowLeft": 3}
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    root = tmp_path_factory.mktemp("teach") / "runs"
+    root.mkdir()
+    port = free_port()
+    log = tmp_path_factory.mktemp("logs") / "streamlit.log"
+    proc = start_server(root, port, log)
+    try:
+        yield {"url": f"http://127.0.0.1:{port}", "root": root, "log": log}
+    finally:
+        stop_server(proc)
+
+
+@pytest.fixture(scope="module")
+def page(served):
+    from playwright.sync_api import sync_playwright
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        pg = browser.new_context(viewport={"width": 1500, "height": 1400}).new_page()
+        pg.errors = []
+        pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
+        try:
+            yield pg
+        finally:
+            browser.close()
+
+
+def settle(page, timeout: float = 60.0) -> None:
+    page.wait_for_timeout(300)
+    deadline = time.time() + timeout
+    while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
+        page.wait_for_timeout(150)
+    page.wait_for_timeout(200)
+    exc = page.locator('[data-testid="stException"]')
+    assert not exc.count(), exc.first.inner_text()
+
+
+def canvas_state(page) -> dict:
+    return page.locator(".tirl-teach").first.evaluate(
+        "el => ({shown: +el.dataset.shown, queue: +el.dataset.queue, pending: +el.dataset.pending, "
+        "inflight: el.dataset.inflight === '1', paused: el.dataset.paused === '1'})")
+
+
+def wait_idle(page, shown: int | None = None, timeout: float = 60.0) -> dict:
+    """Until no request is in flight and no press waits (and the page shows step ``shown``)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        s = canvas_state(page)
+        if not s["inflight"] and s["pending"] == 0 and (shown is None or s["shown"] == shown):
+            return s
+        page.wait_for_timeout(50)
+    raise AssertionError(f"the canvas did not settle (want step {shown}): {canvas_state(page)}")
+
+
+def start_session(page, served, size: int = 8) -> None:
+    page.goto(served["url"] + "/teach")
+    settle(page)
+    box = page.get_by_role("spinbutton", name="maze size", exact=True)
+    box.fill(str(size))
+    box.press("Enter")
+    settle(page)
+    page.get_by_role("button", name="Start teaching").click()
+    page.locator(".tirl-teach canvas.maze").wait_for(timeout=120_000)
+    settle(page)
+    page.locator(".tirl-teach canvas.maze").click()       # keys go to the page, not a widget
+    wait_idle(page, shown=-1)
+
+
+def test_teach_with_keys_stop_and_the_store_holds_exactly_that(page, served):
+    start_session(page, served)
+    pressed = []               # (kind, value, expected step or None while playing)
+    # paused: single steps, exact timing. Instruction before the step, feedback on the shown step.
+    script = ["ArrowRight", None, "ArrowDown", "ArrowDown", None, "ArrowLeft", None, "ArrowUp", "ArrowRight"]
+    feedback = {1: "+", 2: "-", 4: "+", 6: "-", 8: "+"}
+    for i, key in enumerate(script):
+        if key is not None:
+            page.keyboard.press(key)
+            pressed.append(("instruction", ARROWS[key], i))
+        page.keyboard.press(".")
+        wait_idle(page, shown=i)
+        if i in feedback:
+            page.keyboard.press(feedback[i])
+            pressed.append(("feedback", 1 if feedback[i] == "+" else -1, i))
+            wait_idle(page, shown=i)
+    # the agent followed or ignored: the page says why for each instructed step
+    assert any(w in page.locator(".tirl-teach .log").inner_text() for w in ("followed", "ignored"))
+    # a stretch of play at 20 steps/s with presses (their steps depend on timing: only their values are checked)
+    page.locator(".tirl-teach input.speed").evaluate(
+        "el => { el.value = '20'; el.dispatchEvent(new Event('input', {bubbles: true})); }")
+    page.keyboard.press(" ")
+    for key in ["ArrowDown", "+", "ArrowRight", "-", "ArrowDown"]:
+        page.wait_for_timeout(150)
+        page.keyboard.press(key)
+        pressed.append(("instruction", ARROWS[key], None) if key in ARROWS else ("feedback", 1 if key == "+" else -1, None))
+    page.wait_for_timeout(600)
+    page.keyboard.press(" ")
+    page.screenshot(path=str(ARTIFACTS / "teach-session.png"), full_page=True)
+    page.get_by_role("button", name="Stop and store").click()
+    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    settle(page)
+    assert not page.errors, page.errors
+
+    store = tirl_logging.open_store(served["root"])
+    runs = store.runs()
+    assert runs.height == 1
+    run_id = runs["run_id"][0]
+    manifest = store.manifest(run_id)
+    assert manifest["config"]["teachers"][0]["kind"] == "human"
+    rows = read_signals(served["root"], store.run_dir(run_id))
+    given = [r for r in rows if r["kind"] != "stop"]
+    assert [(r["kind"], r["value"]) for r in given] == [(k, v) for k, v, _ in pressed]
+    assert all(r["source"] == "key" and r["pressed_at"] > 1.6e12 for r in given)
+    for r, (_, _, step) in zip(given, pressed):
+        if step is not None:
+            assert r["applied"] and r["step"] == step and r["shown_step"] in (step, step - 1)
+    assert rows[-1]["kind"] == "stop"
+    steps = store.steps(run_id).collect().sort("global_step")
+    instr, fb = steps["instruction_t0"].to_numpy(), steps["feedback_t0"].to_numpy()
+    for r in given:
+        if r["applied"] and r["kind"] == "instruction":
+            assert instr[r["step"]] == r["value"]
+        if r["applied"] and r["kind"] == "feedback":
+            assert fb[r["step"]] == r["value"]
+    applied = {r["step"] for r in given if r["applied"] and r["kind"] == "instruction"}
+    assert all(a == -1 for g, a in enumerate(instr) if g not in applied)   # nobody else spoke for the person
+
+    # H / trust: a plain Session driven by the stored signals reaches the live session's tables, bitwise
+    cfg = from_dict(RunConfig, manifest["config"])
+    plain = Session(cfg, seed=manifest["seed"])
+    for g in range(manifest["total_steps"]):
+        ins = [r["value"] for r in given if r["kind"] == "instruction" and r["applied"] and r["step"] == g]
+        plain.step(instruction={0: ins[-1]} if ins else None)
+        for r in given:
+            if r["kind"] == "feedback" and r["applied"] and r["step"] == g:
+                plain.give_feedback({0: r["value"]})
+    live = manifest["teaching"]["fingerprints"]
+    assert live["trust"] == fingerprint(plain.trust) and live["h"] == fingerprint(plain.h)
+    assert live["v"] == fingerprint(plain.v) and live["policy"] == fingerprint(plain.policy)
+    assert not np.allclose(plain.h[0], 0.0)         # the feedback moved H
+    served["run_id"] = run_id
+
+
+def test_resume_the_stopped_session_from_the_store(page, served):
+    run_id = served.get("run_id")
+    if run_id is None:
+        pytest.skip("needs the stored session of the previous test")
+    page.goto(served["url"] + "/teach")
+    settle(page)
+    page.get_by_role("tab", name="Resume a session").click()
+    settle(page)
+    page.get_by_role("button", name="Resume").click()
+    page.locator(".tirl-teach canvas.maze").wait_for(timeout=120_000)
+    settle(page)
+    page.locator(".tirl-teach canvas.maze").click()
+    before = tirl_logging.open_store(served["root"]).manifest(run_id)["total_steps"]
+    page.keyboard.press("ArrowUp")
+    page.keyboard.press(".")
+    wait_idle(page, shown=before)
+    page.get_by_role("button", name="Stop and store").click()
+    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    store = tirl_logging.open_store(served["root"])
+    m = store.manifest(run_id)
+    assert m["total_steps"] == before + 1 and m["teaching"]["sittings"] == 2
+    rows = read_signals(served["root"], store.run_dir(run_id))
+    last = [r for r in rows if r["sitting"] == 1]
+    assert [(r["kind"], r["value"], r["step"]) for r in last] == [("instruction", 0, before), ("stop", 0, before)]
