@@ -1,0 +1,65 @@
+"""A stored teaching session in the dashboard's views (AppTest over a real store): Runs lists it as
+teacher kind human, Compare puts it beside its simulated counterparts (``tirl sweep --config
+counterpart.toml``) at the same measured sparsity, Trust, Teachers and Replay open it, and Teach
+offers to resume it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from test_dashboard_views import open_view, texts
+
+import tirl_logging
+from tirl_core.cli import main
+from tirl_core.cli_teach import store_session
+from tirl_core.teach import TeachSession, teaching_config
+from tirl_core.teaching import FEEDBACK, INSTRUCTION
+
+
+@pytest.fixture(scope="module")
+def human_store(tmp_path_factory) -> dict:
+    root = tmp_path_factory.mktemp("teach-views") / "runs"
+    live = TeachSession(teaching_config("exp1", ["maze.size=8"]), seed=3)
+    for r in range(40):
+        ev = [{"kind": INSTRUCTION, "value": [1, 2][r % 2], "shown": live.last_step, "t": 0}] if r % 2 == 0 else []
+        if r % 5 == 1:
+            ev.append({"kind": FEEDBACK, "value": 1, "shown": live.last_step, "t": 0})
+        live.advance(ev, 2)
+    live.stop()
+    stored = store_session(root, live)
+    counterpart = Path(stored["run_dir"]) / "counterpart.toml"
+    assert main(["sweep", "--config", str(counterpart), "--seeds", "2", "--out", str(root), "--quiet",
+                 "--jobs", "1", "--no-rerun"]) == 0
+    return {"root": root, "run_id": live.run_id}
+
+
+def test_the_counterparts_teach_as_often_as_the_person(human_store):
+    runs = tirl_logging.open_store(human_store["root"]).runs()
+    assert runs.height == 3 and set(runs["experiment"]) == {"exp1-human"}
+    assert runs["teachers.0.kind"].sort().to_list() == ["human", "simulated", "simulated"]
+    assert runs["sparsity"].n_unique() == 1 and runs["teachers.0.instruction_sparsity"].n_unique() == 1
+
+
+def test_runs_compare_trust_teachers_replay_show_the_human_run(human_store, monkeypatch):
+    root, run_id = human_store["root"], human_store["run_id"]
+    at = open_view(root, "runs", monkeypatch)
+    assert any(run_id in str(frame.value) for frame in at.dataframe) or run_id in texts(at, "markdown")
+    at = open_view(root, "compare", monkeypatch)
+    assert at.get("vega_lite_chart"), "Compare draws no curve"
+    for view in ("trust", "teachers", "replay"):
+        at = open_view(root, view, monkeypatch, query={"run": run_id})
+        assert "Traceback" not in texts(at, "error")
+
+
+def test_teach_view_offers_to_resume_the_stored_session(human_store, monkeypatch):
+    at = open_view(human_store["root"], "teach", monkeypatch)
+    boxes = [s for s in at.selectbox if s.label == "session"]
+    assert boxes and human_store["run_id"] in boxes[0].options
+    assert "Start teaching" in [b.label for b in at.button]
+
+
+def test_teach_view_on_an_empty_store(tmp_path, monkeypatch):
+    (tmp_path / "runs").mkdir()
+    at = open_view(tmp_path / "runs", "teach", monkeypatch)
+    assert "No stopped teaching session" in texts(at, "caption")
