@@ -225,3 +225,34 @@ def test_serve_refuses_a_bad_start_in_one_line(tmp_path):
     assert json.loads(done.stdout) == {"ok": False, "error": "teach serve: give --preset (a new session) or "
                                                               "--resume RUN_ID"}
     assert done.stderr.startswith("tirl: error: teach serve: give --preset") and done.stderr.count("\n") == 1
+
+
+def test_serve_stores_the_session_on_sigterm_and_a_dead_one_resumes_from_its_journal(tmp_path):
+    import signal
+    import time
+    root = tmp_path / "runs"
+    argv = [sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1", "--set", "maze.size=8",
+            "--blind", "--out", str(root)]
+    proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    run_id = json.loads(proc.stdout.readline())["hello"]["run_id"]
+    proc.stdin.write(json.dumps({"op": "advance", "events": events(("i", 2)), "n": 5}) + "\n")
+    proc.stdin.flush()
+    proc.stdout.readline()
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(60) == 0
+    m = tirl_logging.open_store(root).manifest(run_id)
+    assert m["total_steps"] == 5 and m["teaching"]["blind"] is True
+    # a second session killed outright: its journal (written every few seconds) is what is left
+    proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    run_id = json.loads(proc.stdout.readline())["hello"]["run_id"]
+    for n in (3, 4):
+        proc.stdin.write(json.dumps({"op": "advance", "events": events(("i", 1)), "n": n}) + "\n")
+        proc.stdin.flush()
+        proc.stdout.readline()
+        time.sleep(3.2)               # past the journal's interval (no timing is asserted)
+    proc.kill()
+    proc.wait(30)
+    from tirl_logging.human_signals import journals
+    assert run_id in journals(root)
+    resumed, source = load_session(root, run_id)
+    assert source == {"from": "journal"} and resumed.session.steps in (3, 7) and resumed.blind

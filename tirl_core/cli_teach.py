@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import select
+import signal
 import sys
 import time
 from pathlib import Path
@@ -32,6 +33,10 @@ from .teaching import signals_from_rows
 JOURNAL_EVERY_S = 3.0
 
 
+class _Terminated(Exception):
+    """SIGTERM while waiting for a request."""
+
+
 def add_teach_parser(sub) -> None:
     t = sub.add_parser("teach", help="a person teaches the agent (the Teach view's engine; verify a stored session)")
     tsub = t.add_subparsers(dest="teach_command", required=True, parser_class=type(t))
@@ -42,6 +47,8 @@ def add_teach_parser(sub) -> None:
     s.add_argument("--keep", type=int, action="append", default=[], metavar="K",
                    help="keep the preset's teacher K beside the person (MTIS); repeatable")
     s.add_argument("--seed", type=int, default=0, help="run seed")
+    s.add_argument("--blind", action="store_true", help="record that the person saw neither the optimal path nor "
+                                                       "the simulated zones (the page hides them)")
     s.add_argument("--resume", metavar="RUN_ID", help="carry on a stopped session (its run, or its journal)")
     s.add_argument("--out", default="runs", help="store root")
     s.add_argument("--idle-timeout", type=float, default=1800.0, help="seconds without a request before the "
@@ -64,6 +71,7 @@ def load_session(root: Path, run_id: str) -> tuple[TeachSession, dict]:
     if journal is not None:
         cfg, seed, steps, rows = (from_dict(RunConfig, journal["config"]), int(journal["seed"]),
                                   int(journal["steps"]), journal["signals"])
+        blind = bool(journal.get("blind"))
         source = {"from": "journal"}
     else:
         store = open_store(root)
@@ -72,9 +80,10 @@ def load_session(root: Path, run_id: str) -> tuple[TeachSession, dict]:
             raise CliError(f"run {run_id!r} is not a teaching session (no teaching section in its manifest)")
         cfg, seed = from_dict(RunConfig, manifest["config"]), int(manifest["seed"])
         steps, rows = int(manifest["total_steps"]), read_signals(root, store.run_dir(run_id))
+        blind = bool(manifest["teaching"].get("blind"))
         source = {"from": "run"}
     signals = signals_from_rows(rows)
-    session = TeachSession.replayed(cfg, seed, run_id, signals, steps)
+    session = TeachSession.replayed(cfg, seed, run_id, signals, steps, blind=blind)
     session.sitting = max((s.sitting for s in signals), default=-1) + 1
     return session, source
 
@@ -90,7 +99,7 @@ def store_session(root: Path, live: TeachSession) -> dict:
     from .config_toml import config_toml
     sink.writers["human"] = HumanSignalsWriter(lambda: rows, config_toml(live.counterpart_config()))
     stored = TeachSession.replayed(live.stored_config(), live.cfg.seed, live.run_id, live.signals,
-                                   live.session.steps, sink=sink)
+                                   live.session.steps, sink=sink, sitting=live.sitting, blind=live.blind)
     # the live session's learned tables (sha256 of float64 bytes): a replay of the stored signals gives them
     sink.manifest["teaching"] = {**live.teaching_summary(), "fingerprints": live.fingerprints(),
                                  "sitting_wall_time_s": round((now_ms() - live.started_ms) / 1000, 3)}
@@ -104,7 +113,7 @@ def store_session(root: Path, live: TeachSession) -> dict:
 
 def journal(root: Path, live: TeachSession) -> None:
     from tirl_logging.human_signals import write_journal
-    write_journal(root, {"run_id": live.run_id, "seed": live.cfg.seed, "config": to_dict(live.cfg),
+    write_journal(root, {"run_id": live.run_id, "seed": live.cfg.seed, "config": to_dict(live.cfg), "blind": live.blind,
                          "steps": live.session.steps, "signals": [s.row() for s in live.signals]})
 
 
@@ -142,20 +151,37 @@ def cmd_teach_serve(args) -> int:
         else:
             if not args.preset:
                 raise CliError("teach serve: give --preset (a new session) or --resume RUN_ID")
-            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep), args.seed)
+            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep), args.seed, blind=args.blind)
             source = {"from": "new"}
     except Exception as exc:  # noqa: BLE001 - the page shows the reason
         _reply({"ok": False, "error": one_line(exc)})
         raise
     agent = live.cfg.agent
     _reply({"ok": True, "hello": {"run_id": live.run_id, "teachers": live.session.names, "sitting": live.sitting,
+                                  "blind": live.blind,
                                   "trust_threshold": agent.trust_threshold, "ifr": agent.ifr,
                                   "config": to_dict(live.cfg), **source}, "view": live.view([])})
     last_journal, journalled = time.monotonic(), (live.session.steps, len(live.signals))
+    waiting = {"now": False, "terminated": False}
+
+    def on_terminate(*_):       # SIGTERM (the dashboard's server stopping): store, then end
+        waiting["terminated"] = True
+        if waiting["now"]:
+            raise _Terminated   # only while waiting for a request: a step in progress finishes first
+
+    signal.signal(signal.SIGTERM, on_terminate)
     while True:
-        ready, _, _ = select.select([sys.stdin], [], [], args.idle_timeout)
-        line = sys.stdin.readline() if ready else ""
-        if not line:   # end of input or idle: keep what was taught
+        line = ""
+        if not waiting["terminated"]:
+            try:
+                waiting["now"] = True
+                ready, _, _ = select.select([sys.stdin], [], [], args.idle_timeout)
+                line = sys.stdin.readline() if ready else ""
+            except _Terminated:
+                line = ""
+            finally:
+                waiting["now"] = False
+        if not line:   # end of input, idle or terminated: keep what was taught
             if live.session.steps or live.signals:
                 live.stop()
                 store_session(root, live)

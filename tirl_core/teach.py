@@ -59,7 +59,7 @@ class TeachSession:
     """A live teaching session (see the module docstring). ``sitting``: 0, +1 per resume."""
 
     def __init__(self, cfg: RunConfig, seed: int, *, run_id: str | None = None, sink: Sink | None = None,
-                 sitting: int = 0) -> None:
+                 sitting: int = 0, blind: bool = False) -> None:
         if not cfg.teachers or cfg.teachers[HUMAN_TEACHER].kind != HUMAN:
             raise ConfigError("teach: teacher 0 of a teaching session must be of kind human")
         cfg = copy.deepcopy(cfg)
@@ -67,6 +67,7 @@ class TeachSession:
         run_id = run_id or f"{run_id_for(cfg)}-human-{uuid.uuid4().hex[:8]}"
         self.session = Session(cfg, sink=sink or NullSink(), run_id=run_id)
         self.cfg, self.run_id, self.sitting = self.session.cfg, run_id, sitting
+        self.blind = blind            # the person saw neither the optimal path nor the simulated zones
         self.signals: list[Signal] = []
         self.pending: Signal | None = None            # the instruction waiting for the next step
         self.started_ms = now_ms()
@@ -74,11 +75,12 @@ class TeachSession:
     # ------------------------------------------------------------------ rebuilding
     @classmethod
     def replayed(cls, cfg: RunConfig, seed: int, run_id: str, signals: list[Signal], steps: int, *,
-                 sink: Sink | None = None, sitting: int | None = None) -> TeachSession:
+                 sink: Sink | None = None, sitting: int | None = None, blind: bool = False) -> TeachSession:
         """A session rebuilt from its log: ``steps`` steps with the logged signals, the stops cutting
         their episodes, exactly as they happened (the Session is deterministic)."""
         last_sitting = max((s.sitting for s in signals), default=0)
-        self = cls(cfg, seed, run_id=run_id, sink=sink, sitting=last_sitting if sitting is None else sitting)
+        self = cls(cfg, seed, run_id=run_id, sink=sink, sitting=last_sitting if sitting is None else sitting,
+                   blind=blind)
         plan = replay_plan(signals)
         session = self.session
         if -1 in plan.stops:
@@ -216,7 +218,7 @@ class TeachSession:
         stamps = [s.pressed_at for s in self.signals]
         return {"kind": HUMAN, "teacher": HUMAN_TEACHER, "steps": self.session.steps,
                 "instructions": counts[INSTRUCTION], "feedback": counts[FEEDBACK],
-                "events": len(self.signals), "sittings": self.sitting + 1,
+                "events": len(self.signals), "sittings": self.sitting + 1, "blind": self.blind,
                 "first_signal_at_ms": min(stamps, default=None), "last_signal_at_ms": max(stamps, default=None),
                 **measured_sparsity(self.signals, self.session.steps)}
 

@@ -84,8 +84,7 @@ if proc is None or not proc.alive():
                                                     f"{len(base.teachers[k].zones)} zone(s))", key="teach_keep")
         if st.button("Start teaching", icon=":material/school:", type="primary"):
             sets = {"maze.size": int(size)} if size != base.maze.size else {}
-            start(serve_argv(root, preset=preset, sets=sets, keep=list(keep), seed=int(seed)))
-            st.session_state["teach_blind_on"] = blind
+            start(serve_argv(root, preset=preset, sets=sets, keep=list(keep), seed=int(seed), blind=blind))
             st.rerun()
     with resume:
         k = data.key(root) if root.is_dir() else None
@@ -98,8 +97,7 @@ if proc is None or not proc.alive():
             rid = st.selectbox("session", ids, key="teach_resume_id",
                                help="a stored teaching run, or the journal of a session whose process died")
             if st.button("Resume", icon=":material/play_arrow:"):
-                start(serve_argv(root, resume=rid))
-                st.session_state["teach_blind_on"] = False
+                start(serve_argv(root, resume=rid))      # blind or not, as the session began
                 st.rerun()
     st.stop()
 
@@ -112,7 +110,7 @@ preview = D.preview(cfg_doc)
 if preview.maze is None:
     st.error(preview.error or "the maze cannot be drawn")
     st.stop()
-blind = bool(st.session_state.get("teach_blind_on"))
+blind = bool(hello.get("blind"))
 n = preview.n
 teachers = hello["teachers"]
 zones = []
