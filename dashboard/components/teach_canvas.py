@@ -108,18 +108,42 @@ export default function(component) {
   }
   const rc = (s) => [Math.floor(s / n), s % n];
 
+  // Static layers, drawn once per session: the maze (zones, path, walls, start, goal) and the walls
+  // alone (over the trust map); the trust map is an n x n image scaled up, redrawn when a new map
+  // arrives. A frame is then three drawImage calls and the agent: a few ms even at 60 x 60.
+  function layer(paint) {
+    const c = document.createElement('canvas'); c.width = px * dpr; c.height = px * dpr;
+    const ctx = c.getContext('2d'); ctx.setTransform(dpr, 0, 0, dpr, 0, 0); paint(ctx); return c;
+  }
+  const key = `${d.session}/${n}/${cell}`;
+  if (!S.layers || S.layers.key !== key) {
+    S.layers = { key,
+      maze: layer(ctx => {
+        ctx.fillStyle = col.free; ctx.fillRect(0, 0, px, px);
+        for (const z of zones) { ctx.fillStyle = z.fill;
+          for (let r = 0; r < n; r++) for (let c = 0; c < n; c++) if (z.mask[r][c]) ctx.fillRect(c * cell, r * cell, cell, cell); }
+        if (d.path.length) {
+          ctx.strokeStyle = col.path; ctx.lineWidth = Math.max(1.5, cell / 5); ctx.globalAlpha = 0.5; ctx.beginPath();
+          d.path.forEach(([r, c], i) => { const x = (c + 0.5) * cell, y = (r + 0.5) * cell; i ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
+          ctx.stroke(); ctx.globalAlpha = 1;
+        }
+        walls(ctx); mark(ctx, d.start, col.start, 0.3); mark(ctx, d.goal, col.goal, 0.3);
+      }),
+      walls: layer(walls), trust: document.createElement('canvas'), trustOf: null };
+    S.layers.trust.width = n; S.layers.trust.height = n;
+    S.layers.palette = Array.from({ length: 255 }, (_, v) => { const m = scheme(v).match(/\d+/g).map(Number); return m; });
+  }
+  const L = S.layers;
+  function trustImage() {
+    if (!S.trust || L.trustOf === S.trust) return;
+    const ctx = L.trust.getContext('2d'), img = ctx.createImageData(n, n);
+    for (let s = 0; s < n * n; s++) { const [r, g, b] = L.palette[Math.min(254, S.trust[s])];
+      img.data[4 * s] = r; img.data[4 * s + 1] = g; img.data[4 * s + 2] = b; img.data[4 * s + 3] = 255; }
+    ctx.putImageData(img, 0, 0); L.trustOf = S.trust;
+  }
   function drawMaze() {
-    const ctx = maze.getContext('2d'); ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.fillStyle = col.free; ctx.fillRect(0, 0, px, px);
-    for (const z of zones) { ctx.fillStyle = z.fill;
-      for (let r = 0; r < n; r++) for (let c = 0; c < n; c++) if (z.mask[r][c]) ctx.fillRect(c * cell, r * cell, cell, cell); }
-    if (d.path.length) {
-      ctx.strokeStyle = col.path; ctx.lineWidth = Math.max(1.5, cell / 5); ctx.globalAlpha = 0.5; ctx.beginPath();
-      d.path.forEach(([r, c], i) => { const x = (c + 0.5) * cell, y = (r + 0.5) * cell; i ? ctx.lineTo(x, y) : ctx.moveTo(x, y); });
-      ctx.stroke(); ctx.globalAlpha = 1;
-    }
-    walls(ctx);
-    mark(ctx, d.start, col.start, 0.3); mark(ctx, d.goal, col.goal, 0.3);
+    const ctx = maze.getContext('2d'); ctx.setTransform(1, 0, 0, 1, 0, 0); ctx.drawImage(L.maze, 0, 0);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     const st = S.shown;
     const where = st ? rc(st.next) : rc(d.state);
     const who = st ? (st.chooser < 0 ? col.actor : col.teachers[st.chooser]) : col.actor;
@@ -131,10 +155,13 @@ export default function(component) {
     }
   }
   function drawTrust() {
-    const ctx = trustC.getContext('2d'); ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
-    ctx.fillStyle = col.free; ctx.fillRect(0, 0, px, px);
-    if (S.trust) for (let s = 0; s < n * n; s++) { const [r, c] = rc(s); ctx.fillStyle = scheme(S.trust[s]); ctx.fillRect(c * cell, r * cell, cell, cell); }
-    walls(ctx);
+    trustImage();
+    const ctx = trustC.getContext('2d'); ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.fillStyle = col.free; ctx.fillRect(0, 0, trustC.width, trustC.height);
+    ctx.imageSmoothingEnabled = false;
+    if (S.trust) ctx.drawImage(L.trust, 0, 0, trustC.width, trustC.height);
+    ctx.drawImage(L.walls, 0, 0);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     const where = S.shown ? rc(S.shown.next) : rc(d.state);
     ctx.strokeStyle = col.wall; ctx.lineWidth = 2; ctx.strokeRect(where[1] * cell + 1, where[0] * cell + 1, cell - 2, cell - 2);
   }
@@ -194,11 +221,14 @@ export default function(component) {
   function tick() {
     const now = performance.now(), interval = 1000 / S.speed;
     if (!S.paused && S.queue.length && now >= S.nextDue) {
-      show(S.queue.shift()); S.nextDue = Math.max(S.nextDue + interval, now - interval); draw();
+      // a late frame (the page was busy) shows the next step at once, never a burst of them
+      show(S.queue.shift()); S.nextDue = Math.max(S.nextDue + interval, now); draw();
     }
     if (!S.paused && !S.inFlight && !S.stopped) {
-      const ahead = 1.3 * S.rtt, dueAfterQueue = Math.max(S.nextDue, now) + S.queue.length * interval;
-      if (now >= dueAfterQueue - ahead) request(Math.max(1, Math.min(20, Math.ceil(ahead / interval))), false);
+      // ask when what is queued lasts no longer than a round trip (+20 %), for as many steps as that
+      // round trip lasts: the engine stays ahead of the page by about one round trip of steps
+      const ahead = 1.2 * S.rtt + 20, dueAfterQueue = Math.max(S.nextDue, now) + S.queue.length * interval;
+      if (now >= dueAfterQueue - ahead) request(Math.max(1, Math.min(20, Math.ceil(S.rtt / interval))), false);
     }
   }
   function press(kind, value, source) {
