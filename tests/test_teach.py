@@ -256,3 +256,18 @@ def test_serve_stores_the_session_on_sigterm_and_a_dead_one_resumes_from_its_jou
     assert run_id in journals(root)
     resumed, source = load_session(root, run_id)
     assert source == {"from": "journal"} and resumed.session.steps in (3, 7) and resumed.blind
+
+
+def test_a_person_beside_simulated_teachers_mtis_replays_too():
+    sets = SETS + ["teachers.0.zones.0.edge=3", "teachers.1.zones.0.edge=3"]
+    live = TeachSession(teaching_config("exp4", sets, keep=[0, 1]), seed=5)
+    assert live.session.names[0] == "human" and len(live.session.names) == 3
+    whys = []
+    for r in range(120):
+        view = live.advance(events(("i", r % 4)) if r % 2 == 0 else [], 3)
+        whys += [st["why"] for st in view["steps"] if st["why"]]
+    choosers = set(live.session._rows["chooser"][: live.session._fill].tolist())
+    assert {-1, 1, 2} <= choosers or {-1, 1} <= choosers            # the simulated teachers were followed too
+    assert any(w.startswith("followed") for w in whys) and any(w.startswith("ignored") for w in whys)
+    again = TeachSession.replayed(live.cfg, 5, live.run_id, live.signals, live.session.steps)
+    assert again.fingerprints() == live.fingerprints()

@@ -129,6 +129,8 @@ def test_teach_with_keys_stop_and_the_store_holds_exactly_that(page, served):
     page.get_by_text("Stored run").wait_for(timeout=120_000)
     settle(page)
     assert not page.errors, page.errors
+    assert "counterpart.toml --seeds 10" in page.locator("body").inner_text()    # how to compare yourself
+    page.screenshot(path=str(ARTIFACTS / "teach-stored.png"), full_page=True)
 
     store = tirl_logging.open_store(served["root"])
     runs = store.runs()

@@ -20,6 +20,7 @@ from dashboard.components.trust_player import RDYLGN
 from dashboard.teaching import TeachError, TeachProcess, serve_argv
 from tirl_core.config import HUMAN, load_config, preset_names
 from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, teacher_color)
+import tirl_logging
 from tirl_logging.human_signals import journals
 from tirl_report.figures import PATH_COLOR, WALL_COLOR
 
@@ -61,6 +62,20 @@ if proc is None or not proc.alive():
     if stored:
         st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episodes, "
                    f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
+        summary = data.attempt("the stored session", lambda: tirl_logging.open_store(root).manifest(stored["run_id"]))
+        teaching = (summary or {}).get("teaching") or {}
+        if teaching:
+            st.markdown(f"You gave **{teaching['instructions']} instructions** and **{teaching['feedback']} "
+                        f"feedback** in {teaching['steps']} steps: measured sparsity "
+                        f"{teaching['instruction_sparsity']:.3f} (instructions), {teaching['feedback_sparsity']:.3f} "
+                        f"(feedback), {teaching['sparsity']:.3f} (either) per step.")
+        st.markdown("Compare yourself with a simulated expert teaching as often as you did (same maze, agent "
+                    "and seed grid; then Compare, this experiment, grouped by `teachers.0.kind`):")
+        st.code(f"tirl sweep --config {stored['run_dir']}/counterpart.toml --seeds 10 --out {root}", language="bash")
+        links = st.columns(4)
+        for col, (view, label) in zip(links, [("compare", "Compare"), ("trust", "Trust"), ("teachers", "Teachers"),
+                                               ("replay", "Replay")]):
+            col.page_link(f"views/{view}.py", label=f"{label} this run", query_params={"run": stored["run_id"]})
         with st.expander("fingerprints of the live session's tables (a replay of the stored signals gives the same)"):
             st.json(stored["fingerprints"])
     if st.session_state.get(ERROR):
