@@ -31,6 +31,7 @@ from .teach import TeachSession, now_ms, teaching_config
 from .teaching import signals_from_rows
 
 JOURNAL_EVERY_S = 3.0
+MAX_EVENTS = 1000       # key presses in one request (a person gives a few per second)
 
 
 class _Terminated(Exception):
@@ -193,6 +194,8 @@ def cmd_teach_serve(args) -> int:
                 events = request.get("events") or []
                 if not isinstance(events, list) or not all(isinstance(e, dict) for e in events):
                     raise CliError("teach: events must be a list of objects")
+                if len(events) > MAX_EVENTS:
+                    raise CliError(f"teach: {len(events)} events in one request, at most {MAX_EVENTS}")
                 _reply({"ok": True, "view": live.advance(events, request.get("n", 0))})
             elif op == "stop":
                 live.stop()

@@ -118,10 +118,11 @@ def journal_path(root: Path, run_id: str) -> Path:
 
 
 def write_journal(root: Path, doc: dict) -> None:
+    """Rewrite a session's journal (then rename), with the identity of the process writing it."""
     folder = Path(root) / TEACH_JOURNALS
     L.store_folder(Path(root), folder)
     folder.mkdir(parents=True, exist_ok=True)
-    L.write_json(journal_path(root, doc["run_id"]), doc)
+    L.write_json(journal_path(root, doc["run_id"]), {**doc, **L.process_identity()})
 
 
 def read_journal(root: Path, run_id: str) -> dict | None:
@@ -131,12 +132,23 @@ def read_journal(root: Path, run_id: str) -> dict | None:
     return L.read_json(Path(root), path, max_bytes=256 << 20, max_depth=None)
 
 
-def journals(root: Path) -> list[str]:
-    """Run ids of the sessions with a journal (in flight, or their process died before storing)."""
+def journals(root: Path, *, in_flight: bool = False) -> list[str]:
+    """Run ids of the sessions whose process died before storing them (a journal left behind);
+    ``in_flight``: those whose process is still teaching instead."""
     folder = Path(root) / TEACH_JOURNALS
     if not folder.is_dir() or folder.is_symlink():
         return []
-    return sorted(p.stem for p in folder.glob("*.json") if p.is_file() and not p.is_symlink())
+    out = []
+    for path in sorted(folder.glob("*.json")):
+        if not path.is_file() or path.is_symlink():
+            continue
+        try:
+            alive = L.writer_alive(L.read_json(Path(root), path, max_bytes=256 << 20, max_depth=None))
+        except StoreError:
+            continue          # unreadable: nothing to resume from
+        if alive == in_flight:
+            out.append(path.stem)
+    return out
 
 
 def remove_journal(root: Path, run_id: str) -> None:

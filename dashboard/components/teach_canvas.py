@@ -18,8 +18,6 @@ page shows; while playing fast, the page may show a step or two behind the engin
 
 from __future__ import annotations
 
-import json
-
 import streamlit as st
 
 CSS = """
@@ -281,7 +279,7 @@ _TEACH = st.components.v2.component("tirl_teach_canvas", html=HTML, css=CSS, js=
 def teach_canvas(payload: dict, key: str, on_request) -> None:
     """Draw the canvas with ``payload`` (``views/teach.py`` builds it); ``on_request`` runs (before the
     fragment reruns) when the browser asks for steps: read the request with ``request_of(key)``."""
-    _TEACH(key=key, data=json.loads(json.dumps(payload)), on_request_change=on_request, height="content")
+    _TEACH(key=key, data=payload, on_request_change=on_request, height="content")
 
 
 def request_of(key: str) -> dict | None:

@@ -25,6 +25,7 @@ from tirl_logging.human_signals import journals
 from tirl_report.figures import PATH_COLOR, WALL_COLOR
 
 PROC, REPLY, ERROR, STORED, CANVAS = "teach_proc", "teach_reply", "teach_error", "teach_stored", "teach_canvas"
+STATIC = "teach_static"
 FREE_COLOR = "#f6f6f6"
 
 st.title("Teach")
@@ -104,13 +105,17 @@ if proc is None or not proc.alive():
     with resume:
         k = data.key(root) if root.is_dir() else None
         stopped = teaching_runs(k) if k else pl.DataFrame()
-        ids = (stopped["run_id"].to_list() if stopped.height else []) + [j for j in journals(root)
-                                                                          if stopped.height == 0 or j not in stopped["run_id"].to_list()]
+        stored_ids = stopped["run_id"].to_list() if stopped.height else []
+        ids = stored_ids + [j for j in journals(root) if j not in stored_ids]
         if not ids:
             st.caption("No stopped teaching session in this store yet.")
         else:
             rid = st.selectbox("session", ids, key="teach_resume_id",
                                help="a stored teaching run, or the journal of a session whose process died")
+            busy = journals(root, in_flight=True)
+            if rid in busy:
+                st.warning("This session is being taught right now (its process is alive): resuming it here "
+                           "would make two sessions of one run.", icon=":material/warning:")
             if st.button("Resume", icon=":material/play_arrow:"):
                 start(serve_argv(root, resume=rid))      # blind or not, as the session began
                 st.rerun()
@@ -175,19 +180,21 @@ def canvas() -> None:
         st.rerun(scope="app")
     if st.session_state.get(ERROR):
         st.error(st.session_state[ERROR], icon=":material/error:")
-    cell = int(max(6, min(32, 440 // n)))
-    payload = {
-        "session": hello["run_id"] + f"/{hello['sitting']}", "n": n, "cell": cell,
-        "east": D.edge_rows(preview.east), "south": D.edge_rows(preview.south), "walls": D.edge_rows(preview.walls),
-        "start": list(map(int, preview.start)), "goal": list(map(int, preview.goal)),
-        "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
-        "state": p.view["state"], "trust_codes": p.view["trust_codes"],
-        "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
-        "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
-                   "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN,
-                   "teachers": [teacher_color(k) for k in range(len(teachers))]},
-        "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR),
-    }
+    session = hello["run_id"] + f"/{hello['sitting']}"
+    static = st.session_state.get(STATIC)
+    if static is None or static["session"] != session:     # built once per sitting: a round trip sends it as is
+        cell = int(max(6, min(32, 440 // n)))
+        static = st.session_state[STATIC] = {
+            "session": session, "n": n, "cell": cell,
+            "east": D.edge_rows(preview.east), "south": D.edge_rows(preview.south), "walls": D.edge_rows(preview.walls),
+            "start": list(map(int, preview.start)), "goal": list(map(int, preview.goal)),
+            "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
+            "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
+            "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
+                       "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN,
+                       "teachers": [teacher_color(k) for k in range(len(teachers))]}}
+    payload = {**static, "state": p.view["state"], "trust_codes": p.view["trust_codes"],
+               "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR)}
     teach_canvas(payload, CANVAS, on_request)
     v = p.view
     st.caption(f"{v['global']} steps · {v['signals']} signals · your measured sparsity: instructions "
