@@ -113,8 +113,9 @@ class TeachProcess:
         self.view = self.request({"op": "advance", "events": events, "n": int(n)})["view"]
         return self.view
 
-    def stop(self) -> dict:
-        """Store the session as a run; returns where (run_dir, status, fingerprints)."""
+    def stop(self) -> dict | None:
+        """Store the session as a run; returns where (run_dir, status, fingerprints), None when no step
+        was played (nothing is stored)."""
         reply = self.request({"op": "stop"})
         self.stored, self.closed = reply["stored"], True
         try:

@@ -271,3 +271,15 @@ def test_a_person_beside_simulated_teachers_mtis_replays_too():
     assert any(w.startswith("followed") for w in whys) and any(w.startswith("ignored") for w in whys)
     again = TeachSession.replayed(live.cfg, 5, live.run_id, live.signals, live.session.steps)
     assert again.fingerprints() == live.fingerprints()
+
+
+def test_a_session_stopped_before_any_step_stores_nothing(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1",
+                             "--set", "maze.size=8", "--out", str(tmp_path / "runs")],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    json.loads(proc.stdout.readline())
+    proc.stdin.write(json.dumps({"op": "stop"}) + "\n")
+    proc.stdin.flush()
+    assert json.loads(proc.stdout.readline()) == {"ok": True, "stored": None}
+    assert proc.wait(30) == 0
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").glob("*/*/run.json"))

@@ -183,7 +183,7 @@ def cmd_teach_serve(args) -> int:
             finally:
                 waiting["now"] = False
         if not line:   # end of input, idle or terminated: keep what was taught
-            if live.session.steps or live.signals:
+            if live.session.steps:
                 live.stop()
                 store_session(root, live)
             return 0
@@ -199,6 +199,11 @@ def cmd_teach_serve(args) -> int:
                 _reply({"ok": True, "view": live.advance(events, request.get("n", 0))})
             elif op == "stop":
                 live.stop()
+                if live.session.steps == 0:      # nothing was played: nothing to store
+                    from tirl_logging.human_signals import remove_journal
+                    remove_journal(root, live.run_id)
+                    _reply({"ok": True, "stored": None})
+                    return 0
                 _reply({"ok": True, "stored": store_session(root, live)})
                 return 0
             else:

@@ -60,7 +60,9 @@ def start(argv: list[str]) -> None:
 proc: TeachProcess | None = st.session_state.get(PROC)
 if proc is None or not proc.alive():
     stored = st.session_state.get(STORED)
-    if stored:
+    if stored and stored.get("nothing"):
+        st.info("Stopped before any step was played: nothing to store.", icon=":material/info:")
+    elif stored:
         st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episodes, "
                    f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
         summary = data.attempt("the stored session", lambda: tirl_logging.open_store(root).manifest(stored["run_id"]))
@@ -162,7 +164,7 @@ def on_request() -> None:
         if req.get("stop"):
             if req.get("events"):
                 p.advance(req["events"], 0)
-            st.session_state[STORED] = p.stop()
+            st.session_state[STORED] = p.stop() or {"nothing": True}
             return
         view = p.advance(req.get("events") or [], int(req.get("n") or 0))
         st.session_state[REPLY] = {**view, "seq": req.get("seq"), "session": req.get("session")}
