@@ -294,3 +294,16 @@ def test_float16_conversion_is_bit_identical_to_numpy():
         nan = np.isnan(want)
         assert np.array_equal(np.isnan(got), nan)
         assert np.array_equal(got[~nan].view(np.uint16), want[~nan].view(np.uint16))
+
+
+def test_float16_of_a_diverged_run_is_inf_without_a_warning():
+    """A diverged run's map values beyond float16's range are stored as ±inf; the conversion must not
+    print numpy's overflow warning into `tirl reproduce`'s output."""
+    import warnings
+
+    from tirl_logging.parquet_sink import to_float16
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = to_float16(np.array([1e6, -1e6, 0.5, 65504], dtype=np.float32))
+    assert got.dtype == np.float16
+    assert got.tolist() == [np.inf, -np.inf, 0.5, 65504]

@@ -88,7 +88,9 @@ def to_float16(values: np.ndarray) -> np.ndarray:
     becomes a float16 subnormal, ``float16_bits`` (~10 ns) otherwise."""
     x = np.ascontiguousarray(values, dtype=np.float32)
     if not ((np.abs(x) < np.float32(2.0 ** -14)) & (x != 0)).any():
-        return x.astype(np.float16)
+        # Beyond float16's range (65504) only a diverged run's values: they become inf, as they should.
+        with np.errstate(over="ignore"):
+            return x.astype(np.float16)
     return float16_bits(x)
 
 
