@@ -29,7 +29,7 @@ class TeachError(Exception):
 
 
 def serve_argv(root: Path, *, preset: str | None = None, sets: dict | None = None, keep: list[int] = (),
-               seed: int = 0, blind: bool = False, resume: str | None = None,
+               zones_of: int | None = None, seed: int = 0, blind: bool = False, resume: str | None = None,
                idle_timeout_s: float = 1800.0) -> list[str]:
     argv = [sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--out", str(root),
             "--idle-timeout", f"{float(idle_timeout_s):g}"]
@@ -44,6 +44,8 @@ def serve_argv(root: Path, *, preset: str | None = None, sets: dict | None = Non
         argv += ["--set", f"{key}={value:g}"]
     for k in keep:
         argv += ["--keep", str(int(k))]
+    if zones_of is not None:
+        argv += ["--zones-of", str(int(zones_of))]
     return argv + ["--preset", preset, "--seed", str(int(seed))] + (["--blind"] if blind else [])
 
 

@@ -283,3 +283,15 @@ def test_a_session_stopped_before_any_step_stores_nothing(tmp_path):
     assert json.loads(proc.stdout.readline()) == {"ok": True, "stored": None}
     assert proc.wait(30) == 0
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").glob("*/*/run.json"))
+
+
+def test_the_person_can_play_where_a_simulated_teacher_errs():
+    cfg = teaching_config("exp3", SETS + ["teachers.0.zones.0.edge=3"], zones_of=0)
+    assert cfg.teachers[0].kind == HUMAN and len(cfg.teachers) == 1 and cfg.teachers[0].zones[0].edge == 3
+    live = TeachSession(cfg, seed=0)
+    live.advance([], 60)
+    rows = live.session._rows
+    n = live.session._fill
+    assert rows["in_zone"][0, :n].any() or live.session.engine.teachers.zone[0].any()
+    with pytest.raises(Exception, match="no teacher 4"):
+        teaching_config("exp3", SETS, zones_of=4)

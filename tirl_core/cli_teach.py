@@ -47,6 +47,8 @@ def add_teach_parser(sub) -> None:
                    help="override a field of the preset, e.g. --set maze.size=15")
     s.add_argument("--keep", type=int, action="append", default=[], metavar="K",
                    help="keep the preset's teacher K beside the person (MTIS); repeatable")
+    s.add_argument("--zones-of", type=int, metavar="K", help="the person plays where the preset's teacher K errs: "
+                                                             "its zones become theirs (geometry only)")
     s.add_argument("--seed", type=int, default=0, help="run seed")
     s.add_argument("--blind", action="store_true", help="record that the person saw neither the optimal path nor "
                                                        "the simulated zones (the page hides them)")
@@ -152,7 +154,7 @@ def cmd_teach_serve(args) -> int:
         else:
             if not args.preset:
                 raise CliError("teach serve: give --preset (a new session) or --resume RUN_ID")
-            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep), args.seed, blind=args.blind)
+            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep, zones_of=args.zones_of), args.seed, blind=args.blind)
             source = {"from": "new"}
     except Exception as exc:  # noqa: BLE001 - the page shows the reason
         _reply({"ok": False, "error": one_line(exc)})

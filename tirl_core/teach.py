@@ -34,15 +34,20 @@ def now_ms() -> int:
 
 
 def teaching_config(preset: str, sets: list[str] | tuple = (), *, keep: list[int] | tuple = (),
-                    name: str = HUMAN_NAME) -> RunConfig:
+                    zones_of: int | None = None, name: str = HUMAN_NAME) -> RunConfig:
     """The preset's maze and agent with the person as teacher 0 (kind human) and the preset's teachers
-    at the indices ``keep`` beside them (MTIS). Stored as experiment ``<preset's experiment>-human``,
-    so the paper's claims, which read their own experiments, never pool a person's runs."""
+    at the indices ``keep`` beside them (MTIS). ``zones_of``: the person plays where the preset's
+    teacher k errs: its zones become the person's (geometry only: ``in_zone_t0``, the zone maps and
+    the in/out-of-zone figures then measure the person there; the engine still never speaks for
+    them). Stored as experiment ``<preset's experiment>-human``, so the paper's claims, which read
+    their own experiments, never pool a person's runs."""
     cfg = load_config(preset, sets=list(sets))
-    for k in keep:
+    for k in list(keep) + ([] if zones_of is None else [zones_of]):
         if not (isinstance(k, int) and 0 <= k < len(cfg.teachers)):
             raise ConfigError(f"teach: the preset {preset!r} has no teacher {k} (it has {len(cfg.teachers)})")
-    cfg.teachers = [TeacherConfig(name=name, kind=HUMAN)] + [copy.deepcopy(cfg.teachers[k]) for k in keep]
+    zones = [] if zones_of is None else copy.deepcopy(cfg.teachers[zones_of].zones)
+    cfg.teachers = ([TeacherConfig(name=name, kind=HUMAN, zones=zones)]
+                    + [copy.deepcopy(cfg.teachers[k]) for k in keep])
     if not cfg.experiment.endswith("-human"):
         cfg.experiment = f"{cfg.experiment}-human"
     if cfg.env.is_gym:

@@ -94,15 +94,22 @@ if proc is None or not proc.alive():
                                  help="edge of the maze in cells; the preset's zones are placed by the maze's geometry")
         seed = c[2].number_input("seed", 0, 2**31 - 1, 0, key="teach_seed")
         blind = c[3].toggle("blind", value=False, key="teach_blind",
-                            help="hide the optimal path and the simulated teachers' erroneous zones: teach as a "
-                                 "person who does not know the way")
+                            help="hide the optimal path and every zone: teach as a person who does not know the way")
         names = [t.name for t in base.teachers]
         keep = st.multiselect("simulated teachers beside you (MTIS)", list(range(len(names))),
                               format_func=lambda k: f"{names[k]} (sparsity {base.teachers[k].sparsity:g}, "
                                                     f"{len(base.teachers[k].zones)} zone(s))", key="teach_keep")
+        with_zones = [k for k, t in enumerate(base.teachers) if t.zones]
+        zones_of = st.selectbox("play where a simulated teacher errs (its zones become yours)", [None] + with_zones,
+                                format_func=lambda k: "no zones" if k is None else f"{names[k]}'s zones",
+                                key="teach_zones_of",
+                                help="geometry only: the trust in and out of the zone, the zone maps and the "
+                                     "Teachers view's in/out-of-zone counts then measure you there; shown in your "
+                                     "colour unless blind")
         if st.button("Start teaching", icon=":material/school:", type="primary"):
             sets = {"maze.size": int(size)} if size != base.maze.size else {}
-            start(serve_argv(root, preset=preset, sets=sets, keep=list(keep), seed=int(seed), blind=blind))
+            start(serve_argv(root, preset=preset, sets=sets, keep=list(keep), zones_of=zones_of, seed=int(seed),
+                             blind=blind))
             st.rerun()
     with resume:
         k = data.key(root) if root.is_dir() else None
@@ -138,8 +145,6 @@ teachers = hello["teachers"]
 zones = []
 if not blind:
     for k, masks in enumerate(preview.zone_masks):
-        if k == 0:
-            continue
         union = np.zeros((n, n), bool)
         for m in masks:
             if m is not None:
