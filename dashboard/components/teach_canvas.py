@@ -52,7 +52,7 @@ HTML = """<div class="tirl-teach" tabindex="0">
         <button data-a="3">←</button><span></span><button data-a="1">→</button>
         <span></span><button data-a="2">↓</button><span></span></div>
       <div class="muted" style="margin-top:6px">feedback on the last action (+ / -)</div>
-      <div class="controls"><button class="fb" data-f="1">👍 +</button><button class="fb" data-f="-1">👎 -</button></div>
+      <div class="controls"><button class="fb" data-f="1">+ good</button><button class="fb" data-f="-1">- bad</button></div>
       <div class="muted">the agent's action probabilities here</div>
       <canvas class="probs" width="250" height="70"></canvas>
       <div class="why"></div>

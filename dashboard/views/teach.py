@@ -190,7 +190,7 @@ def canvas() -> None:
     session = hello["run_id"] + f"/{hello['sitting']}"
     static = st.session_state.get(STATIC)
     if static is None or static["session"] != session:     # built once per sitting: a round trip sends it as is
-        cell = int(max(6, min(32, 440 // n)))
+        cell = int(max(6, min(24, 360 // n)))     # two maze panels and the side panel side by side
         static = st.session_state[STATIC] = {
             "session": session, "n": n, "cell": cell,
             "east": D.edge_rows(preview.east), "south": D.edge_rows(preview.south), "walls": D.edge_rows(preview.walls),
