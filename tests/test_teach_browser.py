@@ -196,3 +196,30 @@ def test_resume_the_stopped_session_from_the_store(page, served):
     rows = read_signals(served["root"], store.run_dir(run_id))
     last = [r for r in rows if r["sitting"] == 1]
     assert [(r["kind"], r["value"], r["step"]) for r in last] == [("instruction", 0, before), ("stop", 0, before)]
+
+
+def test_run_the_simulated_counterparts_from_the_page(page, served):
+    """After Stop: the counterparts at the person's measured sparsity, launched from the page, land in
+    the same experiment beside the human run (what Compare then groups by teachers.0.kind)."""
+    run_id = served.get("run_id")
+    if run_id is None:
+        pytest.skip("needs the stored session of the first test")
+    text = page.locator("body").inner_text()
+    if "Run the simulated counterparts now" not in text:      # the page after the resume test's Stop
+        page.get_by_text("Stored run").wait_for(timeout=60_000)
+    box = page.get_by_role("spinbutton", name="seeds", exact=True)
+    box.fill("2")
+    box.press("Enter")
+    settle(page)
+    page.get_by_role("button", name="Run the simulated counterparts now").click()
+    page.get_by_text("counterpart runs").wait_for(timeout=60_000)
+    deadline = time.time() + 180
+    while time.time() < deadline:
+        runs = tirl_logging.open_store(served["root"]).runs()
+        done = runs.filter(runs["status"] == "complete")
+        if done.height >= 3:
+            break
+        time.sleep(1)
+    kinds = sorted(done["teachers.0.kind"].to_list())
+    assert kinds == ["human", "simulated", "simulated"]
+    assert done["sparsity"].n_unique() == 1 and done["experiment"].n_unique() == 1

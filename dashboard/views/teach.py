@@ -10,18 +10,21 @@ Controls, timing and how to compare yourself with the simulated teachers: docs/h
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, design as D
+from dashboard import data, design as D, launching as LN
 from dashboard.components.teach_canvas import request_of, teach_canvas
 from dashboard.components.trust_player import RDYLGN
+from dashboard.design import SavedDesign
 from dashboard.teaching import TeachError, TeachProcess, serve_argv
 from tirl_core.config import HUMAN, load_config, preset_names
 from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, teacher_color)
 import tirl_logging
-from tirl_logging.human_signals import journals
+from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import PATH_COLOR, WALL_COLOR
 
 PROC, REPLY, ERROR, STORED, CANVAS = "teach_proc", "teach_reply", "teach_error", "teach_stored", "teach_canvas"
@@ -55,6 +58,28 @@ def start(argv: list[str]) -> None:
         st.session_state[ERROR] = str(exc)
 
 
+def run_counterparts(stored: dict) -> None:
+    """Start the counterpart sweep as the Launch view starts sweeps (one at a time per store, in the
+    background, watched in Live)."""
+    c = st.columns([1, 3])
+    seeds = c[0].number_input("seeds", 1, 100, 10, key="teach_counterpart_seeds")
+    if not c[1].button("Run the simulated counterparts now", icon=":material/rocket_launch:",
+                       help="a background tirl sweep of counterpart.toml into this store; Live shows it"):
+        return
+    run_dir = Path(stored["run_dir"])
+    design = SavedDesign(design_id=stored["run_id"], folder=run_dir, config_path=run_dir / COUNTERPART_FILE,
+                         maze_path=run_dir / "maze.json")
+    launch_id = LN.new_launch_id()
+    try:
+        argv = LN.sweep_argv(design, LN.Grid(seeds=int(seeds), jobs=1), root, {}, sweep_id=launch_id)
+        LN.start_launch(root, argv, launch_id, design, LN.cli_command(argv))
+    except LN.LaunchError as exc:
+        st.error(str(exc), icon=":material/error:")
+        return
+    st.success(f"Started {int(seeds)} counterpart runs: **Live** shows them; then **Compare**.",
+               icon=":material/rocket_launch:")
+
+
 # ----------------------------------------------------------------------------- the set-up
 
 proc: TeachProcess | None = st.session_state.get(PROC)
@@ -63,7 +88,7 @@ if proc is None or not proc.alive():
     if stored and stored.get("nothing"):
         st.info("Stopped before any step was played: nothing to store.", icon=":material/info:")
     elif stored:
-        st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episodes, "
+        st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episode(s), "
                    f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
         summary = data.attempt("the stored session", lambda: tirl_logging.open_store(root).manifest(stored["run_id"]))
         teaching = (summary or {}).get("teaching") or {}
@@ -74,7 +99,9 @@ if proc is None or not proc.alive():
                         f"(feedback), {teaching['sparsity']:.3f} (either) per step.")
         st.markdown("Compare yourself with a simulated expert teaching as often as you did (same maze, agent "
                     "and seed grid; then Compare, this experiment, grouped by `teachers.0.kind`):")
-        st.code(f"tirl sweep --config {stored['run_dir']}/counterpart.toml --seeds 10 --out {root}", language="bash")
+        st.code(f"tirl sweep --config {stored['run_dir']}/counterpart.toml --seeds 10 --out {root}", language="bash",
+                wrap_lines=True)
+        run_counterparts(stored)
         links = st.columns(4)
         for col, (view, label) in zip(links, [("compare", "Compare"), ("trust", "Trust"), ("teachers", "Teachers"),
                                                ("replay", "Replay")]):
