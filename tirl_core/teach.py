@@ -26,6 +26,7 @@ from .teaching import (FEEDBACK, HUMAN_TEACHER, INSTRUCTION, STOP, Signal, expla
                        replay_plan)
 
 MAX_BATCH = 64              # steps per request (the page asks for ~speed x round trip)
+UNVISITED_CODE = 255        # trust codes 0..254 = trust 0..1, as the trust player's
 HUMAN_NAME = "human"
 
 
@@ -74,6 +75,7 @@ class TeachSession:
         self.cfg, self.run_id, self.sitting = self.session.cfg, run_id, sitting
         self.blind = blind            # the person saw neither the optimal path nor the simulated zones
         self.signals: list[Signal] = []
+        self.visited = np.zeros(self.session.engine.env.n_states, dtype=bool)   # cells with a trust worth reading
         self.pending: Signal | None = None            # the instruction waiting for the next step
         self.started_ms = now_ms()
 
@@ -92,7 +94,8 @@ class TeachSession:
             plan.stops.discard(-1)
         for g in range(int(steps)):
             a = plan.instruction.get(g)
-            session.step(instruction={HUMAN_TEACHER: a} if a is not None else None)
+            step = session.step(instruction={HUMAN_TEACHER: a} if a is not None else None)
+            self.visited[[step.state, step.obs]] = True
             for f in plan.feedback.get(g, ()):
                 session.give_feedback({HUMAN_TEACHER: f})
             if g in plan.stops:
@@ -158,6 +161,7 @@ class TeachSession:
         step = self.session.step(instruction={HUMAN_TEACHER: sig.value} if sig is not None else None)
         if sig is not None:
             self._place(sig, self.last_step)
+        self.visited[[step.state, step.obs]] = True
         return self._describe(step)
 
     def _describe(self, step) -> dict:
@@ -188,6 +192,7 @@ class TeachSession:
         s = self.session
         trust = s.engine.arrays["trust"][HUMAN_TEACHER]
         codes = np.clip(np.rint(np.nan_to_num(trust, nan=0.0) * 254), 0, 254).astype(np.uint8)
+        codes[~self.visited] = UNVISITED_CODE      # never visited: its trust is the initial value, nothing learned
         episodes, streak, _ = s._counts()
         return {"steps": played, "state": s.state, "global": s.steps, "episodes": episodes, "streak": streak,
                 "done": s.done, "trust_codes": base64.b64encode(codes.tobytes()).decode("ascii"),

@@ -45,7 +45,7 @@ HTML = """<div class="tirl-teach" tabindex="0">
   </div>
   <div class="row">
     <div><div class="muted">agent (who chose the action: its colour)</div><canvas class="maze"></canvas></div>
-    <div><div class="muted">trust in you (red 0 .. green 1)</div><canvas class="trust"></canvas></div>
+    <div><div class="muted">trust in you (red 0 .. green 1; grey: not visited yet)</div><canvas class="trust"></canvas></div>
     <div class="side">
       <div class="muted">your instruction (arrow keys)</div>
       <div class="pad"><span></span><button data-a="0">↑</button><span></span>
@@ -129,13 +129,14 @@ export default function(component) {
       }),
       walls: layer(walls), trust: document.createElement('canvas'), trustOf: null };
     S.layers.trust.width = n; S.layers.trust.height = n;
+    S.layers.unvisited = [1, 3, 5].map(k => parseInt(col.unvisited.slice(k, k + 2), 16));   // 255: never visited
     S.layers.palette = Array.from({ length: 255 }, (_, v) => { const m = scheme(v).match(/\d+/g).map(Number); return m; });
   }
   const L = S.layers;
   function trustImage() {
     if (!S.trust || L.trustOf === S.trust) return;
     const ctx = L.trust.getContext('2d'), img = ctx.createImageData(n, n);
-    for (let s = 0; s < n * n; s++) { const [r, g, b] = L.palette[Math.min(254, S.trust[s])];
+    for (let s = 0; s < n * n; s++) { const [r, g, b] = S.trust[s] === 255 ? L.unvisited : L.palette[S.trust[s]];
       img.data[4 * s] = r; img.data[4 * s + 1] = g; img.data[4 * s + 2] = b; img.data[4 * s + 3] = 255; }
     ctx.putImageData(img, 0, 0); L.trustOf = S.trust;
   }

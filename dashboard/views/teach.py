@@ -30,6 +30,7 @@ from tirl_report.figures import PATH_COLOR, WALL_COLOR
 PROC, REPLY, ERROR, STORED, CANVAS = "teach_proc", "teach_reply", "teach_error", "teach_stored", "teach_canvas"
 STATIC = "teach_static"
 FREE_COLOR = "#f6f6f6"
+UNVISITED_COLOR = "#cfcfcf"
 
 st.title("Teach")
 root = data.store_root()
@@ -225,7 +226,7 @@ def canvas() -> None:
             "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
             "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
-                       "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN,
+                       "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN, "unvisited": UNVISITED_COLOR,
                        "teachers": [teacher_color(k) for k in range(len(teachers))]}}
     payload = {**static, "state": p.view["state"], "trust_codes": p.view["trust_codes"],
                "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR)}
