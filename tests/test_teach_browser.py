@@ -185,17 +185,28 @@ def test_resume_the_stopped_session_from_the_store(page, served):
     settle(page)
     page.locator(".tirl-teach canvas.maze").click()
     before = tirl_logging.open_store(served["root"]).manifest(run_id)["total_steps"]
+    page.keyboard.press(".")                       # one step (the first of this sitting), no signal
+    wait_idle(page, shown=before)
+    # leave the page and come back (same browser session): the canvas mounts again and carries on
+    page.get_by_role("link", name="Runs", exact=True).click()
+    settle(page)
+    page.get_by_role("link", name="Teach", exact=True).click()
+    page.locator(".tirl-teach canvas.maze").wait_for(timeout=60_000)
+    settle(page)
+    page.locator(".tirl-teach canvas.maze").click()
     page.keyboard.press("ArrowUp")
     page.keyboard.press(".")
-    wait_idle(page, shown=before)
+    wait_idle(page, shown=before + 1)
     page.get_by_role("button", name="Stop and store").click()
     page.get_by_text("Stored run").wait_for(timeout=120_000)
     store = tirl_logging.open_store(served["root"])
     m = store.manifest(run_id)
-    assert m["total_steps"] == before + 1 and m["teaching"]["sittings"] == 2
+    assert m["total_steps"] == before + 2 and m["teaching"]["sittings"] == 2
     rows = read_signals(served["root"], store.run_dir(run_id))
     last = [r for r in rows if r["sitting"] == 1]
-    assert [(r["kind"], r["value"], r["step"]) for r in last] == [("instruction", 0, before), ("stop", 0, before)]
+    assert [(r["kind"], r["value"], r["step"]) for r in last] == [("instruction", 0, before + 1),
+                                                                  ("stop", 0, before + 1)]
+    assert last[0]["shown_step"] == before          # the page came back showing where the engine was
 
 
 def test_run_the_simulated_counterparts_from_the_page(page, served):

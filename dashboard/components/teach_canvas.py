@@ -68,8 +68,8 @@ export default function(component) {
   const d = data;
   let S = root.__teach;
   if (!S || S.session !== d.session) {
-    S = root.__teach = { session: d.session, queue: [], events: [], seq: 0, lastSeq: 0, inFlight: false,
-      sentAt: 0, rtt: 150, paused: true, nextDue: 0, shown: null, shownG: -1, trust: null, pendingTrust: null,
+    S = root.__teach = { session: d.session, nonce: Math.random().toString(36).slice(2), queue: [], events: [], seq: 0, lastSeq: 0, inFlight: false,
+      sentAt: 0, rtt: 150, paused: true, nextDue: 0, shown: null, shownG: (d.global || 0) - 1, trust: null, pendingTrust: null,
       log: [], speed: d.speed || 5, done: false, stopped: false, timer: null, keys: null, stepOnce: false };
   }
   S.d = d;
@@ -174,7 +174,7 @@ export default function(component) {
   function status() {
     const st = S.shown, v = S.view || {};
     root.querySelector('.status').textContent = S.stopped ? 'stopped: storing the run' :
-      `step ${st ? st.g + 1 : 0} · episode ${st ? st.episode : 0} · episodes done ${v.episodes ?? 0} · ` +
+      `step ${S.shownG + 1} · episode ${st ? st.episode : 0} · episodes done ${v.episodes ?? 0} · ` +
       `queue ${S.queue.length} · round trip ${Math.round(S.rtt)} ms` + (S.done ? ' · the stopping rule says done' : '');
     root.querySelector('.play').textContent = S.paused ? 'Play' : 'Pause';
     root.querySelector('.play').classList.toggle('on', !S.paused);
@@ -200,12 +200,13 @@ export default function(component) {
     S.seq += 1; S.inFlight = true; S.sentAt = performance.now();
     const events = S.events; S.events = [];
     if (stop) S.stopped = true;
-    setTriggerValue('request', { seq: S.seq, n, events, stop: !!stop, session: S.session });
+    setTriggerValue('request', { seq: S.seq, n, events, stop: !!stop, session: S.session, nonce: S.nonce });
     status();
     return true;
   }
   // the reply to our last request (rendered again by the fragment with the same seq)
-  if (d.reply && d.reply.seq > S.lastSeq && d.reply.session === S.session) {
+  // (a reply to another mount of the component, e.g. before the page was left and opened again, is not ours)
+  if (d.reply && d.reply.nonce === S.nonce && d.reply.seq > S.lastSeq && d.reply.session === S.session) {
     S.lastSeq = d.reply.seq; S.inFlight = false;
     S.rtt = 0.7 * S.rtt + 0.3 * Math.max(1, performance.now() - S.sentAt);
     const steps = d.reply.steps || [];
@@ -218,6 +219,7 @@ export default function(component) {
   if (d.error) { S.inFlight = false; }
 
   function tick() {
+    if (!root.isConnected) { clearInterval(S.timer); window.removeEventListener('keydown', S.keys, true); return; }
     const now = performance.now(), interval = 1000 / S.speed;
     if (!S.paused && S.queue.length && now >= S.nextDue) {
       // a late frame (the page was busy) shows the next step at once, never a burst of them
@@ -246,6 +248,7 @@ export default function(component) {
   }
   const KEYS = { ArrowUp: 0, ArrowRight: 1, ArrowDown: 2, ArrowLeft: 3 };
   function onKey(ev) {
+    if (!root.isConnected) return;
     const t = ev.target, tag = t && t.tagName;
     if (tag === 'INPUT' && t.type !== 'range' || tag === 'TEXTAREA' || tag === 'SELECT' || (t && t.isContentEditable)) return;
     if (ev.key in KEYS) press('instruction', KEYS[ev.key], 'key');

@@ -200,12 +200,13 @@ def on_request() -> None:
             st.session_state[STORED] = p.stop() or {"nothing": True}
             return
         view = p.advance(req.get("events") or [], int(req.get("n") or 0))
-        st.session_state[REPLY] = {**view, "seq": req.get("seq"), "session": req.get("session")}
+        st.session_state[REPLY] = {**view, "seq": req.get("seq"), "session": req.get("session"),
+                                   "nonce": req.get("nonce")}
         st.session_state.pop(ERROR, None)
     except TeachError as exc:
         st.session_state[ERROR] = str(exc)
         st.session_state[REPLY] = {**(st.session_state.get(REPLY) or {}), "steps": [], "seq": req.get("seq"),
-                                   "session": req.get("session")}
+                                   "session": req.get("session"), "nonce": req.get("nonce")}
 
 
 @st.fragment
@@ -228,7 +229,7 @@ def canvas() -> None:
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
                        "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN, "unvisited": UNVISITED_COLOR,
                        "teachers": [teacher_color(k) for k in range(len(teachers))]}}
-    payload = {**static, "state": p.view["state"], "trust_codes": p.view["trust_codes"],
+    payload = {**static, "state": p.view["state"], "global": p.view["global"], "trust_codes": p.view["trust_codes"],
                "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR)}
     teach_canvas(payload, CANVAS, on_request)
     v = p.view
