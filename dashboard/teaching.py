@@ -24,6 +24,18 @@ REPLY_TIMEOUT_S = 120.0        # the first reply waits for numba's cached kernel
 SET_KEYS = ("maze.size", "maze.seed", "maze.loops")   # what the page lets a person change in a preset
 
 
+_LIVE: dict[str, "TeachProcess"] = {}     # this server's sessions in flight, by run id (a reloaded page reconnects)
+_LIVE_LOCK = threading.Lock()
+
+
+def in_flight() -> dict[str, "TeachProcess"]:
+    """The teaching processes this server started that are still teaching."""
+    with _LIVE_LOCK:
+        for run_id in [r for r, p in _LIVE.items() if not p.alive()]:
+            del _LIVE[run_id]
+        return dict(_LIVE)
+
+
 class TeachError(Exception):
     """One-line reason shown in the page."""
 
@@ -62,6 +74,8 @@ class TeachProcess:
         self.stored: dict | None = None
         first = self._read()
         self.hello, self.view = first["hello"], first["view"]
+        with _LIVE_LOCK:
+            _LIVE[self.run_id] = self
 
     @property
     def run_id(self) -> str:

@@ -234,3 +234,30 @@ def test_run_the_simulated_counterparts_from_the_page(page, served):
     kinds = sorted(done["teachers.0.kind"].to_list())
     assert kinds == ["human", "simulated", "simulated"]
     assert done["sparsity"].n_unique() == 1 and done["experiment"].n_unique() == 1
+
+
+def test_a_reloaded_page_reconnects_to_its_session_in_flight(page, served):
+    start_session(page, served)
+    page.keyboard.press("ArrowRight")
+    page.keyboard.press(".")
+    wait_idle(page, shown=0)
+    page.reload()
+    settle(page)
+    page.get_by_role("button", name="Reconnect").click()
+    page.locator(".tirl-teach canvas.maze").wait_for(timeout=60_000)
+    settle(page)
+    page.locator(".tirl-teach canvas.maze").click()
+    page.keyboard.press(".")
+    wait_idle(page, shown=1)
+    page.keyboard.press("-")
+    wait_idle(page, shown=1)
+    page.get_by_role("button", name="Stop and store").click()
+    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    store = tirl_logging.open_store(served["root"])
+    runs = store.runs()
+    humans = runs.filter(runs["teachers.0.kind"] == "human")["run_id"].to_list()
+    newest = [r for r in humans if r != served.get("run_id")]
+    assert len(newest) == 1
+    rows = read_signals(served["root"], store.run_dir(newest[0]))
+    assert [(r["kind"], r["value"], r["step"], r["shown_step"]) for r in rows] == [
+        ("instruction", 1, 0, -1), ("feedback", -1, 1, 1), ("stop", 0, 1, -1)]

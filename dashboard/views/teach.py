@@ -20,7 +20,7 @@ from dashboard import data, design as D, launching as LN
 from dashboard.components.teach_canvas import request_of, teach_canvas
 from dashboard.components.trust_player import RDYLGN
 from dashboard.design import SavedDesign
-from dashboard.teaching import TeachError, TeachProcess, serve_argv
+from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
 from tirl_core.config import HUMAN, load_config, preset_names
 from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, teacher_color)
 import tirl_logging
@@ -111,6 +111,16 @@ if proc is None or not proc.alive():
             st.json(stored["fingerprints"])
     if st.session_state.get(ERROR):
         st.error(st.session_state[ERROR], icon=":material/error:")
+    flying = in_flight()
+    if flying:      # e.g. the page was reloaded mid-session: its process still teaches
+        c = st.columns([3, 1])
+        rid = c[0].selectbox("a session in flight on this dashboard (the page was left or reloaded)", list(flying),
+                             key="teach_reconnect_id")
+        if c[1].button("Reconnect", icon=":material/link:"):
+            st.session_state[PROC] = flying[rid]
+            for key in (REPLY, ERROR, STORED, STATIC):
+                st.session_state.pop(key, None)
+            st.rerun()
     new, resume = st.tabs(["New session", "Resume a session"])
     with new:
         presets = [p for p in preset_names() if p != "none"]
