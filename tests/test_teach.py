@@ -295,3 +295,13 @@ def test_the_person_can_play_where_a_simulated_teacher_errs():
     assert rows["in_zone"][0, :n].any() or live.session.engine.teachers.zone[0].any()
     with pytest.raises(Exception, match="no teacher 4"):
         teaching_config("exp3", SETS, zones_of=4)
+
+
+def test_tirl_run_refuses_a_config_with_a_person_in_one_line(tmp_path, live):
+    from tirl_core.config_toml import config_toml
+    path = tmp_path / "human.toml"
+    path.write_text(config_toml(live.stored_config()))
+    done = subprocess.run([sys.executable, "-m", "tirl_core.cli", "run", "--config", str(path), "--out",
+                           str(tmp_path / "runs")], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.count("\n") == 1
+    assert "teachers.0 is a person (kind human)" in done.stderr

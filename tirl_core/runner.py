@@ -17,7 +17,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import kernel as K
-from .config import EnvConfig, RunConfig, to_dict
+from .config import HUMAN, ConfigError, EnvConfig, RunConfig, to_dict
 from .maze import Maze, build_maze
 from .records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401
                       step_column_names, teacher_column)
@@ -377,6 +377,10 @@ def run(cfg: RunConfig, sink: Sink | None = None, progress: Callable[[int, int, 
     ``progress(episode, total_steps, streak)`` is called after each episode.
     A failure inside the run reaches the sink as ``end('failed', {'error': ...})`` before it propagates.
     """
+    humans = [k for k, t in enumerate(cfg.teachers) if t.kind == HUMAN]
+    if humans:   # the engine never speaks for a person: such a run would be one without them
+        raise ConfigError(f"teachers.{humans[0]} is a person (kind human): a run cannot teach for them; "
+                          "replay their session (tirl teach verify RUN_ID) or run its counterpart.toml")
     sink = sink if sink is not None else NullSink()
     rid = run_id or run_id_for(cfg)
     eng = Engine.build(cfg)
