@@ -36,6 +36,14 @@ COUNTER_NAMES = ("instructions", "followed", "ignored", "feedback_pos", "feedbac
 # Teacher k is drawn in TEACHER_PALETTE[k % 8] everywhere: Rerun recording, dashboard, report figures.
 TEACHER_PALETTE = ("#ff7f0e", "#17becf", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22")
 ACTOR_COLOR = "#969696"
+# Trust is drawn on one scale everywhere (dashboard charts and trust player, report figures, the Rerun
+# recording): d3's RdYlGn in 11 stops (Vega's "redyellowgreen"), trust 0 red, 1 green. A cell the
+# agent has not visited has no trust worth reading (it keeps the initial value): UNVISITED_COLOR,
+# hatched with UNVISITED_HATCH where the drawing allows it.
+TRUST_SCALE = ("#a50026", "#d73027", "#f46d43", "#fdae61", "#fee08b", "#ffffbf",
+               "#d9ef8b", "#a6d96a", "#66bd63", "#1a9850", "#006837")
+UNVISITED_COLOR = "#cfcfcf"
+UNVISITED_HATCH = "#ffffff"
 
 
 def teacher_color(k: int) -> str:

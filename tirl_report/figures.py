@@ -16,12 +16,12 @@ import altair as alt
 import numpy as np
 import polars as pl
 
-from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE
+from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"
 TEACHER_COLORS = list(TEACHER_PALETTE)
-TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green
+TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green: records.TRUST_SCALE's stops
 SWAP_COLOR = "#444444"
 
 alt.data_transformers.disable_max_rows()  # trust maps are 3600 cells; curves a few thousand points
@@ -29,39 +29,170 @@ alt.data_transformers.disable_max_rows()  # trust maps are 3600 cells; curves a 
 
 # ----------------------------------------------------------------------------- curves
 
+# Distinct line colours for groups (no two alike on white up to 20 groups; past 20 the dash pattern
+# changes too, and Compare facets by experiment before that).
+GROUP_PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+                 "#7f7f7f", "#bcbd22", "#000075", "#f032e6", "#469990", "#9a6324", "#800000", "#4363d8",
+                 "#808000", "#3cb44b", "#000000", "#f58231")
+CUT_SHAPE = "M-1,-1L1,1M1,-1L-1,1"   # an x: an episode cut at the step limit
+X_TITLES = {"episode": "episode", "steps": "environment steps (group mean of the cumulative steps)"}
+
+
+def _axis_x(field: str, title: str | None = None) -> alt.Axis:
+    """x labels that never run into each other ("100102"): thinned when they would overlap."""
+    return alt.Axis(title=title if title is not None else X_TITLES.get(field, field),
+                    format="~s" if field == "steps" else "d", labelOverlap="greedy", labelSeparation=6,
+                    labelFlush=True, tickMinStep=1)
+
+
 def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
                  swap_episode: int | None = None, per_run: pl.DataFrame | None = None,
-                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300) -> alt.Chart:
+                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
+                 x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
+                 cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
+                 columns: int = 2) -> alt.Chart:
     """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
 
-    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves).
-    ``per_run``: columns group, run_id, episode, value (thin lines, one per seed).
+    ``curves``: columns group, ``x`` (episode or steps), center, lo, hi (tirl_report.stats.group_curves),
+    optional n_runs and ``facet``. ``per_run`` / ``flagged``: group, run_id, ``x``, value (thin lines,
+    one per seed; ``flagged`` dashed: runs with cut episodes); ``cuts``: group, run_id, ``x``, value
+    (an x mark per cut episode). ``facet``: one panel per value of that column.
+    ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
+    group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
+    on that x range (the y axis follows the zoomed data).
     """
-    data = curves.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
+    def part(frame: pl.DataFrame | None, kind: str) -> pl.DataFrame | None:
+        if frame is None or frame.height == 0:
+            return None
+        cols = [pl.col(group).cast(pl.Utf8).alias("series"), pl.col(x).cast(pl.Float64).alias("x"),
+                pl.lit(kind).alias("kind")]
+        if facet:
+            cols.append(pl.col(facet).cast(pl.Utf8).alias("facet"))
+        keep = [c for c in ("center", "lo", "hi", "n_runs", "run_id", "value") if c in frame.columns]
+        return frame.select(*cols, *keep)
+
+    series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
+    parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
+    hover_cols: list[tuple[str, str]] = []
+    if interactive and curves.height:
+        # One row per (panel, x) with every group's center as its own column (g0, g1, ...): the
+        # crosshair's tooltip lists all groups at the pointer.
+        keys = ["x"] + (["facet"] if facet else [])
+        wide_src = parts[0].select(*keys, "series", "center")
+        wide = wide_src.pivot(on="series", index=keys, values="center", aggregate_function="first")
+        names = [s for s in series if s in wide.columns]
+        hover_cols = [(f"g{i}", s) for i, s in enumerate(names)]
+        wide = wide.rename({s: g for g, s in hover_cols}).with_columns(pl.lit("hover").alias("kind"))
+        parts.append(wide)
+    frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
+
+    palette = [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(series))]
+    dashes = [[1, 0] if i < len(GROUP_PALETTE) else [6, 2 + 2 * (i // len(GROUP_PALETTE))] for i in range(len(series))]
     scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
-    # opaque line swatches: taken from the translucent bands, the legend colours would read pale
-    color = alt.Color("group:N", title=group, sort=None,
-                      legend=alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3))
-    base = alt.Chart(data)
-    band = base.mark_area(opacity=0.22).encode(
-        x=alt.X("episode:Q", title="episode"),
-        y=alt.Y("lo:Q", scale=scale, title=y_title), y2="hi:Q", color=color)
-    line = base.mark_line(strokeWidth=2).encode(
-        x="episode:Q", y=alt.Y("center:Q", scale=scale), color=color,
-        tooltip=[alt.Tooltip("group:N", title=group), "episode:Q",
-                 alt.Tooltip("center:Q", format=",.0f", title="center"),
-                 alt.Tooltip("lo:Q", format=",.0f"), alt.Tooltip("hi:Q", format=",.0f"), "n_runs:Q"])
-    layers = [band, line]
-    if per_run is not None and per_run.height:
-        runs = per_run.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
-        layers.insert(0, alt.Chart(runs).mark_line(strokeWidth=0.6, opacity=0.35).encode(
-            x="episode:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N"))
-    if swap_episode is not None:
-        rule = pl.DataFrame({"episode": [swap_episode], "label": [f"teacher swap (episode {swap_episode})"]})
-        layers.append(alt.Chart(rule).mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="episode:Q"))
-        layers.append(alt.Chart(rule).mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11)
-                      .encode(x="episode:Q", y=alt.value(8), text="label:N"))
-    return alt.layer(*layers).properties(title=title, width=width, height=height)
+    legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=360,
+                        title=group, orient="right")
+    color = alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=legend, title=group)
+    dash = alt.StrokeDash("series:N", scale=alt.Scale(domain=series, range=dashes), legend=None)
+    xenc = alt.X("x:Q", axis=_axis_x(x), scale=alt.Scale(zero=False, nice=False))
+    pick = alt.selection_point(fields=["series"], bind="legend", name="pick") if interactive else None
+    brush = alt.selection_interval(encodings=["x"], name="brush") if overview else None
+
+    def of(kind: str) -> alt.Chart:
+        c = alt.Chart().transform_filter(alt.datum.kind == kind)
+        return c.transform_filter(brush) if brush is not None else c
+
+    def shown(on: float, off: float):
+        return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
+
+    layers = [of("curve").mark_area(clip=True).encode(
+        x=xenc, y=alt.Y("lo:Q", scale=scale, title=y_title), y2="hi:Q", color=color, opacity=shown(0.2, 0.03))]
+    if parts[1] is not None:
+        layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
+            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
+    if parts[2] is not None:
+        layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
+            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
+            tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
+                     alt.Tooltip("x:Q", title=x, format=",d"), alt.Tooltip("value:Q", format=",.0f")]))
+    line = of("curve").mark_line(strokeWidth=2, clip=True).encode(
+        x="x:Q", y=alt.Y("center:Q", scale=scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1),
+        tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x:Q", title=x, format=",d"),
+                 alt.Tooltip("center:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
+                 alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")]
+                                                        if "n_runs" in curves.columns else []))
+    if pick is not None:
+        line = line.add_params(pick)
+    layers.append(line)
+    if parts[3] is not None:
+        layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
+            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, opacity=shown(1.0, 0.08),
+            shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
+                            legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
+            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x:Q", title=x, format=",d"),
+                     alt.Tooltip("value:Q", format=",.0f")]))
+    hover_layer = None
+    if hover_cols:
+        hover = alt.selection_point(fields=["x"], nearest=True, on="pointerover", clear="pointerout", empty=False,
+                                    name="hover")
+        fmt = ",.3~f"
+        hover_layer = of("hover").mark_rule(color="#555555", strokeWidth=1).encode(
+            x="x:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
+            tooltip=[alt.Tooltip("x:Q", title=x, format=",d")]
+            + [alt.Tooltip(f"{g}:Q", title=name, format=fmt) for g, name in hover_cols]).add_params(hover)
+        layers.append(hover_layer)
+        layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
+            x="x:Q", y=alt.Y("center:Q", scale=scale), color=color,
+            opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
+    if swap_episode is not None and x == "episode":
+        # a datum rule shares the layers' (empty) data, so it survives faceting
+        layers.append(alt.Chart().mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))
+        layers.append(alt.Chart().mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
+            x=alt.datum(swap_episode), y=alt.value(8), text=alt.datum(f"teacher swap (episode {swap_episode})")))
+    # Named views: a selection lives in one layer (see _own_views).
+    names = {id(layer): f"curves_layer{i}" for i, layer in enumerate(layers)}
+    owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
+    layers = [layer.properties(name=names[id(layer)]) for layer in layers]
+    if facet:
+        main = alt.layer(*layers).properties(width=width // columns, height=height).facet(
+            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=frame)
+    else:
+        main = alt.layer(*layers, data=frame).properties(width=width, height=height)
+    if brush is None:
+        return _own_views(main.properties(title=title), owners)
+    extra = {"detail": "facet:N"} if facet else {}
+    strip = alt.Chart(frame).transform_filter(alt.datum.kind == "curve").mark_line(strokeWidth=1).encode(
+        x=alt.X("x:Q", axis=_axis_x(x, title=f"drag here to zoom on a range of {X_TITLES.get(x, x)}"),
+                scale=alt.Scale(zero=False, nice=False)),
+        y=alt.Y("center:Q", scale=scale, axis=None),
+        color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
+        **extra).add_params(brush).properties(width=width, height=56)
+    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title), owners)
+
+
+def _own_views(chart, owners: dict[str, str | None]):
+    """Altair hoists a layer's selection to the top level with *every* layer of the chart as its
+    views: the legend binding is then defined once per layer ("Duplicate signal name") and the
+    nearest-point crosshair listens on every mark. Keep each selection on the layer that defined it."""
+    spec = chart.to_dict(validate=False)
+    names: list[str] = []
+
+    def collect(node) -> None:
+        if isinstance(node, dict):
+            if isinstance(node.get("name"), str) and ("mark" in node or "layer" in node):
+                names.append(node["name"])
+            for key, value in node.items():
+                if key not in ("datasets", "data"):
+                    collect(value)
+        elif isinstance(node, list):
+            for value in node:
+                collect(value)
+
+    collect(spec)
+    for param in spec.get("params", []):
+        owner = owners.get(param.get("name"))
+        if owner and "views" in param:   # Altair may have suffixed the name with the view's index
+            param["views"] = [v for v in names if v == owner or v.startswith(owner + "_")]
+    return type(chart).from_dict(spec, validate=False)
 
 
 def bars_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str, *, title: str = "",
@@ -167,12 +298,28 @@ def wall_lines_layer(segments: np.ndarray, n: int, qx: alt.Scale, qy: alt.Scale,
         x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q")
 
 
+def path_outline(path: list, n: int) -> np.ndarray:
+    """The outline of the optimal path's cells as (x0, y0, x1, y1) segments in cell units: every cell
+    side between a path cell and a cell off the path (or the border). Drawn thin, it marks the path
+    without covering the colour of its cells."""
+    on = np.zeros((n + 2, n + 2), dtype=bool)
+    for r, c in path:
+        on[int(r) + 1, int(c) + 1] = True
+    r, c = np.nonzero(on[1:-1, 1:-1])
+    segs = []
+    for dr, dc, (ax, ay, bx, by) in ((-1, 0, (0, 0, 1, 0)), (1, 0, (0, 1, 1, 1)), (0, -1, (0, 0, 0, 1)),
+                                     (0, 1, (1, 0, 1, 1))):
+        edge = ~on[r + 1 + dr, c + 1 + dc]
+        segs.append(np.stack([c[edge] + ax, r[edge] + ay, c[edge] + bx, r[edge] + by], axis=1))
+    return np.concatenate(segs).astype(np.float64) if segs else np.zeros((0, 4))
+
+
 def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path: list | None = None,
                     zones: list[list[dict]] | None = None, trajectory: list | None = None,
                     trajectory_values: np.ndarray | None = None, title: str = "", value_title: str = "trust",
                     domain: tuple[float, float] = (0.0, 1.0), scheme: str = TRUST_SCHEME, cell: int = 7,
                     show_path: bool = True, teacher_names: list[str] | None = None,
-                    segments: np.ndarray | None = None) -> alt.Chart:
+                    segments: np.ndarray | None = None, visited: np.ndarray | None = None) -> alt.Chart:
     """The maze as a heatmap (Fig 5-7): walls, a value per free cell, zones, optimal path, trajectory.
 
     ``segments``: walls between cells as ``(x0, y0, x1, y1)`` lines in cell units (the store's
@@ -181,16 +328,26 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     ``values``: (n, n) map (trust, V, ...) drawn on free cells; ``trajectory`` with
     ``trajectory_values``: the episode's visited cells coloured by trust, as the paper shows it
     ("trust towards the teacher along the trajectory"). Row 0 is at the top, like the paper.
+    ``visited``: (n, n) bool; with ``values``, a cell never visited is drawn grey and hatched (its
+    value is the initial one, not something the agent learned). The optimal path is a thin outline
+    around its cells, so their colour stays readable.
     """
     n = walls.shape[0]
     px = n * cell
-    x = alt.X("col:O", axis=None, scale=alt.Scale(paddingInner=0, paddingOuter=0))
-    y = alt.Y("row:O", axis=None, scale=alt.Scale(paddingInner=0, paddingOuter=0))
+    # explicit domains: each layer (all cells, unvisited cells, the trajectory) spans the same grid
+    x = alt.X("col:O", axis=None, scale=alt.Scale(domain=list(range(n)), paddingInner=0, paddingOuter=0))
+    y = alt.Y("row:O", axis=None, scale=alt.Scale(domain=list(range(n)), paddingInner=0, paddingOuter=0))
     base_vals = values if values is not None else np.full(walls.shape, np.nan)
     cells = _cells_frame(base_vals, walls)
-    color_scale = alt.Scale(scheme=scheme, domain=list(domain))
+    color_scale = (alt.Scale(domain=list(np.linspace(domain[0], domain[1], len(TRUST_SCALE))), range=list(TRUST_SCALE),
+                             interpolate="rgb") if scheme == TRUST_SCHEME else alt.Scale(scheme=scheme, domain=list(domain)))
     layers = []
     free = cells.filter(~pl.col("wall"))
+    unvisited = None
+    if values is not None and visited is not None:
+        seen = pl.Series(np.asarray(visited, dtype=bool).ravel())
+        unvisited = free.filter(~seen.gather(free["row"] * n + free["col"]))
+        free = free.filter(seen.gather(free["row"] * n + free["col"]))
     if values is not None:
         layers.append(alt.Chart(free).mark_rect().encode(
             x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
@@ -210,13 +367,20 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     # Continuous overlays use a quantitative scale in cell units, independent of the ordinal grid.
     qx = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
     qy = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
+    if unvisited is not None and unvisited.height:
+        layers.append(alt.Chart(unvisited.with_columns(pl.lit("never visited: initial trust").alias("cell")))
+                      .mark_rect(color=UNVISITED_COLOR).encode(x=x, y=y, tooltip=["row:O", "col:O", "cell:N"]))
+        hatch = unvisited.select((pl.col("col") + 0.15).alias("x0"), (pl.col("row") + 0.85).alias("y0"),
+                                 (pl.col("col") + 0.85).alias("x1"), (pl.col("row") + 0.15).alias("y1"))
+        layers.append(alt.Chart(hatch).mark_rule(color=UNVISITED_HATCH, strokeWidth=max(0.6, cell / 8)).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
     if segments is not None:
         layers.append(wall_lines_layer(segments, n, qx, qy, cell))
     if show_path and path:
-        p = pl.DataFrame({"order": np.arange(len(path)), "x": [c + 0.5 for _, c in path],
-                          "y": [r + 0.5 for r, _ in path]})
-        layers.append(alt.Chart(p).mark_line(color=PATH_COLOR, strokeWidth=1.6, opacity=0.9).encode(
-            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), order="order:Q"))
+        outline = path_outline(path, n)
+        frame = pl.DataFrame({"x0": outline[:, 0], "y0": outline[:, 1], "x1": outline[:, 2], "y1": outline[:, 3]})
+        layers.append(alt.Chart(frame).mark_rule(color=PATH_COLOR, strokeWidth=max(1.0, min(1.6, cell / 5))).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
     if zones:
         rects = zone_rects(zones, n)
         names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
@@ -263,14 +427,21 @@ ARROWS = ACTION_ARROWS   # actions 0 up, 1 right, 2 down, 3 left
 GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR = "#1a9850", "#d73027", "#9e9e9e"
 
 
+ARROW_ANGLES = (0, 90, 180, 270)   # an arrow pointing up, turned to each action's direction (0 up, 1 right, ...)
+ARROW_SHAPE = "M0,-1L0.8,0.2L0.3,0.2L0.3,1L-0.3,1L-0.3,0.2L-0.8,0.2Z"   # an arrow in the unit square, pointing up
+
+
 def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *, zones: list[list[dict]] | None = None,
                  path: list | None = None, title: str = "", cell: int = 9, highlight: tuple[int, int] | None = None,
-                 teacher_names: list[str] | None = None, segments: np.ndarray | None = None) -> alt.Chart:
-    """Greedy action per free cell as an arrow (a coloured cell when cells are under 9 px), green
-    where it is optimal, red where not, grey where there is no preference.
+                 teacher_names: list[str] | None = None, segments: np.ndarray | None = None,
+                 select: str | None = None) -> alt.Chart:
+    """Greedy action per free cell as an arrow (a wedge pointing the way it goes) over a tinted cell,
+    green where it is optimal, red where not, grey where there is no preference: a red arrow shows
+    which way the wrong choice points.
 
     ``actions``: (n, n) int, -1 where there is no preference (untouched H, uniform policy);
     ``optimal``: (n, n, 4) bool, the expert's actions. Zones and the optimal path as in trust maps.
+    ``select``: name of a point selection on the cells (fields row, col): a click picks a state.
     """
     n = walls.shape[0]
     base = trust_map_chart(walls, path=path, zones=zones, title=title, cell=cell, show_path=bool(path),
@@ -280,24 +451,25 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
     good = np.where(acts >= 0, optimal[rows, cols, np.clip(acts, 0, 3)], False)
     kind = np.where(acts < 0, "no preference", np.where(good, "optimal", "not optimal"))
     frame = pl.DataFrame({"row": rows, "col": cols, "x": cols + 0.5, "y": rows + 0.5,
-                          "arrow": [ARROWS[a] if a >= 0 else "·" for a in acts], "action": kind})
+                          "x0": cols.astype(float), "x1": cols + 1.0, "y0": rows.astype(float), "y1": rows + 1.0,
+                          "arrow": [ARROWS[a] if a >= 0 else "·" for a in acts],
+                          "angle": [ARROW_ANGLES[a] if a >= 0 else 0 for a in acts], "action": kind})
     qx = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
     qy = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
-    color = alt.Color("action:N", title="greedy action",
-                      scale=alt.Scale(domain=["optimal", "not optimal", "no preference"],
-                                      range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR]))
+    kinds = alt.Scale(domain=["optimal", "not optimal", "no preference"], range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR])
+    color = alt.Color("action:N", title="greedy action", scale=kinds)
     tooltip = ["row:O", "col:O", "arrow:N", "action:N"]
-    if cell >= 9:   # arrows are legible
-        marks = alt.Chart(frame).mark_text(fontSize=int(cell * 1.1), fontWeight="bold", baseline="middle").encode(
-            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
-            color=color, tooltip=tooltip)
-    else:           # a big maze: one coloured cell per state (the arrow in the tooltip)
-        frame = frame.with_columns((pl.col("x") - 0.5).alias("x0"), (pl.col("x") + 0.5).alias("x1"),
-                                   (pl.col("y") - 0.5).alias("y0"), (pl.col("y") + 0.5).alias("y1"))
-        marks = alt.Chart(frame).mark_rect(opacity=0.85).encode(
-            x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
-            color=color, tooltip=tooltip)
-    layers = [base, marks]
+    tint = alt.Chart(frame).mark_rect(opacity=0.22).encode(
+        x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
+        color=color, tooltip=tooltip)
+    if select:
+        tint = tint.add_params(alt.selection_point(name=select, fields=["row", "col"], on="click", clear=False))
+    arrows = alt.Chart(frame.filter(pl.col("action") != "no preference")).mark_point(
+        shape=ARROW_SHAPE, filled=True, opacity=1.0, strokeWidth=0).encode(
+        x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None),
+        angle=alt.Angle("angle:Q", scale=None), size=alt.value(max(9.0, (cell * 0.8) ** 2)),
+        color=alt.Color("action:N", scale=kinds, legend=None), tooltip=tooltip)
+    layers = [base, tint, arrows]
     if highlight is not None:
         r, c = highlight
         box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})
@@ -317,25 +489,36 @@ def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, t
                          "value": None if np.isnan(v) else float(v),
                          "optimal": "optimal" if optimal[a] else "not optimal"})
     frame = pl.DataFrame(rows)
+    finite = [r["value"] for r in rows if r["value"] is not None]
+    top = max([1.0] + [abs(v) for v in finite])   # one y scale for every table: H's and pi's bars compare
+    bottom = -top if min([0.0] + finite) < 0 else 0.0
     return alt.Chart(frame).mark_bar().encode(
         x=alt.X("action:N", sort=None, title=None),
-        y=alt.Y("value:Q", title=None),
+        y=alt.Y("value:Q", title=None, scale=alt.Scale(domain=[bottom, top])),
         color=alt.Color("optimal:N", scale=alt.Scale(domain=["optimal", "not optimal"], range=[GOOD_COLOR, BAD_COLOR]),
                         title="action"),
         tooltip=["table:N", "action:N", alt.Tooltip("value:Q", format=".4f"), "optimal:N"],
     ).properties(width=width, height=height).facet(column=alt.Column("table:N", title=title or None, sort=None)
-                                                   ).resolve_scale(y="independent")
+                                                   ).resolve_scale(y="shared")
+
+
+INSIDE_COLOR, OUTSIDE_COLOR = "#d62728", "#1f77b4"   # inside a teacher's zone / outside it
 
 
 def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | None = None, title: str = "",
                   swap_episode: int | None = None, y_title: str = "per episode", width: int = 560,
-                  height: int = 200, log_y: bool = False, columns: int = 2) -> alt.Chart:
-    """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``)."""
+                  height: int = 200, log_y: bool = False, columns: int = 2,
+                  colors: dict[str, str] | None = None) -> alt.Chart:
+    """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``).
+    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else the group palette."""
     scale = alt.Scale(type="symlog") if log_y else alt.Scale(zero=True)
     base = alt.Chart(frame)
+    domain = list(colors) if colors else frame[color].unique(maintain_order=True).to_list()
+    rng = list(colors.values()) if colors else [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(domain))]
     layers = [base.mark_line(strokeWidth=1.6).encode(
-        x=alt.X("episode:Q", title="episode"), y=alt.Y("value:Q", title=y_title, scale=scale),
-        color=alt.Color(f"{color}:N", title=color, sort=None),
+        x=alt.X("episode:Q", axis=_axis_x("episode")), y=alt.Y("value:Q", title=y_title, scale=scale,
+                                                               axis=alt.Axis(format="~g", labelOverlap="greedy")),
+        color=alt.Color(f"{color}:N", title=color, sort=None, scale=alt.Scale(domain=domain, range=rng)),
         tooltip=["episode:Q", f"{color}:N", alt.Tooltip("value:Q", format=",.3g")])]
     if swap_episode is not None:  # a datum rule shares the lines' data, so it survives faceting
         layers.append(base.mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))

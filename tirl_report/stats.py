@@ -41,10 +41,17 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
         return np.nansum(np.where(keep, sorted_vals, 0.0), axis=axis) / np.sum(keep, axis=axis)
 
 
+ESTIMATORS = ("mean", "median", "iqm")   # centres of a band: a stuck seed moves the mean, not the median
+
+
 def _estimate(m: np.ndarray, estimator: str) -> np.ndarray:
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: no run reached that episode
-        return iqm(m, axis=-2) if estimator == "iqm" else np.nanmean(m, axis=-2)
+        if estimator == "iqm":
+            return iqm(m, axis=-2)
+        return np.nanmedian(m, axis=-2) if estimator == "median" else np.nanmean(m, axis=-2)
 
 
 def bootstrap_band(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, n_boot: int = N_BOOT,
@@ -223,6 +230,30 @@ def _weighted_iqm(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return out
 
 
+def _weighted_median(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """np.nanmedian of every resample (mean of the two middle ranks when the count is even), from the
+    sorted runs and their draw counts."""
+    order = np.argsort(matrix, axis=0, kind="stable")                       # NaN last
+    values = np.take_along_axis(matrix, order, axis=0)
+    valid = ~np.isnan(values)
+    n_boot, n_runs = counts.shape
+    n_ep = matrix.shape[1]
+    out = np.empty((n_boot, n_ep))
+    step = max(1, _FAST_CHUNK // max(1, n_runs * n_ep))
+    cols = np.arange(n_ep)
+    for b0 in range(0, n_boot, step):
+        w = counts[b0:b0 + step][:, order] * valid                           # (b, runs sorted, episodes)
+        upto = np.cumsum(w, axis=1)
+        n_valid = upto[:, -1, :]
+        picks = []
+        for rank in ((n_valid - 1) // 2, n_valid // 2):                      # the two middle ranks (0-based)
+            j = np.minimum((upto <= rank[:, None, :]).sum(axis=1), n_runs - 1)
+            picks.append(values[j, cols[None, :]])
+        with np.errstate(invalid="ignore"):
+            out[b0:b0 + step] = np.where(n_valid > 0, (picks[0] + picks[1]) / 2.0, np.nan)
+    return out
+
+
 def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, n_boot: int = N_BOOT,
                         seed: int = BOOT_SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """bootstrap_band's (center, low, high), computed from resample counts (see above)."""
@@ -231,7 +262,7 @@ def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float =
     if n_runs < 2:
         return center, center.copy(), center.copy()
     counts = _resample_counts(n_runs, n_boot, seed)
-    boots = _weighted_iqm(counts, matrix) if estimator == "iqm" else _weighted_mean(counts, matrix)
+    boots = {"iqm": _weighted_iqm, "median": _weighted_median}.get(estimator, _weighted_mean)(counts, matrix)
     alpha = (1.0 - ci) / 2.0
     lo, hi = np.full(matrix.shape[1], np.nan), np.full(matrix.shape[1], np.nan)
     clean = ~np.isnan(boots).any(axis=0)
