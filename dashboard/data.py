@@ -302,6 +302,35 @@ def trust_map(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarra
     return np.asarray(_store_for(k).trust_map(run_id, episode, teacher), dtype=np.float32)
 
 
+@st.cache_data(max_entries=4, show_spinner="computing the per-run metrics (once per store change)…")
+def run_metrics(k: StoreKey) -> pl.DataFrame:
+    """Per complete run, what a researcher scans for (tirl_report.metrics.run_metrics, the report's
+    numbers): final length (mean of the last 10 episodes), final success rate (last 10 episodes),
+    episodes to convergence (converged runs), trust on the last trajectory inside / outside each
+    teacher's zone, cut episodes, outcome, wall time."""
+    from tirl_report import metrics as report_metrics
+    store_ = _store_for(k)
+    runs = report_metrics.load_runs(store_)
+    if runs.height == 0:
+        return pl.DataFrame(schema={"run_id": pl.String})
+    out = report_metrics.run_metrics(store_, runs, greedy=False)
+    success = (store_.episodes(runs["run_id"].to_list(), sort=False).select("run_id", "episode", "success")
+               .collect().sort("run_id", "episode").group_by("run_id")
+               .agg(pl.col("success").cast(pl.Float64).tail(10).mean().alias("final_success")))
+    return out.join(success, on="run_id", how="left").with_columns(
+        pl.when(pl.col("converged")).then(pl.col("n_episodes")).alias("episodes_to_converge"))
+
+
+def table_bytes(k: StoreKey, run_id: str, table: str) -> int | None:
+    """Size of a run's table file (what opening it costs), None when it is not there."""
+    from tirl_logging.layout import TABLE_FILES
+    try:
+        path = Path(_store_for(k).run_dir(run_id)) / TABLE_FILES[table]
+        return path.stat().st_size if path.resolve().is_relative_to(Path(k.root).resolve()) else None
+    except (OSError, KeyError, tirl_logging.StoreError):
+        return None
+
+
 def recording_path(k: StoreKey, run_id: str) -> Path | None:
     path = _store_for(k).recording_path(run_id)
     if path is None:
@@ -325,11 +354,27 @@ def swap_episodes(maze_doc: dict, teacher: int | None = None) -> list[int]:
     return sorted(out)
 
 
-def phases(maze_doc: dict, teacher: int) -> list[tuple[int, str]]:
+def behaviour_label(behaviour: str, zone_cells: int) -> tuple[str, bool]:
+    """What a teacher in ``behaviour`` does, and whether it gives wrong signals anywhere. The label
+    follows what the teacher does, not its schedule's word: an 'erroneous' teacher with an empty zone
+    (Exp 1's expert) is correct everywhere."""
+    if behaviour == "erroneous":
+        if zone_cells == 0:
+            return "correct everywhere (erroneous schedule, empty zone)", False
+        return f"erroneous in its zone ({zone_cells} cells), correct outside", True
+    if behaviour == "silent":
+        return "silent (no instructions, no feedback)", False
+    return (f"{behaviour}: correct everywhere" if behaviour == "expert" else behaviour), False
+
+
+def phases(maze_doc: dict, teacher: int) -> list[tuple[int, str, bool]]:
+    """(start episode, label, wrong somewhere) per schedule phase of ``teacher`` (behaviour_label)."""
     teachers = maze_doc.get("teachers", [])
     if teacher >= len(teachers):
         return []
-    return [(int(p.get("start_episode", 0)), str(p.get("behaviour", ""))) for p in teachers[teacher].get("schedule", [])]
+    cells = int(zone_mask(maze_doc, teacher).sum())
+    return [(int(p.get("start_episode", 0)), *behaviour_label(str(p.get("behaviour", "")), cells))
+            for p in teachers[teacher].get("schedule", [])]
 
 
 def teacher_names(maze_doc: dict) -> list[str]:
@@ -351,23 +396,46 @@ def forget_store() -> None:
 
 # ----------------------------------------------------------------------------- comparisons (cached numbers)
 
+@dataclass
+class Curves:
+    """What Compare draws: per group the center and 95% band (``curves``: label, episode, center, lo,
+    hi, n_runs, steps), every run's own line (``per_run``: label, run_id, episode, value, steps), the
+    runs with episodes cut at the step limit (``flagged``: their lines; ``cuts``: a point per cut
+    episode), the bootstrap size and the runs that could not be read."""
+
+    curves: pl.DataFrame
+    per_run: pl.DataFrame
+    flagged: pl.DataFrame
+    cuts: pl.DataFrame
+    n_boot: int
+    bad: dict
+
+
 @st.cache_data(max_entries=64, show_spinner=False)
 def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
-                 episode_range: tuple[int, int] | None, label: str) -> tuple[pl.DataFrame, pl.DataFrame, int, dict]:
-    """Center and 95% band per group, the per-run lines, the number of resamples, and the runs that
-    could not be read. ``labels``: (run_id, group label). stats.group_curves_fast gives the
-    report's numbers (group_curves, stats.N_BOOT resamples) at interactive speed."""
+                 episode_range: tuple[int, int] | None, label: str,
+                 converged: frozenset[str] | None = None) -> Curves:
+    """Center and 95% band per group, per-run lines, cut episodes. ``labels``: (run_id, group label).
+    stats.group_curves_fast gives the report's numbers (group_curves, stats.N_BOOT resamples) at
+    interactive speed. ``steps``: the cumulative environment steps at the end of each episode (per
+    run), and per group their mean over the runs that reached that episode (the x of the steps axis).
+    ``converged``: the runs that keep their last-10-episode mean after they stop (the report's
+    padding); the others (trapped, cut short) leave the band where their episodes end."""
     run_ids = tuple(r for r, _ in labels)
-    frame, bad = episodes(k, run_ids, ("length", "success", value))
+    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", value))
     if frame.height == 0 or value not in frame.columns:
         empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
-                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64})
-        return empty, pl.DataFrame(), 0, bad
+                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
+        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
-    frame = frame.join(groups, on="run_id", how="inner").filter(pl.col(value).is_not_null())
+    frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
+             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"))
+             .filter(pl.col(value).is_not_null()))
     n_boot = stats.N_BOOT
     curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
-                                     episode_range=episode_range, n_boot=n_boot)
+                                     episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
+    mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))
+    curves = curves.join(mean_steps, on=[label, "episode"], how="left")
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
@@ -375,10 +443,21 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
         if not runs:
             continue
         rr, ee = np.nonzero(~np.isnan(m))
-        per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr], "episode": eps[ee],
-                                     "value": m[rr, ee]}))
-    per_run_frame = pl.concat(per_run) if per_run else pl.DataFrame()
-    return curves, per_run_frame, n_boot, bad
+        per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr],
+                                     "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
+    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps"),
+                                             on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
+    flagged, cuts = pl.DataFrame(), pl.DataFrame()
+    if "reached_goal" in frame.columns and per_run_frame.height:
+        cut = frame.filter(~pl.col("reached_goal").fill_null(True))
+        if episode_range is not None:
+            cut = cut.filter(pl.col("episode").is_between(*episode_range))
+        cut_runs = cut["run_id"].unique().to_list()
+        if cut_runs:
+            flagged = per_run_frame.filter(pl.col("run_id").is_in(cut_runs))
+            cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
+                per_run_frame.select("run_id", "episode", "value", "steps"), on=["run_id", "episode"], how="inner")
+    return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
@@ -404,23 +483,28 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
         doc = maze(k, run_id)
         eps, maps = trust_maps(k, run_id, teacher)
         maps = np.where(doc["walls"][None], np.nan, maps) if len(eps) else maps
-        frame, _ = episodes(k, (run_id,), (f"trust_in_zone_t{teacher}", f"trust_out_zone_t{teacher}"))
-        series = {}
-        for name, col in (("trust in zone", f"trust_in_zone_t{teacher}"), ("trust outside zone", f"trust_out_zone_t{teacher}")):
-            if col in frame.columns:
-                series[name] = (frame["episode"].to_numpy(), frame[col].cast(pl.Float64).fill_null(np.nan).to_numpy())
-        traj = None
+        frame, _ = episodes(k, (run_id,), ("length",))
+        series: dict = {}   # the zone means over visited cells come from the maps and the trajectories
+        traj, note = None, ""
         if with_trajectory:
             try:
                 traj = trajectories(k, run_id, teacher)
             except READ_ERRORS as exc:   # the maps still animate; the page says why the paths are missing
                 _log.warning("no trajectories for %s: %s", run_id, one_line(exc))
-                title = f"{title} (no trajectories: steps unreadable)"
+                note = "no trajectories (steps unreadable): visited cells unknown, the map shows every cell"
+        else:
+            note = "trajectories not loaded: visited cells unknown, the map shows every cell"
+        lengths = None
+        if "length" in frame.columns:
+            lengths = (frame["episode"].to_numpy(), frame["length"].fill_null(0).to_numpy())
+        tthr = run_row(k, run_id).get("agent.trust_threshold")
         built.append(PlayerPanel(title=title, walls=doc["walls"], segments=doc["wall_segments"], episodes=eps, maps=maps,
                                  path=doc["optimal_path"],
                                  start=doc["start"], goal=doc["goal"], teacher=teacher, zones=zone_geometries(doc),
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
-                                 phases=phases(doc, teacher), series=series, trajectory=traj))
+                                 phases=phases(doc, teacher), series=series, trajectory=traj,
+                                 zone_mask=zone_mask(doc, teacher), lengths=lengths,
+                                 tthr=None if tthr is None else float(tthr), note=note))
     return build(built, canvas_px=canvas_px)
 
 

@@ -61,23 +61,41 @@ def pick_episode(label: str, episodes: np.ndarray, default: int, key: str, *, wh
     episodes = np.asarray(episodes, dtype=int)
     if len(episodes) == 0:
         return 0
-    wanted = int(data.keep(key, default))
+    wanted = int(st.session_state.get(key, data.keep(key, default)))
     nearest = int(episodes[np.argmin(np.abs(episodes - wanted))])
+    st.session_state[key] = nearest          # the widget's value (set here, never also as a default)
     lo, hi = int(episodes[0]), int(episodes[-1])
     if lo == hi:
         where.caption(f"{label}: {lo} (the only episode with maps)")
         return lo
     if len(episodes) == hi - lo + 1:
-        value = where.slider(label, lo, hi, nearest, key=key, on_change=data.remember, args=(key,))
+        value = where.slider(label, lo, hi, key=key, on_change=data.remember, args=(key,))
     else:
-        value = where.select_slider(label, episodes.tolist(), nearest, key=key, on_change=data.remember, args=(key,))
+        value = where.select_slider(label, episodes.tolist(), key=key, on_change=data.remember, args=(key,))
     return int(value)
 
 
-def maze_chart(chart, key: str, where=st) -> None:
+def maze_chart(chart, key: str, where=st, on_select="ignore"):
     """A maze chart at its own pixel size. Streamlit renders Altair with autosize "fit", which squeezes
     the cell grid to make room for the legends while the path/zone overlays keep their pixel
-    scale; "pad" keeps the chart as defined (as the report's PNG/SVG export draws it)."""
+    scale; "pad" keeps the chart as defined (as the report's PNG/SVG export draws it).
+    ``on_select="rerun"``: the chart's selections come back (a clicked cell)."""
     import altair as alt
-    where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key,
-                       theme=None)
+    return where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key,
+                              theme=None, on_select=on_select)
+
+
+def clicked_cell(chart_key: str, selection: str) -> tuple[int, int] | None:
+    """The (row, col) last clicked on a maze chart drawn with ``on_select="rerun"`` (None: no click)."""
+    state = st.session_state.get(chart_key)
+    try:
+        points = state.selection[selection] if state is not None else None
+    except (AttributeError, KeyError, TypeError):
+        return None
+    if not points:
+        return None
+    point = points[0] if isinstance(points, list) else points
+    try:
+        return int(point["row"]), int(point["col"])
+    except (KeyError, TypeError, ValueError):
+        return None

@@ -20,6 +20,7 @@ from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUS
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"
+EMPTY_CELL_COLOR = "#f4f4f4"    # a free cell without a value (off the drawn trajectory)
 TEACHER_COLORS = list(TEACHER_PALETTE)
 TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green: records.TRUST_SCALE's stops
 SWAP_COLOR = "#444444"
@@ -50,13 +51,15 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                  y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
                  x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
                  cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
-                 columns: int = 2) -> alt.Chart:
+                 columns: int = 2, legend_title: str | None = None,
+                 panel_swaps: dict[str, int] | None = None) -> alt.Chart:
     """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
 
     ``curves``: columns group, ``x`` (episode or steps), center, lo, hi (tirl_report.stats.group_curves),
     optional n_runs and ``facet``. ``per_run`` / ``flagged``: group, run_id, ``x``, value (thin lines,
     one per seed; ``flagged`` dashed: runs with cut episodes); ``cuts``: group, run_id, ``x``, value
-    (an x mark per cut episode). ``facet``: one panel per value of that column.
+    (an x mark per cut episode). ``facet``: one panel per value of that column; ``panel_swaps``:
+    panel -> swap episode (a swap rule only in the panels that have one).
     ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
     group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
     on that x range (the y axis follows the zoomed data).
@@ -73,25 +76,19 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
 
     series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
-    hover_cols: list[tuple[str, str]] = []
-    if interactive and curves.height:
-        # One row per (panel, x) with every group's center as its own column (g0, g1, ...): the
-        # crosshair's tooltip lists all groups at the pointer.
-        keys = ["x"] + (["facet"] if facet else [])
-        wide_src = parts[0].select(*keys, "series", "center")
-        wide = wide_src.pivot(on="series", index=keys, values="center", aggregate_function="first")
-        names = [s for s in series if s in wide.columns]
-        hover_cols = [(f"g{i}", s) for i, s in enumerate(names)]
-        wide = wide.rename({s: g for g, s in hover_cols}).with_columns(pl.lit("hover").alias("kind"))
-        parts.append(wide)
+    if facet and panel_swaps and x == "episode":
+        parts.append(pl.DataFrame({"kind": ["swap"] * len(panel_swaps), "facet": list(panel_swaps),
+                                   "x": [float(e) for e in panel_swaps.values()],
+                                   "run_id": [f"teacher swap (episode {e})" for e in panel_swaps.values()]}))
     frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
     palette = [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(series))]
     dashes = [[1, 0] if i < len(GROUP_PALETTE) else [6, 2 + 2 * (i // len(GROUP_PALETTE))] for i in range(len(series))]
     scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
+    title_of_legend = legend_title or group
     legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=360,
-                        title=group, orient="right")
-    color = alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=legend, title=group)
+                        title=title_of_legend, orient="right")
+    color = alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=legend, title=title_of_legend)
     dash = alt.StrokeDash("series:N", scale=alt.Scale(domain=series, range=dashes), legend=None)
     xenc = alt.X("x:Q", axis=_axis_x(x), scale=alt.Scale(zero=False, nice=False))
     pick = alt.selection_point(fields=["series"], bind="legend", name="pick") if interactive else None
@@ -131,19 +128,27 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
             tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x:Q", title=x, format=",d"),
                      alt.Tooltip("value:Q", format=",.0f")]))
     hover_layer = None
-    if hover_cols:
+    if interactive and series:
+        # One rule per (panel, x) with every group's center pivoted into its own field: the
+        # crosshair's tooltip lists all groups at the pointer.
         hover = alt.selection_point(fields=["x"], nearest=True, on="pointerover", clear="pointerout", empty=False,
                                     name="hover")
-        fmt = ",.3~f"
-        hover_layer = of("hover").mark_rule(color="#555555", strokeWidth=1).encode(
+        keys = ["x"] + (["facet"] if facet else [])
+        hover_layer = of("curve").transform_pivot("series", value="center", groupby=keys).mark_rule(
+            color="#555555", strokeWidth=1).encode(
             x="x:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
             tooltip=[alt.Tooltip("x:Q", title=x, format=",d")]
-            + [alt.Tooltip(f"{g}:Q", title=name, format=fmt) for g, name in hover_cols]).add_params(hover)
+            + [alt.Tooltip(_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
+        ).add_params(hover)
         layers.append(hover_layer)
         layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
             x="x:Q", y=alt.Y("center:Q", scale=scale), color=color,
             opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
-    if swap_episode is not None and x == "episode":
+    if facet and panel_swaps and x == "episode":
+        layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="x:Q"))
+        layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
+            x="x:Q", y=alt.value(8), text="run_id:N"))
+    elif swap_episode is not None and x == "episode":
         # a datum rule shares the layers' (empty) data, so it survives faceting
         layers.append(alt.Chart().mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))
         layers.append(alt.Chart().mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
@@ -169,30 +174,23 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title), owners)
 
 
+def _field(name: str) -> str:
+    """A data field whose name holds Vega-Lite's path characters (". [ ]"), escaped."""
+    return name.replace("\\", "\\\\").replace(".", "\\.").replace("[", "\\[").replace("]", "\\]")
+
+
 def _own_views(chart, owners: dict[str, str | None]):
     """Altair hoists a layer's selection to the top level with *every* layer of the chart as its
     views: the legend binding is then defined once per layer ("Duplicate signal name") and the
-    nearest-point crosshair listens on every mark. Keep each selection on the layer that defined it."""
-    spec = chart.to_dict(validate=False)
-    names: list[str] = []
-
-    def collect(node) -> None:
-        if isinstance(node, dict):
-            if isinstance(node.get("name"), str) and ("mark" in node or "layer" in node):
-                names.append(node["name"])
-            for key, value in node.items():
-                if key not in ("datasets", "data"):
-                    collect(value)
-        elif isinstance(node, list):
-            for value in node:
-                collect(value)
-
-    collect(spec)
-    for param in spec.get("params", []):
-        owner = owners.get(param.get("name"))
-        if owner and "views" in param:   # Altair may have suffixed the name with the view's index
-            param["views"] = [v for v in names if v == owner or v.startswith(owner + "_")]
-    return type(chart).from_dict(spec, validate=False)
+    nearest-point crosshair listens on every mark. Keep each selection on the layer that defined it
+    (Altair may have suffixed the layer's name with its view index)."""
+    for param in chart.params if chart.params is not alt.Undefined else []:
+        owner = owners.get(getattr(param, "name", None))
+        views = getattr(param, "views", alt.Undefined)
+        if owner and views is not alt.Undefined:
+            # in a faceted chart Altair lists only the first layer (renamed): the owner keeps its name
+            param.views = [v for v in views if v == owner or v.startswith(owner + "_")] or [owner]
+    return chart
 
 
 def bars_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str, *, title: str = "",
@@ -353,7 +351,7 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
             x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
             tooltip=["row:O", "col:O", alt.Tooltip("value:Q", format=".3f", title=value_title)]))
     else:
-        layers.append(alt.Chart(free).mark_rect(color="#f4f4f4").encode(x=x, y=y))
+        layers.append(alt.Chart(free).mark_rect(color=EMPTY_CELL_COLOR).encode(x=x, y=y))
     layers.append(alt.Chart(cells.filter(pl.col("wall"))).mark_rect(color=WALL_COLOR).encode(x=x, y=y))
     if trajectory is not None and len(trajectory):
         traj = pl.DataFrame({"row": [int(r) for r, _ in trajectory], "col": [int(c) for _, c in trajectory],

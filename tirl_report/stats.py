@@ -71,11 +71,14 @@ def bootstrap_band(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, 
 
 
 def run_matrix(episodes: pl.DataFrame, value: str = "length", pad: str = PAD_LAST, smooth: int = 1,
-               episode_range: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
+               episode_range: tuple[int, int] | None = None,
+               pad_runs: frozenset[str] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Runs x episodes matrix of ``value`` (rows = run_id), optionally smoothed and padded.
 
     ``pad='last'``: a run that stopped (converged after 100 successes) keeps contributing its mean
     over its last 10 episodes, so the curve does not drift up when only slow seeds remain.
+    ``pad_runs``: pad only these runs (the converged ones); a run stopped by the trapped guard is
+    not a finished one and leaves the band where its episodes end.
     """
     runs = sorted(episodes["run_id"].unique().to_list())
     if not runs:
@@ -89,6 +92,8 @@ def run_matrix(episodes: pl.DataFrame, value: str = "length", pad: str = PAD_LAS
         m = _rolling_mean(m, smooth)
     if pad == PAD_LAST:
         for i in range(len(runs)):
+            if pad_runs is not None and runs[i] not in pad_runs:
+                continue
             valid = np.flatnonzero(~np.isnan(m[i]))
             if len(valid) and valid[-1] < n_ep - 1:
                 m[i, valid[-1] + 1:] = np.nanmean(m[i, valid[-10:]])
@@ -117,8 +122,9 @@ def _rolling_mean(m: np.ndarray, window: int) -> np.ndarray:
 def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
                  ci: float = CI, smooth: int = 1, pad: str = PAD_LAST,
                  episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT,
-                 band=None) -> pl.DataFrame:
-    """Per group and episode: center (mean or IQM), 95% bootstrap band over runs, number of runs.
+                 band=None, pad_runs: frozenset[str] | None = None) -> pl.DataFrame:
+    """Per group and episode: center (mean, median or IQM), 95% bootstrap band over runs, number of
+    runs (``pad_runs``: see run_matrix).
 
     ``band`` computes (center, lo, hi) of a runs x episodes matrix: bootstrap_band by default,
     bootstrap_band_fast in group_curves_fast (same draws, same numbers, interactive speed).
@@ -127,7 +133,7 @@ def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", esti
     frames = []
     parts = episodes.partition_by(group, as_dict=True, maintain_order=False)   # one pass, not a filter per group
     for g in episodes.select(group).unique().sort(group)[group].to_list():
-        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range)
+        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range, pad_runs)
         if not runs:
             continue
         center, lo, hi = band(m, estimator, ci, n_boot)
@@ -277,10 +283,11 @@ def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float =
 
 def group_curves_fast(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
                       ci: float = CI, smooth: int = 1, pad: str = PAD_LAST,
-                      episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
+                      episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT,
+                      pad_runs: frozenset[str] | None = None) -> pl.DataFrame:
     """group_curves with bootstrap_band_fast: the same frame, the same numbers, interactive speed."""
     return group_curves(episodes, group, value, estimator, ci, smooth, pad, episode_range, n_boot,
-                        band=bootstrap_band_fast)
+                        band=bootstrap_band_fast, pad_runs=pad_runs)
 
 
 # ----------------------------------------------------------------------------- CIs of statistics of groups (report)

@@ -1,5 +1,7 @@
-"""Compare: episode-length curves grouped by any config column (mean or IQM, 95% bootstrap band over
-seeds), smoothing, episode range, per-seed lines, a summary table per group, exports."""
+"""Compare: a value per episode grouped by any config column (mean, median or IQM, 95% bootstrap band
+over seeds), honest groups (the paper reading by default, the reading and the experiment in the
+grouping when they vary, n per group in the legend), runs with cut episodes drawn on their own, a
+summary per group, exports. Every control is in the URL."""
 
 from __future__ import annotations
 
@@ -8,7 +10,8 @@ import time
 import polars as pl
 import streamlit as st
 
-from dashboard import data
+from dashboard import data, url
+from tirl_core.records import NO_TEACHER, PAPER, variant_order
 from tirl_report import figures
 
 t_start = time.perf_counter()
@@ -24,20 +27,16 @@ if complete.height == 0:
     st.warning("No complete run yet: curves are drawn from complete runs only (see Runs for the others).")
     st.stop()
 
-# ----------------------------------------------------------------------------- scope and controls
-scope_options = (["selected runs", "all complete runs"] if selected_complete else ["all complete runs"])
-scope = st.radio("Runs", scope_options, horizontal=True, key="compare_scope",
-                 format_func=lambda s: f"{s} ({len(selected_complete) if s == 'selected runs' else complete.height})")
-scope_runs = complete.filter(pl.col("run_id").is_in(selected_complete)) if scope == "selected runs" else complete
-if left_out:
-    st.caption(f"{len(left_out)} selected run(s) are not complete (running, failed or stale) and are left out.")
-
-experiments = sorted(scope_runs["experiment"].unique().to_list())
 # Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
 MAX_CURVE_POINTS = 4000
 MAX_SEED_POINTS = 20000
+FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
-                 "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version"}
+                 "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
+                 "has_parquet", "has_recording"}
+VALUES = {"length": "steps to complete the episode", "return": "episode return", "success": "success rate"}
+CENTERS = {"mean": "mean", "median": "median", "iqm": "IQM"}
+X_AXES = {"episode": "episodes", "steps": "environment steps"}
 
 
 def groupable(frame: pl.DataFrame) -> list[str]:
@@ -51,66 +50,144 @@ def groupable(frame: pl.DataFrame) -> list[str]:
     return out
 
 
-c1, c2, c3 = st.columns([2, 3, 2])
-exp_key = "compare_experiments"
-chosen_exps = c1.multiselect("experiment", experiments, key=exp_key, on_change=data.remember, args=(exp_key,),
-                             default=[e for e in data.keep(exp_key, []) if e in experiments],
-                             placeholder="all experiments")
-if chosen_exps:
-    scope_runs = scope_runs.filter(pl.col("experiment").is_in(chosen_exps))
-group_options = groupable(scope_runs)
-default_group = [c for c in (["experiment"] if scope_runs["experiment"].n_unique() > 1 else []) + ["sparsity"]
-                 if c in group_options] or group_options[:1]
-grp_key = "compare_group"
-group_cols = c2.multiselect("group by (any config column)", group_options, key=grp_key,
-                            default=[c for c in data.keep(grp_key, default_group) if c in group_options] or default_group,
-                            on_change=data.remember, args=(grp_key,), placeholder="one group: all runs")
-VALUES = {"length": "steps to complete the episode", "return": "episode return", "success": "success rate"}
-value = c3.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}")
-
-d1, d2, d3, d4, d5 = st.columns([1.2, 1.6, 2.6, 1, 1])
-estimator = d1.radio("center", ["mean", "iqm"], horizontal=True, key="compare_estimator",
-                     format_func=lambda e: {"mean": "mean", "iqm": "IQM"}[e],
-                     help="IQM: mean of the middle 50% of runs, robust to a few stuck seeds")
-smooth = d2.slider("smoothing (episodes)", 1, 51, 1, step=2, key="compare_smooth",
-                   help="trailing rolling mean per run before aggregating")
-max_episode = int(scope_runs["episodes"].max() or 1) - 1 if "episodes" in scope_runs.columns else 1000
-max_episode = max(max_episode, 1)
-ep_range = d3.slider("episode range", 0, max_episode, (0, max_episode), key="compare_range")
-log_y = d4.toggle("log y", value=value == "length", key=f"compare_log_{value}")
-per_seed = d5.toggle("per-seed lines", value=False, key="compare_per_seed")
-
-# ----------------------------------------------------------------------------- group labels
-
-
 def fmt(v) -> str:
     if v is None:
         return "none"
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-label = " · ".join(group_cols) if group_cols else "all runs"
-if group_cols:
-    label_values = [" · ".join(fmt(v) for v in row) for row in scope_runs.select(group_cols).iter_rows()]
-else:
-    label_values = ["all"] * scope_runs.height
-labels = tuple(zip(scope_runs["run_id"].to_list(), label_values))
-if not labels:
+# ----------------------------------------------------------------------------- scope
+scope_options = (["selected runs", "all complete runs"] if selected_complete else ["all complete runs"])
+url.init("compare_scope", scope_options[0], "scope", url.one_of(scope_options))
+if st.session_state["compare_scope"] not in scope_options:
+    st.session_state["compare_scope"] = scope_options[0]
+scope = st.radio("Runs", scope_options, horizontal=True, key="compare_scope",
+                 format_func=lambda s: f"{s} ({len(selected_complete) if s == 'selected runs' else complete.height})")
+scope_runs = complete.filter(pl.col("run_id").is_in(selected_complete)) if scope == "selected runs" else complete
+if left_out:
+    st.caption(f"{len(left_out)} selected run(s) are not complete (running, failed or stale) and are left out.")
+
+experiments = sorted(scope_runs["experiment"].unique().to_list())
+known_variants = variant_order() + [NO_TEACHER, "custom"]
+variants = sorted(scope_runs["variant"].unique().to_list(),
+                  key=lambda v: known_variants.index(v) if v in known_variants else len(known_variants))
+# The paper's figures: the paper reading (and the no-teacher baseline, which has no reading).
+paper_default = [v for v in (PAPER, NO_TEACHER) if v in variants] or variants
+
+c1, c2 = st.columns([2, 3])
+url.init("compare_experiments", [], "exp", url.some_of(experiments))
+chosen_exps = c1.multiselect("experiment", experiments, key="compare_experiments", on_change=data.remember,
+                             args=("compare_experiments",), placeholder="all experiments")
+url.init("compare_readings", paper_default, "reading", url.some_of(variants))
+chosen_variants = c2.multiselect("reading / variant", variants, key="compare_readings", on_change=data.remember,
+                                 args=("compare_readings",), placeholder="every reading",
+                                 help="Default: the paper reading (and the no-teacher baseline): the paper's figures. "
+                                      "Several readings are told apart in the grouping.")
+if chosen_exps:
+    scope_runs = scope_runs.filter(pl.col("experiment").is_in(chosen_exps))
+if chosen_variants:
+    scope_runs = scope_runs.filter(pl.col("variant").is_in(chosen_variants))
+if scope_runs.height == 0:
     st.info("No complete run matches these choices.")
     st.stop()
 
+group_options = groupable(scope_runs)
+shown_exps = scope_runs["experiment"].n_unique()
+shown_variants = scope_runs["variant"].n_unique()
+# Honest default groups: the experiment and the reading join the grouping whenever they vary.
+default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + ["sparsity"]
+                 + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
+
+g1, g2 = st.columns([3, 2])
+url.init("compare_group", default_group, "group", url.some_of(group_options))
+st.session_state["compare_group"] = [c for c in st.session_state["compare_group"] if c in group_options]
+group_cols = g1.multiselect("group by (any config column)", group_options, key="compare_group",
+                            on_change=data.remember, args=("compare_group",), placeholder="one group: all runs")
+url.init("compare_value", "length", "value", url.one_of(VALUES))
+value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}")
+
+d1, d2, d3, d4 = st.columns([1.8, 1.5, 1.6, 2.6])
+url.init("compare_estimator", "mean", "center", url.one_of(CENTERS))
+estimator = d1.radio("center", list(CENTERS), horizontal=True, key="compare_estimator", format_func=CENTERS.get,
+                     help="median and IQM (mean of the middle 50% of runs) are not pulled by one stuck seed")
+url.init("compare_x", "episode", "x", url.one_of(X_AXES))
+x_axis = d2.radio("x axis", list(X_AXES), horizontal=True, key="compare_x", format_func=X_AXES.get,
+                  help="environment steps: per group, the mean over its runs of the steps taken up to each episode")
+url.init("compare_smooth", 1, "smooth", url.int_in(1, 51))
+smooth = d3.slider("smoothing (episodes)", 1, 51, step=2, key="compare_smooth",
+                   help="trailing rolling mean per run before aggregating")
+max_episode = max(int(scope_runs["episodes"].max() or 1) - 1 if "episodes" in scope_runs.columns else 1000, 1)
+url.init("compare_range", (0, max_episode), "range", url.int_pair_in(0, max_episode))
+lo_hi = tuple(min(max(int(v), 0), max_episode) for v in st.session_state["compare_range"])
+st.session_state["compare_range"] = (min(lo_hi), max(lo_hi))
+ep_range = d4.slider("episode range (statistics)", 0, max_episode, key="compare_range",
+                     help="drag on the strip under the chart to zoom the drawing; this range limits the data")
+
+n_groups_guess = scope_runs.select(group_cols).unique().height if group_cols else 1
+facet_default = shown_exps > 1 and "experiment" in group_cols and n_groups_guess > FACET_FROM
+e1, e2, e3, e4 = st.columns(4)
+url.init(f"compare_log_{value}", value == "length", "log", url.flag)
+log_y = e1.toggle("log y", key=f"compare_log_{value}")
+url.init("compare_per_seed", False, "seeds", url.flag)
+per_seed = e2.toggle("per-seed lines", key="compare_per_seed")
+url.init("compare_cuts", True, "cuts", url.flag)
+show_cuts = e3.toggle("runs with cut episodes", key="compare_cuts",
+                      help="dashed line per run that had an episode cut at the step limit (a trapped or "
+                           "unconverged seed), x at each cut episode")
+url.init("compare_facet", facet_default, "facet", url.flag)
+facet_on = e4.toggle("one panel per experiment", key="compare_facet",
+                     disabled="experiment" not in group_cols or shown_exps < 2)
+facet_on = facet_on and "experiment" in group_cols and shown_exps > 1
+
+url.publish({"scope": scope, "exp": chosen_exps, "reading": chosen_variants, "group": group_cols, "value": value,
+             "center": estimator, "x": x_axis, "smooth": smooth, "range": list(ep_range), "log": log_y,
+             "seeds": per_seed, "cuts": show_cuts, "facet": facet_on},
+            defaults={"scope": scope_options[0], "exp": [], "reading": paper_default, "group": default_group,
+                      "value": "length", "center": "mean", "x": "episode", "smooth": 1, "range": [0, max_episode],
+                      "log": value == "length", "seeds": False, "cuts": True, "facet": facet_default})
+
+# ----------------------------------------------------------------------------- group labels
+label = " · ".join(group_cols) if group_cols else "all runs"
+series_cols = [c for c in group_cols if not (facet_on and c == "experiment")]
+rows = scope_runs.select(["run_id", "experiment", *[c for c in group_cols if c != "experiment"]]).iter_rows(named=True)
+labels, series_of, facet_of = [], {}, {}
+for row in rows:
+    full = " · ".join(fmt(row[c]) for c in group_cols) if group_cols else "all"
+    labels.append((row["run_id"], full))
+    series_of[full] = " · ".join(fmt(row[c]) for c in series_cols) if series_cols else "all"
+    facet_of[full] = row["experiment"] if facet_on else None
+labels = tuple(labels)
+counts = pl.DataFrame({"group": [g for _, g in labels]}).group_by("group").len()
+n_of = dict(counts.iter_rows())
+
+
+def legend_label(series: str) -> str:
+    """The series with its number of runs (a range over the panels when they differ)."""
+    ns = sorted({n_of[g] for g, s in series_of.items() if s == series})
+    return f"{series} (n={ns[0]})" if len(ns) == 1 else f"{series} (n={ns[0]}–{ns[-1]})"
+
+
+if shown_variants > 1 and "variant" not in group_cols:
+    mixed = ", ".join(scope_runs["variant"].unique().sort().to_list())
+    st.warning(f"Each curve pools runs of {shown_variants} readings ({mixed}): add `variant` to the grouping or pick "
+               "one reading, or the curves are not the paper's.", icon=":material/warning:")
+if shown_exps > 1 and "experiment" not in group_cols:
+    st.warning(f"Each curve pools runs of {shown_exps} experiments: add `experiment` to the grouping.",
+               icon=":material/warning:")
+
+converged_runs = frozenset(scope_runs.filter(pl.col("converged").fill_null(False))["run_id"].to_list()) \
+    if "converged" in scope_runs.columns else None
 result = data.attempt("the episode tables", data.group_curves, k, labels, value, estimator, smooth,
-                      (int(ep_range[0]), int(ep_range[1])), label)
+                      (int(ep_range[0]), int(ep_range[1])), label, converged_runs)
 if result is None:
     st.stop()
-curves, per_run, n_boot, bad = result
-if bad:
+if result.bad:
     with st.container(border=True):
-        st.error(f"{len(bad)} run(s) have unreadable episode tables and are left out of the comparison:",
+        st.error(f"{len(result.bad)} run(s) have unreadable episode tables and are left out of the comparison:",
                  icon=":material/broken_image:")
-        for rid, why in list(bad.items())[:10]:
-            st.markdown(f"- `{rid}`: {why}")
-if curves.height == 0:
+        st.dataframe(pl.DataFrame({"run_id": list(result.bad)[:10], "reason": list(result.bad.values())[:10]}),
+                     hide_index=True, width="stretch", key="compare_unreadable")
+if result.curves.height == 0:
     st.warning("None of these runs has episode data to draw.")
     st.stop()
 
@@ -126,40 +203,74 @@ for exp in sorted(scope_runs["experiment"].unique().to_list()):
 all_swaps = sorted({e for s in swaps.values() for e in s})
 swap_episode = next((e for e in all_swaps if ep_range[0] <= e <= ep_range[1]), None)
 
-title = f"{VALUES[value]} ({'IQM' if estimator == 'iqm' else 'mean'}, 95% bootstrap band over seeds)"
-shown_curves, every = data.thin_for_display(curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
+
+def for_chart(frame: pl.DataFrame) -> pl.DataFrame:
+    """The chart's columns: the legend entry (series with n) and the panel (experiment) of each group."""
+    if frame.height == 0:
+        return frame
+    return frame.with_columns(
+        pl.col(label).replace_strict({g: legend_label(s) for g, s in series_of.items()}, return_dtype=pl.String)
+        .alias("series"),
+        pl.col(label).replace_strict(facet_of, default=None, return_dtype=pl.String).alias("panel"))
+
+
+center_name = CENTERS[estimator]
+title = f"{VALUES[value]} ({center_name}, 95% bootstrap band over seeds)"
+shown_curves, every = data.thin_for_display(result.curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
 shown_runs = None
-if per_seed and per_run.height:
-    shown_runs, _ = data.thin_for_display(per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
-chart = figures.curves_chart(shown_curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
-                            per_run=shown_runs, y_title=VALUES[value], width=760, height=380)
-st.altair_chart(chart, key="compare_chart", theme=None)  # the exported figure's colours
-notes = [f"{len(labels)} runs in {curves[label].n_unique()} group(s); bands from {n_boot} bootstrap resamples of the runs"]
+if per_seed and result.per_run.height:
+    shown_runs, _ = data.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
+flagged = result.flagged if show_cuts and result.flagged.height else None
+cuts = result.cuts if show_cuts and result.cuts.height else None
+
+
+n_panels = len({f for f in facet_of.values() if f is not None})
+panel_columns = 3 if n_panels > 4 else 2
+panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None) for exp, s in swaps.items()}
+
+
+def chart_of(curves, per_run, *, interactive: bool):
+    return figures.curves_chart(
+        for_chart(curves), "series", title=title, log_y=log_y, swap_episode=swap_episode,
+        per_run=None if per_run is None else for_chart(per_run), y_title=VALUES[value],
+        width=720 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200, x=x_axis,
+        facet="panel" if facet_on else None, columns=panel_columns, legend_title=" · ".join(series_cols) or "runs",
+        panel_swaps={e: v for e, v in panel_swaps.items() if v is not None},
+        flagged=None if flagged is None else for_chart(flagged), cuts=None if cuts is None else for_chart(cuts),
+        interactive=interactive, overview=interactive)
+
+
+st.altair_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
+n_series = len(set(series_of.values()))
+notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
+         "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
+         "drag on the strip below to zoom on episodes"]
+if n_series > len(figures.GROUP_PALETTE):
+    notes.append(f"{n_series} series: colours repeat past {len(figures.GROUP_PALETTE)}, told apart by dashes")
 if smooth > 1:
     notes.append(f"smoothed over {smooth} episodes")
 if every > 1:
     notes.append(f"drawn every {every} episodes (statistics use all; the exports and the curves CSV have every one)")
 if swaps:
     notes.append("teacher swap at episode " + ", ".join(f"{e} ({exp})" for exp, s in swaps.items() for e in s))
-notes.append("a run that stopped (converged) keeps its last-10-episode mean in the band")
+if result.flagged.height:
+    n_cut = result.flagged["run_id"].n_unique()
+    notes.append(f"{n_cut} run(s) had episodes cut at the step limit" + (" (dashed, x at each cut episode)"
+                                                                         if show_cuts else ""))
+notes.append("a run that converged keeps its last-10-episode mean in the band after it stops; a trapped one "
+             "leaves the band where its episodes end")
 st.caption("; ".join(notes) + ".")
 
 stem = f"compare_{value}_by_{'_'.join(group_cols) or 'all'}"
-
-
-def full_chart():
-    """The exported figure: every episode (the page may draw a thinned copy)."""
-    return figures.curves_chart(curves, label, title=title, log_y=log_y, swap_episode=swap_episode,
-                               per_run=per_run if per_seed and per_run.height else None, y_title=VALUES[value],
-                               width=760, height=380)
-
-
-e1, e2, e3, _ = st.columns([1, 1, 1, 4])
-e1.download_button("Figure PNG", lambda: figures.chart_bytes(full_chart(), "png"), file_name=f"{stem}.png",
-                   mime="image/png", on_click="ignore", icon=":material/image:", key="compare_png")
-e2.download_button("Figure SVG", lambda: figures.chart_bytes(full_chart(), "svg"), file_name=f"{stem}.svg",
-                   mime="image/svg+xml", on_click="ignore", icon=":material/draw:", key="compare_svg")
-e3.download_button("Curves CSV", lambda: curves.write_csv(), file_name=f"{stem}_curves.csv", mime="text/csv",
+x1, x2, x3, _ = st.columns([1, 1, 1, 4])
+x1.download_button("Figure PNG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run if per_seed else None,
+                                                                      interactive=False), "png"),
+                   file_name=f"{stem}.png", mime="image/png", on_click="ignore", icon=":material/image:", key="compare_png")
+x2.download_button("Figure SVG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run if per_seed else None,
+                                                                      interactive=False), "svg"),
+                   file_name=f"{stem}.svg", mime="image/svg+xml", on_click="ignore", icon=":material/draw:",
+                   key="compare_svg")
+x3.download_button("Curves CSV", lambda: result.curves.write_csv(), file_name=f"{stem}_curves.csv", mime="text/csv",
                    on_click="ignore", icon=":material/table:", key="compare_curves_csv")
 
 # ----------------------------------------------------------------------------- summary per group
@@ -172,8 +283,15 @@ if table is not None and table.height:
         return pl.format("{} [{}, {}]", *(pl.col(c).map_elements(lambda v: format(v, fmt_) if v == v else "–",
                                                                   return_dtype=pl.String)
                                           for c in (col, f"{col}_lo", f"{col}_hi"))).alias(col)
+    cut_runs = set(result.flagged["run_id"].unique().to_list()) if result.flagged.height else set()
+    trapped = set(scope_runs.filter(pl.col("outcome") == "trapped")["run_id"].to_list()) \
+        if "outcome" in scope_runs.columns else set()
+    flags = pl.DataFrame({label: [g for _, g in labels], "cut": [r in cut_runs for r, _ in labels],
+                          "trapped": [r in trapped for r, _ in labels]},
+                         schema_overrides={label: table.schema[label]}).group_by(label).agg(
+        pl.col("cut").sum().alias("runs with cut episodes"), pl.col("trapped").sum().alias("trapped"))
     shown = table.select(label, "runs", "converged", ci("total_steps", ",.0f"), ci("episodes_to_converge", ",.1f"),
-                         ci("final_success_rate", ".2f"))
+                         ci("final_success_rate", ".2f")).join(flags, on=label, how="left")
     st.dataframe(shown, hide_index=True, width="stretch", key="compare_summary",
                  column_config={"total_steps": "total steps [95% CI]",
                                 "episodes_to_converge": "episodes to convergence [95% CI] (converged runs)",
@@ -189,4 +307,4 @@ if table is not None and table.height:
 elif table is not None:
     st.info("No summary: these runs have no readable episodes.")
 
-st.caption(f"computed in {time.perf_counter() - t_start:.2f} s (server side)")
+st.caption(f"computed in {time.perf_counter() - t_start:.2f} s (server side); the URL holds these settings")

@@ -1,15 +1,17 @@
-"""Runs: every manifest of the store as a table, filters, status counts, and the selection of runs
-the other views work on."""
+"""Runs: every run of the store with what a researcher scans for (final length, success, episodes to
+convergence, trust on the last trajectory in / out of each zone, trapped or cut episodes, wall
+time), config and metric filters, and the selection of runs the other views work on."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import re
 
 import polars as pl
 import streamlit as st
 
-from dashboard import data
+from dashboard import data, url
 
 st.title("Runs")
 k = data.key()
@@ -18,40 +20,118 @@ runs = data.runs_or_stop(k, f"Make some with `tirl run --preset exp2 --out {k.ro
                             f"`tirl reproduce --quick --out {k.root}`; then press *Reload store*.")
 
 status_counts = dict(runs.group_by("status").len().iter_rows())
-cols = st.columns(5)
+trapped_n = runs.filter(pl.col("outcome") == "trapped").height if "outcome" in runs.columns else 0
+cols = st.columns(6)
 cols[0].metric("runs", runs.height)
 cols[1].metric("complete", status_counts.get("complete", 0))
-cols[2].metric("running", status_counts.get("running", 0))
-cols[3].metric("failed", status_counts.get("failed", 0))
-cols[4].metric("stale", status_counts.get("stale", 0),
+cols[2].metric("trapped", trapped_n, help="stopped after consecutive episodes cut at the step limit")
+cols[3].metric("running", status_counts.get("running", 0))
+cols[4].metric("failed", status_counts.get("failed", 0))
+cols[5].metric("stale", status_counts.get("stale", 0),
                help="a run whose writing process is gone before it finished (killed)")
 
+# ----------------------------------------------------------------------------- per-run metrics
+metrics = data.attempt("the per-run metrics", data.run_metrics, k)
+n_teachers = int(runs["n_teachers"].fill_null(0).max() or 0)
+# (column of the metrics table, column shown, what it means)
+METRICS = [("final10", "final length", "mean steps of the last 10 episodes"),
+           ("final_success", "success rate", "goal within size² steps, last 10 episodes"),
+           ("episodes_to_converge", "episodes to convergence", "converged runs only"),
+           *[(f"traj_{w}_t{t}", f"trust {'in' if w == 'own' else 'out of'} zone{'' if n_teachers < 2 else f' t{t}'}",
+              f"mean trust of teacher {t} on the last trajectory's cells {'inside' if w == 'own' else 'outside'} its zone")
+             for t in range(n_teachers) for w in ("own", "out")],
+           ("cut_episodes", "cut episodes", "episodes cut at the step limit"),
+           ("n_episodes", "episodes", "episodes run"),
+           ("total_steps", "total steps", "environment steps of the run"),
+           ("wall_time_s", "wall time (s)", "engine time of the run")]
+table = runs
+if metrics is not None and metrics.height:
+    have = [m for m, _, _ in METRICS if m in metrics.columns and m not in ("total_steps", "wall_time_s")]
+    table = runs.join(metrics.select("run_id", *have), on="run_id", how="left")
+flag = pl.when(pl.col("outcome") == "trapped").then(pl.lit("trapped"))
+if "cut_episodes" in table.columns:
+    flag = flag.when(pl.col("cut_episodes").fill_null(0) > 0).then(pl.format("cut ×{}", pl.col("cut_episodes")))
+table = table.with_columns(flag.otherwise(pl.lit("")).alias("flag"), pl.col("run_id").map_elements(
+    url.short_id, return_dtype=pl.String).alias("id"))
+
+# ----------------------------------------------------------------------------- filters
 FILTERS = [("experiment", "experiment"), ("sparsity", "sparsity"), ("seed", "seed"),
            ("variant", "reading / variant"), ("teacher_setup", "teacher set-up"), ("status", "status")]
+ALIASES = {alias: col for col, alias, _ in METRICS if col in table.columns}
+ALIASES.update({"trust in zone": "traj_own_t0", "trust out of zone": "traj_out_t0", "trust outside zone": "traj_out_t0",
+                "success": "final_success", "convergence": "episodes_to_converge", "length": "final10",
+                "wall time": "wall_time_s", "steps": "total_steps", "cut": "cut_episodes", "episodes": "n_episodes"})
+FLAGS = {"trapped": pl.col("outcome") == "trapped", "converged": pl.col("converged").fill_null(False),
+         "not converged": ~pl.col("converged").fill_null(False),
+         "cut": pl.col("cut_episodes").fill_null(0) > 0 if "cut_episodes" in table.columns else pl.lit(False)}
+CONDITION = re.compile(r"^\s*(.+?)\s*(<=|>=|!=|==|=|<|>)\s*(-?[0-9.eE+]+)\s*$")
+
+
+def metric_filter(text: str) -> tuple[pl.Expr | None, list[str]]:
+    """'trust in zone < 0.5, trapped' -> one polars condition, and the parts not understood."""
+    expr, bad = None, []
+    for part in re.split(r",|\band\b", text):
+        part = part.strip().lower()
+        if not part:
+            continue
+        cond = FLAGS.get(part)
+        m = CONDITION.match(part)
+        if cond is None and m:
+            name, op, number = m.groups()
+            col = ALIASES.get(name, name if name in table.columns else None)
+            try:
+                v = float(number)
+            except ValueError:
+                col = None
+            if col is not None and table.schema[col].is_numeric():
+                c = pl.col(col)
+                cond = {"<": c < v, "<=": c <= v, ">": c > v, ">=": c >= v, "=": c == v, "==": c == v, "!=": c != v}[op]
+                cond = cond.fill_null(False)
+        if cond is None:
+            bad.append(part)
+        else:
+            expr = cond if expr is None else expr & cond
+    return expr, bad
 
 
 def options(col: str) -> list:
-    if col not in runs.columns:
+    if col not in table.columns:
         return []
-    values = runs[col].unique().to_list()
+    values = table[col].unique().to_list()
     return sorted(values, key=lambda v: (v is None, v if v is not None else 0))
 
 
-filtered = runs
+filtered = table
+published: dict = {}
 with st.container(border=True):
     st.caption("Filters (empty = all)")
     fcols = st.columns(len(FILTERS))
     for (col, label), where in zip(FILTERS, fcols):
         opts = options(col)
         wkey = f"runs_filter_{col}"
-        chosen = where.multiselect(label, opts, default=[v for v in data.keep(wkey, []) if v in opts], key=wkey,
-                                   format_func=lambda v: "none" if v is None else str(v),
+        url.init(wkey, [], col, url.some_of(opts))
+        st.session_state[wkey] = [v for v in st.session_state[wkey] if v in opts]
+        chosen = where.multiselect(label, opts, key=wkey, format_func=lambda v: "none" if v is None else str(v),
                                    on_change=data.remember, args=(wkey,))
+        published[col] = chosen
         if chosen:
             if None in chosen:
                 filtered = filtered.filter(pl.col(col).is_in([c for c in chosen if c is not None]) | pl.col(col).is_null())
             else:
                 filtered = filtered.filter(pl.col(col).is_in(chosen))
+    url.init("runs_metric_filter", "", "where", str)
+    text = st.text_input("metric filter", key="runs_metric_filter", on_change=data.remember, args=("runs_metric_filter",),
+                         placeholder="e.g. trust in zone < 0.5, trapped, final length > 200, success >= 0.9",
+                         help="conditions joined by commas or 'and': <metric> <op> <number> (metrics: "
+                              + ", ".join(a for a in ALIASES) + "), or one of: " + ", ".join(FLAGS))
+    published["where"] = text
+    if text.strip():
+        cond, bad = metric_filter(text)
+        if bad:
+            st.caption(f"Not understood: {'; '.join(bad)} (ignored).")
+        if cond is not None:
+            filtered = filtered.filter(cond)
+url.publish(published, defaults={**{c: [] for c, _ in FILTERS}, "where": ""})
 
 all_ids = runs["run_id"].to_list()
 known = set(all_ids)
@@ -81,13 +161,28 @@ b[2].button("Clear selection", key="clear_selection", icon=":material/clear:", o
 # The widget always shows the shared selection (changed by the buttons, or on another visit).
 selected = [r for r in data.selected_runs() if r in known]
 st.session_state[SELECTION_WIDGET] = selected
-st.multiselect("Selected runs (used by Compare, Trust, Teachers, Replay)", all_ids, key=SELECTION_WIDGET,
+st.multiselect("Selected runs (used by Compare, Trust, Teachers, Replay; kept in the URL)", all_ids, key=SELECTION_WIDGET,
                on_change=from_widget, placeholder="none: the other views use every complete run",
                help="Tick rows in the table, pick runs here one by one, or take the filtered table with the buttons.")
 
-shown_cols = [c for c in ("run_id", "experiment", "status", "variant", "sparsity", "seed", "teacher_setup",
-                          "episodes", "total_steps", "converged", "outcome", "wall_time_s", "error")
-              if c in filtered.columns]
+# One column per fact: the id is the run id's hash (the rest of it repeats experiment, sparsity and
+# seed); the status only when some run is not complete.
+every_complete = bool((filtered["status"] == data.COMPLETE).all()) if filtered.height else True
+metric_cols = [c for c, _, _ in METRICS if c in filtered.columns]
+shown_cols = [c for c in ("id", "experiment", "variant", "sparsity", "seed", "teacher_setup",
+                          *([] if every_complete else ["status"]), "flag", *metric_cols, "error")
+              if c in filtered.columns and not (c == "error" and filtered["error"].null_count() == filtered.height)]
+column_config = {c: st.column_config.NumberColumn(alias, help=why, format="%.3g" if c.startswith("traj") else None)
+                 for c, alias, why in METRICS if c in shown_cols}
+column_config.update({
+    "id": st.column_config.TextColumn("id", help="the run id's hash: <experiment>-sp<sparsity>-s<seed>-<id>"),
+    "flag": st.column_config.TextColumn("trapped / cut", help="trapped: stopped by the guard; cut ×N: N episodes "
+                                                             "cut at the step limit"),
+    "final10": st.column_config.NumberColumn("final length", format="%.1f", help="mean steps of the last 10 episodes"),
+    "final_success": st.column_config.NumberColumn("success rate", format="%.2f"),
+    "wall_time_s": st.column_config.NumberColumn("wall time (s)", format="%.2f"),
+    "total_steps": st.column_config.NumberColumn("total steps", format="localized"),
+    "sparsity": st.column_config.NumberColumn("sparsity", format="%g")})
 
 
 def from_table(table_key: str, ids: list[str]) -> None:
@@ -106,11 +201,10 @@ st.dataframe(filtered.select(shown_cols), hide_index=True, width="stretch", key=
              on_select=functools.partial(from_table, table_key, filtered_ids), selection_mode="multi-row",
              selection_default={"selection": {"rows": [i for i, r in enumerate(filtered_ids) if r in chosen],
                                               "columns": []}},
-             column_config={"wall_time_s": st.column_config.NumberColumn("wall time (s)", format="%.2f"),
-                            "total_steps": st.column_config.NumberColumn("total steps", format="localized"),
-                            "sparsity": st.column_config.NumberColumn("sparsity", format="%g")})
+             column_config=column_config)
 st.caption(f"{len(chosen)} selected" + (f" ({len(chosen - set(filtered_ids))} hidden by the filters)"
-                                         if chosen - set(filtered_ids) else "") + ". Tick rows to select them.")
+                                         if chosen - set(filtered_ids) else "") + ". Tick rows to select them. "
+           "Trust in / out of zone: on the cells of the run's last trajectory (the paper's Figs 5-7 reading).")
 
 problems = filtered.filter(pl.col("status") != data.COMPLETE)
 if problems.height:
@@ -120,7 +214,19 @@ if problems.height:
                 row["status"], row["status"])
             st.markdown(f"- `{row['run_id']}`: **{row['status']}** — {reason}")
 
-with st.expander("Every column (flattened config)"):
-    st.dataframe(filtered, hide_index=True, width="stretch")
-    st.download_button("Download the filtered runs (CSV)", lambda: filtered.write_csv(), file_name="runs.csv",
+
+def distinct_columns(frame: pl.DataFrame) -> pl.DataFrame:
+    """The frame without columns that repeat an earlier one (a key column and its config field)."""
+    keep: list[str] = []
+    for name in frame.columns:
+        col = frame[name]
+        if not any(frame.schema[o] == col.dtype and frame[o].equals(col, null_equal=True) for o in keep):
+            keep.append(name)
+    return frame.select(keep)
+
+
+with st.expander("Every column (flattened config, repeated columns dropped)"):
+    everything = distinct_columns(filtered.drop("path", "id", "flag", strict=False))
+    st.dataframe(everything, hide_index=True, width="stretch")
+    st.download_button("Download the filtered runs (CSV)", lambda: everything.write_csv(), file_name="runs.csv",
                        mime="text/csv", on_click="ignore", icon=":material/download:")

@@ -1,6 +1,7 @@
 """Teachers: what the agent learned about each teacher (H at a state, the H-derived policy against the
 actor's) and what the teacher did over episodes (instructions given / followed / ignored, feedback
-+/-), inside vs outside the teacher's erroneous zone."""
++/-), inside vs outside the teacher's erroneous zone. Opens on a teacher that speaks; a state is
+picked by clicking a map."""
 
 from __future__ import annotations
 
@@ -8,39 +9,66 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, ui
+from dashboard import data, ui, url
 from tirl_core.maze import optimal_actions_of
 from tirl_core.records import ACTION_ARROWS, ACTION_NAMES
 from tirl_report import figures
+
+H_EXPLAINED = ("**H(s, a)** is what the agent learned from the teacher's ±1 feedback: a SARSA value of the "
+               "feedback (paper Alg. 3). H > 0: the teacher's feedback favours action a in s; H < 0: it "
+               "disapproves; 0: no feedback there yet. Trust T(s) is the overlap of softmax(H(s, ·)) with π(s, ·).")
+CELL_PICK = "cell"          # the policy maps' click selection
 
 st.title("Teachers")
 k = data.key()
 candidates = ui.runs_with_teacher(k)
 if candidates is None:
     st.stop()
+# Teachers that speak first: a run at sparsity 0 has nothing to show, it is never the one the view opens on.
+speaking = pl.col("sparsity").fill_null(0) > 0
+candidates = pl.concat([candidates.filter(speaking), candidates.filter(~speaking)])
 rows = {r["run_id"]: r for r in candidates.iter_rows(named=True)}
 top = st.columns([3, 1.3, 3])
-run_id = ui.pick_run(k, candidates, "teachers_run", [{"experiment": e, "variant": "paper"} for e in ("exp4", "exp3", "exp2")],
-                     where=top[0])
+run_id = ui.pick_run(k, candidates, "teachers_run",
+                     [{"experiment": e, "variant": "paper", "sparsity": 0.6} for e in ("exp4", "exp3", "exp2")]
+                     + [{"experiment": e, "variant": "paper"} for e in ("exp4", "exp3", "exp2")], where=top[0])
 doc = data.attempt(f"the maze of {run_id}", data.maze, k, run_id)
 if doc is None:
     st.stop()
 names = data.teacher_names(doc)
-teacher = top[1].selectbox("teacher", list(range(len(names))), format_func=lambda t: names[t],
-                           key=f"teachers_teacher_{run_id}")
+teacher_key = f"teachers_teacher_{run_id}"
+url.init(teacher_key, 0, "teacher", url.one_of(range(len(names))))
+teacher = top[1].selectbox("teacher", list(range(len(names))), format_func=lambda t: names[t], key=teacher_key)
 walls, n = doc["walls"], int(doc["walls"].shape[0])
 zones = figures.zone_geometries(doc)
 zone = data.zone_mask(doc, teacher)
 optimal = optimal_actions_of(doc)   # stored in maze.json; older stores: the engine's BFS on the stored maze
 swaps = data.swap_episodes(doc, teacher)
+t = teacher
+
+# A silent teacher (sparsity 0, or no signal in any episode) has no H, no signals: say so, show nothing empty.
+signal_cols = [f"{c}_t{t}" for c in ("instructions", "feedback_pos", "feedback_neg")]
+totals = data.attempt("the episode table", data.episodes, k, (run_id,), tuple(signal_cols))
+spoke = None
+if totals is not None and totals[0].height and all(c in totals[0].columns for c in signal_cols):
+    spoke = int(totals[0].select(sum(pl.col(c).cast(pl.Int64).sum() for c in signal_cols)).item())
+if (rows[run_id].get("sparsity") or 0) == 0 or spoke == 0:
+    st.info(f"{names[teacher]} is **silent** in this run (sparsity {rows[run_id].get('sparsity') or 0:g}): it gave no "
+            "instruction and no feedback, so H stays 0 and there are no signals to show. Pick a run with sparsity > 0.",
+            icon=":material/volume_off:")
+    url.publish({"teacher": teacher}, defaults={"teacher": 0})
+    st.stop()
+
 map_episodes = data.attempt(f"the maps of {run_id}", data.trust_maps, k, run_id, teacher)
 if map_episodes is None:
     st.stop()
 if len(map_episodes[0]) == 0:
     st.warning(f"{run_id} has no maps (recorded without them?): H and policies cannot be shown.")
     st.stop()
-episode = ui.pick_episode("episode", map_episodes[0], int(map_episodes[0][-1]), f"teachers_episode_{run_id}",
-                          where=top[2])
+episode_key = f"teachers_episode_{run_id}"
+eps_with_maps = [int(e) for e in map_episodes[0]]
+url.init(episode_key, eps_with_maps[-1], "episode", url.one_of(eps_with_maps))
+episode = ui.pick_episode("episode", map_episodes[0], st.session_state[episode_key], episode_key, where=top[2])
 
 
 def default_state() -> tuple[int, int]:
@@ -51,13 +79,26 @@ def default_state() -> tuple[int, int]:
     return tuple(int(v) for v in doc["start"])
 
 
-# ----------------------------------------------------------------------------- H at one state
-st.subheader("H at a state")
+# ----------------------------------------------------------------------------- the state: typed, or clicked on a map
+row_key, col_key = f"teachers_row_{run_id}_{teacher}", f"teachers_col_{run_id}_{teacher}"
 r0, c0 = default_state()
+url.init(row_key, r0, "row", url.int_in(0, n - 1))
+url.init(col_key, c0, "col", url.int_in(0, n - 1))
+for chart_key in ("teachers_h_policy", "teachers_pi_policy"):
+    clicked = ui.clicked_cell(chart_key, CELL_PICK)
+    applied = f"_applied_{chart_key}"
+    if clicked is not None and clicked != st.session_state.get(applied):
+        st.session_state[applied] = clicked
+        st.session_state[row_key], st.session_state[col_key] = clicked
+
+st.subheader("H at a state")
+st.markdown(H_EXPLAINED)
 s1, s2, s3 = st.columns([1, 1, 4])
-row = s1.number_input("row", 0, n - 1, r0, key=f"teachers_row_{run_id}_{teacher}")
-col = s2.number_input("col", 0, n - 1, c0, key=f"teachers_col_{run_id}_{teacher}")
+row = s1.number_input("row", 0, n - 1, key=row_key)
+col = s2.number_input("col", 0, n - 1, key=col_key)
 state = (int(row), int(col))
+url.publish({"teacher": teacher, "episode": episode, "row": state[0], "col": state[1]},
+            defaults={"teacher": 0, "episode": eps_with_maps[-1], "row": r0, "col": c0})
 
 h = data.attempt(f"H of {names[teacher]} at episode {episode}", data.h_table, k, run_id, episode, teacher)
 pi = data.attempt(f"the actor's policy at episode {episode}", data.policy, k, run_id, episode)
@@ -75,8 +116,8 @@ elif h is not None and pi is not None:
         m[3].metric("argmax π", ACTION_ARROWS[int(np.argmax(pi[state]))])
     st.altair_chart(figures.action_values_chart(
         {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state],
-        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone)"),
-        key="teachers_state_chart", width="content")
+        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone); "
+              "one y scale"), key="teachers_state_chart", width="content")
     st.dataframe(pl.DataFrame({"action": [f"{ACTION_ARROWS[a]} {ACTION_NAMES[a]}" for a in range(4)],
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
                                "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content",
@@ -85,17 +126,20 @@ elif h is not None and pi is not None:
 
 # ----------------------------------------------------------------------------- policies over the maze
 st.subheader("The H-derived policy vs the actor's policy")
+st.caption("Each arrow is the greedy action in its cell (green: optimal, red: not, pointing where the wrong choice "
+           "goes). Click a cell to look at H and π there.")
 if h is not None and pi is not None:
     free = ~walls
     h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
     pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
-    cell = max(4, min(26, 380 // n))
+    cell = max(6, min(26, 380 // n))
     pc = st.columns(2)
     for where, actions, title, key_ in ((pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
                                         (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
         ui.maze_chart(figures.policy_chart(walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
                                            highlight=state, teacher_names=names, title=title,
-                                           segments=doc["wall_segments"]), key=key_, where=where)
+                                           segments=doc["wall_segments"], select=CELL_PICK),
+                      key=key_, where=where, on_select="rerun")
 
     def share(actions: np.ndarray, mask: np.ndarray) -> str:
         cells = mask & free & (actions >= 0)
@@ -110,12 +154,12 @@ if h is not None and pi is not None:
         "optimal inside the zone": [share(h_actions, zone), share(pi_actions, zone)],
         "optimal outside the zone": [share(h_actions, ~zone), share(pi_actions, ~zone)],
     }), hide_index=True, key="teachers_policy_table", width="content")
-    st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
-               f"{agree.sum()} free cells where both have a preference. Optimal = moves closer to the goal (BFS).")
+    if agree.any():
+        st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
+                   f"{agree.sum()} cells where both have a preference. Optimal = moves closer to the goal (BFS).")
 
 # ----------------------------------------------------------------------------- signals over episodes
 st.subheader("Teacher signals over episodes")
-t = teacher
 counter_cols = [f"{c}_t{t}" for c in ("instructions", "followed", "ignored", "feedback_pos", "feedback_neg", "steps_in_zone",
                                        "steps_out_zone")]
 split = ("instructions", "followed", "feedback_pos", "feedback_neg")
@@ -128,20 +172,17 @@ if got is not None:
     elif frame.height:
         o1, o2, _ = st.columns([2, 2, 3])
         smooth = o1.slider("smoothing (episodes)", 1, 31, 1, step=2, key="teachers_smooth")
-        rate = o2.toggle("per step spent there (rate)", value=False, key="teachers_rate",
-                         help="divide inside/outside counts by the steps taken inside/outside the zone")
+        url.init("teachers_rate", True, "rate", url.flag)
+        rate = o2.toggle("per step spent there (rate)", key="teachers_rate",
+                         help="divide inside/outside counts by the steps taken inside/outside the zone; off: counts")
 
         def smoothed(expr: pl.Expr) -> pl.Expr:
             return expr.rolling_mean(smooth, min_samples=1) if smooth > 1 else expr
 
         labels = {"instructions": "instructions given", "followed": "followed", "ignored": "ignored",
                   "feedback_pos": "feedback +", "feedback_neg": "feedback −"}
-        present = [c for c in labels if f"{c}_t{t}" in frame.columns]
-        long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
-            .unpivot(index="episode", variable_name="signal", value_name="value")
-        st.altair_chart(figures.signals_chart(long, title=f"signals of {names[t]} per episode", swap_episode=swaps[0] if swaps else None,
-                                             width=760, log_y=True), key="teachers_signals", width="content")
-        if all(c in frame.columns for c in split_cols):
+        has_zone = bool(zone.any())
+        if all(c in frame.columns for c in split_cols) and has_zone:
             parts = []
             for c in split:
                 for w, name in (("in", "inside the zone"), ("out", "outside the zone")):
@@ -150,16 +191,25 @@ if got is not None:
                         expr = expr / pl.col(f"steps_{w}_zone_t{t}").cast(pl.Float64).replace(0, None)
                     parts.append(frame.select("episode", smoothed(expr).alias("value"))
                                  .with_columns(pl.lit(labels[c]).alias("signal"), pl.lit(name).alias("where")))
-            zone_frame = pl.concat(parts)
-            st.altair_chart(figures.signals_chart(zone_frame, color="where", facet="signal", width=760, height=150,
-                                                 swap_episode=swaps[0] if swaps else None,
-                                                 y_title="per step there" if rate else "per episode",
-                                                 title=f"inside vs outside the zone of {names[t]}"),
-                            key="teachers_zone_signals", width="content")
-            totals = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
+            st.altair_chart(figures.signals_chart(
+                pl.concat(parts), color="where", facet="signal", width=760, height=150,
+                swap_episode=swaps[0] if swaps else None, y_title="per step spent there" if rate else "per episode",
+                title=f"inside vs outside the zone of {names[t]}",
+                colors={"inside the zone": figures.INSIDE_COLOR, "outside the zone": figures.OUTSIDE_COLOR}),
+                key="teachers_zone_signals", width="content")
+        elif not has_zone:
+            st.caption(f"{names[t]} has no erroneous zone: its signals are not split inside / outside.")
+        present = [c for c in labels if f"{c}_t{t}" in frame.columns]
+        long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
+            .unpivot(index="episode", variable_name="signal", value_name="value")
+        st.altair_chart(figures.signals_chart(long, title=f"signals of {names[t]} per episode (counts)",
+                                             swap_episode=swaps[0] if swaps else None, width=760, log_y=True),
+                        key="teachers_signals", width="content")
+        if all(c in frame.columns for c in split_cols):
+            totals_ = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
             st.dataframe(pl.DataFrame({"signal": [labels[c] for c in split],
-                                       "inside the zone": [totals[f"{c}_in_zone_t{t}"] for c in split],
-                                       "outside the zone": [totals[f"{c}_out_zone_t{t}"] for c in split]}),
+                                       "inside the zone": [totals_[f"{c}_in_zone_t{t}"] for c in split],
+                                       "outside the zone": [totals_[f"{c}_out_zone_t{t}"] for c in split]}),
                          hide_index=True, key="teachers_totals", width="content")
         st.download_button("Signals CSV", frame.write_csv(), file_name=f"{run_id}_teacher{t}_signals.csv",
                            mime="text/csv", on_click="ignore", icon=":material/table:", key="teachers_csv")
