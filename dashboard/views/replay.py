@@ -43,33 +43,50 @@ size_mb = path.stat().st_size / 1e6
 st.markdown(f"Recording: `{path}` ({size_mb:.1f} MB). Open it in the native viewer:")
 st.code(f"rerun {shlex.quote(str(path))}", language="bash")
 
+VIEWER_HEIGHT = 1100          # the maze gets most of it (the recording's blueprint)
+
+
+def start_viewer(file) -> None:
+    """Button callbacks run before the page is drawn again: the buttons below show the new state."""
+    st.session_state.pop("replay_error", None)
+    if rerun_executable() is None:
+        st.session_state["replay_error"] = "The `rerun` command is not installed in this environment (it comes with rerun-sdk)."
+        return
+    try:
+        VIEWER.serve(file)
+    except (RuntimeError, OSError) as exc:
+        st.session_state["replay_error"] = f"Could not start the Rerun viewer: {exc}"
+
+
+def restart_viewer(file) -> None:
+    VIEWER.stop()
+    start_viewer(file)
+
+
+def stop_viewer() -> None:
+    VIEWER.stop()
+
+
 served = VIEWER.served
 showing = served is not None and served.file == path.resolve()
 c1, c2, _ = st.columns([1.4, 1, 4])
-if c1.button("Show in the embedded viewer" if not showing else "Restart the viewer", key="replay_start",
-             icon=":material/play_circle:", type="primary" if not showing else "secondary"):
-    if showing:
-        VIEWER.stop()
-    if rerun_executable() is None:
-        st.error("The `rerun` command is not installed in this environment (it comes with rerun-sdk).")
-    else:
-        try:
-            with st.spinner("starting the Rerun web viewer on 127.0.0.1…"):
-                served = VIEWER.serve(path)
-            showing = True
-        except (RuntimeError, OSError) as exc:
-            st.error(f"Could not start the Rerun viewer: {exc}")
-            showing = False
-if served is not None and c2.button("Stop the viewer", key="replay_stop", icon=":material/stop_circle:"):
-    VIEWER.stop()
-    served, showing = None, False
+if showing:
+    c1.button("Restart the viewer", key="replay_start", icon=":material/restart_alt:", on_click=restart_viewer,
+              args=(path,))
+else:
+    c1.button("Show in the embedded viewer", key="replay_start", icon=":material/play_circle:", type="primary",
+              on_click=start_viewer, args=(path,))
+if served is not None:
+    c2.button("Stop the viewer", key="replay_stop", icon=":material/stop_circle:", on_click=stop_viewer)
+if st.session_state.get("replay_error"):
+    st.error(st.session_state["replay_error"])
 
-if showing and served is not None:
-    st.iframe(served.url, height=720, alt=f"Rerun web viewer showing {run_id}")
+if showing:
+    st.iframe(served.url, height=VIEWER_HEIGHT, alt=f"Rerun web viewer showing {run_id}")
     st.caption(f"Rerun web viewer on http://127.0.0.1:{served.web_port} (recording served on gRPC port "
                f"{served.grpc_port}); one viewer process for the dashboard, reused while this recording is shown. "
                "Software WebGL in a headless browser is slow but correct.")
 elif served is not None:
     st.caption(f"The viewer is showing another recording ({served.file.parent.name}); press the button to switch.")
 else:
-    st.caption("The viewer starts on demand: it is a separate process that serves the recording to the page.")
+    st.caption("The viewer is stopped. It starts on demand: a separate process that serves the recording to the page.")

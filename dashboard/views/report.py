@@ -1,17 +1,27 @@
-"""Report: the reproduction report (``<store>/report/report.md``, written by ``tirl reproduce``) with
-its figures, or how to make it."""
+"""Report: the reproduction report (``<store>/report/report.md``, written by ``tirl reproduce``) with a
+table of contents, each claim's figures shown under the claim, verdict marks drawn with the app's
+own icon font (no emoji font needed), and figure links that open the figure (``/report?figure=``)."""
 
 from __future__ import annotations
 
+import datetime
 import re
 from pathlib import Path
+from urllib.parse import quote
 
 import streamlit as st
 
 from dashboard import data
 
 IMAGE = re.compile(r"!\[([^\]]*)\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+LINK = re.compile(r"(?<!!)\[([^\]]*)\]\(\s*<?([^)\s>#][^)\s>]*)>?\s*\)")
+ANCHOR = re.compile(r'^\s*<a\s+id="([^"]+)"\s*>\s*</a>\s*$')
+HEADING = re.compile(r"^(#{1,4})\s+(.*?)\s*#*\s*$")
+FIGURES_LINE = re.compile(r"^Figures:\s")
 FIGURE_SUFFIXES = {".png", ".svg", ".jpg", ".jpeg", ".gif", ".webp"}
+# Verdict marks as the app's Material icons and a word: Debian's Chromium has no emoji font.
+MARKS = {"✅": ":green[:material/check_circle: **yes**]", "❌": ":red[:material/cancel: **no**]",
+         "◐": ":orange[:material/contrast: **partly**]"}
 
 st.title("Report")
 root = Path(data.store_root())
@@ -31,11 +41,36 @@ def inside_report(target: Path) -> Path | None:
     return resolved
 
 
+def figure_of(target: str) -> Path | None:
+    if re.match(r"^[a-z][a-z0-9+.-]*:", target, re.I):    # a URL: not a file of the report
+        return None
+    return inside_report(report_dir / target)
+
+
 def show_figure(path: Path, caption: str) -> None:
     if path.suffix.lower() == ".svg":
         st.image(path.read_text(errors="replace"), caption=caption or path.name)
     else:
         st.image(str(path), caption=caption or path.name)
+
+
+def figure_link(target: str) -> str:
+    return f"/report?figure={quote(target)}"
+
+
+def readable(text: str) -> str:
+    """Marks as icons and words; links to the report's figures open them in this view."""
+    for mark, shown in MARKS.items():
+        text = text.replace(mark, shown)
+
+    def relink(m: re.Match) -> str:
+        label, target = m.group(1), m.group(2)
+        return f"[{label}]({figure_link(target)})" if figure_of(target) is not None else m.group(0)
+    return LINK.sub(relink, text)
+
+
+def slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "section"
 
 
 if not report_md.is_file():
@@ -46,33 +81,107 @@ if not report_md.is_file():
             icon=":material/article:")
     st.stop()
 
+# ----------------------------------------------------------------------------- one figure (a figure link)
+asked = st.query_params.get("figure")
+if asked:
+    figure = figure_of(asked)
+    st.page_link("views/report.py", label="← the whole report", icon=":material/article:")
+    if figure is None:
+        st.warning(f"`{asked}` is not a figure of the report (missing, or outside the report folder).")
+    else:
+        show_figure(figure, figure.name)
+        st.download_button(f"Download {figure.name}", figure.read_bytes(), file_name=figure.name,
+                           on_click="ignore", icon=":material/download:", key="report_figure_download")
+    st.stop()
+
 try:
     text = report_md.read_text(errors="replace")
 except OSError as exc:
     st.error(f"Could not read {report_md}: {exc.strerror or exc}")
     st.stop()
 
-mtime = report_md.stat().st_mtime
-st.caption(f"`{report_md}` · written {__import__('datetime').datetime.fromtimestamp(mtime):%Y-%m-%d %H:%M}")
-shown: set[Path] = set()
-pos = 0
-for match in IMAGE.finditer(text):
-    before = text[pos:match.start()]
-    if before.strip():
-        st.markdown(before)
-    pos = match.end()
-    target = match.group(2)
-    figure = None if re.match(r"^[a-z][a-z0-9+.-]*:", target, re.I) else inside_report(report_dir / target)
-    if figure is None:
-        st.caption(f"(figure `{target}` is missing or outside the report folder)")
-        continue
-    shown.add(figure)
-    show_figure(figure, match.group(1))
-rest = text[pos:]
-if rest.strip():
-    st.markdown(rest)
+# ----------------------------------------------------------------------------- blocks: headings, text, figures
+blocks: list[tuple] = []       # ("heading", level, text, anchor) | ("text", md) | ("figures", [(target, caption)])
+pending_anchor, buffer, used = None, [], set()
 
-others = sorted(p for p in report_dir.rglob("*") if p.suffix.lower() == ".png" and inside_report(p) and p.resolve() not in shown)
+
+def flush() -> None:
+    if "".join(buffer).strip():
+        blocks.append(("text", "\n".join(buffer)))
+    buffer.clear()
+
+
+for line in text.splitlines():
+    anchor = ANCHOR.match(line)
+    if anchor:                  # the report's own anchor: given to the heading that follows
+        pending_anchor = anchor.group(1)
+        continue
+    heading = HEADING.match(line)
+    if heading:
+        flush()
+        name = pending_anchor or slug(heading.group(2))
+        while name in used:
+            name += "-"
+        used.add(name)
+        blocks.append(("heading", len(heading.group(1)), heading.group(2), name))
+        pending_anchor = None
+        continue
+    if FIGURES_LINE.match(line):  # a claim's figures: drawn right here, under the claim
+        flush()
+        targets = [t for _, t in LINK.findall(line) if t.lower().endswith(".png")]
+        blocks.append(("figures", [(t, Path(t).stem) for t in targets]))
+        continue
+    images = IMAGE.findall(line)
+    if images and not IMAGE.sub("", line).strip():
+        flush()
+        blocks.append(("figures", [(t, alt) for alt, t in images]))
+        continue
+    buffer.append(line)
+flush()
+
+mtime = report_md.stat().st_mtime
+st.caption(f"`{report_md}` · written {datetime.datetime.fromtimestamp(mtime):%Y-%m-%d %H:%M}")
+with st.expander("Contents", expanded=True):
+    toc = []
+    for b in blocks:
+        if b[0] == "heading" and b[1] in (2, 3):
+            toc.append(("  " if b[1] == 3 else "") + f"- [{b[2]}](#{b[3]})")
+    st.markdown("\n".join(toc) if toc else "(no sections)")
+
+shown: set[Path] = set()
+first_claim_of: dict[Path, str] = {}
+current = ""
+for b in blocks:
+    if b[0] == "heading":
+        _, level, title, anchor = b
+        current = title
+        if level == 1:
+            st.header(title, anchor=anchor)
+        elif level == 2:
+            st.header(title, anchor=anchor, divider="gray")
+        elif level == 3:
+            st.subheader(title, anchor=anchor)
+        else:
+            st.markdown(f"**{title}**")
+    elif b[0] == "text":
+        st.markdown(readable(b[1]))
+    else:
+        for target, caption in b[1]:
+            figure = figure_of(target)
+            if figure is None:
+                st.caption(f"(figure `{target}` is missing or outside the report folder)")
+                continue
+            if figure in shown:          # shown under an earlier claim: here on demand
+                with st.expander(f"Figure {caption} (also under {first_claim_of[figure]})"):
+                    show_figure(figure, caption)
+            else:
+                show_figure(figure, caption)
+                st.markdown(f"[open {figure.name}]({figure_link(target)})")
+                shown.add(figure)
+                first_claim_of[figure] = current.split(" — ")[0] or figure.name
+
+others = sorted(p for p in report_dir.rglob("*") if p.suffix.lower() == ".png" and inside_report(p)
+                and p.resolve() not in shown)
 if others:
     with st.expander(f"Other figures in the report folder ({len(others)})"):
         for p in others:
