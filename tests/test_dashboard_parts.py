@@ -61,9 +61,13 @@ def test_player_payload_has_frames_geometry_and_series():
     frames = np.frombuffer(__import__("base64").b64decode(p["frames"]), np.uint8)
     assert frames.size == 3 * 16 and frames[:16].max() == 0 and frames[-16:].min() == 254
     assert p["zones"] == [{"x0": 0, "y0": 2, "x1": 2, "y1": 4, "color": "#ff7f0e", "own": True, "label": "t"}]
-    assert p["swaps"] == [1] and p["phases"] == [[0, "expert"], [1, "erroneous"]]
+    assert p["swaps"] == [1] and p["phases"] == [[0, "expert", False], [1, "erroneous", True]]
     assert p["series"]["trust in zone"]["values"] == [1.0, None, 0.2]
+    # no zone mask given: one visited-cells mean over the whole maze, from the maps and first visits
+    assert p["series"]["trust (visited cells)"]["values"] == [0.0, 0.5, 1.0]
     assert p["trajectory"]["offsets"] == [0, 1, 2, 3]
+    first = np.frombuffer(__import__("base64").b64decode(p["first_visit"]), np.int32)
+    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == tp.NEVER
     assert payload["start_episode"] == 1 and tp.player_height(payload) > p["n"] * p["cell"]
 
 
@@ -97,7 +101,8 @@ def test_schedule_helpers_read_the_maze_document():
         {"name": "diag", "zones": [{"kind": "diagonal", "width": 1, "offset": 0}], "zone_mask": mask,
          "schedule": [{"start_episode": 0, "behaviour": "expert"}, {"start_episode": 30, "behaviour": "erroneous"}]}]}
     assert data.swap_episodes(doc) == [30] and data.swap_episodes(doc, 0) == []
-    assert data.phases(doc, 1) == [(0, "expert"), (30, "erroneous")]
+    assert data.phases(doc, 1) == [(0, "expert: correct everywhere", False),
+                                   (30, "erroneous in its zone (5 cells), correct outside", True)]
     assert np.array_equal(data.zone_mask(doc, 1), mask)
 
 

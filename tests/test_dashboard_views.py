@@ -18,7 +18,7 @@ from streamlit.testing.v1 import AppTest
 from dashboard import data
 
 APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
-VIEWS = ("runs", "compare", "trust", "teachers", "replay", "report")
+VIEWS = ("overview", "runs", "compare", "trust", "teachers", "query", "replay", "report")
 
 
 def open_view(root: Path, view: str, monkeypatch, *, session: dict | None = None, query: dict | None = None) -> AppTest:
@@ -28,7 +28,7 @@ def open_view(root: Path, view: str, monkeypatch, *, session: dict | None = None
         at.session_state[key] = value
     for key, value in (query or {}).items():
         at.query_params[key] = value
-    if view != "runs":
+    if view != "overview":
         at.switch_page(f"views/{view}.py")
     at.run()
     assert not at.exception, [e.value for e in at.exception]
@@ -153,38 +153,46 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     assert not at.exception
     assert "smoothed over 5 episodes" in texts(at, "caption")
     at.multiselect(key="compare_experiments").set_value(["exp1"]).run()
-    assert '"type": "rule"' not in json.dumps(charts(at)[0])   # no swap in Exp 1
+    assert "teacher swap" not in json.dumps(charts(at)[0])   # no swap in Exp 1
 
 
 def test_compare_leaves_out_a_corrupt_run_and_says_so(damaged_store, monkeypatch):
     at = open_view(damaged_store["root"], "compare", monkeypatch)
-    errors = texts(at, "error") + texts(at, "markdown")
-    assert "unreadable episode tables" in errors and damaged_store["corrupt"] in errors
+    assert "unreadable episode tables" in texts(at, "error")
+    assert damaged_store["corrupt"] in table_with(at, "reason")["run_id"].to_list()
     assert charts(at), "the other runs are still compared"
 
 
 # ----------------------------------------------------------------------------- Trust
 
-def test_trust_view_opens_on_exp2_swap_and_slider_changes_the_maps(store_root, small_store, monkeypatch):
+def test_trust_view_opens_on_exp2_swap_with_the_papers_view_and_one_episode_control(store_root, small_store,
+                                                                                     monkeypatch):
     at = open_view(store_root, "trust", monkeypatch)
     run_id = at.selectbox(key="trust_run").value
     assert run_id.startswith("exp2-sp0.6-s0")
-    slider = at.slider(key=f"trust_episode_{run_id}")
-    assert slider.value == 120
+    assert not at.slider and not charts(at)          # one episode control: the player's; no second slider
     assert "swap at episode 120" in texts(at, "caption")
     p = player(at)
-    assert p["start_episode"] == 120 and len(p["panels"]) == 1
+    assert p["start_episode"] == 120 and p["mode"] == "both" and len(p["panels"]) == 1
     panel = p["panels"][0]
-    assert panel["swaps"] == [120] and panel["zones"] and panel["path"] and len(panel["episodes"]) == 240
-    assert "trajectory" in panel and panel["series"]["trust in zone"]["values"]
-    specs = [json.dumps(s) for s in charts(at)]
-    assert any("after episode 120" in s for s in specs) and any("trajectory of episode 120" in s for s in specs)
+    assert panel["swaps"] == [120] and panel["zones"] and panel["outline"] and len(panel["episodes"]) == 240
+    assert "trajectory" in panel and "first_visit" in panel and panel["tthr"] == 0.6
+    inside = panel["series"]["trust in zone (visited cells)"]["values"]
+    assert inside[0] is None or inside[0] <= 1.0
+    assert [ph[1:] for ph in panel["phases"]] == [["expert: correct everywhere", False],
+                                                  ["erroneous in its zone (16 cells), correct outside", True]]
+    # the episode and the view come from the URL (a shared link opens the same picture)
+    at = open_view(store_root, "trust", monkeypatch, query={"run": run_id, "episode": "200", "view": "map"})
+    assert player(at)["start_episode"] == 200 and player(at)["mode"] == "map"
+    assert at.query_params["episode"] == "200" and at.query_params["view"] == "map"
 
-    slider.set_value(200).run()
-    assert not at.exception
-    assert player(at)["start_episode"] == 200
-    specs = [json.dumps(s) for s in charts(at)]
-    assert any("after episode 200" in s for s in specs) and any("trajectory of episode 200" in s for s in specs)
+
+def test_trust_labels_follow_what_the_teacher_does(store_root, small_store, monkeypatch):
+    exp1 = by_preset(small_store, "exp1")        # its schedule says "erroneous", its zone is empty
+    at = open_view(store_root, "trust", monkeypatch, query={"run": exp1})
+    phases = player(at)["panels"][0]["phases"]
+    assert phases and all(not wrong for _, _, wrong in phases)
+    assert all("erroneous in its zone" not in label and "correct everywhere" in label for _, label, _ in phases)
 
 
 def test_trust_side_by_side_two_teachers_and_two_runs(store_root, small_store, monkeypatch):
@@ -199,15 +207,16 @@ def test_trust_side_by_side_two_teachers_and_two_runs(store_root, small_store, m
     assert not at.exception
     partner = at.selectbox(key=f"trust_partner_{exp4}").value
     panels = player(at)["panels"]
-    assert len(panels) == 2 and partner != exp4 and len(charts(at)) >= 4
+    assert len(panels) == 2 and partner != exp4
+    assert at.query_params["layout"] == "two runs" and at.query_params["partner"] == partner
 
 
 def test_trust_and_teachers_survive_corrupt_steps_and_maps(damaged_store, monkeypatch):
     at = open_view(damaged_store["root"], "trust", monkeypatch, query={"run": damaged_store["no_steps"]})
     assert at.selectbox(key="trust_run").value == damaged_store["no_steps"]
-    assert "no trajectories" in player(at)["panels"][0]["title"]       # the maps still animate
-    assert "Could not read the steps" in texts(at, "error")             # Fig 5 says why it is missing
-    assert any("after episode 120" in json.dumps(s) for s in charts(at))
+    panel = player(at)["panels"][0]
+    assert "no trajectories" in panel["note"] and "trajectory" not in panel   # the maps still animate, it says why
+    assert player(at)["mode"] == "map"
     for view in ("trust", "teachers"):
         at = open_view(damaged_store["root"], view, monkeypatch, query={"run": damaged_store["no_maps"]})
         assert "corrupt Parquet" in texts(at, "error")
@@ -247,8 +256,9 @@ def test_teachers_view_h_policy_and_signals(store_root, small_store, monkeypatch
     assert json.dumps(charts(at)[0]) != before and f"state ({start[0]}, {start[1]})" in json.dumps(charts(at)[0])
     at.selectbox(key=f"teachers_teacher_{exp4}").set_value(1).run()
     assert "H of teacher B" in json.dumps(charts(at)[0])
-    at.toggle(key="teachers_rate").set_value(True).run()
-    assert not at.exception and any("per step there" in json.dumps(s) for s in charts(at))
+    assert any("per step spent there" in json.dumps(s) for s in charts(at))   # rates per step by default
+    at.toggle(key="teachers_rate").set_value(False).run()
+    assert not at.exception and not any("per step spent there" in json.dumps(s) for s in charts(at))
     assert col is not None
 
 
@@ -276,7 +286,7 @@ def test_report_view_missing_then_present(small_store, tmp_path, monkeypatch):
     assert "tirl reproduce --quick" in texts(at, "info")
     write_report(root)
     at = open_view(root, "report", monkeypatch)
-    assert "Reproduction report" in texts(at, "markdown")
+    assert "Reproduction report" in texts(at, "header")
     assert len(at.get("image")) == 1   # the real figure; the missing one and the escape are captions
     captions = texts(at, "caption")
     assert "figures/missing.png" in captions and "etc/passwd" in captions and "outside the report folder" in captions

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from tirl_core import records
-from tirl_core.records import ACTION_NAMES
+from tirl_core.records import ACTION_NAMES, TRUST_SCALE, UNVISITED_COLOR, rgb
 
 from .errors import StoreError
 from .layout import RECORDING, wall_segments
@@ -137,7 +137,11 @@ def make_blueprint(meta):
                                         contents=["+ /maze/**", "- /maze/trust/**"]))
     h_tabs = [rrb.Spatial2DView(name=f"H · {name} (quadrant per action)", origin=f"/h/t{k}")
               for k, name in enumerate(names)]
-    curves = [rrb.TimeSeriesView(name="episode length", origin="/curves/episode_length")]
+    # the raw length and its log10 on separate axes: log10 values on the raw axis would read as ~0
+    curves = [rrb.TimeSeriesView(name="episode length", origin="/curves/episode_length",
+                                 contents=["+ /curves/episode_length/steps"]),
+              rrb.TimeSeriesView(name="log10 episode length", origin="/curves/episode_length",
+                                 contents=["+ /curves/episode_length/log10"])]
     if names:
         curves += [rrb.TimeSeriesView(name="instructions", origin="/curves/instructions"),
                    rrb.TimeSeriesView(name="feedback", origin="/curves/feedback"),
@@ -145,10 +149,11 @@ def make_blueprint(meta):
                                       axis_y=rrb.ScalarAxis(range=(0.0, 1.0)))]
     texts = rrb.Tabs(rrb.TextDocumentView(name="config", origin="/config"),
                      rrb.TextDocumentView(name="notes", origin="/notes"))
+    # the maze gets most of the space: it is what the recording is watched for
     left = rrb.Vertical(rrb.Tabs(*maze_views, name="maze"), *( [rrb.Tabs(*h_tabs, name="H")] if h_tabs else []),
-                        row_shares=[3, 2] if h_tabs else None)
+                        row_shares=[4, 1] if h_tabs else None)
     right = rrb.Vertical(*curves, texts)
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]),
+    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[7, 3]),
                          rrb.TimePanel(timeline="episode"), collapse_panels=False)
 
 
@@ -230,9 +235,9 @@ def log_styles(rec, meta) -> None:
     # |H| <= 1 / (1 - gamma_teacher): the discounted sum of +-1 feedback.
     bound = 1.0 / max(1e-6, 1.0 - meta.config.agent.gamma_teacher)
     quadrant_mins = np.array([(0, 0), (n, 0), (0, n), (n, n)], dtype=np.float32)
+    fmt_rgb = rr.components.ImageFormat(width=n, height=n, color_model="RGB", channel_datatype="U8")
     for k, name in enumerate(names):
-        rec.log(f"/maze/trust/t{k}", rr.DepthImage.from_fields(format=fmt, colormap="viridis", depth_range=[0.0, 1.0],
-                                                               draw_order=DRAW_HEATMAP), static=True)
+        rec.log(f"/maze/trust/t{k}", rr.Image.from_fields(format=fmt_rgb, draw_order=DRAW_HEATMAP), static=True)
         rec.log(f"/h/t{k}/values", rr.DepthImage.from_fields(format=fmt_h, colormap=rr.components.Colormap.CyanToYellow,
                                                              depth_range=[-bound, bound]), static=True)
         rec.log(f"/h/t{k}/quadrants", rr.Boxes2D(mins=quadrant_mins, sizes=[(n, n)] * 4, labels=list(ACTION_NAMES),
@@ -272,12 +277,26 @@ def h_mosaic(h: np.ndarray, n: int) -> np.ndarray:
     return np.ascontiguousarray(quads.transpose(0, 3, 1, 4, 2)).reshape(len(h), 2 * n, 2 * n)
 
 
+def trust_rgb(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """(E, n, n) trust in [0, 1] -> (E, n, n, 3) uint8 on the dashboard's scale (records.TRUST_SCALE,
+    red 0 to green 1); cells not visited by then UNVISITED_COLOR (their trust is the initial one),
+    wall cells the wall colour."""
+    stops = np.array([rgb(c) for c in TRUST_SCALE], dtype=np.float64)
+    pos = np.clip(np.nan_to_num(np.asarray(maps, dtype=np.float64), nan=1.0), 0.0, 1.0) * (len(stops) - 1)
+    lo = np.minimum(np.floor(pos).astype(np.int64), len(stops) - 2)
+    frac = (pos - lo)[..., None]
+    out = stops[lo] * (1.0 - frac) + stops[lo + 1] * frac
+    out[~np.asarray(visited, dtype=bool)] = rgb(UNVISITED_COLOR)
+    out[..., np.asarray(walls, dtype=bool), :] = (45, 45, 45)
+    return np.rint(out).astype(np.uint8)
+
+
 def image_buffers(stack: np.ndarray):
     """E images (any shape, contiguous float32) as Rerun's ImageBuffer column, without a copy:
     ``DepthImage.columns(buffer=ndarray)`` copies each image twice on the way to Arrow."""
     import pyarrow as pa
     import rerun as rr
-    flat = np.ascontiguousarray(stack, dtype=IMAGE_DTYPE).reshape(-1).view(np.uint8)
+    flat = np.ascontiguousarray(stack, dtype=stack.dtype if stack.dtype == np.uint8 else IMAGE_DTYPE).reshape(-1).view(np.uint8)
     per = flat.size // len(stack)
     offsets = pa.array(np.arange(0, flat.size + 1, per, dtype=np.int32))
     return pa.ListArray.from_arrays(offsets, pa.array(flat), type=rr.components.ImageBufferBatch._ARROW_DATATYPE)
@@ -291,7 +310,7 @@ def positions(points: np.ndarray):
     return pa.FixedSizeListArray.from_arrays(flat, type=rr.components.Position2DBatch._ARROW_DATATYPE)
 
 
-def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None:
+def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool], walls: np.ndarray | None = None) -> None:
     """Maps and curves of a batch of episodes: one send_columns per entity (the Python cost of a
     call is paid per call, not per episode)."""
     import rerun as rr
@@ -301,6 +320,9 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None
     def images(path: str, stack: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=image_buffers(stack)))
 
+    def rgb_images(path: str, stack: np.ndarray) -> None:
+        rec.send_columns(path, indexes=idx, columns=rr.Image.columns(buffer=image_buffers(stack)))
+
     def scalars(path: str, values: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
 
@@ -309,7 +331,9 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool]) -> None
     scalars("/curves/episode_length/steps", length)
     scalars("/curves/episode_length/log10", np.log10(np.maximum(length, 1)))
     for k, has_zone in enumerate(zoned):
-        images(f"/maze/trust/t{k}", np.stack([b["trust"][k] for b in batch]).reshape(-1, n, n))
+        visited = np.stack([b["visited"] for b in batch]).reshape(-1, n, n)
+        rgb_images(f"/maze/trust/t{k}", trust_rgb(np.stack([b["trust"][k] for b in batch]).reshape(-1, n, n), visited,
+                                                  np.zeros((n, n), bool) if walls is None else walls))
         images(f"/h/t{k}/values", h_mosaic(np.stack([b["h"][k] for b in batch]), n))
         counters = np.stack([b["counters"][k] for b in batch])  # COUNTER_NAMES order
         scalars(f"/curves/instructions/t{k}", counters[:, [0, 1]])
@@ -373,6 +397,7 @@ class RerunSink:
             raise StoreError(f"RerunSink: directory {self.directory} does not exist")
         self.meta, self.n, self.n_teachers = meta, meta.maze.size, meta.n_teachers
         self.zoned = [bool(z.any()) for z in meta.teachers.zone]
+        self._visited = np.zeros(meta.maze.size ** 2, dtype=bool)   # cells visited so far (trust map colours)
         self.path = self.directory / RECORDING
         rec = rr.RecordingStream(self.application_id, recording_id=meta.run_id, send_properties=True)
         rec.set_log_time_enabled(False)   # static and styling logs are the only row-wise logs
@@ -402,6 +427,8 @@ class RerunSink:
         if self._first_step is None:
             self._first_step = int(columns["global_step"][0])
         self._last_state = int(columns["next_state"][n - 1])
+        self._visited[columns["state"]] = True
+        self._visited[columns["next_state"]] = True
         take = min(n, self.selection.episode_cap - self._part_steps) if self.step_budget else 0
         if take > 0:  # copies: the runner's arrays are only valid during the call
             self._parts.append((columns["state"][:take].astype(np.int32), columns["chooser"][:take].copy()))
@@ -425,7 +452,7 @@ class RerunSink:
             "episode": summary.episode, "steps_total": summary.steps_total, "length": summary.length,
             "counters": summary.counters.copy(), "trust_in_zone": np.array(summary.trust_in_zone, dtype=float),
             "trust_out_zone": np.array(summary.trust_out_zone, dtype=float), "trust": summary.trust.copy(),
-            "h": summary.h.copy(), "v": summary.v.copy()})
+            "h": summary.h.copy(), "v": summary.v.copy(), "visited": self._visited.copy()})
         if len(self._episode_batch) >= self.episodes_per_batch:
             self._send_episode_batch()
 
@@ -461,7 +488,7 @@ class RerunSink:
     # ------------------------------------------------------------------ internals
     def _send_episode_batch(self) -> None:
         if self._episode_batch:
-            log_episode_batch(self.rec, self._episode_batch, self.n, self.zoned)
+            log_episode_batch(self.rec, self._episode_batch, self.n, self.zoned, self.meta.maze.walls)
             self.episodes_logged += len(self._episode_batch)
             self._episode_batch = []
 

@@ -321,8 +321,9 @@ RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
     ("/maze/optimal_path", "LineStrips2D", "static", "the optimal path through cell centres"),
     ("/maze/zones/t{k}", "Boxes2D", "static", "teacher k's erroneous zones, in the teacher's colour, schedule in the label"),
     ("/maze/start_goal", "Points2D", "static", "start and goal cells"),
-    ("/maze/trust/t{k}", "DepthImage", "episode, step",
-     "trust map of teacher k at the end of the episode, colormap viridis in [0, 1]"),
+    ("/maze/trust/t{k}", "Image (RGB)", "episode, step",
+     "trust map of teacher k at the end of the episode on the dashboard's red-yellow-green scale "
+     "(records.TRUST_SCALE, 0 red to 1 green), cells not visited yet grey"),
     ("/maze/value", "DepthImage", "episode, step", "critic V at the end of the episode, viridis in [0, 1]"),
     ("/maze/trajectory", "LineStrips2D", "episode, step", "the episode's path (episodes with step data only)"),
     ("/maze/agent", "Points2D", "step", "agent cell per step; class id = who chose the action (0 actor, k+1 teacher k)"),

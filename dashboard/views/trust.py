@@ -133,7 +133,8 @@ canvas_px = 380 if len(panels) == 1 else 240
 with st.spinner("reading the maps and trajectories…"):
     payload = data.attempt("the trust maps", data.player_payload, k, tuple(panels), titles, with_trajectory, canvas_px)
 if payload is not None:
-    payload = {**payload, "start_episode": start, "fps": 10, "mode": mode if with_trajectory else "map"}
+    has_paths = any("trajectory" in p for p in payload["panels"])
+    payload = {**payload, "start_episode": start, "fps": 10, "mode": mode if has_paths else "map"}
     st.iframe(player_html(payload), height=player_height(payload), alt="trust map animation over episodes")
     n_frames = len(payload["panels"][0]["episodes"])
     st.caption(f"One control for everything above: the slider, play/pause (space), ← → step. {n_frames} maps per panel "
