@@ -37,6 +37,8 @@ DEFAULT_ROOT = "runs"
 SELECTION_KEY = "tirl_selected_runs"
 COMPLETE = "complete"
 LIVE_REFRESH_S = 15
+# Trust reads every step of a run for its trajectories; past this steps file size it asks first.
+LARGE_STEPS_BYTES = 40_000_000
 # What a damaged or half-written store can raise while read: shown as a message, never a traceback.
 READ_ERRORS: tuple[type[BaseException], ...] = (tirl_logging.StoreError, pl.exceptions.PolarsError, OSError,
                                                 ValueError, KeyError, IndexError)

@@ -106,3 +106,12 @@ def small_store(tmp_path_factory) -> SmallStore:
 @pytest.fixture(scope="session")
 def store_root(small_store) -> Path:
     return small_store.root
+
+
+@pytest.fixture(scope="session")
+def story_store(small_store, tmp_path_factory) -> dict:
+    """The small store plus a trapped run, a run with cut episodes, a silent teacher, another reading
+    and a report (dashboard_support.build_story_store): {"root": path, role: run_id}."""
+    from dashboard_support import build_story_store
+    root = tmp_path_factory.mktemp("story") / "runs"
+    return {"root": root, **build_story_store(small_store.root, root)}

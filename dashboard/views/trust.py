@@ -17,8 +17,6 @@ if candidates is None:
     st.stop()
 rows = {r["run_id"]: r for r in candidates.iter_rows(named=True)}
 ids = list(rows)
-# Opening a run reads every step of it (the trajectories); past this size the page asks first.
-LARGE_STEPS_BYTES = 40_000_000
 
 
 def label(rid: str) -> str:
@@ -35,7 +33,7 @@ row = rows[run_id]
 # A trapped run says so before anything heavy is read.
 steps_bytes = data.table_bytes(k, run_id, "steps")
 trapped = row.get("outcome") == "trapped"
-large = steps_bytes is not None and steps_bytes > LARGE_STEPS_BYTES
+large = steps_bytes is not None and steps_bytes > data.LARGE_STEPS_BYTES
 if trapped:
     st.warning(f"This run is **trapped**: training stopped after {row.get('train.stop_after_cut_episodes') or 'several'} "
                f"consecutive episodes cut at the step limit ({row.get('episodes')} episodes, "

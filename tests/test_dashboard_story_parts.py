@@ -1,0 +1,146 @@
+"""The parts behind the dashboard's story (issue 13), outside a page: truthful teacher labels, zone
+means over visited cells, the optimal path's outline, URL parsers, the median band and honest padding,
+the read-only SQL connection, the recording's trust colours, the Compare chart's selections."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import polars as pl
+import pytest
+
+from dashboard import data, sql, url
+from dashboard.components import trust_player as tp
+from tirl_core.records import TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_logging.rerun_sink import trust_rgb
+from tirl_report import figures, stats
+
+
+def test_a_teacher_is_labelled_by_what_it_does():
+    assert data.behaviour_label("erroneous", 0) == ("correct everywhere (erroneous schedule, empty zone)", False)
+    label, wrong = data.behaviour_label("erroneous", 16)
+    assert wrong and "erroneous in its zone (16 cells)" in label
+    assert data.behaviour_label("expert", 16)[1] is False and "silent" in data.behaviour_label("silent", 0)[0]
+
+
+def test_zone_means_count_visited_cells_only():
+    """The stored trust_in_zone averages every zone cell; the sparkline averages the visited ones."""
+    maps = np.ones((2, 2, 2))
+    maps[:, 0, 0] = 0.1                                    # the one zone cell the agent went through
+    zone = np.array([[True, True], [False, False]])
+    first = np.array([1, tp.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
+    means = tp.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
+    assert np.isnan(means[0]) and means[1] == pytest.approx(0.1)
+    assert maps[1][zone].mean() == pytest.approx(0.55)     # what the old sparkline read
+
+
+def test_first_visits_take_the_earliest_episode():
+    first = tp.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
+    assert first.tolist() == [1, tp.NEVER, 2, tp.NEVER]
+
+
+def test_the_optimal_path_is_drawn_as_the_outline_of_its_cells():
+    straight = figures.path_outline([(0, 0), (0, 1), (0, 2)], 4)
+    assert len(straight) == 8                              # 3 tops, 3 bottoms, 2 ends: no inner sides
+    assert {tuple(s) for s in straight} >= {(0, 0, 0, 1), (3, 0, 3, 1), (0, 1, 1, 1)}
+    assert not any(tuple(s) == (1, 0, 1, 1) for s in straight)   # the side between two path cells
+
+
+def test_url_parsers_accept_only_what_the_view_offers():
+    assert url.some_of(["exp1", "exp2"])("exp2,exp1") == ["exp2", "exp1"]
+    assert url.one_of([0.0, 0.6])("0.6") == 0.6
+    assert url.int_pair_in(0, 239)("10,60") == (10, 60)
+    for parse, text in ((url.some_of(["exp1"]), "exp1,../../x"), (url.int_in(1, 51), "99"),
+                        (url.int_pair_in(0, 10), "5,3"), (url.flag, "yes")):
+        with pytest.raises(ValueError):
+            parse(text)
+    assert url.text_of([0.6, True, "a"]) == "0.6,1,a" and url.short_id("exp2-sp0.6-s0-479e48114a") == "479e48114a"
+
+
+def test_median_band_fast_equals_the_reports_and_resists_a_stuck_seed():
+    rng = np.random.default_rng(3)
+    m = rng.exponential(100, size=(9, 40))
+    m[4] = 10_000                                          # a trapped seed at the step limit
+    m[2, 30:] = np.nan
+    slow, fast = stats.bootstrap_band(m, "median"), stats.bootstrap_band_fast(m, "median")
+    for a, b in zip(slow, fast):
+        assert np.allclose(a, b, equal_nan=True)
+    assert np.nanmax(fast[0]) < 1000 < np.nanmin(stats.bootstrap_band(m, "mean")[0])
+
+
+def test_a_trapped_run_leaves_the_band_where_its_episodes_end():
+    eps = pl.DataFrame({"run_id": ["ok"] * 10 + ["trapped"] * 3, "episode": list(range(10)) + [0, 1, 2],
+                        "length": [50.0] * 10 + [1000.0] * 3, "g": ["x"] * 13})
+    padded = stats.group_curves(eps, "g")
+    honest = stats.group_curves(eps, "g", pad_runs=frozenset({"ok"}))
+    assert padded.filter(pl.col("episode") == 9)["n_runs"].item() == 2          # the report's padding
+    last = honest.filter(pl.col("episode") == 9)
+    assert last["n_runs"].item() == 1 and last["center"].item() == 50.0
+
+
+def test_the_query_connection_reads_the_store_and_nothing_else(story_store):
+    root = story_store["root"]
+    runs, cut = sql.query(root, "select count(*) as n from runs")
+    assert not cut and runs["n"].item() == data.runs_table(data.key(root)).height
+    eps, _ = sql.query(root, "select count(*) as n, sum(case when reached_goal then 0 else 1 end) as cut "
+                             f"from episodes where run_id = '{story_store['trapped']}'")
+    trapped = data.run_row(data.key(root), story_store["trapped"])
+    assert eps["n"].item() == trapped["episodes"] and eps["cut"].item() >= 3 and trapped["outcome"] == "trapped"
+    steps, _ = sql.query(root, "select max(episode) as e from steps")   # float16 step columns read too
+    assert steps["e"].item() >= 100
+    for bad, why in ((f"copy (select 1) to '{root}/x.csv'", "only SELECT"), ("attach 'x.db'", "only SELECT"),
+                     ("create table t as select 1", "only SELECT"), ("select 1; drop table runs", "only SELECT"),
+                     ("select * from read_csv('/etc/passwd')", "disabled by configuration"),
+                     ("set enable_external_access = true", "only SELECT")):
+        with pytest.raises(sql.QueryError, match=why):
+            sql.query(root, bad)
+    assert not (root / "x.csv").exists()
+    assert len(sql.examples()) >= 4
+    for title, body in sql.examples():
+        sql.query(root, body)                               # every example runs on this store
+
+
+def test_the_recording_colours_trust_on_the_dashboards_scale():
+    maps = np.array([[[0.0, 0.5], [1.0, 1.0]]])
+    visited = np.array([[[True, True], [True, False]]])
+    img = trust_rgb(maps, visited, np.zeros((2, 2), bool))
+    assert img.dtype == np.uint8 and img.shape == (1, 2, 2, 3)
+    assert tuple(img[0, 0, 0]) == rgb(TRUST_SCALE[0]) and tuple(img[0, 1, 0]) == rgb(TRUST_SCALE[-1])
+    assert tuple(img[0, 0, 1]) == rgb(TRUST_SCALE[5])         # 0.5: the middle yellow
+    assert tuple(img[0, 1, 1]) == rgb(UNVISITED_COLOR)        # trust 1.0 but never visited: grey, not green
+
+
+def _spec(chart) -> dict:
+    return json.loads(chart.to_json())
+
+
+def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
+    eps = pl.DataFrame({"run_id": [f"r{i}" for i in range(4) for _ in range(30)],
+                        "episode": list(range(30)) * 4, "length": np.linspace(500, 50, 120).tolist(),
+                        "g": ["a (n=2)"] * 60 + ["b.1 (n=2)"] * 60})
+    curves = stats.group_curves(eps, "g")
+    spec = _spec(figures.curves_chart(curves, "g", interactive=True, overview=True, swap_episode=20))
+    params = {p["name"]: p for p in spec["params"]}
+    assert params["pick"]["bind"] == "legend" and len(params["pick"]["views"]) == 1
+    assert params["hover"]["select"]["nearest"] and len(params["hover"]["views"]) == 1
+    assert params["brush"]["select"]["encodings"] == ["x"]
+    text = json.dumps(spec)
+    assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
+    static = _spec(figures.curves_chart(curves, "g"))
+    assert "params" not in static                        # the report's figure: no selections
+    assert figures.chart_bytes(figures.curves_chart(curves, "g", interactive=True, overview=True), "png")
+
+
+def test_policy_arrows_point_where_each_greedy_action_goes():
+    walls = np.zeros((3, 3), bool)
+    actions = np.array([[1, 2, -1], [0, 3, 1], [2, 2, 2]])
+    optimal = np.zeros((3, 3, 4), bool)
+    optimal[..., 1] = True
+    spec = _spec(figures.policy_chart(walls, actions, optimal, cell=6, select="cell"))
+    arrows = [layer for layer in spec["layer"] if layer.get("mark", {}).get("shape") == figures.ARROW_SHAPE]
+    assert arrows, "arrows are drawn even at 6 px per cell"
+    rows = spec["datasets"][arrows[0]["data"]["name"]]
+    assert len(rows) == 8 and {r["angle"] for r in rows} == {0, 90, 180, 270}
+    params = spec.get("params", []) + [p for layer in spec["layer"] for p in layer.get("params", [])]
+    assert any(p.get("name") == "cell" and p["select"]["on"] == "click" for p in params)
