@@ -115,7 +115,8 @@ def vega_drawn(page) -> int:
 
 
 def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
-    open_view(page, served_store, "", '[data-testid="stDataFrame"]')
+    open_view(page, served_store, "runs", '[data-testid="stDataFrame"]')
+    assert "Page not found" not in page.locator("body").inner_text()
     assert page.get_by_text("Filters (empty = all)").count() == 1
     assert page.locator('[data-testid="stMetric"]').count() >= 4
     # tick the first two rows of the table (the grid is a canvas: click its row-marker column)
@@ -126,7 +127,7 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
     page.wait_for_function("() => document.body.innerText.includes('2 selected')", timeout=30_000)
     shot(page, "runs")
     open_view(page, served_store, "compare", '[data-testid="stVegaLiteChart"]')
-    page.wait_for_function("document.querySelectorAll('[data-testid=stVegaLiteChart] canvas, [data-testid=stVegaLiteChart] svg').length > 0")
+    page.wait_for_function("document.querySelectorAll('[data-testid=stVegaLiteChart] canvas, [data-testid=stVegaLiteChart] svg .role-mark').length > 0")
     settle(page)
     assert vega_drawn(page) >= 1, "the curves are not drawn"
     assert page.get_by_text("Summary per group").count() == 1
@@ -135,26 +136,36 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
     assert not page.errors
 
 
+TRAJ, MAP = 'canvas.trustmap[data-view="primary"]', 'canvas.trustmap[data-view="secondary"]'
+UNVISITED = [0xcf, 0xcf, 0xcf]
+MAGENTA = [0xd6, 0x24, 0x9f]
+
+
 def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
     open_view(page, served_store, "trust", PLAYER)
     frame = player_frame(page)
     stats = frame.evaluate("window.tirlPlayer")
     assert stats["episode"] == 120                                  # opens on the Exp 2 swap
     assert "swap" in frame.inner_text("#label")
-    canvas = "canvas.trustmap"
-    zone_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0xff, 0x7f, 0x0e], 30])   # teacher 0's zone outline
-    path_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0xd6, 0x24, 0x9f], 40])   # optimal path, magenta
-    wall_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0x2b, 0x2b, 0x2b], 4])
-    assert zone_px > 50 and path_px > 50 and wall_px > 1000, (zone_px, path_px, wall_px)
-    assert frame.evaluate(DISTINCT_JS, canvas) > 5, "the heatmap has no colour variation"
+    assert frame.evaluate("document.getElementById('mode').value") == "both"   # the paper's view beside the map
+    for canvas in (TRAJ, MAP):
+        zone_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0xff, 0x7f, 0x0e], 30])   # teacher 0's zone outline
+        path_px = frame.evaluate(COLOR_COUNT_JS, [canvas, MAGENTA, 40])               # optimal path outline
+        wall_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0x2b, 0x2b, 0x2b], 4])
+        assert zone_px > 50 and path_px > 50 and wall_px > 1000, (canvas, zone_px, path_px, wall_px)
+    assert frame.evaluate(DISTINCT_JS, TRAJ) > 5, "the trajectory view has no colour variation"
+    assert "erroneous in its zone" in frame.inner_text(".phase")      # the teacher at 120: wrong in its zone
+    assert "trust in zone (visited cells)" in frame.inner_text(".numbers")
     shot(page, "trust_swap_episode_120")
 
-    # the in-browser slider: another episode, another picture, no server round trip
-    before = frame.evaluate(HASH_JS, canvas)
+    # one control: the player's slider moves both views and the numbers; the page has no other slider
+    assert page.locator('[data-testid="stMain"] [data-testid="stSlider"]').count() == 0
+    before = [frame.evaluate(HASH_JS, c) for c in (TRAJ, MAP)] + [frame.inner_text(".numbers")]
     frame.evaluate("""() => { const s = document.getElementById('slider'); s.value = 239;
                               s.dispatchEvent(new Event('input')); }""")
     assert frame.evaluate("window.tirlPlayer.episode") == 239
-    assert frame.evaluate(HASH_JS, canvas) != before
+    after = [frame.evaluate(HASH_JS, c) for c in (TRAJ, MAP)] + [frame.inner_text(".numbers")]
+    assert all(a != b for a, b in zip(before, after)), (before, after)
 
     # play: frames advance in the browser at the chosen rate
     frame.select_option("#speed", "30")
@@ -164,20 +175,43 @@ def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
     frame.click("#play")
     assert stats["playing"] and stats["framesDrawn"] > 40 and stats["fps"] > 20, stats
     frame.select_option("#mode", "trajectory")
-    assert frame.evaluate(DISTINCT_JS, canvas) > 3
+    assert frame.evaluate(DISTINCT_JS, TRAJ) > 3
+    assert frame.locator(MAP).evaluate("c => c.parentElement.style.display") == "none"
 
-    # the Streamlit episode slider: a rerun, the static maps and the player's start move to the new episode
-    thumb = page.locator('[data-testid="stSlider"] input[type="range"]').first
-    thumb.focus()
-    for _ in range(5):
-        thumb.press("ArrowRight")
-    settle(page)
-    page.wait_for_function("() => document.body.innerText.includes('Episode 125')", timeout=30_000)
+    # the episode and the view in the URL: a shared link opens the same picture
+    run_id = page.url.split("run=")[1].split("&")[0]
+    open_view(page, served_store, f"trust?run={run_id}&episode=125&view=map", PLAYER)
     frame = player_frame(page)
     assert frame.evaluate("window.tirlPlayer.episode") == 125
-    assert vega_drawn(page) >= 2                                      # trust map + trajectory (Fig 5)
-    shot(page, "trust_episode_125")
+    assert frame.evaluate("document.getElementById('mode').value") == "map"
+    shot(page, "trust_episode_125_map")
     assert not page.errors
+
+
+def test_trust_map_hatches_never_visited_cells_and_keeps_path_cells_readable(page, served_store, small_store):
+    """Never-visited cells are grey + hatched in the map (not the green of trusted cells), fewer as
+    the agent explores; the optimal path is an outline: the centre of a path cell keeps its colour."""
+    import tirl_logging
+    exp2 = next(r for r in small_store.by_preset["exp2"] if "-sp0.6-s0-" in r)
+    doc = tirl_logging.open_store(served_store["root"]).maze(exp2)
+    open_view(page, served_store, f"trust?run={exp2}&episode=0", PLAYER)
+    frame = player_frame(page)
+    first = frame.evaluate(COLOR_COUNT_JS, [MAP, UNVISITED, 3])
+    hatch = frame.evaluate(COLOR_COUNT_JS, [MAP, [255, 255, 255], 0])
+    frame.evaluate("""() => { const s = document.getElementById('slider'); s.value = 239; s.dispatchEvent(new Event('input')); }""")
+    last = frame.evaluate(COLOR_COUNT_JS, [MAP, UNVISITED, 3])
+    assert first > 0 and hatch > 0 and last < first, (first, hatch, last)
+    # the trajectory view greys nothing as never-visited (a few anti-aliased line pixels at most)
+    assert frame.evaluate(COLOR_COUNT_JS, [TRAJ, UNVISITED, 3]) < first / 20
+    cell = frame.evaluate(f"document.querySelector('{TRAJ}').width") // int(doc["walls"].shape[0])
+    centres = [[int((c + 0.5) * cell), int((r + 0.5) * cell)] for r, c in doc["optimal_path"][1:-1]]
+    colours = frame.evaluate(PIXEL_JS, [MAP, centres])
+    magenta = [rgb for rgb in colours if all(abs(a - b) < 40 for a, b in zip(rgb, MAGENTA))]
+    assert not magenta, f"{len(magenta)} path cells painted over by the path"
+    # the sparkline has a y axis (its line, #888) and the Tthr line
+    spark = frame.evaluate(COLOR_COUNT_JS, ["canvas.spark", [0x88, 0x88, 0x88], 6])
+    assert spark > 60, spark
+    shot(page, "trust_map_hatched")
 
 
 PIXEL_JS = """([selector, points]) => { const c = document.querySelector(selector);
@@ -206,6 +240,7 @@ def test_trust_player_draws_thin_walls_as_lines_and_every_cell_as_a_state(page, 
     # A quarter cell off the centre: clear of the optimal path, the start/goal dots and the walls.
     centres = [[int((c + 0.25) * cell), int((r + 0.3) * cell)] for r in range(n) for c in range(n)]
     colours = frame.evaluate(PIXEL_JS, ["canvas.trustmap", centres])
+    colours += frame.evaluate(PIXEL_JS, [MAP, centres])
     assert not any(_dark(rgb) for rgb in colours), "a cell is painted as a wall: every cell is a state"
     # Edge midpoints off the zone outlines (drawn over the walls) and the border.
     zone = build_teachers(cfg.teachers, maze, cfg.seed).geometries[0][0]
@@ -220,8 +255,8 @@ def test_trust_player_draws_thin_walls_as_lines_and_every_cell_as_a_state(page, 
             if r + 1 not in zy:
                 (walled if maze.south[r, c] else opened).append([int((c + 0.5) * cell), (r + 1) * cell - 1])
     assert len(walled) > 20 and len(opened) > 20
-    on_walls = frame.evaluate(PIXEL_JS, ["canvas.trustmap", walled])
-    on_open = frame.evaluate(PIXEL_JS, ["canvas.trustmap", opened])
+    on_walls = frame.evaluate(PIXEL_JS, ["canvas.trustmap", walled]) + frame.evaluate(PIXEL_JS, [MAP, walled])
+    on_open = frame.evaluate(PIXEL_JS, ["canvas.trustmap", opened]) + frame.evaluate(PIXEL_JS, [MAP, opened])
     assert all(_dark(rgb) for rgb in on_walls), "a wall between two cells is not drawn as a line"
     assert not any(_dark(rgb) for rgb in on_open), "a line is drawn where the two cells are joined"
     assert not page.errors
@@ -231,7 +266,7 @@ def test_trust_two_teachers_side_by_side(page, served_store, small_store):
     exp4 = small_store.by_preset["exp4"][0]
     open_view(page, served_store, f"trust?run={exp4}", PLAYER)
     frame = player_frame(page)
-    assert frame.locator("canvas.trustmap").count() == 2
+    assert frame.locator(TRAJ).count() == 2 and frame.locator(MAP).count() == 2   # two teachers, both views each
     teal = frame.evaluate(COLOR_COUNT_JS, ["canvas.trustmap", [0x17, 0xbe, 0xcf], 30])   # teacher B's zone
     assert teal > 20
     shot(page, "trust_exp4_two_teachers")
@@ -255,6 +290,7 @@ def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
     page.get_by_role("button", name="Show in the embedded viewer").click()
     viewer = page.wait_for_selector('iframe[title^="Rerun web viewer"]', timeout=60_000)
     src = viewer.get_attribute("src")
+    assert viewer.bounding_box()["height"] >= 1000          # tall enough for the maze to be usable
     assert src.startswith("http://127.0.0.1:") and "url=rerun%2Bhttp%3A%2F%2F127.0.0.1" in src
     with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
         assert r.status == 200
@@ -267,6 +303,11 @@ def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
     page.get_by_role("button", name="Stop the viewer").click()
     settle(page)
     assert page.locator('iframe[title^="Rerun web viewer"]').count() == 0
+    # the buttons follow the stopped viewer at once: no "Restart", no "Stop", the start button again
+    assert page.get_by_role("button", name="Show in the embedded viewer").count() == 1
+    assert page.get_by_role("button", name="Stop the viewer").count() == 0
+    assert page.get_by_role("button", name="Restart the viewer").count() == 0
+    assert "The viewer is stopped" in page.locator('[data-testid="stMain"]').inner_text()
 
     open_view(page, served_store, f"replay?run={served_store['unrecorded']}", '[data-testid="stAlert"]')
     assert "has no recording" in page.locator('[data-testid="stAlert"]').first.inner_text()

@@ -76,10 +76,13 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
 
     series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
-    if facet and panel_swaps and x == "episode":
-        parts.append(pl.DataFrame({"kind": ["swap"] * len(panel_swaps), "facet": list(panel_swaps),
-                                   "x": [float(e) for e in panel_swaps.values()],
-                                   "run_id": [f"teacher swap (episode {e})" for e in panel_swaps.values()]}))
+    # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row).
+    swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
+    if swap_rows and x == "episode":
+        parts.append(pl.DataFrame({"kind": ["swap"] * len(swap_rows), "facet": list(swap_rows),
+                                   "x": [float(e) for e in swap_rows.values()],
+                                   "run_id": [f"teacher swap (episode {e})" for e in swap_rows.values()]},
+                                  schema={"kind": pl.String, "facet": pl.String, "x": pl.Float64, "run_id": pl.String}))
     frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
     palette = [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(series))]
@@ -144,15 +147,10 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
             x="x:Q", y=alt.Y("center:Q", scale=scale), color=color,
             opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
-    if facet and panel_swaps and x == "episode":
+    if swap_rows and x == "episode":
         layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="x:Q"))
         layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
             x="x:Q", y=alt.value(8), text="run_id:N"))
-    elif swap_episode is not None and x == "episode":
-        # a datum rule shares the layers' (empty) data, so it survives faceting
-        layers.append(alt.Chart().mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))
-        layers.append(alt.Chart().mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
-            x=alt.datum(swap_episode), y=alt.value(8), text=alt.datum(f"teacher swap (episode {swap_episode})")))
     # Named views: a selection lives in one layer (see _own_views).
     names = {id(layer): f"curves_layer{i}" for i, layer in enumerate(layers)}
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
@@ -162,8 +160,9 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
             facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=frame)
     else:
         main = alt.layer(*layers, data=frame).properties(width=width, height=height)
+    svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
-        return _own_views(main.properties(title=title), owners)
+        return _own_views(main.properties(title=title, **svg), owners)
     extra = {"detail": "facet:N"} if facet else {}
     strip = alt.Chart(frame).transform_filter(alt.datum.kind == "curve").mark_line(strokeWidth=1).encode(
         x=alt.X("x:Q", axis=_axis_x(x, title=f"drag here to zoom on a range of {X_TITLES.get(x, x)}"),
@@ -171,7 +170,7 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         y=alt.Y("center:Q", scale=scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56)
-    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title), owners)
+    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), owners)
 
 
 def _field(name: str) -> str:
@@ -372,13 +371,13 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
                                  (pl.col("col") + 0.85).alias("x1"), (pl.col("row") + 0.15).alias("y1"))
         layers.append(alt.Chart(hatch).mark_rule(color=UNVISITED_HATCH, strokeWidth=max(0.6, cell / 8)).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
-    if segments is not None:
-        layers.append(wall_lines_layer(segments, n, qx, qy, cell))
     if show_path and path:
         outline = path_outline(path, n)
         frame = pl.DataFrame({"x0": outline[:, 0], "y0": outline[:, 1], "x1": outline[:, 2], "y1": outline[:, 3]})
         layers.append(alt.Chart(frame).mark_rule(color=PATH_COLOR, strokeWidth=max(1.0, min(1.6, cell / 5))).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
+    if segments is not None:
+        layers.append(wall_lines_layer(segments, n, qx, qy, cell))
     if zones:
         rects = zone_rects(zones, n)
         names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
@@ -473,8 +472,10 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
         box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})
         layers.append(alt.Chart(box).mark_rect(fillOpacity=0, stroke="black", strokeWidth=2.5).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q"))
-    return alt.layer(*layers).resolve_scale(x="independent", y="independent", color="independent",
-                                            stroke="independent").properties(title=title)
+    chart = alt.layer(*layers).resolve_scale(x="independent", y="independent", color="independent",
+                                             stroke="independent").properties(title=title)
+    # a clickable map renders as SVG: each cell is an element the browser (and a test) can aim at
+    return chart.properties(usermeta={"embedOptions": {"renderer": "svg"}}) if select else chart
 
 
 def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, title: str = "",

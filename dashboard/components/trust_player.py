@@ -380,18 +380,18 @@ _TEMPLATE = r"""<!doctype html>
       const s = Math.max(1, cell * 0.34);
       for (let i = 0; i < nn; i++) if (onTraj[i]) ctx.fillRect((i % n) * cell + (cell - s) / 2, Math.floor(i / n) * cell + (cell - s) / 2, s, s);
     }
-    // walls between cells (thin walls) and the outer border, as lines on top of the cells
-    ctx.strokeStyle = P.colors.wall; ctx.lineWidth = Math.max(1.5, cell * 0.16); ctx.lineCap = "square"; ctx.beginPath();
-    const sg = p.pp.segments;
-    for (let j = 0; j < sg.length; j += 4) { ctx.moveTo(sg[j] * cell, sg[j + 1] * cell); ctx.lineTo(sg[j + 2] * cell, sg[j + 3] * cell); }
-    ctx.rect(0.5, 0.5, px - 1, px - 1); ctx.stroke(); ctx.lineCap = "butt";
-    // the optimal path: a thin outline around its cells, their colour stays visible
+    // the optimal path: a thin outline around its cells (their colour stays visible), under the walls
     const ol = p.pp.outline;
     if (ol.length) {
       ctx.strokeStyle = P.colors.path; ctx.lineWidth = Math.max(1, Math.min(1.6, cell * 0.12)); ctx.beginPath();
       for (let j = 0; j < ol.length; j += 4) { ctx.moveTo(ol[j] * cell, ol[j + 1] * cell); ctx.lineTo(ol[j + 2] * cell, ol[j + 3] * cell); }
       ctx.stroke();
     }
+    // walls between cells (thin walls) and the outer border, as lines on top of the cells
+    ctx.strokeStyle = P.colors.wall; ctx.lineWidth = Math.max(1.5, cell * 0.16); ctx.lineCap = "square"; ctx.beginPath();
+    const sg = p.pp.segments;
+    for (let j = 0; j < sg.length; j += 4) { ctx.moveTo(sg[j] * cell, sg[j + 1] * cell); ctx.lineTo(sg[j + 2] * cell, sg[j + 3] * cell); }
+    ctx.rect(0.5, 0.5, px - 1, px - 1); ctx.stroke(); ctx.lineCap = "butt";
     for (const z of p.pp.zones) {
       ctx.strokeStyle = z.color; ctx.lineWidth = z.own ? 2.6 : 1.4; ctx.setLineDash(z.own ? [] : [4, 3]);
       ctx.strokeRect(z.x0 * cell + 1, z.y0 * cell + 1, (z.x1 - z.x0) * cell - 2, (z.y1 - z.y0) * cell - 2);
