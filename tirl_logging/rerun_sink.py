@@ -154,7 +154,8 @@ def make_blueprint(meta):
                         row_shares=[4, 1] if h_tabs else None)
     right = rrb.Vertical(*curves, texts)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[7, 3]),
-                         rrb.TimePanel(timeline="episode"), collapse_panels=False)
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline="episode", state="collapsed"))
 
 
 # ----------------------------------------------------------------------------- static logging
