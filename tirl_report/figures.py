@@ -169,7 +169,7 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("center:Q", scale=scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
-        **extra).add_params(brush).properties(width=width, height=56)
+        **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
     return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), owners)
 
 
