@@ -137,6 +137,10 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
 
 
 TRAJ, MAP = 'canvas.trustmap[data-view="primary"]', 'canvas.trustmap[data-view="secondary"]'
+# every canvas (maps, sparklines, legend) lies inside the player's frame: nothing cut off or wrapped away
+ALL_VISIBLE_JS = """() => { const W = document.documentElement.clientWidth, H = document.documentElement.clientHeight;
+  return [...document.querySelectorAll('canvas')].every(c => { const r = c.getBoundingClientRect();
+    return r.width > 0 && r.right <= W + 1 && r.bottom <= H + 1; }); }"""
 UNVISITED = [0xcf, 0xcf, 0xcf]
 MAGENTA = [0xd6, 0x24, 0x9f]
 
@@ -154,6 +158,7 @@ def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
         wall_px = frame.evaluate(COLOR_COUNT_JS, [canvas, [0x2b, 0x2b, 0x2b], 4])
         assert zone_px > 50 and path_px > 50 and wall_px > 1000, (canvas, zone_px, path_px, wall_px)
     assert frame.evaluate(DISTINCT_JS, TRAJ) > 5, "the trajectory view has no colour variation"
+    assert frame.evaluate(ALL_VISIBLE_JS), "a canvas of the player is cut off by its frame"
     assert "erroneous in its zone" in frame.inner_text(".phase")      # the teacher at 120: wrong in its zone
     assert "trust in zone (visited cells)" in frame.inner_text(".numbers")
     shot(page, "trust_swap_episode_120")
@@ -267,7 +272,9 @@ def test_trust_two_teachers_side_by_side(page, served_store, small_store):
     open_view(page, served_store, f"trust?run={exp4}", PLAYER)
     frame = player_frame(page)
     assert frame.locator(TRAJ).count() == 2 and frame.locator(MAP).count() == 2   # two teachers, both views each
-    teal = frame.evaluate(COLOR_COUNT_JS, ["canvas.trustmap", [0x17, 0xbe, 0xcf], 30])   # teacher B's zone
+    assert frame.evaluate(ALL_VISIBLE_JS), "a canvas of the player is cut off by its frame"
+    second = f'.panel:nth-child(2) {TRAJ}'                                             # teacher B's panel
+    teal = frame.evaluate(COLOR_COUNT_JS, [second, [0x17, 0xbe, 0xcf], 30])   # teacher B's zone, solid there
     assert teal > 20
     shot(page, "trust_exp4_two_teachers")
 

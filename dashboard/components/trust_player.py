@@ -209,7 +209,8 @@ def player_height(payload: dict) -> int:
     """Iframe height that fits the controls, the titles, the canvas, the sparkline, the numbers and the legend."""
     canvas = max((p["n"] * p["cell"] for p in payload["panels"]), default=0)
     spark = SPARK_PX + 8 if any(p["series"] for p in payload["panels"]) else 0
-    return canvas + spark + 170
+    narrow = 40 if len(payload["panels"]) > 1 else 0    # titles and numbers wrap in narrower panels
+    return canvas + spark + 170 + narrow
 
 
 def player_html(payload: dict) -> str:
@@ -232,16 +233,17 @@ _TEMPLATE = r"""<!doctype html>
   .controls select { font: inherit; }
   .episode { font-variant-numeric: tabular-nums; min-width: 120px; font-weight: 600; }
   .fps { color: #808495; font-variant-numeric: tabular-nums; min-width: 54px; }
-  .panels { display: flex; gap: 22px; flex-wrap: wrap; }
+  .panels { display: flex; gap: 22px; flex-wrap: nowrap; overflow-x: auto; }
   .panel { display: flex; flex-direction: column; gap: 3px; }
   .title { font-weight: 600; }
   .note { color: #a0522d; }
   .phase { color: #808495; min-height: 18px; }
   .phase.erroneous { color: #c0392b; font-weight: 600; }
   .maps { display: flex; gap: 10px; }
-  .view { display: flex; flex-direction: column; gap: 2px; }
-  .viewtitle { color: #555; font-size: 12px; }
-  .numbers { font-variant-numeric: tabular-nums; color: #333; min-height: 18px; }
+  .view { display: flex; flex-direction: column; gap: 2px; align-items: flex-start; }
+  .viewtitle { color: #555; font-size: 12px; white-space: nowrap; overflow: hidden; text-overflow: ellipsis; }
+  .numbers { font-variant-numeric: tabular-nums; color: #333; min-height: 18px; font-size: 12px; }
+  .title, .phase, .note, .numbers { overflow: hidden; }
   canvas { display: block; }
   .legend { display: flex; align-items: center; gap: 6px; color: #555; margin-top: 6px; flex-wrap: wrap; }
   .swatch { display: inline-block; width: 12px; height: 12px; vertical-align: -2px; margin-right: 4px; }
@@ -286,7 +288,7 @@ _TEMPLATE = r"""<!doctype html>
   let lo = Infinity, hi = -Infinity;
   const panels = P.panels.map((pp) => {
     const n = pp.n, cell = pp.cell, px = n * cell;
-    const el = document.createElement("div"); el.className = "panel";
+    const el = document.createElement("div"); el.className = "panel"; el.style.width = `${2 * px + 10}px`;
     const title = document.createElement("div"); title.className = "title"; title.textContent = pp.title;
     const phase = document.createElement("div"); phase.className = "phase";
     el.append(title);
@@ -297,7 +299,7 @@ _TEMPLATE = r"""<!doctype html>
     for (const kind of ["primary", "secondary"]) {
       const v = document.createElement("div"); v.className = "view";
       const vt = document.createElement("div"); vt.className = "viewtitle";
-      const c = makeCanvas(px, kind); v.append(vt, c); maps.append(v);
+      const c = makeCanvas(px, kind); vt.style.width = `${px}px`; vt.title = ""; v.append(vt, c); maps.append(v);
       views.push({ box: v, title: vt, canvas: c, ctx: c.getContext("2d") });
     }
     el.append(maps);
@@ -401,7 +403,7 @@ _TEMPLATE = r"""<!doctype html>
       if (!pt) continue;
       ctx.fillStyle = col; ctx.beginPath(); ctx.arc((pt[1] + 0.5) * cell, (pt[0] + 0.5) * cell, Math.max(2.5, Math.min(7, cell * 0.32)), 0, 6.3); ctx.fill();
     }
-    v.title.textContent = VIEW_TITLES[kind];
+    v.title.textContent = VIEW_TITLES[kind]; v.title.title = VIEW_TITLES[kind];
   }
 
   function seriesAt(s, fi) { return fi < 0 ? null : s.values[fi]; }

@@ -176,6 +176,7 @@ column_config = {c: st.column_config.NumberColumn(alias, help=why, format="%.3g"
                  for c, alias, why in METRICS if c in shown_cols}
 column_config.update({
     "id": st.column_config.TextColumn("id", help="the run id's hash: <experiment>-sp<sparsity>-s<seed>-<id>"),
+    "teacher_setup": st.column_config.TextColumn("teacher set-up"),
     "flag": st.column_config.TextColumn("trapped / cut", help="trapped: stopped by the guard; cut ×N: N episodes "
                                                              "cut at the step limit"),
     "final10": st.column_config.NumberColumn("final length", format="%.1f", help="mean steps of the last 10 episodes"),

@@ -127,7 +127,7 @@ if large:
 for s in swaps:
     st.caption(f"Teacher swap at episode {s}: " + " → ".join(f"{lab} from {st_}" for st_, lab, _ in
                                                            data.phases(maze_doc, panels[0][1])) + ".")
-canvas_px = 380 if len(panels) == 1 else 240
+canvas_px = 380 if len(panels) == 1 else 210     # two panels of two views side by side fit the page
 with st.spinner("reading the maps and trajectories…"):
     payload = data.attempt("the trust maps", data.player_payload, k, tuple(panels), titles, with_trajectory, canvas_px)
 if payload is not None:
