@@ -30,28 +30,42 @@ def server_side(root: Path, repeats: int) -> None:
     at = AppTest.from_file(str(REPO / "dashboard" / "app.py"), default_timeout=600)
     at.switch_page("views/compare.py")
 
+    def view_time() -> str:
+        """The view's own figure: the script run from its first line to the summary table."""
+        return next((c.value.split("computed in ")[1].split(" s")[0] for c in at.caption if "computed in" in c.value), "?")
+
     def timed(label: str, action) -> float:
         t = time.perf_counter()
         action()
         dt = time.perf_counter() - t
         assert not at.exception, [e.value for e in at.exception]
-        print(f"  {label:44s} {dt:6.2f} s")
+        print(f"  {label:48s} {dt:6.2f} s   (view: {view_time()} s)")
         return dt
 
-    runs = None
-    print(f"Compare over {root} (AppTest, server side)")
+    print(f"Compare over {root} (AppTest, server side: the rerun's wall time, and the view's own timer)")
     timed("first load (cold caches)", at.run)
     caption = next(c.value for c in at.caption if "runs in" in c.value)
     runs = caption.split(" runs in")[0]
     warm = [timed(f"rerun, warm ({i + 1})", at.run) for i in range(repeats)]
-    timed("smoothing 1 -> 11 (curves recomputed)", lambda: at.slider(key="compare_smooth").set_value(11).run())
-    timed("group by variant (curves + summary)", lambda: at.multiselect(key="compare_group").set_value(["variant"]).run())
-    timed("group by experiment, sparsity again (cached)",
-          lambda: at.multiselect(key="compare_group").set_value(["experiment", "sparsity"]).run())
-    timed("IQM", lambda: at.radio(key="compare_estimator").set_value("iqm").run())
-    timed("per-seed lines on", lambda: at.toggle(key="compare_per_seed").set_value(True).run())
-    timed("experiment = exp2 only", lambda: at.multiselect(key="compare_experiments").set_value(["exp2"]).run())
-    print(f"  ({runs} runs; warm rerun median {statistics.median(warm):.2f} s)")
+    changes = [
+        ("smoothing 1 -> 11 (curves recomputed)", lambda: at.slider(key="compare_smooth").set_value(11).run()),
+        ("center: median", lambda: at.radio(key="compare_estimator").set_value("median").run()),
+        ("center: IQM", lambda: at.radio(key="compare_estimator").set_value("iqm").run()),
+        ("x axis: environment steps", lambda: at.radio(key="compare_x").set_value("steps").run()),
+        ("every reading (variant joins the groups)", lambda: at.multiselect(key="compare_readings").set_value([]).run()),
+        ("group by variant (curves + summary)", lambda: at.multiselect(key="compare_group").set_value(["variant"]).run()),
+        ("group by experiment, sparsity, variant",
+         lambda: at.multiselect(key="compare_group").set_value(["experiment", "sparsity", "variant"]).run()),
+        ("one panel per experiment", lambda: at.toggle(key="compare_facet").set_value(True).run()),
+        ("per-seed lines on", lambda: at.toggle(key="compare_per_seed").set_value(True).run()),
+        ("runs with cut episodes off", lambda: at.toggle(key="compare_cuts").set_value(False).run()),
+        ("episode range 100-160", lambda: at.slider(key="compare_range").set_value((100, 160)).run()),
+        ("experiment = exp2 only", lambda: at.multiselect(key="compare_experiments").set_value(["exp2"]).run()),
+    ]
+    changed = [timed(label, action) for label, action in changes]
+    print(f"  ({runs} runs; warm rerun median {statistics.median(warm):.2f} s; control changes: median "
+          f"{statistics.median(changed):.2f} s, max {max(changed):.2f} s; load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())})")
 
 
 def browser(root: Path) -> None:
@@ -65,7 +79,7 @@ def browser(root: Path) -> None:
         const c = el.querySelector('canvas');
         if (c && c.width) { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
           for (let i = 3; i < d.length; i += 400) if (d[i] > 0) return true; return false; }
-        return !!el.querySelector('svg path'); }"""
+        return !!el.querySelector('svg g.curves_layer2_0_marks path'); }"""   # the center lines drawn
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
@@ -95,7 +109,7 @@ def browser(root: Path) -> None:
             print(f"  {'(baseline: page load of the empty Report view)':44s} {time.perf_counter() - t:6.2f} s")
             page.goto(f"http://127.0.0.1:{port}/compare")
             page.wait_for_function(painted, timeout=600_000, polling=50)
-            toggle = page.get_by_text("log y")
+            toggle = page.get_by_text("log y", exact=True)
             t = time.perf_counter()
             toggle.click()
             page.wait_for_timeout(150)
@@ -154,3 +168,4 @@ if __name__ == "__main__":
     server_side(args.root, args.repeats)
     if args.browser:
         browser(args.root)
+    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
