@@ -15,24 +15,27 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from .records import ACTOR, BEHAVIOUR_CODES, STEP_COLUMNS, TEACHER_COLUMNS  # noqa: F401 (ACTOR re-exported)
+from .records import ACTOR, STEP_COLUMNS, TEACHER_COLUMNS  # noqa: F401 (ACTOR re-exported)
+# The random stream and the teachers' signals are compiled into run_chunk from their own modules;
+# the names are re-exported here (runner, tests and the reference step read them from the kernel).
+from .splitmix import rng_below, rng_next, rng_seed, rng_uniform, sample_index  # noqa: F401
+from .teacher_signals import (BEH_ERRONEOUS, BEH_EXPERT, BEH_SILENT, ERR_DELAY, ERR_FB, ERR_INSTR,  # noqa: F401
+                              FB_DELAY, FB_FAVOUR, FB_FLIP, FB_SIGMOID, WRONG_FIXED, WRONG_RANDOM, WRONG_READING,
+                              WRONG_SOFTMAX, _teacher_action, _teacher_feedback, draw, teacher_behaviour)
 
 # Option codes (runner.CHOICES maps the config strings onto them).
 GATE_SIGNED, GATE_ABS, GATE_NONE = 0, 1, 2
 NOFB_SKIP, NOFB_ZERO = 0, 1
 TRUST_AT_S, TRUST_AT_SPREV = 0, 1
-WRONG_FIXED, WRONG_RANDOM = 0, 1
 SAMPLE_WITH, SAMPLE_WITHOUT = 0, 1
 APPLY_SEQUENTIAL, APPLY_BATCH = 0, 1
 TRUST_MODEL, TRUST_OFF, TRUST_ORACLE = 0, 1, 2
-# numba freezes globals at compile time and its cache keys on this file only: the codes are
-# contract values (records.BEHAVIOUR_CODES) that never change meaning.
-BEH_EXPERT, BEH_ERRONEOUS, BEH_SILENT = (BEHAVIOUR_CODES[b] for b in ("expert", "erroneous", "silent"))
+EXT_SIMULATED = -2  # Context.ext_instr[k]: no caller instruction for teacher k (session.Session), the draw stands
 
 # Indexes into the kernel's small parameter/context vectors.
 HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR = range(10)
 OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST = range(9)
-ENV_START, ENV_GOAL, ENV_CUT = range(3)
+ENV_START, ENV_CUT = range(2)
 CTX_STATE, CTX_STEP, CTX_GLOBAL, CTX_EPISODE, CTX_HAS_PREV, CTX_SPREV, CTX_APREV, CTX_COUNT, CTX_WRITE = range(9)
 CNT_INSTR, CNT_FOLLOWED, CNT_IGNORED, CNT_FB_POS, CNT_FB_NEG, CNT_TRUST_UPD = range(6)
 RB_HAS_PREV, RB_SPREV, RB_APREV, RB_S, RB_A, RB_S2, RB_DONE = range(7)
@@ -40,51 +43,18 @@ RB_HAS_PREV, RB_SPREV, RB_APREV, RB_S, RB_A, RB_S2, RB_DONE = range(7)
 # The kernel's arguments, grouped and named (numba passes a namedtuple of arrays as one argument).
 # The output buffers are named after records.STEP_COLUMNS / TEACHER_COLUMNS and written by name,
 # so a column can never receive another column's values.
-Env = namedtuple("Env", ["nxt", "opt", "env_i", "env_f", "hp", "opts"])
-TeacherArrays = namedtuple("TeacherArrays", ["zone", "wrong", "p_instr", "p_fb", "behaviour"])
+Env = namedtuple("Env", ["nxt", "p_cum", "n_out", "rew", "term", "opt", "env_i", "hp", "opts"])  # tabular.TabularEnv
+# Teachers' error models (error_models.py): per-state probabilities that the model takes charge of an
+# instruction / a feedback, the correctness the oracle uses, per-teacher modes (ERR_*), boltzmann's
+# tables, and the (state, action) history of the episode that delayed feedback judges.
+TeacherArrays = namedtuple("TeacherArrays", ["zone", "wrong", "p_instr", "p_fb", "behaviour", "p_wrong_i",
+                                             "p_wrong_f", "correct", "err_mode", "instr_probs", "fb_pos", "lag_sa"])
 Learned = namedtuple("Learned", ["prefs", "pi", "v", "h", "h_dist", "trust"])
 Replay = namedtuple("Replay", ["rb_i", "rb_r", "rb_f", "rb_fg"])
-Context = namedtuple("Context", ["ctx", "ctx_f", "ctx_fg", "ep_f", "counters", "rng"])
+Context = namedtuple("Context", ["ctx", "ctx_f", "ctx_fg", "ep_f", "counters", "rng", "ext_instr"])
 ARRAY_GROUPS = (Env, TeacherArrays, Learned, Replay, Context)
 StepBuffers = namedtuple("StepBuffers", [c[0] for c in STEP_COLUMNS])
 TeacherBuffers = namedtuple("TeacherBuffers", [c[0] for c in TEACHER_COLUMNS])
-
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
-_MIX2 = np.uint64(0x94D049BB133111EB)
-_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
-_INV53 = 1.0 / 9007199254740992.0
-
-
-# ----------------------------------------------------------------------------- randomness
-
-@njit(cache=True)
-def rng_seed(state, seed):
-    """Seed a splitmix64 state (uint64[1]) from a non-negative integer seed."""
-    state[0] = np.uint64(seed) ^ np.uint64(0x5DEECE66D)
-    rng_next(state)
-
-
-@njit(cache=True)
-def rng_next(state):
-    state[0] = state[0] + _GOLDEN
-    z = state[0]
-    z = (z ^ (z >> _S30)) * _MIX1
-    z = (z ^ (z >> _S27)) * _MIX2
-    return z ^ (z >> _S31)
-
-
-@njit(cache=True)
-def rng_uniform(state):
-    """Uniform float in [0, 1) with 53 random bits."""
-    return np.float64(rng_next(state) >> _S11) * _INV53
-
-
-@njit(cache=True)
-def rng_below(state, n):
-    """Uniform integer in [0, n)."""
-    return min(int(rng_uniform(state) * n), n - 1)
-
 
 # ----------------------------------------------------------------------------- update rules
 
@@ -148,7 +118,7 @@ def trust_at(h_dist, k, pi, st):
 
 @njit(cache=True)
 def critic_td(r, v_s, v_next, gamma, done):
-    """delta_agent = r + gamma * V(s') - V(s); V(s') = 0 at the terminal goal."""
+    """delta_agent = r + gamma * V(s') - V(s); V(s') = 0 where the episode terminates (the goal)."""
     return r + (0.0 if done else gamma * v_next) - v_s
 
 
@@ -204,73 +174,6 @@ def mtis_probabilities(instructed, trust, threshold, trust_off, out):
     return n_valid
 
 
-@njit(cache=True)
-def sample_index(probs, u):
-    """Index drawn from a probability vector with the uniform number u."""
-    acc = 0.0
-    last = 0
-    for i in range(probs.shape[0]):
-        if probs[i] > 0.0:
-            last = i
-            acc += probs[i]
-            if u < acc:
-                return i
-    return last
-
-
-@njit(cache=True)
-def teacher_behaviour(code, in_zone):
-    """What a teacher in behaviour ``code`` does at a state: (speaks, erroneous).
-
-    The one place a behaviour's meaning is coded (described in ``teachers.BEHAVIOURS``). A teacher
-    that speaks draws an instruction and a feedback with its sparsities; an erroneous signal is a
-    wrong instruction (``_teacher_action``) and flipped feedback, and the oracle-trust baseline
-    (reading.trust=oracle) gives it trust 0.
-    """
-    if code == BEH_SILENT:
-        return False, False
-    if code == BEH_ERRONEOUS:
-        return True, in_zone
-    return True, False
-
-
-@njit(cache=True)
-def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode):
-    """The instruction a teacher gives at a state: an optimal action, or a wrong one in its zone.
-
-    Returns -1 (no instruction) where an erroneous teacher cannot be wrong: every action optimal.
-    """
-    n_act = opt_row.shape[0]
-    if not erroneous:
-        n_opt = 0
-        for a in range(n_act):
-            if opt_row[a]:
-                n_opt += 1
-        pick = rng_below(rng, n_opt)
-        for a in range(n_act):
-            if opt_row[a]:
-                if pick == 0:
-                    return a
-                pick -= 1
-        return 0
-    if wrong_mode == WRONG_FIXED:
-        return wrong_fixed
-    # A fresh wrong action each time, from the same candidates as the fixed table (non-optimal).
-    n_wrong = 0
-    for a in range(n_act):
-        if not opt_row[a]:
-            n_wrong += 1
-    if n_wrong == 0:
-        return -1
-    pick = rng_below(rng, n_wrong)
-    for a in range(n_act):
-        if not opt_row[a]:
-            if pick == 0:
-                return a
-            pick -= 1
-    return -1
-
-
 # ----------------------------------------------------------------------------- the step loop
 
 @njit(cache=True, nogil=True)  # only arrays inside: the sinks' writer threads run beside it
@@ -282,12 +185,15 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     learned state, the replay buffer, the episode context and the RNG live in the arrays passed in,
     so calling again continues exactly.
     """
-    nxt, opt, env_i, env_f, hp, opts = env.nxt, env.opt, env.env_i, env.env_f, env.hp, env.opts
+    nxt, p_cum, n_out, rew, term, opt = env.nxt, env.p_cum, env.n_out, env.rew, env.term, env.opt
+    env_i, hp, opts = env.env_i, env.hp, env.opts
     zone, wrong, p_instr, p_fb, behaviour = teachers.zone, teachers.wrong, teachers.p_instr, teachers.p_fb, teachers.behaviour
+    p_wrong_i, p_wrong_f, correct, err_mode = teachers.p_wrong_i, teachers.p_wrong_f, teachers.correct, teachers.err_mode
+    instr_probs, fb_pos, lag_sa = teachers.instr_probs, teachers.fb_pos, teachers.lag_sa
     prefs, pi, v, h, h_dist, trust = learned.prefs, learned.pi, learned.v, learned.h, learned.h_dist, learned.trust
     rb_i, rb_r, rb_f, rb_fg = replay.rb_i, replay.rb_r, replay.rb_f, replay.rb_fg
-    ctx, ctx_f, ctx_fg, ep_f, counters, rng = (context.ctx, context.ctx_f, context.ctx_fg, context.ep_f,
-                                               context.counters, context.rng)
+    ctx, ctx_f, ctx_fg, ep_f, counters, rng, ext_instr = (context.ctx, context.ctx_f, context.ctx_fg, context.ep_f,
+                                                          context.counters, context.rng, context.ext_instr)
     o_episode, o_step, o_global, o_state, o_action = out.episode, out.step, out.global_step, out.state, out.action
     o_reward, o_next, o_terminal, o_chooser, o_td_agent = (out.reward, out.next_state, out.terminal, out.chooser,
                                                            out.td_agent)
@@ -300,8 +206,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     batch, buf_size = opts[OPT_BATCH], opts[OPT_BUFFER]
     gate, nofb, trust_state, wrong_mode = opts[OPT_GATE], opts[OPT_NOFB], opts[OPT_TRUST_STATE], opts[OPT_WRONG]
     sampling, apply_mode, trust_mode = opts[OPT_SAMPLING], opts[OPT_APPLY], opts[OPT_TRUST]
-    start, goal, cut = env_i[ENV_START], env_i[ENV_GOAL], env_i[ENV_CUT]
-    step_reward, goal_reward = env_f[0], env_f[1]
+    start, cut = env_i[ENV_START], env_i[ENV_CUT]
 
     instr = np.empty(n_teachers, dtype=np.int64)
     instructed = np.zeros(n_teachers, dtype=np.bool_)
@@ -319,14 +224,17 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         for k in range(n_teachers):
             instr[k] = -1
             instructed[k] = False
-            speaks, erroneous = teacher_behaviour(behaviour[k], zone[k, s])
+            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_i[k, s], rng)
             if speaks and rng_uniform(rng) < p_instr[k]:
-                instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, wrong_mode)
+                mode = wrong_mode if err_mode[k, ERR_INSTR] == WRONG_READING else err_mode[k, ERR_INSTR]
+                instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, mode, instr_probs, k, s)
                 instructed[k] = instr[k] >= 0
+            if ext_instr[k] != EXT_SIMULATED:  # a caller's word replaces the draw (the draws stay in order)
+                instr[k], instructed[k] = ext_instr[k], ext_instr[k] >= 0
             if trust_mode == TRUST_MODEL:
                 trust_now[k] = trust[k, s]
-            elif trust_mode == TRUST_ORACLE:
-                trust_now[k] = 0.0 if erroneous else 1.0
+            elif trust_mode == TRUST_ORACLE:  # the teacher's true correctness at s
+                trust_now[k] = correct[k, s] if behaviour[k] == BEH_ERRONEOUS else 1.0
             else:
                 trust_now[k] = 1.0
         # ---- action selection (Algorithms 5 and 6)
@@ -346,9 +254,10 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             chosen = ACTOR
             a = sample_index(pi[s], rng_uniform(rng))
         # ---- environment
-        s2 = nxt[s, a]
-        done = s2 == goal
-        r = goal_reward if done else step_reward
+        m, u = 0, (rng_uniform(rng) if n_out[s, a] > 1 else 0.0)  # a draw only where there are several outcomes
+        while m < n_out[s, a] - 1 and u >= p_cum[s, a, m]:
+            m += 1
+        s2, done, r = nxt[s, a, m], term[s, a, m], rew[s, a, m]
         # ---- the record (TD errors seen at step time, before this step's updates)
         o_episode[written] = ctx[CTX_EPISODE]
         o_step[written] = ctx[CTX_STEP]
@@ -360,16 +269,17 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         o_terminal[written] = done
         o_chooser[written] = chosen
         o_td_agent[written] = critic_td(r, v[s], v[s2], gamma, done)
+        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 0] = s   # what delayed feedback will judge
+        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 1] = a
         # ---- teachers' evaluative feedback on (s, a)
         for k in range(n_teachers):
             f = 0
-            speaks, erroneous = teacher_behaviour(behaviour[k], zone[k, s])
+            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_f[k, s], rng)
             if speaks and rng_uniform(rng) < p_fb[k]:
-                good = opt[s, a]
-                if erroneous:
-                    good = not good
-                f = 1 if good else -1
-                counters[k, CNT_FB_POS if good else CNT_FB_NEG] += 1
+                f = _teacher_feedback(rng, opt, s, a, erroneous, err_mode[k, ERR_FB], wrong[k, s], fb_pos, k,
+                                      lag_sa, ctx[CTX_STEP], err_mode[k, ERR_DELAY])
+                if f != 0:
+                    counters[k, CNT_FB_POS if f > 0 else CNT_FB_NEG] += 1
             o_instr[k, written] = instr[k]
             o_fb[k, written] = f
             o_trust[k, written] = trust_now[k]
@@ -484,7 +394,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         ctx[CTX_GLOBAL] += 1
         ctx[CTX_STEP] += 1
         if done or ctx[CTX_STEP] >= cut:
-            ctx[CTX_STATE] = start
+            ctx[CTX_STATE] = start  # runner.Engine.step draws another one where the env has several
             ctx[CTX_STEP] = 0
             ctx[CTX_EPISODE] += 1
             ctx[CTX_HAS_PREV] = 0
@@ -494,3 +404,38 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             return written, True
         ctx[CTX_STATE] = s2
     return written, False
+
+
+# ----------------------------------------------------------------------------- the cache of run_chunk
+
+COMPILED_IN = ("splitmix.py", "teacher_signals.py")   # modules whose functions run_chunk compiles in
+
+
+def _drop_stale_cache() -> None:
+    """numba's cache keys on this file only, yet run_chunk carries the compiled functions of
+    COMPILED_IN: when their source changes, its cached code is dropped (their digest is kept beside
+    the cache), so an edit there is never run stale."""
+    import hashlib
+    import os
+    from pathlib import Path
+    here = Path(__file__).parent
+    digest = hashlib.sha256(b"".join((here / name).read_bytes() for name in COMPILED_IN)).hexdigest()
+    cache = getattr(run_chunk, "_cache", None)
+    if cache is None or not hasattr(cache, "flush"):   # caching off (NUMBA_DISABLE_JIT) or another numba
+        return
+    stamp = Path(cache._cache_path) / "kernel.run_chunk.compiled_in"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        cache.flush()
+        tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp)
+    except OSError:   # a read-only cache folder: numba does not cache there either
+        pass
+
+
+_drop_stale_cache()

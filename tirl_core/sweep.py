@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import math
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -20,6 +21,8 @@ from typing import Callable, ContextManager, Iterable
 
 from .config import ConfigError, RunConfig, load_config
 from .runner import run, run_id_for
+
+MAX_GRID_POINTS = 100_000  # each point is a resolved config in memory and a run folder in the store
 
 
 # ----------------------------------------------------------------------------- grid
@@ -64,6 +67,8 @@ def expand_grid(presets: Iterable[str | None], sparsities: Iterable[float | None
                 set_axes: Iterable[str] = (), fixed_sets: Iterable[str] = (),
                 config_file: str | None = None) -> list[GridPoint]:
     """Every combination, resolved and validated; duplicates (same run id) are kept once."""
+    presets, sparsities = list(presets), list(sparsities)
+    seeds = seeds if isinstance(seeds, range) else list(seeds)  # a range is counted, never listed first
     axes = []
     for assignment in set_axes:
         if "=" not in assignment:
@@ -73,16 +78,23 @@ def expand_grid(presets: Iterable[str | None], sparsities: Iterable[float | None
         if not vals:
             raise ConfigError(f"--set {key}: no values given")
         axes.append([f"{key}={v}" for v in vals])
+    size = len(presets) * len(sparsities) * len(seeds) * math.prod(len(a) for a in axes)
+    if size > MAX_GRID_POINTS:
+        raise ConfigError(f"the sweep grid has {size:,} points, at most {MAX_GRID_POINTS:,} are supported "
+                          "(fewer seeds, sparsities or --set values)")
     points, seen = [], set()
-    for preset, sparsity, combo, seed in itertools.product(list(presets), list(sparsities),
-                                                           list(itertools.product(*axes)), list(seeds)):
+    for preset, sparsity, combo, seed in itertools.product(presets, sparsities,
+                                                           list(itertools.product(*axes)), seeds):
         sets = tuple(fixed_sets) + tuple(combo)
         cfg = load_config(preset, config_file, list(sets), sparsity, seed)
+        if cfg.env.is_gym:   # as tirl run --env: the env's experiment folder, zones fitted, no recording
+            from .gym_tasks import for_env
+            cfg = for_env(cfg)
         rid = run_id_for(cfg)
         if rid in seen:
             continue
         seen.add(rid)
-        points.append(GridPoint(preset, sparsity, seed, sets, cfg, rid))
+        points.append(GridPoint(preset, sparsity, seed, sets, cfg, rid, {"rerun": False} if cfg.env.is_gym else {}))
     if not points:
         raise ConfigError("the sweep grid expands to zero runs")
     return points
@@ -139,29 +151,33 @@ class SweepResult:
 
 def run_sweep(points: list[GridPoint], executor, *, sink_factory: Callable,
               is_complete: Callable[[GridPoint], bool], lock: Callable[[GridPoint], ContextManager[bool]],
-              progress=None) -> SweepResult:
+              progress=None, on_outcome: Callable[[RunOutcome], None] | None = None) -> SweepResult:
     """Run every point not yet complete in the store on ``executor`` (an ``executors.Executor``).
 
     ``sink_factory``, ``is_complete`` and ``lock`` must be picklable (module-level functions or
     partials of them): workers call them, under the run's lock. ``progress``: a
     ``progress.ProgressBar`` over the points (skipped ones count as done), or None.
+    ``on_outcome``: called in this process with each run's outcome as it lands (the CLI publishes
+    the sweep's state with it).
     """
     t0 = time.perf_counter()
     todo = [p for p in points if not is_complete(p)]
     skipped = [p.run_id for p in points if p not in todo]
     done = failures = 0
 
-    def on_outcome(outcome: RunOutcome) -> None:
+    def landed(outcome: RunOutcome) -> None:
         nonlocal done, failures
         done += 1
         failures += outcome.status == "failed"
         if progress is not None:
             progress.update(len(skipped) + done, f"({len(skipped)} already complete)  failures {failures}")
+        if on_outcome is not None:
+            on_outcome(outcome)
 
     if progress is not None:
         progress.update(len(skipped), f"({len(skipped)} already complete)  failures 0")
     task = functools.partial(execute_point, sink_factory=sink_factory, is_complete=is_complete, lock=lock)
-    outcomes, interrupted = executor.run(task, todo, on_outcome) if todo else ([], False)
+    outcomes, interrupted = executor.run(task, todo, landed) if todo else ([], False)
     if progress is not None:
         progress.close()
     return SweepResult(outcomes, skipped, time.perf_counter() - t0, interrupted)

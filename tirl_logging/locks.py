@@ -15,12 +15,16 @@ from pathlib import Path
 from typing import Iterator
 
 from .errors import StoreError
+from .layout import SYMLINK_RULE, store_folder
 
 LOCKS_DIR = ".locks"   # hidden: the store lists <root>/<experiment>/<run>/ folders only
 
 
 def lock_path(root: str | Path, run_id: str) -> Path:
     return Path(root) / LOCKS_DIR / f"{run_id}.lock"
+
+
+LAUNCH_LOCK = ".launch.lock"   # starts with a dot: no run id can name it
 
 
 @contextmanager
@@ -30,7 +34,28 @@ def run_lock(root: str | Path, point) -> Iterator[bool]:
     Yields True when held, False when another process holds it (the caller skips the run).
     Raises StoreError when the lock file cannot be created.
     """
-    path = lock_path(root, point.run_id)
+    with _flock(lock_path(root, point.run_id)) as held:
+        yield held
+
+
+@contextmanager
+def launch_lock(root: str | Path) -> Iterator[bool]:
+    """The store's launch lock: one ``tirl sweep --exclusive`` (what the dashboard's Launch view
+    starts) at a time per store. Yields whether it is held, like ``run_lock``."""
+    with _flock(Path(root) / LOCKS_DIR / LAUNCH_LOCK) as held:
+        yield held
+
+
+def launch_running(root: str | Path) -> bool:
+    """Is an exclusive sweep running on the store now? (Takes and drops the lock when it is free.)"""
+    with launch_lock(root) as held:
+        return not held
+
+
+@contextmanager
+def _flock(path: Path) -> Iterator[bool]:
+    if path.parent.is_symlink():  # the store's rule: no symlink inside it (the locks would land elsewhere)
+        raise StoreError(f"{path.parent} is a symlink: {SYMLINK_RULE}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
@@ -45,3 +70,11 @@ def run_lock(root: str | Path, point) -> Iterator[bool]:
         yield True
     finally:
         os.close(fd)  # closing drops the flock
+
+
+def check_writable(root: str | Path, experiments) -> None:
+    """Refuse, in one line, a store whose experiment or lock folders are symlinks (the writer and
+    the readers share that rule): a sweep says so once before running anything."""
+    root = Path(root).resolve()
+    for folder in sorted(set(experiments)) + [LOCKS_DIR]:
+        store_folder(root, root / folder)

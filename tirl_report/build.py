@@ -180,6 +180,7 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     lines += md.summary_section(verdicts)
     lines += md.method_section().splitlines() + [""]
     lines += md.protocol_section().splitlines() + [""]
+    lines += md.left_out_lines(store)
     lines += ["## Claims", ""]
     for claim in CLAIMS:
         lines += md.claim_section(claim, meas, verdicts, figs)

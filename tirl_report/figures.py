@@ -226,8 +226,8 @@ def points_ci_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi:
 # ----------------------------------------------------------------------------- maze and trust maps
 
 def _cells_frame(values: np.ndarray, walls: np.ndarray) -> pl.DataFrame:
-    n = walls.shape[0]
-    rows, cols = np.divmod(np.arange(n * n), n)
+    n_rows, n_cols = walls.shape
+    rows, cols = np.divmod(np.arange(n_rows * n_cols), n_cols)
     # NaN is not JSON: missing values travel as null
     return pl.DataFrame({"row": rows, "col": cols, "value": values.ravel().astype(np.float64),
                          "wall": walls.ravel()}).with_columns(pl.col("value").fill_nan(None))
@@ -236,7 +236,7 @@ def _cells_frame(values: np.ndarray, walls: np.ndarray) -> pl.DataFrame:
 def zone_geometries(maze_doc: dict) -> list[list[dict]]:
     """Per teacher, the zone geometries ``zone_rects`` draws, from a maze document (``Store.maze``):
     squares as they are, mask zones as their cells, any other shape as the teacher's zone mask."""
-    n = int(np.asarray(maze_doc["walls"]).shape[0])
+    shape = np.asarray(maze_doc["walls"]).shape
     out = []
     for t in maze_doc.get("teachers", []):
         geos = []
@@ -247,14 +247,15 @@ def zone_geometries(maze_doc: dict) -> list[list[dict]]:
             elif geo.get("kind") == "mask" and geo.get("cells"):
                 geos.append({"kind": "mask", "cells": geo["cells"]})
         if any(g.get("kind") not in ("square", "mask") for g in t.get("zones", [])) and mask is not None:
-            m = np.asarray(mask, dtype=bool).reshape(n, n)
+            m = np.asarray(mask, dtype=bool).reshape(shape)
             geos.append({"kind": "mask", "mask": m})
         out.append(geos)
     return out
 
 
-def zone_rects(zones: list[list[dict]], size: int) -> pl.DataFrame:
+def zone_rects(zones: list[list[dict]], size: int | tuple[int, int]) -> pl.DataFrame:
     """One rectangle per square zone and per cell of other zones; teacher index and label attached.
+    ``size``: the maze edge, or the (rows, cols) of a gym env's grid.
 
     ``zones[k]`` is teacher k's list of zone geometries ({'kind': 'square', row, col, edge} or a
     'mask' with 'mask' (n, n) bool / 'cells' list). Rectangles are in cell units, [x0, x1) x [y0, y1).
@@ -275,7 +276,7 @@ def zone_rects(zones: list[list[dict]], size: int) -> pl.DataFrame:
             else:
                 mask = np.asarray(geo["mask"]) if "mask" in geo else None
                 if mask is None and "cells" in geo:
-                    mask = np.zeros((size, size), dtype=bool)
+                    mask = np.zeros((size, size) if isinstance(size, int) else size, dtype=bool)
                     for r, c in geo["cells"]:
                         mask[r, c] = True
                 if mask is None:
@@ -286,20 +287,23 @@ def zone_rects(zones: list[list[dict]], size: int) -> pl.DataFrame:
                                      "y0": pl.Int64, "y1": pl.Int64})
 
 
-def wall_lines_layer(segments: np.ndarray, n: int, qx: alt.Scale, qy: alt.Scale, cell: int) -> alt.Chart:
-    """Walls between cells (and the outer border) as rule marks, in cell units."""
-    border = np.array([(0, 0, n, 0), (n, 0, n, n), (0, n, n, n), (0, 0, 0, n)])
+def wall_lines_layer(segments: np.ndarray, n: int | tuple[int, int], qx: alt.Scale, qy: alt.Scale,
+                     cell: int) -> alt.Chart:
+    """Walls between cells (and the outer border) as rule marks, in cell units; ``n``: edge or (rows, cols)."""
+    h, w = (n, n) if isinstance(n, int) else n
+    border = np.array([(0, 0, w, 0), (w, 0, w, h), (0, h, w, h), (0, 0, 0, h)])
     segs = np.concatenate([np.asarray(segments).reshape(-1, 4), border]).astype(np.float64)
     frame = pl.DataFrame({"x0": segs[:, 0], "y0": segs[:, 1], "x1": segs[:, 2], "y1": segs[:, 3]})
     return alt.Chart(frame).mark_rule(color=WALL_COLOR, strokeWidth=max(1.0, cell / 6), strokeCap="square").encode(
         x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q")
 
 
-def path_outline(path: list, n: int) -> np.ndarray:
+def path_outline(path: list, n: int | tuple[int, int]) -> np.ndarray:
     """The outline of the optimal path's cells as (x0, y0, x1, y1) segments in cell units: every cell
     side between a path cell and a cell off the path (or the border). Drawn thin, it marks the path
-    without covering the colour of its cells."""
-    on = np.zeros((n + 2, n + 2), dtype=bool)
+    without covering the colour of its cells. ``n``: edge or (rows, cols)."""
+    h, w = (n, n) if isinstance(n, int) else n
+    on = np.zeros((h + 2, w + 2), dtype=bool)
     for r, c in path:
         on[int(r) + 1, int(c) + 1] = True
     r, c = np.nonzero(on[1:-1, 1:-1])
@@ -327,13 +331,13 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     ("trust towards the teacher along the trajectory"). Row 0 is at the top, like the paper.
     ``visited``: (n, n) bool; with ``values``, a cell never visited is drawn grey and hatched (its
     value is the initial one, not something the agent learned). The optimal path is a thin outline
-    around its cells, so their colour stays readable.
+    around its cells, so their colour stays readable. ``walls`` may be a gym env's (rows, cols) grid.
     """
-    n = walls.shape[0]
-    px = n * cell
-    # explicit domains: each layer (all cells, unvisited cells, the trajectory) spans the same grid
-    x = alt.X("col:O", axis=None, scale=alt.Scale(domain=list(range(n)), paddingInner=0, paddingOuter=0))
-    y = alt.Y("row:O", axis=None, scale=alt.Scale(domain=list(range(n)), paddingInner=0, paddingOuter=0))
+    n_rows, n_cols = walls.shape
+    # Every layer's scale spans the whole grid (layers resolve scales independently: a layer of a
+    # few cells, unvisited ones or the trajectory, would otherwise stretch them over the chart).
+    x = alt.X("col:O", axis=None, scale=alt.Scale(domain=list(range(n_cols)), paddingInner=0, paddingOuter=0))
+    y = alt.Y("row:O", axis=None, scale=alt.Scale(domain=list(range(n_rows)), paddingInner=0, paddingOuter=0))
     base_vals = values if values is not None else np.full(walls.shape, np.nan)
     cells = _cells_frame(base_vals, walls)
     color_scale = (alt.Scale(domain=list(np.linspace(domain[0], domain[1], len(TRUST_SCALE))), range=list(TRUST_SCALE),
@@ -343,8 +347,8 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     unvisited = None
     if values is not None and visited is not None:
         seen = pl.Series(np.asarray(visited, dtype=bool).ravel())
-        unvisited = free.filter(~seen.gather(free["row"] * n + free["col"]))
-        free = free.filter(seen.gather(free["row"] * n + free["col"]))
+        unvisited = free.filter(~seen.gather(free["row"] * n_cols + free["col"]))
+        free = free.filter(seen.gather(free["row"] * n_cols + free["col"]))
     if values is not None:
         layers.append(alt.Chart(free).mark_rect().encode(
             x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
@@ -362,8 +366,8 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
             x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
             tooltip=["row:O", "col:O", alt.Tooltip("value:Q", format=".3f", title=f"{value_title} on trajectory")]))
     # Continuous overlays use a quantitative scale in cell units, independent of the ordinal grid.
-    qx = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
-    qy = alt.Scale(domain=[0, n], range=[0, px], nice=False, zero=False)
+    qx = alt.Scale(domain=[0, n_cols], range=[0, n_cols * cell], nice=False, zero=False)
+    qy = alt.Scale(domain=[0, n_rows], range=[0, n_rows * cell], nice=False, zero=False)
     if unvisited is not None and unvisited.height:
         layers.append(alt.Chart(unvisited.with_columns(pl.lit("never visited: initial trust").alias("cell")))
                       .mark_rect(color=UNVISITED_COLOR).encode(x=x, y=y, tooltip=["row:O", "col:O", "cell:N"]))
@@ -372,14 +376,14 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
         layers.append(alt.Chart(hatch).mark_rule(color=UNVISITED_HATCH, strokeWidth=max(0.6, cell / 8)).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
     if show_path and path:
-        outline = path_outline(path, n)
+        outline = path_outline(path, (n_rows, n_cols))
         frame = pl.DataFrame({"x0": outline[:, 0], "y0": outline[:, 1], "x1": outline[:, 2], "y1": outline[:, 3]})
         layers.append(alt.Chart(frame).mark_rule(color=PATH_COLOR, strokeWidth=max(1.0, min(1.6, cell / 5))).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
     if segments is not None:
-        layers.append(wall_lines_layer(segments, n, qx, qy, cell))
+        layers.append(wall_lines_layer(segments, (n_rows, n_cols), qx, qy, cell))
     if zones:
-        rects = zone_rects(zones, n)
+        rects = zone_rects(zones, (n_rows, n_cols))
         names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
         rects = rects.with_columns(pl.col("teacher").map_elements(lambda k: names[k], return_dtype=pl.Utf8).alias("zone of"))
         layers.append(alt.Chart(rects).mark_rect(fillOpacity=0.0, strokeWidth=2.2).encode(
@@ -387,7 +391,35 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
             stroke=alt.Stroke("zone of:N", scale=alt.Scale(domain=names, range=TEACHER_COLORS[:len(names)]),
                               title="erroneous zone", legend=alt.Legend(symbolFillColor="transparent", symbolStrokeWidth=2.2))))
     return alt.layer(*layers).resolve_scale(x="independent", y="independent").properties(
-        title=title, width=px, height=px)
+        title=title, width=n_cols * cell, height=n_rows * cell)
+
+
+def state_values_chart(values: np.ndarray, *, zone: np.ndarray | None = None, free: np.ndarray | None = None,
+                       trajectory: tuple[np.ndarray, np.ndarray] | None = None, title: str = "",
+                       value_title: str = "trust", domain: tuple[float, float] = (0.0, 1.0), width: int = 760,
+                       height: int = 220) -> alt.Chart:
+    """A value per state for an env without a grid (Taxi): a point per state the agent acts in
+    (``free``), states inside the teacher's zone in its colour; ``trajectory`` (states, values):
+    the episode's visited states with the trust at the visit, as rings."""
+    values = np.asarray(values, dtype=np.float64).ravel()
+    keep = np.ones(len(values), bool) if free is None else np.asarray(free, bool).ravel()
+    inside = np.zeros(len(values), bool) if zone is None else np.asarray(zone, bool).ravel()
+    states = np.flatnonzero(keep)
+    frame = pl.DataFrame({"state": states, "value": values[states],
+                          "where": np.where(inside[states], "inside the zone", "outside the zone")}
+                         ).with_columns(pl.col("value").fill_nan(None))
+    y = alt.Y("value:Q", title=value_title, scale=alt.Scale(domain=list(domain)))
+    x = alt.X("state:Q", title="state", scale=alt.Scale(domain=[0, len(values)], nice=False))
+    layers = [alt.Chart(frame).mark_point(filled=True, size=22, opacity=0.8).encode(
+        x=x, y=y, color=alt.Color("where:N", scale=alt.Scale(domain=["inside the zone", "outside the zone"],
+                                                             range=[TEACHER_COLORS[0], "#7f7f7f"]), title=None),
+        tooltip=["state:Q", alt.Tooltip("value:Q", format=".3f", title=value_title), "where:N"])]
+    if trajectory is not None and len(trajectory[0]):
+        traj = pl.DataFrame({"state": np.asarray(trajectory[0]), "value": np.asarray(trajectory[1], np.float64)}
+                            ).group_by("state").agg(pl.col("value").last()).with_columns(pl.col("value").fill_nan(None))
+        layers.append(alt.Chart(traj).mark_point(size=70, color="black", strokeWidth=1.2).encode(
+            x=x, y=y, tooltip=["state:Q", alt.Tooltip("value:Q", format=".3f", title=f"{value_title} on trajectory")]))
+    return alt.layer(*layers).properties(title=title, width=width, height=height)
 
 
 # ----------------------------------------------------------------------------- export
@@ -424,35 +456,38 @@ ARROWS = ACTION_ARROWS   # actions 0 up, 1 right, 2 down, 3 left
 GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR = "#1a9850", "#d73027", "#9e9e9e"
 
 
-ARROW_ANGLES = (0, 90, 180, 270)   # an arrow pointing up, turned to each action's direction (0 up, 1 right, ...)
+# an arrow pointing up, turned to each move's direction
+ARROW_ANGLES = dict(zip(ACTION_ARROWS, (0, 90, 180, 270)))
 ARROW_SHAPE = "M0,-1L0.8,0.2L0.3,0.2L0.3,1L-0.3,1L-0.3,0.2L-0.8,0.2Z"   # an arrow in the unit square, pointing up
 
 
 def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *, zones: list[list[dict]] | None = None,
                  path: list | None = None, title: str = "", cell: int = 9, highlight: tuple[int, int] | None = None,
                  teacher_names: list[str] | None = None, segments: np.ndarray | None = None,
-                 select: str | None = None) -> alt.Chart:
-    """Greedy action per free cell as an arrow (a wedge pointing the way it goes) over a tinted cell,
-    green where it is optimal, red where not, grey where there is no preference: a red arrow shows
-    which way the wrong choice points.
+                 select: str | None = None, arrows: tuple = ARROWS) -> alt.Chart:
+    """Greedy action per free cell as an arrow (pointing the way it goes) over a tinted cell, green
+    where it is optimal, red where not, grey where there is no preference: a red arrow shows which
+    way the wrong choice points.
 
     ``actions``: (n, n) int, -1 where there is no preference (untouched H, uniform policy);
-    ``optimal``: (n, n, 4) bool, the expert's actions. Zones and the optimal path as in trust maps.
+    ``optimal``: (n, n, A) bool, the expert's actions. Zones and the optimal path as in trust maps.
+    ``arrows``: the label of each action (a gym env's actions, ``records.ARROW_OF``): the four
+    moves are drawn as turned arrows, any other action as its label.
     ``select``: name of a point selection on the cells (fields row, col): a click picks a state.
     """
-    n = walls.shape[0]
+    n_rows, n_cols = walls.shape
     base = trust_map_chart(walls, path=path, zones=zones, title=title, cell=cell, show_path=bool(path),
                            teacher_names=teacher_names, segments=segments)
     rows, cols = np.nonzero(~walls)
     acts = actions[rows, cols]
-    good = np.where(acts >= 0, optimal[rows, cols, np.clip(acts, 0, 3)], False)
+    good = np.where(acts >= 0, optimal[rows, cols, np.clip(acts, 0, optimal.shape[2] - 1)], False)
     kind = np.where(acts < 0, "no preference", np.where(good, "optimal", "not optimal"))
     frame = pl.DataFrame({"row": rows, "col": cols, "x": cols + 0.5, "y": rows + 0.5,
                           "x0": cols.astype(float), "x1": cols + 1.0, "y0": rows.astype(float), "y1": rows + 1.0,
-                          "arrow": [ARROWS[a] if a >= 0 else "·" for a in acts],
-                          "angle": [ARROW_ANGLES[a] if a >= 0 else 0 for a in acts], "action": kind})
-    qx = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
-    qy = alt.Scale(domain=[0, n], range=[0, n * cell], nice=False, zero=False)
+                          "arrow": [arrows[a] if a >= 0 else "·" for a in acts],
+                          "angle": [ARROW_ANGLES.get(arrows[a], -1) if a >= 0 else -1 for a in acts], "action": kind})
+    qx = alt.Scale(domain=[0, n_cols], range=[0, n_cols * cell], nice=False, zero=False)
+    qy = alt.Scale(domain=[0, n_rows], range=[0, n_rows * cell], nice=False, zero=False)
     kinds = alt.Scale(domain=["optimal", "not optimal", "no preference"], range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR])
     color = alt.Color("action:N", title="greedy action", scale=kinds)
     tooltip = ["row:O", "col:O", "arrow:N", "action:N"]
@@ -461,12 +496,19 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
         color=color, tooltip=tooltip)
     if select:
         tint = tint.add_params(alt.selection_point(name=select, fields=["row", "col"], on="click", clear=False))
-    arrows = alt.Chart(frame.filter(pl.col("action") != "no preference")).mark_point(
+    chosen = frame.filter(pl.col("action") != "no preference")
+    moves = alt.Chart(chosen.filter(pl.col("angle") >= 0)).mark_point(
         shape=ARROW_SHAPE, filled=True, opacity=1.0, strokeWidth=0).encode(
         x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None),
         angle=alt.Angle("angle:Q", scale=None), size=alt.value(max(9.0, (cell * 0.8) ** 2)),
         color=alt.Color("action:N", scale=kinds, legend=None), tooltip=tooltip)
-    layers = [base, tint, arrows]
+    layers = [base, tint, moves]
+    others = chosen.filter(pl.col("angle") < 0)
+    if others.height:   # actions that are not moves (a gym env's pick-up, drop-off): their label
+        layers.append(alt.Chart(others).mark_text(fontSize=max(6, int(cell * 0.8)), fontWeight="bold",
+                                                  baseline="middle").encode(
+            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
+            color=alt.Color("action:N", scale=kinds, legend=None), tooltip=tooltip))
     if highlight is not None:
         r, c = highlight
         box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})
@@ -479,12 +521,14 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
 
 
 def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, title: str = "",
-                        width: int = 150, height: int = 150) -> alt.Chart:
-    """Side-by-side bars of per-action values at one state (H_k(s, .), pi(. | s)); optimal bars green."""
+                        width: int = 150, height: int = 150, labels: list[str] | None = None) -> alt.Chart:
+    """Side-by-side bars of per-action values at one state (H_k(s, .), pi(. | s)); optimal bars green.
+    ``labels``: one per action (default the maze's arrows and names)."""
+    labels = labels or [f"{ARROWS[a]} {ACTION_NAMES[a]}" for a in range(len(ARROWS))]
     rows = []
     for name, vals in values.items():
         for a, v in enumerate(np.asarray(vals, dtype=float)):
-            rows.append({"table": name, "action": f"{ARROWS[a]} {ACTION_NAMES[a]}",
+            rows.append({"table": name, "action": labels[a],
                          "value": None if np.isnan(v) else float(v),
                          "optimal": "optimal" if optimal[a] else "not optimal"})
     frame = pl.DataFrame(rows)
@@ -525,3 +569,18 @@ def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | No
         return alt.layer(*layers).properties(title=title, width=width, height=height)
     return alt.layer(*layers).properties(width=width // columns, height=height).facet(
         facet=alt.Facet(f"{facet}:N", title=None, sort=None), columns=columns).properties(title=title)
+
+
+# ----------------------------------------------------------------------------- runs in flight
+
+def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620, height: int = 260) -> alt.Chart:
+    """Episode lengths of runs in flight (the dashboard's Live view): one line per run, log y.
+
+    ``frame``: columns run (label), episode, length.
+    """
+    scale = alt.Scale(type="log")
+    return alt.Chart(frame).mark_line(strokeWidth=1.4, point=alt.OverlayMarkDef(size=10)).encode(
+        x=alt.X("episode:Q", title="episode"), y=alt.Y("length:Q", scale=scale, title="steps to complete the episode"),
+        color=alt.Color("run:N", title="run", legend=alt.Legend(orient="bottom", columns=2, labelLimit=320)),
+        tooltip=["run:N", "episode:Q", alt.Tooltip("length:Q", format=",d")],
+    ).properties(title=title, width=width, height=height)

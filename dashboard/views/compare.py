@@ -66,6 +66,10 @@ scope = st.radio("Runs", scope_options, horizontal=True, key="compare_scope",
 scope_runs = complete.filter(pl.col("run_id").is_in(selected_complete)) if scope == "selected runs" else complete
 if left_out:
     st.caption(f"{len(left_out)} selected run(s) are not complete (running, failed or stale) and are left out.")
+n_corrupt = runs.filter(pl.col("status") == data.CORRUPT).height
+if n_corrupt:
+    st.caption(f"{n_corrupt} run(s) of the store are corrupt (a damaged or foreign file) and left out: "
+               "Runs lists each with the reason.")
 
 experiments = sorted(scope_runs["experiment"].unique().to_list())
 known_variants = variant_order() + [NO_TEACHER, "custom"]
@@ -94,9 +98,11 @@ if scope_runs.height == 0:
 group_options = groupable(scope_runs)
 shown_exps = scope_runs["experiment"].n_unique()
 shown_variants = scope_runs["variant"].n_unique()
-# Honest default groups: the experiment and the reading join the grouping whenever they vary.
-default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + ["sparsity"]
-                 + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
+# Honest default groups: the experiment, the reading and the teachers' error model (the teachers
+# suite) join the grouping whenever they vary.
+error_models = "error_setup" in scope_runs.columns and not scope_runs["error_model"].is_in(["zone", "none"]).all()
+default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + (["error_setup"] if error_models else [])
+                 + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
 
 g1, g2 = st.columns([3, 2])
 url.init("compare_group", default_group, "group", url.some_of(group_options))

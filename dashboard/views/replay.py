@@ -40,7 +40,7 @@ if path is None:
     st.stop()
 
 size_mb = path.stat().st_size / 1e6
-st.markdown(f"Recording: `{path}` ({size_mb:.1f} MB). Open it in the native viewer:")
+st.markdown(f"Recording: {data.md_escape(path)} ({size_mb:.1f} MB). Open it in the native viewer:")
 st.code(f"rerun {shlex.quote(str(path))}", language="bash")
 
 VIEWER_HEIGHT = 1100          # the maze gets most of it (the recording's blueprint)
@@ -55,7 +55,7 @@ def start_viewer(file) -> None:
     try:
         VIEWER.serve(file)
     except (RuntimeError, OSError) as exc:
-        st.session_state["replay_error"] = f"Could not start the Rerun viewer: {exc}"
+        st.session_state["replay_error"] = f"Could not start the Rerun viewer: {data.md_escape(exc)}"
 
 
 def restart_viewer(file) -> None:

@@ -5,12 +5,14 @@ own icon font (no emoji font needed), and figure links that open the figure (``/
 from __future__ import annotations
 
 import datetime
+import os
 import re
 from pathlib import Path
 from urllib.parse import quote
 
 import streamlit as st
 
+import tirl_logging.layout as L
 from dashboard import data
 
 IMAGE = re.compile(r"!\[([^\]]*)\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
@@ -19,6 +21,8 @@ ANCHOR = re.compile(r'^\s*<a\s+id="([^"]+)"\s*>\s*</a>\s*$')
 HEADING = re.compile(r"^(#{1,4})\s+(.*?)\s*#*\s*$")
 FIGURES_LINE = re.compile(r"^Figures:\s")
 FIGURE_SUFFIXES = {".png", ".svg", ".jpg", ".jpeg", ".gif", ".webp"}
+REPORT_MAX_BYTES = 16 << 20   # report.md is ~100 KB; a figure a few MB
+FIGURE_MAX_BYTES = 64 << 20
 # Verdict marks as the app's Material icons and a word: Debian's Chromium has no emoji font.
 MARKS = {"✅": ":green[:material/check_circle: **yes**]", "❌": ":red[:material/cancel: **no**]",
          "◐": ":orange[:material/contrast: **partly**]"}
@@ -30,15 +34,15 @@ report_md = report_dir / "report.md"
 
 
 def inside_report(target: Path) -> Path | None:
-    """The figure file if it lies inside the report folder (symlinks resolved), else None."""
+    """The figure file if it is a regular file inside the report folder, reached without a symlink
+    (the store's rule for every file it opens), else None."""
     try:
-        resolved = target.resolve()
-        base = report_dir.resolve()
-    except (OSError, RuntimeError):
+        L.check_file(root, target)
+    except L.StoreError:
         return None
-    if not resolved.is_relative_to(base) or not resolved.is_file() or resolved.suffix.lower() not in FIGURE_SUFFIXES:
+    if not target.resolve().is_relative_to(report_dir.resolve()) or target.suffix.lower() not in FIGURE_SUFFIXES:
         return None
-    return resolved
+    return target
 
 
 def figure_of(target: str) -> Path | None:
@@ -48,10 +52,21 @@ def figure_of(target: str) -> Path | None:
 
 
 def show_figure(path: Path, caption: str) -> None:
+    try:
+        raw = L.read_in_store(root, path, FIGURE_MAX_BYTES)
+    except L.StoreError as exc:
+        st.caption(f"(figure {data.md_escape(path.name)} unreadable: {data.md_escape(exc)})")
+        return
     if path.suffix.lower() == ".svg":
-        st.image(path.read_text(errors="replace"), caption=caption or path.name)
+        st.image(raw.decode("utf-8", errors="replace"), caption=data.md_escape(caption or path.name))
     else:
-        st.image(str(path), caption=caption or path.name)
+        st.image(raw, caption=data.md_escape(caption or path.name))
+
+
+def literal_images(markdown: str) -> str:
+    """Markdown of the report with no image syntax left: figures are shown by ``show_figure`` only
+    (a reference-style image would make the browser fetch any URL)."""
+    return markdown.replace("![", "!\\[")
 
 
 def figure_link(target: str) -> str:
@@ -66,14 +81,14 @@ def readable(text: str) -> str:
     def relink(m: re.Match) -> str:
         label, target = m.group(1), m.group(2)
         return f"[{label}]({figure_link(target)})" if figure_of(target) is not None else m.group(0)
-    return LINK.sub(relink, text)
+    return literal_images(LINK.sub(relink, text))
 
 
 def slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "section"
 
 
-if not report_md.is_file():
+if not os.path.lexists(report_md):
     st.info(f"No report in `{report_dir}` yet. Make it with\n\n"
             f"```bash\ntirl reproduce --quick --out {root}\n```\n\n"
             "(`--quick`: 3 seeds, sparsities 0, 0.6, 1.0; without it the paper's full grid, 20 seeds). It runs Exp 1–4, "
@@ -87,17 +102,18 @@ if asked:
     figure = figure_of(asked)
     st.page_link("views/report.py", label="← the whole report", icon=":material/article:")
     if figure is None:
-        st.warning(f"`{asked}` is not a figure of the report (missing, or outside the report folder).")
+        st.warning(f"{data.md_escape(asked)} is not a figure of the report (missing, or outside the report folder).")
     else:
         show_figure(figure, figure.name)
-        st.download_button(f"Download {figure.name}", figure.read_bytes(), file_name=figure.name,
+        st.download_button(f"Download {figure.name}", L.read_in_store(root, figure, FIGURE_MAX_BYTES), file_name=figure.name,
                            on_click="ignore", icon=":material/download:", key="report_figure_download")
     st.stop()
 
 try:
-    text = report_md.read_text(errors="replace")
-except OSError as exc:
-    st.error(f"Could not read {report_md}: {exc.strerror or exc}")
+    mtime = L.check_file(root, report_md).st_mtime
+    text = L.read_in_store(root, report_md, REPORT_MAX_BYTES).decode("utf-8", errors="replace")
+except L.StoreError as exc:
+    st.error(f"Could not read the report: {data.md_escape(exc)}", icon=":material/error:")
     st.stop()
 
 # ----------------------------------------------------------------------------- blocks: headings, text, figures
@@ -139,13 +155,12 @@ for line in text.splitlines():
     buffer.append(line)
 flush()
 
-mtime = report_md.stat().st_mtime
-st.caption(f"`{report_md}` · written {datetime.datetime.fromtimestamp(mtime):%Y-%m-%d %H:%M}")
+st.caption(f"{data.md_escape(report_md)} · written {datetime.datetime.fromtimestamp(mtime):%Y-%m-%d %H:%M}")
 with st.expander("Contents", expanded=True):
     toc = []
     for b in blocks:
         if b[0] == "heading" and b[1] in (2, 3):
-            toc.append(("  " if b[1] == 3 else "") + f"- [{b[2]}](#{b[3]})")
+            toc.append(("  " if b[1] == 3 else "") + f"- [{data.md_escape(b[2])}](#{b[3]})")
     st.markdown("\n".join(toc) if toc else "(no sections)")
 
 shown: set[Path] = set()
@@ -169,7 +184,7 @@ for b in blocks:
         for target, caption in b[1]:
             figure = figure_of(target)
             if figure is None:
-                st.caption(f"(figure `{target}` is missing or outside the report folder)")
+                st.caption(f"(figure {data.md_escape(target)} is missing or outside the report folder)")
                 continue
             if figure in shown:          # shown under an earlier claim: here on demand
                 with st.expander(f"Figure {caption} (also under {first_claim_of[figure]})"):
@@ -180,11 +195,11 @@ for b in blocks:
                 shown.add(figure)
                 first_claim_of[figure] = current.split(" — ")[0] or figure.name
 
-others = sorted(p for p in report_dir.rglob("*") if p.suffix.lower() == ".png" and inside_report(p)
-                and p.resolve() not in shown)
+others = sorted(Path(folder) / name for folder, _, names in os.walk(report_dir) for name in names
+                if name.lower().endswith(".png") and inside_report(Path(folder) / name) and Path(folder) / name not in shown)
 if others:
     with st.expander(f"Other figures in the report folder ({len(others)})"):
         for p in others:
-            show_figure(p.resolve(), str(p.relative_to(report_dir)))
+            show_figure(p, str(p.relative_to(report_dir)))
 st.download_button("Download report.md", text, file_name="report.md", mime="text/markdown", on_click="ignore",
                    icon=":material/download:", key="report_download")

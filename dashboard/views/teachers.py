@@ -1,7 +1,8 @@
 """Teachers: what the agent learned about each teacher (H at a state, the H-derived policy against the
-actor's) and what the teacher did over episodes (instructions given / followed / ignored, feedback
-+/-), inside vs outside the teacher's erroneous zone. Opens on a teacher that speaks; a state is
-picked by clicking a map."""
+actor's), its trust against the teacher's true correctness (maps and reliability diagram), and what
+the teacher did over episodes (instructions given / followed / ignored, feedback +/-), inside vs
+outside the teacher's erroneous zone. Opens on a teacher that speaks; a state is picked by clicking
+a map."""
 
 from __future__ import annotations
 
@@ -11,8 +12,10 @@ import streamlit as st
 
 from dashboard import data, ui, url
 from tirl_core.maze import optimal_actions_of
-from tirl_core.records import ACTION_ARROWS, ACTION_NAMES
+from tirl_logging.layout import correctness_at
 from tirl_report import figures
+from tirl_report.teachers_suite import figures as suite_figures
+from tirl_report.teachers_suite import metrics as suite_metrics
 
 H_EXPLAINED = ("**H(s, a)** is what the agent learned from the teacher's ±1 feedback: a SARSA value of the "
                "feedback (paper Alg. 3). H > 0: the teacher's feedback favours action a in s; H < 0: it "
@@ -39,7 +42,9 @@ names = data.teacher_names(doc)
 teacher_key = f"teachers_teacher_{run_id}"
 url.init(teacher_key, 0, "teacher", url.one_of(range(len(names))))
 teacher = top[1].selectbox("teacher", list(range(len(names))), format_func=lambda t: names[t], key=teacher_key)
-walls, n = doc["walls"], int(doc["walls"].shape[0])
+walls = doc["walls"]
+n_rows, n_cols = walls.shape                  # a gym env: its grid, or one row of states
+kind, labels, arrows = data.grid_kind(doc), data.action_labels(doc), data.action_arrows(doc)
 zones = figures.zone_geometries(doc)
 zone = data.zone_mask(doc, teacher)
 optimal = optimal_actions_of(doc)   # stored in maze.json; older stores: the engine's BFS on the stored maze
@@ -82,8 +87,8 @@ def default_state() -> tuple[int, int]:
 # ----------------------------------------------------------------------------- the state: typed, or clicked on a map
 row_key, col_key = f"teachers_row_{run_id}_{teacher}", f"teachers_col_{run_id}_{teacher}"
 r0, c0 = default_state()
-url.init(row_key, r0, "row", url.int_in(0, n - 1))
-url.init(col_key, c0, "col", url.int_in(0, n - 1))
+url.init(row_key, r0, "row", url.int_in(0, n_rows - 1))
+url.init(col_key, c0, "col", url.int_in(0, n_cols - 1))
 for chart_key in ("teachers_h_policy", "teachers_pi_policy"):
     clicked = ui.clicked_cell(chart_key, CELL_PICK)
     applied = f"_applied_{chart_key}"
@@ -94,9 +99,12 @@ for chart_key in ("teachers_h_policy", "teachers_pi_policy"):
 st.subheader("H at a state")
 st.markdown(H_EXPLAINED)
 s1, s2, s3 = st.columns([1, 1, 4])
-row = s1.number_input("row", 0, n - 1, key=row_key)
-col = s2.number_input("col", 0, n - 1, key=col_key)
-state = (int(row), int(col))
+if kind == "states":
+    state = (0, int(s1.number_input("state", 0, n_cols - 1, key=col_key)))
+else:
+    row = s1.number_input("row", 0, n_rows - 1, key=row_key)
+    col = s2.number_input("col", 0, n_cols - 1, key=col_key)
+    state = (int(row), int(col))
 url.publish({"teacher": teacher, "episode": episode, "row": state[0], "col": state[1]},
             defaults={"teacher": 0, "episode": eps_with_maps[-1], "row": r0, "col": c0})
 
@@ -104,7 +112,7 @@ h = data.attempt(f"H of {names[teacher]} at episode {episode}", data.h_table, k,
 pi = data.attempt(f"the actor's policy at episode {episode}", data.policy, k, run_id, episode)
 tmap = data.attempt(f"the trust map at episode {episode}", data.trust_map, k, run_id, episode, teacher)
 if walls[state]:
-    s3.warning(f"Cell {state} is a wall: pick a free cell.")
+    s3.warning(f"Cell {state} is a wall (or a state the agent never acts in): pick a free cell.")
 elif h is not None and pi is not None:
     where = "inside" if zone[state] else "outside"
     trust_here = float(tmap[state]) if tmap is not None else float("nan")
@@ -112,13 +120,13 @@ elif h is not None and pi is not None:
         m = st.columns(4)
         m[0].metric("trust at s", f"{trust_here:.3f}")
         m[1].metric("zone", f"{where}")
-        m[2].metric("argmax H", ACTION_ARROWS[int(np.argmax(h[state]))] if np.any(h[state] != 0) else "·")
-        m[3].metric("argmax π", ACTION_ARROWS[int(np.argmax(pi[state]))])
+        m[2].metric("argmax H", arrows[int(np.argmax(h[state]))] if np.any(h[state] != 0) else "·")
+        m[3].metric("argmax π", arrows[int(np.argmax(pi[state]))])
     st.altair_chart(figures.action_values_chart(
-        {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state],
+        {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state], labels=labels,
         title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone); "
               "one y scale"), key="teachers_state_chart", width="content")
-    st.dataframe(pl.DataFrame({"action": [f"{ACTION_ARROWS[a]} {ACTION_NAMES[a]}" for a in range(4)],
+    st.dataframe(pl.DataFrame({"action": labels,
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
                                "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content",
                  column_config={"H(s, a)": st.column_config.NumberColumn(format="%.4f"),
@@ -132,13 +140,16 @@ if h is not None and pi is not None:
     free = ~walls
     h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
     pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
-    cell = max(6, min(26, 380 // n))
-    pc = st.columns(2)
-    for where, actions, title, key_ in ((pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
-                                        (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
+    cell = max(6, min(26, 380 // max(n_rows, n_cols)))
+    pc = st.columns(2) if kind != "states" else []
+    if kind == "states":
+        st.caption("This environment has no grid to draw the policies on: the table compares them state by state.")
+    for where, actions, title, key_ in [] if kind == "states" else (
+            (pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
+            (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
         ui.maze_chart(figures.policy_chart(walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
                                            highlight=state, teacher_names=names, title=title,
-                                           segments=doc["wall_segments"], select=CELL_PICK),
+                                           segments=doc["wall_segments"], select=CELL_PICK, arrows=arrows),
                       key=key_, where=where, on_select="rerun")
 
     def share(actions: np.ndarray, mask: np.ndarray) -> str:
@@ -156,7 +167,50 @@ if h is not None and pi is not None:
     }), hide_index=True, key="teachers_policy_table", width="content")
     if agree.any():
         st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
-                   f"{agree.sum()} cells where both have a preference. Optimal = moves closer to the goal (BFS).")
+                   f"{agree.sum()} cells where both have a preference. Optimal = "
+                   + ("moves closer to the goal (BFS)." if doc.get("env") is None else "greedy in Q* (value iteration)."))
+
+# ----------------------------------------------------------------------------- trust vs the true correctness
+st.subheader("Trust against the teacher's true correctness")
+correct_segments = doc["teachers"][teacher].get("correctness")
+if correct_segments is None:
+    st.info("This run was stored before the error models: its maze.json has no correctness map.")
+elif tmap is not None:
+    correct = correctness_at(correct_segments, episode).astype(np.float64)
+    first = data.attempt("the visited states", data.first_visits, k, run_id)
+    visited = None if first is None else ((first >= 0) & (first <= episode)).reshape(walls.shape)
+    error = doc["teachers"][teacher].get("error") or {}
+    cc = st.columns(2) if kind != "states" else []
+    cell = max(3, min(24, 340 // max(n_rows, n_cols)))
+    for where, values, title, key_, vt in [] if kind == "states" else (
+            (cc[0], tmap, f"trust in {names[teacher]} after episode {episode} (hatched: never visited)",
+             "teachers_trust_map", "trust"),
+            (cc[1], correct, f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
+             "teachers_correct_map", "correctness")):
+        ui.maze_chart(figures.trust_map_chart(walls, values=np.where(walls, np.nan, values), path=doc["optimal_path"],
+                                              zones=zones, title=title, value_title=vt, cell=cell, teacher_names=names,
+                                              segments=doc["wall_segments"], visited=visited if vt == "trust" else None),
+                      key=key_, where=where)
+    if first is not None:
+        seen = np.flatnonzero((first >= 0) & (first <= episode))
+        trust_v, correct_v = tmap.ravel()[seen].astype(np.float64), correct.ravel()[seen]
+        bins = suite_metrics.calibration_bins(trust_v, correct_v).with_columns(
+            pl.lit("this run").alias("level"), pl.col("trust").alias("lo"), pl.col("trust").alias("hi"))
+        dc = st.columns([1.3, 1, 1])
+        dc[0].altair_chart(suite_figures.calibration_chart(bins, title=f"visited states up to episode {episode}",
+                                                           facet=None, width=260, height=260),
+                           key="teachers_calibration", width="content", theme=None)
+        with dc[1]:
+            auc = suite_metrics.soft_auc(1.0 - trust_v, 1.0 - correct_v)
+            m1, m2 = st.container(), st.container()
+            m1.metric("AUC of 1 − T (visited)", "–" if auc != auc else f"{auc:.3f}",
+                      help="how well low trust marks the states where the teacher is wrong (0.5: chance; "
+                           "'–': the teacher is right everywhere it was seen)")
+            m2.metric("calibration gap", f"{suite_metrics.calibration_gap(bins):.3f}",
+                      help="mean |T − c| over the bins of the diagram")
+    st.caption("Correctness c(s): the probability that the teacher's instruction at s is optimal under its error "
+               "model (computed by the engine, stored in maze.json; 1 in expert phases). The diagram bins the visited "
+               "states by c(s) and shows their mean trust: on the diagonal, trust is calibrated.")
 
 # ----------------------------------------------------------------------------- signals over episodes
 st.subheader("Teacher signals over episodes")
@@ -168,7 +222,7 @@ got = data.attempt("the episode table", data.episodes, k, (run_id,), tuple(count
 if got is not None:
     frame, bad = got
     if bad:
-        st.error(f"Episode table of {run_id} unreadable: {bad.get(run_id)}")
+        st.error(f"Episode table of {run_id} unreadable: {data.md_escape(bad.get(run_id))}")
     elif frame.height:
         o1, o2, _ = st.columns([2, 2, 3])
         smooth = o1.slider("smoothing (episodes)", 1, 31, 1, step=2, key="teachers_smooth")

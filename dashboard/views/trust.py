@@ -127,6 +127,16 @@ if large:
 for s in swaps:
     st.caption(f"Teacher swap at episode {s}: " + " → ".join(f"{lab} from {st_}" for st_, lab, _ in
                                                            data.phases(maze_doc, panels[0][1])) + ".")
+# The player draws square mazes; a gym env's other grids and state lists get the chosen episode as charts.
+docs = {r: doc_of(r) for r, _ in panels}
+if not all(data.grid_kind(docs[r]) == "square" for r, _ in panels):
+    from dashboard.trust_static import episode_panels
+    episode = ui.pick_episode("episode", episodes_, start, f"trust_episode_{run_id}")
+    st.caption("No animation for this environment (the player draws square grids): the chosen episode below.")
+    episode_panels(k, panels, titles, docs, episode)
+    url.publish({**published, "episode": episode}, defaults={"layout": "one teacher", "teacher": 0})
+    st.stop()
+
 canvas_px = 380 if len(panels) == 1 else 210     # two panels of two views side by side fit the page
 with st.spinner("reading the maps and trajectories…"):
     payload = data.attempt("the trust maps", data.player_payload, k, tuple(panels), titles, with_trajectory, canvas_px)
