@@ -210,7 +210,7 @@ def test_teachers_state_is_picked_by_clicking_the_map(page, served, small_store)
 
 def test_query_examples_run_in_one_click_and_writes_are_refused(page, served):
     open_view(page, served, "query", '[data-testid="stDataFrame"]')
-    page.locator('[data-testid="stButtonGroup"] button', has_text="trapped runs").click()
+    page.locator('[data-testid="stButtonGroup"] button', has_text="trapped runs").click()   # the dashboard's own
     settle(page)
     assert "outcome = 'trapped'" in page.locator("textarea").input_value()
     assert page.locator('[data-testid="stDataFrame"]').count() >= 1

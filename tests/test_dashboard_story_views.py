@@ -154,7 +154,7 @@ def test_teachers_never_opens_on_a_silent_teacher_and_says_when_one_is(story_sto
 
 def test_query_runs_examples_and_refuses_to_write(story_store, monkeypatch):
     at = open_view(story_store["root"], "query", monkeypatch)
-    assert {"experiment", "runs", "trapped"} <= set(table_with(at, "trapped").columns)
+    assert {"sparsity", "seeds", "mean_length"} <= set(table_with(at, "mean_length").columns)   # q1 of docs/queries.sql
     assert {"CSV", "Parquet"} <= {b.proto.label for b in at.get("download_button")}
     at.text_area(key="query_sql").set_value("copy (select 1) to 'x.csv'").run()
     assert "only SELECT statements" in texts(at, "error")
@@ -177,7 +177,7 @@ def test_overview_is_the_front_page_and_counts_the_trapped(story_store, monkeypa
 def test_report_has_contents_icons_and_figures_under_their_claims(story_store, monkeypatch):
     at = open_view(story_store["root"], "report", monkeypatch)
     md = texts(at, "markdown")
-    assert "[E2.drop — Exp 2: performance drops after the swap at episode 120](#e2drop)" in md   # contents
+    assert "- [E2.drop — Exp 2\\: performance drops after the swap at episode 120](#e2drop)" in md   # contents
     assert "<a id" not in md and "✅" not in md and "❌" not in md and "◐" not in md
     assert ":material/check_circle: **yes**" in md and ":material/cancel: **no**" in md
     assert "](/report?figure=fig4b_exp2.png)" in md and "](/report?figure=fig4b_exp2.svg)" in md

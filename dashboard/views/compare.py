@@ -100,7 +100,10 @@ shown_exps = scope_runs["experiment"].n_unique()
 shown_variants = scope_runs["variant"].n_unique()
 # Honest default groups: the experiment, the reading and the teachers' error model (the teachers
 # suite) join the grouping whenever they vary.
-error_models = "error_setup" in scope_runs.columns and not scope_runs["error_model"].is_in(["zone", "none"]).all()
+# ("zone+zone": Exp 4's two teachers, both the paper's zone model)
+error_models = "error_setup" in scope_runs.columns and any(
+    part not in ("zone", "none") for model in scope_runs["error_model"].drop_nulls().unique().to_list()
+    for part in str(model).split("+"))
 default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + (["error_setup"] if error_models else [])
                  + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
 

@@ -23,9 +23,9 @@ except Exception as exc:  # noqa: BLE001 - a store DuckDB cannot open: one line,
 
 examples = sql.examples()
 titles = [t for t, _ in examples]
-st.caption(f"Views: {', '.join(f'`{v}`' for v in sql.VIEWS)} (complete runs; `runs` lists every run folder) — "
-           f"{'the store’s DuckDB views (tirl_logging.query)' if connection.source != 'stand-in' else 'a stand-in over the store’s Parquet files until tirl_logging.query lands'}. "
-           "Read-only: SELECT statements only, no file access outside the store.")
+st.caption(f"Views: {', '.join(f'`{v}`' for v in sql.VIEWS)} (`tirl_logging.query`, the views of `tirl query`: "
+           "complete runs; `runs` lists every run folder). Read-only: SELECT statements only, no file access outside "
+           "the store.")
 
 
 def use_example() -> None:
