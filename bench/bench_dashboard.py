@@ -79,7 +79,7 @@ def browser(root: Path) -> None:
         const c = el.querySelector('canvas');
         if (c && c.width) { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
           for (let i = 3; i < d.length; i += 400) if (d[i] > 0) return true; return false; }
-        return !!el.querySelector('svg g.curves_layer2_0_marks path'); }"""   # the center lines drawn
+        return !!el.querySelector('svg g[class*="curves_layer2"] path'); }"""   # the center lines drawn
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
@@ -93,7 +93,7 @@ def browser(root: Path) -> None:
                 print(f"  {label:44s} {time.perf_counter() - t:6.2f} s")
             # switching views inside the app (sidebar link): no page load, the usual way to arrive
             for label in ("Runs -> Compare (sidebar)", "Runs -> Compare again"):
-                page.goto(f"http://127.0.0.1:{port}/")
+                page.goto(f"http://127.0.0.1:{port}/runs")
                 page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]') && "
                                        "document.querySelector('[data-testid=\"stDataFrame\"]')", timeout=600_000)
                 t = time.perf_counter()
