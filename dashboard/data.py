@@ -29,7 +29,6 @@ import streamlit as st
 
 import tirl_logging
 from tirl_core.records import ACTION_NAMES, ARROW_OF, variant_of
-from tirl_report import stats
 from tirl_report.figures import zone_geometries
 
 _log = logging.getLogger("tirl.dashboard")
@@ -444,83 +443,6 @@ def forget_store() -> None:
     _open_store.clear()
 
 
-# ----------------------------------------------------------------------------- comparisons (cached numbers)
-
-@dataclass
-class Curves:
-    """What Compare draws: per group the center and 95% band (``curves``: label, episode, center, lo,
-    hi, n_runs, steps), every run's own line (``per_run``: label, run_id, episode, value, steps), the
-    runs with episodes cut at the step limit (``flagged``: their lines; ``cuts``: a point per cut
-    episode), the bootstrap size and the runs that could not be read."""
-
-    curves: pl.DataFrame
-    per_run: pl.DataFrame
-    flagged: pl.DataFrame
-    cuts: pl.DataFrame
-    n_boot: int
-    bad: dict
-
-
-@st.cache_data(max_entries=64, show_spinner=False)
-def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
-                 episode_range: tuple[int, int] | None, label: str,
-                 converged: frozenset[str] | None = None) -> Curves:
-    """Center and 95% band per group, per-run lines, cut episodes. ``labels``: (run_id, group label).
-    stats.group_curves_fast gives the report's numbers (group_curves, stats.N_BOOT resamples) at
-    interactive speed. ``steps``: the cumulative environment steps at the end of each episode (per
-    run), and per group their mean over the runs that reached that episode (the x of the steps axis).
-    ``converged``: the runs that keep their last-10-episode mean after they stop (the report's
-    padding); the others (trapped, cut short) leave the band where their episodes end."""
-    run_ids = tuple(r for r, _ in labels)
-    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", value))
-    if frame.height == 0 or value not in frame.columns:
-        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
-                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
-        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
-    groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
-    frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
-             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"))
-             .filter(pl.col(value).is_not_null()))
-    n_boot = stats.N_BOOT
-    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
-                                     episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
-    mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))
-    curves = curves.join(mean_steps, on=[label, "episode"], how="left")
-    per_run = []
-    parts = frame.partition_by(label, as_dict=True)
-    for g in sorted(frame[label].unique().to_list()):
-        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, smooth, episode_range)
-        if not runs:
-            continue
-        rr, ee = np.nonzero(~np.isnan(m))
-        per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr],
-                                     "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
-    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps"),
-                                             on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
-    flagged, cuts = pl.DataFrame(), pl.DataFrame()
-    if "reached_goal" in frame.columns and per_run_frame.height:
-        cut = frame.filter(~pl.col("reached_goal").fill_null(True))
-        if episode_range is not None:
-            cut = cut.filter(pl.col("episode").is_between(*episode_range))
-        cut_runs = cut["run_id"].unique().to_list()
-        if cut_runs:
-            flagged = per_run_frame.filter(pl.col("run_id").is_in(cut_runs))
-            cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
-                per_run_frame.select("run_id", "episode", "value", "steps"), on=["run_id", "episode"], how="inner")
-    return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
-
-
-@st.cache_data(max_entries=64, show_spinner=False)
-def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], converged: tuple[bool, ...], label: str) -> pl.DataFrame:
-    """tirl_report.stats.summary_table per group: total steps, episodes to convergence, final success."""
-    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success"))
-    if frame.height == 0:
-        return pl.DataFrame()
-    runs = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels],
-                         "converged": list(converged)})
-    return stats.summary_table(frame, runs, label)
-
-
 # ----------------------------------------------------------------------------- trust player
 
 @st.cache_data(max_entries=16, show_spinner=False)
@@ -556,15 +478,3 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
                                  zone_mask=zone_mask(doc, teacher), lengths=lengths,
                                  tthr=None if tthr is None else float(tthr), note=note))
     return build(built, canvas_px=canvas_px)
-
-
-def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:
-    """Every k-th episode of each line when the chart would draw more than ``max_points`` points
-    (the browser's Vega render grows with them), keeping each line's last episode and ``keep``.
-    Statistics are computed on every episode before this; only the drawing is thinned (as W&B
-    samples long lines). Returns the frame and k."""
-    if frame.height <= max_points:
-        return frame, 1
-    k = -(-frame.height // max_points)
-    last = pl.col("episode") == pl.col("episode").max().over(by)
-    return frame.filter((pl.col("episode") % k == 0) | last | pl.col("episode").is_in(list(keep))), k

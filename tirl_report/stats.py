@@ -238,23 +238,28 @@ def _weighted_iqm(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 def _weighted_median(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     """np.nanmedian of every resample (mean of the two middle ranks when the count is even), from the
-    sorted runs and their draw counts."""
+    sorted runs and their draw counts (episodes the inner axis, as in _weighted_iqm: numpy sums and
+    accumulates along an outer axis row by row)."""
     order = np.argsort(matrix, axis=0, kind="stable")                       # NaN last
-    values = np.take_along_axis(matrix, order, axis=0)
+    values = np.take_along_axis(matrix, order, axis=0)                      # (runs sorted, episodes)
     valid = ~np.isnan(values)
     n_boot, n_runs = counts.shape
     n_ep = matrix.shape[1]
+    # counts and their running sums never exceed n_runs: the narrowest integer that holds it
+    small = np.int8 if n_runs < 2 ** 7 else np.int16 if n_runs < 2 ** 15 else np.int32
+    counts = counts.astype(small)
     out = np.empty((n_boot, n_ep))
     step = max(1, _FAST_CHUNK // max(1, n_runs * n_ep))
-    cols = np.arange(n_ep)
+    episode = np.arange(n_ep)[None, :]
+    gappy = not valid.all()
     for b0 in range(0, n_boot, step):
-        w = counts[b0:b0 + step][:, order] * valid                           # (b, runs sorted, episodes)
-        upto = np.cumsum(w, axis=1)
+        w = counts[b0:b0 + step][:, order]                                   # (b, runs sorted, episodes)
+        if gappy:                                                            # NaN runs are never a median
+            w *= valid
+        upto = np.cumsum(w, axis=1, dtype=small)
         n_valid = upto[:, -1, :]
-        picks = []
-        for rank in ((n_valid - 1) // 2, n_valid // 2):                      # the two middle ranks (0-based)
-            j = np.minimum((upto <= rank[:, None, :]).sum(axis=1), n_runs - 1)
-            picks.append(values[j, cols[None, :]])
+        picks = [values[np.minimum(np.count_nonzero(upto <= rank[:, None, :], axis=1), n_runs - 1), episode]
+                 for rank in ((n_valid - 1) // 2, n_valid // 2)]                # the two middle ranks (0-based)
         with np.errstate(invalid="ignore"):
             out[b0:b0 + step] = np.where(n_valid > 0, (picks[0] + picks[1]) / 2.0, np.nan)
     return out

@@ -10,7 +10,7 @@ import time
 import polars as pl
 import streamlit as st
 
-from dashboard import data, url
+from dashboard import comparisons, data, url
 from tirl_core.records import NO_TEACHER, PAPER, variant_order
 from tirl_report import figures
 
@@ -186,7 +186,7 @@ if shown_exps > 1 and "experiment" not in group_cols:
 
 converged_runs = frozenset(scope_runs.filter(pl.col("converged").fill_null(False))["run_id"].to_list()) \
     if "converged" in scope_runs.columns else None
-result = data.attempt("the episode tables", data.group_curves, k, labels, value, estimator, smooth,
+result = data.attempt("the episode tables", comparisons.group_curves, k, labels, value, estimator, smooth,
                       (int(ep_range[0]), int(ep_range[1])), label, converged_runs)
 if result is None:
     st.stop()
@@ -225,10 +225,10 @@ def for_chart(frame: pl.DataFrame) -> pl.DataFrame:
 
 center_name = CENTERS[estimator]
 title = f"{VALUES[value]} ({center_name}, 95% bootstrap band over seeds)"
-shown_curves, every = data.thin_for_display(result.curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
+shown_curves, every = comparisons.thin_for_display(result.curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
 shown_runs = None
 if per_seed and result.per_run.height:
-    shown_runs, _ = data.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
+    shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
 flagged = result.flagged if show_cuts and result.flagged.height else None
 cuts = result.cuts if show_cuts and result.cuts.height else None
 
@@ -286,7 +286,7 @@ x3.download_button("Curves CSV", lambda: result.curves.write_csv(), file_name=f"
 st.subheader("Summary per group")
 converged = tuple(bool(v) for v in scope_runs["converged"].fill_null(False).to_list()) \
     if "converged" in scope_runs.columns else tuple(False for _ in labels)
-table = data.attempt("the summary table", data.summary, k, labels, converged, label)
+table = data.attempt("the summary table", comparisons.summary, k, labels, converged, label)
 if table is not None and table.height:
     def ci(col: str, fmt_: str) -> pl.Expr:
         return pl.format("{} [{}, {}]", *(pl.col(c).map_elements(lambda v: format(v, fmt_) if v == v else "–",
