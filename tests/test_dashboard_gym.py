@@ -61,9 +61,12 @@ def test_every_view_opens_on_a_gym_run(gym_store, monkeypatch, view, name):
 def test_trust_draws_frozen_lake_as_a_grid_with_its_player(gym_store, monkeypatch):
     root, ids = gym_store
     at = _open(root, "trust", ids["frozen"], monkeypatch)
-    assert at.get("iframe"), "the trust player animates square grids"
-    specs = _charts(at)
-    assert specs and all(s.get("width") == s.get("height") for s in specs)
+    frames = at.get("iframe")
+    assert frames, "the trust player animates square grids"
+    html = frames[0].proto.srcdoc
+    assert '<script id="payload" type="application/json">' in html, "the player's payload is in the page"
+    payload = json.loads(html.split('<script id="payload" type="application/json">', 1)[1].split("</script>", 1)[0])
+    assert [p["n"] for p in payload["panels"]] == [8], "FrozenLake 8x8: one panel, an 8x8 grid"
 
 
 def test_trust_draws_cliff_walking_on_its_4x12_grid(gym_store, monkeypatch):

@@ -139,20 +139,35 @@ def test_a_run_over_the_budgets_keeps_documented_selections(tmp_path):
     assert summary["agent_rows"] == rec["rows"]["/maze/agent"]
 
 
-def test_maps_are_float16_images_of_the_stored_tables(small_store):
-    """The recording's trust maps are the float16 values the maps table holds."""
+def test_trust_images_are_the_stored_maps_on_the_dashboard_scale(small_store):
+    """Every episode's trust image in the recording is the maps table's trust of that episode coloured
+    by ``trust_rgb`` (the dashboard's scale), with the cells the stored steps never reached by then grey."""
     import pyarrow as pa
+    import polars as pl
+
+    from tirl_logging.rerun_sink import trust_rgb
     store = tirl_logging.open_store(small_store.root)
     rid = small_store.by_preset["exp3"][0]
-    n = small_store.memory[rid].meta.maze.size
+    meta = small_store.memory[rid].meta
+    n = meta.maze.size
     chunks = [c for c in rc.RrdReader(store.recording_path(rid)).stream().to_chunks()
               if c.entity_path == "/maze/trust/t0" and not c.is_static]
     table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
     order = np.argsort(table.column("episode").to_numpy())
-    buffers = table.column("DepthImage:buffer").combine_chunks().flatten().flatten().to_numpy()
-    images = buffers.view(np.float16).reshape(-1, n, n)[order]
+    buffers = table.column("Image:buffer").combine_chunks().flatten().flatten().to_numpy()
+    images = buffers.reshape(-1, n, n, 3)[order]
     episodes, frames = store.trust_maps(rid, 0)
-    assert np.array_equal(images.astype(np.float32), frames)
+    assert len(images) == len(episodes) > 1
+    steps = store.steps(rid).select("episode", "state", "next_state").collect()
+    first = (pl.concat([steps.select("episode", cell="state"), steps.select("episode", cell="next_state")])
+             .group_by("cell").agg(pl.col("episode").min()))
+    first_episode = np.full(n * n, np.iinfo(np.int64).max)
+    first_episode[first["cell"].to_numpy()] = first["episode"].to_numpy()
+    visited = (first_episode[None, :] <= np.asarray(episodes)[:, None]).reshape(-1, n, n)
+    want = trust_rgb(frames.reshape(-1, n, n), visited, meta.maze.walls)
+    # float16 storage against the engine's float64: at most one level of a colour channel apart
+    assert np.abs(want.astype(int) - images.astype(int)).max() <= 1
+    assert (visited.sum(axis=(1, 2))[0] < visited.sum(axis=(1, 2))[-1])   # grey cells give way as it explores
 
 
 def test_agent_positions_follow_the_steps(small_store):

@@ -29,7 +29,7 @@ from tirl_logging import StoreError
 
 REPO = Path(__file__).resolve().parent.parent
 APP = REPO / "dashboard" / "app.py"
-VIEWS = ("runs", "compare", "trust", "teachers", "replay", "report")
+VIEWS = ("overview", "runs", "compare", "trust", "teachers", "query", "replay", "report")
 ENV = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
 
 
@@ -180,8 +180,7 @@ def app(root: Path, view: str, monkeypatch, query: dict | None = None):
     at = AppTest.from_file(str(APP), default_timeout=120)
     for key, value in (query or {}).items():
         at.query_params[key] = value
-    if view != "runs":
-        at.switch_page(f"views/{view}.py")
+    at.switch_page(f"views/{view}.py")
     at.run()
     assert not at.exception, [e.value for e in at.exception]
     return at
@@ -244,7 +243,7 @@ def test_chromium_pass_over_the_hostile_store(hostile, tmp_path):
             page.route("**/*", route)
             errors: list[str] = []
             page.on("pageerror", lambda exc: errors.append(str(exc)))
-            for path in ("", "compare", f"trust?run={hostile['evil']}", "teachers", "replay", "report"):
+            for path in ("", "runs", "compare", f"trust?run={hostile['evil']}", "teachers", "query", "replay", "report"):
                 page.goto(f"http://127.0.0.1:{port}/{path}")
                 page.wait_for_selector('[data-testid="stMain"]', timeout=60_000)
                 deadline = time.time() + 60
@@ -253,7 +252,7 @@ def test_chromium_pass_over_the_hostile_store(hostile, tmp_path):
                     page.wait_for_timeout(200)
                 page.wait_for_timeout(500)
                 assert not page.locator('[data-testid="stException"]').count(), path
-                if path == "":
+                if path == "runs":
                     page.get_by_text("not complete or not plain results").click()
                     page.wait_for_timeout(800)
                 if path.startswith("trust"):
