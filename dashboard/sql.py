@@ -24,6 +24,9 @@ VIEWS = store_query.VIEWS
 EXAMPLES_FILE = Path(__file__).resolve().parent.parent / "docs" / "queries.sql"
 MAX_ROWS = 10_000           # rows shown in the page (downloads: up to MAX_DOWNLOAD_ROWS)
 MAX_DOWNLOAD_ROWS = 1_000_000
+# A shared link runs its ?sql= on open: one question must not hold both cores or the connection for long.
+QUERY_SECONDS = 60
+QUERY_MEMORY = "2GB"
 
 # The dashboard's own questions, after docs/queries.sql's.
 DASHBOARD_EXAMPLES = [
@@ -45,7 +48,10 @@ class Connection:
 
 
 def _lock_down(con, root: Path) -> None:
-    """No file access from SQL but the store folder (the views read its files)."""
+    """No file access from SQL but the store folder (the views read its files); no spilling to a temp
+    folder (DuckDB would add it to the allowed directories, and it writes), a memory cap."""
+    con.execute("set temp_directory = ''")
+    con.execute(f"set memory_limit = '{QUERY_MEMORY}'")
     con.execute("set allowed_directories = [?]", [str(root.resolve()) + "/"])
     con.execute("set enable_external_access = false")
     con.execute("set lock_configuration = true")
@@ -100,13 +106,20 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
     c = connect(store_root, signature, store)
     with c.lock:
         statements = check_read_only(c.con, sql)
+        timer = threading.Timer(QUERY_SECONDS, c.con.interrupt)
+        timer.start()
         try:
             for s in statements[:-1]:
                 c.con.execute(s.query)
             rel = c.con.sql(statements[-1].query)
             frame = rel.limit(limit + 1).pl()
+        except duckdb.InterruptException:
+            raise QueryError(f"stopped after {QUERY_SECONDS} s: narrow the question (a where clause, a limit, "
+                             "fewer runs) or run it with `tirl query`") from None
         except duckdb.Error as exc:
             raise QueryError(first_line(exc)) from None
+        finally:
+            timer.cancel()
     return frame.head(limit), frame.height > limit
 
 

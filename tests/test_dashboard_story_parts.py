@@ -144,3 +144,34 @@ def test_policy_arrows_point_where_each_greedy_action_goes():
     assert len(rows) == 8 and {r["angle"] for r in rows} == {0, 90, 180, 270}
     params = spec.get("params", []) + [p for layer in spec["layer"] for p in layer.get("params", [])]
     assert any(p.get("name") == "cell" and p["select"]["on"] == "click" for p in params)
+
+
+def test_greedy_action_only_where_one_action_is_best():
+    """The policy maps' arrows: H = [0, 0, -1.65, 0] (the teacher disapproved "down" once and favoured
+    nothing) has no greedy action, not argmax's "up"; a unique best (positive or not) has one."""
+    import numpy as np
+
+    from tirl_report.metrics import greedy_actions
+    h = np.array([[[0.0, 0.0, -1.65, 0.0], [0.0, 0.2, 0.0, 0.0]],
+                  [[-0.3, -0.1, -0.5, -0.9], [0.0, 0.0, 0.0, 0.0]]])
+    assert greedy_actions(h).tolist() == [[-1, 1], [1, -1]]
+    pi = np.array([0.25 + 1e-9, 0.25, 0.25, 0.25 - 1e-9])
+    assert int(greedy_actions(pi, 1e-6)) == -1 and int(greedy_actions(pi)) == 0
+
+
+def test_a_runaway_query_is_stopped_and_spills_nowhere(story_store, monkeypatch, tmp_path):
+    """A shared ?sql= link runs on open: a question that would pin the cores is interrupted with a
+    one-line message, the connection keeps answering, and DuckDB has no temp folder to write or read."""
+    root = story_store["root"]
+    monkeypatch.setattr(sql, "QUERY_SECONDS", 0.5)
+    with pytest.raises(sql.QueryError, match="stopped after 0.5 s"):
+        sql.query(root, "select count(*) from range(10000000000000)")
+    n, _ = sql.query(root, "select count(*) as n from runs")
+    assert n["n"].item() > 0
+    settings, _ = sql.query(root, "select current_setting('temp_directory') as t, current_setting('memory_limit') as m")
+    assert settings["t"].item() == "" and settings["m"].item().endswith("GiB")
+    spill = tmp_path / ".tmp"
+    spill.mkdir()
+    (spill / "x.csv").write_text("a\n1\n")
+    with pytest.raises(sql.QueryError):
+        sql.query(root, f"select * from read_csv('{spill}/x.csv')")

@@ -23,6 +23,14 @@ SWAP_WINDOW = 10             # Exp 2: the 10 episodes before the swap and the 10
 FINAL_WINDOW = 10            # a run's final level: mean length of its last 10 episodes
 
 
+def greedy_actions(values: np.ndarray, tol: float = 0.0) -> np.ndarray:
+    """The greedy action along the last axis where one action beats every other by more than ``tol``,
+    -1 where the best are tied: H = [0, 0, -1.6, 0] (one disapproval, nothing favoured) has no greedy
+    action, although argmax would say the first zero ("up")."""
+    top2 = np.sort(values, axis=-1)[..., -2:]
+    return np.where(top2[..., 1] - top2[..., 0] > tol, np.argmax(values, axis=-1), -1)
+
+
 def open_store(store_or_root):
     return store_or_root if hasattr(store_or_root, "episodes") else tirl_logging.open_store(store_or_root)
 

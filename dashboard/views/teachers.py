@@ -14,8 +14,10 @@ from dashboard import data, ui, url
 from tirl_core.maze import optimal_actions_of
 from tirl_logging.layout import correctness_at
 from tirl_report import figures
+from tirl_report.metrics import greedy_actions
 from tirl_report.teachers_suite import figures as suite_figures
 from tirl_report.teachers_suite import metrics as suite_metrics
+
 
 H_EXPLAINED = ("**H(s, a)** is what the agent learned from the teacher's ±1 feedback: a SARSA value of the "
                "feedback (paper Alg. 3). H > 0: the teacher's feedback favours action a in s; H < 0: it "
@@ -120,8 +122,10 @@ elif h is not None and pi is not None:
         m = st.columns(4)
         m[0].metric("trust at s", f"{trust_here:.3f}")
         m[1].metric("zone", f"{where}")
-        m[2].metric("argmax H", arrows[int(np.argmax(h[state]))] if np.any(h[state] != 0) else "·")
-        m[3].metric("argmax π", arrows[int(np.argmax(pi[state]))])
+        h_best, pi_best = int(greedy_actions(h[state])), int(greedy_actions(pi[state], 1e-6))
+        m[2].metric("argmax H", arrows[h_best] if h_best >= 0 else "·",
+                    help="· : no single best action (H ties, e.g. only disapproval so far)")
+        m[3].metric("argmax π", arrows[pi_best] if pi_best >= 0 else "·")
     st.altair_chart(figures.action_values_chart(
         {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state], labels=labels,
         title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone); "
@@ -138,8 +142,7 @@ st.caption("Each arrow is the greedy action in its cell (green: optimal, red: no
            "goes). Click a cell to look at H and π there.")
 if h is not None and pi is not None:
     free = ~walls
-    h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
-    pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
+    h_actions, pi_actions = greedy_actions(h), greedy_actions(pi, 1e-6)
     cell = max(6, min(26, 380 // max(n_rows, n_cols)))
     pc = st.columns(2) if kind != "states" else []
     if kind == "states":
