@@ -85,6 +85,13 @@ def maze_chart(chart, key: str, where=st, on_select="ignore"):
                               theme=None, on_select=on_select)
 
 
+def vega_chart(chart, key: str, where=st, **kwargs):
+    """An Altair chart drawn as its Vega-Lite dict without Altair's schema validation: st.altair_chart
+    validates the whole layered spec on every rerun (jsonschema, ~0.2 s for Compare's chart); ours are
+    built by tirl_report.figures, whose tests render them (vl-convert), so the check adds nothing."""
+    return where.vega_lite_chart(chart.to_dict(validate=False), key=key, **kwargs)
+
+
 def clicked_cell(chart_key: str, selection: str) -> tuple[int, int] | None:
     """The (row, col) last clicked on a maze chart drawn with ``on_select="rerun"`` (None: no click)."""
     state = st.session_state.get(chart_key)

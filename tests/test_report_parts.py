@@ -15,7 +15,7 @@ from tirl_report.claims import exp2
 from tirl_report.claims.context import Context
 
 
-@pytest.mark.parametrize("estimator", ["mean", "iqm"])
+@pytest.mark.parametrize("estimator", ["mean", "iqm", "median"])
 def test_fast_bands_equal_the_reports_bands(estimator):
     rng = np.random.default_rng(3)
     m = rng.lognormal(4, 1, (17, 130))

@@ -10,7 +10,7 @@ import time
 import polars as pl
 import streamlit as st
 
-from dashboard import comparisons, data, url
+from dashboard import comparisons, data, ui, url
 from tirl_core.records import NO_TEACHER, PAPER, variant_order
 from tirl_report import figures
 
@@ -249,7 +249,7 @@ def chart_of(curves, per_run, *, interactive: bool):
         interactive=interactive, overview=interactive)
 
 
-st.altair_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
+ui.vega_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
 n_series = len(set(series_of.values()))
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
