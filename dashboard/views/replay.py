@@ -69,7 +69,7 @@ def stop_viewer() -> None:
 
 served = VIEWER.served
 showing = served is not None and served.file == path.resolve()
-c1, c2, _ = st.columns([1.4, 1, 4])
+c1, c2, _ = st.columns([1.4, 1.4, 3.2])
 if showing:
     c1.button("Restart the viewer", key="replay_start", icon=":material/restart_alt:", on_click=restart_viewer,
               args=(path,))
