@@ -16,52 +16,18 @@ import altair as alt
 import numpy as np
 import polars as pl
 
-from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE
+from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
+
+# The curves chart lives in its own module; callers find every chart definition here.
+from .curves import GROUP_PALETTE, SWAP_COLOR, X_TITLES, axis_x, curves_chart  # noqa: F401
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"
+EMPTY_CELL_COLOR = "#f4f4f4"    # a free cell without a value (off the drawn trajectory)
 TEACHER_COLORS = list(TEACHER_PALETTE)
-TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green
-SWAP_COLOR = "#444444"
+TRUST_SCHEME = "redyellowgreen"  # low trust red, high trust green: records.TRUST_SCALE's stops
 
 alt.data_transformers.disable_max_rows()  # trust maps are 3600 cells; curves a few thousand points
-
-
-# ----------------------------------------------------------------------------- curves
-
-def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
-                 swap_episode: int | None = None, per_run: pl.DataFrame | None = None,
-                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300) -> alt.Chart:
-    """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
-
-    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves).
-    ``per_run``: columns group, run_id, episode, value (thin lines, one per seed).
-    """
-    data = curves.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
-    scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
-    # opaque line swatches: taken from the translucent bands, the legend colours would read pale
-    color = alt.Color("group:N", title=group, sort=None,
-                      legend=alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3))
-    base = alt.Chart(data)
-    band = base.mark_area(opacity=0.22).encode(
-        x=alt.X("episode:Q", title="episode"),
-        y=alt.Y("lo:Q", scale=scale, title=y_title), y2="hi:Q", color=color)
-    line = base.mark_line(strokeWidth=2).encode(
-        x="episode:Q", y=alt.Y("center:Q", scale=scale), color=color,
-        tooltip=[alt.Tooltip("group:N", title=group), "episode:Q",
-                 alt.Tooltip("center:Q", format=",.0f", title="center"),
-                 alt.Tooltip("lo:Q", format=",.0f"), alt.Tooltip("hi:Q", format=",.0f"), "n_runs:Q"])
-    layers = [band, line]
-    if per_run is not None and per_run.height:
-        runs = per_run.with_columns(pl.col(group).cast(pl.Utf8).alias("group"))
-        layers.insert(0, alt.Chart(runs).mark_line(strokeWidth=0.6, opacity=0.35).encode(
-            x="episode:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N"))
-    if swap_episode is not None:
-        rule = pl.DataFrame({"episode": [swap_episode], "label": [f"teacher swap (episode {swap_episode})"]})
-        layers.append(alt.Chart(rule).mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="episode:Q"))
-        layers.append(alt.Chart(rule).mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11)
-                      .encode(x="episode:Q", y=alt.value(8), text="label:N"))
-    return alt.layer(*layers).properties(title=title, width=width, height=height)
 
 
 def bars_chart(table: pl.DataFrame, category: str, value: str, lo: str, hi: str, *, title: str = "",
@@ -170,12 +136,29 @@ def wall_lines_layer(segments: np.ndarray, n: int | tuple[int, int], qx: alt.Sca
         x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q")
 
 
+def path_outline(path: list, n: int | tuple[int, int]) -> np.ndarray:
+    """The outline of the optimal path's cells as (x0, y0, x1, y1) segments in cell units: every cell
+    side between a path cell and a cell off the path (or the border). Drawn thin, it marks the path
+    without covering the colour of its cells. ``n``: edge or (rows, cols)."""
+    h, w = (n, n) if isinstance(n, int) else n
+    on = np.zeros((h + 2, w + 2), dtype=bool)
+    for r, c in path:
+        on[int(r) + 1, int(c) + 1] = True
+    r, c = np.nonzero(on[1:-1, 1:-1])
+    segs = []
+    for dr, dc, (ax, ay, bx, by) in ((-1, 0, (0, 0, 1, 0)), (1, 0, (0, 1, 1, 1)), (0, -1, (0, 0, 0, 1)),
+                                     (0, 1, (1, 0, 1, 1))):
+        edge = ~on[r + 1 + dr, c + 1 + dc]
+        segs.append(np.stack([c[edge] + ax, r[edge] + ay, c[edge] + bx, r[edge] + by], axis=1))
+    return np.concatenate(segs).astype(np.float64) if segs else np.zeros((0, 4))
+
+
 def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path: list | None = None,
                     zones: list[list[dict]] | None = None, trajectory: list | None = None,
                     trajectory_values: np.ndarray | None = None, title: str = "", value_title: str = "trust",
                     domain: tuple[float, float] = (0.0, 1.0), scheme: str = TRUST_SCHEME, cell: int = 7,
                     show_path: bool = True, teacher_names: list[str] | None = None,
-                    segments: np.ndarray | None = None) -> alt.Chart:
+                    segments: np.ndarray | None = None, visited: np.ndarray | None = None) -> alt.Chart:
     """The maze as a heatmap (Fig 5-7): walls, a value per free cell, zones, optimal path, trajectory.
 
     ``segments``: walls between cells as ``(x0, y0, x1, y1)`` lines in cell units (the store's
@@ -184,24 +167,32 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     ``values``: (n, n) map (trust, V, ...) drawn on free cells; ``trajectory`` with
     ``trajectory_values``: the episode's visited cells coloured by trust, as the paper shows it
     ("trust towards the teacher along the trajectory"). Row 0 is at the top, like the paper.
-    ``walls`` may be a gym env's (rows, cols) grid.
+    ``visited``: (n, n) bool; with ``values``, a cell never visited is drawn grey and hatched (its
+    value is the initial one, not something the agent learned). The optimal path is a thin outline
+    around its cells, so their colour stays readable. ``walls`` may be a gym env's (rows, cols) grid.
     """
     n_rows, n_cols = walls.shape
     # Every layer's scale spans the whole grid (layers resolve scales independently: a layer of a
-    # few wall cells would otherwise stretch them over the chart).
+    # few cells, unvisited ones or the trajectory, would otherwise stretch them over the chart).
     x = alt.X("col:O", axis=None, scale=alt.Scale(domain=list(range(n_cols)), paddingInner=0, paddingOuter=0))
     y = alt.Y("row:O", axis=None, scale=alt.Scale(domain=list(range(n_rows)), paddingInner=0, paddingOuter=0))
     base_vals = values if values is not None else np.full(walls.shape, np.nan)
     cells = _cells_frame(base_vals, walls)
-    color_scale = alt.Scale(scheme=scheme, domain=list(domain))
+    color_scale = (alt.Scale(domain=list(np.linspace(domain[0], domain[1], len(TRUST_SCALE))), range=list(TRUST_SCALE),
+                             interpolate="rgb") if scheme == TRUST_SCHEME else alt.Scale(scheme=scheme, domain=list(domain)))
     layers = []
     free = cells.filter(~pl.col("wall"))
+    unvisited = None
+    if values is not None and visited is not None:
+        seen = pl.Series(np.asarray(visited, dtype=bool).ravel())
+        unvisited = free.filter(~seen.gather(free["row"] * n_cols + free["col"]))
+        free = free.filter(seen.gather(free["row"] * n_cols + free["col"]))
     if values is not None:
         layers.append(alt.Chart(free).mark_rect().encode(
             x=x, y=y, color=alt.Color("value:Q", scale=color_scale, title=value_title),
             tooltip=["row:O", "col:O", alt.Tooltip("value:Q", format=".3f", title=value_title)]))
     else:
-        layers.append(alt.Chart(free).mark_rect(color="#f4f4f4").encode(x=x, y=y))
+        layers.append(alt.Chart(free).mark_rect(color=EMPTY_CELL_COLOR).encode(x=x, y=y))
     layers.append(alt.Chart(cells.filter(pl.col("wall"))).mark_rect(color=WALL_COLOR).encode(x=x, y=y))
     if trajectory is not None and len(trajectory):
         traj = pl.DataFrame({"row": [int(r) for r, _ in trajectory], "col": [int(c) for _, c in trajectory],
@@ -215,13 +206,20 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     # Continuous overlays use a quantitative scale in cell units, independent of the ordinal grid.
     qx = alt.Scale(domain=[0, n_cols], range=[0, n_cols * cell], nice=False, zero=False)
     qy = alt.Scale(domain=[0, n_rows], range=[0, n_rows * cell], nice=False, zero=False)
+    if unvisited is not None and unvisited.height:
+        layers.append(alt.Chart(unvisited.with_columns(pl.lit("never visited: initial trust").alias("cell")))
+                      .mark_rect(color=UNVISITED_COLOR).encode(x=x, y=y, tooltip=["row:O", "col:O", "cell:N"]))
+        hatch = unvisited.select((pl.col("col") + 0.15).alias("x0"), (pl.col("row") + 0.85).alias("y0"),
+                                 (pl.col("col") + 0.85).alias("x1"), (pl.col("row") + 0.15).alias("y1"))
+        layers.append(alt.Chart(hatch).mark_rule(color=UNVISITED_HATCH, strokeWidth=max(0.6, cell / 8)).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
+    if show_path and path:
+        outline = path_outline(path, (n_rows, n_cols))
+        frame = pl.DataFrame({"x0": outline[:, 0], "y0": outline[:, 1], "x1": outline[:, 2], "y1": outline[:, 3]})
+        layers.append(alt.Chart(frame).mark_rule(color=PATH_COLOR, strokeWidth=max(1.0, min(1.6, cell / 5))).encode(
+            x=alt.X("x0:Q", scale=qx, axis=None), y=alt.Y("y0:Q", scale=qy, axis=None), x2="x1:Q", y2="y1:Q"))
     if segments is not None:
         layers.append(wall_lines_layer(segments, (n_rows, n_cols), qx, qy, cell))
-    if show_path and path:
-        p = pl.DataFrame({"order": np.arange(len(path)), "x": [c + 0.5 for _, c in path],
-                          "y": [r + 0.5 for r, _ in path]})
-        layers.append(alt.Chart(p).mark_line(color=PATH_COLOR, strokeWidth=1.6, opacity=0.9).encode(
-            x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), order="order:Q"))
     if zones:
         rects = zone_rects(zones, (n_rows, n_cols))
         names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
@@ -296,16 +294,24 @@ ARROWS = ACTION_ARROWS   # actions 0 up, 1 right, 2 down, 3 left
 GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR = "#1a9850", "#d73027", "#9e9e9e"
 
 
+# an arrow pointing up, turned to each move's direction
+ARROW_ANGLES = dict(zip(ACTION_ARROWS, (0, 90, 180, 270)))
+ARROW_SHAPE = "M0,-1L0.8,0.2L0.3,0.2L0.3,1L-0.3,1L-0.3,0.2L-0.8,0.2Z"   # an arrow in the unit square, pointing up
+
+
 def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *, zones: list[list[dict]] | None = None,
                  path: list | None = None, title: str = "", cell: int = 9, highlight: tuple[int, int] | None = None,
                  teacher_names: list[str] | None = None, segments: np.ndarray | None = None,
-                 arrows: tuple = ARROWS) -> alt.Chart:
-    """Greedy action per free cell as an arrow (a coloured cell when cells are under 9 px), green
-    where it is optimal, red where not, grey where there is no preference.
+                 select: str | None = None, arrows: tuple = ARROWS) -> alt.Chart:
+    """Greedy action per free cell as an arrow (pointing the way it goes) over a tinted cell, green
+    where it is optimal, red where not, grey where there is no preference: a red arrow shows which
+    way the wrong choice points.
 
     ``actions``: (n, n) int, -1 where there is no preference (untouched H, uniform policy);
-    ``optimal``: (n, n, 4) bool, the expert's actions. Zones and the optimal path as in trust maps.
-    ``arrows``: the label of each action (a gym env's actions, ``records.ARROW_OF``).
+    ``optimal``: (n, n, A) bool, the expert's actions. Zones and the optimal path as in trust maps.
+    ``arrows``: the label of each action (a gym env's actions, ``records.ARROW_OF``): the four
+    moves are drawn as turned arrows, any other action as its label.
+    ``select``: name of a point selection on the cells (fields row, col): a click picks a state.
     """
     n_rows, n_cols = walls.shape
     base = trust_map_chart(walls, path=path, zones=zones, title=title, cell=cell, show_path=bool(path),
@@ -315,31 +321,41 @@ def policy_chart(walls: np.ndarray, actions: np.ndarray, optimal: np.ndarray, *,
     good = np.where(acts >= 0, optimal[rows, cols, np.clip(acts, 0, optimal.shape[2] - 1)], False)
     kind = np.where(acts < 0, "no preference", np.where(good, "optimal", "not optimal"))
     frame = pl.DataFrame({"row": rows, "col": cols, "x": cols + 0.5, "y": rows + 0.5,
-                          "arrow": [arrows[a] if a >= 0 else "·" for a in acts], "action": kind})
+                          "x0": cols.astype(float), "x1": cols + 1.0, "y0": rows.astype(float), "y1": rows + 1.0,
+                          "arrow": [arrows[a] if a >= 0 else "·" for a in acts],
+                          "angle": [ARROW_ANGLES.get(arrows[a], -1) if a >= 0 else -1 for a in acts], "action": kind})
     qx = alt.Scale(domain=[0, n_cols], range=[0, n_cols * cell], nice=False, zero=False)
     qy = alt.Scale(domain=[0, n_rows], range=[0, n_rows * cell], nice=False, zero=False)
-    color = alt.Color("action:N", title="greedy action",
-                      scale=alt.Scale(domain=["optimal", "not optimal", "no preference"],
-                                      range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR]))
+    kinds = alt.Scale(domain=["optimal", "not optimal", "no preference"], range=[GOOD_COLOR, BAD_COLOR, UNKNOWN_COLOR])
+    color = alt.Color("action:N", title="greedy action", scale=kinds)
     tooltip = ["row:O", "col:O", "arrow:N", "action:N"]
-    if cell >= 9:   # arrows are legible
-        marks = alt.Chart(frame).mark_text(fontSize=int(cell * 1.1), fontWeight="bold", baseline="middle").encode(
+    tint = alt.Chart(frame).mark_rect(opacity=0.22).encode(
+        x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
+        color=color, tooltip=tooltip)
+    if select:
+        tint = tint.add_params(alt.selection_point(name=select, fields=["row", "col"], on="click", clear=False))
+    chosen = frame.filter(pl.col("action") != "no preference")
+    moves = alt.Chart(chosen.filter(pl.col("angle") >= 0)).mark_point(
+        shape=ARROW_SHAPE, filled=True, opacity=1.0, strokeWidth=0).encode(
+        x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None),
+        angle=alt.Angle("angle:Q", scale=None), size=alt.value(max(9.0, (cell * 0.8) ** 2)),
+        color=alt.Color("action:N", scale=kinds, legend=None), tooltip=tooltip)
+    layers = [base, tint, moves]
+    others = chosen.filter(pl.col("angle") < 0)
+    if others.height:   # actions that are not moves (a gym env's pick-up, drop-off): their label
+        layers.append(alt.Chart(others).mark_text(fontSize=max(6, int(cell * 0.8)), fontWeight="bold",
+                                                  baseline="middle").encode(
             x=alt.X("x:Q", scale=qx, axis=None), y=alt.Y("y:Q", scale=qy, axis=None), text="arrow:N",
-            color=color, tooltip=tooltip)
-    else:           # a big maze: one coloured cell per state (the arrow in the tooltip)
-        frame = frame.with_columns((pl.col("x") - 0.5).alias("x0"), (pl.col("x") + 0.5).alias("x1"),
-                                   (pl.col("y") - 0.5).alias("y0"), (pl.col("y") + 0.5).alias("y1"))
-        marks = alt.Chart(frame).mark_rect(opacity=0.85).encode(
-            x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
-            color=color, tooltip=tooltip)
-    layers = [base, marks]
+            color=alt.Color("action:N", scale=kinds, legend=None), tooltip=tooltip))
     if highlight is not None:
         r, c = highlight
         box = pl.DataFrame({"x0": [c], "x1": [c + 1], "y0": [r], "y1": [r + 1]})
         layers.append(alt.Chart(box).mark_rect(fillOpacity=0, stroke="black", strokeWidth=2.5).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q"))
-    return alt.layer(*layers).resolve_scale(x="independent", y="independent", color="independent",
-                                            stroke="independent").properties(title=title)
+    chart = alt.layer(*layers).resolve_scale(x="independent", y="independent", color="independent",
+                                             stroke="independent").properties(title=title)
+    # a clickable map renders as SVG: each cell is an element the browser (and a test) can aim at
+    return chart.properties(usermeta={"embedOptions": {"renderer": "svg"}}) if select else chart
 
 
 def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, title: str = "",
@@ -354,25 +370,36 @@ def action_values_chart(values: dict[str, np.ndarray], optimal: np.ndarray, *, t
                          "value": None if np.isnan(v) else float(v),
                          "optimal": "optimal" if optimal[a] else "not optimal"})
     frame = pl.DataFrame(rows)
+    finite = [r["value"] for r in rows if r["value"] is not None]
+    top = max([1.0] + [abs(v) for v in finite])   # one y scale for every table: H's and pi's bars compare
+    bottom = -top if min([0.0] + finite) < 0 else 0.0
     return alt.Chart(frame).mark_bar().encode(
         x=alt.X("action:N", sort=None, title=None),
-        y=alt.Y("value:Q", title=None),
+        y=alt.Y("value:Q", title=None, scale=alt.Scale(domain=[bottom, top])),
         color=alt.Color("optimal:N", scale=alt.Scale(domain=["optimal", "not optimal"], range=[GOOD_COLOR, BAD_COLOR]),
                         title="action"),
         tooltip=["table:N", "action:N", alt.Tooltip("value:Q", format=".4f"), "optimal:N"],
     ).properties(width=width, height=height).facet(column=alt.Column("table:N", title=title or None, sort=None)
-                                                   ).resolve_scale(y="independent")
+                                                   ).resolve_scale(y="shared")
+
+
+INSIDE_COLOR, OUTSIDE_COLOR = "#d62728", "#1f77b4"   # inside a teacher's zone / outside it
 
 
 def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | None = None, title: str = "",
                   swap_episode: int | None = None, y_title: str = "per episode", width: int = 560,
-                  height: int = 200, log_y: bool = False, columns: int = 2) -> alt.Chart:
-    """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``)."""
+                  height: int = 200, log_y: bool = False, columns: int = 2,
+                  colors: dict[str, str] | None = None) -> alt.Chart:
+    """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``).
+    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else the group palette."""
     scale = alt.Scale(type="symlog") if log_y else alt.Scale(zero=True)
     base = alt.Chart(frame)
+    domain = list(colors) if colors else frame[color].unique(maintain_order=True).to_list()
+    rng = list(colors.values()) if colors else [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(domain))]
     layers = [base.mark_line(strokeWidth=1.6).encode(
-        x=alt.X("episode:Q", title="episode"), y=alt.Y("value:Q", title=y_title, scale=scale),
-        color=alt.Color(f"{color}:N", title=color, sort=None),
+        x=alt.X("episode:Q", axis=axis_x("episode")), y=alt.Y("value:Q", title=y_title, scale=scale,
+                                                               axis=alt.Axis(format="~g", labelOverlap="greedy")),
+        color=alt.Color(f"{color}:N", title=color, sort=None, scale=alt.Scale(domain=domain, range=rng)),
         tooltip=["episode:Q", f"{color}:N", alt.Tooltip("value:Q", format=",.3g")])]
     if swap_episode is not None:  # a datum rule shares the lines' data, so it survives faceting
         layers.append(base.mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x=alt.datum(swap_episode)))

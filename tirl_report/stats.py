@@ -41,10 +41,17 @@ def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
         return np.nansum(np.where(keep, sorted_vals, 0.0), axis=axis) / np.sum(keep, axis=axis)
 
 
+ESTIMATORS = ("mean", "median", "iqm")   # centres of a band: a stuck seed moves the mean, not the median
+
+
 def _estimate(m: np.ndarray, estimator: str) -> np.ndarray:
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r} (one of {', '.join(ESTIMATORS)})")
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: no run reached that episode
-        return iqm(m, axis=-2) if estimator == "iqm" else np.nanmean(m, axis=-2)
+        if estimator == "iqm":
+            return iqm(m, axis=-2)
+        return np.nanmedian(m, axis=-2) if estimator == "median" else np.nanmean(m, axis=-2)
 
 
 def bootstrap_band(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, n_boot: int = N_BOOT,
@@ -64,11 +71,14 @@ def bootstrap_band(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, 
 
 
 def run_matrix(episodes: pl.DataFrame, value: str = "length", pad: str = PAD_LAST, smooth: int = 1,
-               episode_range: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
+               episode_range: tuple[int, int] | None = None,
+               pad_runs: frozenset[str] | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Runs x episodes matrix of ``value`` (rows = run_id), optionally smoothed and padded.
 
     ``pad='last'``: a run that stopped (converged after 100 successes) keeps contributing its mean
     over its last 10 episodes, so the curve does not drift up when only slow seeds remain.
+    ``pad_runs``: pad only these runs (the converged ones); a run stopped by the trapped guard is
+    not a finished one and leaves the band where its episodes end.
     """
     runs = sorted(episodes["run_id"].unique().to_list())
     if not runs:
@@ -82,6 +92,8 @@ def run_matrix(episodes: pl.DataFrame, value: str = "length", pad: str = PAD_LAS
         m = _rolling_mean(m, smooth)
     if pad == PAD_LAST:
         for i in range(len(runs)):
+            if pad_runs is not None and runs[i] not in pad_runs:
+                continue
             valid = np.flatnonzero(~np.isnan(m[i]))
             if len(valid) and valid[-1] < n_ep - 1:
                 m[i, valid[-1] + 1:] = np.nanmean(m[i, valid[-10:]])
@@ -110,8 +122,9 @@ def _rolling_mean(m: np.ndarray, window: int) -> np.ndarray:
 def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
                  ci: float = CI, smooth: int = 1, pad: str = PAD_LAST,
                  episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT,
-                 band=None) -> pl.DataFrame:
-    """Per group and episode: center (mean or IQM), 95% bootstrap band over runs, number of runs.
+                 band=None, pad_runs: frozenset[str] | None = None) -> pl.DataFrame:
+    """Per group and episode: center (mean, median or IQM), 95% bootstrap band over runs, number of
+    runs (``pad_runs``: see run_matrix).
 
     ``band`` computes (center, lo, hi) of a runs x episodes matrix: bootstrap_band by default,
     bootstrap_band_fast in group_curves_fast (same draws, same numbers, interactive speed).
@@ -120,7 +133,7 @@ def group_curves(episodes: pl.DataFrame, group: str, value: str = "length", esti
     frames = []
     parts = episodes.partition_by(group, as_dict=True, maintain_order=False)   # one pass, not a filter per group
     for g in episodes.select(group).unique().sort(group)[group].to_list():
-        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range)
+        m, eps, runs = run_matrix(parts[(g,)], value, pad, smooth, episode_range, pad_runs)
         if not runs:
             continue
         center, lo, hi = band(m, estimator, ci, n_boot)
@@ -223,6 +236,35 @@ def _weighted_iqm(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return out
 
 
+def _weighted_median(counts: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """np.nanmedian of every resample (mean of the two middle ranks when the count is even), from the
+    sorted runs and their draw counts (episodes the inner axis, as in _weighted_iqm: numpy sums and
+    accumulates along an outer axis row by row)."""
+    order = np.argsort(matrix, axis=0, kind="stable")                       # NaN last
+    values = np.take_along_axis(matrix, order, axis=0)                      # (runs sorted, episodes)
+    valid = ~np.isnan(values)
+    n_boot, n_runs = counts.shape
+    n_ep = matrix.shape[1]
+    # counts and their running sums never exceed n_runs: the narrowest integer that holds it
+    small = np.int8 if n_runs < 2 ** 7 else np.int16 if n_runs < 2 ** 15 else np.int32
+    counts = counts.astype(small)
+    out = np.empty((n_boot, n_ep))
+    step = max(1, _FAST_CHUNK // max(1, n_runs * n_ep))
+    episode = np.arange(n_ep)[None, :]
+    gappy = not valid.all()
+    for b0 in range(0, n_boot, step):
+        w = counts[b0:b0 + step][:, order]                                   # (b, runs sorted, episodes)
+        if gappy:                                                            # NaN runs are never a median
+            w *= valid
+        upto = np.cumsum(w, axis=1, dtype=small)
+        n_valid = upto[:, -1, :]
+        picks = [values[np.minimum(np.count_nonzero(upto <= rank[:, None, :], axis=1), n_runs - 1), episode]
+                 for rank in ((n_valid - 1) // 2, n_valid // 2)]                # the two middle ranks (0-based)
+        with np.errstate(invalid="ignore"):
+            out[b0:b0 + step] = np.where(n_valid > 0, (picks[0] + picks[1]) / 2.0, np.nan)
+    return out
+
+
 def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float = CI, n_boot: int = N_BOOT,
                         seed: int = BOOT_SEED) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """bootstrap_band's (center, low, high), computed from resample counts (see above)."""
@@ -231,7 +273,7 @@ def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float =
     if n_runs < 2:
         return center, center.copy(), center.copy()
     counts = _resample_counts(n_runs, n_boot, seed)
-    boots = _weighted_iqm(counts, matrix) if estimator == "iqm" else _weighted_mean(counts, matrix)
+    boots = {"iqm": _weighted_iqm, "median": _weighted_median}.get(estimator, _weighted_mean)(counts, matrix)
     alpha = (1.0 - ci) / 2.0
     lo, hi = np.full(matrix.shape[1], np.nan), np.full(matrix.shape[1], np.nan)
     clean = ~np.isnan(boots).any(axis=0)
@@ -246,10 +288,11 @@ def bootstrap_band_fast(matrix: np.ndarray, estimator: str = "mean", ci: float =
 
 def group_curves_fast(episodes: pl.DataFrame, group: str, value: str = "length", estimator: str = "mean",
                       ci: float = CI, smooth: int = 1, pad: str = PAD_LAST,
-                      episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT) -> pl.DataFrame:
+                      episode_range: tuple[int, int] | None = None, n_boot: int = N_BOOT,
+                      pad_runs: frozenset[str] | None = None) -> pl.DataFrame:
     """group_curves with bootstrap_band_fast: the same frame, the same numbers, interactive speed."""
     return group_curves(episodes, group, value, estimator, ci, smooth, pad, episode_range, n_boot,
-                        band=bootstrap_band_fast)
+                        band=bootstrap_band_fast, pad_runs=pad_runs)
 
 
 # ----------------------------------------------------------------------------- CIs of statistics of groups (report)

@@ -18,19 +18,17 @@ import streamlit as st
 
 from dashboard import data, design as D, launching as LN
 from dashboard.components.teach_canvas import request_of, teach_canvas
-from dashboard.components.trust_player import RDYLGN
 from dashboard.design import SavedDesign
 from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
 from tirl_core.config import HUMAN, load_config, preset_names
-from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, teacher_color)
+from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, TRUST_SCALE,
+                               UNVISITED_COLOR, teacher_color)
 import tirl_logging
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
-from tirl_report.figures import PATH_COLOR, WALL_COLOR
+from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR
 
 PROC, REPLY, ERROR, STORED, CANVAS = "teach_proc", "teach_reply", "teach_error", "teach_stored", "teach_canvas"
 STATIC = "teach_static"
-FREE_COLOR = "#f6f6f6"
-UNVISITED_COLOR = "#cfcfcf"
 
 st.title("Teach")
 root = data.store_root()
@@ -237,7 +235,8 @@ def canvas() -> None:
             "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
             "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
-                       "actor": ACTOR_COLOR, "free": FREE_COLOR, "scheme": RDYLGN, "unvisited": UNVISITED_COLOR,
+                       "actor": ACTOR_COLOR, "free": EMPTY_CELL_COLOR, "scheme": list(TRUST_SCALE),
+                       "unvisited": UNVISITED_COLOR,
                        "teachers": [teacher_color(k) for k in range(len(teachers))]}}
     payload = {**static, "state": p.view["state"], "global": p.view["global"], "trust_codes": p.view["trust_codes"],
                "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR)}

@@ -1,7 +1,8 @@
 """Teachers: what the agent learned about each teacher (H at a state, the H-derived policy against the
 actor's), its trust against the teacher's true correctness (maps and reliability diagram), and what
 the teacher did over episodes (instructions given / followed / ignored, feedback +/-), inside vs
-outside the teacher's erroneous zone."""
+outside the teacher's erroneous zone. Opens on a teacher that speaks; a state is picked by clicking
+a map."""
 
 from __future__ import annotations
 
@@ -9,28 +10,40 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, ui
+from dashboard import data, ui, url
 from tirl_core.maze import optimal_actions_of
 from tirl_logging.layout import correctness_at
 from tirl_report import figures
+from tirl_report.metrics import greedy_actions
 from tirl_report.teachers_suite import figures as suite_figures
 from tirl_report.teachers_suite import metrics as suite_metrics
+
+
+H_EXPLAINED = ("**H(s, a)** is what the agent learned from the teacher's ±1 feedback: a SARSA value of the "
+               "feedback (paper Alg. 3). H > 0: the teacher's feedback favours action a in s; H < 0: it "
+               "disapproves; 0: no feedback there yet. Trust T(s) is the overlap of softmax(H(s, ·)) with π(s, ·).")
+CELL_PICK = "cell"          # the policy maps' click selection
 
 st.title("Teachers")
 k = data.key()
 candidates = ui.runs_with_teacher(k)
 if candidates is None:
     st.stop()
+# Teachers that speak first: a run at sparsity 0 has nothing to show, it is never the one the view opens on.
+speaking = pl.col("sparsity").fill_null(0) > 0
+candidates = pl.concat([candidates.filter(speaking), candidates.filter(~speaking)])
 rows = {r["run_id"]: r for r in candidates.iter_rows(named=True)}
 top = st.columns([3, 1.3, 3])
-run_id = ui.pick_run(k, candidates, "teachers_run", [{"experiment": e, "variant": "paper"} for e in ("exp4", "exp3", "exp2")],
-                     where=top[0])
+run_id = ui.pick_run(k, candidates, "teachers_run",
+                     [{"experiment": e, "variant": "paper", "sparsity": 0.6} for e in ("exp4", "exp3", "exp2")]
+                     + [{"experiment": e, "variant": "paper"} for e in ("exp4", "exp3", "exp2")], where=top[0])
 doc = data.attempt(f"the maze of {run_id}", data.maze, k, run_id)
 if doc is None:
     st.stop()
 names = data.teacher_names(doc)
-teacher = top[1].selectbox("teacher", list(range(len(names))), format_func=lambda t: names[t],
-                           key=f"teachers_teacher_{run_id}")
+teacher_key = f"teachers_teacher_{run_id}"
+url.init(teacher_key, 0, "teacher", url.one_of(range(len(names))))
+teacher = top[1].selectbox("teacher", list(range(len(names))), format_func=lambda t: names[t], key=teacher_key)
 walls = doc["walls"]
 n_rows, n_cols = walls.shape                  # a gym env: its grid, or one row of states
 kind, labels, arrows = data.grid_kind(doc), data.action_labels(doc), data.action_arrows(doc)
@@ -38,14 +51,31 @@ zones = figures.zone_geometries(doc)
 zone = data.zone_mask(doc, teacher)
 optimal = optimal_actions_of(doc)   # stored in maze.json; older stores: the engine's BFS on the stored maze
 swaps = data.swap_episodes(doc, teacher)
+t = teacher
+
+# A silent teacher (sparsity 0, or no signal in any episode) has no H, no signals: say so, show nothing empty.
+signal_cols = [f"{c}_t{t}" for c in ("instructions", "feedback_pos", "feedback_neg")]
+totals = data.attempt("the episode table", data.episodes, k, (run_id,), tuple(signal_cols))
+spoke = None
+if totals is not None and totals[0].height and all(c in totals[0].columns for c in signal_cols):
+    spoke = int(totals[0].select(sum(pl.col(c).cast(pl.Int64).sum() for c in signal_cols)).item())
+if (rows[run_id].get("sparsity") or 0) == 0 or spoke == 0:
+    st.info(f"{names[teacher]} is **silent** in this run (sparsity {rows[run_id].get('sparsity') or 0:g}): it gave no "
+            "instruction and no feedback, so H stays 0 and there are no signals to show. Pick a run with sparsity > 0.",
+            icon=":material/volume_off:")
+    url.publish({"teacher": teacher}, defaults={"teacher": 0})
+    st.stop()
+
 map_episodes = data.attempt(f"the maps of {run_id}", data.trust_maps, k, run_id, teacher)
 if map_episodes is None:
     st.stop()
 if len(map_episodes[0]) == 0:
     st.warning(f"{run_id} has no maps (recorded without them?): H and policies cannot be shown.")
     st.stop()
-episode = ui.pick_episode("episode", map_episodes[0], int(map_episodes[0][-1]), f"teachers_episode_{run_id}",
-                          where=top[2])
+episode_key = f"teachers_episode_{run_id}"
+eps_with_maps = [int(e) for e in map_episodes[0]]
+url.init(episode_key, eps_with_maps[-1], "episode", url.one_of(eps_with_maps))
+episode = ui.pick_episode("episode", map_episodes[0], st.session_state[episode_key], episode_key, where=top[2])
 
 
 def default_state() -> tuple[int, int]:
@@ -56,16 +86,29 @@ def default_state() -> tuple[int, int]:
     return tuple(int(v) for v in doc["start"])
 
 
-# ----------------------------------------------------------------------------- H at one state
-st.subheader("H at a state")
+# ----------------------------------------------------------------------------- the state: typed, or clicked on a map
+row_key, col_key = f"teachers_row_{run_id}_{teacher}", f"teachers_col_{run_id}_{teacher}"
 r0, c0 = default_state()
+url.init(row_key, r0, "row", url.int_in(0, n_rows - 1))
+url.init(col_key, c0, "col", url.int_in(0, n_cols - 1))
+for chart_key in ("teachers_h_policy", "teachers_pi_policy"):
+    clicked = ui.clicked_cell(chart_key, CELL_PICK)
+    applied = f"_applied_{chart_key}"
+    if clicked is not None and clicked != st.session_state.get(applied):
+        st.session_state[applied] = clicked
+        st.session_state[row_key], st.session_state[col_key] = clicked
+
+st.subheader("H at a state")
+st.markdown(H_EXPLAINED)
 s1, s2, s3 = st.columns([1, 1, 4])
 if kind == "states":
-    state = (0, int(s1.number_input("state", 0, n_cols - 1, c0, key=f"teachers_state_{run_id}_{teacher}")))
+    state = (0, int(s1.number_input("state", 0, n_cols - 1, key=col_key)))
 else:
-    row = s1.number_input("row", 0, n_rows - 1, r0, key=f"teachers_row_{run_id}_{teacher}")
-    col = s2.number_input("col", 0, n_cols - 1, c0, key=f"teachers_col_{run_id}_{teacher}")
+    row = s1.number_input("row", 0, n_rows - 1, key=row_key)
+    col = s2.number_input("col", 0, n_cols - 1, key=col_key)
     state = (int(row), int(col))
+url.publish({"teacher": teacher, "episode": episode, "row": state[0], "col": state[1]},
+            defaults={"teacher": 0, "episode": eps_with_maps[-1], "row": r0, "col": c0})
 
 h = data.attempt(f"H of {names[teacher]} at episode {episode}", data.h_table, k, run_id, episode, teacher)
 pi = data.attempt(f"the actor's policy at episode {episode}", data.policy, k, run_id, episode)
@@ -79,12 +122,14 @@ elif h is not None and pi is not None:
         m = st.columns(4)
         m[0].metric("trust at s", f"{trust_here:.3f}")
         m[1].metric("zone", f"{where}")
-        m[2].metric("argmax H", arrows[int(np.argmax(h[state]))] if np.any(h[state] != 0) else "·")
-        m[3].metric("argmax π", arrows[int(np.argmax(pi[state]))])
+        h_best, pi_best = int(greedy_actions(h[state])), int(greedy_actions(pi[state], 1e-6))
+        m[2].metric("argmax H", arrows[h_best] if h_best >= 0 else "·",
+                    help="· : no single best action (H ties, e.g. only disapproval so far)")
+        m[3].metric("argmax π", arrows[pi_best] if pi_best >= 0 else "·")
     st.altair_chart(figures.action_values_chart(
         {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state], labels=labels,
-        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone)"),
-        key="teachers_state_chart", width="content")
+        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone); "
+              "one y scale"), key="teachers_state_chart", width="content")
     st.dataframe(pl.DataFrame({"action": labels,
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
                                "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content",
@@ -93,19 +138,22 @@ elif h is not None and pi is not None:
 
 # ----------------------------------------------------------------------------- policies over the maze
 st.subheader("The H-derived policy vs the actor's policy")
+st.caption("Each arrow is the greedy action in its cell (green: optimal, red: not, pointing where the wrong choice "
+           "goes). Click a cell to look at H and π there.")
 if h is not None and pi is not None:
     free = ~walls
-    h_actions = np.where(np.any(h != 0, axis=2), np.argmax(h, axis=2), -1)
-    pi_actions = np.where(np.ptp(pi, axis=2) > 1e-6, np.argmax(pi, axis=2), -1)
-    cell = max(4, min(26, 380 // max(n_rows, n_cols)))
+    h_actions, pi_actions = greedy_actions(h), greedy_actions(pi, 1e-6)
+    cell = max(6, min(26, 380 // max(n_rows, n_cols)))
     pc = st.columns(2) if kind != "states" else []
     if kind == "states":
         st.caption("This environment has no grid to draw the policies on: the table compares them state by state.")
-    for where, actions, title, key_ in [] if kind == "states" else ((pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
-                                        (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
+    for where, actions, title, key_ in [] if kind == "states" else (
+            (pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
+            (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
         ui.maze_chart(figures.policy_chart(walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
                                            highlight=state, teacher_names=names, title=title,
-                                           segments=doc["wall_segments"], arrows=arrows), key=key_, where=where)
+                                           segments=doc["wall_segments"], select=CELL_PICK, arrows=arrows),
+                      key=key_, where=where, on_select="rerun")
 
     def share(actions: np.ndarray, mask: np.ndarray) -> str:
         cells = mask & free & (actions >= 0)
@@ -120,28 +168,32 @@ if h is not None and pi is not None:
         "optimal inside the zone": [share(h_actions, zone), share(pi_actions, zone)],
         "optimal outside the zone": [share(h_actions, ~zone), share(pi_actions, ~zone)],
     }), hide_index=True, key="teachers_policy_table", width="content")
-    st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
-               f"{agree.sum()} free cells where both have a preference. Optimal = "
-               + ("moves closer to the goal (BFS)." if doc.get("env") is None else "greedy in Q* (value iteration)."))
+    if agree.any():
+        st.caption(f"argmax H and argmax π agree on {(h_actions[agree] == pi_actions[agree]).mean():.0%} of the "
+                   f"{agree.sum()} cells where both have a preference. Optimal = "
+                   + ("moves closer to the goal (BFS)." if doc.get("env") is None else "greedy in Q* (value iteration)."))
 
 # ----------------------------------------------------------------------------- trust vs the true correctness
 st.subheader("Trust against the teacher's true correctness")
-segments = doc["teachers"][teacher].get("correctness")
-if segments is None:
+correct_segments = doc["teachers"][teacher].get("correctness")
+if correct_segments is None:
     st.info("This run was stored before the error models: its maze.json has no correctness map.")
 elif tmap is not None:
-    correct = correctness_at(segments, episode).astype(np.float64)
+    correct = correctness_at(correct_segments, episode).astype(np.float64)
     first = data.attempt("the visited states", data.first_visits, k, run_id)
+    visited = None if first is None else ((first >= 0) & (first <= episode)).reshape(walls.shape)
     error = doc["teachers"][teacher].get("error") or {}
     cc = st.columns(2) if kind != "states" else []
     cell = max(3, min(24, 340 // max(n_rows, n_cols)))
     for where, values, title, key_, vt in [] if kind == "states" else (
-            (cc[0], tmap, f"trust in {names[teacher]} after episode {episode}", "teachers_trust_map", "trust"),
+            (cc[0], tmap, f"trust in {names[teacher]} after episode {episode} (hatched: never visited)",
+             "teachers_trust_map", "trust"),
             (cc[1], correct, f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
              "teachers_correct_map", "correctness")):
         ui.maze_chart(figures.trust_map_chart(walls, values=np.where(walls, np.nan, values), path=doc["optimal_path"],
                                               zones=zones, title=title, value_title=vt, cell=cell, teacher_names=names,
-                                              segments=doc["wall_segments"]), key=key_, where=where)
+                                              segments=doc["wall_segments"], visited=visited if vt == "trust" else None),
+                      key=key_, where=where)
     if first is not None:
         seen = np.flatnonzero((first >= 0) & (first <= episode))
         trust_v, correct_v = tmap.ravel()[seen].astype(np.float64), correct.ravel()[seen]
@@ -165,7 +217,6 @@ elif tmap is not None:
 
 # ----------------------------------------------------------------------------- signals over episodes
 st.subheader("Teacher signals over episodes")
-t = teacher
 counter_cols = [f"{c}_t{t}" for c in ("instructions", "followed", "ignored", "feedback_pos", "feedback_neg", "steps_in_zone",
                                        "steps_out_zone")]
 split = ("instructions", "followed", "feedback_pos", "feedback_neg")
@@ -178,20 +229,17 @@ if got is not None:
     elif frame.height:
         o1, o2, _ = st.columns([2, 2, 3])
         smooth = o1.slider("smoothing (episodes)", 1, 31, 1, step=2, key="teachers_smooth")
-        rate = o2.toggle("per step spent there (rate)", value=False, key="teachers_rate",
-                         help="divide inside/outside counts by the steps taken inside/outside the zone")
+        url.init("teachers_rate", True, "rate", url.flag)
+        rate = o2.toggle("per step spent there (rate)", key="teachers_rate",
+                         help="divide inside/outside counts by the steps taken inside/outside the zone; off: counts")
 
         def smoothed(expr: pl.Expr) -> pl.Expr:
             return expr.rolling_mean(smooth, min_samples=1) if smooth > 1 else expr
 
         labels = {"instructions": "instructions given", "followed": "followed", "ignored": "ignored",
                   "feedback_pos": "feedback +", "feedback_neg": "feedback −"}
-        present = [c for c in labels if f"{c}_t{t}" in frame.columns]
-        long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
-            .unpivot(index="episode", variable_name="signal", value_name="value")
-        st.altair_chart(figures.signals_chart(long, title=f"signals of {names[t]} per episode", swap_episode=swaps[0] if swaps else None,
-                                             width=760, log_y=True), key="teachers_signals", width="content")
-        if all(c in frame.columns for c in split_cols):
+        has_zone = bool(zone.any())
+        if all(c in frame.columns for c in split_cols) and has_zone:
             parts = []
             for c in split:
                 for w, name in (("in", "inside the zone"), ("out", "outside the zone")):
@@ -200,16 +248,25 @@ if got is not None:
                         expr = expr / pl.col(f"steps_{w}_zone_t{t}").cast(pl.Float64).replace(0, None)
                     parts.append(frame.select("episode", smoothed(expr).alias("value"))
                                  .with_columns(pl.lit(labels[c]).alias("signal"), pl.lit(name).alias("where")))
-            zone_frame = pl.concat(parts)
-            st.altair_chart(figures.signals_chart(zone_frame, color="where", facet="signal", width=760, height=150,
-                                                 swap_episode=swaps[0] if swaps else None,
-                                                 y_title="per step there" if rate else "per episode",
-                                                 title=f"inside vs outside the zone of {names[t]}"),
-                            key="teachers_zone_signals", width="content")
-            totals = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
+            st.altair_chart(figures.signals_chart(
+                pl.concat(parts), color="where", facet="signal", width=760, height=150,
+                swap_episode=swaps[0] if swaps else None, y_title="per step spent there" if rate else "per episode",
+                title=f"inside vs outside the zone of {names[t]}",
+                colors={"inside the zone": figures.INSIDE_COLOR, "outside the zone": figures.OUTSIDE_COLOR}),
+                key="teachers_zone_signals", width="content")
+        elif not has_zone:
+            st.caption(f"{names[t]} has no erroneous zone: its signals are not split inside / outside.")
+        present = [c for c in labels if f"{c}_t{t}" in frame.columns]
+        long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
+            .unpivot(index="episode", variable_name="signal", value_name="value")
+        st.altair_chart(figures.signals_chart(long, title=f"signals of {names[t]} per episode (counts)",
+                                             swap_episode=swaps[0] if swaps else None, width=760, log_y=True),
+                        key="teachers_signals", width="content")
+        if all(c in frame.columns for c in split_cols):
+            totals_ = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
             st.dataframe(pl.DataFrame({"signal": [labels[c] for c in split],
-                                       "inside the zone": [totals[f"{c}_in_zone_t{t}"] for c in split],
-                                       "outside the zone": [totals[f"{c}_out_zone_t{t}"] for c in split]}),
+                                       "inside the zone": [totals_[f"{c}_in_zone_t{t}"] for c in split],
+                                       "outside the zone": [totals_[f"{c}_out_zone_t{t}"] for c in split]}),
                          hide_index=True, key="teachers_totals", width="content")
         st.download_button("Signals CSV", frame.write_csv(), file_name=f"{run_id}_teacher{t}_signals.csv",
                            mime="text/csv", on_click="ignore", icon=":material/table:", key="teachers_csv")

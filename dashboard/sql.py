@@ -1,0 +1,135 @@
+"""SQL over the run store for the Query view: ``query(store_root, sql) -> polars.DataFrame`` and the
+example questions, on a DuckDB connection that can only read the store.
+
+The views (``runs``, ``episodes``, ``steps``, ``maps``, ``episode_teachers``, ``cells``, ``zone_cells``,
+``map_changes``) are ``tirl_logging.query.connect``'s, the ones ``tirl query`` uses; the examples are
+``docs/queries.sql`` (the questions the store answers in SQL) and a few of the dashboard's own.
+
+Read-only, two locks: only SELECT statements run (no COPY, ATTACH, INSTALL, SET, CREATE...), and
+the connection has file access switched off (``enable_external_access = false``, then the
+configuration locked) except for the store folder, which the views read.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import polars as pl
+
+from tirl_logging import query as store_query
+
+VIEWS = store_query.VIEWS
+EXAMPLES_FILE = Path(__file__).resolve().parent.parent / "docs" / "queries.sql"
+MAX_ROWS = 10_000           # rows shown in the page (downloads: up to MAX_DOWNLOAD_ROWS)
+MAX_DOWNLOAD_ROWS = 1_000_000
+# A shared link runs its ?sql= on open: one question must not hold both cores or the connection for long.
+QUERY_SECONDS = 60
+QUERY_MEMORY = "2GB"
+
+# The dashboard's own questions, after docs/queries.sql's.
+DASHBOARD_EXAMPLES = [
+    ("runs per experiment, status and outcome", """
+select experiment, status, outcome, count(*) as runs, sum(total_steps) as steps
+from runs group by all order by experiment, status, outcome"""),
+    ("trapped runs and their cut episodes", """
+select r.run_id, r.experiment, r.sparsity, r.seed, r.episodes, r.total_steps,
+       sum(case when e.reached_goal then 0 else 1 end) as cut_episodes
+from runs r join episodes e using (run_id)
+where r.outcome = 'trapped' group by all order by r.experiment, r.sparsity, r.seed"""),
+]
+
+
+@dataclass
+class Connection:
+    con: object
+    lock: threading.Lock
+
+
+def _lock_down(con, root: Path) -> None:
+    """No file access from SQL but the store folder (the views read its files); no spilling to a temp
+    folder (DuckDB would add it to the allowed directories, and it writes), a memory cap."""
+    con.execute("set temp_directory = ''")
+    con.execute(f"set memory_limit = '{QUERY_MEMORY}'")
+    con.execute("set allowed_directories = [?]", [str(root.resolve()) + "/"])
+    con.execute("set enable_external_access = false")
+    con.execute("set lock_configuration = true")
+
+
+_connections: dict[tuple[str, str], Connection] = {}
+_guard = threading.Lock()
+
+
+def connect(store_root: str | Path, signature: str = "", store=None) -> Connection:
+    """The store's read-only connection, built once per (root, store signature). ``store``: an open
+    Store of that root (the dashboard's snapshot, which lists the run folders once)."""
+    key = (str(store_root), signature)
+    with _guard:
+        if key not in _connections:
+            con = store_query.connect(store if store is not None else store_root)
+            _lock_down(con, Path(store_root))
+            for old in [k for k in _connections if k[0] == key[0]]:
+                _connections.pop(old).con.close()
+            _connections[key] = Connection(con, threading.Lock())
+        return _connections[key]
+
+
+class QueryError(ValueError):
+    """A statement that is not allowed or that DuckDB rejects: one line for the page."""
+
+
+def check_read_only(con, sql: str) -> list:
+    """The statements of ``sql``; QueryError unless every one is a SELECT."""
+    import duckdb
+    try:
+        statements = con.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise QueryError(first_line(exc)) from None
+    if not statements:
+        raise QueryError("no statement")
+    for s in statements:
+        if s.type != duckdb.StatementType.SELECT:
+            raise QueryError(f"only SELECT statements run here (this one is {s.type.name}): the store is read-only")
+    return statements
+
+
+def first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
+def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int = MAX_ROWS,
+          store=None) -> tuple[pl.DataFrame, bool]:
+    """The result of the last statement of ``sql`` (up to ``limit`` rows) and whether it was cut."""
+    import duckdb
+    c = connect(store_root, signature, store)
+    with c.lock:
+        statements = check_read_only(c.con, sql)
+        timer = threading.Timer(QUERY_SECONDS, c.con.interrupt)
+        timer.start()
+        try:
+            for s in statements[:-1]:
+                c.con.execute(s.query)
+            rel = c.con.sql(statements[-1].query)
+            frame = rel.limit(limit + 1).pl()
+        except duckdb.InterruptException:
+            raise QueryError(f"stopped after {QUERY_SECONDS} s: narrow the question (a where clause, a limit, "
+                             "fewer runs) or run it with `tirl query`") from None
+        except duckdb.Error as exc:
+            raise QueryError(first_line(exc)) from None
+        finally:
+            timer.cancel()
+    return frame.head(limit), frame.height > limit
+
+
+def examples() -> list[tuple[str, str]]:
+    """(title, SQL) of the example questions: docs/queries.sql's, then the dashboard's own."""
+    found: list[tuple[str, str]] = []
+    try:
+        found = store_query.split_statements(EXAMPLES_FILE.read_text())
+    except (OSError, ValueError):
+        pass
+    out = [(title.split(":")[0].replace("_", " ") if title else f"question {i + 1}", body)
+           for i, (title, body) in enumerate(found)]
+    return out + [(title, body.strip()) for title, body in DASHBOARD_EXAMPLES]

@@ -1,0 +1,58 @@
+"""The chosen episode of a run whose environment the in-browser player does not draw (a gym env's
+non-square grid, CliffWalking's 4x12, or a state list, Taxi): the trust map with never-visited
+cells hatched and the episode's trajectory coloured by the trust used along it, as Altair charts."""
+
+from __future__ import annotations
+
+import numpy as np
+import polars as pl
+import streamlit as st
+
+from dashboard import data, ui
+from tirl_report import figures
+
+
+def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tuple[str, ...], docs: dict,
+                   episode: int) -> None:
+    for (rid, t), title in zip(panels, titles):
+        doc = docs[rid]
+        if len(panels) > 1:
+            st.markdown(f"**{data.md_escape(title)}**")
+        left, right = st.columns(2)
+        tmap = data.attempt(f"the trust map of {rid} at episode {episode}", data.trust_map, k, rid, episode, t)
+        steps = data.attempt(f"the steps of {rid} at episode {episode}", data.episode_steps, k, rid, episode,
+                             ("state", f"trust_t{t}"))
+        first = data.attempt("the visited states", data.first_visits, k, rid)
+        zones = figures.zone_geometries(doc)
+        n_rows, n_cols = doc["walls"].shape
+        cell = max(3, min(24, 340 // max(n_rows, n_cols)))
+        name = data.teacher_names(doc)[t]
+        if data.grid_kind(doc) == "states":   # a gym env without a grid (Taxi): one value per state
+            states = steps["state"].to_numpy() if steps is not None and steps.height else np.zeros(0, int)
+            ui.maze_chart(figures.state_values_chart(
+                np.full(doc["walls"].size, np.nan) if tmap is None else tmap, zone=data.zone_mask(doc, t),
+                free=~doc["walls"], title=f"trust in {name} per state after episode {episode} "
+                f"(rings: the {len(states)} steps of the episode)",
+                trajectory=(states, steps[f"trust_t{t}"].cast(pl.Float64).to_numpy() if len(states) else states)),
+                key=f"trust_states_{rid}_{t}", where=st)
+            continue
+        if tmap is not None:
+            visited = None if first is None else ((first >= 0) & (first <= episode)).reshape(n_rows, n_cols)
+            ui.maze_chart(figures.trust_map_chart(
+                doc["walls"], values=np.where(doc["walls"], np.nan, tmap), path=doc["optimal_path"], zones=zones,
+                title=f"trust in {name} after episode {episode} (hatched: never visited)", visited=visited,
+                segments=doc["wall_segments"], teacher_names=data.teacher_names(doc), cell=cell),
+                key=f"trust_map_{rid}_{t}", where=right)
+        if steps is not None and steps.height:
+            states = steps["state"].to_numpy()
+            ui.maze_chart(figures.trust_map_chart(
+                doc["walls"], path=doc["optimal_path"], zones=zones, trajectory=list(zip(*np.divmod(states, n_cols))),
+                trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
+                title=f"trust along the trajectory of episode {episode} ({steps.height} steps)",
+                segments=doc["wall_segments"], teacher_names=data.teacher_names(doc), cell=cell),
+                key=f"trust_traj_{rid}_{t}", where=left)
+        elif steps is not None:
+            left.info(f"No steps stored for episode {episode}.")
+        phase = [label for start, label, _ in data.phases(doc, t) if start <= episode]
+        if phase:
+            st.caption(f"teacher at episode {episode}: {phase[-1]}")
