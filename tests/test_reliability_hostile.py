@@ -29,7 +29,7 @@ from tirl_logging import StoreError
 
 REPO = Path(__file__).resolve().parent.parent
 APP = REPO / "dashboard" / "app.py"
-VIEWS = ("overview", "runs", "compare", "trust", "teachers", "query", "replay", "report")
+VIEWS = ("overview", "runs", "compare", "trust", "teachers", "query", "replay", "report", "teach")
 ENV = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
 
 

@@ -47,6 +47,10 @@ def test_runs_compare_trust_teachers_replay_show_the_human_run(human_store, monk
     assert any(run_id in str(frame.value) for frame in at.dataframe) or run_id in texts(at, "markdown")
     at = open_view(root, "compare", monkeypatch)
     assert at.get("vega_lite_chart"), "Compare draws no curve"
+    group_by = [m for m in at.multiselect if m.label.startswith("group by")]
+    assert group_by and "teachers.0.kind" in group_by[0].options     # you vs the simulated counterparts
+    group_by[0].set_value(["teachers.0.kind"]).run()
+    assert not at.exception and at.get("vega_lite_chart")
     for view in ("trust", "teachers", "replay"):
         at = open_view(root, view, monkeypatch, query={"run": run_id})
         assert "Traceback" not in texts(at, "error")

@@ -19,7 +19,9 @@ VIEWS = [("views/runs.py", "Runs", "every run with its final length, success, tr
                                            "out of its zone"),
          ("views/query.py", "Query", "SQL over the store (DuckDB), with the example questions"),
          ("views/replay.py", "Replay", "the run's Rerun recording in the embedded viewer"),
-         ("views/report.py", "Report", "the reproduction report: claims, verdicts, figures")]
+         ("views/report.py", "Report", "the reproduction report: claims, verdicts, figures"),
+         ("views/teach.py", "Teach", "be the teacher: instruct and judge the agent with the keys while the trust "
+                                     "model judges you; stored as a run, compared with the simulated teachers")]
 for path, title, what in VIEWS:
     c1, c2 = st.columns([1, 6])
     c1.page_link(path, label=title)
