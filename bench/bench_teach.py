@@ -1,13 +1,14 @@
 """What teaching costs: the engine side of a step, storing a session, and the page at 20 steps/s.
 
-``.venv/bin/python bench/bench_teach.py [--sizes 15,60] [--speeds 2,5,20] [--seconds 10] [--no-browser]``
+``.venv/bin/python bench/bench_teach.py [--sizes 15,60] [--speeds 2,5,20] [--exact] [--seconds 10] [--no-browser]``
 
 - engine: ``TeachSession.advance`` per step (batches of 4, an instruction and a feedback per batch)
   on an NxN maze, and the Stop: the log replayed through a fresh Session into the store (Parquet +
   recording) for a session of that many steps;
 - page (a real Streamlit server + Chromium, as tests/test_teach_browser.py): play for
   ``--seconds`` (at each of ``--speeds``) with a key press every 250 ms (or every step, slower); the steps the page showed per second, the measured
-  round trip, the lag of the signals (stored ``step - shown_step``), the browser's long tasks
+  round trip, the lag of the signals (stored ``step - shown_step``: ideal 1 for an instruction, the next
+  step, and 0 for a feedback), the browser's long tasks
   (> 50 ms, PerformanceObserver) and the worst lateness of a 10 ms timer on the page's main thread
   (how responsive it stays).
 
@@ -54,7 +55,7 @@ def engine(size: int, steps: int = 2000) -> dict:
             "stop_store_s": round(stop_s, 3)}
 
 
-def page(size: int, seconds: float, speed: int = 20) -> dict:
+def page(size: int, seconds: float, speed: int = 20, exact: bool = False) -> dict:
     from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
     from playwright.sync_api import sync_playwright
     from test_teach_browser import canvas_state, settle, wait_idle
@@ -81,6 +82,8 @@ def page(size: int, seconds: float, speed: int = 20) -> dict:
                 wait_idle(pg, shown=-1)
                 pg.locator(".tirl-teach input.speed").evaluate(
                     f"el => {{ el.value = '{speed}'; el.dispatchEvent(new Event('input', {{bubbles: true}})); }}")
+                if exact:
+                    pg.locator(".tirl-teach input.exact").check()
                 pg.evaluate(PROBE)
                 pg.keyboard.press(" ")
                 pg.wait_for_timeout(1500)              # the first batches size the round trip
@@ -103,11 +106,14 @@ def page(size: int, seconds: float, speed: int = 20) -> dict:
             run_id = store.runs()["run_id"][0]
             rows = [r for r in read_signals(root, store.run_dir(run_id)) if r["applied"] and r["kind"] != "stop"]
             lags = [r["step"] - r["shown_step"] for r in rows]
+            by_kind = {k: statistics.median([r["step"] - r["shown_step"] for r in rows if r["kind"] == k] or [0])
+                       for k in ("instruction", "feedback")}
         finally:
             stop_server(server)
-    return {"size": size, "speed": speed, "shown_steps_per_s": round((s1 - s0) / (t1 - t0), 2), "status": status,
+    return {"size": size, "speed": speed, "exact": exact, "shown_steps_per_s": round((s1 - s0) / (t1 - t0), 2), "status": status,
             "presses": i, "applied": len(rows), "lag_steps_median": statistics.median(lags) if lags else None,
-            "lag_steps_max": max(lags, default=None), "long_tasks": probe["long"],
+            "lag_steps_max": max(lags, default=None), "lag_median_instruction": by_kind["instruction"],
+            "lag_median_feedback": by_kind["feedback"], "long_tasks": probe["long"],
             "worst_timer_lateness_ms": round(probe["late"], 1)}
 
 
@@ -116,6 +122,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="15,60")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--speeds", default="20", help="steps/s of the page runs, e.g. 2,5,20")
+    ap.add_argument("--exact", action="store_true", help="the page's exact timing (no look-ahead)")
     ap.add_argument("--no-browser", action="store_true")
     args = ap.parse_args()
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -124,7 +131,7 @@ def main() -> None:
     if not args.no_browser:
         for size in sizes:
             for speed in [int(v) for v in args.speeds.split(",")]:
-                print("page  ", page(size, args.seconds, speed), flush=True)
+                print("page  ", page(size, args.seconds, speed, args.exact), flush=True)
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ HTML = """<div class="tirl-teach" tabindex="0">
   <div class="controls">
     <button class="play" title="space">Play</button><button class="step" title="period key">Step</button>
     <label>speed <input class="speed" type="range" min="1" max="20" value="5"> <span class="speedv">5</span> steps/s</label>
+    <label title="no look-ahead: each step is asked for when it is due, so a feedback judges the step shown and an instruction the next one (slower by a round trip per step)"><input class="exact" type="checkbox"> exact timing</label>
     <button class="stop" title="store the session as a run">Stop and store</button>
     <span class="status"></span>
   </div>
@@ -223,9 +224,12 @@ export default function(component) {
     const now = performance.now(), interval = 1000 / S.speed;
     if (!S.paused && S.queue.length && now >= S.nextDue) {
       // a late frame (the page was busy) shows the next step at once, never a burst of them
-      show(S.queue.shift()); S.nextDue = Math.max(S.nextDue + interval, now); draw();
+      // exact: the next step is asked for a full interval after this one is shown (the person's time to react)
+      show(S.queue.shift()); S.nextDue = S.exact ? now + interval : Math.max(S.nextDue + interval, now); draw();
     }
-    if (!S.paused && !S.inFlight && !S.stopped) {
+    if (S.exact) {             // no look-ahead: one step, asked for when it is due (shown on arrival)
+      if (!S.paused && !S.inFlight && !S.stopped && !S.queue.length && now >= S.nextDue) request(1, false);
+    } else if (!S.paused && !S.inFlight && !S.stopped) {
       // ask when what is queued lasts no longer than a round trip (+20 %), for as many steps as that
       // round trip lasts: the engine stays ahead of the page by about one round trip of steps
       const ahead = 1.2 * S.rtt + 20, dueAfterQueue = Math.max(S.nextDue, now) + S.queue.length * interval;
@@ -237,7 +241,7 @@ export default function(component) {
     S.events.push({ kind, value, shown: S.shownG, t: Date.now(), source });
     S.log.unshift(`       ${kind === 'instruction' ? 'you: ' + A[value] : 'feedback ' + (value > 0 ? '+' : '-')} (pressed at step ${S.shownG + 1})`);
     S.log.length = Math.min(S.log.length, 8);
-    if (kind === 'feedback' && S.paused && !S.queue.length) request(0, false);   // judged now, exactly
+    if (kind === 'feedback' && (S.paused || S.exact) && !S.queue.length) request(0, false);   // judged now, exactly
     status();
   }
   function togglePlay() { if (S.done && S.paused) S.done = false; S.paused = !S.paused; S.nextDue = performance.now(); status(); }
@@ -266,6 +270,9 @@ export default function(component) {
   root.querySelector('.play').onclick = togglePlay;
   root.querySelector('.step').onclick = stepOnce;
   root.querySelector('.stop').onclick = () => { S.paused = true; S.queue = []; const f = () => request(0, true) || setTimeout(f, 50); f(); };
+  const exact = root.querySelector('.exact');
+  exact.checked = !!S.exact;
+  exact.onchange = () => { S.exact = exact.checked; };
   const speed = root.querySelector('.speed');
   speed.value = S.speed; root.querySelector('.speedv').textContent = S.speed;
   speed.oninput = () => { S.speed = +speed.value; root.querySelector('.speedv').textContent = S.speed; };
