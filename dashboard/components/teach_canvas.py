@@ -13,7 +13,9 @@ When a signal applies (``tirl_core.teaching``): an instruction to the first step
 after the request carrying it; a feedback to the last step the engine played when it arrives. With
 the queue empty (paused, single steps, or the last step of a batch shown) that is the step the
 page shows; while playing fast, the page may show a step or two behind the engine, and the stored
-``shown_step`` says by how much. A feedback key while paused is sent at once (exact).
+``shown_step`` says by how much. A feedback key while paused is sent at once (exact). *Exact
+timing* (a checkbox) turns the look-ahead off: each step is asked for one interval after the last
+one is shown, so signals land on the step shown / the next one, at the cost of speed.
 """
 
 from __future__ import annotations
