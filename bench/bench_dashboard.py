@@ -63,6 +63,15 @@ def server_side(root: Path, repeats: int) -> None:
         ("experiment = exp2 only", lambda: at.multiselect(key="compare_experiments").set_value(["exp2"]).run()),
     ]
     changed = [timed(label, action) for label, action in changes]
+    # The server's first page for a new visitor after "Reload store": modules loaded, caches empty.
+    import streamlit as st
+
+    from dashboard import data
+    st.cache_data.clear()
+    data.forget_store()
+    at = AppTest.from_file(str(REPO / "dashboard" / "app.py"), default_timeout=600)
+    at.switch_page("views/compare.py")
+    timed("first load, running server (caches cleared)", at.run)
     print(f"  ({runs} runs; warm rerun median {statistics.median(warm):.2f} s; control changes: median "
           f"{statistics.median(changed):.2f} s, max {max(changed):.2f} s; load average "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())})")

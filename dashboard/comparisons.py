@@ -29,6 +29,21 @@ class Curves:
     bad: dict
 
 
+# The robust centres (median, IQM) cost ~8 ns per resample x run x episode (stats' count-based
+# bands); Compare keeps one control change near 0.3 s of them by drawing fewer resamples over many
+# runs (never fewer than MIN_ROBUST_RESAMPLES; the caption says how many). The mean's band is a
+# matrix product: always the report's N_BOOT.
+ROBUST_CELL_BUDGET = 40_000_000
+MIN_ROBUST_RESAMPLES = 200
+
+
+def resamples_for(estimator: str, n_runs: int, n_episodes: int) -> int:
+    if estimator == "mean":
+        return stats.N_BOOT
+    fit = ROBUST_CELL_BUDGET // max(1, n_runs * n_episodes)
+    return int(min(stats.N_BOOT, max(MIN_ROBUST_RESAMPLES, fit)))
+
+
 @st.cache_data(max_entries=64, show_spinner=False)
 def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
                  episode_range: tuple[int, int] | None, label: str,
@@ -49,7 +64,7 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
              .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"))
              .filter(pl.col(value).is_not_null()))
-    n_boot = stats.N_BOOT
+    n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
     curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
                                      episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
     mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))

@@ -175,3 +175,17 @@ def test_a_runaway_query_is_stopped_and_spills_nowhere(story_store, monkeypatch,
     (spill / "x.csv").write_text("a\n1\n")
     with pytest.raises(sql.QueryError):
         sql.query(root, f"select * from read_csv('{spill}/x.csv')")
+
+
+def test_robust_bands_draw_fewer_resamples_only_over_many_runs():
+    """Compare's median/IQM bands keep the report's 1000 resamples on a small store and draw fewer
+    (never under the floor) when the runs x episodes would make a control change slow; the mean's
+    band always has the report's count."""
+    from dashboard import comparisons
+    from tirl_report import stats
+    assert comparisons.resamples_for("mean", 5000, 3000) == stats.N_BOOT
+    assert comparisons.resamples_for("median", 60, 240) == stats.N_BOOT
+    many = comparisons.resamples_for("iqm", 500, 240)
+    assert comparisons.MIN_ROBUST_RESAMPLES < many < stats.N_BOOT
+    assert many * 500 * 240 <= comparisons.ROBUST_CELL_BUDGET
+    assert comparisons.resamples_for("iqm", 100_000, 3000) == comparisons.MIN_ROBUST_RESAMPLES
