@@ -69,18 +69,35 @@ def settle(page, timeout: float = 30.0) -> None:
     """Wait until the script run is over (no 'Running...' status) and the page stopped changing."""
     deadline = time.time() + timeout
     page.wait_for_timeout(300)
+    quiet_since = None   # a rerun may start a moment after the click: settled = no status for 600 ms
     while time.time() < deadline:
         if page.locator('[data-testid="stStatusWidget"]').count() == 0:
-            break
-        page.wait_for_timeout(150)
-    page.wait_for_timeout(400)
+            quiet_since = quiet_since or time.time()
+            if time.time() - quiet_since >= 0.6:
+                break
+        else:
+            quiet_since = None
+        page.wait_for_timeout(100)
+    page.wait_for_timeout(200)
     assert not page.locator('[data-testid="stException"]').count(), page.locator('[data-testid="stException"]').first.inner_text()
 
 
 def shot(page, name: str, full_page: bool = True) -> Path:
     path = ARTIFACTS / f"{name}.png"
-    # The Rerun viewer's software-WebGL canvas can take tens of seconds to capture on a loaded machine.
-    page.screenshot(path=str(path), full_page=full_page, timeout=120_000)
+    size = page.viewport_size
+    # Streamlit scrolls inside its own container, so full_page alone captures only the viewport: the
+    # page is made as tall as that container's content for the shot (capped), then restored.
+    tall = page.evaluate("() => { const m = document.querySelector('[data-testid=\"stMain\"]');"
+                         " return m ? m.scrollHeight : 0; }") if full_page and size else 0
+    if tall > size["height"]:
+        page.set_viewport_size({"width": size["width"], "height": min(tall + 40, 8000)})
+        page.wait_for_timeout(300)
+    try:
+        # The Rerun viewer's software-WebGL canvas can take tens of seconds to capture on a loaded machine.
+        page.screenshot(path=str(path), full_page=full_page, timeout=120_000)
+    finally:
+        if tall > size["height"]:
+            page.set_viewport_size(size)
     return path
 
 

@@ -44,6 +44,7 @@ def test_compare_defaults_to_the_paper_reading_with_n_in_the_legend(story_store,
     legend = legend_of(charts(at)[0])
     assert "exp3 · 0.6 · paper (n=4)" in legend and not any("literal" in e for e in legend)
     assert "exp3 · 0 · paper (n=1)" in legend           # the silent teacher is its own group
+    assert "no-teacher (n=1)" in legend and not any(e.startswith("none") for e in legend), legend
     summary = table_with(at, "runs with cut episodes")
     exp3 = summary.filter(pl.col("experiment · sparsity · variant") == "exp3 · 0.6 · paper")
     assert exp3["runs"].item() == 4 and exp3["trapped"].item() == 1 and exp3["runs with cut episodes"].item() >= 2

@@ -158,12 +158,23 @@ url.publish({"scope": scope, "exp": chosen_exps, "reading": chosen_variants, "gr
 # ----------------------------------------------------------------------------- group labels
 label = " · ".join(group_cols) if group_cols else "all runs"
 series_cols = [c for c in group_cols if not (facet_on and c == "experiment")]
-rows = scope_runs.select(["run_id", "experiment", *[c for c in group_cols if c != "experiment"]]).iter_rows(named=True)
+rows = scope_runs.select(["run_id", "experiment", "variant",
+                          *[c for c in group_cols if c not in ("experiment", "variant")]]).iter_rows(named=True)
 labels, series_of, facet_of = [], {}, {}
+
+
+def group_text(row: dict, cols: list[str]) -> str:
+    """The group's values joined; a no-teacher run has no experiment or sparsity to say ("none")."""
+    parts = [fmt(row[c]) for c in cols]
+    if row["variant"] == NO_TEACHER:
+        parts = [p for p in parts if p != "none"] or [NO_TEACHER]
+    return " · ".join(parts)
+
+
 for row in rows:
-    full = " · ".join(fmt(row[c]) for c in group_cols) if group_cols else "all"
+    full = group_text(row, group_cols) if group_cols else "all"
     labels.append((row["run_id"], full))
-    series_of[full] = " · ".join(fmt(row[c]) for c in series_cols) if series_cols else "all"
+    series_of[full] = group_text(row, series_cols) if series_cols else "all"
     facet_of[full] = row["experiment"] if facet_on else None
 labels = tuple(labels)
 counts = pl.DataFrame({"group": [g for _, g in labels]}).group_by("group").len()
