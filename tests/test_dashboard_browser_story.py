@@ -200,7 +200,10 @@ def test_teachers_state_is_picked_by_clicking_the_map(page, served, small_store)
                            timeout=30_000)
     values = [page.locator('[data-testid="stNumberInput"] input').nth(i).input_value() for i in range(2)]
     assert values == ["2", "7"]
-    assert "at state (2, 7)" in page.locator('[data-testid="stMain"]').inner_text()
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    assert "at state (2, 7)" in text and "one y scale" in text
+    assert "H > 0: the teacher's feedback favours action a in s; H < 0: it disapproves" in text   # H in one line
+    assert "per step spent there" in text                                   # rates per step by default
     arrows = page.locator(f"{CHART} svg g.layer_2_marks path").count()
     assert arrows > n, "the greedy-policy maps draw arrows"
     shot(page, "story_teachers_clicked")
@@ -214,6 +217,17 @@ def test_query_examples_run_in_one_click_and_writes_are_refused(page, served):
     settle(page)
     assert "outcome = 'trapped'" in page.locator("textarea").input_value()
     assert page.locator('[data-testid="stDataFrame"]').count() >= 1
+    area = page.locator("textarea")
+    area.fill("select experiment, count(*) as runs from runs group by all order by experiment")
+    area.press("Control+Enter")
+    settle(page)
+    with page.expect_download() as download:                       # the whole result as CSV
+        page.get_by_role("button", name="CSV", exact=True).click()
+    csv = open(download.value.path()).read().splitlines()
+    assert csv[0] == "experiment,runs" and any(line.startswith("exp3,") for line in csv[1:]), csv
+    marks = page.evaluate(f"() => document.querySelectorAll('{CHART} svg .role-mark path, {CHART} svg .role-mark rect').length")
+    canvas = page.locator(f"{CHART} canvas").count()
+    assert marks > 0 or canvas > 0, "the quick chart is drawn"
     area = page.locator("textarea")
     area.fill("copy (select 1) to 'x.csv'")
     area.press("Control+Enter")
@@ -241,3 +255,13 @@ def test_report_contents_icons_and_figure_links(page, served):
     assert page.evaluate("() => document.querySelector('[data-testid=\"stMain\"] img').naturalWidth") > 100
     assert "Page not found" not in page.locator('[data-testid="stMain"]').inner_text()
     shot(page, "story_report_figure", full_page=False)
+
+
+def test_trust_labels_exp1s_expert_by_what_it_does(page, served, small_store):
+    """Exp 1's teacher has an 'erroneous' schedule with an empty zone: the page must not call it
+    erroneous (nor draw its label in the warning red)."""
+    exp1 = next(r for r in small_store.by_preset["exp1"] if "-s0-" in r)
+    open_view(page, served, f"trust?run={exp1}", PLAYER)
+    text = page.locator('[data-testid="stMain"]').inner_text() + player_frame(page).inner_text("body")
+    assert "correct everywhere" in text
+    assert "erroneous in its zone" not in text and "teacher erroneous" not in text
