@@ -50,8 +50,9 @@ def browser():
 
 
 @pytest.fixture
-def page(browser):
-    context = browser.new_context(viewport=VIEWPORT)
+def page(browser, request):
+    """A fresh context per test, at the test module's VIEWPORT (modules importing this fixture set theirs)."""
+    context = browser.new_context(viewport=getattr(request.module, "VIEWPORT", VIEWPORT))
     pg = context.new_page()
     pg.errors = []
     pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))

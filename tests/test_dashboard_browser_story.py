@@ -8,12 +8,13 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
-from test_dashboard_browser import ARTIFACTS, PLAYER, open_view, player_frame, settle, shot
+from dashboard_support import CHROMIUM, free_port, start_server, stop_server
+from test_dashboard_browser import PLAYER, browser, open_view, page, player_frame, settle, shot  # noqa: F401 (fixtures)
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed")]
 
+VIEWPORT = {"width": 1500, "height": 1700}
 CHART = '[data-testid="stVegaLiteChart"]'
 LEGEND_LABELS = f"() => [...document.querySelectorAll('{CHART} svg .role-legend-label text')].map(t => t.textContent)"
 CENTER_LINES = f"""() => [...document.querySelectorAll('{CHART} svg g.curves_layer2_0_marks path')]
@@ -35,28 +36,6 @@ def served(story_store, tmp_path_factory):
         yield {"url": f"http://127.0.0.1:{port}", "root": root, **{k: v for k, v in story_store.items() if k != "root"}}
     finally:
         stop_server(proc)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
-
-
-@pytest.fixture
-def page(browser):
-    context = browser.new_context(viewport={"width": 1500, "height": 1700})
-    pg = context.new_page()
-    pg.errors = []
-    pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
-    yield pg
-    context.close()
 
 
 def curves_ready(page) -> None:
