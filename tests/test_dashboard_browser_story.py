@@ -8,12 +8,13 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
-from test_dashboard_browser import ARTIFACTS, PLAYER, open_view, player_frame, settle, shot
+from dashboard_support import CHROMIUM, free_port, start_server, stop_server
+from test_dashboard_browser import PLAYER, browser, open_view, page, player_frame, settle, shot  # noqa: F401 (fixtures)
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed")]
 
+VIEWPORT = {"width": 1500, "height": 1700}
 CHART = '[data-testid="stVegaLiteChart"]'
 LEGEND_LABELS = f"() => [...document.querySelectorAll('{CHART} svg .role-legend-label text')].map(t => t.textContent)"
 CENTER_LINES = f"""() => [...document.querySelectorAll('{CHART} svg g.curves_layer2_0_marks path')]
@@ -35,28 +36,6 @@ def served(story_store, tmp_path_factory):
         yield {"url": f"http://127.0.0.1:{port}", "root": root, **{k: v for k, v in story_store.items() if k != "root"}}
     finally:
         stop_server(proc)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
-
-
-@pytest.fixture
-def page(browser):
-    context = browser.new_context(viewport={"width": 1500, "height": 1700})
-    pg = context.new_page()
-    pg.errors = []
-    pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
-    yield pg
-    context.close()
 
 
 def curves_ready(page) -> None:
@@ -200,7 +179,10 @@ def test_teachers_state_is_picked_by_clicking_the_map(page, served, small_store)
                            timeout=30_000)
     values = [page.locator('[data-testid="stNumberInput"] input').nth(i).input_value() for i in range(2)]
     assert values == ["2", "7"]
-    assert "at state (2, 7)" in page.locator('[data-testid="stMain"]').inner_text()
+    text = page.locator('[data-testid="stMain"]').inner_text()
+    assert "at state (2, 7)" in text and "one y scale" in text
+    assert "H > 0: the teacher's feedback favours action a in s; H < 0: it disapproves" in text   # H in one line
+    assert "per step spent there" in text                                   # rates per step by default
     arrows = page.locator(f"{CHART} svg g.layer_2_marks path").count()
     assert arrows > n, "the greedy-policy maps draw arrows"
     shot(page, "story_teachers_clicked")
@@ -214,6 +196,17 @@ def test_query_examples_run_in_one_click_and_writes_are_refused(page, served):
     settle(page)
     assert "outcome = 'trapped'" in page.locator("textarea").input_value()
     assert page.locator('[data-testid="stDataFrame"]').count() >= 1
+    area = page.locator("textarea")
+    area.fill("select experiment, count(*) as runs from runs group by all order by experiment")
+    area.press("Control+Enter")
+    settle(page)
+    with page.expect_download() as download:                       # the whole result as CSV
+        page.get_by_role("button", name="CSV", exact=True).click()
+    csv = open(download.value.path()).read().splitlines()
+    assert csv[0] == "experiment,runs" and any(line.startswith("exp3,") for line in csv[1:]), csv
+    marks = page.evaluate(f"() => document.querySelectorAll('{CHART} svg .role-mark path, {CHART} svg .role-mark rect').length")
+    canvas = page.locator(f"{CHART} canvas").count()
+    assert marks > 0 or canvas > 0, "the quick chart is drawn"
     area = page.locator("textarea")
     area.fill("copy (select 1) to 'x.csv'")
     area.press("Control+Enter")
@@ -241,3 +234,13 @@ def test_report_contents_icons_and_figure_links(page, served):
     assert page.evaluate("() => document.querySelector('[data-testid=\"stMain\"] img').naturalWidth") > 100
     assert "Page not found" not in page.locator('[data-testid="stMain"]').inner_text()
     shot(page, "story_report_figure", full_page=False)
+
+
+def test_trust_labels_exp1s_expert_by_what_it_does(page, served, small_store):
+    """Exp 1's teacher has an 'erroneous' schedule with an empty zone: the page must not call it
+    erroneous (nor draw its label in the warning red)."""
+    exp1 = next(r for r in small_store.by_preset["exp1"] if "-s0-" in r)
+    open_view(page, served, f"trust?run={exp1}", PLAYER)
+    text = page.locator('[data-testid="stMain"]').inner_text() + player_frame(page).inner_text("body")
+    assert "correct everywhere" in text
+    assert "erroneous in its zone" not in text and "teacher erroneous" not in text
