@@ -5,6 +5,8 @@ offers to resume it."""
 
 from __future__ import annotations
 
+import json
+
 from pathlib import Path
 
 import pytest
@@ -49,6 +51,9 @@ def test_runs_compare_trust_teachers_replay_show_the_human_run(human_store, monk
     assert at.get("vega_lite_chart"), "Compare draws no curve"
     group_by = [m for m in at.multiselect if m.label.startswith("group by")]
     assert group_by and "teachers.0.kind" in group_by[0].options     # you vs the simulated counterparts
+    assert "teachers.0.kind" in group_by[0].value, "by default a person is never pooled with the simulated teachers"
+    legend = " ".join(json.dumps(spec) for spec in (c.proto.spec for c in at.get("vega_lite_chart")))
+    assert "human" in legend and "simulated" in legend
     group_by[0].set_value(["teachers.0.kind"]).run()
     assert not at.exception and at.get("vega_lite_chart")
     for view in ("trust", "teachers", "replay"):

@@ -30,6 +30,7 @@ INSTRUCTION, FEEDBACK, STOP = "instruction", "feedback", "stop"
 SIGNAL_KINDS = (INSTRUCTION, FEEDBACK, STOP)
 SIGNAL_SOURCES = ("key", "click", "replay")
 HUMAN_TEACHER = 0                   # the person is teacher 0: key.sparsity is theirs (measured)
+KIND_COLUMN = f"teachers.{HUMAN_TEACHER}.kind"   # the flattened config column that tells a person's runs apart
 SIGNALS_FILE = "human_signals.parquet"
 
 # name, numpy dtype, doc: the columns of human_signals.parquet (after the run's key columns)

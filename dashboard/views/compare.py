@@ -12,6 +12,7 @@ import streamlit as st
 
 from dashboard import comparisons, data, ui, url
 from tirl_core.records import NO_TEACHER, PAPER, variant_order
+from tirl_core.teaching import KIND_COLUMN
 from tirl_report import figures
 
 t_start = time.perf_counter()
@@ -104,7 +105,10 @@ shown_variants = scope_runs["variant"].n_unique()
 error_models = "error_setup" in scope_runs.columns and any(
     part not in ("zone", "none") for model in scope_runs["error_model"].drop_nulls().unique().to_list()
     for part in str(model).split("+"))
-default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + (["error_setup"] if error_models else [])
+# A person teaching (teachers.0.kind = human) is never pooled with the simulated teachers of the
+# same set-up (their counterpart sweep runs at the person's measured sparsity: the same group otherwise).
+default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + [KIND_COLUMN]
+                 + (["error_setup"] if error_models else [])
                  + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
 
 g1, g2 = st.columns([3, 2])

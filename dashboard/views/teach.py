@@ -23,6 +23,7 @@ from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
 from tirl_core.config import HUMAN, load_config, preset_names
 from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, TRUST_SCALE,
                                UNVISITED_COLOR, teacher_color)
+from tirl_core.teaching import KIND_COLUMN
 import tirl_logging
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR
@@ -37,9 +38,9 @@ root = data.store_root()
 def teaching_runs(k: data.StoreKey) -> pl.DataFrame:
     """Complete runs whose teacher 0 is a person (from the runs table's flattened config)."""
     runs = data.attempt("the runs of the store", data.runs_table, k)
-    if runs is None or runs.height == 0 or "teachers.0.kind" not in runs.columns:
+    if runs is None or runs.height == 0 or KIND_COLUMN not in runs.columns:
         return pl.DataFrame()
-    return runs.filter((pl.col("teachers.0.kind") == HUMAN) & (pl.col("status") == data.COMPLETE))
+    return runs.filter((pl.col(KIND_COLUMN) == HUMAN) & (pl.col("status") == data.COMPLETE))
 
 
 def start(argv: list[str]) -> None:
