@@ -11,6 +11,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import comparisons, data, ui, url
+from tirl_core.config import HUMAN
 from tirl_core.records import NO_TEACHER, PAPER, variant_order
 from tirl_core.teaching import KIND_COLUMN
 from tirl_report import figures
@@ -107,7 +108,8 @@ error_models = "error_setup" in scope_runs.columns and any(
     for part in str(model).split("+"))
 # A person teaching (teachers.0.kind = human) is never pooled with the simulated teachers of the
 # same set-up (their counterpart sweep runs at the person's measured sparsity: the same group otherwise).
-default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + [KIND_COLUMN]
+has_person = KIND_COLUMN in scope_runs.columns and HUMAN in scope_runs[KIND_COLUMN].drop_nulls().to_list()
+default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + ([KIND_COLUMN] if has_person else [])
                  + (["error_setup"] if error_models else [])
                  + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
 
