@@ -141,6 +141,34 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 REPO = Path(__file__).resolve().parent.parent
+ARTIFACTS = REPO / "test-artifacts" / "dashboard"    # screenshots (git-ignored; CI keeps them)
+
+
+def module_page(viewport: dict):
+    """A module's one Chromium page (yield from it in a module-scoped fixture); page errors in ``.errors``."""
+    from playwright.sync_api import sync_playwright
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        pg = browser.new_context(viewport=viewport).new_page()
+        pg.errors = []
+        pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
+        try:
+            yield pg
+        finally:
+            browser.close()
+
+
+def wait_for_script(page, timeout: float = 60.0, after: int = 200) -> None:
+    """Until Streamlit's script run is over (no status widget), then ``after`` ms; no exception shown."""
+    import time
+    page.wait_for_timeout(300)
+    deadline = time.time() + timeout
+    while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
+        page.wait_for_timeout(150)
+    page.wait_for_timeout(after)
+    exc = page.locator('[data-testid="stException"]')
+    assert not exc.count(), exc.first.inner_text()
 
 
 def free_port() -> int:

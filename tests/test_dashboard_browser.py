@@ -10,13 +10,12 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from dashboard_support import CHROMIUM, CHROMIUM_ARGS, REPO, drop_recording, free_port, start_server, stop_server
+from dashboard_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, drop_recording, free_port, start_server, stop_server
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
                                  "(apt-get install -y chromium; CI installs it)")]
 
-ARTIFACTS = REPO / "test-artifacts" / "dashboard"
 PLAYER = 'iframe[title="trust map animation over episodes"]'
 VIEWPORT = {"width": 1400, "height": 1800}
 

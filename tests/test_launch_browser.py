@@ -18,7 +18,8 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from dashboard_support import CHROMIUM, CHROMIUM_ARGS, REPO, free_port, start_server, stop_server
+from dashboard_support import (ARTIFACTS, CHROMIUM, free_port, module_page, start_server, stop_server,
+                               wait_for_script)
 from store_support import store_tables
 
 import tirl_logging
@@ -28,7 +29,6 @@ pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
                                  "(apt-get install -y chromium; CI installs it)")]
 
-ARTIFACTS = REPO / "test-artifacts" / "dashboard"
 CELLS = [(2, 5), (3, 5), (4, 5)]
 EPISODES = 4000          # fixed episodes: each run of the 8x8 maze lasts a few seconds, long enough to watch
 SHARED: dict = {}
@@ -56,17 +56,7 @@ def served(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(served):
-    from playwright.sync_api import sync_playwright
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        pg = browser.new_context(viewport={"width": 1400, "height": 1800}).new_page()
-        pg.errors = []
-        pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
-        try:
-            yield pg
-        finally:
-            browser.close()
+    yield from module_page({"width": 1400, "height": 1800})
 
 
 def _answers(port: int) -> bool:
@@ -78,13 +68,7 @@ def _answers(port: int) -> bool:
 
 
 def settle(page, timeout: float = 60.0) -> None:
-    page.wait_for_timeout(300)
-    deadline = time.time() + timeout
-    while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
-        page.wait_for_timeout(150)
-    page.wait_for_timeout(300)
-    exc = page.locator('[data-testid="stException"]')
-    assert not exc.count(), exc.first.inner_text()
+    wait_for_script(page, timeout, after=300)
 
 
 def set_number(page, name: str, value: int) -> None:

@@ -11,7 +11,8 @@ import time
 
 import numpy as np
 import pytest
-from dashboard_support import CHROMIUM, CHROMIUM_ARGS, REPO, free_port, start_server, stop_server
+from dashboard_support import (ARTIFACTS, CHROMIUM, free_port, module_page, start_server, stop_server,
+                               wait_for_script)
 
 import tirl_logging
 from tirl_core.config import RunConfig, from_dict
@@ -23,7 +24,6 @@ pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
                                  "(apt-get install -y chromium; CI installs it)")]
 
-ARTIFACTS = REPO / "test-artifacts" / "dashboard"
 ARROWS = {"ArrowUp": 0, "ArrowRight": 1, "ArrowDown": 2, "ArrowLeft": 3}
 
 
@@ -42,27 +42,11 @@ def served(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def page(served):
-    from playwright.sync_api import sync_playwright
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        pg = browser.new_context(viewport={"width": 1500, "height": 1400}).new_page()
-        pg.errors = []
-        pg.on("pageerror", lambda exc: pg.errors.append(str(exc)))
-        try:
-            yield pg
-        finally:
-            browser.close()
+    yield from module_page({"width": 1500, "height": 1400})
 
 
 def settle(page, timeout: float = 60.0) -> None:
-    page.wait_for_timeout(300)
-    deadline = time.time() + timeout
-    while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
-        page.wait_for_timeout(150)
-    page.wait_for_timeout(200)
-    exc = page.locator('[data-testid="stException"]')
-    assert not exc.count(), exc.first.inner_text()
+    wait_for_script(page, timeout, after=200)
 
 
 def canvas_state(page) -> dict:
