@@ -56,9 +56,10 @@ def engine(size: int, steps: int = 2000) -> dict:
 
 
 def page(size: int, seconds: float, speed: int = 20, exact: bool = False) -> dict:
-    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
-    from playwright.sync_api import sync_playwright
-    from test_teach_browser import canvas_state, settle, wait_idle
+    from contextlib import contextmanager
+
+    from dashboard_support import free_port, module_page, start_server, stop_server
+    from test_teach_browser import canvas_state, start_session
     from tirl_logging.human_signals import read_signals
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "runs"
@@ -66,20 +67,8 @@ def page(size: int, seconds: float, speed: int = 20, exact: bool = False) -> dic
         port = free_port()
         server = start_server(root, port, Path(tmp) / "streamlit.log")
         try:
-            with sync_playwright() as p:
-                browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-                pg = browser.new_context(viewport={"width": 1500, "height": 1400}).new_page()
-                pg.goto(f"http://127.0.0.1:{port}/teach")
-                settle(pg)
-                box = pg.get_by_role("spinbutton", name="maze size", exact=True)
-                box.fill(str(size))
-                box.press("Enter")
-                settle(pg)
-                pg.get_by_role("button", name="Start teaching").click()
-                pg.locator(".tirl-teach canvas.maze").wait_for(timeout=120_000)
-                settle(pg)
-                pg.locator(".tirl-teach canvas.maze").click()
-                wait_idle(pg, shown=-1)
+            with contextmanager(module_page)({"width": 1500, "height": 1400}) as pg:
+                start_session(pg, {"url": f"http://127.0.0.1:{port}"}, size)
                 pg.locator(".tirl-teach input.speed").evaluate(
                     f"el => {{ el.value = '{speed}'; el.dispatchEvent(new Event('input', {{bubbles: true}})); }}")
                 if exact:
@@ -101,7 +90,6 @@ def page(size: int, seconds: float, speed: int = 20, exact: bool = False) -> dic
                 pg.keyboard.press(" ")
                 pg.get_by_role("button", name="Stop and store").click()
                 pg.get_by_text("Stored run").wait_for(timeout=120_000)
-                browser.close()
             store = tirl_logging.open_store(root)
             run_id = store.runs()["run_id"][0]
             rows = [r for r in read_signals(root, store.run_dir(run_id)) if r["applied"] and r["kind"] != "stop"]

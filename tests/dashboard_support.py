@@ -144,6 +144,20 @@ REPO = Path(__file__).resolve().parent.parent
 ARTIFACTS = REPO / "test-artifacts" / "dashboard"    # screenshots (git-ignored; CI keeps them)
 
 
+def served_empty_store(tmp_path_factory, name: str):
+    """A real Streamlit server over a new, empty store (yield from it in a module-scoped fixture):
+    {"url", "root", "log"}; the server is stopped after the module."""
+    root = tmp_path_factory.mktemp(name) / "runs"
+    root.mkdir()
+    port = free_port()
+    log = tmp_path_factory.mktemp("logs") / "streamlit.log"
+    proc = start_server(root, port, log)
+    try:
+        yield {"url": f"http://127.0.0.1:{port}", "root": root, "log": log}
+    finally:
+        stop_server(proc)
+
+
 def module_page(viewport: dict):
     """A module's one Chromium page (yield from it in a module-scoped fixture); page errors in ``.errors``."""
     from playwright.sync_api import sync_playwright

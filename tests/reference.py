@@ -175,3 +175,23 @@ def python_steps(eng, n_steps: int) -> list[int]:
             break
         ctx[K.CTX_STATE] = s2
     return actions
+
+
+def assert_kernel_matches_reference(cfg, episodes: int, tables: tuple[str, ...]) -> None:
+    """Run ``episodes`` episodes of ``cfg`` in the compiled kernel and in ``python_steps`` side by side
+    (each episode's teacher behaviours set as the runner sets them): the same actions, step for step,
+    and the same ``tables`` after (1e-12)."""
+    from tirl_core.runner import Engine
+    compiled, plain = Engine.build(cfg), Engine.build(cfg)
+    actions_compiled, actions_plain = [], []
+    for episode in range(episodes):
+        for eng in (compiled, plain):
+            eng.arrays["behaviour"][:] = eng.teachers.behaviours(episode)
+        written, ended = compiled.step()
+        assert ended
+        actions_compiled += compiled.out["action"][:written].tolist()
+        actions_plain += python_steps(plain, 10**7)
+    assert actions_compiled == actions_plain
+    for name in tables:
+        np.testing.assert_allclose(compiled.arrays[name].astype(float), plain.arrays[name].astype(float),
+                                   rtol=0, atol=1e-12, err_msg=name)

@@ -5,19 +5,17 @@ Compare groups by error model when the store has several."""
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pytest
 from streamlit.testing.v1 import AppTest
+from test_dashboard_views import open_view
 
 import tirl_logging
 from conftest import small_config
-from dashboard import data
 from tirl_core.runner import run
 
-APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
 LEVELS = {"mistake": "{model='mistake', eps=0.3}", "zone": "{model='zone'}"}
 
 
@@ -30,17 +28,6 @@ def error_store(tmp_path_factory) -> dict:
             cfg = small_config("exp3", seed=seed, sparsity=0.6, sets=[f"teachers.0.error={level}", "train.max_episodes=40"])
             ids.setdefault(name, []).append(run(cfg, tirl_logging.make_run_sink(root, rerun=False)).run_id)
     return {"root": root, "ids": ids}
-
-
-def open_view(root: Path, view: str, monkeypatch, query: dict | None = None) -> AppTest:
-    monkeypatch.setenv(data.RUNS_ENV, str(root))
-    at = AppTest.from_file(str(APP), default_timeout=90)
-    for key, value in (query or {}).items():
-        at.query_params[key] = value
-    at.switch_page(f"views/{view}.py")
-    at.run()
-    assert not at.exception, [e.value for e in at.exception]
-    return at
 
 
 def titled(at: AppTest, words: str):

@@ -9,14 +9,13 @@ from pathlib import Path
 
 import pytest
 from streamlit.testing.v1 import AppTest
+from test_dashboard_views import open_view
 
 import tirl_logging
-from dashboard import data
 from tirl_core.config import load_config
 from tirl_core.gym_tasks import for_env
 from tirl_core.runner import run
 
-APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
 RUNS = {
     "frozen": ("exp3", "FrozenLake-v1", {"map_name": "8x8", "is_slippery": False}, ["train.episodes=30"]),
     "cliff": ("exp2", "CliffWalking-v1", None, ["train.episodes=12", "teachers.0.schedule.1.start_episode=6",
@@ -36,13 +35,7 @@ def gym_store(tmp_path_factory) -> tuple[Path, dict[str, str]]:
 
 
 def _open(root: Path, view: str, run_id: str, monkeypatch) -> AppTest:
-    monkeypatch.setenv(data.RUNS_ENV, str(root))
-    at = AppTest.from_file(str(APP), default_timeout=120)
-    at.query_params["run"] = run_id
-    if view != "runs":
-        at.switch_page(f"views/{view}.py")
-    at.run()
-    assert not at.exception, [e.value for e in at.exception]
+    at = open_view(root, view, monkeypatch, query={"run": run_id}, timeout=120)
     assert not at.error, [e.value for e in at.error]
     return at
 

@@ -21,9 +21,11 @@ APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
 VIEWS = ("overview", "runs", "compare", "trust", "teachers", "query", "replay", "report")
 
 
-def open_view(root: Path, view: str, monkeypatch, *, session: dict | None = None, query: dict | None = None) -> AppTest:
+def open_view(root: Path, view: str, monkeypatch, *, session: dict | None = None, query: dict | None = None,
+              timeout: float = 90) -> AppTest:
+    """The app on ``root`` opened at ``view`` (AppTest), after its first script run without an exception."""
     monkeypatch.setenv(data.RUNS_ENV, str(root))
-    at = AppTest.from_file(str(APP), default_timeout=90)
+    at = AppTest.from_file(str(APP), default_timeout=timeout)
     for key, value in (session or {}).items():
         at.session_state[key] = value
     for key, value in (query or {}).items():

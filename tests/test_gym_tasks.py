@@ -13,7 +13,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from reference import python_steps
+from reference import assert_kernel_matches_reference
 from tirl_core.config import ConfigError, load_config, preset_names
 from tirl_core.gym_tasks import for_env, tabular_env
 from tirl_core.runner import Engine, MemorySink, run
@@ -79,20 +79,9 @@ def test_taxi_has_no_grid_random_starts_and_six_actions():
                                             ("Taxi-v4", {})])
 def test_kernel_matches_the_python_reference_with_random_outcomes_and_starts(env_id, kwargs):
     cfg = gym_config(env_id, "exp1", kwargs, ["train.step_cut_factor=2"], sparsity=0.6, seed=3)
-    compiled, plain = Engine.build(cfg), Engine.build(cfg)
-    assert compiled.env.stochastic or len(compiled.env.starts) > 1
-    actions_compiled, actions_plain = [], []
-    for episode in range(12):
-        for eng in (compiled, plain):
-            eng.arrays["behaviour"][:] = eng.teachers.behaviours(episode)
-        written, ended = compiled.step()
-        assert ended
-        actions_compiled += compiled.out["action"][:written].tolist()
-        actions_plain += python_steps(plain, 10**7)
-    assert actions_compiled == actions_plain
-    for name in ("v", "pi", "h", "trust", "ctx", "rng"):
-        np.testing.assert_allclose(compiled.arrays[name].astype(float), plain.arrays[name].astype(float),
-                                   rtol=0, atol=1e-12, err_msg=name)
+    eng = Engine.build(cfg)
+    assert eng.env.stochastic or len(eng.env.starts) > 1
+    assert_kernel_matches_reference(cfg, 12, ("v", "pi", "h", "trust", "ctx", "rng"))
 
 
 def test_slippery_frozen_lake_outcomes_follow_the_model():

@@ -18,8 +18,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from dashboard_support import (ARTIFACTS, CHROMIUM, free_port, module_page, start_server, stop_server,
-                               wait_for_script)
+from dashboard_support import ARTIFACTS, CHROMIUM, module_page, served_empty_store, wait_for_script
 from store_support import store_tables
 
 import tirl_logging
@@ -36,16 +35,9 @@ SHARED: dict = {}
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    root = tmp_path_factory.mktemp("launch") / "runs"
-    root.mkdir()
-    port = free_port()
-    log = tmp_path_factory.mktemp("logs") / "streamlit.log"
-    proc = start_server(root, port, log)
-    info = {"url": f"http://127.0.0.1:{port}", "root": root, "log": log}
     try:
-        yield info
+        yield from served_empty_store(tmp_path_factory, "launch")
     finally:
-        stop_server(proc)
         web = SHARED.get("live_web_port")
         if web is not None:   # the live viewer the server started stops with it
             deadline = time.time() + 10

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from hostile_support import (EVIL_TEACHER, EXTERNAL_URL, OUTSIDE_CANARY, VICTIM_DAMAGE, VICTIM_SEED0, VICTIM_SETS,
+from hostile_support import (EVIL_TEACHER, OUTSIDE_CANARY, VICTIM_DAMAGE, VICTIM_SEED0, VICTIM_SETS,
                              build_hostile_store)
 
 import tirl_logging
@@ -173,17 +173,8 @@ def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile):
 # ----------------------------------------------------------------------------- dashboard views (AppTest)
 
 def app(root: Path, view: str, monkeypatch, query: dict | None = None):
-    from streamlit.testing.v1 import AppTest
-
-    from dashboard import data
-    monkeypatch.setenv(data.RUNS_ENV, str(root))
-    at = AppTest.from_file(str(APP), default_timeout=120)
-    for key, value in (query or {}).items():
-        at.query_params[key] = value
-    at.switch_page(f"views/{view}.py")
-    at.run()
-    assert not at.exception, [e.value for e in at.exception]
-    return at
+    from test_dashboard_views import open_view
+    return open_view(root, view, monkeypatch, query=query, timeout=120)
 
 
 def page_text(at) -> str:

@@ -11,8 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from dashboard_support import (ARTIFACTS, CHROMIUM, free_port, module_page, start_server, stop_server,
-                               wait_for_script)
+from dashboard_support import ARTIFACTS, CHROMIUM, module_page, served_empty_store, wait_for_script
 
 import tirl_logging
 from tirl_core.config import RunConfig, from_dict
@@ -29,15 +28,7 @@ ARROWS = {"ArrowUp": 0, "ArrowRight": 1, "ArrowDown": 2, "ArrowLeft": 3}
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    root = tmp_path_factory.mktemp("teach") / "runs"
-    root.mkdir()
-    port = free_port()
-    log = tmp_path_factory.mktemp("logs") / "streamlit.log"
-    proc = start_server(root, port, log)
-    try:
-        yield {"url": f"http://127.0.0.1:{port}", "root": root, "log": log}
-    finally:
-        stop_server(proc)
+    yield from served_empty_store(tmp_path_factory, "teach")
 
 
 @pytest.fixture(scope="module")
