@@ -18,9 +18,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.reproduce import GUARD_SETS  # noqa: E402
-from tirl_core.runner import MemorySink, run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.experiments.reproduce import GUARD_SETS  # noqa: E402
+from tirl_core.engine.runner import MemorySink, run  # noqa: E402
 
 PLACEMENTS = (0.2, 0.35, 0.5, 0.65, 0.8)
 

@@ -21,8 +21,8 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))  # the plain-Python reference step lives beside the tests
 
 from reference import python_steps  # noqa: E402
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.runner import Engine, NullSink, run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.engine.runner import Engine, NullSink, run  # noqa: E402
 
 
 def kernel_rate(cfg, min_steps: int) -> tuple[float, int]:

@@ -2,7 +2,7 @@
 
     PYTHONPATH=.:tests .venv/bin/python tests/dashboard_support.py /tmp/store500 20   # 500 real runs, ~1 min
     .venv/bin/python bench/bench_dashboard.py /tmp/store500 [--browser]
-    .venv/bin/tirl run --preset exp2 --seed 0 --out /tmp/exp2-60      # a 60x60 Exp 2 run (python -m tirl_core.cli)
+    .venv/bin/tirl run --preset exp2 --seed 0 --out /tmp/exp2-60      # a 60x60 Exp 2 run (python -m tirl.cli)
     .venv/bin/python bench/bench_dashboard.py /tmp/exp2-60 --trust    # the trust animation's frame rate
 
 Server side: one AppTest session; the first run of Compare reads the store, later runs hit the

@@ -36,8 +36,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import tirl_logging  # noqa: E402
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.runner import NullSink, run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.engine.runner import NullSink, run  # noqa: E402
 from tirl_logging.viewer import free_port, listening, rerun_executable  # noqa: E402
 
 

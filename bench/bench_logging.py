@@ -29,8 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import polars as pl  # noqa: E402
 
 import tirl_logging  # noqa: E402
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.runner import NullSink, run, run_id_for  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.engine.runner import NullSink, run, run_id_for  # noqa: E402
 
 
 def cpu_seconds() -> float:

@@ -29,8 +29,8 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.runner import MemorySink, run, run_id_for  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.engine.runner import MemorySink, run, run_id_for  # noqa: E402
 from tirl_logging import schema as S  # noqa: E402
 
 

@@ -24,8 +24,8 @@ import polars as pl
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import tirl_logging  # noqa: E402
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.runner import run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.engine.runner import run  # noqa: E402
 
 
 def build(root: Path, n_runs: int) -> None:

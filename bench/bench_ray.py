@@ -19,10 +19,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import tirl_logging  # noqa: E402
-from tirl_core.executors.local import LocalExecutor  # noqa: E402
-from tirl_core.executors.ray_cluster import RayExecutor  # noqa: E402
-from tirl_core.reproduce import reproduction_points  # noqa: E402
-from tirl_core.sweep import run_sweep  # noqa: E402
+from tirl_core.experiments.executors.local import LocalExecutor  # noqa: E402
+from tirl_core.experiments.executors.ray_cluster import RayExecutor  # noqa: E402
+from tirl_core.experiments.reproduce import reproduction_points  # noqa: E402
+from tirl_core.experiments.sweep import run_sweep  # noqa: E402
 
 
 def sweep_all(root: Path, executor: str, jobs: int, sets: list[str]) -> tuple[float, int]:

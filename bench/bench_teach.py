@@ -29,8 +29,8 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 import tirl_logging  # noqa: E402
-from tirl_core.cli_teach import store_session  # noqa: E402
-from tirl_core.teach import TeachSession, teaching_config  # noqa: E402
+from tirl.teach_cli import store_session  # noqa: E402
+from tirl_core.engine.teach_session import TeachSession, teaching_config  # noqa: E402
 
 PROBE = """() => { window.__probe = {late: 0, long: 0, t: performance.now()};
   setInterval(() => { const now = performance.now(); window.__probe.late = Math.max(window.__probe.late, now - window.__probe.t - 10); window.__probe.t = now; }, 10);

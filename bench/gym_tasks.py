@@ -16,9 +16,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.gym_tasks import for_env  # noqa: E402
-from tirl_core.runner import MemorySink, run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.env.gym_tasks import for_env  # noqa: E402
+from tirl_core.engine.runner import MemorySink, run  # noqa: E402
 
 FROZEN = ("FrozenLake-v1", {"map_name": "8x8", "is_slippery": False}, [])
 SLIPPERY = ("FrozenLake-v1", {"map_name": "4x4", "is_slippery": True}, [])

@@ -17,11 +17,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.maze import build_maze  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.env.maze_generators import build_maze
 
-from tirl_core.runner import MemorySink, run  # noqa: E402
-from tirl_core.teachers import build_teachers  # noqa: E402
+from tirl_core.engine.runner import MemorySink, run  # noqa: E402
+from tirl_core.teachers.behaviours import build_teachers  # noqa: E402
 
 MODELS = {"thin": ["maze.model=thin"], "cells": ["maze.model=cells"]}
 # Tighter than tirl reproduce's guard: a trapped wall-cell run stops after ~1 M steps.

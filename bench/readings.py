@@ -14,9 +14,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tirl_core.config import load_config  # noqa: E402
-from tirl_core.records import PAPER, VARIANTS as READINGS  # noqa: E402
-from tirl_core.runner import MemorySink, run  # noqa: E402
+from tirl_core.spec.config import load_config  # noqa: E402
+from tirl_core.spec.records import PAPER, VARIANTS as READINGS  # noqa: E402
+from tirl_core.engine.runner import MemorySink, run  # noqa: E402
 
 # The paper default first, then every named reading and baseline of the contract.
 VARIANTS = {PAPER: [], **READINGS}

@@ -28,7 +28,7 @@ import polars as pl
 import streamlit as st
 
 import tirl_logging
-from tirl_core.records import ACTION_NAMES, ARROW_OF, variant_of
+from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
 from tirl_report.figures import zone_geometries
 
 _log = logging.getLogger("tirl.dashboard")

@@ -1,9 +1,9 @@
 """The experiment the Launch view designs, without Streamlit: a config (the config tree as a dict),
 optionally walls edited on the page, and what the engine's own code says about it.
 
-The maze comes from ``tirl_core.maze`` (generators, BFS, zone reports), each zone's cells from
-``tirl_core.zones.zone_mask`` (what the engine's teacher tables use), validation from
-``tirl_core.config``: the import contracts let the dashboard read these record and geometry modules,
+The maze comes from ``tirl_core.env.maze`` (generators, BFS, zone reports), each zone's cells from
+``tirl_core.teachers.zones.zone_mask`` (what the engine's teacher tables use), validation from
+``tirl_core.spec.config``: the import contracts let the dashboard read these record and geometry modules,
 never the engine's kernel, runner or teachers. Saving writes ``<store>/.launches/designs/<id>/``
 (``config.toml`` + ``maze.txt``, each written then renamed), the files ``tirl sweep --config`` runs.
 """
@@ -20,12 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_core.config import (ConfigError, MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, to_dict,
+from tirl_core.spec.config import (ConfigError, MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, to_dict,
                               validate)
-from tirl_core.config_toml import config_toml
-from tirl_core.maze import Maze, MazeError, bfs_distance, build_maze
-from tirl_core.records import teacher_color
-from tirl_core.zones import zone_mask
+from tirl_core.spec.toml_file import config_toml
+from tirl_core.env.maze import Maze, MazeError, bfs_distance
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.spec.records import teacher_color
+from tirl_core.teachers.zones import zone_mask
+from tirl_core.env import maze_formats
 from tirl_logging.layout import check_name
 
 LAUNCHES = ".launches"       # hidden: the store lists <root>/<experiment>/<run>/ folders only
@@ -243,14 +245,14 @@ def save_design(root: str | Path, config: dict, edited: dict | None, p: Preview)
     Content-addressed: the same design is the same folder, so its run ids stay the same."""
     if p.error or p.maze is None:
         raise ConfigError(p.error or "the design has no maze")
-    maze_text = p.maze.to_text()
+    maze_text = maze_formats.maze_to_text(p.maze)
     digest = hashlib.sha256((json.dumps(config, sort_keys=True) + maze_text + str(bool(edited))).encode())
     design_id = check_name(f"design-{digest.hexdigest()[:12]}", "design id")
     root = Path(root).resolve()
     folder = root / LAUNCHES / "designs" / design_id
     folder.mkdir(parents=True, exist_ok=True)
     maze_path = folder / "maze.txt"
-    p.maze.save(maze_path)                                   # atomic (maze_io.save)
+    maze_formats.save(p.maze, maze_path)                                   # atomic (maze_io.save)
     final = copy.deepcopy(config)
     if edited:
         final["maze"].update({"generator": "file", "file": str(maze_path), "size": p.n})

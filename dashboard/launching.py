@@ -1,7 +1,7 @@
 """Starting, watching and cancelling the sweeps the Launch view starts, without Streamlit.
 
 Safety, by construction:
-- the only program started is this interpreter's ``tirl`` CLI (``python -m tirl_core.cli``) with a
+- the only program started is this interpreter's ``tirl`` CLI (``python -m tirl``) with a
   ``sweep`` argv built here from validated values, as a list (never a shell, never a user string as
   a command); user text reaches it only as the value of ``--set=KEY=V1,V2`` after the key was
   checked against the config tree;
@@ -34,7 +34,7 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.config import ConfigError, apply_set
+from tirl_core.spec.config import ConfigError, apply_set
 from tirl_logging import layout as L
 from tirl_logging.live import read_sweeps, sweep_path
 
@@ -118,7 +118,7 @@ def cli_command(argv: list[str]) -> str:
 
 
 def _tirl(argv: list[str]) -> list[str]:
-    return [sys.executable, "-m", "tirl_core.cli", *argv]
+    return [sys.executable, "-m", "tirl", *argv]
 
 
 def dry_run(argv: list[str]) -> dict:

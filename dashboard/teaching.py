@@ -1,5 +1,5 @@
 """The Teach view's engine process, without Streamlit: ``tirl teach serve`` started with this
-interpreter (``python -m tirl_core.cli``, an argv list built here from validated values, never a
+interpreter (``python -m tirl``, an argv list built here from validated values, never a
 shell), spoken to in JSON lines. The dashboard never runs the engine itself (import contracts):
 each teaching session is its own process, which stores the session as a run when told to stop,
 when this server goes away (end of its input) or after its idle timeout.
@@ -16,7 +16,7 @@ import tempfile
 import threading
 from pathlib import Path
 
-from tirl_core.config import preset_names
+from tirl_core.spec.config import preset_names
 
 from tirl_logging import layout as L
 
@@ -43,7 +43,7 @@ class TeachError(Exception):
 def serve_argv(root: Path, *, preset: str | None = None, sets: dict | None = None, keep: list[int] = (),
                zones_of: int | None = None, seed: int = 0, blind: bool = False, resume: str | None = None,
                idle_timeout_s: float = 1800.0) -> list[str]:
-    argv = [sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--out", str(root),
+    argv = [sys.executable, "-m", "tirl", "teach", "serve", "--out", str(root),
             "--idle-timeout", f"{float(idle_timeout_s):g}"]
     if resume:
         argv += ["--resume", L.check_name(resume, "run id")]

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from tirl_core.config import load_config
-from tirl_core.runner import MemorySink, MultiSink, run, run_id_for
+from tirl_core.spec.config import load_config
+from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
 
 SMALL_MAZE = ["maze.size=12"]
 # The presets' 10x10 zones would cover most of a 12x12 maze.

@@ -12,8 +12,8 @@ import math
 
 import numpy as np
 
-from tirl_core.config import load_config
-from tirl_core.runner import MemorySink, run
+from tirl_core.spec.config import load_config
+from tirl_core.engine.runner import MemorySink, run
 
 # A small Exp-3-like set-up: 11x11 dfs maze, one 3x3 zone on the optimal path.
 SMALL_MAZE = ["maze.size=11", "maze.loops=0.2"]

@@ -13,7 +13,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from tirl_core.runner import run, run_id_for
+from tirl_core.engine.runner import run, run_id_for
 
 
 def corrupt_parquet(root: Path, run_id: str, table: str = "episodes") -> Path:
@@ -99,7 +99,7 @@ def build_story_store(small_root: Path, root: Path) -> dict:
     import tirl_logging
     from conftest import small_config
 
-    from tirl_core.records import VARIANTS
+    from tirl_core.spec.records import VARIANTS
     shutil.copytree(small_root, root, symlinks=True)
     plan = {"trapped": small_config("exp3", 3, 0.6, ["train.step_cut_factor=1", "train.stop_after_cut_episodes=3"]),
             "cut": small_config("exp3", 2, 0.6, ["train.step_cut_factor=1"]),

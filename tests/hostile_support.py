@@ -26,8 +26,8 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 
-from tirl_core.config import load_config
-from tirl_core.runner import run, run_id_for
+from tirl_core.spec.config import load_config
+from tirl_core.engine.runner import run, run_id_for
 
 OUTSIDE_CANARY = "CANARY-OUTSIDE-THE-STORE"
 EXTERNAL_URL = "http://203.0.113.9/p.png"

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from tirl_core import kernel as K  # array layout and option codes only, no kernel function
+from tirl_core.engine import kernel as K  # array layout and option codes only, no kernel function
 
 _MASK = (1 << 64) - 1
 
@@ -181,7 +181,7 @@ def assert_kernel_matches_reference(cfg, episodes: int, tables: tuple[str, ...])
     """Run ``episodes`` episodes of ``cfg`` in the compiled kernel and in ``python_steps`` side by side
     (each episode's teacher behaviours set as the runner sets them): the same actions, step for step,
     and the same ``tables`` after (1e-12)."""
-    from tirl_core.runner import Engine
+    from tirl_core.engine.runner import Engine
     compiled, plain = Engine.build(cfg), Engine.build(cfg)
     actions_compiled, actions_plain = [], []
     for episode in range(episodes):

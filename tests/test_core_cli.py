@@ -1,4 +1,4 @@
-"""The tirl command through tirl_core.cli.main(argv): one 'tirl: error:' line and exit 2 for bad
+"""The tirl command through tirl.cli.main(argv): one 'tirl: error:' line and exit 2 for bad
 input; maze show/export and a store-less run work."""
 
 from __future__ import annotations
@@ -8,9 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from tirl_core.cli import main, zone_line
-from tirl_core.config import MazeConfig, load_config, to_dict
-from tirl_core.maze import Maze, build_maze
+from tirl.cli import main, zone_line
+from tirl_core.spec.config import MazeConfig, load_config, to_dict
+from tirl_core.env.maze import Maze
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.env import maze_formats
 
 SMALL = ["--set", "maze.size=9", "--set", "maze.loops=0.2"]
 QUIET_RUN = ["run", "--no-parquet", "--no-rerun", "--quiet"]
@@ -102,7 +104,7 @@ def test_maze_show(capsys):
     assert main(["maze", "show"] + SMALL) == 0
     out = capsys.readouterr().out.splitlines()
     maze = build_maze(MazeConfig(size=9, loops=0.2))
-    drawing = maze.render().splitlines()
+    drawing = maze_formats.render(maze).splitlines()
     assert len(drawing) == 19 and out[:19] == drawing           # thin walls: 2n+1 lines
     assert out[19] == f"9x9 thin-wall maze, 81 free cells, optimal path {len(maze.optimal_path()) - 1} moves"
 
@@ -114,8 +116,8 @@ def test_maze_show_with_zone(capsys):
     assert any("Z" in row for row in lines[:23])                # the zone on the optimal path
     assert lines[23].endswith("; z = erroneous zone")
     maze = build_maze(MazeConfig(size=11))
-    from tirl_core.config import load_config
-    from tirl_core.teachers import build_teachers
+    from tirl_core.spec.config import load_config
+    from tirl_core.teachers.behaviours import build_teachers
     cfg = load_config("exp3", sets=["maze.size=11", "teachers.0.zones.0.edge=3"])
     report = maze.zone_report(build_teachers(cfg.teachers, maze, 0).zone[0])
     assert lines[24].startswith(f"zone of non-expert: 9 cells, {report['path_cells']} on the optimal path; ")
@@ -127,7 +129,7 @@ def test_maze_export(capsys, tmp_path, suffix):
     path = tmp_path / f"maze{suffix}"
     assert main(["maze", "export", str(path)] + SMALL) == 0
     assert capsys.readouterr().out.strip() == f"wrote {path}"
-    loaded = Maze.load(path)
+    loaded = maze_formats.load(path)
     expected = build_maze(MazeConfig(size=9, loops=0.2))
     np.testing.assert_array_equal(loaded.transitions(), expected.transitions())
     assert (loaded.start, loaded.goal) == (expected.start, expected.goal)
@@ -135,7 +137,7 @@ def test_maze_export(capsys, tmp_path, suffix):
     # The exported file is usable as a maze source.
     capsys.readouterr()
     assert main(["maze", "show", "--set", "maze.generator=file", "--set", f"maze.file={path}"]) == 0
-    assert capsys.readouterr().out.splitlines()[:19] == expected.render().splitlines()
+    assert capsys.readouterr().out.splitlines()[:19] == maze_formats.render(expected).splitlines()
 
 
 def test_run_quiet_without_store(capsys, tmp_path, monkeypatch):

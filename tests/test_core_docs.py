@@ -2,7 +2,7 @@
 
 from pathlib import Path
 
-from tirl_core.config_docs import field_docs, render_config_docs
+from tirl_core.spec.config_docs import field_docs, render_config_docs
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 

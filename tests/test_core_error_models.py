@@ -12,10 +12,10 @@ import dataclasses
 from core_support import (binomial_message, run_digest, run_memory, steps_bytes, summary_bytes, within_bernoulli_sum,
                           within_binomial)
 
-from tirl_core.config import ConfigError, MazeConfig, load_config
-from tirl_core.error_models import MODELS, boltzmann_tables, optimal_q, worst_actions
-from tirl_core.maze import build_maze
-from tirl_core.records import error_label
+from tirl_core.spec.config import ConfigError, MazeConfig, load_config
+from tirl_core.teachers.error_models import MODELS, boltzmann_tables, optimal_q, worst_actions
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.spec.records import error_label
 
 MAZE_11 = ["maze.size=11", "maze.loops=0.2", "maze.seed=1"]
 ZONE = "zones=[{kind='square', row=2, col=2, edge=6}]"
@@ -273,7 +273,7 @@ def test_correctness_segments_follow_schedule_and_drift():
     cfg = load_config(sets=MAZE_11 + [f"teachers=[{{sparsity=0.5, {ZONE}, error={{model='drift', start=0.0, "
                                       "end=0.4, episodes=4}, schedule=[{start_episode=0, behaviour='expert'}, "
                                       "{start_episode=2, behaviour='erroneous'}]}]"])
-    from tirl_core.runner import Engine
+    from tirl_core.engine.runner import Engine
     tt = Engine.build(cfg).teachers
     segs = tt.correctness_segments(0, horizon=100)
     starts = [e for e, _ in segs]
@@ -284,7 +284,7 @@ def test_correctness_segments_follow_schedule_and_drift():
 # ----------------------------------------------------------------------------- config
 
 def test_every_model_is_described_and_labelled():
-    from tirl_core.config import ERROR_MODELS
+    from tirl_core.spec.config import ERROR_MODELS
     assert set(MODELS) == set(ERROR_MODELS)
     assert error_label({"model": "mistake", "eps": 0.2}) == "mistake(eps=0.2)"
     assert error_label({"model": "biased", "action": 3, "p": 0.5}) == "biased(action=left, p=0.5)"

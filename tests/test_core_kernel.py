@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from core_support import binomial_message, run_digest, run_memory, small, steps_bytes, summary_bytes, within_binomial
 
-from tirl_core import kernel as K
-from tirl_core.config import load_config, preset_names
-from tirl_core.records import step_column_names
-from tirl_core.runner import Engine
+from tirl_core.engine import kernel as K
+from tirl_core.spec.config import load_config, preset_names
+from tirl_core.spec.records import step_column_names
+from tirl_core.engine.runner import Engine
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
@@ -396,7 +396,7 @@ def test_every_step_column_holds_its_own_quantity():
 def test_engine_refuses_output_buffers_that_do_not_match_the_records():
     from collections import namedtuple
 
-    from tirl_core.runner import check_buffers
+    from tirl_core.engine.runner import check_buffers
     eng = Engine.build(small("exp3", ["train.chunk_steps=16"], sparsity=0.6))
     check_buffers(eng.buffers)                                       # what the engine built passes
     steps, teachers = eng.buffers

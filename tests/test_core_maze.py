@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 from core_support import free_graph
 
-from tirl_core.config import MazeConfig
-from tirl_core.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError, build_maze
-from tirl_core.maze_generators import generate_dfs
+from tirl_core.spec.config import MazeConfig
+from tirl_core.env.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.maze_generators import generate_dfs
+from tirl_core.env import maze_formats
 
 # A tree (perfect) maze drawn by hand. Distances to G worked out by hand, -1 on walls:
 #   S . . # .        8  7  6 -1  4
@@ -42,23 +44,23 @@ RING_DIST = np.array([[6, 5, 4, 3], [5, -1, -1, 2], [4, -1, -1, 1], [3, 2, 1, 0]
 
 
 def test_bfs_distances_on_hand_drawn_tree():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     assert maze.size == 5 and maze.start == (0, 0) and maze.goal == (4, 4)
     np.testing.assert_array_equal(maze.distance, TREE_DIST)
 
 
 def test_optimal_path_on_hand_drawn_tree():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     assert maze.optimal_path() == TREE_PATH
     assert len(maze.optimal_path()) - 1 == TREE_DIST[0, 0]
 
 
 def test_bfs_distances_on_ring():
-    np.testing.assert_array_equal(Maze.from_text(RING).distance, RING_DIST)
+    np.testing.assert_array_equal(maze_formats.maze_from_text(RING).distance, RING_DIST)
 
 
 def test_optimal_actions_at_a_junction():
-    maze = Maze.from_text(RING)
+    maze = maze_formats.maze_from_text(RING)
     opt = maze.optimal_actions()
     # At S both right (to distance 5) and down (to distance 5) are optimal, up/left bump the border.
     assert opt[maze.state(0, 0)].tolist() == [False, True, True, False]
@@ -69,11 +71,11 @@ def test_optimal_actions_at_a_junction():
     # Walls have no optimal action either.
     assert not opt[maze.state(1, 1)].any()
     # Ties are broken by action order (up, right, down, left): the path goes right first.
-    assert Maze.from_text(RING).optimal_path() == [(0, 0), (0, 1), (0, 2), (0, 3), (1, 3), (2, 3), (3, 3)]
+    assert maze_formats.maze_from_text(RING).optimal_path() == [(0, 0), (0, 1), (0, 2), (0, 3), (1, 3), (2, 3), (3, 3)]
 
 
 def test_optimal_actions_in_tree():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     opt = maze.optimal_actions()
     assert np.flatnonzero(opt[maze.state(2, 2)]).tolist() == [DOWN]      # junction of 4 ways: only down
     assert np.flatnonzero(opt[maze.state(2, 0)]).tolist() == [RIGHT]
@@ -87,7 +89,7 @@ def test_optimal_actions_in_tree():
 
 
 def test_transitions_blocked_moves_stay():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     nxt = maze.transitions()
     s = maze.state(0, 0)
     assert nxt[s].tolist() == [s, maze.state(0, 1), s, s]     # up: border, down: wall, left: border
@@ -96,17 +98,17 @@ def test_transitions_blocked_moves_stay():
 
 
 def test_render_marks_path_and_zone():
-    maze = Maze.from_text(RING)
+    maze = maze_formats.maze_from_text(RING)
     zone = np.zeros((4, 4), dtype=bool)
     zone[0:2, 2:4] = True
-    assert maze.render(zones=zone) == "S*ZZ\n.##Z\n.##*\n...G\n"
-    assert maze.render(show_path=False) == RING
+    assert maze_formats.render(maze, zones=zone) == "S*ZZ\n.##Z\n.##*\n...G\n"
+    assert maze_formats.render(maze, show_path=False) == RING
 
 
 def test_tree_and_ring_graph_counts():
     # The hand-drawn tree: 17 free cells, 16 edges (edges = nodes - 1); the ring: 12 and 12.
-    assert free_graph(Maze.from_text(TREE).walls) == (17, 16)
-    assert free_graph(Maze.from_text(RING).walls) == (12, 12)
+    assert free_graph(maze_formats.maze_from_text(TREE).walls) == (17, 16)
+    assert free_graph(maze_formats.maze_from_text(RING).walls) == (12, 12)
 
 
 def test_open_maze_distance_is_manhattan():
@@ -172,7 +174,7 @@ def test_dfs_loops_create_alternative_routes(size, loops, extra_cycles, seed):
 
 def test_default_loops_give_a_second_route_around_the_path():
     # With loops the maze is not a tree, so some path cell can be blocked and the goal stays reachable.
-    from tirl_core.maze import bfs_distance
+    from tirl_core.env.maze import bfs_distance
     maze = build_maze(MazeConfig(size=15, model="cells", loops=0.2, seed=0))
     detours = 0
     for cell in maze.optimal_path()[1:-1]:
@@ -211,7 +213,7 @@ def test_walls_generator_on_the_default_maze_size(seed):
 
 def test_walls_generator_impossible_ratio_raises():
     with pytest.raises(MazeError, match="wall_ratio"):
-        from tirl_core.maze_generators import generate_walls
+        from tirl_core.env.maze_generators import generate_walls
         generate_walls(9, 0.89, np.random.default_rng(0), max_tries=20)
 
 
@@ -226,13 +228,13 @@ def _same(a: Maze, b: Maze) -> None:
 
 
 def test_text_round_trip():
-    maze = Maze.from_text(TREE)
-    assert maze.to_text() == TREE
-    _same(Maze.from_text(maze.to_text()), maze)
+    maze = maze_formats.maze_from_text(TREE)
+    assert maze_formats.maze_to_text(maze) == TREE
+    _same(maze_formats.maze_from_text(maze_formats.maze_to_text(maze)), maze)
     # With the path drawn ('*' is read back as free).
-    drawn = maze.to_text(path=maze.optimal_path())
+    drawn = maze_formats.maze_to_text(maze, path=maze.optimal_path())
     assert drawn.splitlines()[0] == "S**#."
-    _same(Maze.from_text(drawn), maze)
+    _same(maze_formats.maze_from_text(drawn), maze)
 
 
 @pytest.mark.parametrize("suffix", [".txt", ".npy"])
@@ -240,22 +242,22 @@ def test_text_round_trip():
 def test_file_round_trip(tmp_path, suffix, model, generator):
     maze = build_maze(MazeConfig(size=9, model=model, generator=generator, seed=2))
     path = tmp_path / f"maze{suffix}"
-    maze.save(path)
-    _same(Maze.load(path), maze)
+    maze_formats.save(maze, path)
+    _same(maze_formats.load(path), maze)
     _same(build_maze(MazeConfig(generator="file", file=str(path))), maze)
     assert not list(tmp_path.glob("*.tmp")), "the save is atomic and leaves no temporary file"
 
 
 def test_npy_encoding(tmp_path):
-    maze = Maze.from_text(RING)
-    maze.save(tmp_path / "m.npy")
+    maze = maze_formats.maze_from_text(RING)
+    maze_formats.save(maze, tmp_path / "m.npy")
     arr = np.load(tmp_path / "m.npy")
     assert arr.dtype == np.int8
     assert arr.tolist() == [[2, 0, 0, 0], [0, 1, 1, 0], [0, 1, 1, 0], [0, 0, 0, 3]]
 
 
 def test_start_and_goal_anywhere_in_text():
-    maze = Maze.from_text("G..\n.#.\n..S\n")
+    maze = maze_formats.maze_from_text("G..\n.#.\n..S\n")
     assert maze.start == (2, 2) and maze.goal == (0, 0)
     assert maze.distance[2, 2] == 4
 
@@ -277,13 +279,13 @@ MALFORMED = {
 def test_malformed_text_raises_one_line(case, tmp_path):
     text, words = MALFORMED[case]
     with pytest.raises(MazeError, match=words) as exc:
-        Maze.from_text(text)
+        maze_formats.maze_from_text(text)
     assert "\n" not in str(exc.value)
     # The same through a file, naming the file.
     path = tmp_path / "bad.txt"
     path.write_text(text)
     with pytest.raises(MazeError) as exc:
-        Maze.load(path)
+        maze_formats.load(path)
     assert "\n" not in str(exc.value)
     assert str(path) in str(exc.value)
 
@@ -312,24 +314,24 @@ def test_malformed_npy_raises(tmp_path, array, words):
     path = tmp_path / "bad.npy"
     np.save(path, array)
     with pytest.raises(MazeError, match=words) as exc:
-        Maze.load(path)
+        maze_formats.load(path)
     assert "\n" not in str(exc.value)
     assert str(path) in str(exc.value)
 
 
 def test_missing_or_unreadable_file_raises(tmp_path):
     with pytest.raises(MazeError, match="does not exist"):
-        Maze.load(tmp_path / "nope.txt")
+        maze_formats.load(tmp_path / "nope.txt")
     bad = tmp_path / "garbage.npy"
     bad.write_bytes(b"not an array")
     with pytest.raises(MazeError, match="not a maze array"):
-        Maze.load(bad)
+        maze_formats.load(bad)
 
 
 def test_optimal_actions_of_a_stored_maze_document_follow_the_bfs_distance():
     """Readers (the dashboard's policy maps) take the expert's actions from the stored maze: the ones
     maze.json holds, or for an older document the engine's own BFS on its walls, never a second BFS."""
-    from tirl_core.maze import optimal_actions_of
+    from tirl_core.env.maze import optimal_actions_of
     walls = np.array([[0, 0, 0], [1, 1, 0], [0, 0, 0]], bool)
     opt = optimal_actions_of({"walls": walls, "start": (0, 0), "goal": (2, 0)})   # a wall-cell document
     assert opt[0, 0].tolist() == [False, True, False, False]     # only right leads round

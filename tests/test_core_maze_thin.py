@@ -8,10 +8,12 @@ import numpy as np
 import pytest
 
 import tirl_logging
-from tirl_core.config import ConfigError, MazeConfig, load_config
-from tirl_core.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError, build_maze
-from tirl_core.maze_generators import generate_thin_dfs
-from tirl_core.runner import MemorySink, run, run_id_for
+from tirl_core.spec.config import ConfigError, MazeConfig, load_config
+from tirl_core.env.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.maze_generators import generate_thin_dfs
+from tirl_core.engine.runner import MemorySink, run, run_id_for
+from tirl_core.env import maze_formats
 
 # A 3x3 tree maze, drawn by hand. Its graph: (0,0)-(0,1)-(1,1)-(1,0)-(2,0)-(2,1)-(2,2)-(1,2)-(0,2).
 # Distances to G worked out by hand:   6 5 2 / 3 4 1 / 2 1 0
@@ -32,7 +34,7 @@ LOOP_DIST = [[4, 3, 2], [3, 4, 1], [2, 1, 0]]
 
 
 def test_hand_drawn_tree_distances_path_and_moves():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     assert maze.model == "thin" and maze.size == 3 and not maze.walls.any()
     assert maze.distance.tolist() == TREE_DIST
     assert maze.optimal_path() == TREE_PATH
@@ -43,24 +45,24 @@ def test_hand_drawn_tree_distances_path_and_moves():
 
 
 def test_text_round_trip_is_exact_and_the_path_reads_back():
-    maze = Maze.from_text(TREE)
-    assert maze.to_text() == TREE
-    drawn = maze.to_text(path=maze.optimal_path())
+    maze = maze_formats.maze_from_text(TREE)
+    assert maze_formats.maze_to_text(maze) == TREE
+    drawn = maze_formats.maze_to_text(maze, path=maze.optimal_path())
     assert drawn.splitlines()[1] == "|S   *|  |"
-    again = Maze.from_text(drawn)
+    again = maze_formats.maze_from_text(drawn)
     np.testing.assert_array_equal(again.transitions(), maze.transitions())
 
 
 def test_render_marks_the_zone_on_and_off_the_path():
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     zone = np.zeros((3, 3), dtype=bool)
     zone[1, :] = True
-    lines = maze.render(zones=zone).splitlines()
+    lines = maze_formats.render(maze, zones=zone).splitlines()
     assert lines[3] == "| Z  Z| z|"          # (1,0) and (1,1) on the path, (1,2) off it
 
 
 def test_loop_gives_a_shorter_route_and_a_zone_detour():
-    maze = Maze.from_text(LOOP)
+    maze = maze_formats.maze_from_text(LOOP)
     assert maze.distance.tolist() == LOOP_DIST
     assert maze.optimal_path() == [(0, 0), (0, 1), (0, 2), (1, 2), (2, 2)]
     zone = np.zeros((3, 3), dtype=bool)
@@ -69,7 +71,7 @@ def test_loop_gives_a_shorter_route_and_a_zone_detour():
                                       "avoiding_length": 6, "detour_cost": 2}
     zone[1, 0] = True                             # now no route avoids the zone
     assert maze.zone_report(zone)["detour_cost"] is None
-    assert Maze.from_text(TREE).zone_report(zone)["path_cells"] == 1
+    assert maze_formats.maze_from_text(TREE).zone_report(zone)["path_cells"] == 1
 
 
 @pytest.mark.parametrize("size", [2, 5, 8, 13])
@@ -113,34 +115,34 @@ def test_walls_generator_needs_the_cell_model():
 ])
 def test_malformed_thin_text_is_one_line(text, words, tmp_path):
     with pytest.raises(MazeError, match=words) as exc:
-        Maze.from_text(text)
+        maze_formats.maze_from_text(text)
     assert "\n" not in str(exc.value)
     path = tmp_path / "bad.txt"
     path.write_text(text)
     with pytest.raises(MazeError) as exc:
-        Maze.load(path)
+        maze_formats.load(path)
     assert str(path) in str(exc.value) and "\n" not in str(exc.value)
 
 
 def test_npy_holds_next_state_and_round_trips(tmp_path):
     maze = build_maze(MazeConfig(size=7, seed=5))
-    maze.save(tmp_path / "m.npy")
+    maze_formats.save(maze, tmp_path / "m.npy")
     arr = np.load(tmp_path / "m.npy")
     assert arr.shape == (49, 4) and arr.dtype == np.int32
     np.testing.assert_array_equal(arr, maze.transitions())
-    back = Maze.load(tmp_path / "m.npy")
+    back = maze_formats.load(tmp_path / "m.npy")
     np.testing.assert_array_equal(back.east, maze.east)
     np.testing.assert_array_equal(back.south, maze.south)
     broken = arr.copy()
     broken[0, RIGHT] = 0 if arr[0, RIGHT] == 1 else 1      # a one-way door
     np.save(tmp_path / "oneway.npy", broken)
     with pytest.raises(MazeError, match="not symmetric"):
-        Maze.load(tmp_path / "oneway.npy")
+        maze_formats.load(tmp_path / "oneway.npy")
     broken = arr.copy()
     broken[0, DOWN] = 20                                    # a jump across the maze
     np.save(tmp_path / "jump.npy", broken)
     with pytest.raises(MazeError, match="neither the cell nor its neighbour"):
-        Maze.load(tmp_path / "jump.npy")
+        maze_formats.load(tmp_path / "jump.npy")
     assert LEFT == 3
 
 
@@ -148,7 +150,7 @@ def test_file_maze_limits_size_and_identity(tmp_path):
     big = tmp_path / "big.txt"
     big.write_text("S" + "." * 1499 + "\n" + ("." * 1500 + "\n") * 1498 + "." * 1499 + "G\n")
     with pytest.raises(MazeError, match="larger than the largest maze"):
-        Maze.load(big)
+        maze_formats.load(big)
     path = tmp_path / "m.txt"
     path.write_text(TREE)
     sets = ["maze.generator=file", f"maze.file={path}"]
@@ -163,7 +165,7 @@ def test_file_maze_limits_size_and_identity(tmp_path):
 def test_store_maze_document_round_trips_thin_walls(tmp_path):
     cfg = load_config("exp3", sets=["maze.size=9", "teachers.0.zones.0.edge=3", "train.max_episodes=3"], seed=1)
     mem = MemorySink()
-    from tirl_core.runner import MultiSink
+    from tirl_core.engine.runner import MultiSink
     run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, rerun=False)))
     doc = tirl_logging.open_store(tmp_path).maze(run_id_for(cfg))
     maze = mem.meta.maze
@@ -176,7 +178,7 @@ def test_store_maze_document_round_trips_thin_walls(tmp_path):
 
 def test_wall_segments_join_collinear_walls():
     from tirl_logging.layout import wall_segments
-    maze = Maze.from_text(TREE)
+    maze = maze_formats.maze_from_text(TREE)
     # east walls of (0,1) and (1,1) join into x=2 from y=0 to 2; south walls of (0,0) and (1,1).
     assert sorted(map(tuple, wall_segments(maze.east, maze.south).tolist())) == [
         (0, 1, 1, 1), (1, 2, 2, 2), (2, 0, 2, 2)]

@@ -2,7 +2,7 @@
 
 import pytest
 
-from tirl_core.config import load_config
+from tirl_core.spec.config import load_config
 from reference import assert_kernel_matches_reference
 
 SMALL = ["maze.size=12", "teachers.0.zones.0.edge=4"]
@@ -24,10 +24,10 @@ def test_kernel_matches_python_reference(reading, seed):
 def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
     import numpy as np
 
-    from tirl_core import kernel as K
-    from tirl_core.config import MazeConfig
-    from tirl_core.maze import build_maze
-    from tirl_core.teachers import fixed_wrong_actions
+    from tirl_core.engine import kernel as K
+    from tirl_core.spec.config import MazeConfig
+    from tirl_core.env.maze_generators import build_maze
+    from tirl_core.teachers.behaviours import fixed_wrong_actions
 
     maze = build_maze(MazeConfig(model="cells", seed=12))  # state 1358 of this maze has four optimal moves
     opt = maze.optimal_actions()
@@ -42,7 +42,7 @@ def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
 
 
 def test_oracle_blocks_the_zone_even_with_a_zero_threshold():
-    from tirl_core.runner import MemorySink, run
+    from tirl_core.engine.runner import MemorySink, run
 
     cfg = load_config("exp3", sets=SMALL + ["reading.trust=oracle", "agent.trust_threshold=0",
                                             "train.max_episodes=20"], sparsity=1.0, seed=0)

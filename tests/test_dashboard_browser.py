@@ -250,8 +250,8 @@ def test_trust_player_draws_thin_walls_as_lines_and_every_cell_as_a_state(page, 
     """The default maze is thin-walled: every cell carries a colour, walls are lines on the cell edges."""
     from conftest import small_config
 
-    from tirl_core.maze import build_maze
-    from tirl_core.teachers import build_teachers
+    from tirl_core.env.maze_generators import build_maze
+    from tirl_core.teachers.behaviours import build_teachers
     cfg = small_config("exp2")
     maze = build_maze(cfg.maze)
     assert maze.model == "thin" and not maze.walls.any()

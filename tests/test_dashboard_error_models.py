@@ -14,7 +14,7 @@ from test_dashboard_views import open_view
 
 import tirl_logging
 from conftest import small_config
-from tirl_core.runner import run
+from tirl_core.engine.runner import run
 
 LEVELS = {"mistake": "{model='mistake', eps=0.3}", "zone": "{model='zone'}"}
 

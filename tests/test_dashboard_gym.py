@@ -12,9 +12,9 @@ from streamlit.testing.v1 import AppTest
 from test_dashboard_views import open_view
 
 import tirl_logging
-from tirl_core.config import load_config
-from tirl_core.gym_tasks import for_env
-from tirl_core.runner import run
+from tirl_core.spec.config import load_config
+from tirl_core.env.gym_tasks import for_env
+from tirl_core.engine.runner import run
 
 RUNS = {
     "frozen": ("exp3", "FrozenLake-v1", {"map_name": "8x8", "is_slippery": False}, ["train.episodes=30"]),

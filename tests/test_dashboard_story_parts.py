@@ -12,7 +12,7 @@ import pytest
 
 from dashboard import data, sql, url
 from dashboard.components import trust_player as tp
-from tirl_core.records import TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
 

@@ -1,4 +1,4 @@
-"""`tirl run --env gym:<ID>` through tirl_core.cli.main: a stored run per env, and one
+"""`tirl run --env gym:<ID>` through tirl.cli.main: a stored run per env, and one
 'tirl: error:' line (exit 2) for an env TIRL cannot use, saying why."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import sys
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main
+from tirl.cli import main
 
 QUIET = ["run", "--quiet"]
 FROZEN = ["--env", "gym:FrozenLake-v1", "--env-kwargs", '{"map_name": "8x8", "is_slippery": false}']

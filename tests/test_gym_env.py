@@ -12,10 +12,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tirl_core  # noqa: F401  (registers tirl/Maze-v0)
-from tirl_core.config import ConfigError, MazeConfig, PhaseConfig, TeacherConfig, ZoneConfig, load_config
-from tirl_core.gym_env import MazeEnv, TeacherSignals
-from tirl_core.maze import build_maze
-from tirl_core.tabular import TabularEnv
+from tirl_core.spec.config import ConfigError, MazeConfig, PhaseConfig, TeacherConfig, ZoneConfig, load_config
+from tirl_core.engine.gym_env import MazeEnv, TeacherSignals
+from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.tabular import TabularEnv
+from tirl_core.env import maze_formats
 
 
 def test_importing_tirl_core_registers_the_maze():
@@ -35,7 +36,7 @@ def test_gymnasium_env_checker_passes(kwargs, render_mode):
 
 def _maze_file(tmp_path):
     path = tmp_path / "m.txt"
-    build_maze(MazeConfig(size=5, seed=3)).save(path)
+    maze_formats.save(build_maze(MazeConfig(size=5, seed=3)), path)
     return str(path)
 
 

@@ -10,9 +10,9 @@ import pytest
 import tirl_logging
 from core_support import run_memory, small, steps_bytes, summary_bytes
 from tirl_core import Session
-from tirl_core.gym_tasks import for_env
-from tirl_core.runner import MemorySink
-from tirl_core.session import SessionError
+from tirl_core.env.gym_tasks import for_env
+from tirl_core.engine.runner import MemorySink
+from tirl_core.engine.session import SessionError
 
 CASES = {
     "exp3, small chunks": ("exp3", ["train.chunk_steps=64"], 0.6),

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from reference import assert_kernel_matches_reference
-from tirl_core.config import ConfigError, load_config, preset_names
-from tirl_core.gym_tasks import for_env, tabular_env
-from tirl_core.runner import Engine, MemorySink, run
+from tirl_core.spec.config import ConfigError, load_config, preset_names
+from tirl_core.env.gym_tasks import for_env, tabular_env
+from tirl_core.engine.runner import Engine, MemorySink, run
 
 FROZEN_8X8 = {"map_name": "8x8", "is_slippery": False}
 # CliffWalking's -1 per step and -100 at the cliff are ~100x the maze's returns: Table I's actor

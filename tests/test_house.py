@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tirl_core.progress import ProgressBar
+from tirl_core.experiments.progress import ProgressBar
 
 REPO = Path(__file__).resolve().parents[1]
 ROOMS = ("tirl_core", "tirl_logging", "tirl_report", "dashboard")
@@ -25,7 +25,7 @@ def loaded_after(code: str) -> set[str]:
     return {m.split(".")[0] for m in out.stdout.split()}
 
 
-@pytest.mark.parametrize("module", ["tirl_core.records", "tirl_core", "tirl_core.config", "tirl_logging",
+@pytest.mark.parametrize("module", ["tirl_core.spec.records", "tirl_core", "tirl_core.spec.config", "tirl_logging",
                                     "tirl_report.claims"])
 def test_the_contract_and_the_readers_import_without_numba(module):
     assert "numba" not in loaded_after(f"import {module}")
@@ -36,7 +36,7 @@ def test_the_engine_still_loads_numba_when_used():
 
 
 def test_reproduce_and_the_report_never_load_the_dashboard():
-    loaded = loaded_after("import tirl_core.cli, tirl_report.build, tirl_core.reproduce")
+    loaded = loaded_after("import tirl.cli, tirl_report.build, tirl_core.experiments.reproduce")
     assert "dashboard" not in loaded and "streamlit" not in loaded
 
 

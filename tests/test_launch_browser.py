@@ -22,7 +22,7 @@ from dashboard_support import ARTIFACTS, CHROMIUM, module_page, served_empty_sto
 from store_support import store_tables
 
 import tirl_logging
-from tirl_core.cli import main
+from tirl.cli import main
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "

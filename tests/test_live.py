@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main
-from tirl_core.runner import MemorySink, MultiSink, run, run_id_for
+from tirl.cli import main
+from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
 from tirl_logging.live import SweepPublisher, decode_map, encode_map, read_sweeps, sweep_counts
 from tirl_logging.viewer import free_port, listening, rerun_executable
 
@@ -145,7 +145,7 @@ def test_one_exclusive_sweep_at_a_time_per_store(tmp_path, capsys):
 def test_ctrl_c_in_a_one_process_sweep_lets_the_run_in_flight_land(tmp_path):
     """jobs=1 runs in the sweep's own process: the first SIGINT lets the run in flight finish and
     land, no further run starts (what the Launch view's Cancel sends)."""
-    cmd = [sys.executable, "-m", "tirl_core.cli", "sweep", "--preset", "exp3", "--seeds", "30", *SMALL,
+    cmd = [sys.executable, "-m", "tirl", "sweep", "--preset", "exp3", "--seeds", "30", *SMALL,
            "--set", "train.episodes=600", "--out", str(tmp_path), "--jobs", "1", "--no-rerun"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "CI": "1"})

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main as tirl_main
-from tirl_core.runner import run, run_id_for
+from tirl.cli import main as tirl_main
+from tirl_core.engine.runner import run, run_id_for
 from tirl_logging import StoreError
 
 from conftest import StopHere, small_config
@@ -33,7 +33,7 @@ def test_a_run_killed_with_sigkill_leaves_no_complete_folder(tmp_path):
         import sys, time
         sys.path.insert(0, {str(ROOT)!r})
         import tirl_logging
-        from tirl_core.runner import run
+        from tirl_core.engine.runner import run
         sys.path.insert(0, {str(ROOT / 'tests')!r})
         from conftest import small_config
         def hold(episode, steps, streak):
@@ -81,7 +81,7 @@ class _Explode:
 
 @pytest.mark.parametrize("where", ["chunk", "episode"])
 def test_an_exception_inside_a_sink_marks_the_run_failed(tmp_path, where):
-    from tirl_core.runner import MultiSink
+    from tirl_core.engine.runner import MultiSink
     cfg = small_config("exp4", seed=12)
     sink = tirl_logging.make_run_sink(tmp_path)
     with pytest.raises(StopHere):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import tirl_logging
-from tirl_core.runner import MemorySink, MultiSink, run
+from tirl_core.engine.runner import MemorySink, MultiSink, run
 from tirl_logging import layout as L
 from tirl_logging.errors import StoreError
 

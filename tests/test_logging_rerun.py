@@ -13,7 +13,7 @@ import pytest
 import rerun.chunk as rc
 
 import tirl_logging
-from tirl_core.runner import MemorySink, MultiSink, run, run_id_for
+from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
 from tirl_logging.rerun_sink import h_mosaic, zone_boxes
 from tirl_logging.rerun_steps import EpisodeSteps, StepSelection, ranges_text
 

@@ -9,7 +9,7 @@ import rerun.chunk as rc
 from rerun.blueprint.components import PanelState
 
 import tirl_logging
-from tirl_core.records import TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 
 

@@ -7,7 +7,7 @@ import polars as pl
 import pytest
 
 import tirl_logging
-from tirl_core.runner import COUNTER_NAMES, MemorySink, MultiSink, run, run_id_for
+from tirl_core.engine.runner import COUNTER_NAMES, MemorySink, MultiSink, run, run_id_for
 from tirl_logging import schema as S
 
 from conftest import small_config

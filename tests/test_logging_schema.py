@@ -1,4 +1,4 @@
-"""The schema is defined once (tirl_logging.schema, built on tirl_core.records) and the docs follow it."""
+"""The schema is defined once (tirl_logging.schema, built on tirl_core.spec.records) and the docs follow it."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import polars as pl
 
-from tirl_core import records
-from tirl_core.config import ReadingConfig
+from tirl_core.spec import records
+from tirl_core.spec.config import ReadingConfig
 from tirl_logging import schema as S
 from tirl_logging.schema_doc import render_markdown
 

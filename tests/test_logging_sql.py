@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main
+from tirl.cli import main
 from tirl_logging import query as Q
 from tirl_logging import schema as S
 

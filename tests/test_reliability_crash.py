@@ -22,7 +22,7 @@ import pytest
 
 import tirl_logging
 from store_support import store_tables
-from tirl_core.cli import main
+from tirl.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 # A dozen small runs, some of a few seconds (sparsity 0 is slow), so kills land mid-run and mid-write.
@@ -32,7 +32,7 @@ N_RUNS = 12
 
 
 def _sweep_cmd(out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "tirl_core.cli", "sweep", *GRID, "--out", str(out), *extra]
+    return [sys.executable, "-m", "tirl", "sweep", *GRID, "--out", str(out), *extra]
 
 
 

@@ -18,9 +18,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tirl_core.cli import main
-from tirl_core.config import RunConfig, load_config
-from tirl_core.config_docs import field_docs
+from tirl.cli import main
+from tirl_core.spec.config import RunConfig, load_config
+from tirl_core.spec.config_docs import field_docs
 
 REPO = Path(__file__).resolve().parent.parent
 # Every numeric field by a path --set accepts (list items: the first item of exp4's lists).
@@ -129,7 +129,7 @@ def test_config_files_that_are_no_config_are_one_line(content, tmp_path):
             fh.truncate(17 << 20)
     else:
         path.write_text("".join(f"[{'.'.join(['a'] * (i + 1))}]\nx = 1\n" for i in range(40)))
-    proc = subprocess.run([sys.executable, "-m", "tirl_core.cli", "config", "show", "--config", str(path)],
+    proc = subprocess.run([sys.executable, "-m", "tirl", "config", "show", "--config", str(path)],
                           capture_output=True, text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode != 0 and len(lines) == 1 and lines[0].startswith("tirl: error:"), proc.stderr[-2000:]
@@ -158,7 +158,7 @@ def test_a_run_at_the_bounds_that_size_memory_works(tmp_path):
             "agent.batch_size=1000", "agent.tau=1000000", "agent.alpha_actor=1000", "agent.alpha_critic=1000",
             "agent.alpha_teacher=1000", "agent.delta_agent_threshold=1000000",
             "agent.delta_teacher_threshold=1000000", "train.stop_after_cut_episodes=1000000"]
-    proc = subprocess.run([sys.executable, "-m", "tirl_core.cli", "run", "--preset", "exp1", "--no-rerun", "--out",
+    proc = subprocess.run([sys.executable, "-m", "tirl", "run", "--preset", "exp1", "--no-rerun", "--out",
                            str(tmp_path), *sum((["--set", s] for s in sets), [])], capture_output=True, text=True,
                           timeout=600, env={**os.environ, "CI": "1", "PYTHONPATH": str(REPO)})
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
@@ -168,7 +168,7 @@ def test_a_run_at_the_bounds_that_size_memory_works(tmp_path):
 @pytest.mark.parametrize("error", [MemoryError(), RecursionError("maximum recursion depth exceeded"),
                                    RuntimeError("line one\nline two"), KeyError("x" * 10_000)])
 def test_an_unforeseen_exception_is_one_line_and_debug_keeps_the_traceback(error, monkeypatch):
-    import tirl_core.cli as cli
+    import tirl.cli as cli
 
     def explode(args):
         raise error

@@ -35,7 +35,7 @@ ENV = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO)}
 
 def tirl(*argv: str, timeout: float = 120) -> subprocess.CompletedProcess:
     """``tirl ARGV`` in a fresh process; a hang is a test failure, not a stuck suite."""
-    return subprocess.run([sys.executable, "-m", "tirl_core.cli", *map(str, argv)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "tirl", *map(str, argv)], capture_output=True, text=True,
                           env=ENV, timeout=timeout, cwd=REPO)
 
 

@@ -11,19 +11,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tirl_core.cli import main
-from tirl_core.config import ConfigError, TeacherConfig, ZoneConfig, from_dict
-from tirl_core.maze import Maze, MazeError
-from tirl_core.teachers import build_teachers
+from tirl.cli import main
+from tirl_core.spec.config import ConfigError, TeacherConfig, ZoneConfig, from_dict
+from tirl_core.env.maze import Maze, MazeError
+from tirl_core.teachers.behaviours import build_teachers
+from tirl_core.env import maze_formats
 
-SMALL_MAZE = Maze.from_text("S..#\n.#..\n....\n#..G\n")
+SMALL_MAZE = maze_formats.maze_from_text("S..#\n.#..\n....\n#..G\n")
 
 
 @settings(max_examples=300, deadline=None)
 @given(st.text(alphabet="#.SGx* \n\r\t", max_size=80))
 def test_any_maze_text_loads_or_raises_maze_error(text):
     try:
-        maze = Maze.from_text(text)
+        maze = maze_formats.maze_from_text(text)
     except MazeError as exc:
         assert "\n" not in str(exc)
         return
@@ -42,7 +43,7 @@ def test_any_zone_builds_or_raises_config_error(kind, row, col, edge, width, off
             "path_fraction": fraction, "cells": cells}
     try:
         zone = from_dict(ZoneConfig, data, "zone")
-        from tirl_core.config import _validate_tree
+        from tirl_core.spec.config import _validate_tree
         _validate_tree(zone, "zone")
         tables = build_teachers([TeacherConfig(zones=[zone])], SMALL_MAZE, seed=0)
     except ConfigError as exc:
@@ -130,7 +131,7 @@ def test_bad_files_are_one_line_and_nonzero(case, maze_files, capsys, tmp_path):
 def test_start_on_wall_and_npy_round_trip(maze_files):
     with pytest.raises(MazeError, match="start .* is on a wall"):
         Maze(np.ones((3, 3), dtype=bool), (0, 0), (2, 2))
-    maze = Maze.load(maze_files["npy_ok"])
+    maze = maze_formats.load(maze_files["npy_ok"])
     assert maze.start == (0, 0) and maze.goal == (2, 2) and maze.walls[0, 1]
 
 

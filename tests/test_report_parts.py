@@ -9,7 +9,7 @@ import pytest
 
 import tirl_logging
 from conftest import small_config
-from tirl_core.runner import run
+from tirl_core.engine.runner import run
 from tirl_report import figures, metrics, stats
 from tirl_report.claims import exp2
 from tirl_report.claims.context import Context

@@ -17,8 +17,8 @@ import pytest
 
 from tirl_report import build_report, claims, markdown, metrics, stats
 from tirl_report.claims.exp2 import DROP_MIN
-from tirl_core.cli import main
-from tirl_core.config import ReadingConfig
+from tirl.cli import main
+from tirl_core.spec.config import ReadingConfig
 
 pytestmark = pytest.mark.slow
 
@@ -26,7 +26,7 @@ QUICK = ["reproduce", "--quick", "--set", "maze.size=20", "--jobs", "2", "--no-r
 FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig5b", "fig5c", "fig6", "fig7a",
            "fig7b", "fig8_exp2_readings", "fig8_exp3_readings", "fig8_exp4_readings"]
 # A loose bound: the quick grid takes ~1-2 min on 2 idle cores; a trapped run without the episode
-# budget (tirl_core/reproduce.py) would take far longer.
+# budget (tirl_core/experiments/reproduce.py) would take far longer.
 MAX_SECONDS = 900
 
 

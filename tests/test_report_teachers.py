@@ -13,8 +13,8 @@ import polars as pl
 import pytest
 
 import tirl_logging
-from tirl_core import teacher_suite
-from tirl_core.cli import main
+from tirl_core.experiments import teacher_suite
+from tirl.cli import main
 from tirl_logging import layout as L
 from tirl_report.teachers_suite.metrics import calibration_bins, calibration_gap, soft_auc
 

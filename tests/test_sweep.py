@@ -18,9 +18,9 @@ import polars as pl
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main
-from tirl_core.config import ConfigError
-from tirl_core.sweep import expand_grid, split_values
+from tirl.cli import main
+from tirl_core.spec.config import ConfigError
+from tirl_core.experiments.sweep import expand_grid, split_values
 
 REPO = Path(__file__).resolve().parents[1]
 SMALL = ["--set", "maze.size=11", "--set", "teachers.0.zones.0.edge=3", "--set", "train.max_episodes=150",
@@ -169,7 +169,7 @@ def _sweep_process(argv: list[str], out: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(REPO), "NUMBA_CACHE_DIR": os.environ.get(
         "NUMBA_CACHE_DIR", str(REPO / ".numba_cache"))}
     # its own session: the signal reaches the sweep and its worker processes, nothing else
-    return subprocess.Popen([sys.executable, "-m", "tirl_core.cli", *argv, "--out", str(out)], env=env,
+    return subprocess.Popen([sys.executable, "-m", "tirl", *argv, "--out", str(out)], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 

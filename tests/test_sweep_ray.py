@@ -20,7 +20,7 @@ ray = pytest.importorskip("ray", reason="the ray extra is not installed (make in
 
 import tirl_logging  # noqa: E402
 from store_support import store_tables  # noqa: E402
-from tirl_core.cli import main  # noqa: E402
+from tirl.cli import main  # noqa: E402
 
 GRID = ["--preset", "exp3,exp4", "--sparsity", "0.2,0.6", "--seeds", "2", "--set", "maze.size=12",
         "--set", "train.max_episodes=150", "--no-rerun", "--quiet"]
@@ -64,7 +64,7 @@ def test_killed_ray_worker_leaves_run_failed_then_redone(tmp_path, ray_cluster):
     out = tmp_path / "store"
     # one slow run (no teacher on a 20x20 maze: a few seconds) among fast ones
     grid = ["--preset", "none", "--seeds", "1", "--set", "maze.size=24", "--no-rerun", "--quiet"]
-    cmd = [sys.executable, "-m", "tirl_core.cli", "sweep", *grid, "--out", str(out), "--executor", "ray",
+    cmd = [sys.executable, "-m", "tirl", "sweep", *grid, "--out", str(out), "--executor", "ray",
            "--address", ray_cluster]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -13,12 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 
 import tirl_logging
-from tirl_core.cli import main
-from tirl_core.cli_teach import load_session, store_session
-from tirl_core.config import HUMAN, from_dict, RunConfig
-from tirl_core.session import Session
-from tirl_core.teach import TeachSession, teaching_config
-from tirl_core.teaching import FEEDBACK, INSTRUCTION, STOP, SIGNALS_FILE, measured_sparsity, signals_from_rows
+from tirl.cli import main
+from tirl.teach_cli import load_session, store_session
+from tirl_core.spec.config import HUMAN, from_dict, RunConfig
+from tirl_core.engine.session import Session
+from tirl_core.engine.teach_session import TeachSession, teaching_config
+from tirl_core.spec.signal_log import FEEDBACK, INSTRUCTION, STOP, SIGNALS_FILE, measured_sparsity, signals_from_rows
 from tirl_logging.human_signals import differing_tables, read_signals, write_signals
 from tirl_logging.errors import StoreError
 
@@ -80,7 +80,7 @@ def test_instruction_applies_to_the_next_step_and_feedback_to_the_last(live):
 
 
 def test_why_names_the_reason():
-    from tirl_core.teaching import explain
+    from tirl_core.spec.signal_log import explain
     kw = dict(k=0, trust_threshold=0.6, ifr=0.6, n_teachers=1)
     assert explain(1, 1, 0, 0.8, **kw).startswith("followed")
     assert "< Tthr" in explain(1, 2, -1, 0.4, **kw)
@@ -183,7 +183,7 @@ def test_resume_from_the_store_replays_then_appends(tmp_path, live):
 
 def test_serve_protocol_over_a_real_process(tmp_path):
     root = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1",
+    proc = subprocess.Popen([sys.executable, "-m", "tirl", "teach", "serve", "--preset", "exp1",
                              "--set", "maze.size=8", "--seed", "2", "--out", str(root)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     hello = json.loads(proc.stdout.readline())
@@ -206,7 +206,7 @@ def test_serve_protocol_over_a_real_process(tmp_path):
 
 def test_serve_stores_the_session_when_its_input_ends(tmp_path):
     root = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1",
+    proc = subprocess.Popen([sys.executable, "-m", "tirl", "teach", "serve", "--preset", "exp1",
                              "--set", "maze.size=8", "--out", str(root)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     run_id = json.loads(proc.stdout.readline())["hello"]["run_id"]
@@ -219,7 +219,7 @@ def test_serve_stores_the_session_when_its_input_ends(tmp_path):
 
 
 def test_serve_refuses_a_bad_start_in_one_line(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--out", str(tmp_path)],
+    done = subprocess.run([sys.executable, "-m", "tirl", "teach", "serve", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert json.loads(done.stdout) == {"ok": False, "error": "teach serve: give --preset (a new session) or "
@@ -231,7 +231,7 @@ def test_serve_stores_the_session_on_sigterm_and_a_dead_one_resumes_from_its_jou
     import signal
     import time
     root = tmp_path / "runs"
-    argv = [sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1", "--set", "maze.size=8",
+    argv = [sys.executable, "-m", "tirl", "teach", "serve", "--preset", "exp1", "--set", "maze.size=8",
             "--blind", "--out", str(root)]
     proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     run_id = json.loads(proc.stdout.readline())["hello"]["run_id"]
@@ -274,7 +274,7 @@ def test_a_person_beside_simulated_teachers_mtis_replays_too():
 
 
 def test_a_session_stopped_before_any_step_stores_nothing(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "tirl_core.cli", "teach", "serve", "--preset", "exp1",
+    proc = subprocess.Popen([sys.executable, "-m", "tirl", "teach", "serve", "--preset", "exp1",
                              "--set", "maze.size=8", "--out", str(tmp_path / "runs")],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     json.loads(proc.stdout.readline())
@@ -298,10 +298,10 @@ def test_the_person_can_play_where_a_simulated_teacher_errs():
 
 
 def test_tirl_run_refuses_a_config_with_a_person_in_one_line(tmp_path, live):
-    from tirl_core.config_toml import config_toml
+    from tirl_core.spec.toml_file import config_toml
     path = tmp_path / "human.toml"
     path.write_text(config_toml(live.stored_config()))
-    done = subprocess.run([sys.executable, "-m", "tirl_core.cli", "run", "--config", str(path), "--out",
+    done = subprocess.run([sys.executable, "-m", "tirl", "run", "--config", str(path), "--out",
                            str(tmp_path / "runs")], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and done.stderr.count("\n") == 1
     assert "teachers.0 is a person (kind human)" in done.stderr

@@ -14,9 +14,9 @@ import pytest
 from dashboard_support import ARTIFACTS, CHROMIUM, module_page, served_empty_store, wait_for_script
 
 import tirl_logging
-from tirl_core.config import RunConfig, from_dict
-from tirl_core.session import Session
-from tirl_core.teach import fingerprint
+from tirl_core.spec.config import RunConfig, from_dict
+from tirl_core.engine.session import Session
+from tirl_core.engine.teach_session import fingerprint
 from tirl_logging.human_signals import read_signals
 
 pytestmark = [pytest.mark.browser,

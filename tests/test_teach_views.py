@@ -13,10 +13,10 @@ import pytest
 from test_dashboard_views import open_view, texts
 
 import tirl_logging
-from tirl_core.cli import main
-from tirl_core.cli_teach import store_session
-from tirl_core.teach import TeachSession, teaching_config
-from tirl_core.teaching import FEEDBACK, INSTRUCTION
+from tirl.cli import main
+from tirl.teach_cli import store_session
+from tirl_core.engine.teach_session import TeachSession, teaching_config
+from tirl_core.spec.signal_log import FEEDBACK, INSTRUCTION
 
 
 @pytest.fixture(scope="module")

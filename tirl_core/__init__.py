@@ -1,7 +1,7 @@
 """tirl_core: the TIRL engine (maze, simulated teachers, actor-critic with replay, H, trust).
 
-Importing the package loads nothing heavy: ``tirl_core.records`` (the contract) and
-``tirl_core.config`` import without numba; the runner (and numba with it) loads on first use of
+Importing the package loads nothing heavy: ``tirl_core.spec.records`` (the contract) and
+``tirl_core.spec.config`` import without numba; the runner (and numba with it) loads on first use of
 ``run``, ``MemorySink``, ``Session``... through the lazy attributes below. It registers the
 Gymnasium env ``tirl/Maze-v0`` (``gymnasium.make("tirl/Maze-v0")``, docs/gymnasium.md); the env
 module itself loads on the first ``make``.
@@ -14,8 +14,9 @@ from typing import Any
 __version__ = "0.1.0"
 __all__ = ["ConfigError", "RunConfig", "load_config", "MemorySink", "NullSink", "RunResult", "run", "run_id_for",
            "Session"]
-_LAZY = {"ConfigError": "config", "RunConfig": "config", "load_config": "config", "MemorySink": "runner",
-         "NullSink": "runner", "RunResult": "runner", "run": "runner", "run_id_for": "runner", "Session": "session"}
+_LAZY = {"ConfigError": "spec.config", "RunConfig": "spec.config", "load_config": "spec.config",
+         "MemorySink": "engine.runner", "NullSink": "engine.runner", "RunResult": "engine.runner",
+         "run": "engine.runner", "run_id_for": "engine.runner", "Session": "engine.session"}
 
 
 def _register_gym_env() -> None:
@@ -24,7 +25,7 @@ def _register_gym_env() -> None:
     except ImportError:  # gymnasium is a dependency; a stripped install still runs the maze
         return
     if "tirl/Maze-v0" not in gymnasium.registry:
-        gymnasium.register("tirl/Maze-v0", entry_point="tirl_core.gym_env:MazeEnv")
+        gymnasium.register("tirl/Maze-v0", entry_point="tirl_core.engine.gym_env:MazeEnv")
 
 
 _register_gym_env()

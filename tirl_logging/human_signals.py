@@ -1,5 +1,5 @@
 """``human_signals.parquet``: every instruction, feedback and stop a person gave in a teaching
-session (columns: ``tirl_core.teaching.SIGNAL_COLUMNS``, after ``run_id``), and the journal of a
+session (columns: ``tirl_core.spec.signal_log.SIGNAL_COLUMNS``, after ``run_id``), and the journal of a
 session in flight (``<store>/.teach/<run_id>.json``), from which a session whose process died
 resumes.
 
@@ -17,7 +17,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from tirl_core.teaching import SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES, SIGNALS_FILE
+from tirl_core.spec.signal_log import SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES, SIGNALS_FILE
 
 from . import layout as L
 from .errors import StoreError

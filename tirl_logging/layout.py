@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_core.config import to_dict
-from tirl_core.records import error_label
+from tirl_core.spec.config import to_dict
+from tirl_core.spec.records import error_label
 
 from .errors import StoreError
 

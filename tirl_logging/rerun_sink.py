@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_core import records
-from tirl_core.records import ACTION_NAMES, TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_core.spec import records
+from tirl_core.spec.records import ACTION_NAMES, TRUST_SCALE, UNVISITED_COLOR, rgb
 
 from .errors import StoreError
 from .layout import RECORDING, wall_segments
@@ -90,7 +90,7 @@ def make_blueprint(meta):
 
 def log_config(rec, meta) -> None:
     import rerun as rr
-    from tirl_core.config import to_dict
+    from tirl_core.spec.config import to_dict
     text = (f"# {meta.run_id}\n\nexperiment `{meta.config.experiment}`, seed {meta.config.seed}, "
             f"{meta.n_teachers} teacher(s), maze {meta.maze.size}x{meta.maze.size}\n\n"
             f"```json\n{json.dumps(to_dict(meta.config), indent=2)}\n```\n")

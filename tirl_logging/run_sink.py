@@ -12,7 +12,7 @@ import os
 import shutil
 from pathlib import Path
 
-from tirl_core.config import to_dict
+from tirl_core.spec.config import to_dict
 
 from . import layout as L
 from . import schema as S

@@ -1,6 +1,6 @@
 """Every column of the run store, once: name, dtype, meaning, and how it is stored.
 
-The step table is built from ``tirl_core.records`` (the kernel's own column list) plus storage
+The step table is built from ``tirl_core.spec.records`` (the kernel's own column list) plus storage
 facts added here; the episode and map tables and the key columns every table carries are defined
 here. Writers (``parquet_sink``), readers (``store``) and the DuckDB views (``query``) take their
 schemas, quantization and derived columns from this module, and ``docs/schema.md`` is rendered
@@ -22,9 +22,9 @@ import numpy as np
 import polars as pl
 import pyarrow as pa
 
-from tirl_core import records
-from tirl_core.records import COUNTER_NAMES
-from tirl_core.config import ReadingConfig, RunConfig
+from tirl_core.spec import records
+from tirl_core.spec.records import COUNTER_NAMES
+from tirl_core.spec.config import ReadingConfig, RunConfig
 
 SCHEMA_VERSION = 2
 # What changed in each version, for the one-line hint readers give about a run of another version.
@@ -426,7 +426,7 @@ MANIFEST_FIELDS: tuple[tuple[str, str, str], ...] = (
                        "step-wise session closed by its caller first) | failed (null while running)"),
     ("diverged", "str", "outcome diverged: the learned table that stopped being finite, and after which episode"),
     ("key", "dict", "the key column values every table carries"),
-    ("config", "dict", "the full resolved config (tirl_core.config.to_dict)"),
+    ("config", "dict", "the full resolved config (tirl_core.spec.config.to_dict)"),
     ("n_teachers", "int", "number of teachers (the per-teacher columns _t0 .. _t{n-1})"),
     ("column_names", "list[str]", "the step columns the engine wrote"),
     ("episodes", "int", "episodes run"),

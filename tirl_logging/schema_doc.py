@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tirl_core.teaching import SIGNAL_COLUMNS
+from tirl_core.spec.signal_log import SIGNAL_COLUMNS
 
 from .schema import (KEY_COLUMNS, MANIFEST_FIELDS, MAP_KINDS, MAZE_FIELDS, RERUN_ENTITIES, SCHEMA_HISTORY,
                      SCHEMA_VERSION, TABLES, Column, Table)

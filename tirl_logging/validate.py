@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from tirl_core.config import (MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, ConfigError, MazeConfig,
+from tirl_core.spec.config import (MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, ConfigError, MazeConfig,
                               PhaseConfig, RunConfig, ZoneConfig, from_dict, validate)
-from tirl_core.records import ACTION_NAMES
+from tirl_core.spec.records import ACTION_NAMES
 
 from . import layout as L
 from . import schema as S

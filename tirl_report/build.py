@@ -16,7 +16,7 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.records import variant_order
+from tirl_core.spec.records import variant_order
 
 from . import figures, stats
 from . import markdown as md

@@ -16,7 +16,7 @@ import altair as alt
 import numpy as np
 import polars as pl
 
-from tirl_core.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
+from tirl_core.spec.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
 
 # The curves chart lives in its own module; callers find every chart definition here.
 from .curves import GROUP_PALETTE, SWAP_COLOR, X_TITLES, axis_x, curves_chart  # noqa: F401

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import polars as pl
 
-from tirl_core.records import variant_order
+from tirl_core.spec.records import variant_order
 
 from . import stats
 from .claims import (CLAIMS, NOT_MEASURABLE, NOT_REPRODUCED, PARTLY, REPRODUCED, VERDICT_MARK, Claim, Context, exp2,

@@ -14,8 +14,8 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.records import ACTION_DELTAS, variant_of
-from tirl_core.teacher_suite import PRESET as TEACHERS_SUITE
+from tirl_core.spec.records import ACTION_DELTAS, variant_of
+from tirl_core.experiments.teacher_suite import PRESET as TEACHERS_SUITE
 
 AREA_EPISODES = 100          # every run has >= 100 episodes (100 successes in a row end training)
 EARLY = (0, 10)              # "the beginning of training": episodes [0, 10)
@@ -242,7 +242,7 @@ def avoidance_facts(store, run_id: str, episode: int, doc: dict, mask: np.ndarra
     the zone (maze.json's zone report) and the critic's V at the end over the zone's cells against V
     over the cells outside it at the same distance to the goal (cells the agent values alike, were it
     not for the zone)."""
-    from tirl_core.maze import Maze
+    from tirl_core.env.maze import Maze
     report = (doc["teachers"][0].get("zone_report") or {}) if doc["teachers"] else {}
     facts = {"detour_cost": report.get("detour_cost"), "v_zone": None, "v_same_distance": None}
     if not mask.any():

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 
-from tirl_core.records import PLACEMENT_EXPERIMENT, PLACEMENT_SPARSITY
+from tirl_core.spec.records import PLACEMENT_EXPERIMENT, PLACEMENT_SPARSITY
 
 from .claims.exp3 import AVOID_FACTOR
 from .stats import mean_ci

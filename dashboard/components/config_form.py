@@ -1,4 +1,4 @@
-"""Widgets generated from the config tree (``tirl_core.config``): one per field, its doc and allowed
+"""Widgets generated from the config tree (``tirl_core.spec.config``): one per field, its doc and allowed
 values as help, its bounds as the widget's bounds and its choices as the options, so a value outside
 the range cannot be typed in. Bounds a widget cannot hold (``> 0``) are checked by the config's own
 validator, whose one-line message the Launch view shows before anything runs.
@@ -12,8 +12,8 @@ from typing import Any, get_type_hints
 
 import streamlit as st
 
-from tirl_core.config import BEHAVIOURS, LIST_ITEM_TYPES, PhaseConfig
-from tirl_core.config_docs import allowed_text
+from tirl_core.spec.config import BEHAVIOURS, LIST_ITEM_TYPES, PhaseConfig
+from tirl_core.spec.config_docs import allowed_text
 
 HIDDEN = {"file", "cells", "zones", "schedule", "row", "col", "edge", "path_fraction", "width", "offset", "kind"}
 

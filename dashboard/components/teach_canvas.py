@@ -9,7 +9,7 @@ last request as ``events``. The Teach view's fragment passes the request to the 
 and renders the component again with the reply (``data.reply``, same ``seq``), which the browser
 appends to its queue; the component's DOM and state survive the rerun (kept on its root element).
 
-When a signal applies (``tirl_core.teaching``): an instruction to the first step the engine plays
+When a signal applies (``tirl_core.spec.signal_log``): an instruction to the first step the engine plays
 after the request carrying it; a feedback to the last step the engine played when it arrives. With
 the queue empty (paused, single steps, or the last step of a batch shown) that is the step the
 page shows; while playing fast, the page may show a step or two behind the engine, and the stored

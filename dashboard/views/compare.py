@@ -11,9 +11,9 @@ import polars as pl
 import streamlit as st
 
 from dashboard import comparisons, data, ui, url
-from tirl_core.config import HUMAN
-from tirl_core.records import NO_TEACHER, PAPER, variant_order
-from tirl_core.teaching import KIND_COLUMN
+from tirl_core.spec.config import HUMAN
+from tirl_core.spec.records import NO_TEACHER, PAPER, variant_order
+from tirl_core.spec.signal_log import KIND_COLUMN
 from tirl_report import figures
 
 t_start = time.perf_counter()

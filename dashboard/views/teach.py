@@ -20,10 +20,10 @@ from dashboard import data, design as D, launching as LN
 from dashboard.components.teach_canvas import request_of, teach_canvas
 from dashboard.design import SavedDesign
 from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
-from tirl_core.config import HUMAN, load_config, preset_names
-from tirl_core.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, TRUST_SCALE,
+from tirl_core.spec.config import HUMAN, load_config, preset_names
+from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, TRUST_SCALE,
                                UNVISITED_COLOR, teacher_color)
-from tirl_core.teaching import KIND_COLUMN
+from tirl_core.spec.signal_log import KIND_COLUMN
 import tirl_logging
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR

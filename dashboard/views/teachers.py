@@ -11,7 +11,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import data, ui, url
-from tirl_core.maze import optimal_actions_of
+from tirl_core.env.maze import optimal_actions_of
 from tirl_logging.layout import correctness_at
 from tirl_report import figures
 from tirl_report.metrics import greedy_actions

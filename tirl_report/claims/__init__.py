@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import polars as pl
 
-from tirl_core.records import variant_order
+from tirl_core.spec.records import variant_order
 
 from ..metrics import open_store
 from . import baselines, exp1, exp2, exp3, exp4

@@ -18,7 +18,7 @@ import json
 import numpy as np
 import polars as pl
 
-from tirl_core.teacher_suite import PRESET, model_of
+from tirl_core.experiments.teacher_suite import PRESET, model_of
 from tirl_logging import StoreError
 from tirl_logging.layout import correctness_at
 

@@ -23,7 +23,7 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.teacher_suite import MODELS, SPARSITIES, TRUST_SOURCES
+from tirl_core.experiments.teacher_suite import MODELS, SPARSITIES, TRUST_SOURCES
 
 from .. import figures, stats
 from ..markdown import fmt, table

@@ -1,0 +1,441 @@
+"""The compiled step loop (Algorithms 1-6) and the small update rules it is made of. Nothing else.
+
+Every function is ``@njit(cache=True)``. The update rules are separate functions so tests can
+check each against hand-computed values; the kernel inlines them. The kernel fills preallocated
+column buffers and returns when the chunk is full or an episode ended: Python never runs per step.
+
+Randomness comes from a splitmix64 generator whose state lives in a uint64 array owned by the run,
+so results depend only on (config, seed), never on chunk size, process or other numba code.
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+from tirl_core.spec.records import ACTOR, STEP_COLUMNS, TEACHER_COLUMNS  # noqa: F401 (ACTOR re-exported)
+# The random stream and the teachers' signals are compiled into run_chunk from their own modules;
+# the names are re-exported here (runner, tests and the reference step read them from the kernel).
+from .splitmix import rng_below, rng_next, rng_seed, rng_uniform, sample_index  # noqa: F401
+from .teacher_signals import (BEH_ERRONEOUS, BEH_EXPERT, BEH_SILENT, ERR_DELAY, ERR_FB, ERR_INSTR,  # noqa: F401
+                              FB_DELAY, FB_FAVOUR, FB_FLIP, FB_SIGMOID, WRONG_FIXED, WRONG_RANDOM, WRONG_READING,
+                              WRONG_SOFTMAX, _teacher_action, _teacher_feedback, draw, teacher_behaviour)
+
+# Option codes (runner.CHOICES maps the config strings onto them).
+GATE_SIGNED, GATE_ABS, GATE_NONE = 0, 1, 2
+NOFB_SKIP, NOFB_ZERO = 0, 1
+TRUST_AT_S, TRUST_AT_SPREV = 0, 1
+SAMPLE_WITH, SAMPLE_WITHOUT = 0, 1
+APPLY_SEQUENTIAL, APPLY_BATCH = 0, 1
+TRUST_MODEL, TRUST_OFF, TRUST_ORACLE = 0, 1, 2
+EXT_SIMULATED = -2  # Context.ext_instr[k]: no caller instruction for teacher k (session.Session), the draw stands
+
+# Indexes into the kernel's small parameter/context vectors.
+HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR = range(10)
+OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST = range(9)
+ENV_START, ENV_CUT = range(2)
+CTX_STATE, CTX_STEP, CTX_GLOBAL, CTX_EPISODE, CTX_HAS_PREV, CTX_SPREV, CTX_APREV, CTX_COUNT, CTX_WRITE = range(9)
+CNT_INSTR, CNT_FOLLOWED, CNT_IGNORED, CNT_FB_POS, CNT_FB_NEG, CNT_TRUST_UPD = range(6)
+RB_HAS_PREV, RB_SPREV, RB_APREV, RB_S, RB_A, RB_S2, RB_DONE = range(7)
+
+# The kernel's arguments, grouped and named (numba passes a namedtuple of arrays as one argument).
+# The output buffers are named after records.STEP_COLUMNS / TEACHER_COLUMNS and written by name,
+# so a column can never receive another column's values.
+Env = namedtuple("Env", ["nxt", "p_cum", "n_out", "rew", "term", "opt", "env_i", "hp", "opts"])  # tabular.TabularEnv
+# Teachers' error models (error_models.py): per-state probabilities that the model takes charge of an
+# instruction / a feedback, the correctness the oracle uses, per-teacher modes (ERR_*), boltzmann's
+# tables, and the (state, action) history of the episode that delayed feedback judges.
+TeacherArrays = namedtuple("TeacherArrays", ["zone", "wrong", "p_instr", "p_fb", "behaviour", "p_wrong_i",
+                                             "p_wrong_f", "correct", "err_mode", "instr_probs", "fb_pos", "lag_sa"])
+Learned = namedtuple("Learned", ["prefs", "pi", "v", "h", "h_dist", "trust"])
+Replay = namedtuple("Replay", ["rb_i", "rb_r", "rb_f", "rb_fg"])
+Context = namedtuple("Context", ["ctx", "ctx_f", "ctx_fg", "ep_f", "counters", "rng", "ext_instr"])
+ARRAY_GROUPS = (Env, TeacherArrays, Learned, Replay, Context)
+StepBuffers = namedtuple("StepBuffers", [c[0] for c in STEP_COLUMNS])
+TeacherBuffers = namedtuple("TeacherBuffers", [c[0] for c in TEACHER_COLUMNS])
+
+# ----------------------------------------------------------------------------- update rules
+
+@njit(cache=True)
+def softmax_row(prefs, temperature, out):
+    """out = softmax(prefs / temperature), numerically stable."""
+    m = prefs[0]
+    for a in range(1, prefs.shape[0]):
+        if prefs[a] > m:
+            m = prefs[a]
+    total = 0.0
+    for a in range(prefs.shape[0]):
+        out[a] = np.exp((prefs[a] - m) / temperature)
+        total += out[a]
+    for a in range(prefs.shape[0]):
+        out[a] /= total
+
+
+@njit(cache=True)
+def softmax_at(prefs, row, temperature, out):
+    """out[row] = softmax(prefs[row] / temperature) for 2-D tables (no slice views in the hot loop)."""
+    n = prefs.shape[1]
+    m = prefs[row, 0]
+    for a in range(1, n):
+        if prefs[row, a] > m:
+            m = prefs[row, a]
+    total = 0.0
+    for a in range(n):
+        e = np.exp((prefs[row, a] - m) / temperature)
+        out[row, a] = e
+        total += e
+    for a in range(n):
+        out[row, a] /= total
+
+
+@njit(cache=True)
+def softmax_at3(h, k, row, out):
+    """out[k, row] = softmax(h[k, row]) for the per-teacher 3-D tables."""
+    n = h.shape[2]
+    m = h[k, row, 0]
+    for a in range(1, n):
+        if h[k, row, a] > m:
+            m = h[k, row, a]
+    total = 0.0
+    for a in range(n):
+        e = np.exp(h[k, row, a] - m)
+        out[k, row, a] = e
+        total += e
+    for a in range(n):
+        out[k, row, a] /= total
+
+
+@njit(cache=True)
+def trust_at(h_dist, k, pi, st):
+    """trust_value(h_dist[k, st], pi[st]) without slice views."""
+    total = 0.0
+    for a in range(pi.shape[1]):
+        total += np.sqrt(h_dist[k, st, a] * pi[st, a])
+    return total
+
+
+@njit(cache=True)
+def critic_td(r, v_s, v_next, gamma, done):
+    """delta_agent = r + gamma * V(s') - V(s); V(s') = 0 where the episode terminates (the goal)."""
+    return r + (0.0 if done else gamma * v_next) - v_s
+
+
+@njit(cache=True)
+def safsa_td(f_prev, h_s_a, h_prev, gamma_teacher):
+    """delta_H = f_prev + gamma_teacher * H(s, a) - H(s_prev, a_prev) (Algorithm 3)."""
+    return f_prev + gamma_teacher * h_s_a - h_prev
+
+
+@njit(cache=True)
+def trust_value(h_dist, pi):
+    """exp(-Bhattacharyya distance) = sum_k sqrt(Hdist(k) * pi(k)) (Section III-E)."""
+    total = 0.0
+    for a in range(h_dist.shape[0]):
+        total += np.sqrt(h_dist[a] * pi[a])
+    return total
+
+
+@njit(cache=True)
+def gate_passes(gate, delta_agent, delta_teacher, agent_thr, teacher_thr):
+    """The TD-error gate of Algorithm 4 in the chosen reading."""
+    if gate == GATE_NONE:
+        return True
+    if gate == GATE_ABS:
+        return abs(delta_agent) <= agent_thr and abs(delta_teacher) <= teacher_thr
+    return delta_agent <= agent_thr and delta_teacher <= teacher_thr
+
+
+@njit(cache=True)
+def mtis_probabilities(instructed, trust, threshold, trust_off, out):
+    """Algorithm 5: softmax of trust over validated teachers (instructed and T > Tthr).
+
+    Writes the selection probability of every teacher into ``out`` and returns the number of
+    validated teachers (0: none validated, the actor acts).
+    """
+    n_valid = 0
+    m = -1e300
+    for k in range(trust.shape[0]):
+        out[k] = 0.0
+        if instructed[k] and (trust_off or trust[k] > threshold):
+            n_valid += 1
+            if trust[k] > m:
+                m = trust[k]
+    if n_valid == 0:
+        return 0
+    total = 0.0
+    for k in range(trust.shape[0]):
+        if instructed[k] and (trust_off or trust[k] > threshold):
+            out[k] = np.exp(trust[k] - m)
+            total += out[k]
+    for k in range(trust.shape[0]):
+        out[k] /= total
+    return n_valid
+
+
+# ----------------------------------------------------------------------------- the step loop
+
+@njit(cache=True, nogil=True)  # only arrays inside: the sinks' writer threads run beside it
+def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
+    """Run steps until ``max_steps`` records are written or the current episode ends.
+
+    Arguments are the named groups above (``Env``, ``TeacherArrays``, ``Learned``, ``Replay``,
+    ``Context``, ``StepBuffers``, ``TeacherBuffers``). Returns (records written, episode ended). All
+    learned state, the replay buffer, the episode context and the RNG live in the arrays passed in,
+    so calling again continues exactly.
+    """
+    nxt, p_cum, n_out, rew, term, opt = env.nxt, env.p_cum, env.n_out, env.rew, env.term, env.opt
+    env_i, hp, opts = env.env_i, env.hp, env.opts
+    zone, wrong, p_instr, p_fb, behaviour = teachers.zone, teachers.wrong, teachers.p_instr, teachers.p_fb, teachers.behaviour
+    p_wrong_i, p_wrong_f, correct, err_mode = teachers.p_wrong_i, teachers.p_wrong_f, teachers.correct, teachers.err_mode
+    instr_probs, fb_pos, lag_sa = teachers.instr_probs, teachers.fb_pos, teachers.lag_sa
+    prefs, pi, v, h, h_dist, trust = learned.prefs, learned.pi, learned.v, learned.h, learned.h_dist, learned.trust
+    rb_i, rb_r, rb_f, rb_fg = replay.rb_i, replay.rb_r, replay.rb_f, replay.rb_fg
+    ctx, ctx_f, ctx_fg, ep_f, counters, rng, ext_instr = (context.ctx, context.ctx_f, context.ctx_fg, context.ep_f,
+                                                          context.counters, context.rng, context.ext_instr)
+    o_episode, o_step, o_global, o_state, o_action = out.episode, out.step, out.global_step, out.state, out.action
+    o_reward, o_next, o_terminal, o_chooser, o_td_agent = (out.reward, out.next_state, out.terminal, out.chooser,
+                                                           out.td_agent)
+    o_instr, o_fb, o_trust, o_in_zone, o_td_teacher, o_trust_upd = (tout.instruction, tout.feedback, tout.trust,
+                                                                    tout.in_zone, tout.td_teacher, tout.trust_updates)
+    n_teachers = zone.shape[0]
+    gamma, tau = hp[HP_GAMMA], hp[HP_TAU]
+    a_actor, a_critic, a_teacher, g_teacher = hp[HP_A_ACTOR], hp[HP_A_CRITIC], hp[HP_A_TEACHER], hp[HP_G_TEACHER]
+    ifr, tthr, da_thr, dt_thr = hp[HP_IFR], hp[HP_TTHR], hp[HP_DA_THR], hp[HP_DT_THR]
+    batch, buf_size = opts[OPT_BATCH], opts[OPT_BUFFER]
+    gate, nofb, trust_state, wrong_mode = opts[OPT_GATE], opts[OPT_NOFB], opts[OPT_TRUST_STATE], opts[OPT_WRONG]
+    sampling, apply_mode, trust_mode = opts[OPT_SAMPLING], opts[OPT_APPLY], opts[OPT_TRUST]
+    start, cut = env_i[ENV_START], env_i[ENV_CUT]
+
+    instr = np.empty(n_teachers, dtype=np.int64)
+    instructed = np.zeros(n_teachers, dtype=np.bool_)
+    trust_now = np.empty(n_teachers, dtype=np.float64)
+    sel_probs = np.empty(n_teachers, dtype=np.float64)
+    idx = np.empty(batch, dtype=np.int64)
+    d_agent = np.empty(batch, dtype=np.float64)
+    d_teacher = np.empty(batch, dtype=np.float64)
+    usable = np.empty(batch, dtype=np.bool_)
+
+    written = 0
+    while written < max_steps:
+        s = ctx[CTX_STATE]
+        # ---- teachers' instructions (Algorithm 1, first loop)
+        for k in range(n_teachers):
+            instr[k] = -1
+            instructed[k] = False
+            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_i[k, s], rng)
+            if speaks and rng_uniform(rng) < p_instr[k]:
+                mode = wrong_mode if err_mode[k, ERR_INSTR] == WRONG_READING else err_mode[k, ERR_INSTR]
+                instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, mode, instr_probs, k, s)
+                instructed[k] = instr[k] >= 0
+            if ext_instr[k] != EXT_SIMULATED:  # a caller's word replaces the draw (the draws stay in order)
+                instr[k], instructed[k] = ext_instr[k], ext_instr[k] >= 0
+            if trust_mode == TRUST_MODEL:
+                trust_now[k] = trust[k, s]
+            elif trust_mode == TRUST_ORACLE:  # the teacher's true correctness at s
+                trust_now[k] = correct[k, s] if behaviour[k] == BEH_ERRONEOUS else 1.0
+            else:
+                trust_now[k] = 1.0
+        # ---- action selection (Algorithms 5 and 6)
+        chosen = ACTOR
+        if n_teachers == 1:
+            # the oracle's 0 must block even with Tthr = 0 (>= would let it through)
+            if instructed[0] and (trust_mode == TRUST_OFF or (trust_now[0] >= tthr and
+                                                            (trust_mode != TRUST_ORACLE or trust_now[0] > 0.0))):
+                chosen = 0
+        elif n_teachers > 1:
+            if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:
+                chosen = sample_index(sel_probs, rng_uniform(rng))
+        x = rng_uniform(rng)
+        if chosen != ACTOR and x <= ifr:
+            a = instr[chosen]
+        else:
+            chosen = ACTOR
+            a = sample_index(pi[s], rng_uniform(rng))
+        # ---- environment
+        m, u = 0, (rng_uniform(rng) if n_out[s, a] > 1 else 0.0)  # a draw only where there are several outcomes
+        while m < n_out[s, a] - 1 and u >= p_cum[s, a, m]:
+            m += 1
+        s2, done, r = nxt[s, a, m], term[s, a, m], rew[s, a, m]
+        # ---- the record (TD errors seen at step time, before this step's updates)
+        o_episode[written] = ctx[CTX_EPISODE]
+        o_step[written] = ctx[CTX_STEP]
+        o_global[written] = ctx[CTX_GLOBAL]
+        o_state[written] = s
+        o_action[written] = a
+        o_reward[written] = r
+        o_next[written] = s2
+        o_terminal[written] = done
+        o_chooser[written] = chosen
+        o_td_agent[written] = critic_td(r, v[s], v[s2], gamma, done)
+        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 0] = s   # what delayed feedback will judge
+        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 1] = a
+        # ---- teachers' evaluative feedback on (s, a)
+        for k in range(n_teachers):
+            f = 0
+            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_f[k, s], rng)
+            if speaks and rng_uniform(rng) < p_fb[k]:
+                f = _teacher_feedback(rng, opt, s, a, erroneous, err_mode[k, ERR_FB], wrong[k, s], fb_pos, k,
+                                      lag_sa, ctx[CTX_STEP], err_mode[k, ERR_DELAY])
+                if f != 0:
+                    counters[k, CNT_FB_POS if f > 0 else CNT_FB_NEG] += 1
+            o_instr[k, written] = instr[k]
+            o_fb[k, written] = f
+            o_trust[k, written] = trust_now[k]
+            o_in_zone[k, written] = zone[k, s]
+            if ctx[CTX_HAS_PREV] == 1 and (ctx_fg[k] or nofb == NOFB_ZERO):
+                o_td_teacher[k, written] = safsa_td(ctx_f[k], h[k, s, a], h[k, ctx[CTX_SPREV], ctx[CTX_APREV]], g_teacher)
+            else:
+                o_td_teacher[k, written] = np.nan
+            if instructed[k]:
+                counters[k, CNT_INSTR] += 1
+                if chosen == k:
+                    counters[k, CNT_FOLLOWED] += 1
+                else:
+                    counters[k, CNT_IGNORED] += 1
+            # feedback of this step becomes f_prev of the next stored transition
+        # ---- store (s_prev, a_prev, f_prev, s, a, r, s') in the replay buffer
+        pos = ctx[CTX_WRITE]
+        rb_i[pos, RB_HAS_PREV] = ctx[CTX_HAS_PREV]
+        rb_i[pos, RB_SPREV] = ctx[CTX_SPREV]
+        rb_i[pos, RB_APREV] = ctx[CTX_APREV]
+        rb_i[pos, RB_S] = s
+        rb_i[pos, RB_A] = a
+        rb_i[pos, RB_S2] = s2
+        rb_i[pos, RB_DONE] = 1 if done else 0
+        rb_r[pos] = r
+        for k in range(n_teachers):
+            rb_f[k, pos] = ctx_f[k]
+            rb_fg[k, pos] = ctx_fg[k]
+            ctx_f[k] = o_fb[k, written]
+            ctx_fg[k] = o_fb[k, written] != 0
+        ctx[CTX_WRITE] = (pos + 1) % buf_size
+        if ctx[CTX_COUNT] < buf_size:
+            ctx[CTX_COUNT] += 1
+        ctx[CTX_SPREV] = s
+        ctx[CTX_APREV] = a
+        ctx[CTX_HAS_PREV] = 1
+        ep_f[0] += r
+
+        # ---- sample the mini-batch
+        count = ctx[CTX_COUNT]
+        n_batch = batch
+        if sampling == SAMPLE_WITH:
+            for j in range(n_batch):
+                idx[j] = rng_below(rng, count)
+        else:
+            n_batch = min(batch, count)
+            for j in range(n_batch):  # rejection: batch << buffer, so this ends at once
+                while True:
+                    cand = rng_below(rng, count)
+                    fresh = True
+                    for i in range(j):
+                        if idx[i] == cand:
+                            fresh = False
+                            break
+                    if fresh:
+                        idx[j] = cand
+                        break
+
+        # ---- Algorithm 2: critic and actor
+        for j in range(n_batch):
+            b = idx[j]
+            sj = rb_i[b, RB_S]
+            d_agent[j] = critic_td(rb_r[b], v[sj], v[rb_i[b, RB_S2]], gamma, rb_i[b, RB_DONE] == 1)
+            if apply_mode == APPLY_SEQUENTIAL:
+                v[sj] += a_critic * d_agent[j]
+                prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
+                softmax_at(prefs, sj, tau, pi)
+        if apply_mode == APPLY_BATCH:
+            for j in range(n_batch):
+                b = idx[j]
+                sj = rb_i[b, RB_S]
+                v[sj] += a_critic * d_agent[j]
+                prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
+            for j in range(n_batch):
+                sj = rb_i[idx[j], RB_S]
+                softmax_at(prefs, sj, tau, pi)
+
+        # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust
+        for k in range(n_teachers):
+            for j in range(n_batch):
+                b = idx[j]
+                usable[j] = rb_i[b, RB_HAS_PREV] == 1 and (rb_fg[k, b] or nofb == NOFB_ZERO)
+                if not usable[j]:
+                    continue
+                sp, ap = rb_i[b, RB_SPREV], rb_i[b, RB_APREV]
+                d_teacher[j] = safsa_td(rb_f[k, b], h[k, rb_i[b, RB_S], rb_i[b, RB_A]], h[k, sp, ap], g_teacher)
+                if apply_mode == APPLY_SEQUENTIAL:
+                    h[k, sp, ap] += a_teacher * d_teacher[j]
+                    softmax_at3(h, k, sp, h_dist)
+            if apply_mode == APPLY_BATCH:
+                for j in range(n_batch):
+                    if usable[j]:
+                        b = idx[j]
+                        h[k, rb_i[b, RB_SPREV], rb_i[b, RB_APREV]] += a_teacher * d_teacher[j]
+                for j in range(n_batch):
+                    if usable[j]:
+                        sp = rb_i[idx[j], RB_SPREV]
+                        softmax_at3(h, k, sp, h_dist)
+            fired = 0
+            for j in range(n_batch):
+                if not usable[j]:
+                    continue
+                if gate_passes(gate, d_agent[j], d_teacher[j], da_thr, dt_thr):
+                    b = idx[j]
+                    st = rb_i[b, RB_S] if trust_state == TRUST_AT_S else rb_i[b, RB_SPREV]
+                    trust[k, st] = trust_at(h_dist, k, pi, st)
+                    fired += 1
+            o_trust_upd[k, written] = fired
+            counters[k, CNT_TRUST_UPD] += fired
+
+        written += 1
+        ctx[CTX_GLOBAL] += 1
+        ctx[CTX_STEP] += 1
+        if done or ctx[CTX_STEP] >= cut:
+            ctx[CTX_STATE] = start  # runner.Engine.step draws another one where the env has several
+            ctx[CTX_STEP] = 0
+            ctx[CTX_EPISODE] += 1
+            ctx[CTX_HAS_PREV] = 0
+            for k in range(n_teachers):
+                ctx_f[k] = 0
+                ctx_fg[k] = False
+            return written, True
+        ctx[CTX_STATE] = s2
+    return written, False
+
+
+# ----------------------------------------------------------------------------- the cache of run_chunk
+
+COMPILED_IN = ("splitmix.py", "teacher_signals.py")   # modules whose functions run_chunk compiles in
+
+
+def _drop_stale_cache() -> None:
+    """numba's cache keys on this file only, yet run_chunk carries the compiled functions of
+    COMPILED_IN: when their source changes, its cached code is dropped (their digest is kept beside
+    the cache), so an edit there is never run stale."""
+    import hashlib
+    import os
+    from pathlib import Path
+    here = Path(__file__).parent
+    digest = hashlib.sha256(b"".join((here / name).read_bytes() for name in COMPILED_IN)).hexdigest()
+    cache = getattr(run_chunk, "_cache", None)
+    if cache is None or not hasattr(cache, "flush"):   # caching off (NUMBA_DISABLE_JIT) or another numba
+        return
+    stamp = Path(cache._cache_path) / "kernel.run_chunk.compiled_in"
+    try:
+        if stamp.read_text() == digest:
+            return
+    except OSError:
+        pass
+    try:
+        cache.flush()
+        tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+        tmp.write_text(digest)
+        os.replace(tmp, stamp)
+    except OSError:   # a read-only cache folder: numba does not cache there either
+        pass
+
+
+_drop_stale_cache()

@@ -1,0 +1,111 @@
+"""The teachers' signals, compiled into ``kernel.run_chunk``: does a teacher speak, is a signal in
+its error model's charge (``teacher_behaviour``), which instruction it gives (``_teacher_action``) and
+which feedback (``_teacher_feedback``). The tables they read are built by ``error_models`` (numpy);
+the kernel re-exports every name here.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from tirl_core.spec.records import BEHAVIOUR_CODES
+from .splitmix import rng_below, rng_uniform, sample_index
+
+# numba freezes globals at compile time and its cache keys on each file only: the behaviour codes are
+# contract values (records.BEHAVIOUR_CODES) that never change meaning; a change of these functions
+# reaches run_chunk's cached code through kernel._drop_stale_cache.
+BEH_EXPERT, BEH_ERRONEOUS, BEH_SILENT = (BEHAVIOUR_CODES[b] for b in ("expert", "erroneous", "silent"))
+WRONG_FIXED, WRONG_RANDOM, WRONG_SOFTMAX = 0, 1, 2   # an erroneous instruction (WRONG_READING: the reading's)
+WRONG_READING = -1
+FB_FLIP, FB_SIGMOID, FB_FAVOUR, FB_DELAY = 0, 1, 2, 3  # an erroneous feedback (error_models.FEEDBACK_MODES)
+ERR_INSTR, ERR_FB, ERR_DELAY = range(3)   # columns of TeacherArrays.err_mode
+
+
+@njit(cache=True)
+def draw(rng, p):
+    """True with probability p; no random number is used at p <= 0 or p >= 1, so deterministic
+    tables (the zone model, any model's p = 0 limit) leave the random stream as the expert's."""
+    if p <= 0.0:
+        return False
+    if p >= 1.0:
+        return True
+    return rng_uniform(rng) < p
+
+
+@njit(cache=True)
+def teacher_behaviour(code, p_wrong, rng):
+    """What a teacher in behaviour ``code`` does with one signal at a state: (speaks, erroneous).
+
+    The one place a behaviour's meaning is coded (described in ``teachers.BEHAVIOURS``). A teacher
+    that speaks draws an instruction and a feedback with its sparsities; in an erroneous phase its
+    error model takes charge of the signal with probability ``p_wrong`` (the zone model: 1 inside its
+    zones, 0 outside). Such a signal is made by ``_teacher_action`` / ``_teacher_feedback``.
+    """
+    if code == BEH_SILENT:
+        return False, False
+    if code == BEH_ERRONEOUS:
+        return True, draw(rng, p_wrong)
+    return True, False
+
+
+@njit(cache=True)
+def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode, probs, k, s):
+    """The instruction a teacher gives at a state: an optimal action, or the error model's.
+
+    ``wrong_mode``: WRONG_FIXED (the state's ``wrong_fixed``), WRONG_RANDOM (a fresh non-optimal
+    action) or WRONG_SOFTMAX (drawn from ``probs[k, s]``, boltzmann). Returns -1 (no instruction)
+    where an erroneous teacher cannot be wrong: every action optimal.
+    """
+    n_act = opt_row.shape[0]
+    if erroneous and wrong_mode == WRONG_SOFTMAX:
+        return sample_index(probs[k, s], rng_uniform(rng))
+    if not erroneous:
+        n_opt = 0
+        for a in range(n_act):
+            if opt_row[a]:
+                n_opt += 1
+        pick = rng_below(rng, n_opt)
+        for a in range(n_act):
+            if opt_row[a]:
+                if pick == 0:
+                    return a
+                pick -= 1
+        return 0
+    if wrong_mode == WRONG_FIXED:
+        return wrong_fixed
+    # A fresh wrong action each time, from the same candidates as the fixed table (non-optimal).
+    n_wrong = 0
+    for a in range(n_act):
+        if not opt_row[a]:
+            n_wrong += 1
+    if n_wrong == 0:
+        return -1
+    pick = rng_below(rng, n_wrong)
+    for a in range(n_act):
+        if not opt_row[a]:
+            if pick == 0:
+                return a
+            pick -= 1
+    return -1
+
+
+@njit(cache=True)
+def _teacher_feedback(rng, opt, s, a, erroneous, fb_mode, favourite, fb_pos, k, lag_sa, step, delay):
+    """The feedback on (s, a): +1 or -1, or 0 (none: delayed feedback before ``delay`` steps).
+
+    Right: +1 iff a is optimal. In the error model's charge: FB_FLIP flipped, FB_SIGMOID +1 with
+    probability ``fb_pos[k, s, a]``, FB_FAVOUR +1 for the ``favourite`` action and right otherwise,
+    FB_DELAY right about the (state, action) ``delay`` steps earlier in the episode.
+    """
+    if not erroneous:
+        return 1 if opt[s, a] else -1
+    if fb_mode == FB_SIGMOID:
+        return 1 if draw(rng, fb_pos[k, s, a]) else -1
+    if fb_mode == FB_FAVOUR:
+        return 1 if (a == favourite or opt[s, a]) else -1
+    if fb_mode == FB_DELAY:
+        if step < delay:
+            return 0
+        j = (step - delay) % lag_sa.shape[0]
+        return 1 if opt[lag_sa[j, 0], lag_sa[j, 1]] else -1
+    return -1 if opt[s, a] else 1

@@ -1,0 +1,136 @@
+"""A person as a teacher: the record of their signals and what the agent made of each (no engine
+import: the dashboard, the store and the report read it).
+
+A teaching session is a ``Session`` whose teacher 0 is of kind ``human`` (``config.HUMAN``: the
+engine never draws a signal for it) driven by the signals a person gave, plus, optionally, the
+preset's simulated teachers (MTIS). Everything the session did follows from (config, seed, the
+signal log, the number of steps played): the log is the source of truth, and the stored run is the
+log replayed through the Session (``tirl_core.engine.teach_session``), so a stopped session resumes by replaying
+it and carrying on.
+
+The signal log has one row per event (``SIGNAL_COLUMNS``; stored as ``human_signals.parquet``):
+- ``instruction``: an arrow key / arrow click. It applies to the **next action the agent chooses
+  after the engine receives it** (``step``, a global step); when several arrive before that step,
+  the last one applies and the earlier ones are kept with ``applied = False``.
+- ``feedback``: ``+``/``-`` (or a thumb). It judges **the last action the engine has played when it
+  receives it** (``step``); ``shown_step`` is the step the page showed at the key press, so
+  ``step - shown_step`` is the lag the batching added (0 when paused or stepping one at a time).
+  A second feedback on the same step replaces the first (both kept, the earlier not applied).
+- ``stop``: the person stopped (the episode in progress is cut, as ``Session.close`` does);
+  a resumed session carries on from a new episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+INSTRUCTION, FEEDBACK, STOP = "instruction", "feedback", "stop"
+SIGNAL_KINDS = (INSTRUCTION, FEEDBACK, STOP)
+SIGNAL_SOURCES = ("key", "click", "replay")
+HUMAN_TEACHER = 0                   # the person is teacher 0: key.sparsity is theirs (measured)
+KIND_COLUMN = f"teachers.{HUMAN_TEACHER}.kind"   # the flattened config column that tells a person's runs apart
+SIGNALS_FILE = "human_signals.parquet"
+
+# name, numpy dtype, doc: the columns of human_signals.parquet (after the run's key columns)
+SIGNAL_COLUMNS: list[tuple[str, type, str]] = [
+    ("seq", np.int32, "order of the event in the session, 0-based"),
+    ("kind", str, "instruction | feedback | stop"),
+    ("value", np.int8, "instruction: the action (0 up, 1 right, 2 down, 3 left); feedback: +1 or -1; stop: 0"),
+    ("step", np.int64, "global step the event applied to (instruction: the step played with it; feedback: the "
+                       "step judged; stop: the last step played); -1 for an instruction never played"),
+    ("episode", np.int32, "episode of ``step`` (-1 when none)"),
+    ("episode_step", np.int32, "step within the episode of ``step`` (-1 when none)"),
+    ("shown_step", np.int64, "global step the page showed when the key was pressed (-1 before the first step)"),
+    ("applied", np.bool_, "the event reached learning (False: replaced by a later one before the engine used it)"),
+    ("source", str, "key | click (how the person gave it)"),
+    ("sitting", np.int16, "0 for the first sitting, +1 after each resume"),
+    ("pressed_at", np.int64, "wall clock of the key press in the browser, ms since 1970 (UTC)"),
+    ("received_at", np.int64, "wall clock when the engine received it, ms since 1970 (UTC)"),
+]
+SIGNAL_NAMES = [c[0] for c in SIGNAL_COLUMNS]
+
+
+@dataclass
+class Signal:
+    """One event of the log (see SIGNAL_COLUMNS)."""
+
+    seq: int
+    kind: str
+    value: int
+    step: int = -1
+    episode: int = -1
+    episode_step: int = -1
+    shown_step: int = -1
+    applied: bool = False
+    source: str = "key"
+    sitting: int = 0
+    pressed_at: int = 0
+    received_at: int = 0
+
+    def row(self) -> dict:
+        return {name: getattr(self, name) for name in SIGNAL_NAMES}
+
+
+def signals_from_rows(rows: list[dict]) -> list[Signal]:
+    """Signals from table rows (a stored human_signals table), in ``seq`` order."""
+    out = [Signal(**{name: r[name] for name in SIGNAL_NAMES}) for r in rows]
+    for s in out:
+        s.value, s.step, s.applied = int(s.value), int(s.step), bool(s.applied)
+    return sorted(out, key=lambda s: s.seq)
+
+
+@dataclass
+class ReplayPlan:
+    """What a replay feeds the Session at each global step."""
+
+    instruction: dict      # global step -> action (the applied instruction)
+    feedback: dict         # global step -> [values in order] (the last one stands)
+    stops: set             # global steps after which the person stopped (the episode is cut there)
+
+
+def replay_plan(signals: list[Signal]) -> ReplayPlan:
+    instruction, feedback, stops = {}, {}, set()
+    for s in sorted(signals, key=lambda s: s.seq):
+        if s.kind == INSTRUCTION and s.applied:
+            instruction[s.step] = s.value
+        elif s.kind == FEEDBACK and s.applied:
+            feedback.setdefault(s.step, []).append(s.value)
+        elif s.kind == STOP and s.step >= 0:
+            stops.add(s.step)
+    return ReplayPlan(instruction, feedback, stops)
+
+
+def measured_sparsity(signals: list[Signal], steps: int) -> dict:
+    """The person's signal rates over ``steps`` steps, on the simulated teachers' scale (the chance
+    per step of an instruction / a feedback): what a simulated teacher needs to teach as often."""
+    plan = replay_plan(signals)
+    n = max(int(steps), 1)
+    spoken = set(plan.instruction) | {g for g, vals in plan.feedback.items() if vals[-1] != 0}
+    return {"instruction_sparsity": round(len(plan.instruction) / n, 6),
+            "feedback_sparsity": round(sum(1 for v in plan.feedback.values() if v[-1] != 0) / n, 6),
+            "sparsity": round(len(spoken) / n, 6)}
+
+
+def explain(instruction: int, action: int, chooser: int, trust: float, *, k: int, trust_threshold: float,
+            ifr: float, n_teachers: int, trust_mode: str = "model") -> str:
+    """Why the agent followed or ignored teacher ``k``'s instruction at a step (one short line).
+
+    The kernel's rule (Algorithms 5 and 6): an instruction is a candidate when the trust in its
+    teacher at the state is at least Tthr (with several teachers MTIS draws one candidate by trust),
+    and a candidate is played when the ifr coin comes up (probability ifr); else the actor's policy
+    picks the action."""
+    if instruction < 0:
+        return ""
+    if chooser == k:
+        return f"followed (trust {trust:.2f} >= Tthr {trust_threshold:g}, ifr coin)"
+    if chooser >= 0:
+        return f"ignored: MTIS picked teacher {chooser} (trust {trust:.2f})"
+    if trust_mode == "model" and trust < trust_threshold:
+        why = f"ignored: trust {trust:.2f} < Tthr {trust_threshold:g}"
+    elif n_teachers > 1:
+        why = f"ignored: trust {trust:.2f} >= Tthr, but the MTIS draw / ifr coin ({ifr:g}) gave the actor"
+    else:
+        why = f"ignored: trust {trust:.2f} >= Tthr, but the ifr coin ({ifr:g}) gave the actor"
+    return why + (" (it played the same action)" if action == instruction else "")
