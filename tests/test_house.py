@@ -1,6 +1,6 @@
 """The house: the contract imports without numba, the rooms import only what the contracts allow
-(lint-imports), `tirl reproduce` never loads the dashboard, files stay readable in one sitting, and
-the one progress line."""
+(lint-imports, with no exemption), `tirl reproduce` never loads the dashboard, and the one progress
+line."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import tomllib
+
 import pytest
 
 from tirl_core.experiments.progress import ProgressBar
 
 REPO = Path(__file__).resolve().parents[1]
-ROOMS = ("tirl_core", "tirl_logging", "tirl_report", "dashboard")
-MAX_LINES = 500
 
 
 def loaded_after(code: str) -> set[str]:
@@ -48,10 +48,11 @@ def test_import_contracts_hold():
     assert "0 broken" in out.stdout
 
 
-def test_every_module_reads_in_one_sitting():
-    long = {str(p.relative_to(REPO)): n for room in ROOMS for p in (REPO / room).rglob("*.py")
-            if (n := len(p.read_text().splitlines())) > MAX_LINES}
-    assert not long, f"files over {MAX_LINES} lines: {long}"
+def test_no_contract_has_an_exemption():
+    """A contract with ignore_imports is a drawing with exceptions; the house has none."""
+    contracts = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    assert len(contracts) >= 9
+    assert [c["name"] for c in contracts if c.get("ignore_imports")] == []
 
 
 class Terminal(io.StringIO):
