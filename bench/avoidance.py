@@ -42,7 +42,7 @@ def measure(fraction: float, sparsity: float, seeds: range) -> dict:
         sets = GUARD_SETS + [f"teachers.0.zones.0.path_fraction={fraction}"]
         sink = MemorySink()
         result = run(load_config("exp3", sets=sets, sparsity=sparsity, seed=seed), sink)
-        maze, zone = sink.meta.maze, sink.meta.teachers.zone[0]
+        maze, zone = sink.meta.env.maze, sink.meta.teachers.zone[0]
         report = maze.zone_report(zone)
         steps = sink.steps
         early = steps["episode"] < 10

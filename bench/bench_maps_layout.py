@@ -101,7 +101,7 @@ def main() -> int:
     cfg = load_config("exp3")
     mem = MemorySink()
     run(cfg, mem)
-    maps, n, steps = tables(mem), mem.meta.maze.size, mem.info["total_steps"]
+    maps, n, steps = tables(mem), mem.meta.env.maze.size, mem.info["total_steps"]
     key = S.key_values(cfg, run_id_for(cfg))
     episode, cell = len(mem.episodes) // 2, (n // 2) * n + n // 2
     tmp = Path(tempfile.mkdtemp(prefix="bench-maps-"))

@@ -21,6 +21,7 @@ from tirl_core.spec.config import load_config  # noqa: E402
 from tirl_core.env.maze_generators import build_maze
 
 from tirl_core.engine.runner import MemorySink, run  # noqa: E402
+from tirl_core.env.tabular import TabularEnv  # noqa: E402
 from tirl_core.teachers.behaviours import build_teachers  # noqa: E402
 
 MODELS = {"thin": ["maze.model=thin"], "cells": ["maze.model=cells"]}
@@ -34,7 +35,8 @@ def maze_facts(sets: list[str]) -> str:
     free = ~maze.walls.ravel()
     here = np.arange(maze.n_states)[:, None]
     exits = (maze.transitions() != here).sum(axis=1)
-    report = maze.zone_report(build_teachers(cfg.teachers, maze, 0).zone[0])
+    env = TabularEnv.from_maze(maze, cfg.train.step_cut_factor)
+    report = maze.zone_report(build_teachers(cfg.teachers, env, 0).zone[0])
     return (f"{int(free.sum())} free cells, {np.mean(exits[free] <= 2):.0%} with at most two exits, optimal path "
             f"{report['optimal_length']} moves; zone: {report['path_cells']} path cells, detour cost "
             f"{report['detour_cost']}")

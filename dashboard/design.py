@@ -25,6 +25,7 @@ from tirl_core.spec.config import (ConfigError, MazeConfig, RunConfig, ZoneConfi
 from tirl_core.spec.toml_file import config_toml
 from tirl_core.env.maze import Maze, MazeError, bfs_distance
 from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.spec.records import teacher_color
 from tirl_core.teachers.zones import zone_mask
 from tirl_core.env import maze_formats
@@ -106,6 +107,7 @@ def preview(config: dict, edited: dict | None = None) -> Preview:
         out.maze = Maze(base.walls, base.start, base.goal, east=east, south=south) if edited else base
     except MazeError as exc:
         out.error = out.error or f"{exc}: open a wall on the way (the greyed cells cannot reach the goal)"
+    env = TabularEnv.from_maze(out.maze, cfg.train.step_cut_factor) if out.maze is not None else None
     if out.maze is not None:
         out.path = out.maze.optimal_path()
         if unreachable.any():
@@ -115,9 +117,9 @@ def preview(config: dict, edited: dict | None = None) -> Preview:
         masks, errors = [], []
         for z, zone in enumerate(teacher.zones):
             try:
-                if out.maze is None:
+                if env is None:
                     raise ConfigError("no maze to place it on")
-                mask, _ = zone_mask(zone, out.maze, where=f"teachers.{k}.zones.{z}")
+                mask, _ = zone_mask(zone, env, where=f"teachers.{k}.zones.{z}")
                 masks.append(mask)
                 errors.append(None)
             except ConfigError as exc:

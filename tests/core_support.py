@@ -12,8 +12,9 @@ import math
 
 import numpy as np
 
-from tirl_core.spec.config import load_config
+from tirl_core.spec.config import TrainConfig, load_config
 from tirl_core.engine.runner import MemorySink, run
+from tirl_core.env.tabular import TabularEnv
 
 # A small Exp-3-like set-up: 11x11 dfs maze, one 3x3 zone on the optimal path.
 SMALL_MAZE = ["maze.size=11", "maze.loops=0.2"]
@@ -38,6 +39,11 @@ def small(preset: str | None = None, sets: list[str] | tuple = (), sparsity: flo
     if preset == "exp4":
         extra += ["teachers.1.zones.0.edge=3"]
     return load_config(preset, sets=extra + list(sets), sparsity=sparsity, seed=seed)
+
+
+def maze_env(maze):
+    """The TabularEnv of a maze, as the teachers and zones see it (the step cut is the default's)."""
+    return TabularEnv.from_maze(maze, TrainConfig().step_cut_factor)
 
 
 def run_memory(cfg):

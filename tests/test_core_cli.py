@@ -117,9 +117,11 @@ def test_maze_show_with_zone(capsys):
     assert lines[23].endswith("; z = erroneous zone")
     maze = build_maze(MazeConfig(size=11))
     from tirl_core.spec.config import load_config
+    from tirl_core.env.tabular import TabularEnv
     from tirl_core.teachers.behaviours import build_teachers
     cfg = load_config("exp3", sets=["maze.size=11", "teachers.0.zones.0.edge=3"])
-    report = maze.zone_report(build_teachers(cfg.teachers, maze, 0).zone[0])
+    env = TabularEnv.from_maze(maze, cfg.train.step_cut_factor)
+    report = maze.zone_report(build_teachers(cfg.teachers, env, 0).zone[0])
     assert lines[24].startswith(f"zone of non-expert: 9 cells, {report['path_cells']} on the optimal path; ")
     assert lines[24] == zone_line("non-expert", report)
 

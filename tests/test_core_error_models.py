@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import dataclasses
 
-from core_support import (binomial_message, run_digest, run_memory, steps_bytes, summary_bytes, within_bernoulli_sum,
-                          within_binomial)
+from core_support import (binomial_message, maze_env, run_digest, run_memory, steps_bytes, summary_bytes,
+                          within_bernoulli_sum, within_binomial)
 
 from tirl_core.spec.config import ConfigError, MazeConfig, load_config
-from tirl_core.teachers.error_models import MODELS, boltzmann_tables, optimal_q, worst_actions
+from tirl_core.teachers.error_models import MODELS, boltzmann_tables, worst_actions
+from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.tabular import q_values
 from tirl_core.spec.records import error_label
 
 MAZE_11 = ["maze.size=11", "maze.loops=0.2", "maze.seed=1"]
@@ -29,7 +31,7 @@ def model_run(error: str, sets=(), seed: int = 0, zones: str = ZONE, sparsity: f
     cfg = load_config(sets=MAZE_11 + [f"teachers=[{teacher}]", *WANDER, *sets], seed=seed)
     result, sink = run_memory(cfg)
     steps = sink.steps
-    opt = sink.meta.maze.optimal_actions()
+    opt = sink.meta.env.maze.optimal_actions()
     s, a = steps["state"].astype(int), steps["action"].astype(int)
     instr, fb = steps["instruction_t0"].astype(int), steps["feedback_t0"].astype(int)
     given = instr >= 0
@@ -82,8 +84,8 @@ def test_mistake_scoped_to_zones_is_right_outside():
 @pytest.mark.parametrize("beta", [0.0, 1.0, 3.0])
 def test_boltzmann_instruction_and_feedback_rates(beta):
     _, sink, v = model_run(f"model='boltzmann', beta={beta}")
-    maze = sink.meta.maze
-    probs, fb_pos, correct = boltzmann_tables(optimal_q(maze), maze.optimal_actions(), beta)
+    env = sink.meta.env
+    probs, fb_pos, correct = boltzmann_tables(env.optimal_q(), env.opt, beta)
     s, a = v["s"], v["a"]
     g = v["given"]
     # P(instruction optimal | s) = correct[s]; per action, P(instruction == b | s) = probs[s, b].
@@ -111,7 +113,7 @@ def test_drift_rates_follow_the_episode():
 @pytest.mark.parametrize("action, p", [(3, 0.6), (1, 0.3)])
 def test_biased_prefers_its_action(action, p):
     _, sink, v = model_run(f"model='biased', action={action}, p={p}")
-    opt = sink.meta.maze.optimal_actions()
+    opt = sink.meta.env.maze.optimal_actions()
     s, g = v["s"], v["given"]
     n_opt = opt.sum(axis=1)
     # With probability p the preferred action, else the expert's uniform optimal pick.
@@ -127,8 +129,8 @@ def test_biased_prefers_its_action(action, p):
 
 def test_adversarial_gives_the_worst_action_and_inverted_feedback():
     _, sink, v = model_run("model='adversarial', scope='zones'")
-    maze = sink.meta.maze
-    worst = worst_actions(optimal_q(maze))
+    maze = sink.meta.env.maze
+    worst = worst_actions(sink.meta.env.optimal_q())
     inside, outside = v["given"] & v["in_zone"], v["given"] & ~v["in_zone"]
     np.testing.assert_array_equal(v["instr"][inside], worst[v["s"][inside]])
     assert v["instr_opt"][outside].all() and inside.sum() > 200
@@ -145,7 +147,7 @@ def test_adversarial_gives_the_worst_action_and_inverted_feedback():
 @pytest.mark.parametrize("delay", [1, 4])
 def test_delayed_feedback_judges_the_earlier_action(delay):
     _, sink, v = model_run(f"model='delayed', delay={delay}", sparsity=0.7)
-    opt = sink.meta.maze.optimal_actions()
+    opt = sink.meta.env.maze.optimal_actions()
     s, a, step, fb = v["s"], v["a"], v["step"], v["fb"]
     assert v["instr_opt"][v["given"]].all()              # instructions unchanged
     assert not v["fed"][step < delay].any()              # nothing to judge yet
@@ -222,7 +224,7 @@ def test_a_stochastic_model_is_not_the_expert():
 
 def test_value_iteration_gives_the_shortest_paths():
     maze = build_maze(MazeConfig(size=15, loops=0.2, seed=3))
-    q = optimal_q(maze)
+    q = maze_env(maze).optimal_q()
     dist = maze.distance.ravel()
     free = dist >= 0
     np.testing.assert_array_equal(q.max(axis=1)[free & (dist > 0)], -dist[free & (dist > 0)])
@@ -231,9 +233,38 @@ def test_value_iteration_gives_the_shortest_paths():
     np.testing.assert_array_equal(best[free & (dist > 0)], opt[free & (dist > 0)])
 
 
+def test_q_star_in_steps_by_hand_on_a_maze_with_a_wall_cell_and_a_closed_pocket():
+    # 3x3, goal (0, 2); (2, 1) is a wall cell (no one moves in, it moves out), (2, 2) a free cell
+    # closed off by the wall under (1, 2) and the wall cell: it reaches no goal, its row is 0, and the
+    # wall cell's move into it has Q* -inf. Elsewhere Q*(s, a) = -(1 + distance after the move); the
+    # goal's row is 0. Actions: up, right, down, left. The maze's Q* is the general value iteration
+    # (tabular.q_values) undiscounted at -1 per move.
+    walls = np.zeros((3, 3), dtype=bool)
+    walls[2, 1] = True
+    south = np.zeros((3, 3), dtype=bool)
+    south[1, 2] = True
+    q = maze_env(Maze(walls, (0, 0), (0, 2), south=south)).optimal_q()
+    inf = np.inf
+    expected = [[-3, -2, -4, -3], [-2, -1, -3, -3], [0, 0, 0, 0],
+                [-3, -3, -5, -4], [-2, -2, -3, -4], [-1, -2, -2, -3],
+                [-4, -5, -5, -5], [-3, -inf, -4, -5], [0, 0, 0, 0]]
+    np.testing.assert_array_equal(q, np.array(expected, dtype=float))
+
+
+def test_q_values_discounted_by_hand():
+    # A two-state chain: s0 -a0-> s1 (reward 0), s0 -a1-> end (reward 1); s1 -a0/a1-> end (reward 2).
+    # gamma 0.5: Q(s1, .) = 2; Q(s0, a0) = 0 + 0.5 * 2 = 1, Q(s0, a1) = 1. A third, padded outcome of
+    # probability 0 never counts.
+    nxt = np.array([[[1, 1], [0, 0]], [[1, 1], [1, 1]]], dtype=np.int32)
+    prob = np.array([[[1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [0.5, 0.5]]])
+    rew = np.array([[[0.0, 9.0], [1.0, 9.0]], [[2.0, 9.0], [2.0, 2.0]]])
+    term = np.array([[[False, False], [True, False]], [[True, False], [True, True]]])
+    np.testing.assert_array_equal(q_values(nxt, prob, rew, term, gamma=0.5), [[1.0, 1.0], [2.0, 2.0]])
+
+
 def test_boltzmann_limits_of_the_tables():
     maze = build_maze(MazeConfig(size=11, loops=0.2, seed=1))
-    q, opt = optimal_q(maze), maze.optimal_actions()
+    q, opt = maze_env(maze).optimal_q(), maze.optimal_actions()
     probs, fb_pos, correct = boltzmann_tables(q, opt, 1e4)
     live = maze.distance.ravel() > 0
     np.testing.assert_array_equal(fb_pos[live], opt[live].astype(float))       # exactly 0 or 1
@@ -255,11 +286,11 @@ def test_oracle_trust_is_the_stored_correctness(error, expected):
     _, sink, v = model_run(error, ["reading.trust=oracle", "train.episodes=4"])
     tt = sink.meta.teachers
     correct = tt.error_arrays(0)[2][0]
-    maze = sink.meta.maze
+    maze = sink.meta.env.maze
     zone = tt.zone[0]
     wanted = {"uniform 0.7": np.full(maze.n_states, 0.7), "zone": np.where(zone, 0.0, 1.0),
               "ones": np.ones(maze.n_states),
-              "boltzmann": boltzmann_tables(optimal_q(maze), maze.optimal_actions(), 1.0)[2],
+              "boltzmann": boltzmann_tables(sink.meta.env.optimal_q(), maze.optimal_actions(), 1.0)[2],
               "biased": np.where(maze.optimal_actions()[:, 0], 1.0, 0.6)}[expected]
     live = maze.distance.ravel() > 0
     np.testing.assert_allclose(correct[live], wanted[live])

@@ -120,7 +120,7 @@ ALWAYS_FOLLOW = [GUIDE, "reading.trust=off", "agent.ifr=1.0"]
 def test_success_streak_ends_training():
     cfg = small(sets=ALWAYS_FOLLOW + ["train.success_streak=5"])
     result, sink = run_memory(cfg)
-    shortest = len(sink.meta.optimal_path) - 1
+    shortest = len(sink.meta.env.path) - 1
     assert result.status == "converged" and result.converged and sink.status == "converged"
     assert result.episodes == 5 == len(sink.episodes) and result.final_streak == 5
     assert [e.length for e in sink.episodes] == [shortest] * 5
@@ -353,20 +353,20 @@ def test_every_preset_runs_to_its_end_on_a_small_maze(preset):
 
 
 def _on_path(eng: Engine, k: int) -> int:
-    return sum(bool(eng.teachers.zone[k, eng.maze.state(r, c)]) for r, c in eng.maze.optimal_path())
+    return sum(bool(eng.teachers.zone[k, eng.env.maze.state(r, c)]) for r, c in eng.env.maze.optimal_path())
 
 
 @pytest.mark.parametrize("preset", ["exp2", "exp3"])
 def test_exp2_exp3_zone_overlaps_optimal_path_on_default_maze(preset):
     eng = Engine.build(load_config(preset))
-    assert eng.maze.size == 60 and eng.teachers.zone[0].sum() == 100       # one 10x10 square
+    assert eng.env.maze.size == 60 and eng.teachers.zone[0].sum() == 100       # one 10x10 square
     assert _on_path(eng, 0) > 0
 
 
 def test_exp4_zones_disjoint_and_both_on_the_optimal_path():
     eng = Engine.build(load_config("exp4"))
     zone = eng.teachers.zone
-    assert eng.maze.size == 60 and zone.shape[0] == 2
+    assert eng.env.maze.size == 60 and zone.shape[0] == 2
     assert zone[0].sum() == zone[1].sum() == 100
     assert not (zone[0] & zone[1]).any()
     assert _on_path(eng, 0) > 0 and _on_path(eng, 1) > 0
@@ -380,7 +380,7 @@ def test_every_step_column_holds_its_own_quantity():
     """The kernel writes its buffers by name (kernel.StepBuffers / TeacherBuffers): two columns of one
     dtype swapped anywhere between records.py and the kernel would break these identities."""
     _, sink = run_memory(small("exp3", ["train.episodes=4"], sparsity=0.6))
-    steps, nxt = sink.steps, sink.meta.maze.transitions()
+    steps, nxt = sink.steps, sink.meta.env.maze.transitions()
     assert (steps["next_state"] == nxt[steps["state"], steps["action"]]).all()          # state vs next_state
     assert (steps["state"][1:][~steps["terminal"][:-1] & (steps["step"][1:] > 0)]
             == steps["next_state"][:-1][~steps["terminal"][:-1] & (steps["step"][1:] > 0)]).all()

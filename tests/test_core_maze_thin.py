@@ -168,7 +168,7 @@ def test_store_maze_document_round_trips_thin_walls(tmp_path):
     from tirl_core.engine.runner import MultiSink
     run(cfg, MultiSink(mem, tirl_logging.make_run_sink(tmp_path, rerun=False)))
     doc = tirl_logging.open_store(tmp_path).maze(run_id_for(cfg))
-    maze = mem.meta.maze
+    maze = mem.meta.env.maze
     assert doc["model"] == "thin"
     np.testing.assert_array_equal(doc["east"], maze.east)
     np.testing.assert_array_equal(doc["south"], maze.south)
@@ -208,7 +208,7 @@ def test_trust_falls_in_a_corridor_zone_at_full_sparsity_and_the_run_converges(s
     mem = MemorySink()
     result = run(cfg, mem)
     assert result.status == "converged"
-    maze, zone = mem.meta.maze, mem.meta.teachers.zone[0]
+    maze, zone = mem.meta.env.maze, mem.meta.teachers.zone[0]
     exits = (maze.transitions()[zone] != np.flatnonzero(zone)[:, None]).sum(axis=1)
     assert (exits <= 2).mean() >= 0.75, "the zone is a corridor"
     steps = mem.steps

@@ -28,12 +28,13 @@ def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
     from tirl_core.spec.config import MazeConfig
     from tirl_core.env.maze_generators import build_maze
     from tirl_core.teachers.behaviours import fixed_wrong_actions
+    from core_support import maze_env
 
     maze = build_maze(MazeConfig(model="cells", seed=12))  # state 1358 of this maze has four optimal moves
     opt = maze.optimal_actions()
     all_optimal = np.flatnonzero(opt.all(axis=1))
     assert 1358 in all_optimal
-    wrong = fixed_wrong_actions(maze, np.random.default_rng(0))
+    wrong = fixed_wrong_actions(maze_env(maze), np.random.default_rng(0))
     assert (wrong[all_optimal] == -1).all() and (wrong[~opt.all(axis=1)] >= 0).all()
     rng = np.zeros(1, dtype=np.uint64)
     K.rng_seed(rng, 1)

@@ -22,6 +22,7 @@ from tirl_core.engine import kernel as K
 from tirl_core.spec.config import RunConfig, from_dict, validate
 from tirl_core.env.maze import DOWN, LEFT, RIGHT, Maze
 from tirl_core.engine.runner import Engine
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.env import maze_formats
 
 R = -1.0 / 90.0           # step reward on the 3x3 maze
@@ -200,7 +201,7 @@ def corridor_engine(reading: dict | None = None, batch_size: int = 1, buffer_siz
         ],
     }
     cfg = validate(from_dict(RunConfig, data))
-    eng = Engine.build(cfg, maze=maze_formats.maze_from_text(CORRIDOR))
+    eng = Engine.build(cfg, env=TabularEnv.from_maze(maze_formats.maze_from_text(CORRIDOR), cfg.train.step_cut_factor))
     eng.arrays["behaviour"][:] = eng.teachers.behaviours(0)
     return eng
 

@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_support import RATE_SEEDS, binomial_message, run_memory, within_binomial
+from core_support import RATE_SEEDS, binomial_message, maze_env, run_memory, within_binomial
 
 from tirl_core.spec.config import ConfigError, MazeConfig, ZoneConfig, load_config
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.engine.runner import Engine
-from tirl_core.teachers.behaviours import build_teachers, fixed_wrong_actions, zone_mask
+from tirl_core.teachers.behaviours import build_teachers, fixed_wrong_actions
+from tirl_core.teachers.zones import zone_mask
 
 MAZE_11 = ["maze.size=11", "maze.loops=0.2", "maze.seed=1"]
 
@@ -76,7 +77,7 @@ def _zone_run(wrong: str, seed: int = 0):
                                      "agent.ifr=0.5", "train.episodes=15", "train.step_cut_factor=3"],
                       seed=seed)
     _, sink = run_memory(cfg)
-    maze = sink.meta.maze
+    maze = sink.meta.env.maze
     return sink.steps, maze.optimal_actions(), sink.meta.teachers
 
 
@@ -131,14 +132,14 @@ def test_random_wrong_instruction_varies_at_a_state():
 def test_wrong_action_tables():
     maze = build_maze(MazeConfig(size=11, loops=0.2, seed=1))
     opt = maze.optimal_actions()
-    wrong = fixed_wrong_actions(maze, np.random.default_rng(0))
+    wrong = fixed_wrong_actions(maze_env(maze), np.random.default_rng(0))
     free = ~maze.walls.ravel()
     free[maze.goal_state] = False
     assert not opt[np.arange(maze.n_states)[free], wrong[free]].any()
     # Seeded per (run seed, teacher): same seed -> same table, other teacher -> another table.
     cfg = load_config("exp4", sets=MAZE_11 + ["teachers.0.zones.0.edge=3", "teachers.1.zones.0.edge=3"])
-    t1 = build_teachers(cfg.teachers, maze, seed=5)
-    t2 = build_teachers(cfg.teachers, maze, seed=5)
+    t1 = build_teachers(cfg.teachers, maze_env(maze), seed=5)
+    t2 = build_teachers(cfg.teachers, maze_env(maze), seed=5)
     np.testing.assert_array_equal(t1.wrong_action, t2.wrong_action)
     assert not np.array_equal(t1.wrong_action[0], t1.wrong_action[1])
 
@@ -155,7 +156,7 @@ def test_schedule_switches_at_the_given_episode():
                                      "train.step_cut_factor=3"])
     _, sink = run_memory(cfg)
     steps = sink.steps
-    opt = sink.meta.maze.optimal_actions()
+    opt = sink.meta.env.maze.optimal_actions()
     s, a = steps["state"].astype(int), steps["action"].astype(int)
     instr, fb, zone, ep = steps["instruction_t0"].astype(int), steps["feedback_t0"], steps["in_zone_t0"], steps["episode"]
     for e in range(7):
@@ -198,7 +199,7 @@ def test_square_zone_placed_on_the_path():
     # Open 11x11: the optimal path goes right along row 0 to (0, 10), then down (ties: up, right, ...).
     # 21 cells; path_fraction 0.5 -> index 10 = (0, 10); an edge-3 square centred there, clipped into
     # the maze: rows 0-2, cols 8-10. path_fraction 0.75 -> index 15 = (5, 10) -> rows 4-6, cols 8-10.
-    maze = build_maze(MazeConfig(size=11, generator="open"))
+    maze = maze_env(build_maze(MazeConfig(size=11, generator="open")))
     mask, geo = zone_mask(ZoneConfig(edge=3, path_fraction=0.5), maze)
     assert geo == {"kind": "square", "row": 0, "col": 8, "edge": 3}
     assert mask.sum() == 9 and mask[0:3, 8:11].all()
@@ -212,7 +213,7 @@ def test_square_zone_placed_on_the_path():
 
 
 def test_diagonal_and_mask_zones():
-    maze = build_maze(MazeConfig(size=5, generator="open"))
+    maze = maze_env(build_maze(MazeConfig(size=5, generator="open")))
     # width 3 around the main diagonal: col - row in {-1, 0, 1}: 5 + 4 + 4 = 13 cells
     mask, _ = zone_mask(ZoneConfig(kind="diagonal", width=3), maze)
     assert mask.sum() == 13 and mask[2, 1] and mask[2, 3] and not mask[2, 4]

@@ -251,6 +251,7 @@ def test_trust_player_draws_thin_walls_as_lines_and_every_cell_as_a_state(page, 
     from conftest import small_config
 
     from tirl_core.env.maze_generators import build_maze
+    from tirl_core.env.tabular import TabularEnv
     from tirl_core.teachers.behaviours import build_teachers
     cfg = small_config("exp2")
     maze = build_maze(cfg.maze)
@@ -266,7 +267,7 @@ def test_trust_player_draws_thin_walls_as_lines_and_every_cell_as_a_state(page, 
     colours += frame.evaluate(PIXEL_JS, [MAP, centres])
     assert not any(_dark(rgb) for rgb in colours), "a cell is painted as a wall: every cell is a state"
     # Edge midpoints off the zone outlines (drawn over the walls) and the border.
-    zone = build_teachers(cfg.teachers, maze, cfg.seed).geometries[0][0]
+    zone = build_teachers(cfg.teachers, TabularEnv.from_maze(maze, cfg.train.step_cut_factor), cfg.seed).geometries[0][0]
     zx, zy = {zone["col"], zone["col"] + zone["edge"]}, {zone["row"], zone["row"] + zone["edge"]}
     walled, opened = [], []
     for r in range(n):

@@ -168,7 +168,7 @@ def test_trust_says_a_trapped_run_is_trapped_before_the_player(page, served):
 def test_teachers_state_is_picked_by_clicking_the_map(page, served, small_store):
     exp4 = next(r for r in small_store.by_preset["exp4"] if "-s0-" in r)
     open_view(page, served, f"teachers?run={exp4}", f"{CHART} svg g.view_1_marks")
-    n = int(small_store.memory[exp4].meta.maze.size)
+    n = int(small_store.memory[exp4].meta.env.maze.size)
     box = page.evaluate(f"""() => {{ const g = [...document.querySelectorAll('{CHART}')]
         .map(c => c.querySelector('g.view_1_marks')).filter(Boolean)[0].getBoundingClientRect();
         return [g.x, g.y, g.width, g.height]; }}""")

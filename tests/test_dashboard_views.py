@@ -259,7 +259,7 @@ def test_teachers_view_h_policy_and_signals(store_root, small_store, monkeypatch
     row = at.number_input(key=f"teachers_row_{exp4}_0")
     col = at.number_input(key=f"teachers_col_{exp4}_0")
     before = json.dumps(charts(at)[0])
-    start = small_store.memory[exp4].meta.maze.start
+    start = small_store.memory[exp4].meta.env.maze.start
     row.set_value(int(start[0])).run()
     at.number_input(key=f"teachers_col_{exp4}_0").set_value(int(start[1])).run()
     assert not at.exception

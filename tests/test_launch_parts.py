@@ -16,6 +16,7 @@ from dashboard import launching as LN
 from tirl_core.spec.config import ConfigError, load_config, preset_names, to_dict
 from tirl_core.spec.toml_file import config_toml, dumps
 from tirl_core.env.maze_generators import build_maze
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.teachers.behaviours import build_teachers
 
 
@@ -51,7 +52,7 @@ def test_the_preview_places_zones_where_the_engine_does(preset):
     cfg = load_config(preset, sets=["maze.size=12"] + [f"teachers.{k}.zones.0.edge=4"
                                                        for k in range(len(config["teachers"]))])
     maze = build_maze(cfg.maze)
-    tables = build_teachers(cfg.teachers, maze, cfg.seed)
+    tables = build_teachers(cfg.teachers, TabularEnv.from_maze(maze, cfg.train.step_cut_factor), cfg.seed)
     assert p.error is None and p.path == maze.optimal_path()
     for k in range(tables.n_teachers):
         union = np.logical_or.reduce(p.zone_masks[k])

@@ -149,7 +149,7 @@ def test_trust_images_are_the_stored_maps_on_the_dashboard_scale(small_store):
     store = tirl_logging.open_store(small_store.root)
     rid = small_store.by_preset["exp3"][0]
     meta = small_store.memory[rid].meta
-    n = meta.maze.size
+    n = meta.env.maze.size
     chunks = [c for c in rc.RrdReader(store.recording_path(rid)).stream().to_chunks()
               if c.entity_path == "/maze/trust/t0" and not c.is_static]
     table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
@@ -164,7 +164,7 @@ def test_trust_images_are_the_stored_maps_on_the_dashboard_scale(small_store):
     first_episode = np.full(n * n, np.iinfo(np.int64).max)
     first_episode[first["cell"].to_numpy()] = first["episode"].to_numpy()
     visited = (first_episode[None, :] <= np.asarray(episodes)[:, None]).reshape(-1, n, n)
-    want = trust_rgb(frames.reshape(-1, n, n), visited, meta.maze.walls)
+    want = trust_rgb(frames.reshape(-1, n, n), visited, meta.env.maze.walls)
     # float16 storage against the engine's float64: at most one level of a colour channel apart
     assert np.abs(want.astype(int) - images.astype(int)).max() <= 1
     assert (visited.sum(axis=(1, 2))[0] < visited.sum(axis=(1, 2))[-1])   # grey cells give way as it explores
@@ -182,7 +182,7 @@ def test_agent_positions_follow_the_steps(small_store):
     order = np.argsort(steps)
     # one point per row: list<fixed_size_list<float32, 2>> flattened twice
     pos = table.column("Points2D:positions").combine_chunks().flatten().flatten().to_numpy().reshape(-1, 2)[order]
-    n = mem.meta.maze.size
+    n = mem.meta.env.maze.size
     state = mem.steps["state"]
     assert np.array_equal(steps[order], mem.steps["global_step"])
     assert np.array_equal(pos[:, 0], state % n + 0.5) and np.array_equal(pos[:, 1], state // n + 0.5)

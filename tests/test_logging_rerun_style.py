@@ -21,7 +21,7 @@ def _reader(small_store):
 
 def test_trust_heatmap_uses_the_dashboard_scale_and_greys_unvisited_cells(small_store):
     reader, memory = _reader(small_store)
-    n = memory.meta.maze.size
+    n = memory.meta.env.maze.size
     images = []
     for chunk in reader.stream().to_chunks():
         if chunk.entity_path == "/maze/trust/t0":
@@ -42,7 +42,7 @@ def test_trust_heatmap_uses_the_dashboard_scale_and_greys_unvisited_cells(small_
     # every other pixel is a colour of the scale: the stored map coloured the dashboard's way
     maps = np.stack([m for m in memory.episodes[-1].trust[0:1]]).reshape(1, n, n)
     visited = ~(last == grey).all(axis=2)
-    expected = trust_rgb(maps, visited[None], memory.meta.maze.walls)[0]
+    expected = trust_rgb(maps, visited[None], memory.meta.env.maze.walls)[0]
     assert np.abs(expected.astype(int) - last.astype(int)).max() <= 1
     ends = {rgb(TRUST_SCALE[0]), rgb(TRUST_SCALE[-1])}
     assert not ends & {tuple(grey)}                         # grey is not an end of the scale

@@ -164,7 +164,7 @@ def test_maps_round_trip(small_store):
     float16, exactly (relative error <= 2^-11; trust within 2.5e-4)."""
     store = tirl_logging.open_store(small_store.root)
     for rid, mem in small_store.memory.items():
-        n = mem.meta.maze.size
+        n = mem.meta.env.maze.size
         for e in mem.episodes[:3] + mem.episodes[-2:]:
             assert np.array_equal(store.v_map(rid, e.episode), _half(e.v.reshape(n, n)))
             assert np.array_equal(store.policy(rid, e.episode), _half(e.policy.reshape(n, n, 4)))
@@ -183,7 +183,7 @@ def test_maps_round_trip(small_store):
 def _check_map_rows(maps: pl.DataFrame, mem: MemorySink, every: int = 1) -> None:
     """The stored rows are exactly the float16 values that changed since the map's previous taken
     episode, every value at the first, and cell 0 at every taken episode."""
-    n = mem.meta.maze.size
+    n = mem.meta.env.maze.size
     assert maps.schema["value"] == pl.Float32 and maps.schema["cell"] == pl.Int32
     last = mem.episodes[-1].episode
     taken = [e for e in mem.episodes if e.episode % every == 0 or e.episode == last]
@@ -238,11 +238,11 @@ def test_maze_document_matches_the_engine(small_store):
     rid = small_store.by_preset["exp2"][0]
     mem = small_store.memory[rid]
     doc = store.maze(rid)
-    assert np.array_equal(doc["walls"], mem.meta.maze.walls)
-    assert doc["start"] == mem.meta.maze.start and doc["goal"] == mem.meta.maze.goal
-    assert doc["optimal_path"] == [tuple(c) for c in mem.meta.optimal_path]
+    assert np.array_equal(doc["walls"], mem.meta.env.maze.walls)
+    assert doc["start"] == mem.meta.env.maze.start and doc["goal"] == mem.meta.env.maze.goal
+    assert doc["optimal_path"] == [tuple(c) for c in mem.meta.env.path]
     (teacher,) = doc["teachers"]
-    n = mem.meta.maze.size
+    n = mem.meta.env.maze.size
     assert np.array_equal(teacher["zone_mask"], mem.meta.teachers.zone[0].reshape(n, n))
     assert teacher["zones"] == mem.meta.teachers.geometries[0]
     assert [(p["start_episode"], p["end_episode"], p["behaviour"], p["zones_active"]) for p in teacher["schedule"]] \

@@ -134,7 +134,7 @@ def test_the_per_cell_trust_query_in_sql_and_polars(small_store):
     con = Q.connect(store)
     for rid in small_store.by_preset["exp4"]:
         mem = small_store.memory[rid]
-        n = mem.meta.maze.size
+        n = mem.meta.env.maze.size
         for episode, cell, k in ((0, 0, 0), (len(mem.episodes) // 2, n * n // 2 + 3, 1), (len(mem.episodes) - 1, n + 5, 0)):
             want = np.float16(mem.episodes[episode].trust[k][cell])
             sql = con.sql(f"select value from maps where run_id = '{rid}' and map = 'trust' and teacher = {k} "

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from core_support import maze_env
 from tirl.cli import main
 from tirl_core.spec.config import ConfigError, TeacherConfig, ZoneConfig, from_dict
 from tirl_core.env.maze import Maze, MazeError
@@ -45,7 +46,7 @@ def test_any_zone_builds_or_raises_config_error(kind, row, col, edge, width, off
         zone = from_dict(ZoneConfig, data, "zone")
         from tirl_core.spec.config import _validate_tree
         _validate_tree(zone, "zone")
-        tables = build_teachers([TeacherConfig(zones=[zone])], SMALL_MAZE, seed=0)
+        tables = build_teachers([TeacherConfig(zones=[zone])], maze_env(SMALL_MAZE), seed=0)
     except ConfigError as exc:
         assert "\n" not in str(exc)
         return

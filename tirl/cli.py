@@ -244,11 +244,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_maze(args: argparse.Namespace) -> int:
+    from tirl_core.env.tabular import TabularEnv
     from tirl_core.teachers.behaviours import build_teachers
     cfg = _config_from(args)
     maze = build_maze(cfg.maze)
     if args.action == "show":
-        tables = build_teachers(cfg.teachers, maze, cfg.seed) if cfg.teachers else None
+        env = TabularEnv.from_maze(maze, cfg.train.step_cut_factor)
+        tables = build_teachers(cfg.teachers, env, cfg.seed) if cfg.teachers else None
         zones = tables.zone.any(axis=0) if tables is not None else None
         print(maze_formats.render(maze, zones=zones), end="")
         print(f"{maze.size}x{maze.size} {maze.model}-wall maze, {int((~maze.walls).sum())} free cells, optimal path "

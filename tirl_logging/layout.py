@@ -358,7 +358,7 @@ def wall_segments(east: np.ndarray, south: np.ndarray) -> np.ndarray:
 
 def maze_document(meta) -> dict:
     """maze.json: the environment and every teacher's zones and schedule, readable without the engine."""
-    maze = meta.maze
+    maze = meta.env.maze
     if maze is None:
         return env_document(meta)
     n = maze.size
@@ -366,7 +366,7 @@ def maze_document(meta) -> dict:
     return {
         "size": n, "model": maze.model, "walls": _rows(maze.walls, "#"),
         "edge_walls": _edge_rows(maze.east, maze.south), "start": list(maze.start), "goal": list(maze.goal),
-        "optimal_path": [list(map(int, c)) for c in meta.optimal_path],
+        "optimal_path": [list(map(int, c)) for c in meta.env.path],
         "optimal_actions": _action_rows(maze.optimal_actions(), n), "teachers": teachers,
     }
 
@@ -452,7 +452,7 @@ def env_document(meta) -> dict:
     return {
         "size": env.size, "shape": list(shape), "model": "gym", "walls": _rows(env.walls, "#"),
         "start": list(map(int, env.start)), "goal": list(map(int, env.goal)),
-        "optimal_path": [list(map(int, c)) for c in meta.optimal_path],
+        "optimal_path": [list(map(int, c)) for c in meta.env.path],
         "teachers": _teacher_entries(meta, shape, lambda mask: None),
         "env": {"kind": "gym", "id": env.name, "kwargs": json.loads(meta.config.env.kwargs),
                 "reward_scale": meta.config.env.reward_scale, "n_states": env.n_states,

@@ -67,7 +67,7 @@ class ProgressWriter:
 
     def start(self, meta) -> None:
         cfg, tt = meta.config, meta.teachers
-        shape = meta.maze.walls.shape if meta.maze is not None else tuple(meta.env.shape)   # a gym env: its grid
+        shape = tuple(meta.env.shape)   # the maze's, or a gym env's grid (1 x S without one)
         self.doc = {
             "run_id": meta.run_id, "experiment": cfg.experiment, "status": L.STATUS_RUNNING,
             "shape": [int(v) for v in shape], "teachers": list(tt.names), "zoned": [bool(z.any()) for z in tt.zone],

@@ -92,14 +92,14 @@ def log_config(rec, meta) -> None:
     import rerun as rr
     from tirl_core.spec.config import to_dict
     text = (f"# {meta.run_id}\n\nexperiment `{meta.config.experiment}`, seed {meta.config.seed}, "
-            f"{meta.n_teachers} teacher(s), maze {meta.maze.size}x{meta.maze.size}\n\n"
+            f"{meta.n_teachers} teacher(s), maze {meta.env.maze.size}x{meta.env.maze.size}\n\n"
             f"```json\n{json.dumps(to_dict(meta.config), indent=2)}\n```\n")
     rec.log("/config", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def log_maze(rec, meta) -> None:
     import rerun as rr
-    maze = meta.maze
+    maze = meta.env.maze
     rgba = np.zeros(maze.walls.shape + (4,), dtype=np.uint8)
     rgba[maze.walls] = (45, 45, 45, 255)
     rec.log("/maze/walls", rr.Image(rgba, draw_order=DRAW_WALLS), static=True)
@@ -110,7 +110,7 @@ def log_maze(rec, meta) -> None:
     strips += list(segs.reshape(-1, 2, 2))
     rec.log("/maze/wall_lines", rr.LineStrips2D(strips, colors=[(45, 45, 45)], radii=[0.09],
                                                 draw_order=DRAW_WALLS), static=True)
-    path = np.array([(c + 0.5, r + 0.5) for r, c in meta.optimal_path], dtype=np.float32)
+    path = np.array([(c + 0.5, r + 0.5) for r, c in meta.env.path], dtype=np.float32)
     rec.log("/maze/optimal_path", rr.LineStrips2D([path], colors=[(255, 255, 255)], radii=[0.08],
                                                   labels=["optimal path"], draw_order=DRAW_PATH), static=True)
     ends = np.array([(maze.start[1] + 0.5, maze.start[0] + 0.5), (maze.goal[1] + 0.5, maze.goal[0] + 0.5)],
@@ -143,7 +143,7 @@ def zone_boxes(geometries: list, mask: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def log_zones(rec, meta) -> None:
     import rerun as rr
-    tt, n, cfg = meta.teachers, meta.maze.size, meta.config
+    tt, n, cfg = meta.teachers, meta.env.maze.size, meta.config
     for k in range(tt.n_teachers):
         mins, sizes = zone_boxes(tt.geometries[k], tt.zone[k].reshape(n, n))
         if not len(mins):
@@ -158,7 +158,7 @@ def log_zones(rec, meta) -> None:
 def log_styles(rec, meta) -> None:
     """Static styling: heatmap formats and colormaps, agent classes, series names and colours."""
     import rerun as rr
-    n, names = meta.maze.size, meta.teachers.names
+    n, names = meta.env.maze.size, meta.teachers.names
     fmt = rr.components.ImageFormat(width=n, height=n, color_model="L", channel_datatype=IMAGE_CHANNEL)
     fmt_h = rr.components.ImageFormat(width=2 * n, height=2 * n, color_model="L", channel_datatype=IMAGE_CHANNEL)
     # |H| <= 1 / (1 - gamma_teacher): the discounted sum of +-1 feedback.
@@ -346,12 +346,12 @@ class RerunSink:
     def start(self, meta) -> None:
         if self.directory is None or not self.directory.is_dir():
             raise StoreError(f"RerunSink: directory {self.directory} does not exist")
-        if meta.maze is None:
+        if meta.env.maze is None:
             raise StoreError(f"RerunSink: the recording draws the maze; {meta.config.env.id} runs are stored "
                              "without one (--no-rerun)")
-        self.meta, self.n, self.n_teachers = meta, meta.maze.size, meta.n_teachers
+        self.meta, self.n, self.n_teachers = meta, meta.env.maze.size, meta.n_teachers
         self.zoned = [bool(z.any()) for z in meta.teachers.zone]
-        self._visited = np.zeros(meta.maze.size ** 2, dtype=bool)   # cells visited so far (trust map colours)
+        self._visited = np.zeros(meta.env.maze.size ** 2, dtype=bool)   # cells visited so far (trust map colours)
         self.path = self.directory / RECORDING
         self.trajectories = StepChannel(self.step_budget, self._send_trajectories)
         self.agent = StepChannel(self.agent_budget, self._send_agent)
@@ -462,7 +462,7 @@ class RerunSink:
 
     def _send_episode_batch(self) -> None:
         if self._episode_batch:
-            walls = self.meta.maze.walls
+            walls = self.meta.env.maze.walls
             self.background.submit(lambda batch: log_episode_batch(self.rec, batch, self.n, self.zoned, walls),
                                    self._episode_batch)
             self.episodes_logged += len(self._episode_batch)

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import kernel as K
 from tirl_core.spec.config import HUMAN, ConfigError, EnvConfig, RunConfig, to_dict
-from tirl_core.env.maze import Maze
+from tirl_core.env.gym_tasks import tabular_env
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401
                       step_column_names, teacher_column)
@@ -76,13 +76,14 @@ def run_id_for(cfg: RunConfig) -> str:
 
 @dataclass
 class RunMeta:
+    """What a sink learns at ``start``: the run, its environment (a maze run's layout is ``env.maze``),
+    its teachers and the step record's column names."""
+
     run_id: str
     config: RunConfig
-    maze: Maze | None          # the paper's maze; None for a Gymnasium env (then ``env`` describes it)
-    optimal_path: list
+    env: TabularEnv
     teachers: TeacherTables
     column_names: list
-    env: TabularEnv | None = None
 
     @property
     def n_teachers(self) -> int:
@@ -179,6 +180,13 @@ class MultiSink:
 
 # ----------------------------------------------------------------------------- the engine state
 
+def environment(cfg: RunConfig) -> TabularEnv:
+    """The environment of ``cfg``: its Gymnasium env (env.id = gym:<ID>) or its maze."""
+    if cfg.env.is_gym:
+        return tabular_env(cfg)
+    return TabularEnv.from_maze(build_maze(cfg.maze), cfg.train.step_cut_factor)
+
+
 def check_buffers(buffers: tuple) -> None:
     """The kernel's output buffers are records.STEP_COLUMNS then TEACHER_COLUMNS, in order, by name and
     dtype: a reordered, renamed or retyped column fails here, before any step is written."""
@@ -197,28 +205,18 @@ class Engine:
     """All arrays of one run: environment tables, learned values, replay buffer, buffers, RNG."""
 
     cfg: RunConfig
-    maze: Maze | None            # the paper's maze, None for a Gymnasium env
+    env: TabularEnv
     teachers: TeacherTables
-    env: TabularEnv | None = None
     arrays: dict = field(default_factory=dict)
     out: dict = field(default_factory=dict)
     capacity: int = 0
 
     @classmethod
-    def build(cls, cfg: RunConfig, maze: Maze | None = None, env: TabularEnv | None = None,
-              capacity: int | None = None) -> Engine:
-        """The engine of ``cfg`` (its maze or Gymnasium env, unless ``maze`` or ``env`` is given);
-        ``capacity``: rows per kernel call (default train.chunk_steps)."""
-        if env is None:
-            if cfg.env.is_gym and maze is None:
-                from tirl_core.env.gym_tasks import tabular_env
-                env = tabular_env(cfg)
-            else:
-                maze = maze if maze is not None else build_maze(cfg.maze)
-                env = TabularEnv.from_maze(maze, cfg.train.step_cut_factor)
-        maze = env.maze
-        teachers = build_teachers(cfg.teachers, maze if maze is not None else env, cfg.seed)
-        eng = cls(cfg, maze, teachers, env)
+    def build(cls, cfg: RunConfig, env: TabularEnv | None = None, capacity: int | None = None) -> Engine:
+        """The engine of ``cfg`` on ``env`` (default ``environment(cfg)``); ``capacity``: rows per
+        kernel call (default train.chunk_steps)."""
+        env = env if env is not None else environment(cfg)
+        eng = cls(cfg, env, build_teachers(cfg.teachers, env, cfg.seed))
         eng._allocate(capacity or cfg.train.chunk_steps)
         return eng
 
@@ -334,8 +332,7 @@ class Engine:
             trust=_f32(arrays["trust"]), h=_f32(arrays["h"]), v=_f32(arrays["v"]), policy=_f32(arrays["pi"]))
 
     def meta(self, run_id: str) -> RunMeta:
-        return RunMeta(run_id, self.cfg, self.maze, self.env.optimal_path(), self.teachers,
-                       step_column_names(self.teachers.n_teachers), self.env)
+        return RunMeta(run_id, self.cfg, self.env, self.teachers, step_column_names(self.teachers.n_teachers))
 
     def reached_goal(self, row: int) -> bool:
         """Buffered step ``row`` ended its episode in a goal (not in a FrozenLake hole)."""

@@ -2,9 +2,12 @@
 model given as ``P[s][a] = [(probability, next_state, reward, terminated), ...]`` (Gymnasium's toy-text
 convention, ``env.unwrapped.P``).
 
-The kernel reads the tables; the teachers read the optimal actions and, where the env is a grid, its
-cells. An env without a grid is drawn and zoned as one row of states: cell ``(0, s)`` is state ``s``,
-so every reader that reshapes a table to the grid's ``shape`` works on it unchanged.
+Everything past the environment's builder sees a ``TabularEnv``: the kernel reads its tables, the
+teachers its optimal actions and Q*, the zones its grid (an env without a grid is drawn and zoned as
+one row of states: cell ``(0, s)`` is state ``s``, so every reader that reshapes a table to the
+grid's ``shape`` works on it unchanged), the run's sinks its layout. The maze is one implementation
+(``from_maze``); what only a maze has (walls between cells, the detour around a zone) is its
+``maze``, the env's layout, ``None`` for a model env.
 """
 
 from __future__ import annotations
@@ -44,9 +47,9 @@ class TabularEnv:
     path: list                     # the optimal path as cells, start to goal
     action_names: tuple
     cells: list = field(default_factory=list)   # rows of letters for drawing: S start, G goal, H hole, X never entered
-    maze: Maze | None = None
+    maze: Maze | None = None       # the layout of a maze env (thin walls, zone reports, the recording); None for a model
     stochastic: bool = False
-    q: np.ndarray | None = None    # (S, A) Q* of a model env (value iteration at its gamma), for the error models
+    q: np.ndarray | None = None    # (S, A) Q*: a model env's (its rewards at its gamma); None: in steps, on first use
 
     # ------------------------------------------------------------------ what the teachers and sinks read
     @property
@@ -67,14 +70,32 @@ class TabularEnv:
     def free_states(self) -> np.ndarray:
         return ~self.walls.ravel()
 
-    def optimal_actions(self) -> np.ndarray:
-        return self.opt
-
-    def optimal_path(self) -> list:
-        return self.path
-
     def cell(self, s: int) -> tuple[int, int]:
         return divmod(int(s), self.shape[1])
+
+    @property
+    def grid_name(self) -> str:
+        """What the grid is called in a message: '11x11 maze', '4x12 grid of CliffWalking-v1'."""
+        rows, cols = self.shape
+        return f"{rows}x{cols} maze" if self.maze is not None else f"{rows}x{cols} grid of {self.name}"
+
+    def optimal_q(self) -> np.ndarray:
+        """(S, A) Q*, what the Boltzmann and adversarial teachers read; value iteration (``q_values``).
+
+        A model env's is in its own rewards at agent.gamma (``from_model`` needs it for the expert).
+        Otherwise (the maze) it is in steps, computed here on first use: reward -1 per move,
+        undiscounted, the goal states absorbing at 0, so Q*(s, a) = -(1 + the distance to the goal
+        after the move) and a teacher's ``beta`` is per step. States that reach no goal get a row of 0.
+        """
+        if self.q is None:
+            prob = np.diff(self.p_cum, axis=2, prepend=0.0)
+            prob[np.arange(prob.shape[2])[None, None, :] >= self.n_outcomes[:, :, None]] = 0.0
+            term = self.terminal.copy()
+            term[self.goal_states] = True
+            cost = np.full(prob.shape, -1.0)
+            cost[self.goal_states] = 0.0
+            self.q = q_values(self.next_state, prob, cost, term, gamma=1.0)
+        return self.q
 
     def kernel_tables(self) -> dict:
         """The arrays of kernel.Env that describe the environment (names as in kernel.Env)."""
@@ -181,17 +202,38 @@ class TabularEnv:
 
 def q_values(nxt: np.ndarray, prob: np.ndarray, rew: np.ndarray, term: np.ndarray, gamma: float,
              max_iterations: int = 100_000) -> np.ndarray:
-    """Q* by value iteration: Q(s, a) = sum_m p (r + gamma V(s') [not terminated])."""
+    """Q* by value iteration from V = 0: Q(s, a) = sum_m p (r + gamma V(s') [not terminated]).
+
+    Undiscounted (gamma = 1), a state from which no termination can be reached has no finite value:
+    its V is -inf (an action that may lead there has Q* -inf) and its own row is 0 (no one acts there
+    for a reason: a maze's enclosed wall cells). Iterations stop when no other V moves by more than
+    VALUE_ITERATION_TOL.
+    """
     v = np.zeros(nxt.shape[0])
-    go_on = ~term
+    endless = ~_reaches_termination(nxt, prob, term) if gamma >= 1.0 else np.zeros(nxt.shape[0], bool)
+    v[endless] = -np.inf
+    go_on, possible, settled = ~term, prob > 0, ~endless
     q = np.zeros(nxt.shape[:2])
     for _ in range(max_iterations):
-        q = (prob * (rew + gamma * go_on * v[nxt])).sum(axis=2)
+        future = np.where(go_on, v[nxt], 0.0)
+        q = np.where(possible, prob * (rew + gamma * future), 0.0).sum(axis=2)
         v_new = q.max(axis=1)
-        if np.max(np.abs(v_new - v)) <= VALUE_ITERATION_TOL:
+        if np.max(np.abs(v_new[settled] - v[settled]), initial=0.0) <= VALUE_ITERATION_TOL:
             break
-        v = v_new
+        v[settled] = v_new[settled]
+    q[endless] = 0.0
     return q
+
+
+def _reaches_termination(nxt: np.ndarray, prob: np.ndarray, term: np.ndarray) -> np.ndarray:
+    """(S,) bool: some sequence of possible outcomes leads from the state to a terminating one."""
+    possible = prob > 0
+    reach = (possible & term).any(axis=(1, 2))
+    while True:
+        grown = reach | (possible & reach[nxt]).any(axis=(1, 2))
+        if np.array_equal(grown, reach):
+            return reach
+        reach = grown
 
 
 def _occupied(starts: np.ndarray, nxt: np.ndarray, term: np.ndarray, n_out: np.ndarray) -> np.ndarray:

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.spec.config import TeacherConfig
-from .error_models import ErrorTables, correctness_segments, error_tables, optimal_q
-from tirl_core.env.maze import Maze
 from tirl_core.spec.records import BEHAVIOUR_CODES
+from .error_models import ErrorTables, correctness_segments, error_tables
 from .zones import zone_mask
 
 
@@ -98,7 +98,7 @@ class TeacherTables:
         return correctness_segments(self.errors[k], self.phase_starts[k], erroneous, horizon)
 
 
-def fixed_wrong_actions(maze: Maze, rng: np.random.Generator) -> np.ndarray:
+def fixed_wrong_actions(env: TabularEnv, rng: np.random.Generator) -> np.ndarray:
     """One wrong action per state, drawn uniformly from its non-optimal actions.
 
     Non-optimal includes bumping into a wall: the paper calls any action "different from the
@@ -106,32 +106,31 @@ def fixed_wrong_actions(maze: Maze, rng: np.random.Generator) -> np.ndarray:
     Table-I agent for the 100*size^2 step cut in most episodes; we measured it, see docs/readings.md.)
     A state where every action is optimal gets -1: the teacher gives no instruction there.
     """
-    opt = maze.optimal_actions()
-    wrong = np.full(maze.n_states, -1, dtype=np.int8)
-    for s in range(maze.n_states):
+    opt = env.opt
+    wrong = np.full(env.n_states, -1, dtype=np.int8)
+    for s in range(env.n_states):
         candidates = np.flatnonzero(~opt[s])
         if len(candidates):
             wrong[s] = candidates[rng.integers(len(candidates))]
     return wrong
 
 
-def build_teachers(teachers: list[TeacherConfig], maze: Maze, seed: int) -> TeacherTables:
-    """Resolve teacher configs against a maze into kernel tables; zone errors name the teacher."""
+def build_teachers(teachers: list[TeacherConfig], env: TabularEnv, seed: int) -> TeacherTables:
+    """Resolve teacher configs against an environment into kernel tables; zone errors name the teacher."""
     k_count = len(teachers)
-    zone = np.zeros((k_count, maze.n_states), dtype=bool)
-    wrong = np.zeros((k_count, maze.n_states), dtype=np.int8)
+    zone = np.zeros((k_count, env.n_states), dtype=bool)
+    wrong = np.zeros((k_count, env.n_states), dtype=np.int8)
     geometries, starts, codes, errors = [], [], [], []
-    q = optimal_q(maze) if any(t.error.model in ("boltzmann", "adversarial") for t in teachers) else None
     for k, teacher in enumerate(teachers):
         geo_k = []
         for z, zc in enumerate(teacher.zones):
-            mask, geo = zone_mask(zc, maze, where=f"teachers.{k}.zones.{z}")
+            mask, geo = zone_mask(zc, env, where=f"teachers.{k}.zones.{z}")
             zone[k] |= mask.ravel()
             geo_k.append(geo)
         geometries.append(geo_k)
         rng = np.random.default_rng([seed, 7919, k])
-        wrong[k] = fixed_wrong_actions(maze, rng)
-        errors.append(error_tables(teacher.error, maze, zone[k], wrong[k], q))
+        wrong[k] = fixed_wrong_actions(env, rng)
+        errors.append(error_tables(teacher.error, env, zone[k], wrong[k]))
         wrong[k] = errors[-1].wrong_action   # the erroneous instruction of the fixed modes
         starts.append([p.start_episode for p in teacher.schedule])
         codes.append([BEHAVIOUR_CODES[p.behaviour] for p in teacher.schedule])

@@ -14,9 +14,9 @@ A teacher in an ``erroneous`` schedule phase hands each signal to its error mode
   reliability: the ``trust=oracle`` baseline uses it as trust, the run store keeps it (maze.json) and
   the teachers suite scores the trust model against it.
 
-Q* is computed by value iteration on the maze in units of steps: reward -1 per move, undiscounted,
-0 at the goal, so Q*(s, a) = -(1 + distance to the goal after the move) and ``beta`` is per step.
-Numpy only: the kernel (numba) reads the tables, ``tirl_logging`` stores them.
+Every model reads the environment as a ``TabularEnv``: its states, optimal actions and Q*
+(``TabularEnv.optimal_q``: on the maze in steps, so ``beta`` is per step; on a Gymnasium env in its
+rewards at agent.gamma). Numpy only: the kernel (numba) reads the tables, ``tirl_logging`` stores them.
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.spec.config import ErrorConfig
-from tirl_core.env.maze import Maze
 
 
 @dataclass(frozen=True)
@@ -72,35 +72,7 @@ INSTRUCTION_MODES = ("reading", "fixed", "random", "softmax")   # reading: readi
 FEEDBACK_MODES = ("flip", "sigmoid", "favour", "delay")
 
 
-# ----------------------------------------------------------------------------- Q* by value iteration
-
-def optimal_q(maze) -> np.ndarray:
-    """Q*(s, a) in steps by value iteration: V(s) = max_a (-1 + V(next(s, a))), V(goal) = 0.
-
-    Starts from V = -inf off the goal, so every sweep settles one more ring of distance and the loop
-    ends when nothing changes (at most the longest shortest path). States that cannot reach the goal
-    (walls) keep -inf in V; their Q row is set to 0 (never visited, never used). A Gymnasium env
-    (``tabular.TabularEnv`` without a maze) has its own Q*, in its rewards at agent.gamma.
-    """
-    if not isinstance(maze, Maze):
-        if getattr(maze, "maze", None) is None:
-            return np.asarray(maze.q, dtype=np.float64)
-        maze = maze.maze
-    nxt = maze.transitions()
-    goal = maze.goal_state
-    v = np.full(maze.n_states, -np.inf)
-    v[goal] = 0.0
-    for _ in range(maze.n_states):
-        new = np.max(-1.0 + v[nxt], axis=1)
-        new[goal] = 0.0
-        if np.array_equal(new, v):
-            break
-        v = new
-    q = -1.0 + v[nxt]
-    q[goal] = 0.0
-    q[~np.isfinite(v)] = 0.0
-    return q
-
+# ----------------------------------------------------------------------------- tables from Q*
 
 def boltzmann_tables(q: np.ndarray, opt: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(instruction probabilities (S, 4), P(feedback +1) (S, 4), P(instruction optimal) (S,)).
@@ -169,13 +141,12 @@ class ErrorTables:
         return self.drift is not None and self.drift[0] != self.drift[1]
 
 
-def error_tables(error: ErrorConfig, maze: Maze, zone: np.ndarray, fixed_wrong: np.ndarray,
-                 q: np.ndarray | None = None) -> ErrorTables:
-    """Resolve one teacher's ErrorConfig against the maze: ``zone`` (S,) bool is the union of its
-    zones, ``fixed_wrong`` (S,) its per-state wrong action (teachers.fixed_wrong_actions)."""
+def error_tables(error: ErrorConfig, env: TabularEnv, zone: np.ndarray, fixed_wrong: np.ndarray) -> ErrorTables:
+    """Resolve one teacher's ErrorConfig against the environment: ``zone`` (S,) bool is the union of
+    its zones, ``fixed_wrong`` (S,) its per-state wrong action (behaviours.fixed_wrong_actions)."""
     from tirl_core.spec.records import error_label
-    n_s = maze.n_states
-    opt = maze.optimal_actions()
+    n_s = env.n_states
+    opt = env.opt
     has_opt = opt.any(axis=1)
     zone_f = zone.astype(np.float64)
     scope = zone_f if error.scope == "zones" else np.ones(n_s)
@@ -197,8 +168,7 @@ def error_tables(error: ErrorConfig, maze: Maze, zone: np.ndarray, fixed_wrong: 
     elif model == "drift":
         charge, drift = scope, (error.start, error.end, error.episodes)
     elif model == "boltzmann":
-        q = optimal_q(maze) if q is None else q
-        probs, fb_pos, correct = boltzmann_tables(q, opt, error.beta)
+        probs, fb_pos, correct = boltzmann_tables(env.optimal_q(), opt, error.beta)
         charge, instruction_mode, feedback_mode = scope, "softmax", "sigmoid"
         wrong_if = 1.0 - correct
     elif model == "biased":
@@ -207,9 +177,8 @@ def error_tables(error: ErrorConfig, maze: Maze, zone: np.ndarray, fixed_wrong: 
         instruction_mode, feedback_mode = "fixed", "favour"
         wrong_if = np.where(has_opt & ~opt[:, error.action], 1.0, 0.0)
     elif model == "adversarial":
-        q = optimal_q(maze) if q is None else q
         charge, instruction_mode = scope, "fixed"
-        wrong_action = worst_actions(q)
+        wrong_action = worst_actions(env.optimal_q())
         wrong_if = np.where(has_opt & ~opt[np.arange(n_s), wrong_action], 1.0, 0.0)
     elif model == "delayed":
         charge, feedback_mode, delay = scope, "delay", error.delay

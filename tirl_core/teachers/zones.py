@@ -1,4 +1,5 @@
-"""Where a teacher's erroneous zones lie: a zone config resolved against a maze into a cell mask.
+"""Where a teacher's erroneous zones lie: a zone config resolved against an environment into a cell
+mask (its grid, or one row of states for an env without a grid).
 
 Geometry only (no teacher behaviour): the engine's teacher tables (``teachers.build_teachers``) and
 the dashboard's zone editor resolve zones with this one function, so both see the same cells.
@@ -8,18 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from tirl_core.env.tabular import TabularEnv
 from tirl_core.spec.config import ConfigError, ZoneConfig
-from tirl_core.env.maze import Maze
 
 
-def zone_mask(zone: ZoneConfig, maze: Maze, where: str = "zone") -> tuple[np.ndarray, dict]:
-    """Boolean cell mask of one zone and its resolved geometry (for logging and drawing).
-
-    ``maze`` is a Maze or a tabular.TabularEnv (a Gymnasium env: its grid, or one row of states).
-    """
-    n_rows, n_cols = maze.walls.shape
+def zone_mask(zone: ZoneConfig, env: TabularEnv, where: str = "zone") -> tuple[np.ndarray, dict]:
+    """Boolean (rows, cols) cell mask of one zone and its resolved geometry (for logging and drawing)."""
+    n_rows, n_cols = env.shape
     n = min(n_rows, n_cols)
-    grid = f"{n_rows}x{n_cols} maze" if isinstance(maze, Maze) else f"{n_rows}x{n_cols} grid of {maze.name}"
+    grid = env.grid_name
     mask = np.zeros((n_rows, n_cols), dtype=bool)
     if zone.kind == "states":
         for i, s in enumerate(zone.states):
@@ -27,14 +25,14 @@ def zone_mask(zone: ZoneConfig, maze: Maze, where: str = "zone") -> tuple[np.nda
                 raise ConfigError(f"{where}.states.{i}={s!r}: a state is an index in 0..{n_rows * n_cols - 1}")
             mask.ravel()[s] = True
         geometry = {"kind": "states", "states": sorted({int(s) for s in zone.states})}
-    elif not getattr(maze, "has_grid", True):
+    elif not env.has_grid:
         if zone.kind != "square" or zone.row >= 0 or zone.col >= 0:
-            raise ConfigError(f"{where}: {maze.name} has no grid: give its zone as kind = 'states' "
+            raise ConfigError(f"{where}: {env.name} has no grid: give its zone as kind = 'states' "
                               "(or a square placed on the optimal path, row = col = -1)")
         # A square on the path becomes the states within edge // 2 moves of the path state there.
-        path = maze.optimal_path()
+        path = env.path
         centre = path[min(len(path) - 1, int(round(zone.path_fraction * (len(path) - 1))))][1]
-        mask[0] = maze.neighbourhood(centre, zone.edge // 2)
+        mask[0] = env.neighbourhood(centre, zone.edge // 2)
         geometry = {"kind": "states", "states": np.flatnonzero(mask[0]).tolist(), "centre": int(centre),
                     "radius": zone.edge // 2}
     elif zone.kind == "square":
@@ -43,7 +41,7 @@ def zone_mask(zone: ZoneConfig, maze: Maze, where: str = "zone") -> tuple[np.nda
             raise ConfigError(f"{where}: edge {edge} is larger than the {grid}")
         row, col = zone.row, zone.col
         if row < 0 or col < 0:
-            path = maze.optimal_path()
+            path = env.path
             pr, pc = path[min(len(path) - 1, int(round(zone.path_fraction * (len(path) - 1))))]
             row = int(np.clip(pr - edge // 2, 0, n_rows - edge)) if zone.row < 0 else row
             col = int(np.clip(pc - edge // 2, 0, n_cols - edge)) if zone.col < 0 else col
@@ -67,6 +65,6 @@ def zone_mask(zone: ZoneConfig, maze: Maze, where: str = "zone") -> tuple[np.nda
                 raise ConfigError(f"{where}.cells.{i}={cell!r} is outside the {grid}")
             mask[r, c] = True
         geometry = {"kind": "mask", "cells": [list(c) for c in zone.cells]}
-    if not (mask & ~maze.walls).any():
+    if not (mask & ~env.walls).any():
         raise ConfigError(f"{where}: the zone covers only wall cells (or states the agent never acts in)")
     return mask, geometry
