@@ -48,7 +48,7 @@ def measure(fraction: float, sparsity: float, seeds: range) -> dict:
         early = steps["episode"] < 10
         held = int(steps["in_zone_t0"][early].sum())
         last = sink.episodes[-1]
-        path_states = np.array([maze.state(r, c) for r, c in sink.meta.optimal_path])
+        path_states = np.array([maze.state(r, c) for r, c in sink.meta.env.path])
         v_in = float(last.v[zone].mean())
         v_out = float(last.v[path_states[~zone[path_states]]].mean())
         cells, reached = greedy_cells(last.policy, maze.transitions(), maze.start_state, maze.goal_state)

@@ -205,35 +205,48 @@ def q_values(nxt: np.ndarray, prob: np.ndarray, rew: np.ndarray, term: np.ndarra
     """Q* by value iteration from V = 0: Q(s, a) = sum_m p (r + gamma V(s') [not terminated]).
 
     Undiscounted (gamma = 1), a state from which no termination can be reached has no finite value:
-    its V is -inf (an action that may lead there has Q* -inf) and its own row is 0 (no one acts there
-    for a reason: a maze's enclosed wall cells). Iterations stop when no other V moves by more than
-    VALUE_ITERATION_TOL.
+    an action that may lead there has Q* -inf, and the state's own row is 0 (no one acts there: a
+    maze's walled-in cells). Iterations stop when no V moves by more than VALUE_ITERATION_TOL.
     """
-    v = np.zeros(nxt.shape[0])
-    endless = ~_reaches_termination(nxt, prob, term) if gamma >= 1.0 else np.zeros(nxt.shape[0], bool)
-    v[endless] = -np.inf
-    go_on, possible, settled = ~term, prob > 0, ~endless
+    n_s = nxt.shape[0]
+    go_on = ~term
+    endless = ~_reaches_termination(nxt, prob, term) if gamma >= 1.0 else np.zeros(n_s, dtype=bool)
+    into_endless = (prob > 0) & go_on & endless[nxt]
+    into_endless = into_endless.any(axis=2)
+    discount = gamma * go_on                   # (S, A, M): gamma where the episode goes on, else 0
+    v = np.zeros(n_s)
     q = np.zeros(nxt.shape[:2])
     for _ in range(max_iterations):
-        future = np.where(go_on, v[nxt], 0.0)
-        q = np.where(possible, prob * (rew + gamma * future), 0.0).sum(axis=2)
+        q = (prob * (rew + discount * v[nxt])).sum(axis=2)
+        q[into_endless] = -np.inf
         v_new = q.max(axis=1)
-        if np.max(np.abs(v_new[settled] - v[settled]), initial=0.0) <= VALUE_ITERATION_TOL:
+        v_new[endless] = 0.0                   # never read: every move into it is -inf above
+        if np.max(np.abs(v_new - v)) <= VALUE_ITERATION_TOL:
             break
-        v[settled] = v_new[settled]
+        v = v_new
     q[endless] = 0.0
     return q
 
 
 def _reaches_termination(nxt: np.ndarray, prob: np.ndarray, term: np.ndarray) -> np.ndarray:
-    """(S,) bool: some sequence of possible outcomes leads from the state to a terminating one."""
+    """(S,) bool: some sequence of possible outcomes leads from the state to a terminating one
+    (a breadth-first search back from the terminating outcomes)."""
     possible = prob > 0
     reach = (possible & term).any(axis=(1, 2))
-    while True:
-        grown = reach | (possible & reach[nxt]).any(axis=(1, 2))
-        if np.array_equal(grown, reach):
-            return reach
-        reach = grown
+    src, a, m = np.nonzero(possible & ~term)
+    dst = nxt[src, a, m]
+    order = np.argsort(dst, kind="stable")
+    preds = src[order].tolist()                 # plain lists: the loop below is Python
+    bounds = np.searchsorted(dst[order], np.arange(nxt.shape[0] + 1)).tolist()
+    seen = reach.tolist()
+    queue = deque(np.flatnonzero(reach).tolist())
+    while queue:
+        s = queue.popleft()
+        for p in preds[bounds[s]:bounds[s + 1]]:
+            if not seen[p]:
+                seen[p] = True
+                queue.append(p)
+    return np.array(seen, dtype=bool)
 
 
 def _occupied(starts: np.ndarray, nxt: np.ndarray, term: np.ndarray, n_out: np.ndarray) -> np.ndarray:
