@@ -75,7 +75,7 @@ FEEDBACK_MODES = ("flip", "sigmoid", "favour", "delay")
 # ----------------------------------------------------------------------------- tables from Q*
 
 def boltzmann_tables(q: np.ndarray, opt: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(instruction probabilities (S, 4), P(feedback +1) (S, 4), P(instruction optimal) (S,)).
+    """(instruction probabilities (S, A), P(feedback +1) (S, A), P(instruction optimal) (S,)).
 
     Instructions: softmax(beta Q*(s, .)). Feedback: sigmoid(beta (Q*(s, a) - m(s))) with m(s) halfway
     between the optimal and the best non-optimal value, so at beta -> infinity an optimal action gets +1
@@ -99,8 +99,8 @@ def boltzmann_tables(q: np.ndarray, opt: np.ndarray, beta: float) -> tuple[np.nd
 
 
 def worst_actions(q: np.ndarray) -> np.ndarray:
-    """The adversary's action per state: the lowest Q* (the largest distance to the goal after the
-    move); ties go to the first action in action order."""
+    """The adversary's action per state: the lowest Q* (on the maze, the largest distance to the goal
+    after the move); ties go to the first action in action order."""
     return np.argmin(q, axis=1).astype(np.int8)
 
 
