@@ -2,9 +2,12 @@
 model given as ``P[s][a] = [(probability, next_state, reward, terminated), ...]`` (Gymnasium's toy-text
 convention, ``env.unwrapped.P``).
 
-The kernel reads the tables; the teachers read the optimal actions and, where the env is a grid, its
-cells. An env without a grid is drawn and zoned as one row of states: cell ``(0, s)`` is state ``s``,
-so every reader that reshapes a table to the grid's ``shape`` works on it unchanged.
+Everything past the environment's builder sees a ``TabularEnv``: the kernel reads its tables, the
+teachers its optimal actions and Q*, the zones its grid (an env without a grid is drawn and zoned as
+one row of states: cell ``(0, s)`` is state ``s``, so every reader that reshapes a table to the
+grid's ``shape`` works on it unchanged), the run's sinks its layout. The maze is one implementation
+(``from_maze``); what only a maze has (walls between cells, the detour around a zone) is its
+``maze``, the env's layout, ``None`` for a model env.
 """
 
 from __future__ import annotations
@@ -44,9 +47,9 @@ class TabularEnv:
     path: list                     # the optimal path as cells, start to goal
     action_names: tuple
     cells: list = field(default_factory=list)   # rows of letters for drawing: S start, G goal, H hole, X never entered
-    maze: Maze | None = None
+    maze: Maze | None = None       # the layout of a maze env (thin walls, zone reports, the recording); None for a model
     stochastic: bool = False
-    q: np.ndarray | None = None    # (S, A) Q* of a model env (value iteration at its gamma), for the error models
+    q: np.ndarray | None = None    # (S, A) Q*: a model env's (its rewards at its gamma); None: in steps, on first use
 
     # ------------------------------------------------------------------ what the teachers and sinks read
     @property
@@ -67,14 +70,32 @@ class TabularEnv:
     def free_states(self) -> np.ndarray:
         return ~self.walls.ravel()
 
-    def optimal_actions(self) -> np.ndarray:
-        return self.opt
-
-    def optimal_path(self) -> list:
-        return self.path
-
     def cell(self, s: int) -> tuple[int, int]:
         return divmod(int(s), self.shape[1])
+
+    @property
+    def grid_name(self) -> str:
+        """What the grid is called in a message: '11x11 maze', '4x12 grid of CliffWalking-v1'."""
+        rows, cols = self.shape
+        return f"{rows}x{cols} maze" if self.maze is not None else f"{rows}x{cols} grid of {self.name}"
+
+    def optimal_q(self) -> np.ndarray:
+        """(S, A) Q*, what the Boltzmann and adversarial teachers read; value iteration (``q_values``).
+
+        A model env's is in its own rewards at agent.gamma (``from_model`` needs it for the expert).
+        Otherwise (the maze) it is in steps, computed here on first use: reward -1 per move,
+        undiscounted, the goal states absorbing at 0, so Q*(s, a) = -(1 + the distance to the goal
+        after the move) and a teacher's ``beta`` is per step. States that reach no goal get a row of 0.
+        """
+        if self.q is None:
+            prob = np.diff(self.p_cum, axis=2, prepend=0.0)
+            prob[np.arange(prob.shape[2])[None, None, :] >= self.n_outcomes[:, :, None]] = 0.0
+            term = self.terminal.copy()
+            term[self.goal_states] = True
+            cost = np.full(prob.shape, -1.0)
+            cost[self.goal_states] = 0.0
+            self.q = q_values(self.next_state, prob, cost, term, gamma=1.0)
+        return self.q
 
     def kernel_tables(self) -> dict:
         """The arrays of kernel.Env that describe the environment (names as in kernel.Env)."""
@@ -181,17 +202,51 @@ class TabularEnv:
 
 def q_values(nxt: np.ndarray, prob: np.ndarray, rew: np.ndarray, term: np.ndarray, gamma: float,
              max_iterations: int = 100_000) -> np.ndarray:
-    """Q* by value iteration: Q(s, a) = sum_m p (r + gamma V(s') [not terminated])."""
-    v = np.zeros(nxt.shape[0])
+    """Q* by value iteration from V = 0: Q(s, a) = sum_m p (r + gamma V(s') [not terminated]).
+
+    Undiscounted (gamma = 1), a state from which no termination can be reached has no finite value:
+    an action that may lead there has Q* -inf, and the state's own row is 0 (no one acts there: a
+    maze's walled-in cells). Iterations stop when no V moves by more than VALUE_ITERATION_TOL.
+    """
+    n_s = nxt.shape[0]
     go_on = ~term
+    endless = ~_reaches_termination(nxt, prob, term) if gamma >= 1.0 else np.zeros(n_s, dtype=bool)
+    into_endless = (prob > 0) & go_on & endless[nxt]
+    into_endless = into_endless.any(axis=2)
+    discount = gamma * go_on                   # (S, A, M): gamma where the episode goes on, else 0
+    v = np.zeros(n_s)
     q = np.zeros(nxt.shape[:2])
     for _ in range(max_iterations):
-        q = (prob * (rew + gamma * go_on * v[nxt])).sum(axis=2)
+        q = (prob * (rew + discount * v[nxt])).sum(axis=2)
+        q[into_endless] = -np.inf
         v_new = q.max(axis=1)
+        v_new[endless] = 0.0                   # never read: every move into it is -inf above
         if np.max(np.abs(v_new - v)) <= VALUE_ITERATION_TOL:
             break
         v = v_new
+    q[endless] = 0.0
     return q
+
+
+def _reaches_termination(nxt: np.ndarray, prob: np.ndarray, term: np.ndarray) -> np.ndarray:
+    """(S,) bool: some sequence of possible outcomes leads from the state to a terminating one
+    (a breadth-first search back from the terminating outcomes)."""
+    possible = prob > 0
+    reach = (possible & term).any(axis=(1, 2))
+    src, a, m = np.nonzero(possible & ~term)
+    dst = nxt[src, a, m]
+    order = np.argsort(dst, kind="stable")
+    preds = src[order].tolist()                 # plain lists: the loop below is Python
+    bounds = np.searchsorted(dst[order], np.arange(nxt.shape[0] + 1)).tolist()
+    seen = reach.tolist()
+    queue = deque(np.flatnonzero(reach).tolist())
+    while queue:
+        s = queue.popleft()
+        for p in preds[bounds[s]:bounds[s + 1]]:
+            if not seen[p]:
+                seen[p] = True
+                queue.append(p)
+    return np.array(seen, dtype=bool)
 
 
 def _occupied(starts: np.ndarray, nxt: np.ndarray, term: np.ndarray, n_out: np.ndarray) -> np.ndarray:
