@@ -20,7 +20,7 @@ from tirl_core.spec.records import variant_order
 
 from . import figures, stats
 from . import markdown as md
-from .claims import CLAIMS, EXPERIMENTS, Context, claim_measurements, claim_verdicts
+from .claims import CLAIMS, EXPERIMENTS, Context, claim_measurements, claim_verdicts, exp3
 from .claims.exp2 import swap_of
 from .markdown import pick_run
 from .placement import placement_section
@@ -123,7 +123,41 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
                                 "the episode. Dark: walls; magenta: the optimal path; box: the teacher's erroneous "
                                 "zone; red = low trust, green = high."}
     out.update(_reading_figures(ctx, report_dir))
+    out.update(_trust_detection_figure(ctx, report_dir))
     return out
+
+
+def _trust_detection_figure(ctx: Context, report_dir: Path) -> dict[str, dict]:
+    """Fig 6b: per Exp 3 run group (reading x sparsity), final trust on the final greedy route's cells
+    inside and outside the zone, beside its Exp 1 control (exp3.route_trust)."""
+    m = ctx.metrics.filter((pl.col("experiment") == "exp3") & (pl.col("sparsity") > 0))
+    rows = []
+    for variant in [v for v in variant_order() if v in set(m["variant"].to_list())]:
+        for s in sorted(m.filter(pl.col("variant") == variant)["sparsity"].unique().to_list()):
+            ids = m.filter((pl.col("variant") == variant) & (pl.col("sparsity") == s))["run_id"].to_list()
+            trust = exp3.route_trust(ctx, variant, s, ids)
+            for (who,), grp in sorted(trust.group_by("who"), key=lambda kv: kv[0][0] != "Exp 3"):
+                for col, where in (("trust_route_in", "inside the zone"), ("trust_route_out", "outside the zone")):
+                    v = grp[col].drop_nulls().to_numpy()
+                    if not len(v):
+                        continue
+                    key = {"reading": variant, "sparsity": f"{s:g}", "who": who, "where": where}
+                    rows += [{**key, "kind": "run", "value": float(x), "lo": None, "hi": None} for x in v]
+                    c, lo, hi = stats.mean_ci(v)
+                    rows.append({**key, "kind": "mean", "value": c, "lo": lo, "hi": hi})
+    name = "fig6b_exp3_trust_detection"
+    if not rows:
+        return {name: {"files": [], "caption": "no Exp 3 runs with a teacher in the store"}}
+    threshold = float(m["tthr"].drop_nulls().mean())
+    chart = figures.trust_detection_chart(pl.DataFrame(rows), threshold, title="Fig 6b. Exp 3 against Exp 1: final "
+                                          "trust on the final greedy route's cells, inside and outside the zone")
+    return {name: {"files": figures.save_chart(chart, report_dir / name),
+                   "caption": "Fig 6b: per Exp 3 run group (reading × sparsity), the trust in the teacher at the end "
+                              "of the last episode on the cells of the final actor's greedy route, inside the Exp 3 "
+                              "zone (red) and outside it (blue), beside the Exp 1 control (expert teacher, same "
+                              "sparsity and seeds, measured on the same zone): a dot per run, the mean with its 95% "
+                              f"bootstrap CI, the trust threshold Tthr = {threshold:g} dashed (the paper's Figs 5c, 6 "
+                              "and 7: very low trust where the route crosses the zone, high elsewhere)."}}
 
 
 def _reading_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:

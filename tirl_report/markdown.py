@@ -31,7 +31,7 @@ def template(name: str, **values) -> str:
 def method_section() -> str:
     return template("method.md", N_BOOT=stats.N_BOOT, BOOT_SEED=stats.BOOT_SEED, RECOVERY_MAX=exp2.RECOVERY_MAX,
                     FINAL_TOL=FINAL_TOL, SAME_TOL=exp2.SAME_TOL, DROP_MIN=exp2.DROP_MIN,
-                    AVOID_FACTOR=exp3.AVOID_FACTOR)
+                    AVOID_FACTOR=exp3.AVOID_FACTOR, N_PERM=stats.N_PERM, ALPHA=stats.ALPHA)
 
 
 def protocol_section() -> str:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import re
+import zlib
+from dataclasses import dataclass
 
 import numpy as np
 import polars as pl
@@ -302,3 +304,190 @@ def trajectory_summary(cells: pl.DataFrame, runs: pl.DataFrame, n_teachers: int)
                  pl.col(z).sum().cast(pl.Int64).alias(f"traj_own_cells_t{k}"),
                  in_other.sum().cast(pl.Int64).alias(f"traj_other_cells_t{k}")]
     return cells.group_by(keys).agg(aggs).sort(keys)
+
+
+# ----------------------------------------------------------------------------- E3.avoids: a run's routes on a zone
+#
+# "The agent's policy avoided the teacher's erroneous zone (and is therefore not optimal)": measured on
+# the routes a run takes at its end, on a zone that need not be the run's own: an Exp 1 run (an expert
+# teacher) is measured on the Exp 3 zone of the same maze, the control. A route is the cells the agent
+# occupies from the start to the goal, the goal included; a route that does not reach the goal avoids
+# nothing and is only counted as tried.
+
+GREEDY = "final actor, greedy"                  # the argmax route of the last episode's actor (greedy_path)
+LAST_EPISODE = "last episode"                   # the last episode's trajectory, teacher present (Fig 6)
+STREAK = "last success streak"                  # every episode of the successes that end training
+ROLLOUT = "final actor, stochastic rollouts"    # teacher-free episodes drawn from the final actor's pi
+ROUTE_SOURCES = (GREEDY, LAST_EPISODE, STREAK, ROLLOUT)
+ROLLOUTS = 20                # teacher-free stochastic rollouts of the final actor per run
+ROLLOUT_SEED = 20240         # the rollouts' generator: seeded per run from this and the run id
+ROUTE_SCHEMA = {"run_id": pl.String, "source": pl.String, "routes": pl.Int64, "reached": pl.Float64,
+                "zone_share": pl.Float64, "zone_route_share": pl.Float64, "moves": pl.Float64}
+ZONE_FACTS_SCHEMA = {"run_id": pl.String, "v_zone_route": pl.Float64, "v_before_zone": pl.Float64,
+                     "trust_route_in": pl.Float64, "trust_route_out": pl.Float64}
+
+
+def zone_route(optimal_path: list, zone: np.ndarray) -> np.ndarray:
+    """(n, n) bool: the optimal path's cells inside the zone (the stretch of the best route on which
+    the erroneous teacher misleads)."""
+    out = np.zeros(np.shape(zone), dtype=bool)
+    for r, c in optimal_path:
+        out[r, c] = bool(zone[r, c])
+    return out
+
+
+def cells_before_zone(optimal_path: list, zone: np.ndarray) -> list:
+    """The optimal path's cells just before it first enters the zone, as many as it has inside the
+    zone (fewer if it enters sooner): each is farther from the goal than the zone's path cells, so a
+    critic that has learned the maze values them *below* those (the control), a critic that holds the
+    zone low values them above (the paper's dip)."""
+    inside = [i for i, (r, c) in enumerate(optimal_path) if zone[r, c]]
+    if not inside:
+        return []
+    first = inside[0]
+    return list(optimal_path[max(0, first - len(inside)):first])
+
+
+def route_measures(states: np.ndarray, zone: np.ndarray, route: np.ndarray) -> tuple[float, float]:
+    """(zone share, zone-route share) of one route given as the states it visits (repeats allowed):
+    the fraction of its distinct cells inside the zone, and the fraction of the zone's optimal-path
+    cells (``zone_route``) it visits."""
+    cells = np.unique(np.asarray(states, dtype=np.int64))
+    z, r = np.asarray(zone, dtype=bool).ravel(), np.asarray(route, dtype=bool).ravel()
+    n_route = int(r.sum())
+    return (float(z[cells].mean()) if len(cells) else float("nan"),
+            float(r[cells].sum() / n_route) if n_route else float("nan"))
+
+
+def policy_rollouts(policy: np.ndarray, nxt: np.ndarray, start: int, goal: int, n: int, max_steps: int,
+                    rng: np.random.Generator) -> list[tuple[np.ndarray, int]]:
+    """``n`` teacher-free episodes of a stored actor: from ``start`` an action drawn from pi(.|s)
+    (``policy``: (S, 4) probabilities, as the kernel draws it) and the maze's move (``nxt``: (S, 4)),
+    until the goal or ``max_steps`` moves. Returns (visited states, moves) of the rollouts that
+    reached the goal."""
+    cum = np.cumsum(np.asarray(policy, dtype=np.float64), axis=1)
+    cum /= cum[:, -1:]
+    state = np.full(n, start, dtype=np.int64)
+    visited = np.zeros((n, len(nxt)), dtype=bool)
+    visited[:, start] = True
+    moves = np.zeros(n, dtype=np.int64)
+    active = state != goal
+    for _ in range(max_steps):
+        idx = np.flatnonzero(active)
+        if not len(idx):
+            break
+        action = np.minimum((rng.random(len(idx))[:, None] >= cum[state[idx]]).sum(axis=1), nxt.shape[1] - 1)
+        state[idx] = nxt[state[idx], action]
+        visited[idx, state[idx]] = True
+        moves[idx] += 1
+        active[idx] = state[idx] != goal
+    return [(np.flatnonzero(visited[i]), int(moves[i])) for i in np.flatnonzero(state == goal)]
+
+
+def last_streak_start(success: np.ndarray) -> int | None:
+    """Position of the first episode of the successes that end the run; None when the last failed."""
+    success = np.asarray(success, dtype=bool)
+    if not len(success) or not success[-1]:
+        return None
+    failed = np.flatnonzero(~success)
+    return int(failed[-1] + 1) if len(failed) else 0
+
+
+@dataclass
+class RunEnd:
+    """What a run ends with, to measure on any zone of its maze (``route_rows``, ``zone_facts``):
+    per source the routes that reached the goal (visited states, moves) and how many were tried, the
+    greedy path (reached or not), and the critic V and trust in teacher 0 at the end of its last
+    episode ((n, n); trust None without a teacher)."""
+
+    run_id: str
+    routes: dict
+    tried: dict
+    greedy: list
+    greedy_reached: bool
+    v: np.ndarray
+    trust: np.ndarray | None
+    optimal_path: list
+
+
+def run_end(store, run_id: str, episodes: pl.DataFrame, doc: dict) -> RunEnd:
+    """``RunEnd`` of one run from the store. ``episodes``: its episode, success (and reached_goal)
+    rows sorted by episode; ``doc``: its maze document (``Store.maze``)."""
+    from tirl_core.env.maze import Maze
+    maze = Maze(doc["walls"], tuple(doc["start"]), tuple(doc["goal"]), doc["east"], doc["south"])
+    n = maze.size
+    last = int(episodes["episode"][-1])
+    policy = store.policy(run_id, last)
+    path, reached = greedy_path(policy, doc["walls"], doc["start"], doc["goal"], doc["east"], doc["south"])
+    routes = {GREEDY: [(np.array([maze.state(r, c) for r, c in path]), len(path) - 1)] if reached else []}
+    tried = {GREEDY: 1}
+
+    start = last_streak_start(episodes["success"].to_numpy())
+    first = last if start is None else int(episodes["episode"][start])
+    steps = (store.steps([run_id], sort=False).filter(pl.col("episode") >= first)
+             .select("episode", "step", "state", "next_state").collect().sort("episode", "step"))
+    trajectories = {int(e): (np.append(g["state"].to_numpy(), g["next_state"][-1]), g.height)
+                    for (e,), g in steps.group_by("episode")}
+    last_reached = bool(episodes["reached_goal" if "reached_goal" in episodes.columns else "success"][-1])
+    routes[LAST_EPISODE] = [trajectories[last]] if last_reached and last in trajectories else []
+    tried[LAST_EPISODE] = 1
+    streak = [] if start is None else [int(e) for e in episodes["episode"][start:].to_list()]
+    routes[STREAK] = [trajectories[e] for e in streak if e in trajectories]
+    tried[STREAK] = len(streak)
+
+    rng = np.random.default_rng([ROLLOUT_SEED, zlib.crc32(run_id.encode())])
+    routes[ROLLOUT] = policy_rollouts(policy.reshape(n * n, -1), maze.transitions(), maze.start_state,
+                                      maze.goal_state, ROLLOUTS, n * n, rng)
+    tried[ROLLOUT] = ROLLOUTS
+    trust = store.trust_map(run_id, last, 0).astype(np.float64) if doc["teachers"] else None
+    return RunEnd(run_id, routes, tried, path, reached, store.v_map(run_id, last).astype(np.float64), trust,
+                  [(int(r), int(c)) for r, c in doc["optimal_path"]])
+
+
+def run_ends(store, runs: pl.DataFrame, episodes: pl.DataFrame, mazes) -> dict[str, RunEnd]:
+    """run_id -> ``RunEnd`` for every run of ``runs`` (``episodes``: ``episode_table`` rows covering
+    them; ``mazes``: run_id -> maze document, e.g. a ``MazeCache``)."""
+    parts = episodes.partition_by("run_id", as_dict=True)
+    out = {}
+    with store.listed_once():        # a few map reads per run: list the store's folders once
+        for rid in runs["run_id"].to_list():
+            eps = parts.get((rid,))
+            if eps is not None and eps.height:
+                out[rid] = run_end(store, rid, eps.sort("episode"), mazes(rid))
+    return out
+
+
+def route_rows(end: RunEnd, zone: np.ndarray) -> list[dict]:
+    """``ROUTE_SCHEMA`` rows of one run on ``zone``, one per source: the means over the routes that
+    reached the goal of their zone share, zone-route share and moves, and the share that reached it."""
+    zone = np.asarray(zone, dtype=bool)
+    route = zone_route(end.optimal_path, zone)
+    rows = []
+    for source in ROUTE_SOURCES:
+        done = end.routes.get(source, [])
+        m = np.array([(*route_measures(states, zone, route), moves) for states, moves in done], dtype=float)
+        mean = m.mean(axis=0) if len(m) else np.full(3, np.nan)
+        tried = end.tried.get(source, 0)
+        rows.append({"run_id": end.run_id, "source": source, "routes": tried,
+                     "reached": len(done) / tried if tried else float("nan"),
+                     "zone_share": mean[0], "zone_route_share": mean[1], "moves": mean[2]})
+    return rows
+
+
+def zone_facts(end: RunEnd, zone: np.ndarray) -> dict:
+    """The ``ZONE_FACTS_SCHEMA`` row of one run on ``zone``: the critic's V at the end on the zone's
+    optimal-path cells and on the path cells just before the zone (``cells_before_zone``), and the
+    final trust in teacher 0 on the final greedy path's cells inside and outside the zone (paths
+    that reach the goal)."""
+    zone = np.asarray(zone, dtype=bool)
+    route = zone_route(end.optimal_path, zone)
+    before = cells_before_zone(end.optimal_path, zone)
+    facts = {"run_id": end.run_id, "v_zone_route": float(end.v[route].mean()) if route.any() else None,
+             "v_before_zone": float(np.mean([end.v[rc] for rc in before])) if before else None,
+             "trust_route_in": None, "trust_route_out": None}
+    if end.trust is not None and end.greedy_reached:
+        on = np.array([zone[rc] for rc in end.greedy], dtype=bool)
+        values = np.array([end.trust[rc] for rc in end.greedy])
+        facts.update(trust_route_in=float(values[on].mean()) if on.any() else None,
+                     trust_route_out=float(values[~on].mean()) if (~on).any() else None)
+    return facts

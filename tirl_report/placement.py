@@ -1,8 +1,10 @@
-"""Where Exp 3's zone sits and whether the final policy avoids it (E3.avoids): a report section.
+"""Where Exp 3's zone sits, whether the final policy avoids it and what the critic holds there
+(E3.avoids): a report section.
 
 Reads the paper-reading Exp 3 runs at the placement sparsity (the preset's zone, halfway along the
 optimal path) and the ``exp3-placement`` runs of ``tirl reproduce`` (the same zone at other
-fractions of the path), one row per placement.
+fractions of the path), one row per placement, each beside the Exp 1 control (paper reading, same
+sparsity and seeds) measured on that placement's zone.
 """
 
 from __future__ import annotations
@@ -12,7 +14,8 @@ import polars as pl
 
 from tirl_core.spec.records import PLACEMENT_EXPERIMENT, PLACEMENT_SPARSITY
 
-from .claims.exp3 import AVOID_FACTOR
+from .claims.exp3 import control_runs, group_zone, zone_frames
+from .metrics import GREEDY
 from .stats import mean_ci
 
 FRACTION = "teachers.0.zones.0.path_fraction"
@@ -26,6 +29,10 @@ def _ci(values, fmt: str = ".3f") -> str:
     return f"{m:{fmt}} [{lo:{fmt}}, {hi:{fmt}}]" if len(v) > 1 else f"{m:{fmt}}"
 
 
+def _greedy(frame: pl.DataFrame, column: str) -> list:
+    return frame.filter(pl.col("source") == GREEDY)[column].to_list()
+
+
 def placement_rows(ctx) -> list[dict]:
     m = ctx.metrics
     if m.height == 0 or FRACTION not in ctx.runs.columns:
@@ -36,20 +43,29 @@ def placement_rows(ctx) -> list[dict]:
         & pl.col("experiment").is_in(["exp3", PLACEMENT_EXPERIMENT]))
     rows = []
     for (fraction,), grp in sorted(m.group_by("fraction"), key=lambda kv: kv[0][0] or 0):
-        doc = ctx.mazes(grp["run_id"][0])
-        report = (doc["teachers"][0].get("zone_report") or {}) if doc["teachers"] else {}
-        opt_share = float(grp["opt_zone_frac"].drop_nulls().mean() or np.nan)
-        reached = grp.filter(pl.col("greedy_reaches_goal").fill_null(False))
-        shares = reached["greedy_zone_frac"].cast(pl.Float64).to_numpy()
+        ids = grp["run_id"].to_list()
+        doc = ctx.mazes(ids[0])
+        zone = group_zone(ctx, ids)
+        if zone is None:
+            continue
+        report = doc["teachers"][0].get("zone_report") or {}
+        ctrl_ids, _ = control_runs(ctx, "paper", PLACEMENT_SPARSITY, grp["seed"].to_list(), doc)
+        r3, f3 = zone_frames(ctx, ids, zone)
+        r1, f1 = zone_frames(ctx, ctrl_ids, zone)
+        dip = f3.drop_nulls(["v_zone_route", "v_before_zone"])
         rows.append({
             "fraction": fraction, "runs": grp.height, "path_cells": report.get("path_cells"),
             "detour": report.get("detour_cost"),
             "converged": int(grp["converged"].fill_null(False).sum()),
             "trapped": int((grp["outcome"] == "trapped").sum()),
             "early": _ci(grp["early_zone_steps"].cast(pl.Float64).to_list(), ",.0f") if "early_zone_steps" in grp.columns else "–",
-            "v_zone": _ci(grp["v_zone"].to_list()), "v_same": _ci(grp["v_same_distance"].to_list()),
-            "greedy_share": _ci(shares.tolist()), "opt_share": opt_share,
-            "avoids": int(np.sum(shares <= AVOID_FACTOR * opt_share)), "reached": reached.height,
+            "share": _ci(_greedy(r3, "zone_share")), "share_e1": _ci(_greedy(r1, "zone_share")),
+            "route": _ci(_greedy(r3, "zone_route_share")), "route_e1": _ci(_greedy(r1, "zone_route_share")),
+            "moves": _ci(_greedy(r3, "moves"), ".0f"), "moves_e1": _ci(_greedy(r1, "moves"), ".0f"),
+            "v_route": _ci(f3["v_zone_route"].to_list()), "v_route_e1": _ci(f1["v_zone_route"].to_list()),
+            "v_before": _ci(f3["v_before_zone"].to_list()),
+            "v_dip": _ci((dip["v_zone_route"] - dip["v_before_zone"]).to_list()),
+            "control_runs": len(ctrl_ids),
         })
     return rows
 
@@ -61,24 +77,35 @@ def placement_section(ctx) -> list[str]:
     lines = ["## Zone placement and E3.avoids", "",
              f"Exp 3, paper reading, sparsity {PLACEMENT_SPARSITY:g}: the preset's 10×10 zone centred on the "
              "optimal-path cell at each fraction of the path (0.5 is the preset, the other rows are the "
-             f"`{PLACEMENT_EXPERIMENT}` runs). *detour*: moves a route avoiding the zone costs more than the optimal "
-             "path (– when no route avoids it). *held early*: steps inside the zone in episodes 0–9. *V*: the "
-             "critic at the end over the zone's cells and over cells outside it at the same distance to the goal. "
-             f"*avoids*: runs whose final greedy path has at most {AVOID_FACTOR:g}× the optimal path's share of zone "
-             "cells (among the greedy paths that reach the goal).", ""]
-    header = ["path fraction", "runs", "zone cells on the path", "detour", "converged", "trapped", "held early",
-              "V zone", "V same distance", "greedy path share in zone", "optimal share", "avoids"]
+             f"`{PLACEMENT_EXPERIMENT}` runs), each beside the control: Exp 1 (expert teacher, paper reading, same "
+             "sparsity and seeds, same maze) measured on the same zone. Mean [95% CI] over runs.", "",
+             "- *detour*: moves a route avoiding the zone costs more than the optimal path (– when no route avoids "
+             "it); *held early*: steps inside the zone in episodes 0–9.",
+             "- The final actor's greedy route (routes that reach the goal): *zone share*, its distinct cells inside "
+             "the zone; *zone route visited*, the share of the zone's optimal-path cells it visits; *moves*, its "
+             "length.",
+             "- *The critic's dip*: V at the end on the zone's optimal-path cells, in Exp 3 and on the same cells in "
+             "Exp 1, and in Exp 3 on the path cells just before the zone (as many, each farther from the goal); "
+             "*V dip* = zone route − before, per run (< 0: the critic holds the zone below the cells leading to it).",
+             ""]
+    header = ["path fraction", "runs (control)", "zone cells on the path", "detour", "converged", "trapped",
+              "held early", "zone share: Exp 3", "Exp 1", "zone route visited: Exp 3", "Exp 1", "moves: Exp 3",
+              "Exp 1", "V zone route: Exp 3", "Exp 1", "V before the zone: Exp 3", "V dip: Exp 3"]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for r in rows:
         lines.append("| " + " | ".join(str(x) for x in (
-            f"{r['fraction']:g}", r["runs"], r["path_cells"], "–" if r["detour"] is None else f"+{r['detour']}",
-            r["converged"], r["trapped"], r["early"], r["v_zone"], r["v_same"], r["greedy_share"],
-            f"{r['opt_share']:.3f}", f"{r['avoids']}/{r['reached']}")) + " |")
+            f"{r['fraction']:g}", f"{r['runs']} ({r['control_runs']})", r["path_cells"],
+            "–" if r["detour"] is None else f"+{r['detour']}", r["converged"], r["trapped"], r["early"],
+            r["share"], r["share_e1"], r["route"], r["route_e1"], r["moves"], r["moves_e1"], r["v_route"],
+            r["v_route_e1"], r["v_before"], r["v_dip"])) + " |")
     lines += ["", "Reading the table: the paper explains the avoidance by the critic (\"the agent spent a lot of time "
               "trapped in this zone ... [and estimated] expected reward in states overlapping the teacher's erroneous "
-              "zone to be very low\"). Where the V columns show the zone valued *above* its same-distance peers, the "
-              "critic has recovered: once the agent passes the zone every episode, TD learning restores its values, "
-              "and the final policy avoids the zone only as far as the detour is cheap. A placement where no route "
-              "avoids the zone (detour –) holds agents in it: those are the runs the trapped guard stops.", ""]
+              "zone to be very low\"). The control comparison measures it on the cells where it matters: the zone's "
+              "stretch of the optimal route, against the same cells when the teacher was an expert and against the "
+              "cells that lead into the zone. An earlier version of this section compared V over *all* zone cells "
+              "with V over all outside cells at the same goal distance; both groups are mostly cells the agent "
+              "rarely visits, whose V stays near its start value, so that comparison measured visit counts, not the "
+              "critic's view of the zone, and it is left out. A placement where no route avoids the zone (detour –) "
+              "holds agents in it: those are the runs the trapped guard stops.", ""]
     return lines

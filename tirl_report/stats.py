@@ -11,6 +11,8 @@ groups, e.g. a ratio or a Spearman rho) all draw them.
 
 from __future__ import annotations
 
+import itertools
+import math
 import warnings
 
 import numpy as np
@@ -387,3 +389,55 @@ def ratio_ci(a: np.ndarray, b: np.ndarray, ci: float = CI, n_boot: int = N_BOOT,
         return float("nan"), float("nan"), float("nan")
     return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean(axis=-1) / g[1].mean(axis=-1), ci, n_boot,
                                 seed, vectorized=True)
+
+
+def argmin_distribution(groups: dict, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> dict:
+    """level -> how often the level has the lowest mean when the runs of every level are resampled
+    (stratified_bootstrap's draws); levels tied for the lowest mean share a resample equally."""
+    levels = list(groups)
+    if not levels:
+        return {}
+    arrays = [np.asarray(groups[k], dtype=float) for k in levels]
+    idx = resample_indices([len(v) for v in arrays], n_boot, seed)
+    means = np.stack([v[i].mean(axis=1) for v, i in zip(arrays, idx)], axis=1)        # (n_boot, levels)
+    lowest = np.isclose(means, means.min(axis=1, keepdims=True), rtol=1e-12, atol=0.0)
+    share = (lowest / lowest.sum(axis=1, keepdims=True)).mean(axis=0)
+    return {k: float(p) for k, p in zip(levels, share)}
+
+
+# ----------------------------------------------------------------------------- permutation tests (report)
+
+N_PERM = 10_000      # relabellings of a two-group permutation test (every one when there are fewer)
+ALPHA = 0.05         # a one-sided permutation test passes at p <= ALPHA
+LESS, GREATER = "less", "greater"
+
+
+def permutation_p(a: np.ndarray, b: np.ndarray, alternative: str = LESS, n_perm: int = N_PERM,
+                  seed: int = BOOT_SEED) -> float:
+    """One-sided p-value of mean(a) - mean(b) with the runs' group labels exchangeable: the share of
+    relabellings whose difference is at least as far in the ``alternative``'s direction ('less': a
+    below b) as the observed one. Every relabelling when there are at most ``n_perm`` (exact: with
+    3 runs a side the smallest p is 1/20), otherwise ``n_perm`` random ones from a generator seeded
+    with ``seed``, counted with the observed one ((1 + hits) / (1 + n_perm)). NaN when a side is empty."""
+    if alternative not in (LESS, GREATER):
+        raise ValueError(f"unknown alternative {alternative!r} ({LESS} or {GREATER})")
+    a, b = _two_groups(a, b)
+    if not len(a) or not len(b):
+        return float("nan")
+    pooled = np.concatenate([a, b])
+    n, k = len(pooled), len(a)
+    sign = 1.0 if alternative == LESS else -1.0
+    observed = sign * (a.mean() - b.mean())
+    total = pooled.sum()
+    if math.comb(n, k) <= n_perm:
+        members = np.array(list(itertools.combinations(range(n), k)), dtype=np.int64)
+        extra = 0
+    else:
+        rng = np.random.default_rng(seed)
+        members = np.argsort(rng.random((n_perm, n)), axis=1)[:, :k]
+        extra = 1
+    sums = pooled[members].sum(axis=1)
+    diffs = sign * (sums / k - (total - sums) / (n - k))
+    tol = 1e-12 * max(1.0, float(np.abs(pooled).max()))
+    hits = int(np.count_nonzero(diffs <= observed + tol))
+    return (hits + extra) / (len(members) + extra)

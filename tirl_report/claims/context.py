@@ -5,8 +5,13 @@ from __future__ import annotations
 import numpy as np
 import polars as pl
 
+from tirl_core.spec.records import PLACEMENT_EXPERIMENT
+
 from .. import stats
-from ..metrics import MazeCache, episode_table, load_runs, run_metrics, trajectory_cells, trajectory_summary
+from ..metrics import (MazeCache, RunEnd, episode_table, load_runs, run_ends, run_metrics, trajectory_cells,
+                       trajectory_summary)
+
+ROUTE_EXPERIMENTS = ("exp1", "exp3", PLACEMENT_EXPERIMENT)   # E3.avoids, its control, the zone placements
 
 
 class Context:
@@ -19,6 +24,7 @@ class Context:
         self.episodes = episode_table(store, ids, 0) if ids else pl.DataFrame()
         self.mazes = MazeCache(store, self.runs)
         self._exp2 = None
+        self._ends = None
 
     def optimal_moves(self, run_id: str) -> int:
         return len(self.mazes(run_id)["optimal_path"]) - 1
@@ -39,6 +45,16 @@ class Context:
             mat, _, _ = stats.run_matrix(sub, "length", stats.PAD_LAST, 1, rng)
             out[s] = mat
         return out
+
+    def run_ends(self) -> dict[str, RunEnd]:
+        """run_id -> how the run ends (``metrics.RunEnd``) for every Exp 1 / Exp 3 run whose teacher
+        speaks (sparsity > 0): E3.avoids, its Exp 1 control and the zone placements measure them."""
+        if self._ends is None:
+            runs = self.runs.filter(pl.col("experiment").is_in(ROUTE_EXPERIMENTS) & (pl.col("n_teachers") > 0)
+                                    & (pl.col("sparsity") > 0))
+            eps = self.episodes.filter(pl.col("run_id").is_in(runs["run_id"].implode()))
+            self._ends = run_ends(self.store, runs, eps, self.mazes)
+        return self._ends
 
     def exp2_trajectories(self) -> pl.DataFrame:
         """Per Exp 2 run, the episodes just before and at its swap and its last one (``which``: before,
