@@ -210,7 +210,37 @@ def test_e3_avoidance_facts_match_a_direct_query(repro, measurements):
     section = text.split("## Zone placement and E3.avoids", 1)[1].split("\n## ", 1)[0]
     table = [ln for ln in section.splitlines() if ln.startswith("| 0.")]
     assert [ln.split(" | ")[0] for ln in table] == ["| 0.2", "| 0.35", "| 0.5", "| 0.65", "| 0.8"]
-    assert all(ln.split(" | ")[1] == "3" for ln in table)
+    assert all(ln.split(" | ")[1] == "3 (3)" for ln in table)      # 3 runs, beside 3 Exp 1 control runs
+
+
+def test_e3_avoids_zone_share_against_the_control_matches_a_direct_query(repro, measurements):
+    """E3.avoids' last-episode comparison: the zone share of the distinct cells of each run's last
+    episode (its states and the goal it reaches), Exp 3 minus Exp 1, from steps.parquet and maze.json."""
+    import tirl_logging
+    store = tirl_logging.open_store(repro.root)
+    exp3_run = next((repro.root / "exp3").glob("exp3-sp0.6-*")).name
+    zone = np.asarray(store.maze(exp3_run)["teachers"][0]["zone_mask"], dtype=bool).ravel()
+
+    def shares(experiment: str) -> np.ndarray:
+        steps = scan(repro.root, experiment, "steps").filter(paper_filter() & (pl.col("sparsity") == 0.6))
+        last = steps.group_by("run_id").agg(pl.col("episode").max())
+        ep = steps.join(last, on=["run_id", "episode"], how="semi").sort("run_id", "step").collect()
+        out = []
+        for _, g in ep.group_by("run_id", maintain_order=True):
+            if not g["terminal"][-1]:
+                continue                                  # a cut episode reaches no goal: not a route
+            cells = np.unique(np.append(g["state"].to_numpy(), g["next_state"][-1]))
+            out.append(zone[cells].mean())
+        return np.array(out)
+    e3, e1 = shares("exp3"), shares("exp1")
+    row = measurements.filter((pl.col("claim") == "E3.avoids") & (pl.col("variant") == "paper")
+                              & (pl.col("sparsity") == 0.6)
+                              & pl.col("quantity").str.starts_with("last episode: zone share")).row(0, named=True)
+    assert row["value"] == pytest.approx(e3.mean() - e1.mean(), rel=1e-9)
+    assert row["n"] == len(e3) + len(e1)
+    p = stats.permutation_p(e3, e1, stats.LESS)
+    assert f"p = {p:.3g}" in row["quantity"]
+    assert row["passes"] == (row["hi"] < 0 and p <= stats.ALPHA)
 
 
 def test_exp2_drop_matches_a_direct_query(repro, measurements):

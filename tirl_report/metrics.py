@@ -242,8 +242,12 @@ EARLY_EPISODES = 10          # "how long the agent was held in the zone early on
 def avoidance_facts(store, run_id: str, episode: int, doc: dict, mask: np.ndarray) -> dict:
     """Why a final policy does or does not avoid teacher 0's zone (E3.avoids): the detour that avoids
     the zone (maze.json's zone report) and the critic's V at the end over the zone's cells against V
-    over the cells outside it at the same distance to the goal (cells the agent values alike, were it
-    not for the zone)."""
+    over the cells outside it at the same distance to the goal.
+
+    The V comparison is confounded by visits (both groups are mostly cells the agent rarely visits,
+    whose V stays near its start value): the report measures the critic with ``zone_facts`` on the
+    zone's optimal-path cells against a control instead; v_zone / v_same_distance stay in
+    run_metrics.csv only."""
     from tirl_core.env.maze import Maze
     report = (doc["teachers"][0].get("zone_report") or {}) if doc["teachers"] else {}
     facts = {"detour_cost": report.get("detour_cost"), "v_zone": None, "v_same_distance": None}

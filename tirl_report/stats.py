@@ -6,7 +6,9 @@ with ``resample_indices`` — ``N_BOOT`` resamples from a generator seeded with 
 (n_boot, n) draw per group of n runs, groups in order — and takes the percentile interval at
 ``CI``. ``bootstrap_band`` (a band per episode), ``bootstrap_band_fast`` (the same draws, reduced
 faster, for the dashboard), ``mean_ci`` and ``stratified_bootstrap`` (any statistic of several
-groups, e.g. a ratio or a Spearman rho) all draw them.
+groups, e.g. a ratio or a Spearman rho) all draw them, and so does ``argmin_distribution`` (how often
+each level has the lowest mean). ``permutation_p`` is the one test that is no bootstrap: a one-sided
+two-group permutation test (every relabelling of the runs, or ``N_PERM`` random ones).
 """
 
 from __future__ import annotations

@@ -335,9 +335,8 @@ AVOIDS_CRITERION = (
 
 CLAIMS = [
     Claim("E3.optimum", "exp3", "Exp 3: an optimum near sparsity 0.6",
-          "We identify an optimum at sparsity rate = 0.6 in Figure 4c (the text also says 'the higher the sparsity "
-          "rate, the higher the convergence speed except for sparsity 1.0 which is a little slower than 0.8', which "
-          "would put the optimum at 0.8)",
+          "We identify an optimum at sparsity rate = 0.6 in Figure 4c; before it: 'the higher the sparsity rate, the "
+          "higher the convergence speed except for sparsity 1.0 which is a little slower than sparsity rate 0.8'",
           "Decided in episodes, the quantity Fig 4c plots (time to complete an episode against the episode index; "
           "the paper's 'convergence speed' is read off it, and its sentence about 0.8 and 1.0 describes episodes): "
           "the number of episodes to the end of training (100 successes in a row) of the converged runs. The "
