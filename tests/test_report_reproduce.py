@@ -23,8 +23,9 @@ from tirl_core.spec.config import ReadingConfig
 pytestmark = pytest.mark.slow
 
 QUICK = ["reproduce", "--quick", "--set", "maze.size=20", "--jobs", "2", "--no-rerun", "--quiet"]
-FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig5b", "fig5c", "fig6", "fig7a",
-           "fig7b", "fig8_exp2_readings", "fig8_exp3_readings", "fig8_exp4_readings"]
+FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig5b", "fig5c", "fig6",
+           "fig6b_exp3_trust_detection", "fig7a", "fig7b", "fig8_exp2_readings", "fig8_exp3_readings",
+           "fig8_exp4_readings"]
 # A loose bound: the quick grid takes ~1-2 min on 2 idle cores; a trapped run without the episode
 # budget (tirl_core/experiments/reproduce.py) would take far longer.
 MAX_SECONDS = 900

@@ -429,31 +429,35 @@ def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620
 def trust_detection_chart(frame: pl.DataFrame, threshold: float, *, title: str = "", width: int = 200,
                           height: int = 70) -> alt.Chart:
     """Final trust on the final route's cells inside and outside a zone, an Exp 3 group beside its
-    Exp 1 control (the paper's Figs 5-7 pairing): one panel per group (``reading`` rows x ``sparsity``
-    columns, in the frame's order of readings), a row per ``who`` (Exp 3 / Exp 1), a dot per run and
-    the mean with its 95% CI per ``where`` (inside / outside the zone), the trust threshold dashed.
+    Exp 1 control (the paper's Figs 5-7 pairing): one panel per group (a row per ``reading``, in the
+    frame's order, a panel per ``sparsity``), in it a row per ``who`` (Exp 3 / Exp 1), a dot per run
+    and the mean with its 95% CI per ``where`` (inside / outside the zone), the trust threshold dashed.
 
-    ``frame``: reading, sparsity, who, where ('inside the zone' / 'outside the zone'), kind ('run' or
-    'mean'), value, lo, hi (lo and hi on the 'mean' rows)."""
+    ``frame``: reading, sparsity (text), who, where ('inside the zone' / 'outside the zone'), kind
+    ('run' or 'mean'), value, lo, hi (lo and hi on the 'mean' rows). Panels are concatenated, not
+    faceted: a row facet sorted by a given order drew the layered panels under the wrong headers."""
     colors = {"inside the zone": INSIDE_COLOR, "outside the zone": OUTSIDE_COLOR}
-    base = alt.Chart(frame)
-    x = alt.X("value:Q", title="final trust", scale=alt.Scale(domain=[0, 1]))
-    y = alt.Y("who:N", title=None, sort=None)
-    y_offset = alt.YOffset("where:N", sort=list(colors))
     color = alt.Color("where:N", title=None, sort=list(colors),
                       scale=alt.Scale(domain=list(colors), range=list(colors.values())),
                       legend=alt.Legend(orient="top"))
-    runs = base.transform_filter(alt.datum.kind == "run").mark_point(size=14, opacity=0.45, filled=True).encode(
-        x=x, y=y, yOffset=y_offset, color=color)
-    whiskers = base.transform_filter(alt.datum.kind == "mean").mark_rule(strokeWidth=2).encode(
-        x=alt.X("lo:Q", scale=alt.Scale(domain=[0, 1])), x2="hi:Q", y=y, yOffset=y_offset, color=color)
-    means = base.transform_filter(alt.datum.kind == "mean").mark_tick(thickness=2.5, size=12).encode(
-        x=x, y=y, yOffset=y_offset, color=color,
-        tooltip=["reading:N", "sparsity:N", "who:N", "where:N", alt.Tooltip("value:Q", format=".3f"),
-                 alt.Tooltip("lo:Q", format=".3f"), alt.Tooltip("hi:Q", format=".3f")])
-    rule = base.mark_rule(color="#555555", strokeDash=[4, 3]).encode(x=alt.datum(threshold))
-    return alt.layer(runs, whiskers, means, rule).properties(width=width, height=height).facet(
-        row=alt.Row("reading:N", title=None, sort=frame["reading"].unique(maintain_order=True).to_list(),
-                    header=alt.Header(labelAngle=0, labelAlign="left")),
-        column=alt.Column("sparsity:N", title="sparsity", sort=sorted(frame["sparsity"].unique().to_list(), key=float))
-    ).properties(title=title)
+    scale = alt.Scale(domain=[0, 1])
+    rows = []
+    for reading in frame["reading"].unique(maintain_order=True).to_list():
+        panels = []
+        for s in sorted(frame.filter(pl.col("reading") == reading)["sparsity"].unique().to_list(), key=float):
+            data = frame.filter((pl.col("reading") == reading) & (pl.col("sparsity") == s))
+            y = alt.Y("who:N", title=None, sort=data["who"].unique(maintain_order=True).to_list())
+            enc = {"y": y, "yOffset": alt.YOffset("where:N", sort=list(colors)), "color": color}
+            runs = alt.Chart(data.filter(pl.col("kind") == "run")).mark_point(size=14, opacity=0.45, filled=True)
+            means = alt.Chart(data.filter(pl.col("kind") == "mean"))
+            panels.append(alt.layer(
+                runs.encode(x=alt.X("value:Q", title="final trust", scale=scale), **enc),
+                means.mark_rule(strokeWidth=2).encode(x=alt.X("lo:Q", scale=scale), x2="hi:Q", **enc),
+                means.mark_tick(thickness=2.5, size=12).encode(
+                    x=alt.X("value:Q", scale=scale), **enc,
+                    tooltip=["who:N", "where:N", alt.Tooltip("value:Q", format=".3f"),
+                             alt.Tooltip("lo:Q", format=".3f"), alt.Tooltip("hi:Q", format=".3f")]),
+                alt.Chart(data.head(1)).mark_rule(color="#555555", strokeDash=[4, 3]).encode(x=alt.datum(threshold)),
+            ).properties(title=f"{reading}, sparsity {s}", width=width, height=height))
+        rows.append(alt.hconcat(*panels))
+    return alt.vconcat(*rows).properties(title=title)

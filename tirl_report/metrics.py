@@ -430,8 +430,10 @@ def run_end(store, run_id: str, episodes: pl.DataFrame, doc: dict) -> RunEnd:
     first = last if start is None else int(episodes["episode"][start])
     steps = (store.steps([run_id], sort=False).filter(pl.col("episode") >= first)
              .select("episode", "step", "state", "next_state").collect().sort("episode", "step"))
-    trajectories = {int(e): (np.append(g["state"].to_numpy(), g["next_state"][-1]), g.height)
-                    for (e,), g in steps.group_by("episode")}
+    ep, here, there = (steps[c].to_numpy() for c in ("episode", "state", "next_state"))
+    cuts = np.flatnonzero(np.diff(ep)) + 1                       # where each episode's steps begin
+    trajectories = {int(ep[a]): (np.append(here[a:b], there[b - 1]), int(b - a))
+                    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(ep)]) if b > a}
     last_reached = bool(episodes["reached_goal" if "reached_goal" in episodes.columns else "success"][-1])
     routes[LAST_EPISODE] = [trajectories[last]] if last_reached and last in trajectories else []
     tried[LAST_EPISODE] = 1

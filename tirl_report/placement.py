@@ -53,12 +53,13 @@ def placement_rows(ctx) -> list[dict]:
         r3, f3 = zone_frames(ctx, ids, zone)
         r1, f1 = zone_frames(ctx, ctrl_ids, zone)
         dip = f3.drop_nulls(["v_zone_route", "v_before_zone"])
+        held = grp["early_zone_steps"].cast(pl.Float64).to_list() if "early_zone_steps" in grp.columns else []
         rows.append({
             "fraction": fraction, "runs": grp.height, "path_cells": report.get("path_cells"),
             "detour": report.get("detour_cost"),
             "converged": int(grp["converged"].fill_null(False).sum()),
             "trapped": int((grp["outcome"] == "trapped").sum()),
-            "early": _ci(grp["early_zone_steps"].cast(pl.Float64).to_list(), ",.0f") if "early_zone_steps" in grp.columns else "–",
+            "early": _ci(held, ",.0f"),
             "share": _ci(_greedy(r3, "zone_share")), "share_e1": _ci(_greedy(r1, "zone_share")),
             "route": _ci(_greedy(r3, "zone_route_share")), "route_e1": _ci(_greedy(r1, "zone_route_share")),
             "moves": _ci(_greedy(r3, "moves"), ".0f"), "moves_e1": _ci(_greedy(r1, "moves"), ".0f"),

@@ -32,8 +32,9 @@ def _argmin_row(claim, variant, groups: dict, near: list, what: str, *, decides:
     best = [s for s, v in means.items() if np.isclose(v, low, rtol=1e-12, atol=0.0)]
     dist = stats.argmin_distribution(groups)
     p_near = sum(p for s, p in dist.items() if s in near)
-    label = (f"sparsity with the fewest mean {what}{' (tied: ' + ', '.join(f'{s:g}' for s in best) + ')' if len(best) > 1 else ''}"
-             f"; bootstrap distribution of the argmin: {', '.join(f'{s:g}: {p:.2f}' for s, p in dist.items())} "
+    tied = f" (tied: {', '.join(f'{s:g}' for s in best)})" if len(best) > 1 else ""
+    label = (f"sparsity with the fewest mean {what}{tied}; bootstrap distribution of the argmin: "
+             f"{', '.join(f'{s:g}: {p:.2f}' for s, p in dist.items())} "
              f"(in {{{', '.join(f'{s:g}' for s in near)}}}: {p_near:.2f})")
     n = sum(len(v) for v in groups.values())
     if not decides:
