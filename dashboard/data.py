@@ -29,6 +29,7 @@ import streamlit as st
 
 import tirl_logging
 from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
+from tirl_core.spec.text import TEXT_CAP, one_line
 from tirl_report.figures import zone_geometries
 
 _log = logging.getLogger("tirl.dashboard")
@@ -154,20 +155,19 @@ def attempt(what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any
     try:
         return fn(*args, **kwargs)
     except READ_ERRORS as exc:
-        st.error(f"Could not read {md_escape(what)}: {md_escape(one_line(exc))}", icon=":material/error:")
+        st.error(f"Could not read {md_escape(what)}: {md_escape(error_line(exc))}", icon=":material/error:")
     except Exception as exc:  # noqa: BLE001 - one odd run must not take the page down
         _log.exception("reading %s failed", what)
-        st.error(f"Could not read {md_escape(what)} (unexpected {md_escape(one_line(exc))}; traceback in the server "
+        st.error(f"Could not read {md_escape(what)} (unexpected {md_escape(error_line(exc))}; traceback in the server "
                  "log)", icon=":material/bug_report:")
     return None
 
 
-def one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}"[:400]
+def error_line(exc: BaseException) -> str:
+    """An exception on one line for a page or the server log: its type, then its message."""
+    return one_line(f"{type(exc).__name__}: {exc}")
 
 
-TEXT_CAP = 500  # characters of store text shown in a page element
 # Markdown that can make something of text in mid-line: emphasis, code, links and images, HTML, tables,
 # strike-through, LaTeX, autolinks and Streamlit's :icon: / :color[...] directives.
 _MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#!|<>~$:])")
@@ -176,9 +176,7 @@ _MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#!|<>~$:])")
 def md_escape(text: object, cap: int = TEXT_CAP) -> str:
     """Store text (names, errors, paths) as literal markdown: one line, at most ``cap`` characters,
     every markdown character escaped, so no image is fetched, no link or HTML made, no LaTeX run."""
-    flat = " ".join(str(text).split())
-    flat = flat if len(flat) <= cap else flat[:cap - 1] + "…"
-    return _MARKDOWN_SPECIAL.sub(r"\\\1", flat)
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", one_line(text, cap))
 
 
 # ----------------------------------------------------------------------------- runs
@@ -272,7 +270,7 @@ def episodes(k: StoreKey, run_ids: tuple[str, ...], columns: tuple[str, ...] | N
         try:
             good.append(scan([rid]))
         except READ_ERRORS as exc:
-            bad[rid] = one_line(exc)
+            bad[rid] = error_line(exc)
     frame = pl.concat(good, how="diagonal_relaxed") if good else pl.DataFrame()
     return (frame.sort("run_id", "episode") if frame.height else frame), bad
 
@@ -462,7 +460,7 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
             try:
                 traj = trajectories(k, run_id, teacher)
             except READ_ERRORS as exc:   # the maps still animate; the page says why the paths are missing
-                _log.warning("no trajectories for %s: %s", run_id, one_line(exc))
+                _log.warning("no trajectories for %s: %s", run_id, error_line(exc))
                 note = "no trajectories (steps unreadable): visited cells unknown, the map shows every cell"
         else:
             note = "trajectories not loaded: visited cells unknown, the map shows every cell"

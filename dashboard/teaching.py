@@ -17,6 +17,7 @@ import threading
 from pathlib import Path
 
 from tirl_core.spec.config import preset_names
+from tirl_core.spec.text import one_line
 
 from tirl_logging import layout as L
 
@@ -111,7 +112,7 @@ class TeachProcess:
             pass
         self.stderr.seek(0)
         lines = [ln for ln in self.stderr.read().decode("utf-8", "replace").splitlines() if ln.strip()]
-        return L.one_line(lines[-1] if lines else f"exit status {self.proc.returncode}", 300)
+        return one_line(lines[-1] if lines else f"exit status {self.proc.returncode}", 300)
 
     def request(self, doc: dict) -> dict:
         with self.lock:

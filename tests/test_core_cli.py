@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from tirl.cli import main, zone_line
+from tirl.cli import main
+from tirl.output import zone_line
 from tirl_core.spec.config import MazeConfig, load_config, to_dict
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import socket
 import sys
@@ -15,21 +16,37 @@ import pytest
 from dashboard_support import damage_pages
 
 from dashboard import data
+from dashboard.components import trust_frames as tf
 from dashboard.components import trust_player as tp
+from tirl_core.spec.records import NO_TRUST_CODE, TRUST_CODE_MAX, trust_codes, trust_of_codes
 
 
 # ----------------------------------------------------------------------------- trust player encoding
 
-def test_quantise_maps_codes_and_no_value():
-    codes = tp.quantise(np.array([0.0, 0.5, 1.0, np.nan, -3.0, 7.0]))
-    assert codes.tolist() == [0, 127, 254, tp.NO_VALUE, 0, 254]
+def test_trust_codes_quantise_to_one_byte_and_mark_no_value():
+    codes = trust_codes(np.array([0.0, 0.5, 1.0, np.nan, -3.0, 7.0, np.inf]))
+    assert codes.dtype == np.uint8
+    assert codes.tolist() == [0, 127, TRUST_CODE_MAX, NO_TRUST_CODE, 0, TRUST_CODE_MAX, NO_TRUST_CODE]
+    back = trust_of_codes(codes)
+    assert np.isnan(back[[3, 6]]).all() and back[[0, 1, 2]].tolist() == pytest.approx([0.0, 127 / 254, 1.0])
+
+
+def test_the_pages_draw_the_codes_they_are_given():
+    """The trust player and the Teach canvas read the codes from their payload, never a literal."""
+    from dashboard.components import teach_canvas
+    payload = tp.player_payload([])
+    assert payload["codes"] == {"max": TRUST_CODE_MAX, "none": NO_TRUST_CODE}
+    player_js = tp.player_html(payload).split("</script>", 1)[1]     # the page after its payload
+    for js in (player_js, teach_canvas.JS):
+        assert "codes.max" in js and "codes.none" in js
+        assert not re.search(r"\b25[45]\b", js.replace("+ 3] = 255", "")), "a trust code (or alpha aside) as a literal"
 
 
 def test_frame_indices_keep_everything_or_the_swap_at_full_resolution():
     eps = np.arange(240)
-    assert tp.frame_indices(eps, [120]).tolist() == list(range(240))
+    assert tf.frame_indices(eps, [120]).tolist() == list(range(240))
     long = np.arange(3000)
-    keep = tp.frame_indices(long, [1500], max_frames=300)
+    keep = tf.frame_indices(long, [1500], max_frames=300)
     assert len(keep) <= 300 and keep[0] == 0 and keep[-1] == 2999
     assert set(range(1495, 1515)) <= set(keep.tolist())
 
@@ -38,7 +55,7 @@ def test_visited_cells_are_distinct_per_episode_with_the_last_visit_value():
     ep = np.array([0, 0, 0, 1, 1, 2])
     state = np.array([5, 6, 5, 7, 7, 1])
     trust = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
-    offsets, cells, values = tp.visited_cells(ep, state, trust, np.array([0, 2]))   # episode 1 not sent
+    offsets, cells, values = tf.visited_cells(ep, state, trust, np.array([0, 2]))   # episode 1 not sent
     assert offsets.tolist() == [0, 2, 3]
     assert sorted(zip(cells[:2].tolist(), values[:2].tolist())) == [(5, 0.3), (6, 0.2)]
     assert cells[2:].tolist() == [1] and values[2:].tolist() == [0.6]
@@ -50,7 +67,7 @@ def _panel(title: str = "run · teacher") -> tp.PlayerPanel:
     maps = np.linspace(0, 1, 3)[:, None, None] * np.ones((3, 4, 4))
     return tp.PlayerPanel(title, walls, np.arange(3), maps, path=[(0, 0), (0, 3), (3, 3)], start=(0, 0), goal=(3, 3),
                           zones=[[{"kind": "square", "row": 2, "col": 0, "edge": 2}]], teacher_names=["t"],
-                          swaps=[1], phases=[(0, "expert"), (1, "erroneous")],
+                          swaps=[1], phases=[(0, "correct everywhere", False), (1, "zone: wrong in 25 % of states", True)],
                           series={"trust in zone": (np.arange(3), np.array([1.0, np.nan, 0.2]))},
                           trajectory=(np.array([0, 1, 2]), np.array([0, 3, 15]), np.array([1.0, 0.5, 0.0])))
 
@@ -61,13 +78,13 @@ def test_player_payload_has_frames_geometry_and_series():
     frames = np.frombuffer(__import__("base64").b64decode(p["frames"]), np.uint8)
     assert frames.size == 3 * 16 and frames[:16].max() == 0 and frames[-16:].min() == 254
     assert p["zones"] == [{"x0": 0, "y0": 2, "x1": 2, "y1": 4, "color": "#ff7f0e", "own": True, "label": "t"}]
-    assert p["swaps"] == [1] and p["phases"] == [[0, "expert", False], [1, "erroneous", True]]
+    assert p["swaps"] == [1] and p["phases"] == [[0, "correct everywhere", False], [1, "zone: wrong in 25 % of states", True]]
     assert p["series"]["trust in zone"]["values"] == [1.0, None, 0.2]
     # no zone mask given: one visited-cells mean over the whole maze, from the maps and first visits
     assert p["series"]["trust (visited cells)"]["values"] == [0.0, 0.5, 1.0]
     assert p["trajectory"]["offsets"] == [0, 1, 2, 3]
     first = np.frombuffer(__import__("base64").b64decode(p["first_visit"]), np.int32)
-    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == tp.NEVER
+    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == tf.NEVER
     assert payload["start_episode"] == 1 and tp.player_height(payload) > p["n"] * p["cell"]
 
 

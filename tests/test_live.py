@@ -19,7 +19,8 @@ import pytest
 import tirl_logging
 from tirl.cli import main
 from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
-from tirl_logging.live import SweepPublisher, decode_map, encode_map, read_sweeps, sweep_counts
+from tirl_logging.layout import decode_map, encode_map
+from tirl_logging.live import SweepPublisher, progress_trust_maps, read_sweeps, sweep_counts
 from tirl_logging.viewer import free_port, listening, rerun_executable
 
 from conftest import StopHere, _Abandon, small_config
@@ -51,8 +52,8 @@ def test_a_run_in_flight_publishes_its_progress_and_the_store_lists_it_running(t
     assert doc["lengths"] == [e.length for e in mem.episodes]
     assert doc["trust_in_zone"][0] == pytest.approx([float(e.trust_in_zone[0]) for e in mem.episodes], abs=1e-5)
     assert doc["trust_out_zone"][0] == pytest.approx([float(e.trust_out_zone[0]) for e in mem.episodes], abs=1e-5)
-    trust = tirl_logging.live.progress_trust_maps(doc)[0]
-    assert np.abs(trust.ravel() - mem.episodes[-1].trust[0]).max() <= 0.5 / 254 + 1e-6
+    trust = progress_trust_maps(doc)[0]
+    np.testing.assert_array_equal(trust.ravel(), mem.episodes[-1].trust[0].astype(np.float32))   # as maze.json's maps
     assert doc["trust_episode"] == 3 and doc["status"] == "running"
     assert main(["runs", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -87,12 +88,18 @@ def test_progress_is_always_whole_while_the_run_writes_it(tmp_path):
     assert final["status"] == "complete" and final["episodes"] == 150 and len(final["lengths"]) == 150
 
 
-def test_trust_maps_travel_as_one_byte_per_cell():
+def test_progress_trust_maps_are_maze_json_maps_and_checked():
+    """One map encoding for the store's documents (layout.encode_map): a progress trust map keeps
+    every float32 and its cells without a value; one that does not fit the grid, or holds a trust
+    outside [0, 1], is a StoreError."""
     square = np.array([[0.0, 0.25], [np.nan, 1.0]])
-    back = decode_map(encode_map(square), (2, 2))
-    assert np.isnan(back[1, 0]) and np.allclose(back[~np.isnan(back)], [0.0, 0.25, 1.0], atol=0.5 / 254)
-    with pytest.raises(tirl_logging.StoreError):
-        decode_map(encode_map(square), (3, 3))
+    doc = {"shape": [2, 2], "trust_maps": [encode_map(square)]}
+    back = progress_trust_maps(doc)[0]
+    assert np.isnan(back[1, 0]) and back[~np.isnan(back)].tolist() == [0.0, 0.25, 1.0]
+    with pytest.raises(tirl_logging.StoreError, match="expected 36 for a 3x3 map"):
+        decode_map(encode_map(square), (3, 3), "progress trust map 0")
+    with pytest.raises(tirl_logging.StoreError, match="a trust outside"):
+        progress_trust_maps({"shape": [2, 2], "trust_maps": [encode_map(square * 2)]})
 
 
 def test_a_sweep_publishes_its_grid_and_outcomes(tmp_path):

@@ -17,7 +17,9 @@ from tirl_core.spec.config import ConfigError, load_config, preset_names, to_dic
 from tirl_core.spec.config_docs import field_docs, render_config_docs
 from tirl_core.env.maze import MazeError
 from tirl_core.env.maze_generators import build_maze
-from .errors import EXIT_USAGE, CliError, _fail, _Parser, one_line
+from tirl_core.spec.text import one_line
+from .errors import EXIT_USAGE, CliError, _fail, _Parser
+from .output import grid_json, progress_line, run_summary, zone_line
 from .teach_cli import add_teach_parser
 from tirl_core.experiments.progress import ProgressBar
 from tirl_core.env import maze_formats
@@ -84,25 +86,6 @@ def _store_callables(out: str, **sink_options):
                 lock=functools.partial(tirl_logging.run_lock, root))
 
 
-def _summary(result, cfg, run_dir) -> str:
-    lines = [
-        f"run        {result.run_id}",
-        f"experiment {cfg.experiment}   seed {cfg.seed}   teachers {len(cfg.teachers)}"
-        + (f"   sparsity {cfg.teachers[0].sparsity:g}" if cfg.teachers else ""),
-        f"status     {result.status}" + (f"  ({result.diverged}: the learned values overflowed)" if result.diverged
-                                          else "" if result.converged else
-                                          f"  (not converged: final streak {result.final_streak}/{cfg.train.success_streak})"),
-        f"episodes   {result.episodes}",
-        f"steps      {result.total_steps:,}",
-        f"wall time  {result.wall_time_s:.2f} s   ({result.steps_per_s / 1e6:.2f} M steps/s)",
-    ]
-    if run_dir is not None:
-        lines.append(f"stored in  {run_dir}")
-        if (Path(run_dir) / "recording.rrd").exists():
-            lines.append(f"replay     tirl open {result.run_id} --out {Path(run_dir).parent.parent}")
-    return "\n".join(lines)
-
-
 # ----------------------------------------------------------------------------- commands
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -123,7 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.close()
     run_dir = getattr(sink, "run_dir", None)
     if not args.quiet:
-        print(_summary(result, cfg, run_dir))
+        print(run_summary(result, cfg, run_dir))
         if live:
             print(f"live       {live.get('web') or live['grpc']}" + (viewer.stays_open if viewer else ""))
     return 0
@@ -176,7 +159,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     points = expand_grid(presets, sparsities, seeds, args.sets, fixed, args.config)
     if args.dry_run:   # the grid as JSON (run ids, key values, already complete or not), nothing run
         known = tirl_logging.open_store(args.out) if Path(args.out).is_dir() else None
-        print(tirl_logging.live.grid_json(points, known))
+        print(grid_json(points, known))
         return 0
     live, _viewer = _live_target(args)
     store = _store_callables(args.out, parquet=not args.no_parquet, rerun=not args.no_rerun, live=live)
@@ -267,13 +250,6 @@ def cmd_maze(args: argparse.Namespace) -> int:
     return 0
 
 
-def zone_line(name: str, report: dict) -> str:
-    """One line per teacher zone: its size, the optimal-path cells it covers, the cost of avoiding it."""
-    detour = (f"avoiding it costs {report['detour_cost']:+d} moves ({report['avoiding_length']} vs "
-              f"{report['optimal_length']})" if report["detour_cost"] is not None else "no route avoids it")
-    return f"zone of {name}: {report['cells']} cells, {report['path_cells']} on the optimal path; {detour}"
-
-
 def cmd_config(args: argparse.Namespace) -> int:
     if args.action == "fields":
         for name, tp, default, doc, allowed in field_docs():
@@ -295,6 +271,8 @@ def cmd_presets(args: argparse.Namespace) -> int:
 
 
 def cmd_runs(args: argparse.Namespace) -> int:
+    import polars as pl
+
     import tirl_logging
     store = tirl_logging.open_store(args.out)
     table = store.runs()
@@ -303,18 +281,20 @@ def cmd_runs(args: argparse.Namespace) -> int:
         return 0
     cols = [c for c in ("run_id", "experiment", "status", "outcome", "sparsity", "seed", "episodes", "total_steps")
             if c in table.columns]
-    with __import__("polars").Config(tbl_rows=-1, tbl_width_chars=200):
+    with pl.Config(tbl_rows=-1, tbl_width_chars=200):
         print(table.select(cols))
     # Why each run that is not a plain result is so (failed, corrupt, diverged): one line each.
     for row in table.filter(table["error"].is_not_null()).select("status", "run_id", "error").iter_rows():
         print(f"  {row[0]} {one_line(row[1])}: {row[2]}")
     for row in table.filter(table["status"] == "running").iter_rows(named=True):
-        print(tirl_logging.live.progress_line(row["run_id"], store.progress(row["run_id"])))
+        print(progress_line(row["run_id"], store.progress(row["run_id"])))
     return 0
 
 
 def cmd_query(args: argparse.Namespace) -> int:
     """SQL (or a .sql file of statements) over the store's DuckDB views; each result printed or written."""
+    import polars as pl
+
     import tirl_logging  # the composition root picks the store's SQL engine
     Q = tirl_logging.query
     text = args.sql
@@ -335,7 +315,7 @@ def cmd_query(args: argparse.Namespace) -> int:
         elif args.format == "table":
             if len(results) > 1:
                 print(f"## {title}" if title else "##")
-            with __import__("polars").Config(tbl_rows=args.rows, tbl_cols=-1, tbl_width_chars=200):
+            with pl.Config(tbl_rows=args.rows, tbl_cols=-1, tbl_width_chars=200):
                 print(Q.fetch(title, rel.pl))
         else:
             sys.stdout.write(Q.text(rel, args.format, title))

@@ -1,5 +1,5 @@
 """The error boundary of the ``tirl`` command: every failure ends as one printable line on stderr
-and a non-zero exit (``--debug`` adds the traceback)."""
+(``tirl_core.spec.text.one_line``) and a non-zero exit (``--debug`` adds the traceback)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import traceback
 
 
 EXIT_USAGE = 2
-ERROR_CAP = 500     # characters of an error line
 
 
 class CliError(Exception):
@@ -19,13 +18,6 @@ class CliError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, not argparse's usage dump
         raise CliError(message)
-
-
-def one_line(message: object) -> str:
-    """An error message on one printable line of at most ERROR_CAP characters."""
-    text = " ".join(str(message).split())
-    text = "".join(ch if ch.isprintable() else "?" for ch in text[:ERROR_CAP + 1])
-    return text if len(text) <= ERROR_CAP else text[:ERROR_CAP - 3] + "..."
 
 
 def _fail(message: str, code: int, debug: bool) -> int:

@@ -29,6 +29,7 @@ from .errors import CliError
 from tirl_core.spec.config import RunConfig, from_dict, to_dict
 from tirl_core.engine.teach_session import TeachSession, now_ms, teaching_config
 from tirl_core.spec.signal_log import signals_from_rows
+from tirl_core.spec.text import one_line
 
 JOURNAL_EVERY_S = 3.0
 MAX_EVENTS = 1000       # key presses in one request (a person gives a few per second)
@@ -145,7 +146,6 @@ def _reply(doc: dict) -> None:
 
 
 def cmd_teach_serve(args) -> int:
-    from .errors import one_line
     root = Path(args.out)
     _replies()
     try:

@@ -18,6 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tirl_core.spec.signal_log import SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES, SIGNALS_FILE
+from tirl_core.spec.text import one_line
 
 from . import layout as L
 from .errors import StoreError
@@ -99,7 +100,7 @@ def read_signals(root: Path, run_dir: Path) -> list[dict]:
     except StoreError:
         raise
     except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise StoreError(f"{where}: unreadable Parquet ({L.one_line(str(exc), 160)})") from None
+        raise StoreError(f"{where}: unreadable Parquet ({one_line(str(exc), 160)})") from None
     missing = [n for n in SIGNAL_NAMES if n not in table.column_names]
     if missing:
         raise StoreError(f"{where}: missing column(s) {', '.join(missing)}")

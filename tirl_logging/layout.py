@@ -22,6 +22,7 @@ import numpy as np
 
 from tirl_core.spec.config import to_dict
 from tirl_core.spec.records import error_label
+from tirl_core.spec.text import one_line
 
 from .errors import StoreError
 
@@ -224,16 +225,6 @@ def store_folder(root: Path, path: Path) -> Path:
     return path
 
 
-TEXT_CAP = 500  # store text shown in one line (errors, reasons): long enough to understand, short enough to list
-
-
-def one_line(text: str, cap: int = TEXT_CAP) -> str:
-    """``text`` on one printable line of at most ``cap`` characters (store text is anyone's text)."""
-    text = " ".join(str(text).split())
-    text = "".join(ch if ch.isprintable() else "?" for ch in text[:cap + 1])
-    return text if len(text) <= cap else text[:cap - 1] + "…"
-
-
 # ----------------------------------------------------------------------------- process identity
 
 def _pid_start(pid: int) -> int | None:
@@ -372,13 +363,14 @@ def maze_document(meta) -> dict:
 
 
 def encode_map(values: np.ndarray) -> str:
-    """An (n, n) float map as text: base64 of zlib-compressed little-endian float32 (a uniform or
-    two-level map, the usual case, compresses to a few dozen bytes)."""
+    """A float map as text: base64 of zlib-compressed little-endian float32, row after row (NaN: no
+    value). The one map encoding of the store's documents: maze.json's correctness, progress.json's
+    trust maps. A uniform or two-level map, the usual correctness, compresses to a few dozen bytes."""
     return base64.b64encode(zlib.compress(np.ascontiguousarray(values, dtype="<f4").tobytes(), 6)).decode("ascii")
 
 
 def decode_map(text: str, n: int | tuple[int, int], where: str) -> np.ndarray:
-    """encode_map's text back to the (n, n) (or (rows, cols)) float32 map."""
+    """encode_map's text back to the (n, n) (or (rows, cols)) float32 map; the caller checks its values."""
     n_rows, n_cols = (n, n) if isinstance(n, int) else n
     want = 4 * n_rows * n_cols
     try:
@@ -389,10 +381,7 @@ def decode_map(text: str, n: int | tuple[int, int], where: str) -> np.ndarray:
     if len(raw) != want:
         raise StoreError(f"{where}: {len(raw)}{'+' if len(raw) > want else ''} bytes, expected {want} for a "
                          f"{n_rows}x{n_cols} map")
-    values = np.frombuffer(raw, dtype="<f4").reshape(n_rows, n_cols)
-    if not (np.isfinite(values) & (values >= 0) & (values <= 1)).all():
-        raise StoreError(f"{where}: a correctness outside [0, 1]")
-    return values
+    return np.frombuffer(raw, dtype="<f4").reshape(n_rows, n_cols)
 
 
 def parse_correctness(segments: list | None, n: int | tuple[int, int], where: str) -> list[tuple[int, np.ndarray]] | None:
@@ -407,7 +396,13 @@ def parse_correctness(segments: list | None, n: int | tuple[int, int], where: st
     if (not all(isinstance(e, int) and not isinstance(e, bool) and e >= 0 for e in starts)
             or starts != sorted(set(starts))):
         raise StoreError(f"{where}: start_episode values {str(starts)[:80]} must be increasing integers >= 0")
-    return [(s["start_episode"], decode_map(s["values"], n, f"{where}.{i}")) for i, s in enumerate(segments)]
+    out = []
+    for i, s in enumerate(segments):
+        values = decode_map(s["values"], n, f"{where}.{i}")
+        if not (np.isfinite(values) & (values >= 0) & (values <= 1)).all():
+            raise StoreError(f"{where}.{i}: a correctness outside [0, 1]")
+        out.append((s["start_episode"], values))
+    return out
 
 
 def correctness_at(segments: list[tuple[int, np.ndarray]], episode: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 A run's ``progress.json`` (written by ``ProgressWriter``, one of the run folder's writers) sits in
 its working folder beside the manifest: episodes so far with their lengths and the mean trust in /
-out of each teacher's zones, steps, speed, the latest trust map (one byte per cell) and where the
+out of each teacher's zones, steps, speed, the latest trust map (``layout.encode_map``) and where the
 run streams live. A sweep's ``<root>/.sweeps/<sweep_id>.json`` (``SweepPublisher``) holds its grid
 (run ids), the outcome of every run finished so far, its process and its final state. Both are
 written whole and renamed into place (``layout.write_json``), at most every ``interval_s``
@@ -12,8 +12,6 @@ and publishing costs the engine nothing measurable (docs/dashboard.md gives the 
 
 from __future__ import annotations
 
-import base64
-import json
 import math
 import os
 import time
@@ -31,28 +29,10 @@ PROGRESS_MAX_BYTES = 64 << 20   # lengths and trust means of up to ~1 M episodes
 SWEEPS_DIR = ".sweeps"   # hidden: the store lists <root>/<experiment>/<run>/ folders only
 SWEEP_RUNNING, SWEEP_COMPLETE, SWEEP_INTERRUPTED, SWEEP_FAILED, SWEEP_STOPPED = (
     "running", "complete", "interrupted", "failed", "stopped")   # stopped: killed, never said so
-NO_VALUE = 255           # trust map bytes: 0..254 = trust 0..1
 
 
 def _finite(value: float) -> float | None:
     return None if value is None or not math.isfinite(value) else round(float(value), 5)
-
-
-def encode_map(values: np.ndarray) -> str:
-    """A map in [0, 1] as base64 bytes, 0..254 (255: no value)."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    q = np.where(np.isfinite(v), np.clip(np.round(v * 254.0), 0, 254), NO_VALUE).astype(np.uint8)
-    return base64.b64encode(q.tobytes()).decode("ascii")
-
-
-def decode_map(text: str, shape: tuple[int, int]) -> np.ndarray:
-    try:
-        q = np.frombuffer(base64.b64decode(text, validate=True), dtype=np.uint8)
-    except ValueError:
-        raise StoreError("a progress trust map is not base64") from None
-    if q.size != shape[0] * shape[1]:
-        raise StoreError(f"a progress trust map holds {q.size} cells, expected {shape[0]} x {shape[1]}")
-    return np.where(q == NO_VALUE, np.nan, q / 254.0).astype(np.float32).reshape(shape)
 
 
 # ----------------------------------------------------------------------------- a run in flight
@@ -114,7 +94,7 @@ class ProgressWriter:
         d["wall_time_s"] = round(time.perf_counter() - self._t0, 4)
         d["updated"] = L.now_iso()
         if self._trust is not None:
-            d["trust_maps"] = [encode_map(m) for m in self._trust]
+            d["trust_maps"] = [L.encode_map(m) for m in self._trust]
             self._trust = None
         L.write_json(self.directory / PROGRESS, d)
         self._last = time.perf_counter()
@@ -149,11 +129,15 @@ def _is_progress(doc: dict) -> bool:
 
 def progress_trust_maps(doc: dict) -> list[np.ndarray] | None:
     """The latest trust map of every teacher on the run's grid (rows, cols) float32 (NaN: no value),
-    or None yet. A map that does not fit the grid is a StoreError."""
+    or None yet. A map that does not fit the grid, or holds a trust outside [0, 1], is a StoreError."""
     maps = doc.get("trust_maps")
     if not maps:
         return None
-    return [decode_map(m, tuple(doc["shape"])) for m in maps]
+    out = [L.decode_map(m, tuple(doc["shape"]), f"progress trust map {k}") for k, m in enumerate(maps)]
+    for k, m in enumerate(out):
+        if not (np.isnan(m) | ((m >= 0) & (m <= 1))).all():
+            raise StoreError(f"progress trust map {k}: a trust outside [0, 1]")
+    return out
 
 
 # ----------------------------------------------------------------------------- a sweep in flight
@@ -281,27 +265,6 @@ def sweep_counts(doc: dict, run_status: dict[str, str]) -> dict:
     if times and left and doc.get("status") == SWEEP_RUNNING:
         eta = float(np.mean(times)) * left / max(1, min(int(doc.get("jobs") or 1), left))
     return {"total": total, "done": done, "running": running, "failed": failed, "to_go": to_go, "eta_s": eta}
-
-
-def progress_line(run_id: str, doc: dict | None) -> str:
-    """One line of ``tirl runs`` for a run in flight."""
-    doc = doc or {}
-    lengths, live = doc.get("lengths") or [], doc.get("live") or {}
-    return (f"running {run_id}: episode {doc.get('episodes', 0)}/{doc.get('episode_budget', '?')}, "
-            f"{doc.get('total_steps', 0):,} steps in {doc.get('wall_time_s', 0):.1f} s"
-            + (f", last episode {lengths[-1]} steps" if lengths else "")
-            + (f", live at {live.get('web') or live.get('grpc')}" if live else ""))
-
-
-def grid_json(points, store) -> str:
-    """``tirl sweep --dry-run``: a sweep's grid points (run id, key values, already complete in
-    ``store`` or not; None: a store not made yet) as one JSON document."""
-    rows = [{"run_id": p.run_id, "experiment": p.experiment, "seed": p.seed, "maze_size": p.config.maze.size,
-             "n_teachers": len(p.config.teachers),
-             "sparsity": p.config.teachers[0].sparsity if p.config.teachers else None,
-             "episodes": p.config.train.episodes, "max_episodes": p.config.train.max_episodes,
-             "complete": bool(store is not None and store.is_complete(p.run_id, p.experiment))} for p in points]
-    return json.dumps({"runs": rows, "total": len(rows), "complete": sum(r["complete"] for r in rows)})
 
 
 # ----------------------------------------------------------------------------- the live Rerun stream

@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 
 from tirl_core.spec.config import to_dict
+from tirl_core.spec.text import one_line
 
 from . import layout as L
 from . import schema as S
@@ -125,7 +126,7 @@ class RunSink:
                     path.unlink()
                 except OSError:
                     shutil.rmtree(path, ignore_errors=True)
-        where = L.one_line(cause, 200)
+        where = one_line(cause, 200)
         self.manifest.update({"status": L.STATUS_FAILED, "outcome": "failed", "writers": {},
                               "error": f"no space left on device ({where}); the attempt's files were removed"})
         try:

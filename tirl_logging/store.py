@@ -20,6 +20,8 @@ from typing import Any, Iterable
 import numpy as np
 import polars as pl
 
+from tirl_core.spec.text import one_line
+
 from . import layout as L
 from . import schema as S
 from . import validate as V
@@ -121,10 +123,10 @@ class Store:
                 if reason is not None:
                     raise StoreError(reason)
         except StoreError as exc:
-            manifest, error, status = {}, L.one_line(str(exc)), STATUS_CORRUPT
+            manifest, error, status = {}, one_line(str(exc)), STATUS_CORRUPT
             grid = None
         # a folder name that is no run id is anyone's text (escape codes, newlines): listed printable
-        return RunEntry(manifest.get("run_id") or L.one_line(folder.name, 200), folder, status, manifest, error,
+        return RunEntry(manifest.get("run_id") or one_line(folder.name, 200), folder, status, manifest, error,
                         grid)
 
     def _read_manifest(self, path: Path) -> dict:
@@ -442,12 +444,12 @@ def _listing(folder: Path) -> list[os.DirEntry]:
 
 def _refused(path: Path, experiment: str) -> RunEntry:
     """A symlink where a folder of the store belongs: listed, never followed."""
-    return RunEntry(L.one_line(path.name, 200), path, STATUS_CORRUPT, {"experiment": L.one_line(experiment, 200)},
-                    L.one_line(f"{path} is a symlink: {L.SYMLINK_RULE}"))
+    return RunEntry(one_line(path.name, 200), path, STATUS_CORRUPT, {"experiment": one_line(experiment, 200)},
+                    one_line(f"{path} is a symlink: {L.SYMLINK_RULE}"))
 
 
 def _experiment_of(path: Path) -> str:
-    return L.one_line(path.parent.name, 200)
+    return one_line(path.parent.name, 200)
 
 
 def _by_id(entries: list[RunEntry]) -> dict[str, list[RunEntry]]:

@@ -85,11 +85,11 @@ export default function(component) {
   const bits = (rows) => rows.map(r => Array.from(r, ch => ch === '1'));
   const east = bits(d.east), south = bits(d.south), wallCells = bits(d.walls);
   const zones = d.zones.map(z => ({ fill: z.fill, mask: bits(z.mask) }));
-  const A = d.arrows, col = d.colors;
+  const A = d.arrows, col = d.colors, CODE_MAX = d.codes.max, NO_CODE = d.codes.none;   // records.trust_codes
 
   function decode(b64) { const s = atob(b64); const u = new Uint8Array(s.length); for (let i = 0; i < s.length; i++) u[i] = s.charCodeAt(i); return u; }
-  function scheme(v) {            // 0..254 -> the RdYlGn stops, interpolated
-    const stops = col.scheme, x = v / 254 * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(x)), t = x - i;
+  function scheme(v) {            // a trust code 0..CODE_MAX -> the RdYlGn stops, interpolated
+    const stops = col.scheme, x = v / CODE_MAX * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(x)), t = x - i;
     const a = stops[i], b = stops[i + 1], h = (s, k) => parseInt(s.slice(k, k + 2), 16);
     const m = (k) => Math.round(h(a, k) * (1 - t) + h(b, k) * t);
     return `rgb(${m(1)},${m(3)},${m(5)})`;
@@ -132,14 +132,14 @@ export default function(component) {
       }),
       walls: layer(walls), trust: document.createElement('canvas'), trustOf: null };
     S.layers.trust.width = n; S.layers.trust.height = n;
-    S.layers.unvisited = [1, 3, 5].map(k => parseInt(col.unvisited.slice(k, k + 2), 16));   // 255: never visited
-    S.layers.palette = Array.from({ length: 255 }, (_, v) => { const m = scheme(v).match(/\d+/g).map(Number); return m; });
+    S.layers.unvisited = [1, 3, 5].map(k => parseInt(col.unvisited.slice(k, k + 2), 16));   // NO_CODE: never visited
+    S.layers.palette = Array.from({ length: CODE_MAX + 1 }, (_, v) => { const m = scheme(v).match(/\d+/g).map(Number); return m; });
   }
   const L = S.layers;
   function trustImage() {
     if (!S.trust || L.trustOf === S.trust) return;
     const ctx = L.trust.getContext('2d'), img = ctx.createImageData(n, n);
-    for (let s = 0; s < n * n; s++) { const [r, g, b] = S.trust[s] === 255 ? L.unvisited : L.palette[S.trust[s]];
+    for (let s = 0; s < n * n; s++) { const [r, g, b] = S.trust[s] === NO_CODE ? L.unvisited : L.palette[S.trust[s]];
       img.data[4 * s] = r; img.data[4 * s + 1] = g; img.data[4 * s + 2] = b; img.data[4 * s + 3] = 255; }
     ctx.putImageData(img, 0, 0); L.trustOf = S.trust;
   }

@@ -1,25 +1,15 @@
-"""What the trust player sends per frame, computed once per run: maps quantised to one byte per cell,
-the cells visited in each episode with the trust at the visit, the episode each cell was first
-visited in, and zone means over the visited cells. Plain numpy: the player's HTML is built from these
-in ``trust_player``.
+"""What the trust player sends per frame, computed once per run: which frames to send (each map goes
+as one byte per cell, ``records.trust_codes``), the cells visited in each episode with the trust at
+the visit, the episode each cell was first visited in, and zone means over the visited cells. Plain
+numpy: the player's HTML is built from these in ``trust_player``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-NO_VALUE = 255                 # quantised code of a free cell without a value (NaN)
 MAX_FRAMES = 600               # ~2 MB of base64 for a 60x60 maze; longer runs are subsampled
 NEVER = np.iinfo(np.int32).max  # first-visit episode of a cell never visited
-
-
-def quantise(maps: np.ndarray, domain: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
-    """float maps -> uint8 codes 0..254 over ``domain``; NaN -> NO_VALUE."""
-    lo, hi = domain
-    scaled = (np.asarray(maps, dtype=np.float64) - lo) / (hi - lo) * 254.0
-    codes = np.clip(np.rint(np.nan_to_num(scaled, nan=0.0)), 0, 254).astype(np.uint8)
-    codes[np.isnan(maps)] = NO_VALUE
-    return codes
 
 
 def frame_indices(episodes: np.ndarray, keep_episodes: list[int], max_frames: int = MAX_FRAMES) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 Why a custom component: an ``st.slider`` + rerun per frame costs a server round trip and a Vega
 re-render (~0.3-1 s) per episode, so the Exp 2 swap cannot be *watched*. Here the maps of all
-episodes are quantised to uint8 (0..254 = trust 0..1, 255 = no value), base64-encoded into one
+episodes are quantised to one byte per cell (``records.trust_codes``), base64-encoded into one
 HTML document, and a requestAnimationFrame loop draws them with ``putImageData`` (a few ms per
 frame for a 60x60 maze), with walls, optimal path, zones and the trajectory drawn on the canvas.
 
@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dashboard.components.trust_frames import (  # noqa: F401 (the player's encoding, one import for callers)
-    MAX_FRAMES, NEVER, NO_VALUE, first_visits, frame_indices, quantise, visited_cells, visited_means)
-from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
+from dashboard.components.trust_frames import MAX_FRAMES, first_visits, frame_indices, visited_cells, visited_means
+from tirl_core.spec.records import (NO_TRUST_CODE, TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH,
+                                    trust_codes)
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, TEACHER_COLORS, WALL_COLOR, path_outline, zone_rects
 
 RDYLGN = list(TRUST_SCALE)     # the scale of Vega's "redyellowgreen": canvas and Altair agree
@@ -72,7 +72,7 @@ def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
     keep = frame_indices(p.episodes, p.swaps, max_frames)
     episodes = p.episodes[keep]
     maps = p.maps[keep]
-    frames = quantise(maps)
+    frames = trust_codes(maps)
     rects = zone_rects(p.zones, n) if p.zones else None
     names = p.teacher_names or [f"teacher {k}" for k in range(len(p.zones))]
     zones = [] if rects is None else [
@@ -89,8 +89,7 @@ def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
            "goal": [int(v) for v in p.goal] if p.goal is not None else None,
            "episodes": episodes.astype(int).tolist(), "frames": _b64(frames),
            "zones": zones, "swaps": [int(s) for s in p.swaps],
-           "phases": [[int(ph[0]), str(ph[1]), bool(ph[2]) if len(ph) > 2 else str(ph[1]) == "erroneous"]
-                      for ph in p.phases],
+           "phases": [[int(start), str(label), bool(wrong)] for start, label, wrong in p.phases],
            "series": {}, "tthr": None if p.tthr is None else float(p.tthr), "zoned": False}
     if p.trajectory is not None:
         ep_step, st_step, val_step = (np.asarray(a) for a in p.trajectory)
@@ -98,7 +97,7 @@ def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
         cell_dtype = np.uint16 if n * n <= 65535 else np.uint32
         out["trajectory"] = {"offsets": offsets.astype(int).tolist(), "cells": _b64(cells.astype(cell_dtype)),
                              "cell_bytes": np.dtype(cell_dtype).itemsize,
-                             "values": _b64(quantise(values.astype(np.float64)))}
+                             "values": _b64(trust_codes(values))}
         first = first_visits(ep_step, st_step, n * n)
         out["first_visit"] = _b64(first)
         free = ~np.asarray(p.walls, dtype=bool)
@@ -125,6 +124,7 @@ def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
 def player_payload(panels: list[PlayerPanel], *, start_episode: int = 0, fps: int = 10, canvas_px: int = 420,
                    max_frames: int = MAX_FRAMES, mode: str = "both") -> dict:
     return {"start_episode": int(start_episode), "fps": int(fps), "mode": mode, "modes": MODES,
+            "codes": {"max": TRUST_CODE_MAX, "none": NO_TRUST_CODE},
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "scheme": RDYLGN, "none": EMPTY_CELL_COLOR,
                        "unvisited": UNVISITED_COLOR, "hatch": UNVISITED_HATCH},
             "panels": [_panel_payload(p, canvas_px, max_frames) for p in panels]}
@@ -199,10 +199,11 @@ _TEMPLATE = r"""<!doctype html>
   const P = JSON.parse(document.getElementById("payload").textContent);
   const b64 = (s) => { const bin = atob(s); const a = new Uint8Array(bin.length); for (let i = 0; i < bin.length; i++) a[i] = bin.charCodeAt(i); return a; };
   const hex = (h) => [parseInt(h.slice(1, 3), 16), parseInt(h.slice(3, 5), 16), parseInt(h.slice(5, 7), 16)];
-  // 255-entry colour table of the scheme (code 0..254), interpolated between the 11 stops
-  const stops = P.colors.scheme.map(hex), lut = new Uint8ClampedArray(256 * 3);
-  for (let v = 0; v < 255; v++) {
-    const t = v / 254 * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(t)), f = t - i;
+  // the trust codes (records.trust_codes): CODE_MAX + 1 colours of the scheme, interpolated between its stops
+  const CODE_MAX = P.codes.max, NO_CODE = P.codes.none;
+  const stops = P.colors.scheme.map(hex), lut = new Uint8ClampedArray((CODE_MAX + 1) * 3);
+  for (let v = 0; v <= CODE_MAX; v++) {
+    const t = v / CODE_MAX * (stops.length - 1), i = Math.min(stops.length - 2, Math.floor(t)), f = t - i;
     for (let c = 0; c < 3; c++) lut[v * 3 + c] = stops[i][c] + (stops[i + 1][c] - stops[i][c]) * f;
   }
   const WALL = hex(P.colors.wall), NONE = hex(P.colors.none), UNVISITED = hex(P.colors.unvisited);
@@ -273,7 +274,7 @@ _TEMPLATE = r"""<!doctype html>
     const base = fi < 0 ? -1 : fi * nn;
     let onTraj = null, trajVal = null;
     if (p.traj && fi >= 0 && kind !== "map") {
-      onTraj = new Uint8Array(nn); trajVal = new Uint8Array(nn).fill(255);
+      onTraj = new Uint8Array(nn); trajVal = new Uint8Array(nn).fill(NO_CODE);
       const s = p.traj.offsets[fi], t = p.traj.offsets[fi + 1];
       for (let j = s; j < t; j++) { onTraj[p.traj.cells[j]] = 1; trajVal[p.traj.cells[j]] = p.traj.values[j]; }
     }
@@ -283,12 +284,12 @@ _TEMPLATE = r"""<!doctype html>
       let r, g, b;
       if (walls[i]) { [r, g, b] = WALL; }
       else if (kind === "trajectory") {
-        const v = onTraj && onTraj[i] ? trajVal[i] : 255;
-        if (v === 255) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
+        const v = onTraj && onTraj[i] ? trajVal[i] : NO_CODE;
+        if (v === NO_CODE) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
       } else if (hatch && p.first[i] > shownEp) { [r, g, b] = UNVISITED; }
       else {
-        const v = base < 0 ? 255 : p.frames[base + i];
-        if (v === 255) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
+        const v = base < 0 ? NO_CODE : p.frames[base + i];
+        if (v === NO_CODE) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
       }
       d[i * 4] = r; d[i * 4 + 1] = g; d[i * 4 + 2] = b; d[i * 4 + 3] = 255;
     }
@@ -423,7 +424,7 @@ _TEMPLATE = r"""<!doctype html>
   });
   // legend: the colour ramp, the never-visited swatch and one swatch per teacher whose zone is drawn
   const lg = document.getElementById("legend").getContext("2d");
-  for (let i = 0; i < 160; i++) { const v = Math.round(i / 159 * 254); lg.fillStyle = `rgb(${lut[v * 3]},${lut[v * 3 + 1]},${lut[v * 3 + 2]})`; lg.fillRect(i, 0, 1, 10); }
+  for (let i = 0; i < 160; i++) { const v = Math.round(i / 159 * CODE_MAX); lg.fillStyle = `rgb(${lut[v * 3]},${lut[v * 3 + 1]},${lut[v * 3 + 2]})`; lg.fillRect(i, 0, 1, 10); }
   const us = document.getElementById("unvisitedswatch").getContext("2d");
   us.fillStyle = P.colors.unvisited; us.fillRect(0, 0, 12, 12); us.strokeStyle = P.colors.hatch; us.lineWidth = 1.5;
   us.beginPath(); us.moveTo(2, 10); us.lineTo(10, 2); us.stroke();

@@ -141,7 +141,7 @@ def live_panel() -> None:
     try:
         runs = st.session_state["live_store"].runs()
     except data.READ_ERRORS as exc:
-        st.error(f"Could not read the store: {data.one_line(exc)}")
+        st.error(f"Could not read the store: {data.error_line(exc)}")
         return
     st.subheader("Sweeps")
     _sweeps(runs)

@@ -18,7 +18,7 @@ data.runs_or_stop(k, f"`tirl reproduce --quick --out {k.root}` makes a store wor
 try:
     connection = sql.connect(k.root, k.signature, data.store(k.root))
 except Exception as exc:  # noqa: BLE001 - a store DuckDB cannot open: one line, the other views still work
-    st.error(f"Could not open the store for SQL: {data.one_line(exc)}", icon=":material/error:")
+    st.error(f"Could not open the store for SQL: {data.error_line(exc)}", icon=":material/error:")
     st.stop()
 
 examples = sql.examples()

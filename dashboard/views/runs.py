@@ -12,6 +12,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import data, url
+from tirl_core.spec.text import TEXT_CAP
 
 st.title("Runs")
 k = data.key()
@@ -215,7 +216,7 @@ if problems.height:
         st.dataframe(problems.select(
             "run_id", "status", "outcome",
             pl.coalesce(pl.col("error"), pl.col("status").replace_strict(reasons, default=pl.col("status")))
-            .str.slice(0, data.TEXT_CAP).alias("reason")),
+            .str.slice(0, TEXT_CAP).alias("reason")),
             hide_index=True, width="stretch", key="runs_problems")
 
 

@@ -21,8 +21,8 @@ from dashboard.components.teach_canvas import request_of, teach_canvas
 from dashboard.design import SavedDesign
 from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
 from tirl_core.spec.config import HUMAN, load_config, preset_names
-from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, START_COLOR, TRUST_SCALE,
-                               UNVISITED_COLOR, teacher_color)
+from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, NO_TRUST_CODE, START_COLOR,
+                                    TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, teacher_color)
 from tirl_core.spec.signal_log import KIND_COLUMN
 import tirl_logging
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
@@ -235,6 +235,7 @@ def canvas() -> None:
             "start": list(map(int, preview.start)), "goal": list(map(int, preview.goal)),
             "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
             "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
+            "codes": {"max": TRUST_CODE_MAX, "none": NO_TRUST_CODE},
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
                        "actor": ACTOR_COLOR, "free": EMPTY_CELL_COLOR, "scheme": list(TRUST_SCALE),
                        "unvisited": UNVISITED_COLOR,

@@ -20,13 +20,13 @@ import uuid
 import numpy as np
 
 from tirl_core.spec.config import HUMAN, SIMULATED, ConfigError, RunConfig, TeacherConfig, load_config, validate
+from tirl_core.spec.records import NO_TRUST_CODE, trust_codes
 from .runner import NullSink, Sink, run_id_for
 from .session import Session, SessionError
 from tirl_core.spec.signal_log import (FEEDBACK, HUMAN_TEACHER, INSTRUCTION, STOP, Signal, explain, measured_sparsity,
                        replay_plan)
 
 MAX_BATCH = 64              # steps per request (the page asks for ~speed x round trip)
-UNVISITED_CODE = 255        # trust codes 0..254 = trust 0..1, as the trust player's
 HUMAN_NAME = "human"
 
 
@@ -191,8 +191,8 @@ class TeachSession:
     def view(self, played: list[dict]) -> dict:
         s = self.session
         trust = s.engine.arrays["trust"][HUMAN_TEACHER]
-        codes = np.clip(np.rint(np.nan_to_num(trust, nan=0.0) * 254), 0, 254).astype(np.uint8)
-        codes[~self.visited] = UNVISITED_CODE      # never visited: its trust is the initial value, nothing learned
+        codes = trust_codes(trust)
+        codes[~self.visited] = NO_TRUST_CODE       # never visited: its trust is the initial value, nothing learned
         episodes, streak, _ = s._counts()
         return {"steps": played, "state": s.state, "global": s.steps, "episodes": episodes, "streak": streak,
                 "done": s.done, "trust_codes": base64.b64encode(codes.tobytes()).decode("ascii"),

@@ -1,5 +1,6 @@
 """The contract every room shares: the step record (every column once), action names and moves,
-behaviour codes, counter names, reading variants and their labels, the teacher palette.
+behaviour codes, counter names, reading variants and their labels, the teacher palette and the
+trust scale, the one-byte trust codes.
 
 Light on purpose: numpy and ``tirl_core.spec.config`` only, never numba, so ``tirl_logging``,
 ``tirl_report`` and the dashboard import it without loading the engine (a test checks it).
@@ -73,6 +74,28 @@ TRUST_SCALE = ("#a50026", "#d73027", "#f46d43", "#fdae61", "#fee08b", "#ffffbf",
                "#d9ef8b", "#a6d96a", "#66bd63", "#1a9850", "#006837")
 UNVISITED_COLOR = "#cfcfcf"
 UNVISITED_HATCH = "#ffffff"
+
+# A trust map as one byte per cell, wherever one is sent or published (the trust player's frames, a run's
+# progress.json, the Teach view's canvas): codes 0..TRUST_CODE_MAX are trust 0..1 in equal steps,
+# NO_TRUST_CODE a cell without a value (NaN: no map yet; in the Teach view a cell never visited). The
+# pages' JavaScript is given both values with the payload, never a literal.
+TRUST_CODE_MAX = 254
+NO_TRUST_CODE = 255
+
+
+def trust_codes(values) -> np.ndarray:
+    """Trust values in [0, 1] -> uint8 codes 0..TRUST_CODE_MAX (clipped); a value that is not finite -> NO_TRUST_CODE."""
+    v = np.asarray(values, dtype=np.float64)
+    finite = np.isfinite(v)
+    codes = np.clip(np.rint(np.where(finite, v, 0.0) * TRUST_CODE_MAX), 0, TRUST_CODE_MAX).astype(np.uint8)
+    codes[~finite] = NO_TRUST_CODE
+    return codes
+
+
+def trust_of_codes(codes) -> np.ndarray:
+    """uint8 codes -> float32 trust, NaN where NO_TRUST_CODE (trust_codes' inverse, to 1/TRUST_CODE_MAX)."""
+    c = np.asarray(codes, dtype=np.uint8)
+    return np.where(c == NO_TRUST_CODE, np.nan, c / TRUST_CODE_MAX).astype(np.float32)
 
 
 def teacher_color(k: int) -> str:

@@ -1,5 +1,6 @@
-"""Config text as read from files and the command line: a TOML file (a regular UTF-8 file, capped)
-or a ``--set`` value, nested no deeper than any config field, and the one error type of the config.
+"""Text in and out: config text as read from files and the command line (a TOML file, a regular UTF-8
+file, capped, or a ``--set`` value, nested no deeper than any config field), the one error type of the
+config, and anyone's text (an error, a stored reason, a folder name) shown on one printable line.
 
 No dependency on the config tree (``config`` imports this), so the readers' limits sit in one place.
 """
@@ -14,6 +15,9 @@ CONFIG_MAX_BYTES = 16 << 20  # a config file is a few KB; /dev/zero or a FIFO mu
 CONFIG_MAX_DEPTH = 16       # the deepest config value (teachers.N.zones.N.cells.N.N) is 7 levels deep
 
 
+TEXT_CAP = 500              # characters of text shown on one line (errors, reasons): long enough to understand
+
+
 class ConfigError(ValueError):
     """A configuration value is invalid; the message is one line naming field, value and range."""
 
@@ -25,6 +29,15 @@ def shown(value: Any, cap: int = 60) -> str:
     except ValueError:  # an integer of more than 4300 digits has no repr
         return f"<a {type(value).__name__} too large to show>"
     return text if len(text) <= cap else text[:cap] + "..."
+
+
+def one_line(text: object, cap: int = TEXT_CAP) -> str:
+    """``text`` on one printable line of at most ``cap`` characters: whitespace runs (newlines too) become
+    one space, a character that does not print becomes "?", a longer text ends in "…". For every line
+    the command prints, the store records as a reason and the dashboard shows (store text is anyone's text)."""
+    text = " ".join(str(text).split())
+    text = "".join(ch if ch.isprintable() else "?" for ch in text[:cap + 1])
+    return text if len(text) <= cap else text[:cap - 1] + "…"
 
 
 def read_toml(path: str | Path) -> dict:
