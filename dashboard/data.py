@@ -28,6 +28,7 @@ import polars as pl
 import streamlit as st
 
 import tirl_logging
+from dashboard import teacher_labels
 from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
 from tirl_core.spec.text import TEXT_CAP, one_line
 from tirl_report.figures import zone_geometries
@@ -380,29 +381,6 @@ def swap_episodes(maze_doc: dict, teacher: int | None = None) -> list[int]:
     return sorted(out)
 
 
-def behaviour_label(behaviour: str, zone_cells: int) -> tuple[str, bool]:
-    """What a teacher in ``behaviour`` does, and whether it gives wrong signals anywhere. The label
-    follows what the teacher does, not its schedule's word: an 'erroneous' teacher with an empty zone
-    (Exp 1's expert) is correct everywhere."""
-    if behaviour == "erroneous":
-        if zone_cells == 0:
-            return "correct everywhere (erroneous schedule, empty zone)", False
-        return f"erroneous in its zone ({zone_cells} cells), correct outside", True
-    if behaviour == "silent":
-        return "silent (no instructions, no feedback)", False
-    return (f"{behaviour}: correct everywhere" if behaviour == "expert" else behaviour), False
-
-
-def phases(maze_doc: dict, teacher: int) -> list[tuple[int, str, bool]]:
-    """(start episode, label, wrong somewhere) per schedule phase of ``teacher`` (behaviour_label)."""
-    teachers = maze_doc.get("teachers", [])
-    if teacher >= len(teachers):
-        return []
-    cells = int(zone_mask(maze_doc, teacher).sum())
-    return [(int(p.get("start_episode", 0)), *behaviour_label(str(p.get("behaviour", "")), cells))
-            for p in teachers[teacher].get("schedule", [])]
-
-
 def teacher_names(maze_doc: dict) -> list[str]:
     return [str(t.get("name", f"teacher {k}")) for k, t in enumerate(maze_doc.get("teachers", []))]
 
@@ -467,12 +445,13 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
         lengths = None
         if "length" in frame.columns:
             lengths = (frame["episode"].to_numpy(), frame["length"].fill_null(0).to_numpy())
-        tthr = run_row(k, run_id).get("agent.trust_threshold")
+        row = run_row(k, run_id)
+        tthr = row.get("agent.trust_threshold")
         built.append(PlayerPanel(title=title, walls=doc["walls"], segments=doc["wall_segments"], episodes=eps, maps=maps,
                                  path=doc["optimal_path"],
                                  start=doc["start"], goal=doc["goal"], teacher=teacher, zones=zone_geometries(doc),
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
-                                 phases=phases(doc, teacher), series=series, trajectory=traj,
+                                 phases=teacher_labels.phases(doc, teacher, row), series=series, trajectory=traj,
                                  zone_mask=zone_mask(doc, teacher), lengths=lengths,
                                  tthr=None if tthr is None else float(tthr), note=note))
     return build(built, canvas_px=canvas_px)

@@ -8,7 +8,7 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, ui
+from dashboard import data, teacher_labels, ui
 from tirl_report import figures
 
 
@@ -53,6 +53,6 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
                 key=f"trust_traj_{rid}_{t}", where=left)
         elif steps is not None:
             left.info(f"No steps stored for episode {episode}.")
-        phase = [label for start, label, _ in data.phases(doc, t) if start <= episode]
-        if phase:
-            st.caption(f"teacher at episode {episode}: {phase[-1]}")
+        label = teacher_labels.label_at(teacher_labels.phases(doc, t, data.run_row(k, rid)), episode)
+        if label:
+            st.caption(f"teacher at episode {episode}: {label}")

@@ -118,8 +118,6 @@ def test_schedule_helpers_read_the_maze_document():
         {"name": "diag", "zones": [{"kind": "diagonal", "width": 1, "offset": 0}], "zone_mask": mask,
          "schedule": [{"start_episode": 0, "behaviour": "expert"}, {"start_episode": 30, "behaviour": "erroneous"}]}]}
     assert data.swap_episodes(doc) == [30] and data.swap_episodes(doc, 0) == []
-    assert data.phases(doc, 1) == [(0, "expert: correct everywhere", False),
-                                   (30, "erroneous in its zone (5 cells), correct outside", True)]
     assert np.array_equal(data.zone_mask(doc, 1), mask)
 
 

@@ -11,6 +11,7 @@ import polars as pl
 import pytest
 
 from dashboard import data, sql, url
+from dashboard import teacher_labels as TL
 from dashboard.components import trust_frames as tf
 from dashboard.components import trust_player as tp
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
@@ -18,11 +19,45 @@ from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
 
 
-def test_a_teacher_is_labelled_by_what_it_does():
-    assert data.behaviour_label("erroneous", 0) == ("correct everywhere (erroneous schedule, empty zone)", False)
-    label, wrong = data.behaviour_label("erroneous", 16)
-    assert wrong and "erroneous in its zone (16 cells)" in label
-    assert data.behaviour_label("expert", 16)[1] is False and "silent" in data.behaviour_label("silent", 0)[0]
+def _doc(correctness, schedule=("erroneous",), zone_cells=4, error=None, p=0.6) -> dict:
+    """A checked maze document of a 4x4 maze with one teacher whose zone is its first ``zone_cells``
+    cells; ``correctness``: [(start episode, 4x4 map)] as Store.maze gives them (None: not stored)."""
+    zone = np.zeros((4, 4), bool)
+    zone.flat[:zone_cells] = True
+    return {"walls": np.zeros((4, 4), bool), "teachers": [{
+        "name": "t", "zone_mask": zone, "p_instruction": p, "p_feedback": p, "correctness": correctness,
+        "schedule": [{"start_episode": 30 * i, "behaviour": b} for i, b in enumerate(schedule)],
+        "error": error or {"model": "zone", "label": "zone", "config": {}}}]}
+
+
+def test_a_teacher_is_labelled_from_its_stored_correctness():
+    """Not from the zone cells: a mistake teacher on a zoned maze is wrong everywhere, a zone teacher
+    inside its zone only, an erroneous schedule with no zone is right; a person's correctness is
+    unknown; a silent teacher is silent. Shares hand-computed over the 16 cells."""
+    zone = np.zeros((4, 4))
+    zone.flat[:4] = 1.0
+    zone_doc = _doc([(0, 1.0 - zone)])
+    assert TL.phases(zone_doc, 0, {}) == [(0, "zone: wrong in 25 % of states (100 % inside its zone, 0 % outside)",
+                                           True)]
+    mistake = {"model": "mistake", "label": "mistake(eps=0.3)", "config": {"eps": 0.3}}
+    assert TL.phases(_doc([(0, np.full((4, 4), 0.7, np.float32))], error=mistake), 0, {}) == [
+        (0, "mistake(eps=0.3): wrong in 30 % of states (30 % inside its zone, 30 % outside)", True)]
+    assert TL.phases(_doc([(0, np.ones((4, 4)))], zone_cells=0), 0, {}) == [(0, TL.CORRECT, False)]   # Exp 1
+    swap = _doc([(0, np.ones((4, 4))), (30, 1.0 - zone)], schedule=("expert", "erroneous"))
+    assert [(s, w) for s, _, w in TL.phases(swap, 0, {})] == [(0, False), (30, True)]
+    assert TL.phases(swap, 0, {})[0][1] == TL.CORRECT
+    drift = {"model": "drift", "label": "drift(start=0.1, end=0.3, episodes=2)", "config": {}}
+    drifting = _doc([(0, np.full((4, 4), 0.9)), (1, np.full((4, 4), 0.8)), (2, np.full((4, 4), 0.7))], error=drift)
+    assert TL.phases(drifting, 0, {})[0][1].startswith("drift(start=0.1, end=0.3, episodes=2): wrong in 10 % → 30 %")
+    person = {"teachers.0.kind": "human"}
+    assert TL.phases(zone_doc, 0, person) == [(0, TL.PERSON, False)] and TL.is_person(person, 0)
+    assert TL.phases(_doc([(0, 1.0 - zone)], p=0.0), 0, {}) == [(0, TL.SILENT, False)]
+    assert TL.phases(_doc([(0, np.ones((4, 4)))], schedule=("silent",)), 0, {}) == [(0, TL.SILENT, False)]
+    delayed = {"model": "delayed", "label": "delayed(delay=3)", "config": {"delay": 3}}
+    label, wrong = TL.phases(_doc([(0, np.ones((4, 4)))], error=delayed), 0, {})[0][1:]
+    assert wrong and "every instruction right" in label and "delayed(delay=3)" in label
+    assert TL.phases(_doc(None), 0, {})[0][1] == f"erroneous: {TL.NOT_STORED}"
+    assert TL.percent(0.001) == "<1 %" and TL.percent(0.999) == ">99 %" and TL.percent(1 / 9) == "11 %"
 
 
 def test_zone_means_count_visited_cells_only():

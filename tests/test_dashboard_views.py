@@ -189,8 +189,8 @@ def test_trust_view_opens_on_exp2_swap_with_the_papers_view_and_one_episode_cont
     assert "trajectory" in panel and "first_visit" in panel and panel["tthr"] == 0.6
     inside = panel["series"]["trust in zone (visited cells)"]["values"]
     assert inside[0] is None or inside[0] <= 1.0
-    assert [ph[1:] for ph in panel["phases"]] == [["expert: correct everywhere", False],
-                                                  ["erroneous in its zone (16 cells), correct outside", True]]
+    assert [ph[1:] for ph in panel["phases"]] == [   # from the stored correctness: 16 zone cells of 144
+        ["correct everywhere", False], ["zone: wrong in 11 % of states (100 % inside its zone, 0 % outside)", True]]
     # the episode and the view come from the URL (a shared link opens the same picture)
     at = open_view(store_root, "trust", monkeypatch, query={"run": run_id, "episode": "200", "view": "map"})
     assert player(at)["start_episode"] == 200 and player(at)["mode"] == "map"

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 import pytest
-from test_dashboard_views import open_view, texts
+from test_dashboard_views import open_view, player, texts
 
 import tirl_logging
 from tirl.cli import main
@@ -59,6 +59,11 @@ def test_runs_compare_trust_teachers_replay_show_the_human_run(human_store, monk
     for view in ("trust", "teachers", "replay"):
         at = open_view(root, view, monkeypatch, query={"run": run_id})
         assert "Traceback" not in texts(at, "error")
+        if view == "trust":      # the engine stored an expert's correctness for the person: not a claim to repeat
+            assert {ph[1] for ph in player(at)["panels"][0]["phases"]} == {"a person (correctness unknown)"}
+        if view == "teachers":
+            assert "a person (correctness unknown)" in texts(at, "caption").replace("\\", "")
+            assert "a person (correctness unknown)" in texts(at, "info")
 
 
 def test_teach_view_offers_to_resume_the_stored_session(human_store, monkeypatch):

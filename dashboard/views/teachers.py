@@ -10,7 +10,7 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, ui, url
+from dashboard import data, teacher_labels, ui, url
 from tirl_core.env.maze import optimal_actions_of
 from tirl_logging.layout import correctness_at
 from tirl_report import figures
@@ -76,6 +76,10 @@ episode_key = f"teachers_episode_{run_id}"
 eps_with_maps = [int(e) for e in map_episodes[0]]
 url.init(episode_key, eps_with_maps[-1], "episode", url.one_of(eps_with_maps))
 episode = ui.pick_episode("episode", map_episodes[0], st.session_state[episode_key], episode_key, where=top[2])
+person = teacher_labels.is_person(rows[run_id], teacher)
+label = teacher_labels.label_at(teacher_labels.phases(doc, teacher, rows[run_id]), episode)
+if label:
+    st.caption(f"**{data.md_escape(names[teacher])}** at episode {episode}: {data.md_escape(label)}")
 
 
 def default_state() -> tuple[int, int]:
@@ -176,7 +180,10 @@ if h is not None and pi is not None:
 # ----------------------------------------------------------------------------- trust vs the true correctness
 st.subheader("Trust against the teacher's true correctness")
 correct_segments = doc["teachers"][teacher].get("correctness")
-if correct_segments is None:
+if person:
+    st.info(f"{names[teacher]} is {teacher_labels.PERSON}: no one knows where a person's instructions are right, "
+            "so there is no true correctness to hold the trust against.", icon=":material/person:")
+elif correct_segments is None:
     st.info("This run was stored before the error models: its maze.json has no correctness map.")
 elif tmap is not None:
     correct = correctness_at(correct_segments, episode).astype(np.float64)

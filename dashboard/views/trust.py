@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import streamlit as st
 
-from dashboard import data, ui, url
+from dashboard import data, teacher_labels, ui, url
 from dashboard.components.trust_player import MODES, player_height, player_html
 
 st.title("Trust")
@@ -125,8 +125,8 @@ if large:
         with_trajectory = False
 
 for s in swaps:
-    st.caption(f"Teacher swap at episode {s}: " + " → ".join(f"{lab} from {st_}" for st_, lab, _ in
-                                                           data.phases(maze_doc, panels[0][1])) + ".")
+    st.caption(f"Teacher swap at episode {s}: " + " → ".join(
+        f"{lab} from {st_}" for st_, lab, _ in teacher_labels.phases(maze_doc, panels[0][1], row)) + ".")
 # The player draws square mazes; a gym env's other grids and state lists get the chosen episode as charts.
 docs = {r: doc_of(r) for r, _ in panels}
 if not all(data.grid_kind(docs[r]) == "square" for r, _ in panels):
