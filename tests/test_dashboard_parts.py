@@ -78,7 +78,8 @@ def test_player_payload_has_frames_geometry_and_series():
     frames = np.frombuffer(__import__("base64").b64decode(p["frames"]), np.uint8)
     assert frames.size == 3 * 16 and frames[:16].max() == 0 and frames[-16:].min() == 254
     assert p["zones"] == [{"x0": 0, "y0": 2, "x1": 2, "y1": 4, "color": "#ff7f0e", "own": True, "label": "t"}]
-    assert p["swaps"] == [1] and p["phases"] == [[0, "correct everywhere", False], [1, "zone: wrong in 25 % of states", True]]
+    assert p["swaps"] == [1]
+    assert p["phases"] == [[0, "correct everywhere", False], [1, "zone: wrong in 25 % of states", True]]
     assert p["series"]["trust in zone"]["values"] == [1.0, None, 0.2]
     # no zone mask given: one visited-cells mean over the whole maze, from the maps and first visits
     assert p["series"]["trust (visited cells)"]["values"] == [0.0, 0.5, 1.0]

@@ -25,7 +25,7 @@ def run_summary(result, cfg, run_dir) -> str:
         f"wall time  {result.wall_time_s:.2f} s   ({result.steps_per_s / 1e6:.2f} M steps/s)",
     ]
     if run_dir is not None:
-        from tirl_logging.layout import RECORDING  # only once a run was stored: a command loads no store it does not use
+        from tirl_logging.layout import RECORDING  # deferred: a command that stores nothing loads no store
         lines.append(f"stored in  {run_dir}")
         if (Path(run_dir) / RECORDING).exists():
             lines.append(f"replay     tirl open {result.run_id} --out {Path(run_dir).parent.parent}")

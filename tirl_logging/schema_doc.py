@@ -75,7 +75,8 @@ LAYOUT = [
     "",
     "`progress.json` is rewritten whole (write, then rename) at most once a second while the run trains: "
     "episodes so far, each episode's length, the mean trust in and out of each teacher's zones per episode, "
-    "steps, wall time, the latest trust map of each teacher (base64, one byte per cell, 255 = no value) and "
+    "steps, wall time, the latest trust map of each teacher (base64 of zlib float32, NaN = no value: "
+    "`layout.encode_map`, as maze.json's correctness) and "
     "where the run streams live (`live.grpc`, `live.web`). Readers: `Store.progress(run_id)`, and "
     "`Store.runs()` fills `episodes` / `total_steps` / `wall_time_s` of running runs from it.",
     "",

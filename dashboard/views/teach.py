@@ -23,7 +23,7 @@ from dashboard.teaching import TeachError, TeachProcess, in_flight, serve_argv
 from tirl_core.spec.config import HUMAN, load_config, preset_names
 from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, GOAL_COLOR, NO_TRUST_CODE, START_COLOR,
                                     TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, teacher_color)
-from tirl_core.spec.signal_log import KIND_COLUMN
+from tirl_core.spec.signal_log import HUMAN_TEACHER, KIND_COLUMN
 import tirl_logging
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR
@@ -234,7 +234,7 @@ def canvas() -> None:
             "east": D.edge_rows(preview.east), "south": D.edge_rows(preview.south), "walls": D.edge_rows(preview.walls),
             "start": list(map(int, preview.start)), "goal": list(map(int, preview.goal)),
             "path": [] if blind else [list(map(int, rc)) for rc in preview.path], "zones": zones,
-            "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": 0,
+            "arrows": list(ACTION_ARROWS), "deltas": ACTION_DELTAS.tolist(), "human": HUMAN_TEACHER,
             "codes": {"max": TRUST_CODE_MAX, "none": NO_TRUST_CODE},
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "start": START_COLOR, "goal": GOAL_COLOR,
                        "actor": ACTOR_COLOR, "free": EMPTY_CELL_COLOR, "scheme": list(TRUST_SCALE),
