@@ -177,7 +177,8 @@ def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
         assert zone_px > 50 and path_px > 50 and wall_px > 1000, (canvas, zone_px, path_px, wall_px)
     assert frame.evaluate(DISTINCT_JS, TRAJ) > 5, "the trajectory view has no colour variation"
     assert frame.evaluate(ALL_VISIBLE_JS), "a canvas of the player is cut off by its frame"
-    assert "erroneous in its zone" in frame.inner_text(".phase")      # the teacher at 120: wrong in its zone
+    # the teacher at 120, from its stored correctness: wrong in its 16 zone cells of 144
+    assert "zone: wrong in 11 % of states (100 % inside its zone, 0 % outside)" in frame.inner_text(".phase")
     assert "trust in zone (visited cells)" in frame.inner_text(".numbers")
     shot(page, "trust_swap_episode_120")
 
