@@ -28,7 +28,9 @@ import polars as pl
 import streamlit as st
 
 import tirl_logging
+from dashboard import teacher_labels
 from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
+from tirl_core.spec.text import TEXT_CAP, one_line
 from tirl_report.figures import zone_geometries
 
 _log = logging.getLogger("tirl.dashboard")
@@ -154,20 +156,19 @@ def attempt(what: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any
     try:
         return fn(*args, **kwargs)
     except READ_ERRORS as exc:
-        st.error(f"Could not read {md_escape(what)}: {md_escape(one_line(exc))}", icon=":material/error:")
+        st.error(f"Could not read {md_escape(what)}: {md_escape(error_line(exc))}", icon=":material/error:")
     except Exception as exc:  # noqa: BLE001 - one odd run must not take the page down
         _log.exception("reading %s failed", what)
-        st.error(f"Could not read {md_escape(what)} (unexpected {md_escape(one_line(exc))}; traceback in the server "
+        st.error(f"Could not read {md_escape(what)} (unexpected {md_escape(error_line(exc))}; traceback in the server "
                  "log)", icon=":material/bug_report:")
     return None
 
 
-def one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}"[:400]
+def error_line(exc: BaseException) -> str:
+    """An exception on one line for a page or the server log: its type, then its message."""
+    return one_line(f"{type(exc).__name__}: {exc}")
 
 
-TEXT_CAP = 500  # characters of store text shown in a page element
 # Markdown that can make something of text in mid-line: emphasis, code, links and images, HTML, tables,
 # strike-through, LaTeX, autolinks and Streamlit's :icon: / :color[...] directives.
 _MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#!|<>~$:])")
@@ -176,9 +177,7 @@ _MARKDOWN_SPECIAL = re.compile(r"([\\`*_{}\[\]()#!|<>~$:])")
 def md_escape(text: object, cap: int = TEXT_CAP) -> str:
     """Store text (names, errors, paths) as literal markdown: one line, at most ``cap`` characters,
     every markdown character escaped, so no image is fetched, no link or HTML made, no LaTeX run."""
-    flat = " ".join(str(text).split())
-    flat = flat if len(flat) <= cap else flat[:cap - 1] + "…"
-    return _MARKDOWN_SPECIAL.sub(r"\\\1", flat)
+    return _MARKDOWN_SPECIAL.sub(r"\\\1", one_line(text, cap))
 
 
 # ----------------------------------------------------------------------------- runs
@@ -272,7 +271,7 @@ def episodes(k: StoreKey, run_ids: tuple[str, ...], columns: tuple[str, ...] | N
         try:
             good.append(scan([rid]))
         except READ_ERRORS as exc:
-            bad[rid] = one_line(exc)
+            bad[rid] = error_line(exc)
     frame = pl.concat(good, how="diagonal_relaxed") if good else pl.DataFrame()
     return (frame.sort("run_id", "episode") if frame.height else frame), bad
 
@@ -382,29 +381,6 @@ def swap_episodes(maze_doc: dict, teacher: int | None = None) -> list[int]:
     return sorted(out)
 
 
-def behaviour_label(behaviour: str, zone_cells: int) -> tuple[str, bool]:
-    """What a teacher in ``behaviour`` does, and whether it gives wrong signals anywhere. The label
-    follows what the teacher does, not its schedule's word: an 'erroneous' teacher with an empty zone
-    (Exp 1's expert) is correct everywhere."""
-    if behaviour == "erroneous":
-        if zone_cells == 0:
-            return "correct everywhere (erroneous schedule, empty zone)", False
-        return f"erroneous in its zone ({zone_cells} cells), correct outside", True
-    if behaviour == "silent":
-        return "silent (no instructions, no feedback)", False
-    return (f"{behaviour}: correct everywhere" if behaviour == "expert" else behaviour), False
-
-
-def phases(maze_doc: dict, teacher: int) -> list[tuple[int, str, bool]]:
-    """(start episode, label, wrong somewhere) per schedule phase of ``teacher`` (behaviour_label)."""
-    teachers = maze_doc.get("teachers", [])
-    if teacher >= len(teachers):
-        return []
-    cells = int(zone_mask(maze_doc, teacher).sum())
-    return [(int(p.get("start_episode", 0)), *behaviour_label(str(p.get("behaviour", "")), cells))
-            for p in teachers[teacher].get("schedule", [])]
-
-
 def teacher_names(maze_doc: dict) -> list[str]:
     return [str(t.get("name", f"teacher {k}")) for k, t in enumerate(maze_doc.get("teachers", []))]
 
@@ -462,19 +438,20 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
             try:
                 traj = trajectories(k, run_id, teacher)
             except READ_ERRORS as exc:   # the maps still animate; the page says why the paths are missing
-                _log.warning("no trajectories for %s: %s", run_id, one_line(exc))
+                _log.warning("no trajectories for %s: %s", run_id, error_line(exc))
                 note = "no trajectories (steps unreadable): visited cells unknown, the map shows every cell"
         else:
             note = "trajectories not loaded: visited cells unknown, the map shows every cell"
         lengths = None
         if "length" in frame.columns:
             lengths = (frame["episode"].to_numpy(), frame["length"].fill_null(0).to_numpy())
-        tthr = run_row(k, run_id).get("agent.trust_threshold")
+        row = run_row(k, run_id)
+        tthr = row.get("agent.trust_threshold")
         built.append(PlayerPanel(title=title, walls=doc["walls"], segments=doc["wall_segments"], episodes=eps, maps=maps,
                                  path=doc["optimal_path"],
                                  start=doc["start"], goal=doc["goal"], teacher=teacher, zones=zone_geometries(doc),
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
-                                 phases=phases(doc, teacher), series=series, trajectory=traj,
+                                 phases=teacher_labels.phases(doc, teacher, row), series=series, trajectory=traj,
                                  zone_mask=zone_mask(doc, teacher), lengths=lengths,
                                  tthr=None if tthr is None else float(tthr), note=note))
     return build(built, canvas_px=canvas_px)
