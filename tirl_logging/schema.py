@@ -183,8 +183,11 @@ KEY_COLUMNS: tuple[Column, ...] = (
     Column("sparsity", pl.Float64, "sparsity of teacher 0 (the swept value of the presets); null without teacher"),
     Column("n_teachers", pl.Int8, "number of teachers"),
     Column("teacher_setup", pl.String, "teacher names joined by '+' ('none' without teacher)"),
-    Column("error_model", pl.String, "every teacher's error model (teachers.N.error.model), '+'-joined ('none')"),
-    Column("error_setup", pl.String, "the same with parameters: 'mistake(eps=0.2)', 'zone/feedback' ('none')"),
+    Column("error_model", pl.String,
+           "every teacher's error model (teachers.N.error.model) joined by '+' ('none' without teacher)"),
+    Column("error_setup", pl.String,
+           "every teacher's error model with its parameters, joined by '+': 'mistake(eps=0.2)', 'zone/feedback' "
+           "('none' without teacher)"),
     Column("maze_size", pl.Int16, "edge of the square maze in cells (0 for a gym:<ID> env)"),
     *_reading_columns(),
 )
@@ -460,10 +463,13 @@ MAZE_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("teachers[k].p_instruction / p_feedback", "float", "probability per step of an instruction / a feedback"),
     ("teachers[k].zone_report", "dict", "cells, path_cells (optimal-path cells inside the zones), optimal_length, "
                                         "avoiding_length and detour_cost (null when no route avoids the zones)"),
-    ("teachers[k].error", "dict", "the error model: model, label (the error_setup key) and its config table"),
-    ("teachers[k].correctness", "list[dict]", "true correctness, P(the instruction at a cell is optimal), 1 in expert "
-     "phases: segments {start_episode, values} in force until the next; values = base64(zlib(float32 LE map on "
-     "the document's grid)) (layout.decode_map)"),
+    ("teachers[k].error", "dict",
+     "the error model: model, label (as the error_setup key column) and its config table (teachers.N.error)"),
+    ("teachers[k].correctness", "list[dict]",
+     "the teacher's true correctness, the probability that its instruction at a cell is optimal (1 in expert and "
+     "silent phases), over the run: segments {start_episode, values}, each in force until the next; values = "
+     "base64 of zlib-compressed little-endian float32 (n, n) or the document's shape, row-major "
+     "(tirl_logging.layout.decode_map)"),
     ("shape", "[rows, cols]", "a gym:<ID> env: its grid, or [1, S] without one (then every row-list above has that "
                               "shape, cell (0, s) is state s); absent for the maze ([size, size])"),
     ("env", "dict", "a gym:<ID> env (docs/gymnasium.md): id, kwargs, reward_scale, n_states, n_actions, action_names, "
