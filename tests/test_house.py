@@ -1,6 +1,8 @@
 """The house: the contract imports without numba, the rooms import only what the contracts allow
-(lint-imports), `tirl reproduce` never loads the dashboard, files stay readable in one sitting, and
-the one progress line."""
+(lint-imports), `tirl reproduce` never loads the dashboard, and the one progress line.
+
+No test counts a module's lines: a module is one idea, and length is a smell to look at, never a
+limit to squeeze under (a 500-line cap once packed files instead of shaping them)."""
 
 from __future__ import annotations
 
@@ -14,8 +16,6 @@ import pytest
 from tirl_core.experiments.progress import ProgressBar
 
 REPO = Path(__file__).resolve().parents[1]
-ROOMS = ("tirl_core", "tirl_logging", "tirl_report", "dashboard")
-MAX_LINES = 500
 
 
 def loaded_after(code: str) -> set[str]:
@@ -46,12 +46,6 @@ def test_import_contracts_hold():
                          text=True, cwd=REPO)
     assert out.returncode == 0, out.stdout[-3000:]
     assert "0 broken" in out.stdout
-
-
-def test_every_module_reads_in_one_sitting():
-    long = {str(p.relative_to(REPO)): n for room in ROOMS for p in (REPO / room).rglob("*.py")
-            if (n := len(p.read_text().splitlines())) > MAX_LINES}
-    assert not long, f"files over {MAX_LINES} lines: {long}"
 
 
 class Terminal(io.StringIO):
