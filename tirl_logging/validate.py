@@ -12,14 +12,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import polars as pl
 
-from tirl_core.spec.config import (MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, ConfigError, MazeConfig,
-                              PhaseConfig, RunConfig, ZoneConfig, from_dict, validate)
+from tirl_core.spec.config import (MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, ConfigError, EnvConfig,
+                              MazeConfig, PhaseConfig, RunConfig, TeacherConfig, ZoneConfig, from_dict, validate)
 from tirl_core.spec.records import ACTION_NAMES
 
 from . import layout as L
@@ -35,13 +36,31 @@ MAX_ACTIONS = 127  # the action column is int8
 _TYPES = {"int": int, "str": str, "dict": dict, "bool": bool, "float": float, "list[str]": list}
 
 
-def _choices(cls: type, name: str) -> tuple:
-    return next(f.metadata["choices"] for f in dataclasses.fields(cls) if f.name == name)
+# A value the config bounds (a seed, a maze size, a zone's width, the number of phases) is checked
+# against that field's own bounds: the metadata ``param`` gave it in tirl_core.spec.config.
+@lru_cache(maxsize=None)
+def _param(cls: type, name: str) -> dict:
+    """The metadata of config field ``cls.name``: its doc, choices and bounds."""
+    return next(f.metadata for f in dataclasses.fields(cls) if f.name == name)
 
 
-_PHASE_BEHAVIOURS = _choices(PhaseConfig, "behaviour")
-_ZONE_KINDS = _choices(ZoneConfig, "kind")
-_MAZE_MODELS = _choices(MazeConfig, "model")
+@lru_cache(maxsize=None)
+def _int_range(cls: type, name: str) -> tuple[int, int]:
+    """The inclusive range of integer config field ``cls.name`` (an exclusive bound moves one inside)."""
+    meta = _param(cls, name)
+    low = meta["ge"] if meta["ge"] is not None else meta["gt"] + 1
+    high = meta["le"] if meta["le"] is not None else meta["lt"] - 1
+    return int(low), int(high)
+
+
+def _max_len(cls: type, name: str) -> int:
+    """Most characters of a string config field, most items of a list one."""
+    return _param(cls, name)["max_len"]
+
+
+_PHASE_BEHAVIOURS = _param(PhaseConfig, "behaviour")["choices"]
+_ZONE_KINDS = _param(ZoneConfig, "kind")["choices"]
+_MAZE_MODELS = _param(MazeConfig, "model")["choices"]
 
 
 def manifest_types() -> dict[str, str]:
@@ -118,7 +137,7 @@ def check_manifest(manifest: dict, path: Path) -> dict:
     outcome = manifest.get("outcome")
     if outcome is not None and not (outcome.isidentifier() and outcome.islower() and len(outcome) <= 40):
         raise _fail(path, "outcome", f"is not an engine outcome: {_shown(outcome)}")
-    _int_in(path, "seed", manifest["seed"], 0, 2**32 - 1)
+    _int_in(path, "seed", manifest["seed"], *_int_range(RunConfig, "seed"))
     _int_in(path, "n_teachers", manifest["n_teachers"], 0, MAX_TEACHERS)
     for field, hi in (("episodes", MAX_EPISODES), ("total_steps", MAX_STEPS), ("final_streak", MAX_EPISODES),
                       ("pid", 2**62), ("pid_start", 2**62)):
@@ -168,9 +187,11 @@ def _check_key(manifest: dict, path: Path) -> None:
         else:
             _typed(path, field, value, "int")
     if key["maze_size"] != 0:   # 0: a gym env (its grid is in maze.json)
-        _int_in(path, "key.maze_size", key["maze_size"], 3, MAX_MAZE_SIZE)
-    if key["sparsity"] is not None and not 0 <= key["sparsity"] <= 1:
-        raise _fail(path, "key.sparsity", f"must be in [0, 1], got {_shown(key['sparsity'])}")
+        _int_in(path, "key.maze_size", key["maze_size"], *_int_range(MazeConfig, "size"))
+    sparsity = _param(TeacherConfig, "sparsity")
+    if key["sparsity"] is not None and not sparsity["ge"] <= key["sparsity"] <= sparsity["le"]:
+        raise _fail(path, "key.sparsity", f"must be in [{sparsity['ge']}, {sparsity['le']}], "
+                                          f"got {_shown(key['sparsity'])}")
     for name in ("run_id", "experiment", "seed", "n_teachers"):
         if key[name] != manifest[name]:
             raise _fail(path, f"key.{name}", f"{_shown(key[name])} differs from the manifest's {name}")
@@ -269,7 +290,7 @@ def _check_env(env: Any, path: Path, shape: tuple[int, int]) -> dict | None:
             and all(isinstance(c, str) and c.isprintable() and len(c) <= shape[1] for c in cells)):
         raise _fail(path, "env.cells", f"must be at most {shape[0]} rows of at most {shape[1]} letters")
     kwargs = env.get("kwargs", {})
-    if not isinstance(kwargs, dict) or L.json_depth(kwargs) > 8 or len(repr(kwargs)) > 4096:
+    if not isinstance(kwargs, dict) or L.json_depth(kwargs) > 8 or len(repr(kwargs)) > _max_len(EnvConfig, "kwargs"):
         raise _fail(path, "env.kwargs", "must be a small table of gymnasium.make arguments")
     out = {"kind": env.get("kind"), "id": env.get("id"), "kwargs": kwargs, "n_states": n_states,
            "n_actions": n_actions, "action_names": list(names), "grid": None if grid is None else list(shape),
@@ -313,8 +334,9 @@ def check_maze(maze: dict, path: Path, size: int, n_teachers: int) -> dict:
         if t["index"] != k:
             raise _fail(path, f"{where}.index", f"{t['index']} is not {k}")
         name = t["name"]
-        if not isinstance(name, str) or len(name) > MAX_NAME_LENGTH or not name.isprintable():
-            raise _fail(path, f"{where}.name", f"must be printable text of at most {MAX_NAME_LENGTH} characters")
+        longest = _max_len(TeacherConfig, "name")
+        if not isinstance(name, str) or len(name) > longest or not name.isprintable():
+            raise _fail(path, f"{where}.name", f"must be printable text of at most {longest} characters")
         for prob in ("p_instruction", "p_feedback"):
             v = t.get(prob)
             if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1):
@@ -338,20 +360,21 @@ _ZONE_KEYS = {"square": ("row", "col", "edge"), "diagonal": ("width", "offset"),
 
 
 def _check_zones(path: Path, where: str, zones: Any, shape: tuple[int, int]) -> list[dict]:
-    if not isinstance(zones, list) or len(zones) > 64:
-        raise _fail(path, f"{where}.zones", "must be a list of at most 64 zones")
+    most = _max_len(TeacherConfig, "zones")
+    if not isinstance(zones, list) or len(zones) > most:
+        raise _fail(path, f"{where}.zones", f"must be a list of at most {most} zones")
     n_cells = shape[0] * shape[1]
     for z, geo in enumerate(zones):
         field = f"{where}.zones.{z}"
         if not isinstance(geo, dict) or geo.get("kind") not in _ZONE_KINDS:
             raise _fail(path, field, f"must be a zone ({', '.join(_ZONE_KINDS)}), got {_shown(geo)}")
         if geo["kind"] == "square":
-            edge = _int_in(path, f"{field}.edge", geo.get("edge"), 1, min(shape))
+            edge = _int_in(path, f"{field}.edge", geo.get("edge"), _int_range(ZoneConfig, "edge")[0], min(shape))
             _int_in(path, f"{field}.row", geo.get("row"), 0, shape[0] - edge)
             _int_in(path, f"{field}.col", geo.get("col"), 0, shape[1] - edge)
         elif geo["kind"] == "diagonal":
-            _int_in(path, f"{field}.width", geo.get("width"), 1, 2 * MAX_MAZE_SIZE)
-            _int_in(path, f"{field}.offset", geo.get("offset"), -2 * MAX_MAZE_SIZE, 2 * MAX_MAZE_SIZE)
+            _int_in(path, f"{field}.width", geo.get("width"), *_int_range(ZoneConfig, "width"))
+            _int_in(path, f"{field}.offset", geo.get("offset"), *_int_range(ZoneConfig, "offset"))
         else:
             key = _ZONE_KEYS[geo["kind"]][0]
             items = geo.get(key)
@@ -366,15 +389,17 @@ def _check_zones(path: Path, where: str, zones: Any, shape: tuple[int, int]) -> 
 
 
 def _check_schedule(path: Path, where: str, schedule: Any) -> list[dict]:
-    if not isinstance(schedule, list) or not 1 <= len(schedule) <= 1000:
-        raise _fail(path, f"{where}.schedule", "must be a list of 1 to 1000 phases")
+    most = _max_len(TeacherConfig, "schedule")
+    if not isinstance(schedule, list) or not 1 <= len(schedule) <= most:
+        raise _fail(path, f"{where}.schedule", f"must be a list of 1 to {most} phases")
     for i, phase in enumerate(schedule):
         field = f"{where}.schedule.{i}"
         if not isinstance(phase, dict):
             raise _fail(path, field, f"must be a phase, got {_shown(phase)}")
-        _int_in(path, f"{field}.start_episode", phase.get("start_episode"), 0, MAX_EPISODES)
+        episodes = _int_range(PhaseConfig, "start_episode")   # a phase ends where the next one starts
+        _int_in(path, f"{field}.start_episode", phase.get("start_episode"), *episodes)
         if phase.get("end_episode") is not None:
-            _int_in(path, f"{field}.end_episode", phase["end_episode"], 0, MAX_EPISODES)
+            _int_in(path, f"{field}.end_episode", phase["end_episode"], *episodes)
         if phase.get("behaviour") not in _PHASE_BEHAVIOURS:
             raise _fail(path, f"{field}.behaviour", f"must be one of {', '.join(_PHASE_BEHAVIOURS)}")
         if not isinstance(phase.get("zones_active", False), bool):
