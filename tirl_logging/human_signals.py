@@ -106,7 +106,8 @@ def read_signals(root: Path, run_dir: Path) -> list[dict]:
     rows = table.select(SIGNAL_NAMES).to_pylist()
     for r in rows:
         if r["kind"] not in SIGNAL_KINDS or r["source"] not in SIGNAL_SOURCES or any(v is None for v in r.values()):
-            raise StoreError(f"{where}: row seq={r['seq']!r} is not a signal (kind {r['kind']!r}, source {r['source']!r})")
+            raise StoreError(f"{where}: row seq={r['seq']!r} is not a signal "
+                             f"(kind {r['kind']!r}, source {r['source']!r})")
     rows.sort(key=lambda r: r["seq"])
     if [r["seq"] for r in rows] != list(range(len(rows))):
         raise StoreError(f"{where}: seq is not 0..{len(rows) - 1}")

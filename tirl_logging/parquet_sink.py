@@ -75,8 +75,9 @@ def float16_bits(values: np.ndarray) -> np.ndarray:
         # subnormal or zero result: a float add aligns the 10 mantissa bits (hardware RNE rounds)
         small = (a.view(np.float32) + magic.view(np.float32)).view(np.uint32) - magic
     # normal result: rebias the exponent, add the round-half-to-even bias, drop 13 bits
-    normal = (a + np.uint32((((15 - 127) << 23) + 0xFFF) & 0xFFFFFFFF) + ((a >> np.uint32(13)) & np.uint32(1))) \
-        >> np.uint32(13)
+    rebias = np.uint32((((15 - 127) << 23) + 0xFFF) & 0xFFFFFFFF)
+    odd = (a >> np.uint32(13)) & np.uint32(1)
+    normal = (a + rebias + odd) >> np.uint32(13)
     out = np.where(a < np.uint32(113 << 23), small, normal)
     out = np.where(a >= np.uint32((127 + 16) << 23),
                    np.where(a > np.uint32(255 << 23), np.uint32(0x7E00), np.uint32(0x7C00)), out)
@@ -301,8 +302,8 @@ class ParquetSink:
             events = (buf[f"instruction_t{k}"][:n] >= 0, chooser == k, feedback > 0, feedback < 0)
             counts = [np.bincount(where, minlength=2 * width)]  # ZONE_SPLIT order: steps, then the events
             counts += [np.bincount(where, weights=event, minlength=2 * width) for event in events]
-            self._zone_counts[first:last + 1, k] += np.stack(counts).reshape(len(counts), width, 2) \
-                .transpose(1, 0, 2).astype(np.int64)
+            per_episode = np.stack(counts).reshape(len(counts), width, 2).transpose(1, 0, 2)
+            self._zone_counts[first:last + 1, k] += per_episode.astype(np.int64)
 
     def _grow_zone_counts(self, last_episode: int) -> None:
         if last_episode >= len(self._zone_counts):
@@ -345,7 +346,8 @@ class ParquetSink:
 
     def _add_maps(self, episode: int, summary) -> None:
         # copies: the background thread diffs them against the previous taken episode
-        tables = [(kind, k, np.array(table, dtype=np.float32).reshape(-1)) for kind, k, table in self._map_tables(summary)]
+        tables = [(kind, k, np.array(table, dtype=np.float32).reshape(-1))
+                  for kind, k, table in self._map_tables(summary)]
         self._last_maps_episode = episode
         self.background.submit(self._diff_maps, episode, tables)
 

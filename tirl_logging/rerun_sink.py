@@ -32,7 +32,12 @@ from .rerun_steps import EpisodeSteps, StepChannel, cut, ranges_text
 
 ACTOR_COLOR = records.rgb(records.ACTOR_COLOR)
 # 2-D draw order: heatmaps under the walls, then path, zones, trajectory, agent on top.
-DRAW_HEATMAP, DRAW_WALLS, DRAW_PATH, DRAW_ZONES, DRAW_TRAJECTORY, DRAW_AGENT = 0.0, 1.0, 2.0, 3.0, 4.0, 5.0
+DRAW_HEATMAP = 0.0
+DRAW_WALLS = 1.0
+DRAW_PATH = 2.0
+DRAW_ZONES = 3.0
+DRAW_TRAJECTORY = 4.0
+DRAW_AGENT = 5.0
 
 
 # Heatmaps are float16 in the recording (hover shows the value to 3 digits; the maps table holds the
@@ -78,8 +83,8 @@ def make_blueprint(meta):
     texts = rrb.Tabs(rrb.TextDocumentView(name="config", origin="/config"),
                      rrb.TextDocumentView(name="notes", origin="/notes"))
     # the maze gets most of the space: it is what the recording is watched for
-    left = rrb.Vertical(rrb.Tabs(*maze_views, name="maze"), *( [rrb.Tabs(*h_tabs, name="H")] if h_tabs else []),
-                        row_shares=[4, 1] if h_tabs else None)
+    h_panel = [rrb.Tabs(*h_tabs, name="H")] if h_tabs else []
+    left = rrb.Vertical(rrb.Tabs(*maze_views, name="maze"), *h_panel, row_shares=[4, 1] if h_tabs else None)
     right = rrb.Vertical(*curves, texts)
     return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[7, 3]),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
@@ -290,8 +295,9 @@ def log_agent(rec, episodes: list[EpisodeSteps], n: int) -> None:
     states = np.concatenate([ep.states for ep in episodes])
     kept = np.array([ep.kept for ep in episodes], dtype=np.int64)
     before = np.concatenate(([0], np.cumsum(kept)[:-1]))
-    steps = np.repeat(np.array([ep.first_step for ep in episodes], dtype=np.int64) - before, kept) \
-        + np.arange(len(states), dtype=np.int64)
+    # each kept step's global step: its episode's first step plus its position among the episode's kept steps
+    first_steps = np.array([ep.first_step for ep in episodes], dtype=np.int64)
+    steps = np.repeat(first_steps - before, kept) + np.arange(len(states), dtype=np.int64)
     classes = (np.concatenate([ep.chooser for ep in episodes]).astype(np.int16) + 1).astype(np.uint16)
     # positions as an (N, 2) array: Points2D.columns takes numpy's fast path (an Arrow array here
     # would be shape-probed by numpy, element by element)
@@ -355,8 +361,9 @@ class RerunSink:
         self.path = self.directory / RECORDING
         self.trajectories = StepChannel(self.step_budget, self._send_trajectories)
         self.agent = StepChannel(self.agent_budget, self._send_agent)
-        self._cap = max(self.trajectories.selection.episode_cap, self.agent.selection.episode_cap) \
-            if (self.step_budget or self.agent_budget) else 0
+        self._cap = 0   # the most steps of one episode a channel keeps (0: neither records steps)
+        if self.step_budget or self.agent_budget:
+            self._cap = max(self.trajectories.selection.episode_cap, self.agent.selection.episode_cap)
         self._episode_batch: list[dict] = []
         self._parts: list[tuple[np.ndarray, np.ndarray]] = []
         self._part_steps = 0
@@ -474,8 +481,9 @@ class RerunSink:
         lines = [f"# {self.meta.run_id}", "",
                  f"status: **{status}**" + (f" ({info['error']})" if info.get("error") else ""),
                  f"episodes: {self.episodes_logged}" + (f", steps: {total:,}" if isinstance(total, int) else ""), ""]
-        for title, channel, what in (("Trajectories", self.trajectories, "/maze/trajectory, one line strip per episode"),
-                                     ("Agent per step", self.agent, "/maze/agent, one point per step")):
+        channels = (("Trajectories", self.trajectories, "/maze/trajectory, one line strip per episode"),
+                    ("Agent per step", self.agent, "/maze/agent, one point per step"))
+        for title, channel, what in channels:
             sel, budget = channel.selection, channel.selection.budget
             kept = sel.head_steps + sel.tail_steps
             lines += [f"## {title}", ""]

@@ -302,7 +302,8 @@ def _episode_columns() -> tuple[Column, ...]:
                storage=PLAIN, source=("reached_goal",)),
         Column("return", pl.Float64, "sum of environment rewards of the episode", storage=SPLIT,
                source=("episode_return",)),
-        Column("steps_total", pl.Int64, "steps of the run up to the end of this episode (global_step of its last step + 1)",
+        Column("steps_total", pl.Int64,
+               "steps of the run up to the end of this episode (global_step of its last step + 1)",
                storage=DELTA, source=("steps_total",)),
         Column("wall_time_s", pl.Float64, "wall time of the episode in the engine (seconds)", storage=SPLIT,
                source=("wall_time_s",)),
@@ -316,7 +317,8 @@ def _episode_columns() -> tuple[Column, ...]:
         cols.append(Column(f"{name}_out_zone_t{{k}}", pl.Int64, f"teacher k: {meaning} outside the teacher's zones",
                            source=(ZONE_COUNTS, K, i, 1)))
     cols += [
-        Column("phase_t{k}", pl.Int16, "teacher k: index of the schedule phase in force (0-based)", source=("phase", K)),
+        Column("phase_t{k}", pl.Int16, "teacher k: index of the schedule phase in force (0-based)",
+               source=("phase", K)),
         Column("behaviour_t{k}", pl.String, "teacher k: behaviour in force: expert, erroneous or silent",
                source=("behaviour", K)),
         Column("trust_in_zone_t{k}", pl.Float64,
@@ -347,21 +349,26 @@ def map_width(kind: str, n_actions: int) -> int:
     """Values per cell of a map: one, or one per action."""
     return n_actions if MAP_KINDS[kind][1] else 1
 
-MAPS = Table("maps", "Maps", "one row per value of a learned table that changed since the episode before: the "
-             "table at the end of an episode is, per cell (and action), the value of its latest row at or before "
-             "that episode",
-             KEY_COLUMNS + (
-                 Column("episode", pl.Int32, "episode the value was taken at (after its last step)"),
-                 Column("map", pl.String, "which table: " + ", ".join(MAP_KINDS)),
-                 Column("teacher", pl.Int8, "teacher index for trust and h; -1 for v and policy"),
-                 Column("size", pl.Int16, "maze edge n: cell = row * n + col (a gym env: its square grid's edge, "
-                                          "else 0: maze.json's shape and env.n_actions)"),
-                 Column("cell", pl.Int32, "state s (row * size + col on the maze)", storage=DELTA),
-                 Column("action", pl.Int8, "h and policy: the action (maze: 0 up, 1 right, 2 down, 3 left); null "
-                                           "for trust and v"),
-                 Column("value", pl.Float32, "the table's value (float16 on disk: relative error <= 2^-11)",
-                        storage=PLAIN, half=True),
-             ), keys_in_file=("run_id",))
+
+def _map_columns() -> tuple[Column, ...]:
+    return (
+        Column("episode", pl.Int32, "episode the value was taken at (after its last step)"),
+        Column("map", pl.String, "which table: " + ", ".join(MAP_KINDS)),
+        Column("teacher", pl.Int8, "teacher index for trust and h; -1 for v and policy"),
+        Column("size", pl.Int16, "maze edge n: cell = row * n + col (a gym env: its square grid's edge, else 0: "
+                                 "maze.json's shape and env.n_actions)"),
+        Column("cell", pl.Int32, "state s (row * size + col on the maze)", storage=DELTA),
+        Column("action", pl.Int8, "h and policy: the action (maze: 0 up, 1 right, 2 down, 3 left); null for trust "
+                                  "and v"),
+        Column("value", pl.Float32, "the table's value (float16 on disk: relative error <= 2^-11)", storage=PLAIN,
+               half=True),
+    )
+
+
+MAPS = Table("maps", "Maps",
+             "one row per value of a learned table that changed since the episode before: the table at the end of "
+             "an episode is, per cell (and action), the value of its latest row at or before that episode",
+             KEY_COLUMNS + _map_columns(), keys_in_file=("run_id",))
 
 TABLES = {t.name: t for t in (STEPS, EPISODES, MAPS)}
 
@@ -395,8 +402,8 @@ def writer_options(table: Table, n_teachers: int) -> dict:
     cols = table.stored(n_teachers)
     encodings = {c.name: {DELTA: "DELTA_BINARY_PACKED", SPLIT: "BYTE_STREAM_SPLIT"}[c.storage]
                  for c in cols if c.storage in (DELTA, SPLIT)}
-    assert all(c.dtype in (pl.Float32, pl.Float64) for c in cols if c.storage == SPLIT), \
-        "BYTE_STREAM_SPLIT only on float32/float64: DuckDB reads no other split type"
+    split_floats = all(c.dtype in (pl.Float32, pl.Float64) for c in cols if c.storage == SPLIT)
+    assert split_floats, "BYTE_STREAM_SPLIT only on float32/float64: DuckDB reads no other split type"
     return dict(
         use_dictionary=[c.name for c in cols if c.storage == DICTIONARY],
         column_encoding=encodings or None,
@@ -456,7 +463,8 @@ MAZE_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("start / goal", "[row, col]", "start and goal cells"),
     ("optimal_path", "list[[row, col]]", "one shortest path from start to goal"),
     ("teachers[k].name", "str", "teacher label"),
-    ("teachers[k].zones", "list[dict]", "resolved zone geometries (square: row, col, edge; diagonal: width, offset; mask: cells)"),
+    ("teachers[k].zones", "list[dict]",
+     "resolved zone geometries (square: row, col, edge; diagonal: width, offset; mask: cells)"),
     ("teachers[k].zone_mask", "list[str]", "n rows of 'z' (inside a zone) and '.'"),
     ("teachers[k].schedule", "list[dict]", "phases: start_episode, end_episode (exclusive, null = open), behaviour, "
                                            "zones_active (the zones are wrong only in erroneous phases)"),
@@ -482,9 +490,11 @@ RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
     ("/config", "TextDocument", "static", "the resolved config (TOML-like markdown)"),
     ("/notes", "TextDocument", "static", "what the recording holds: step-level selections, budgets, precision"),
     ("/maze/walls", "Image (RGBA)", "static", "wall cells dark, free cells transparent"),
-    ("/maze/wall_lines", "LineStrips2D", "static", "walls between cells and the outer border, as lines over the cell grid"),
+    ("/maze/wall_lines", "LineStrips2D", "static",
+     "walls between cells and the outer border, as lines over the cell grid"),
     ("/maze/optimal_path", "LineStrips2D", "static", "the optimal path through cell centres"),
-    ("/maze/zones/t{k}", "Boxes2D", "static", "teacher k's erroneous zones, in the teacher's colour, schedule in the label"),
+    ("/maze/zones/t{k}", "Boxes2D", "static",
+     "teacher k's erroneous zones, in the teacher's colour, schedule in the label"),
     ("/maze/start_goal", "Points2D", "static", "start and goal cells"),
     ("/maze/trust/t{k}", "Image (RGB)", "episode, step",
      "trust map of teacher k at the end of the episode on the dashboard's red-yellow-green scale "

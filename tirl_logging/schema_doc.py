@@ -67,7 +67,8 @@ LAYOUT = [
     "  progress.json     what the run published while in flight (tirl_logging/live.py), its last version",
     "  human_signals.parquet, counterpart.toml   a teaching session only (docs/human-teacher.md): below",
     "runs/<experiment>/.tmp-<run_id>-<pid>/   a run being written (or killed while written)",
-    "runs/.sweeps/<sweep_id>.json   a sweep's grid, outcomes so far and state (running | complete | interrupted | failed)",
+    "runs/.sweeps/<sweep_id>.json   a sweep's grid, outcomes so far and state "
+    "(running | complete | interrupted | failed)",
     "runs/.launches/                designs (config.toml + maze.txt) and launches of the dashboard's Launch view",
     "runs/.locks/                   run locks (<run_id>.lock) and the launch lock (.launch.lock)",
     "runs/.teach/<run_id>.json      the signal log of a teaching session in flight (or whose process died)",
@@ -144,8 +145,8 @@ MAP_LAYOUT = [
     "```",
     "",
     "```python",
-    "(store.maps(\"R\").filter((pl.col(\"map\") == \"trust\") & (pl.col(\"teacher\") == 0) & (pl.col(\"cell\") == 1234)",
-    "                         & (pl.col(\"episode\") <= 130)).sort(\"episode\").select(pl.col(\"value\").last()).collect())",
+    '(store.maps("R").filter((pl.col("map") == "trust") & (pl.col("teacher") == 0) & (pl.col("cell") == 1234)',
+    '                         & (pl.col("episode") <= 130)).sort("episode").select(pl.col("value").last()).collect())',
     "```",
     "",
     "Chosen by measurement (`bench/bench_maps_layout.py`, default Exp 3, 121 episodes, 138,504 steps): "

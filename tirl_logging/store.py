@@ -227,7 +227,8 @@ class Store:
             raise StoreError(f"run {run_id!r} was {S.incompatible_hint(entry.manifest.get('schema_version'))}")
         if result and entry.status != L.STATUS_COMPLETE:
             reason = why_not_result(entry.manifest, entry.error)
-            raise StoreError(f"run {run_id!r} is {entry.status}, not a complete result" + (f" ({reason})" if reason else ""))
+            because = f" ({reason})" if reason else ""
+            raise StoreError(f"run {run_id!r} is {entry.status}, not a complete result{because}")
         return entry
 
     def run_dir(self, run_id: str) -> Path:

@@ -290,7 +290,8 @@ def _check_env(env: Any, path: Path, shape: tuple[int, int]) -> dict | None:
             and all(isinstance(c, str) and c.isprintable() and len(c) <= shape[1] for c in cells)):
         raise _fail(path, "env.cells", f"must be at most {shape[0]} rows of at most {shape[1]} letters")
     kwargs = env.get("kwargs", {})
-    if not isinstance(kwargs, dict) or L.json_depth(kwargs) > 8 or len(repr(kwargs)) > _max_len(EnvConfig, "kwargs"):
+    longest = _max_len(EnvConfig, "kwargs")   # the config holds them as JSON text of at most this length
+    if not isinstance(kwargs, dict) or L.json_depth(kwargs) > 8 or len(repr(kwargs)) > longest:
         raise _fail(path, "env.kwargs", "must be a small table of gymnasium.make arguments")
     out = {"kind": env.get("kind"), "id": env.get("id"), "kwargs": kwargs, "n_states": n_states,
            "n_actions": n_actions, "action_names": list(names), "grid": None if grid is None else list(shape),
@@ -316,7 +317,8 @@ def check_maze(maze: dict, path: Path, size: int, n_teachers: int) -> dict:
         raise _fail(path, "size", f"{_shown(n)} (shape {shape}) is not the run's maze size {size}")
     if maze.get("model", "cells") not in (*_MAZE_MODELS, *(("gym",) if gym else ())):
         raise _fail(path, "model", f"must be one of {', '.join(_MAZE_MODELS)}, got {_shown(maze['model'])}")
-    start, goal = _cell(path, "start", maze["start"], shape), _cell(path, "goal", maze["goal"], shape)
+    start = _cell(path, "start", maze["start"], shape)
+    goal = _cell(path, "goal", maze["goal"], shape)
     walls = maze["walls"]
     for name, cell in (("start", start), ("goal", goal)):
         if walls[cell]:
@@ -465,10 +467,11 @@ def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tu
 
 
 # Columns whose stored values have a range a reader relies on (a state indexes the grid, an
-# episode number a list): (low, high) with "n2" for the last state (cells - 1), "n" for the maze size
-# (0 for a gym env), "a" for the last action, "k" for the last teacher index, None for unbounded. Checked from the Parquet footer's statistics, so a value
-# out of range is found without reading the file; trust in zones is a mean of trust values in [0, 1]
-# (NaN, for a teacher without zone, is not in the statistics).
+# episode number a list): (low, high) with "n2" for the last state (cells - 1), "n" for the maze
+# size (0 for a gym env), "a" for the last action, "k" for the last teacher index, None for
+# unbounded. Checked from the Parquet footer's statistics, so a value out of range is found without
+# reading the file; trust in zones is a mean of trust values in [0, 1] (NaN, for a teacher without
+# zone, is not in the statistics).
 TABLE_RANGES: dict[str, dict[str, tuple]] = {
     "steps": {"episode": (0, MAX_EPISODES), "step": (0, None), "global_step": (0, MAX_STEPS),
               "state": (0, "n2"), "next_state": (0, "n2"), "action": (0, "a"), "chooser": (-1, "k")},
@@ -479,9 +482,11 @@ TABLE_RANGES: dict[str, dict[str, tuple]] = {
 
 
 def _bound(value, grid: tuple[int, int, int, int], n_teachers: int):
+    """A TABLE_RANGES bound for this run: a letter resolved on its grid, a number as it is."""
+    if not isinstance(value, str):
+        return value
     size, rows, cols, n_actions = grid
-    return {"n2": rows * cols - 1, "n": size, "a": n_actions - 1, "k": n_teachers - 1}.get(value, value) \
-        if isinstance(value, str) else value
+    return {"n2": rows * cols - 1, "n": size, "a": n_actions - 1, "k": n_teachers - 1}[value]
 
 
 def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> None:
@@ -492,8 +497,8 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
     try:
         meta = pq.read_metadata(fh)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a damaged footer
-        raise StoreError(f"{path}: unreadable Parquet footer ({type(exc).__name__}: {L.one_line(str(exc), 200)})") \
-            from None
+        cause = f"{type(exc).__name__}: {L.one_line(str(exc), 200)}"
+        raise StoreError(f"{path}: unreadable Parquet footer ({cause})") from None
     ranges = {}
     for name, (lo, hi) in TABLE_RANGES.get(table, {}).items():
         for k in (range(n_teachers) if "{k}" in name else (None,)):
@@ -518,7 +523,9 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
             if st is None or not st.has_min_max:
                 continue
             low, high = st.min, st.max
-            if (lo is not None and low < lo) or (hi is not None and high > hi) or \
-                    (isinstance(high, float) and not (math.isfinite(low) and math.isfinite(high))):
+            below = lo is not None and low < lo
+            above = hi is not None and high > hi
+            not_finite = isinstance(high, float) and not (math.isfinite(low) and math.isfinite(high))
+            if below or above or not_finite:
                 raise StoreError(f"{path}: column {name} holds values in [{low}, {high}], outside "
                                  f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}] for this run")

@@ -86,8 +86,9 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
         if exp == "exp2" and swap is not None:
             lo, hi = swap - 20, swap + 60
             zoom = stats.group_curves(eps, "sparsity", value="length", episode_range=(lo, hi))
-            chart = figures.curves_chart(zoom, "sparsity", title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
-                                        log_y=False, swap_episode=swap, width=620, height=300)
+            chart = figures.curves_chart(zoom, "sparsity",
+                                         title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
+                                         log_y=False, swap_episode=swap, width=620, height=300)
             out["fig4b_exp2_zoom"] = {
                 "files": figures.save_chart(chart, report_dir / "fig4b_exp2_zoom"),
                 "caption": f"Fig 4b zoomed on the swap: episodes {lo}-{hi} on a linear axis, where the drop of "

@@ -16,7 +16,8 @@ import altair as alt
 import numpy as np
 import polars as pl
 
-from tirl_core.spec.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
+from tirl_core.spec.records import (ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR,
+                                    UNVISITED_HATCH)
 
 # The curves chart lives in its own module; callers find every chart definition here.
 from .curves import GROUP_PALETTE, SWAP_COLOR, X_TITLES, axis_x, curves_chart  # noqa: F401
@@ -178,8 +179,11 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     y = alt.Y("row:O", axis=None, scale=alt.Scale(domain=list(range(n_rows)), paddingInner=0, paddingOuter=0))
     base_vals = values if values is not None else np.full(walls.shape, np.nan)
     cells = _cells_frame(base_vals, walls)
-    color_scale = (alt.Scale(domain=list(np.linspace(domain[0], domain[1], len(TRUST_SCALE))), range=list(TRUST_SCALE),
-                             interpolate="rgb") if scheme == TRUST_SCHEME else alt.Scale(scheme=scheme, domain=list(domain)))
+    if scheme == TRUST_SCHEME:   # the trust scale's stops spread evenly over the domain
+        stops = list(np.linspace(domain[0], domain[1], len(TRUST_SCALE)))
+        color_scale = alt.Scale(domain=stops, range=list(TRUST_SCALE), interpolate="rgb")
+    else:
+        color_scale = alt.Scale(scheme=scheme, domain=list(domain))
     layers = []
     free = cells.filter(~pl.col("wall"))
     unvisited = None
@@ -223,11 +227,13 @@ def trust_map_chart(walls: np.ndarray, *, values: np.ndarray | None = None, path
     if zones:
         rects = zone_rects(zones, (n_rows, n_cols))
         names = teacher_names or [f"teacher {k}" for k in range(len(zones))]
-        rects = rects.with_columns(pl.col("teacher").map_elements(lambda k: names[k], return_dtype=pl.Utf8).alias("zone of"))
+        rects = rects.with_columns(
+            pl.col("teacher").map_elements(lambda k: names[k], return_dtype=pl.Utf8).alias("zone of"))
         layers.append(alt.Chart(rects).mark_rect(fillOpacity=0.0, strokeWidth=2.2).encode(
             x=alt.X("x0:Q", scale=qx, axis=None), x2="x1:Q", y=alt.Y("y0:Q", scale=qy, axis=None), y2="y1:Q",
             stroke=alt.Stroke("zone of:N", scale=alt.Scale(domain=names, range=TEACHER_COLORS[:len(names)]),
-                              title="erroneous zone", legend=alt.Legend(symbolFillColor="transparent", symbolStrokeWidth=2.2))))
+                              title="erroneous zone",
+                              legend=alt.Legend(symbolFillColor="transparent", symbolStrokeWidth=2.2))))
     return alt.layer(*layers).resolve_scale(x="independent", y="independent").properties(
         title=title, width=n_cols * cell, height=n_rows * cell)
 
@@ -262,7 +268,8 @@ def state_values_chart(values: np.ndarray, *, zone: np.ndarray | None = None, fr
 
 # ----------------------------------------------------------------------------- export
 
-def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("png", "svg"), scale: float = 2.0) -> list[Path]:
+def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("png", "svg"),
+               scale: float = 2.0) -> list[Path]:
     """Write ``base.png`` / ``base.svg`` offline (vl-convert), each atomically; returns the paths."""
     base = Path(base)
     base.parent.mkdir(parents=True, exist_ok=True)

@@ -126,8 +126,10 @@ def grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> lis
         sizes = sorted(runs["maze_size"].unique().to_list())
         rid = pick_run(runs, "exp3") or str(runs["run_id"][0])
         mdoc = ctx.mazes(rid)
-        lines.append(f"- Maze: {maze_cols['maze.size']}×{maze_cols['maze.size']} ({'sizes ' + str(sizes) if len(sizes) > 1 else 'every run'}), "
-                     f"{mdoc['model']} walls, generator `{maze_cols['maze.generator']}`, loops {maze_cols['maze.loops']}, maze seed "
+        edge = maze_cols["maze.size"]
+        which = f"sizes {sizes}" if len(sizes) > 1 else "every run"
+        lines.append(f"- Maze: {edge}×{edge} ({which}), {mdoc['model']} walls, generator "
+                     f"`{maze_cols['maze.generator']}`, loops {maze_cols['maze.loops']}, maze seed "
                      f"{maze_cols['maze.seed']}; optimal path {len(mdoc['optimal_path']) - 1} moves "
                      f"({len(mdoc['optimal_path'])} cells). Zones (square, edge from the presets) are placed on the "
                      "optimal path: Exp 2/3 halfway, Exp 4 at 30 % and 70 % of the path (see Figs 5–7).")

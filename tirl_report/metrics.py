@@ -87,7 +87,8 @@ class MazeCache:
 def episode_table(store, run_ids: list[str], n_teachers: int) -> pl.DataFrame:
     """run_id, episode, length, success (+ map-level zone trust per teacher), sorted."""
     if not run_ids:
-        return pl.DataFrame(schema={"run_id": pl.String, "episode": pl.Int32, "length": pl.Int64, "success": pl.Boolean})
+        return pl.DataFrame(schema={"run_id": pl.String, "episode": pl.Int32, "length": pl.Int64,
+                                    "success": pl.Boolean})
     lf = store.episodes(run_ids, sort=False)
     names = lf.collect_schema().names()
     extra = [c for k in range(n_teachers) for c in (f"trust_in_zone_t{k}", f"trust_out_zone_t{k}") if c in names]

@@ -41,12 +41,15 @@ def placement_rows(ctx) -> list[dict]:
         opt_share = float(grp["opt_zone_frac"].drop_nulls().mean() or np.nan)
         reached = grp.filter(pl.col("greedy_reaches_goal").fill_null(False))
         shares = reached["greedy_zone_frac"].cast(pl.Float64).to_numpy()
+        early = "–"
+        if "early_zone_steps" in grp.columns:
+            early = _ci(grp["early_zone_steps"].cast(pl.Float64).to_list(), ",.0f")
         rows.append({
             "fraction": fraction, "runs": grp.height, "path_cells": report.get("path_cells"),
             "detour": report.get("detour_cost"),
             "converged": int(grp["converged"].fill_null(False).sum()),
             "trapped": int((grp["outcome"] == "trapped").sum()),
-            "early": _ci(grp["early_zone_steps"].cast(pl.Float64).to_list(), ",.0f") if "early_zone_steps" in grp.columns else "–",
+            "early": early,
             "v_zone": _ci(grp["v_zone"].to_list()), "v_same": _ci(grp["v_same_distance"].to_list()),
             "greedy_share": _ci(shares.tolist()), "opt_share": opt_share,
             "avoids": int(np.sum(shares <= AVOID_FACTOR * opt_share)), "reached": reached.height,

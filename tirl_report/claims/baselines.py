@@ -20,7 +20,8 @@ def versus(reference: str, experiments: tuple[str, ...], label: str):
         for exp in experiments:
             mine = ctx.metrics.filter((pl.col("experiment") == exp) & (pl.col("variant") == variant))
             if reference == "no-teacher":
-                ref_all = ctx.metrics.filter(pl.col("variant") == "no-teacher")["total_steps"].cast(pl.Float64).to_numpy()
+                no_teacher = ctx.metrics.filter(pl.col("variant") == "no-teacher")
+                ref_all = no_teacher["total_steps"].cast(pl.Float64).to_numpy()
             for s, v in levels(mine, "total_steps", positive=True).items():
                 if reference != "no-teacher":
                     ref = ctx.metrics.filter((pl.col("experiment") == exp) & (pl.col("variant") == reference)

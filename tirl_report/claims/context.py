@@ -49,13 +49,17 @@ class Context:
             pairs = pl.concat([
                 e2.select("run_id", (pl.col("swap_episode") - 1).cast(pl.Int32).alias("episode"),
                           pl.lit("before").alias("which")),
-                e2.select("run_id", pl.col("swap_episode").cast(pl.Int32).alias("episode"), pl.lit("after").alias("which")),
-                e2.select("run_id", pl.col("last_episode").cast(pl.Int32).alias("episode"), pl.lit("last").alias("which")),
+                e2.select("run_id", pl.col("swap_episode").cast(pl.Int32).alias("episode"),
+                          pl.lit("after").alias("which")),
+                e2.select("run_id", pl.col("last_episode").cast(pl.Int32).alias("episode"),
+                          pl.lit("last").alias("which")),
             ])
             cells = trajectory_cells(self.store, pairs.select("run_id", "episode"), self.n_teachers)
             summ = trajectory_summary(cells, e2.select("run_id", "n_teachers"), self.n_teachers)
-            allm = cells.group_by("run_id", "episode").agg(pl.col("trust_t0").mean().alias("traj_all_t0")) \
-                if "trust_t0" in cells.columns else pl.DataFrame(schema={"run_id": pl.String, "episode": pl.Int32})
+            if "trust_t0" in cells.columns:
+                allm = cells.group_by("run_id", "episode").agg(pl.col("trust_t0").mean().alias("traj_all_t0"))
+            else:
+                allm = pl.DataFrame(schema={"run_id": pl.String, "episode": pl.Int32})
             self._exp2 = pairs.join(summ, on=["run_id", "episode"], how="left").join(
                 allm, on=["run_id", "episode"], how="left")
         return self._exp2

@@ -181,7 +181,8 @@ CLAIMS = [
           "lose trust 'when the teaching signal is more sparse', i.e. at a *lower* sparsity rate)",
           "Spearman's rho between sparsity (> 0) and the recovery of E2.vanishes, over the sparsity levels; CI by "
           "resampling seeds within each sparsity. Reproduced if the CI is entirely above 0.", slower, ("fig4b_exp2",)),
-    Claim("E2.trust", "exp2", "Exp 2: trust high before the swap, unchanged just after, very low in the zone at the end",
+    Claim("E2.trust", "exp2",
+          "Exp 2: trust high before the swap, unchanged just after, very low in the zone at the end",
           "Fig 5a (episode 119): the trust is high. Fig 5b (120): the trust in the teacher erroneous zone has not been "
           "reduced. Fig 5c (last episode): very low trust attributed to states crossed by the agent's policy which "
           "overlap the erroneous zone.",

@@ -75,8 +75,10 @@ def avoids(claim, ctx, variant, m):
         rows.append(row(claim, variant, "exp3", unit(s), s, "optimal path: fraction of cells in the zone", f_opt))
         # A policy that never reaches the goal (a trapped run) avoids nothing: only goal-reaching paths count.
         reached = sub.filter(pl.col("last_reached").fill_null(False))
-        greedy_ok = sub.filter(pl.col("greedy_reaches_goal").fill_null(False)) if "greedy_reaches_goal" in sub.columns \
-            else sub.clear()
+        if "greedy_reaches_goal" in sub.columns:
+            greedy_ok = sub.filter(pl.col("greedy_reaches_goal").fill_null(False))
+        else:
+            greedy_ok = sub.clear()
         for frame, col, label in ((reached, "traj_zone_frac", "last-episode trajectory (episodes that reached the "
                                    "goal): fraction of distinct cells in the zone"),
                                   (greedy_ok, "greedy_zone_frac", "greedy policy path (paths that reach the goal): "
@@ -131,7 +133,8 @@ def why_not_avoided(claim, ctx, variant, s, sub: pl.DataFrame, greedy_ok: pl.Dat
         if both.height >= MIN_RUNS:
             d, lo, hi = stats.diff_ci(both["v_zone"].to_numpy(), both["v_same_distance"].to_numpy())
             rows.append(row(claim, variant, "exp3", unit(s), s, "V(zone) - V(same distance outside): negative if "
-                            "the critic holds the zone low, as the paper explains the avoidance", d, lo, hi, both.height))
+                            "the critic holds the zone low, as the paper explains the avoidance",
+                            d, lo, hi, both.height))
     if greedy_ok.height and "greedy_cells" in greedy_ok.columns:
         n_opt = ctx.optimal_moves(greedy_ok["run_id"][0])
         if n_opt:
@@ -165,7 +168,7 @@ CLAIMS = [
           "Fraction of cells inside the zone: of the last episode's distinct trajectory cells (runs whose last "
           "episode reached the goal), and of the greedy path of the last episode's actor (argmax action from the "
           "start until the goal or a loop; paths that reach the goal), against the optimal path's fraction. "
-          f"Reproduced at a sparsity if both CIs' upper bounds are below {AVOID_FACTOR:g} x the optimal path's fraction "
-          "(at least half of the zone cells the optimal path crosses are bypassed). A run that "
+          f"Reproduced at a sparsity if both CIs' upper bounds are below {AVOID_FACTOR:g} x the optimal path's "
+          "fraction (at least half of the zone cells the optimal path crosses are bypassed). A run that "
           "never reaches the goal (trapped) avoids nothing and is left out; the counts are shown.", avoids, ("fig6",)),
 ]

@@ -18,7 +18,9 @@ def _band_lines(data: pl.DataFrame, *, title: str, y_title: str, width: int, hei
     color = alt.Color("level:N", title="level", sort=None,
                       legend=alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3))
     base = alt.Chart(data.with_columns(pl.col("level").cast(pl.Utf8)))
-    layers = [base.mark_area(opacity=0.22).encode(x=alt.X("episode:Q", title="episode"), y=alt.Y("lo:Q", scale=alt.Scale(domain=[0, 1]), title=y_title), y2="hi:Q", color=color),
+    layers = [base.mark_area(opacity=0.22).encode(x=alt.X("episode:Q", title="episode"),
+                                                   y=alt.Y("lo:Q", scale=alt.Scale(domain=[0, 1]), title=y_title),
+                                                   y2="hi:Q", color=color),
               base.mark_line(strokeWidth=2).encode(
                   x="episode:Q", y=y, color=color,
                   tooltip=["level:N", "episode:Q", alt.Tooltip("center:Q", format=".3f"),

@@ -110,8 +110,10 @@ def verdict(name: str, auc: tuple, auc_visited: tuple, benefit: pl.DataFrame, mo
         pay = "no clear effect on steps"
     ratios = [r[0] for r in benefit["vs_off"].to_list() if r[0] == r[0]]
     oracle = [r[0] for r in benefit["vs_oracle"].to_list() if r[0] == r[0]]
+    mean_ratio = fmt(np.mean(ratios)) if ratios else "–"
+    mean_oracle = fmt(np.mean(oracle)) if oracle else "–"
     return (f"**{name}**: {detect}; {pay} (total steps / trust=off: fewer in {saves}, more in {costs} of {n} cells, "
-            f"mean ratio {fmt(np.mean(ratios)) if ratios else '–'}; / oracle {fmt(np.mean(oracle)) if oracle else '–'}).")
+            f"mean ratio {mean_ratio}; / oracle {mean_oracle}).")
 
 
 def _save(chart, path: Path) -> list[str]:
@@ -230,7 +232,8 @@ def _model_section(m, model_runs: pl.DataFrame, benefit: pl.DataFrame, curves: p
         chart = suite_figures.auc_curves_chart(curves_m, title=f"{m.name}: trust detection over episodes "
                                                "(AUC over visited states, mean and 95% band over seeds)")
         files += _save(chart, report_dir / f"auc_{slug}")
-    trust_m, correct_m = _episode_curves(per_episode, "trust_visited"), _episode_curves(per_episode, "correctness_visited")
+    trust_m = _episode_curves(per_episode, "trust_visited")
+    correct_m = _episode_curves(per_episode, "correctness_visited")
     if trust_m.height:
         chart = suite_figures.trust_level_chart(trust_m, correct_m, title=f"{m.name}: mean trust and true correctness "
                                                 "over the visited states, per episode (mean and 95% band over seeds)")
@@ -278,5 +281,6 @@ def _flat(benefit: pl.DataFrame) -> pl.DataFrame:
 
 def _write_csv(df: pl.DataFrame, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    df.select([c for c in df.columns if df.schema[c] not in (pl.Object,) and not df.schema[c].is_nested()]).write_csv(tmp)
+    flat = [c for c in df.columns if df.schema[c] not in (pl.Object,) and not df.schema[c].is_nested()]
+    df.select(flat).write_csv(tmp)
     os.replace(tmp, path)
