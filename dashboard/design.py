@@ -20,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_core.spec.config import (ConfigError, MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, to_dict,
-                              validate)
+from tirl_core.spec.config import MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, to_dict, validate
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.toml_file import config_toml
-from tirl_core.env.maze import Maze, MazeError, bfs_distance
+from tirl_core.env.maze import Maze, bfs_distance
+from tirl_core.spec.maze_file import MazeError
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import teacher_color
 from tirl_core.teachers.zones import zone_mask

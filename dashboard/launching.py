@@ -34,7 +34,8 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.spec.config import ConfigError, apply_set
+from tirl_core.spec.config import apply_set
+from tirl_core.spec.text import ConfigError
 from tirl_logging import layout as L
 from tirl_logging.live import read_sweeps, sweep_path
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
-from tirl_logging.viewer import HOST, START_TIMEOUT_S, rerun_executable  # noqa: F401 (one way to find and bind rerun)
+from tirl_logging.viewer import HOST, START_TIMEOUT_S, rerun_executable
 from tirl_logging.viewer import free_port as _free_port
 from tirl_logging.viewer import listening as _listening
 

@@ -11,9 +11,10 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from tirl_core.spec.config import (LIST_ITEM_TYPES, AgentConfig, ConfigError, MazeConfig, PhaseConfig, ReadingConfig,
-                              RunConfig, TeacherConfig, TrainConfig, ZoneConfig, apply_set, from_dict,
-                              literal_reading, load_config, merge, parse_value, preset_names, to_dict, validate)
+from tirl_core.spec.config import (LIST_ITEM_TYPES, AgentConfig, MazeConfig, PhaseConfig, ReadingConfig, RunConfig,
+                                   TeacherConfig, TrainConfig, ZoneConfig, apply_set, from_dict, literal_reading,
+                                   load_config, merge, preset_names, to_dict, validate)
+from tirl_core.spec.text import ConfigError, parse_value
 from tirl_core.spec.config_docs import field_docs
 
 

@@ -12,7 +12,8 @@ import dataclasses
 from core_support import (binomial_message, run_digest, run_memory, steps_bytes, summary_bytes, within_bernoulli_sum,
                           within_binomial)
 
-from tirl_core.spec.config import ConfigError, MazeConfig, load_config
+from tirl_core.spec.config import MazeConfig, load_config
+from tirl_core.spec.text import ConfigError
 from tirl_core.teachers.error_models import MODELS, boltzmann_tables, optimal_q, worst_actions
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import error_label
@@ -284,7 +285,7 @@ def test_correctness_segments_follow_schedule_and_drift():
 # ----------------------------------------------------------------------------- config
 
 def test_every_model_is_described_and_labelled():
-    from tirl_core.spec.config import ERROR_MODELS
+    from tirl_core.spec.error_config import ERROR_MODELS
     assert set(MODELS) == set(ERROR_MODELS)
     assert error_label({"model": "mistake", "eps": 0.2}) == "mistake(eps=0.2)"
     assert error_label({"model": "biased", "action": 3, "p": 0.5}) == "biased(action=left, p=0.5)"

@@ -7,7 +7,9 @@ import pytest
 from core_support import free_graph
 
 from tirl_core.spec.config import MazeConfig
-from tirl_core.env.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError
+from tirl_core.env.maze import Maze
+from tirl_core.spec.maze_file import MazeError
+from tirl_core.spec.records import DOWN, LEFT, RIGHT, UP
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.env.maze_generators import generate_dfs
 from tirl_core.env import maze_formats

@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 import tirl_logging
-from tirl_core.spec.config import ConfigError, MazeConfig, load_config
-from tirl_core.env.maze import DOWN, LEFT, RIGHT, UP, Maze, MazeError
+from tirl_core.spec.config import MazeConfig, load_config
+from tirl_core.spec.text import ConfigError
+from tirl_core.env.maze import Maze
+from tirl_core.spec.maze_file import MazeError
+from tirl_core.spec.records import DOWN, LEFT, RIGHT, UP
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.env.maze_generators import generate_thin_dfs
 from tirl_core.engine.runner import MemorySink, run, run_id_for

@@ -20,7 +20,8 @@ import pytest
 
 from tirl_core.engine import kernel as K
 from tirl_core.spec.config import RunConfig, from_dict, validate
-from tirl_core.env.maze import DOWN, LEFT, RIGHT, Maze
+from tirl_core.env.maze import Maze
+from tirl_core.spec.records import DOWN, LEFT, RIGHT
 from tirl_core.engine.runner import Engine
 from tirl_core.env import maze_formats
 

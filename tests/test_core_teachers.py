@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from core_support import RATE_SEEDS, binomial_message, run_memory, within_binomial
 
-from tirl_core.spec.config import ConfigError, MazeConfig, ZoneConfig, load_config
+from tirl_core.spec.config import MazeConfig, ZoneConfig, load_config
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.engine.runner import Engine
-from tirl_core.teachers.behaviours import build_teachers, fixed_wrong_actions, zone_mask
+from tirl_core.teachers.behaviours import build_teachers, fixed_wrong_actions
+from tirl_core.teachers.zones import zone_mask
 
 MAZE_11 = ["maze.size=11", "maze.loops=0.2", "maze.seed=1"]
 

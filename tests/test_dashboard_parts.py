@@ -15,21 +15,22 @@ import pytest
 from dashboard_support import damage_pages
 
 from dashboard import data
+from dashboard.components import trust_frames
 from dashboard.components import trust_player as tp
 
 
 # ----------------------------------------------------------------------------- trust player encoding
 
 def test_quantise_maps_codes_and_no_value():
-    codes = tp.quantise(np.array([0.0, 0.5, 1.0, np.nan, -3.0, 7.0]))
-    assert codes.tolist() == [0, 127, 254, tp.NO_VALUE, 0, 254]
+    codes = trust_frames.quantise(np.array([0.0, 0.5, 1.0, np.nan, -3.0, 7.0]))
+    assert codes.tolist() == [0, 127, 254, trust_frames.NO_VALUE, 0, 254]
 
 
 def test_frame_indices_keep_everything_or_the_swap_at_full_resolution():
     eps = np.arange(240)
-    assert tp.frame_indices(eps, [120]).tolist() == list(range(240))
+    assert trust_frames.frame_indices(eps, [120]).tolist() == list(range(240))
     long = np.arange(3000)
-    keep = tp.frame_indices(long, [1500], max_frames=300)
+    keep = trust_frames.frame_indices(long, [1500], max_frames=300)
     assert len(keep) <= 300 and keep[0] == 0 and keep[-1] == 2999
     assert set(range(1495, 1515)) <= set(keep.tolist())
 
@@ -38,7 +39,7 @@ def test_visited_cells_are_distinct_per_episode_with_the_last_visit_value():
     ep = np.array([0, 0, 0, 1, 1, 2])
     state = np.array([5, 6, 5, 7, 7, 1])
     trust = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
-    offsets, cells, values = tp.visited_cells(ep, state, trust, np.array([0, 2]))   # episode 1 not sent
+    offsets, cells, values = trust_frames.visited_cells(ep, state, trust, np.array([0, 2]))   # episode 1 not sent
     assert offsets.tolist() == [0, 2, 3]
     assert sorted(zip(cells[:2].tolist(), values[:2].tolist())) == [(5, 0.3), (6, 0.2)]
     assert cells[2:].tolist() == [1] and values[2:].tolist() == [0.6]
@@ -67,7 +68,7 @@ def test_player_payload_has_frames_geometry_and_series():
     assert p["series"]["trust (visited cells)"]["values"] == [0.0, 0.5, 1.0]
     assert p["trajectory"]["offsets"] == [0, 1, 2, 3]
     first = np.frombuffer(__import__("base64").b64decode(p["first_visit"]), np.int32)
-    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == tp.NEVER
+    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == trust_frames.NEVER
     assert payload["start_episode"] == 1 and tp.player_height(payload) > p["n"] * p["cell"]
 
 

@@ -11,10 +11,11 @@ import polars as pl
 import pytest
 
 from dashboard import data, sql, url
-from dashboard.components import trust_player as tp
+from dashboard.components import trust_frames
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
+from tirl_report.curves import curves_chart
 
 
 def test_a_teacher_is_labelled_by_what_it_does():
@@ -29,15 +30,15 @@ def test_zone_means_count_visited_cells_only():
     maps = np.ones((2, 2, 2))
     maps[:, 0, 0] = 0.1                                    # the one zone cell the agent went through
     zone = np.array([[True, True], [False, False]])
-    first = np.array([1, tp.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
-    means = tp.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
+    first = np.array([1, trust_frames.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
+    means = trust_frames.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
     assert np.isnan(means[0]) and means[1] == pytest.approx(0.1)
     assert maps[1][zone].mean() == pytest.approx(0.55)     # what the old sparkline read
 
 
 def test_first_visits_take_the_earliest_episode():
-    first = tp.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
-    assert first.tolist() == [1, tp.NEVER, 2, tp.NEVER]
+    first = trust_frames.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
+    assert first.tolist() == [1, trust_frames.NEVER, 2, trust_frames.NEVER]
 
 
 def test_the_optimal_path_is_drawn_as_the_outline_of_its_cells():
@@ -120,16 +121,16 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
                         "episode": list(range(30)) * 4, "length": np.linspace(500, 50, 120).tolist(),
                         "g": ["a (n=2)"] * 60 + ["b.1 (n=2)"] * 60})
     curves = stats.group_curves(eps, "g")
-    spec = _spec(figures.curves_chart(curves, "g", interactive=True, overview=True, swap_episode=20))
+    spec = _spec(curves_chart(curves, "g", interactive=True, overview=True, swap_episode=20))
     params = {p["name"]: p for p in spec["params"]}
     assert params["pick"]["bind"] == "legend" and len(params["pick"]["views"]) == 1
     assert params["hover"]["select"]["nearest"] and len(params["hover"]["views"]) == 1
     assert params["brush"]["select"]["encodings"] == ["x"]
     text = json.dumps(spec)
     assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
-    static = _spec(figures.curves_chart(curves, "g"))
+    static = _spec(curves_chart(curves, "g"))
     assert "params" not in static                        # the report's figure: no selections
-    assert figures.chart_bytes(figures.curves_chart(curves, "g", interactive=True, overview=True), "png")
+    assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 
 def test_policy_arrows_point_where_each_greedy_action_goes():

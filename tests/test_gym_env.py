@@ -12,7 +12,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tirl_core  # noqa: F401  (registers tirl/Maze-v0)
-from tirl_core.spec.config import ConfigError, MazeConfig, PhaseConfig, TeacherConfig, ZoneConfig, load_config
+from tirl_core.spec.config import MazeConfig, PhaseConfig, TeacherConfig, ZoneConfig, load_config
+from tirl_core.spec.text import ConfigError
 from tirl_core.engine.gym_env import MazeEnv, TeacherSignals
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.env.tabular import TabularEnv

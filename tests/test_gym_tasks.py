@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from reference import assert_kernel_matches_reference
-from tirl_core.spec.config import ConfigError, load_config, preset_names
+from tirl_core.spec.config import load_config, preset_names
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.gym_tasks import for_env, tabular_env
 from tirl_core.engine.runner import Engine, MemorySink, run
 

@@ -13,7 +13,8 @@ import pytest
 import tirl_logging
 from dashboard import design as D
 from dashboard import launching as LN
-from tirl_core.spec.config import ConfigError, load_config, preset_names, to_dict
+from tirl_core.spec.config import load_config, preset_names, to_dict
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.toml_file import config_toml, dumps
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.teachers.behaviours import build_teachers

@@ -308,7 +308,7 @@ def test_maze_export_that_fails_leaves_no_tmp(tmp_path):
 
 
 def test_the_rerun_viewer_dies_with_a_killed_server(small_store, tmp_path):
-    from dashboard.rerun_viewer import rerun_executable
+    from tirl_logging.viewer import rerun_executable
     if rerun_executable() is None:
         pytest.skip("no rerun viewer installed")
     rrd = next(small_store.root.glob("exp2/*/recording.rrd"))

@@ -12,8 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tirl.cli import main
-from tirl_core.spec.config import ConfigError, TeacherConfig, ZoneConfig, from_dict
-from tirl_core.env.maze import Maze, MazeError
+from tirl_core.spec.config import TeacherConfig, ZoneConfig, from_dict
+from tirl_core.spec.text import ConfigError
+from tirl_core.env.maze import Maze
+from tirl_core.spec.maze_file import MazeError
 from tirl_core.teachers.behaviours import build_teachers
 from tirl_core.env import maze_formats
 

@@ -19,7 +19,7 @@ import pytest
 
 import tirl_logging
 from tirl.cli import main
-from tirl_core.spec.config import ConfigError
+from tirl_core.spec.text import ConfigError
 from tirl_core.experiments.sweep import expand_grid, split_values
 
 REPO = Path(__file__).resolve().parents[1]

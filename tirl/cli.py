@@ -13,9 +13,10 @@ import sys
 import time
 from pathlib import Path
 
-from tirl_core.spec.config import ConfigError, load_config, preset_names, to_dict
+from tirl_core.spec.config import load_config, preset_names, to_dict
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.config_docs import field_docs, render_config_docs
-from tirl_core.env.maze import MazeError
+from tirl_core.spec.maze_file import MazeError
 from tirl_core.env.maze_generators import build_maze
 from .errors import EXIT_USAGE, CliError, _fail, _Parser, one_line
 from .teach_cli import add_teach_parser

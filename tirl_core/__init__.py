@@ -14,7 +14,7 @@ from typing import Any
 __version__ = "0.1.0"
 __all__ = ["ConfigError", "RunConfig", "load_config", "MemorySink", "NullSink", "RunResult", "run", "run_id_for",
            "Session"]
-_LAZY = {"ConfigError": "spec.config", "RunConfig": "spec.config", "load_config": "spec.config",
+_LAZY = {"ConfigError": "spec.text", "RunConfig": "spec.config", "load_config": "spec.config",
          "MemorySink": "engine.runner", "NullSink": "engine.runner", "RunResult": "engine.runner",
          "run": "engine.runner", "run_id_for": "engine.runner", "Session": "engine.session"}
 

@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from tirl_core.spec.config import (MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, ConfigError, EnvConfig,
-                              MazeConfig, PhaseConfig, RunConfig, TeacherConfig, ZoneConfig, from_dict, validate)
+from tirl_core.spec.config import (EnvConfig, MazeConfig, PhaseConfig, RunConfig, TeacherConfig, ZoneConfig, from_dict,
+                                   validate)
+from tirl_core.spec.fields import MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.records import ACTION_NAMES
 
 from . import layout as L

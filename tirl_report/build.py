@@ -19,6 +19,7 @@ import tirl_logging
 from tirl_core.spec.records import variant_order
 
 from . import figures, stats
+from .curves import curves_chart
 from . import markdown as md
 from .claims import CLAIMS, EXPERIMENTS, Context, claim_measurements, claim_verdicts
 from .claims.exp2 import swap_of
@@ -76,9 +77,9 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
         curves = stats.group_curves(eps, "sparsity", value="length")
         swap = swap_of(paper.filter(pl.col("experiment") == exp))   # each run's own, from its schedule
         n_seeds = paper.filter(pl.col("experiment") == exp).group_by("sparsity").len()["len"].max()
-        chart = figures.curves_chart(curves, "sparsity", title=f"Fig 4{letters[exp]}. {titles[exp]} "
-                                    f"(mean and 95% band over {n_seeds} seeds)",
-                                    swap_episode=swap, width=620, height=340)
+        chart = curves_chart(curves, "sparsity", title=f"Fig 4{letters[exp]}. {titles[exp]} "
+                                                     f"(mean and 95% band over {n_seeds} seeds)",
+                             swap_episode=swap, width=620, height=340)
         out[name] = {"files": figures.save_chart(chart, report_dir / name),
                      "caption": f"Fig 4{letters[exp]}: {titles[exp]}. Steps to complete each episode (log scale) vs "
                                 "episode, mean over seeds and 95% bootstrap band, per sparsity; a run that has "
@@ -86,9 +87,8 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
         if exp == "exp2" and swap is not None:
             lo, hi = swap - 20, swap + 60
             zoom = stats.group_curves(eps, "sparsity", value="length", episode_range=(lo, hi))
-            chart = figures.curves_chart(zoom, "sparsity",
-                                         title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
-                                         log_y=False, swap_episode=swap, width=620, height=300)
+            chart = curves_chart(zoom, "sparsity", title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
+                                 log_y=False, swap_episode=swap, width=620, height=300)
             out["fig4b_exp2_zoom"] = {
                 "files": figures.save_chart(chart, report_dir / "fig4b_exp2_zoom"),
                 "caption": f"Fig 4b zoomed on the swap: episodes {lo}-{hi} on a linear axis, where the drop of "

@@ -19,8 +19,7 @@ import polars as pl
 from tirl_core.spec.records import (ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR,
                                     UNVISITED_HATCH)
 
-# The curves chart lives in its own module; callers find every chart definition here.
-from .curves import GROUP_PALETTE, SWAP_COLOR, X_TITLES, axis_x, curves_chart  # noqa: F401
+from .curves import GROUP_PALETTE, SWAP_COLOR, axis_x
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"

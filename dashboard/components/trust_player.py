@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dashboard.components.trust_frames import (  # noqa: F401 (the player's encoding, one import for callers)
-    MAX_FRAMES, NEVER, NO_VALUE, first_visits, frame_indices, quantise, visited_cells, visited_means)
+from dashboard.components.trust_frames import (MAX_FRAMES, first_visits, frame_indices, quantise, visited_cells,
+                                               visited_means)
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, TEACHER_COLORS, WALL_COLOR, path_outline, zone_rects
 

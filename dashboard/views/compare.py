@@ -15,6 +15,7 @@ from tirl_core.spec.config import HUMAN
 from tirl_core.spec.records import NO_TEACHER, PAPER, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN
 from tirl_report import figures
+from tirl_report.curves import GROUP_PALETTE, curves_chart
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -256,7 +257,7 @@ panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None
 
 
 def chart_of(curves, per_run, *, interactive: bool):
-    return figures.curves_chart(
+    return curves_chart(
         for_chart(curves), "series", title=title, log_y=log_y, swap_episode=swap_episode,
         per_run=None if per_run is None else for_chart(per_run), y_title=VALUES[value],
         width=720 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200, x=x_axis,
@@ -271,8 +272,8 @@ n_series = len(set(series_of.values()))
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
          "drag on the strip below to zoom on episodes"]
-if n_series > len(figures.GROUP_PALETTE):
-    notes.append(f"{n_series} series: colours repeat past {len(figures.GROUP_PALETTE)}, told apart by dashes")
+if n_series > len(GROUP_PALETTE):
+    notes.append(f"{n_series} series: colours repeat past {len(GROUP_PALETTE)}, told apart by dashes")
 if smooth > 1:
     notes.append(f"smoothed over {smooth} episodes")
 if every > 1:

@@ -20,8 +20,9 @@ import streamlit as st
 from dashboard import data, design as D, launching as LN
 from dashboard.components import config_form as F
 from dashboard.components.maze_editor import maze_editor
-from tirl_core.spec.config import (AgentConfig, ConfigError, MazeConfig, ReadingConfig, RunConfig, TeacherConfig,
-                              TrainConfig, ZoneConfig, from_dict, preset_names, to_dict, validate)
+from tirl_core.spec.config import (AgentConfig, MazeConfig, ReadingConfig, RunConfig, TeacherConfig, TrainConfig,
+                                   ZoneConfig, from_dict, preset_names, to_dict, validate)
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.toml_file import config_toml
 from tirl_logging import launch_running
 

@@ -9,7 +9,8 @@ import polars as pl
 import streamlit as st
 
 from dashboard import data, ui
-from dashboard.rerun_viewer import VIEWER, rerun_executable
+from dashboard.rerun_viewer import VIEWER
+from tirl_logging.viewer import rerun_executable
 
 st.title("Replay")
 k = data.key()

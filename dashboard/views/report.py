@@ -13,6 +13,7 @@ from urllib.parse import quote
 import streamlit as st
 
 import tirl_logging.layout as L
+from tirl_logging.errors import StoreError
 from dashboard import data
 
 IMAGE = re.compile(r"!\[([^\]]*)\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
@@ -38,7 +39,7 @@ def inside_report(target: Path) -> Path | None:
     (the store's rule for every file it opens), else None."""
     try:
         L.check_file(root, target)
-    except L.StoreError:
+    except StoreError:
         return None
     if not target.resolve().is_relative_to(report_dir.resolve()) or target.suffix.lower() not in FIGURE_SUFFIXES:
         return None
@@ -54,7 +55,7 @@ def figure_of(target: str) -> Path | None:
 def show_figure(path: Path, caption: str) -> None:
     try:
         raw = L.read_in_store(root, path, FIGURE_MAX_BYTES)
-    except L.StoreError as exc:
+    except StoreError as exc:
         st.caption(f"(figure {data.md_escape(path.name)} unreadable: {data.md_escape(exc)})")
         return
     if path.suffix.lower() == ".svg":
@@ -112,7 +113,7 @@ if asked:
 try:
     mtime = L.check_file(root, report_md).st_mtime
     text = L.read_in_store(root, report_md, REPORT_MAX_BYTES).decode("utf-8", errors="replace")
-except L.StoreError as exc:
+except StoreError as exc:
     st.error(f"Could not read the report: {data.md_escape(exc)}", icon=":material/error:")
     st.stop()
 

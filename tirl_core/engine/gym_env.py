@@ -18,7 +18,8 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from tirl_core.spec.config import ConfigError, MazeConfig, ReadingConfig, RunConfig, TeacherConfig, from_dict, load_config, validate
+from tirl_core.spec.config import MazeConfig, ReadingConfig, RunConfig, TeacherConfig, from_dict, load_config, validate
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import BEHAVIOUR_NAMES

@@ -17,7 +17,8 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import kernel as K
-from tirl_core.spec.config import HUMAN, ConfigError, EnvConfig, RunConfig, to_dict
+from tirl_core.spec.config import HUMAN, EnvConfig, RunConfig, to_dict
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401

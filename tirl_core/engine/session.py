@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 
 from . import kernel as K
-from tirl_core.spec.config import ConfigError, RunConfig, TeacherConfig, validate
+from tirl_core.spec.config import RunConfig, TeacherConfig, validate
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.records import STEP_COLUMNS, TEACHER_COLUMNS
 from .runner import Engine, EpisodeSummary, NullSink, RunResult, Sink, run_id_for
 

@@ -19,7 +19,8 @@ import uuid
 
 import numpy as np
 
-from tirl_core.spec.config import HUMAN, SIMULATED, ConfigError, RunConfig, TeacherConfig, load_config, validate
+from tirl_core.spec.config import HUMAN, SIMULATED, RunConfig, TeacherConfig, load_config, validate
+from tirl_core.spec.text import ConfigError
 from .runner import NullSink, Sink, run_id_for
 from .session import Session, SessionError
 from tirl_core.spec.signal_log import (FEEDBACK, HUMAN_TEACHER, INSTRUCTION, STOP, Signal, explain, measured_sparsity,

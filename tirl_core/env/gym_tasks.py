@@ -17,7 +17,8 @@ import json
 
 import numpy as np
 
-from tirl_core.spec.config import GYM_PREFIX, ConfigError, RunConfig, env_kwargs, validate
+from tirl_core.spec.config import GYM_PREFIX, RunConfig, env_kwargs, validate
+from tirl_core.spec.text import ConfigError
 from .tabular import TabularEnv
 
 # Action names of the toy-text envs (their docs); any other env's actions are a0, a1, ...

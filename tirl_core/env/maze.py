@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tirl_core.spec.maze_file import MazeError
-from tirl_core.spec.records import ACTION_DELTAS, ACTION_NAMES, DOWN, LEFT, N_ACTIONS, RIGHT, UP  # noqa: F401 (re-exported)
+from tirl_core.spec.records import ACTION_DELTAS, DOWN, LEFT, N_ACTIONS, RIGHT, UP
 
 UNREACHABLE = -1
 MAZE_MODELS = ("thin", "cells")

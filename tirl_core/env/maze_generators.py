@@ -17,8 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from tirl_core.spec.config import MazeConfig
+from tirl_core.spec.maze_file import MazeError
 from tirl_core.spec.records import ACTION_DELTAS, DOWN, RIGHT
-from .maze import Maze, MazeError, bfs_distance
+from .maze import Maze, bfs_distance
 from .maze_formats import load
 
 

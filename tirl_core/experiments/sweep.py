@@ -19,7 +19,8 @@ from contextlib import ExitStack
 from dataclasses import dataclass, field
 from typing import Callable, ContextManager, Iterable
 
-from tirl_core.spec.config import ConfigError, RunConfig, load_config
+from tirl_core.spec.config import RunConfig, load_config
+from tirl_core.spec.text import ConfigError
 from tirl_core.engine.runner import run, run_id_for
 
 MAX_GRID_POINTS = 100_000  # each point is a resolved config in memory and a run folder in the store

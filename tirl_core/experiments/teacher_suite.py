@@ -56,7 +56,9 @@ def suite_sets(level: str, trust: str) -> list[str]:
 
 def model_of(error_setup: str) -> str | None:
     """The suite model a run belongs to, from its error_setup key column (None: not a suite level)."""
-    from tirl_core.spec.config import ErrorConfig, from_dict, parse_value
+    from tirl_core.spec.config import from_dict
+    from tirl_core.spec.error_config import ErrorConfig
+    from tirl_core.spec.text import parse_value
     from tirl_core.spec.records import error_label
     for m in MODELS:
         for level in m.levels:

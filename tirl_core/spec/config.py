@@ -15,13 +15,11 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, get_type_hints
 
-# re-exported: the config's error type and its text readers are part of this module's API
-from .text import CONFIG_MAX_BYTES, CONFIG_MAX_DEPTH, ConfigError, parse_value, read_toml  # noqa: F401
+from .text import ConfigError, parse_value, read_toml
 from .text import shown as _shown
-from .fields import param  # noqa: F401 (re-exported: every field of the tree is one)
+from .fields import MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS, param
 from .maze_file import described_size
-from .fields import MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS  # noqa: F401 (shared bounds)
-from .error_config import ERROR_CHANNELS, ERROR_MODELS, ERROR_SCOPES, ErrorConfig, check_error  # noqa: F401
+from .error_config import ErrorConfig, check_error
 
 PRESET_DIR = Path(__file__).parent / "presets"
 # What a teacher's schedule phase can make it: the names config, manifests and tables hold. A

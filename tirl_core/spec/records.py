@@ -13,7 +13,8 @@ import numpy as np
 
 import dataclasses
 
-from .config import BEHAVIOURS, ErrorConfig, ReadingConfig, to_dict
+from .config import BEHAVIOURS, ReadingConfig, to_dict
+from .error_config import ErrorConfig
 
 # ----------------------------------------------------------------------------- actions
 

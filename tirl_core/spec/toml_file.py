@@ -13,7 +13,8 @@ import math
 import tomllib
 from typing import Any
 
-from .config import ConfigError, RunConfig, to_dict
+from .config import RunConfig, to_dict
+from .text import ConfigError
 
 
 def _value(value: Any, where: str) -> str:

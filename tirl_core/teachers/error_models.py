@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tirl_core.spec.config import ErrorConfig
+from tirl_core.spec.error_config import ErrorConfig
 from tirl_core.env.maze import Maze
 
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tirl_core.spec.config import ConfigError, ZoneConfig
+from tirl_core.spec.config import ZoneConfig
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.maze import Maze
 
 

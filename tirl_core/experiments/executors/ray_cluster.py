@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 from typing import Callable
 
-from tirl_core.spec.config import ConfigError
+from tirl_core.spec.text import ConfigError
 from tirl_core.experiments.sweep import GridPoint, RunOutcome
 
 
