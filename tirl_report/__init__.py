@@ -5,7 +5,8 @@ never imports Streamlit (the dashboard imports this package, not the other way r
 - ``stats``: one bootstrap family (``N_BOOT`` resamples of runs) for bands and CIs;
 - ``metrics``: one row per run with every number the claims use;
 - ``claims``: one module per experiment plus the baselines, each claim written once;
-- ``figures``: the chart definitions the dashboard and the report share;
+- ``figures``: the chart definitions the dashboard and the report share; ``curves``: the curves chart
+  (Fig 4, the dashboard's Compare);
 - ``markdown`` (+ ``templates/``): report.md's sections; ``build``: ``build_report``.
 """
 

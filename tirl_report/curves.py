@@ -2,7 +2,7 @@
 episodes or environment steps, with per-run lines, the runs that had cut episodes, a swap rule, and
 for the dashboard a legend that isolates a group, a crosshair over every group and a brush strip
 that zooms the episode axis. Shared by the report (a static figure) and the dashboard (interactive);
-``tirl_report.figures`` re-exports it with the other chart definitions.
+the palette and the episode axis are shared with the other charts of ``tirl_report.figures``.
 """
 
 from __future__ import annotations
