@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from core_support import RATE_SEEDS, binomial_message, maze_env, run_memory, within_binomial
 
-from tirl_core.spec.config import ConfigError, MazeConfig, ZoneConfig, load_config
+from tirl_core.spec.config import MazeConfig, ZoneConfig, load_config
+from tirl_core.spec.text import ConfigError
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.engine.runner import Engine

@@ -1,6 +1,9 @@
 """The house: the contract imports without numba, the rooms import only what the contracts allow
 (lint-imports, with no exemption), `tirl reproduce` never loads the dashboard, and the one progress
-line."""
+line.
+
+No test counts a module's lines: a module is one idea, and length is a smell to look at, never a
+limit to squeeze under (a 500-line cap once packed files instead of shaping them)."""
 
 from __future__ import annotations
 

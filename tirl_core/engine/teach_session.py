@@ -19,7 +19,8 @@ import uuid
 
 import numpy as np
 
-from tirl_core.spec.config import HUMAN, SIMULATED, ConfigError, RunConfig, TeacherConfig, load_config, validate
+from tirl_core.spec.config import HUMAN, SIMULATED, RunConfig, TeacherConfig, load_config, validate
+from tirl_core.spec.text import ConfigError
 from tirl_core.spec.records import NO_TRUST_CODE, trust_codes
 from .runner import NullSink, Sink, run_id_for
 from .session import Session, SessionError

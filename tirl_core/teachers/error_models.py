@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tirl_core.env.tabular import TabularEnv
-from tirl_core.spec.config import ErrorConfig
+from tirl_core.spec.error_config import ErrorConfig
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from tirl_core.env.tabular import TabularEnv
-from tirl_core.spec.config import ConfigError, ZoneConfig
+from tirl_core.spec.config import ZoneConfig
+from tirl_core.spec.text import ConfigError
 
 
 def zone_mask(zone: ZoneConfig, env: TabularEnv, where: str = "zone") -> tuple[np.ndarray, dict]:
