@@ -3,8 +3,9 @@
 Importing the package loads nothing heavy: ``tirl_core.spec.records`` (the contract) and
 ``tirl_core.spec.config`` import without numba; the runner (and numba with it) loads on first use of
 ``run``, ``MemorySink``, ``Session``... through the lazy attributes below. It registers the
-Gymnasium env ``tirl/Maze-v0`` (``gymnasium.make("tirl/Maze-v0")``, docs/gymnasium.md); the env
-module itself loads on the first ``make``.
+Gymnasium envs ``tirl/Maze-v0`` (``gymnasium.make("tirl/Maze-v0")``, docs/gymnasium.md) and
+``tirl/Tabular-v0`` (any tabular model: ``gymnasium.make("tirl/Tabular-v0", model=...)``); the env
+modules themselves load on the first ``make``.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ def _register_gym_env() -> None:
         return
     if "tirl/Maze-v0" not in gymnasium.registry:
         gymnasium.register("tirl/Maze-v0", entry_point="tirl_core.engine.gym_env:MazeEnv")
+    if "tirl/Tabular-v0" not in gymnasium.registry:   # a tabular model, e.g. an enumerated Minigrid task
+        gymnasium.register("tirl/Tabular-v0", entry_point="tirl_core.env.model_env:TabularModelEnv")
 
 
 _register_gym_env()

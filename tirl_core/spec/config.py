@@ -52,15 +52,18 @@ class MazeConfig:
                           "characters)", max_len=4096)
 
 
-GYM_PREFIX = "gym:"
+GYM_PREFIX = "gym:"               # a Gymnasium env with a known model P (tirl_core/env/gym_tasks.py)
+MINIGRID_PREFIX = "minigrid:"     # a Minigrid task, enumerated into a model (tirl_core/env/minigrid_tasks.py)
 
 
 @dataclass
 class EnvConfig:
-    id: str = param("maze", "the environment: maze (the paper's maze, the [maze] table) or gym:<ID>, a Gymnasium env "
-                            "with discrete observations and actions and a known model env.unwrapped.P "
+    id: str = param("maze", "the environment: maze (the paper's maze, the [maze] table), gym:<ID>, a Gymnasium env "
+                            "with discrete observations and actions and a known model env.unwrapped.P, or "
+                            "minigrid:<ID>, a deterministic Minigrid task Minigrid registers, enumerated into a model "
                             "(docs/gymnasium.md)", max_len=MAX_NAME_LENGTH)
-    kwargs: str = param("{}", "gym:<ID>: keyword arguments of gymnasium.make, a JSON object (at most 4096 characters)",
+    kwargs: str = param("{}", "gym:<ID>, minigrid:<ID>: keyword arguments of gymnasium.make, a JSON object (at most "
+                              "4096 characters); for minigrid:<ID> also seed, the reset seed of the layout (default 0)",
                         max_len=4096)
     reward_scale: float = param(1.0, "gym:<ID>: the env's rewards times this (Table I's agent expects returns of "
                                      "order 1; CliffWalking learns with 0.01; above 1e6 the values only overflow)",
@@ -68,11 +71,17 @@ class EnvConfig:
 
     @property
     def is_gym(self) -> bool:
-        return self.id.startswith(GYM_PREFIX)
+        """A Gymnasium env (gym:<ID>, or a Minigrid task, which is one): not the maze."""
+        return self.id.startswith((GYM_PREFIX, MINIGRID_PREFIX))
+
+    @property
+    def is_minigrid(self) -> bool:
+        return self.id.startswith(MINIGRID_PREFIX)
 
     @property
     def gym_id(self) -> str:
-        return self.id[len(GYM_PREFIX):]
+        """The Gymnasium id, without its prefix."""
+        return self.id[len(MINIGRID_PREFIX if self.is_minigrid else GYM_PREFIX):]
 
 
 @dataclass
@@ -379,10 +388,15 @@ def env_kwargs(env: EnvConfig) -> dict:
 
 def _validate_env(env: EnvConfig) -> None:
     if env.id != "maze" and not (env.is_gym and env.gym_id.strip()):
-        raise ConfigError(f"env.id={_shown(env.id)}: expected maze or {GYM_PREFIX}<ID>, e.g. {GYM_PREFIX}FrozenLake-v1")
+        raise ConfigError(f"env.id={_shown(env.id)}: expected maze, {GYM_PREFIX}<ID> or {MINIGRID_PREFIX}<ID>, e.g. "
+                          f"{GYM_PREFIX}FrozenLake-v1, {MINIGRID_PREFIX}MiniGrid-Empty-8x8-v0")
+    if env.is_minigrid and ":" in env.gym_id:   # gymnasium.make would import the module before the colon
+        raise ConfigError(f"env.id={_shown(env.id)}: a Minigrid task is a registered id such as MiniGrid-Empty-8x8-v0, "
+                          "never module:Name")
     env_kwargs(env)
     if env.id == "maze" and (env.kwargs.strip() not in ("", "{}") or env.reward_scale != 1.0):
-        raise ConfigError("env.kwargs and env.reward_scale apply to gym:<ID> envs; the maze is configured in the [maze] table")
+        raise ConfigError("env.kwargs and env.reward_scale apply to gym:<ID> and minigrid:<ID> envs; the maze is "
+                          "configured in the [maze] table")
 
 
 
