@@ -22,8 +22,10 @@ key, door locked", "carrying the key, door open", and wherever the key can be dr
 FourRooms and LavaGap have one layer.
 
 **What is enumerated**: a breadth-first search from the reset state over every action, each step
-Minigrid's own ``step`` on one private env instance set to the state (agent cell and direction, the
-layer's grid and carried object, ``step_count`` 0; its observation is not rendered). A step that
+Minigrid's own ``step`` on a private copy of the whole env per layer (a task's step may read its own
+objects: Unlock ends when *its* door opens), set to the state's cell and direction with
+``step_count`` 0; its observation is not rendered. A step that changes the objects (pickup, drop,
+toggle) leads into another layer, and the copy it changed is restored. A step that
 ends the episode (the goal, lava) leads to a *terminal* state, which is not expanded (the model's
 moves from it end at once, like FrozenLake's holes). A step that draws from the env's random
 generator (DynamicObstacles moves its obstacles) makes the task stochastic: refused. The search
@@ -39,16 +41,21 @@ search met them (0: the reset's). ``cell[s]`` is ``[row, col]`` (Minigrid's ``(x
 Empty, FourRooms and LavaGap keep (left, right, forward), DoorKey keeps (left, right, forward,
 pickup, drop, toggle).
 
-**Reward**: Minigrid pays ``1 - 0.9 * step_count / max_steps`` at the goal, which depends on the
-step count, and no tabular state holds it. The model pays ``-0.9 / max_steps`` on every step and
-``1`` more on the step into the goal, so the (undiscounted) return of an episode that reaches the
-goal in ``t`` steps is exactly Minigrid's ``1 - 0.9 t / max_steps`` (the goal's step pays
-``1 - 0.9 / max_steps``, what Minigrid pays there at ``step_count`` 1). An episode that ends
-elsewhere (lava) returns ``-0.9 t / max_steps`` where Minigrid returns 0. The engine's own step cut
-replaces ``max_steps``' truncation.
+**Reward**: what Minigrid's step returns with the step count at 1: ``1 - 0.9 / max_steps`` on the
+step into the goal, 0 on every other step (lava, a bump, a turn). Minigrid pays
+``1 - 0.9 * step_count / max_steps`` at the goal, and no tabular state holds the step count; the
+discount (``agent.gamma``, 0.99) is what makes a shorter way worth more here (the expert of value
+iteration takes a shortest way, as Minigrid's reward asks). Lava and a timeout return 0 in both.
+(A per-step cost with the goal's 1, whose undiscounted return would be Minigrid's exactly, makes the
+lava an early exit worth more than the wandering before the goal is found: measured on LavaGapS5,
+the agent without a teacher then ran 2,000 episodes in 2,017 steps, nearly all one step into the
+lava.) The engine's own step cut replaces ``max_steps``' truncation.
 
-**The bound**: ``MAX_STATES`` states (enumeration takes tens of microseconds per state and action;
-the four tasks of docs/gymnasium.md have 144 to 1,364 states, DoorKey-8x8 passes the bound).
+**The bound**: ``MAX_STATES`` states, about three times the paper's 60x60 maze: the learned tables
+and every episode's maps grow with S x A, and the search takes about 0.2 ms per state (six or seven
+steps). Measured with seed 0 (docs/gymnasium.md): LavaGapS5 20 states, Empty-8x8 142, DoorKey-5x5
+270, FourRooms 1,040, DoorKey-8x8 9,210 (85 layers: wherever the key can be dropped, the door
+locked, closed or open); DoorKey-16x16 passes the bound and is refused.
 """
 
 from __future__ import annotations
@@ -65,7 +72,6 @@ from tirl_core.spec.config import MINIGRID_PREFIX, ConfigError, ZoneConfig
 
 MAX_STATES = 10_000          # the largest model enumerated: its search stops past this many states
 LAYOUT_SEED = 0              # the reset seed that fixes a task's layout unless env.kwargs["seed"] says another
-STEP_COST = 0.9              # Minigrid's reward 1 - 0.9 t / max_steps: 0.9 / max_steps per step
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")   # Minigrid's Actions
 DIRECTIONS = ("east", "south", "west", "north")   # agent_dir 0..3 (DIR_TO_VEC: +x, +y, -x, -y)
 ARROWS = ">v<^"
@@ -154,7 +160,7 @@ def enumerate_env(env, env_id: str, seed: int = LAYOUT_SEED, max_states: int = M
     described = [_describe(u)]
     index = {(0, *start): 0}
     keys = [(0, *start)]
-    outcomes: list = [None]                           # per state: [(next id, rewarded, terminated)] per action
+    outcomes: list = [None]                           # per state: [(next id, reward, terminated)] per action
     queue, queued = deque([0]), {0}
     while queue:
         sid = queue.popleft()
@@ -190,7 +196,7 @@ def enumerate_env(env, env_id: str, seed: int = LAYOUT_SEED, max_states: int = M
             if not terminated and nid not in queued:
                 queued.add(nid)
                 queue.append(nid)
-            row.append((nid, float(reward) > 0, bool(terminated)))
+            row.append((nid, float(reward), bool(terminated)))
         outcomes[sid] = row
     return _model(env_id, seed, keys, outcomes, maps, described, int(u.max_steps), began)
 
@@ -304,13 +310,12 @@ def _cell_path(model: MinigridModel, path_states: list[int]) -> list[tuple[int, 
 def _model(env_id: str, seed: int, keys: list, outcomes: list, maps: list, described: list, max_steps: int,
            began: float) -> MinigridModel:
     """Index the searched states by (layer, row, col, direction), keep the actions that do something,
-    and write P with the model's rewards (the module docstring)."""
+    and write P."""
     order = sorted(range(len(keys)), key=lambda i: (keys[i][0], *keys[i][1], keys[i][2]))
     new = np.empty(len(keys), dtype=np.int64)
     new[order] = np.arange(len(keys))
     actions = tuple(a for a in range(len(ACTION_NAMES))
-                    if any(row is not None and row[a] != (sid, False, False) for sid, row in enumerate(outcomes)))
-    step_reward = -STEP_COST / max_steps
+                    if any(row is not None and row[a] != (sid, 0.0, False) for sid, row in enumerate(outcomes)))
     P: dict = {}
     for old in order:
         s = int(new[old])
@@ -318,8 +323,7 @@ def _model(env_id: str, seed: int, keys: list, outcomes: list, maps: list, descr
         if row is None:     # terminal: every move ends the episode where it is
             P[s] = {a: [(1.0, s, 0.0, True)] for a in range(len(actions))}
         else:
-            P[s] = {a: [(1.0, int(new[row[m][0]]), step_reward + float(row[m][1]), row[m][2])]
-                    for a, m in enumerate(actions)}
+            P[s] = {a: [(1.0, int(new[row[m][0]]), row[m][1], row[m][2])] for a, m in enumerate(actions)}
     initial = np.zeros(len(keys))
     initial[new[0]] = 1.0
     ordered = [keys[i] for i in order]

@@ -65,7 +65,7 @@ class EnvConfig:
     kwargs: str = param("{}", "gym:<ID>, minigrid:<ID>: keyword arguments of gymnasium.make, a JSON object (at most "
                               "4096 characters); for minigrid:<ID> also seed, the reset seed of the layout (default 0)",
                         max_len=4096)
-    reward_scale: float = param(1.0, "gym:<ID>: the env's rewards times this (Table I's agent expects returns of "
+    reward_scale: float = param(1.0, "gym:<ID>, minigrid:<ID>: the env's rewards times this (Table I's agent expects returns of "
                                      "order 1; CliffWalking learns with 0.01; above 1e6 the values only overflow)",
                                 gt=0, le=1e6)
 
