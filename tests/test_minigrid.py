@@ -203,6 +203,8 @@ def test_a_sweep_on_a_minigrid_task(tmp_path):
     ("stochastic", "minigrid:MiniGrid-Dynamic-Obstacles-5x5-v0", ("stochastic",)),
     ("over the bound", "minigrid:MiniGrid-DoorKey-16x16-v0", (f"more than {MAX_STATES:,} reachable states",)),
     ("no id", "minigrid:", ("minigrid:<ID>",)),
+    ("a Minigrid id as gym:", "gym:MiniGrid-Empty-8x8-v0", ("run it as minigrid:MiniGrid-Empty-8x8-v0",)),
+    ("a task Minigrid cannot make here", "minigrid:MiniGrid-WFC-MazeSimple-v0", ("gymnasium.make failed", "wfc")),
 ])
 def test_a_task_tirl_cannot_enumerate_is_one_error_line(capsys, case, env, words):
     code = main(["run", "--quiet", "--no-parquet", "--env", env])
@@ -211,6 +213,14 @@ def test_a_task_tirl_cannot_enumerate_is_one_error_line(capsys, case, env, words
     assert code == 2 and len(lines) == 1 and lines[0].startswith("tirl: error:"), (case, code, err)
     for w in words:
         assert w in lines[0], (case, w, lines[0])
+
+
+@pytest.mark.parametrize("kwargs, words", [('{"seed": -1}', ("layout's reset seed",)),
+                                            ('{"bogus": 1}', ("gymnasium.make failed", "bogus"))])
+def test_bad_minigrid_kwargs_are_one_error_line(capsys, kwargs, words):
+    code = main(["run", "--quiet", "--no-parquet", "--env", "minigrid:MiniGrid-Empty-8x8-v0", "--env-kwargs", kwargs])
+    lines = capsys.readouterr().err.splitlines()
+    assert code == 2 and len(lines) == 1 and all(w in lines[0] for w in words), lines
 
 
 def test_a_zone_off_the_grid_is_one_error_line(capsys):

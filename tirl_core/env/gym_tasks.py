@@ -38,6 +38,9 @@ ACTION_NAMES = {
 def make(env_id: str, kwargs: dict | None = None, prefix: str = GYM_PREFIX):
     """gymnasium.make(env_id, **kwargs), every failure as a one-line ConfigError."""
     import gymnasium  # importing tirl_core registered tirl/Maze-v0
+    if prefix == GYM_PREFIX and env_id.startswith(minigrid_tasks.ID_STARTS):
+        raise ConfigError(f"env.id={prefix}{env_id}: a Minigrid task has no model P; run it as "
+                          f"{MINIGRID_PREFIX}{env_id} (its enumerated model)")
     try:
         return gymnasium.make(env_id, **(kwargs or {}))
     except Exception as exc:  # gymnasium raises Error, TypeError, ValueError... for a bad id or kwargs

@@ -71,6 +71,7 @@ import numpy as np
 from tirl_core.spec.config import MINIGRID_PREFIX, ConfigError, ZoneConfig
 
 MAX_STATES = 10_000          # the largest model enumerated: its search stops past this many states
+ID_STARTS = ("MiniGrid-", "BabyAI-")   # how the ids Minigrid registers begin
 LAYOUT_SEED = 0              # the reset seed that fixes a task's layout unless env.kwargs["seed"] says another
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")   # Minigrid's Actions
 DIRECTIONS = ("east", "south", "west", "north")   # agent_dir 0..3 (DIR_TO_VEC: +x, +y, -x, -y)
@@ -170,7 +171,11 @@ def enumerate_env(env, env_id: str, seed: int = LAYOUT_SEED, max_states: int = M
             e = live[k]
             e.agent_pos, e.agent_dir, e.step_count = (cell[1], cell[0]), d, 0
             before = e.np_random.bit_generator.state
-            _, reward, terminated, _, _ = e.step(a)
+            try:
+                _, reward, terminated, _, _ = e.step(a)
+            except Exception as exc:   # a task's own step code, on a state its episodes may never reach
+                raise ConfigError(f"{where}: Minigrid's step ({ACTION_NAMES[a]} at {list(cell)}) failed: "
+                                  f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
             if e.np_random.bit_generator.state != before:
                 raise ConfigError(f"{where}: the task is stochastic ({ACTION_NAMES[a]} draws from the env's random "
                                   "generator); TIRL enumerates deterministic Minigrid tasks only")
