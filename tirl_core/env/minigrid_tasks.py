@@ -74,8 +74,7 @@ MAX_STATES = 10_000          # the largest model enumerated: its search stops pa
 ID_STARTS = ("MiniGrid-", "BabyAI-")   # how the ids Minigrid registers begin
 LAYOUT_SEED = 0              # the reset seed that fixes a task's layout unless env.kwargs["seed"] says another
 ACTION_NAMES = ("left", "right", "forward", "pickup", "drop", "toggle", "done")   # Minigrid's Actions
-DIRECTIONS = ("east", "south", "west", "north")   # agent_dir 0..3 (DIR_TO_VEC: +x, +y, -x, -y)
-ARROWS = ">v<^"
+ARROWS = ">v<^"                # agent_dir 0..3: east, south, west, north (Minigrid's DIR_TO_VEC: +x, +y, -x, -y)
 # How a layer's map draws each object (a door: '/' open, 'D' closed, 'L' locked); an unlisted type: '?'
 LETTERS = {"wall": "#", "goal": "G", "lava": "~", "key": "K", "ball": "o", "box": "B", "floor": "."}
 STATIC = ("wall", "goal", "lava", "floor")   # objects no step moves or changes: not named in a layer's description
@@ -209,7 +208,10 @@ def enumerate_env(env, env_id: str, seed: int = LAYOUT_SEED, max_states: int = M
 def zone_states(zone: ZoneConfig, model: MinigridModel, path_states: list[int], where: str) -> list[int]:
     """A zone drawn on the Minigrid grid as the states it covers: every state whose agent stands on
     one of its cells (any direction, any layer). ``kind = "states"`` is kept as given; a square with
-    ``row = col = -1`` is centred on the cell at ``path_fraction`` of the optimal path ``path_states``."""
+    ``row = col = -1`` is centred on the cell at ``path_fraction`` of the optimal path ``path_states``.
+
+    The geometry is ``teachers.zones.zone_mask``'s on a grid (same placement, same messages), drawn
+    here on Minigrid's grid, which is not the states' grid: the env room cannot import the teachers'."""
     if zone.kind == "states":
         return list(zone.states)
     rows, cols = model.shape
