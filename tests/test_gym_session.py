@@ -20,6 +20,10 @@ CASES = {
     "exp2, the swap": ("exp2", ["teachers.0.schedule.1.start_episode=12"], 0.6),
     "no teacher": ("none", [], None),
     "literal reading": ("exp3", ["reading.td_gate=abs", "reading.no_feedback=zero", "reading.wrong_instruction=random"], 0.6),
+    # the stopping rule's other outcomes (seed 1): the values overflow after episode 2; two cut
+    # episodes in a row end a fixed budget of 25
+    "diverged": ("exp3", ["reading.replay_apply=batch"], 0.6),
+    "trapped within a fixed budget": ("none", ["train.step_cut_factor=1", "train.stop_after_cut_episodes=2"], None),
 }
 
 
@@ -48,6 +52,21 @@ def test_a_session_with_the_simulated_teachers_is_tirl_run_bit_for_bit(case):
     _same_records(ref, sink)
     assert (closed.status, closed.episodes, closed.total_steps) == (result.status, result.episodes, result.total_steps)
     assert sink.status == ref.status and sink.meta.run_id.endswith(closed.run_id[-8:])
+
+
+def test_a_session_whose_values_overflow_reports_diverged_as_tirl_run_does():
+    cfg = _config("diverged")
+    result, ref = run_memory(cfg)
+    assert result.status == "diverged" and result.diverged == "v is not finite after episode 2"
+    sink = MemorySink()
+    session = Session(cfg, sink=sink)
+    while not session.done:
+        session.step()
+    assert session.episode == 2 and session.tally.episodes == 3     # the third ended, not yet handed over
+    closed = session.close()
+    assert (closed.status, closed.diverged, closed.episodes, closed.converged) == ("diverged", result.diverged, 3, False)
+    assert sink.status == ref.status == "diverged" and sink.info["diverged"] == ref.info["diverged"] == result.diverged
+    _same_records(ref, sink)
 
 
 @pytest.mark.parametrize("case", ["exp3, small chunks", "exp4, two teachers", "literal reading"])

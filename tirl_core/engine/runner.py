@@ -17,13 +17,14 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import kernel as K
-from tirl_core.spec.config import HUMAN, ConfigError, EnvConfig, RunConfig, to_dict
+from tirl_core.spec.config import HUMAN, ConfigError, EnvConfig, RunConfig, TrainConfig, to_dict
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401
                       step_column_names, teacher_column)
 from tirl_core.env.tabular import TabularEnv
 from tirl_core.teachers.behaviours import TeacherTables, build_teachers
+from .stopping import Tally
 
 CHOICES = {
     "td_gate": {"signed": K.GATE_SIGNED, "abs": K.GATE_ABS, "none": K.GATE_NONE},
@@ -358,13 +359,26 @@ class Engine:
 @dataclass
 class RunResult:
     run_id: str
-    status: str            # converged | fixed_episodes | max_episodes | trapped | diverged | failed
+    status: str            # stopping.py's outcomes (converged, fixed_episodes, ...), stopped (a Session), failed
     episodes: int
     total_steps: int
     wall_time_s: float
     converged: bool
     final_streak: int
     diverged: str | None = None  # diverged: which learned table stopped being finite, after which episode
+
+    @classmethod
+    def of(cls, run_id: str, status: str, tally: Tally, train: TrainConfig, total_steps: int,
+           wall_time_s: float) -> RunResult:
+        """The result of a run whose episodes ``tally`` counted, ended with outcome ``status``."""
+        return cls(run_id, status, tally.episodes, total_steps, wall_time_s, tally.converged(train), tally.streak,
+                   tally.diverged)
+
+    def end_info(self) -> dict:
+        """What ``Sink.end`` gets with the outcome (``diverged`` only when the run diverged)."""
+        return {"episodes": self.episodes, "total_steps": self.total_steps, "wall_time_s": self.wall_time_s,
+                "converged": self.converged, "final_streak": self.final_streak,
+                **({"diverged": self.diverged} if self.diverged else {})}
 
     @property
     def steps_per_s(self) -> float:
@@ -394,58 +408,30 @@ def run(cfg: RunConfig, sink: Sink | None = None, progress: Callable[[int, int, 
         sink.end("failed", {"error": f"{type(exc).__name__}: {exc}",
                             "wall_time_s": time.perf_counter() - t0})
         raise
-    sink.end(result.status, {"episodes": result.episodes, "total_steps": result.total_steps,
-                             "wall_time_s": result.wall_time_s, "converged": result.converged,
-                             "final_streak": result.final_streak,
-                             **({"diverged": result.diverged} if result.diverged else {})})
+    sink.end(result.status, result.end_info())
     return result
 
 
 def _f32(values: np.ndarray) -> np.ndarray:
-    """The float32 copy a sink gets; a value beyond float32 becomes inf silently (``_diverged`` reports it)."""
+    """The float32 copy a sink gets; a value beyond float32 becomes inf silently (the stopping rule's
+    ``divergence`` reports it)."""
     with np.errstate(over="ignore", invalid="ignore"):
         return values.astype(np.float32)
 
 
-def _diverged(summary: EpisodeSummary) -> str | None:
-    """The first learned table (as the sinks store it) holding NaN or inf, or None: an overflowed
-    critic or actor cannot learn on, so the run ends with the outcome ``diverged``."""
-    for name in ("v", "policy", "h", "trust"):
-        if not np.isfinite(getattr(summary, name)).all():
-            return f"{name} is not finite after episode {summary.episode}"
-    return None
-
-
 def _train(cfg: RunConfig, eng: Engine, sink: Sink, progress, rid: str, t0: float) -> RunResult:
-    arrays = eng.arrays
-    fixed = cfg.train.episodes
-    limit = fixed if fixed > 0 else cfg.train.max_episodes
-    streak, episode, cut_streak, diverged = 0, 0, 0, None
-    status = "fixed_episodes" if fixed > 0 else "max_episodes"
-    while episode < limit:
-        start_global, t_ep = eng.begin_episode(episode), time.perf_counter()
+    """Episodes until the stopping rule (``stopping.Tally.outcome``) gives the outcome."""
+    arrays, tally = eng.arrays, Tally()
+    while (status := tally.outcome(cfg.train)) is None:
+        start_global, t_ep = eng.begin_episode(tally.episodes), time.perf_counter()
         ended = False
         while not ended:  # one call per full buffer; the episode's steps reach the sink before its summary
             written, ended = eng.step()
             reached = eng.reached_goal(written - 1)
             sink.chunk(eng.columns(written))
-        summary = eng.episode_summary(episode, start_global, reached, time.perf_counter() - t_ep)
-        streak = streak + 1 if summary.success else 0
-        cut_streak = 0 if reached else cut_streak + 1
+        summary = eng.episode_summary(tally.episodes, start_global, reached, time.perf_counter() - t_ep)
+        tally = tally.after(summary)
         sink.episode(summary)
-        episode += 1
         if progress is not None:
-            progress(episode, int(arrays["ctx"][K.CTX_GLOBAL]), streak)
-        diverged = _diverged(summary)
-        if diverged is not None:
-            status = "diverged"
-            break
-        if fixed == 0 and streak >= cfg.train.success_streak:
-            status = "converged"
-            break
-        if 0 < cfg.train.stop_after_cut_episodes <= cut_streak:
-            status = "trapped"  # the guard: no single run may cost a billion steps
-            break
-    wall = time.perf_counter() - t0
-    return RunResult(rid, status, episode, int(arrays["ctx"][K.CTX_GLOBAL]), wall,
-                     diverged is None and streak >= cfg.train.success_streak, streak, diverged)
+            progress(tally.episodes, int(arrays["ctx"][K.CTX_GLOBAL]), tally.streak)
+    return RunResult.of(rid, status, tally, cfg.train, int(arrays["ctx"][K.CTX_GLOBAL]), time.perf_counter() - t0)

@@ -38,6 +38,7 @@ from . import kernel as K
 from tirl_core.spec.config import ConfigError, RunConfig, TeacherConfig, validate
 from tirl_core.spec.records import STEP_COLUMNS, TEACHER_COLUMNS
 from .runner import Engine, EpisodeSummary, NullSink, RunResult, Sink, run_id_for
+from .stopping import STOPPED, Tally
 
 FEEDBACK_VALUES = (-1, 0, 1)
 
@@ -83,7 +84,7 @@ class Session:
         self._rows = {name: np.zeros(self.capacity, dtype=dt) for name, dt, _ in STEP_COLUMNS}
         self._rows.update({name: np.zeros((n_k, self.capacity), dtype=dt) for name, dt, _ in TEACHER_COLUMNS})
         self._fill, self._pending, self._closed = 0, None, False
-        self.episode, self.streak, self.cut_streak = 0, 0, 0   # episode: how many have ended
+        self._ended = Tally()                                  # the episodes handed to the sink
         self.last_summary: EpisodeSummary | None = None
         self.sink.start(eng.meta(self.run_id))
         self._t0 = time.perf_counter()
@@ -120,22 +121,23 @@ class Session:
         return self.engine.arrays["pi"].copy()
 
     @property
-    def done(self) -> bool:
-        """The stopping rule of ``tirl run`` says stop (converged, episode budget, trapped)."""
-        train = self.cfg.train
-        episodes, streak, cut_streak = self._counts()
-        if train.episodes > 0:
-            return episodes >= train.episodes
-        return (streak >= train.success_streak or episodes >= train.max_episodes
-                or 0 < train.stop_after_cut_episodes <= cut_streak)
+    def episode(self) -> int:
+        """How many episodes have been handed to the sink (the one that just ended goes at the next call)."""
+        return self._ended.episodes
 
-    def _counts(self) -> tuple[int, int, int]:
-        """(episodes ended, success streak, cut streak), the episode that just ended included."""
+    @property
+    def tally(self) -> Tally:
+        """What the stopping rule reads: the episodes ended, the one that just ended included (its
+        summary reaches the sink at the next call: feedback on its last action may still come)."""
         if self._pending is None:
-            return self.episode, self.streak, self.cut_streak
-        reached = bool(self._pending)
-        success = reached and self.steps - self._start_global <= self.engine.env.success_steps
-        return self.episode + 1, self.streak + 1 if success else 0, 0 if reached else self.cut_streak + 1
+            return self._ended
+        return self._ended.after(self._summary())
+
+    @property
+    def done(self) -> bool:
+        """The stopping rule of ``tirl run`` says stop (``stopping.Tally.outcome``: diverged, converged,
+        trapped, the episode budget)."""
+        return self.tally.outcome(self.cfg.train) is not None
 
     # ------------------------------------------------------------------ stepping
     def reset(self) -> int:
@@ -203,24 +205,14 @@ class Session:
         self._flush()
         self._closed = True
         result = self.result()
-        self.sink.end(result.status, {"episodes": result.episodes, "total_steps": result.total_steps,
-                                      "wall_time_s": result.wall_time_s, "converged": result.converged,
-                                      "final_streak": result.final_streak})
+        self.sink.end(result.status, result.end_info())
         return result
 
     def result(self) -> RunResult:
-        train = self.cfg.train
-        converged = self.streak >= train.success_streak
-        if train.episodes > 0:
-            status = "fixed_episodes" if self.episode >= train.episodes else "stopped"
-        elif converged:
-            status = "converged"
-        elif 0 < train.stop_after_cut_episodes <= self.cut_streak:
-            status = "trapped"
-        else:
-            status = "max_episodes" if self.episode >= train.max_episodes else "stopped"
-        return RunResult(self.run_id, status, self.episode, self.steps, time.perf_counter() - self._t0,
-                         converged, self.streak)
+        """The run so far: the stopping rule's outcome over the episodes ended, or ``stopped``."""
+        status = self.tally.outcome(self.cfg.train) or STOPPED
+        return RunResult.of(self.run_id, status, self.tally, self.cfg.train, self.steps,
+                            time.perf_counter() - self._t0)
 
     def __enter__(self) -> Session:
         return self
@@ -239,19 +231,21 @@ class Session:
     def _begin(self) -> None:
         self._start_global, self._t_episode = self.engine.begin_episode(self.episode), time.perf_counter()
 
+    def _summary(self) -> EpisodeSummary:
+        """The summary of the episode that just ended (``_pending``: whether it reached the goal)."""
+        return self.engine.episode_summary(self.episode, self._start_global, bool(self._pending),
+                                           time.perf_counter() - self._t_episode)
+
     def _settle(self) -> None:
         """Before the next kernel step: hand over a full buffer, or the episode that just ended."""
         if self._closed:
             raise SessionError("the session is closed")
         if self._pending is not None:
             self._flush()
-            summary = self.engine.episode_summary(self.episode, self._start_global, bool(self._pending),
-                                                  time.perf_counter() - self._t_episode)
-            self.streak = self.streak + 1 if summary.success else 0
-            self.cut_streak = 0 if summary.reached_goal else self.cut_streak + 1
+            summary = self._summary()
+            self._ended = self._ended.after(summary)
             self.sink.episode(summary)
             self.last_summary, self._pending = summary, None
-            self.episode += 1
             self._begin()
         elif self._fill == self.capacity:
             self._flush()

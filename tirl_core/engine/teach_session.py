@@ -193,8 +193,8 @@ class TeachSession:
         trust = s.engine.arrays["trust"][HUMAN_TEACHER]
         codes = np.clip(np.rint(np.nan_to_num(trust, nan=0.0) * 254), 0, 254).astype(np.uint8)
         codes[~self.visited] = UNVISITED_CODE      # never visited: its trust is the initial value, nothing learned
-        episodes, streak, _ = s._counts()
-        return {"steps": played, "state": s.state, "global": s.steps, "episodes": episodes, "streak": streak,
+        tally = s.tally
+        return {"steps": played, "state": s.state, "global": s.steps, "episodes": tally.episodes, "streak": tally.streak,
                 "done": s.done, "trust_codes": base64.b64encode(codes.tobytes()).decode("ascii"),
                 "probs": [round(float(p), 4) for p in s.engine.arrays["pi"][s.state]],
                 "signals": len(self.signals), **measured_sparsity(self.signals, s.steps)}
