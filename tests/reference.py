@@ -3,8 +3,10 @@
 It consumes the same splitmix64 stream in the same order as ``kernel.run_chunk``, so on the same
 engine state it plays the same actions; the tests compare the two step for step. Not engine code:
 it lives beside the tests and on purpose shares nothing with the kernel but the layout of the
-engine's arrays (the index and option constants). Its RNG, softmax, sampling, teacher signals and
-update rules are written again here, so a slip in a kernel helper cannot hide in both.
+engine's arrays (the index and option constants; the parameter vectors read by config field name
+through ``kernel.by_name``) and the contract's codes (the actor, behaviours, the wrong instruction).
+Its RNG, softmax, sampling, teacher signals, follow rule and update rules are written again here, so
+a slip in a kernel helper cannot hide in both.
 """
 
 from __future__ import annotations
@@ -14,12 +16,14 @@ import math
 import numpy as np
 
 from tirl_core.engine import kernel as K  # array layout and option codes only, no kernel function
+from tirl_core.engine.teacher_signals import BEH_ERRONEOUS, BEH_SILENT, WRONG_FIXED  # codes only
+from tirl_core.spec.records import ACTOR
 
 _MASK = (1 << 64) - 1
 
 
 class PyRng:
-    """splitmix64, bit-identical to ``kernel.rng_next`` (state shared through the same uint64[1])."""
+    """splitmix64, bit-identical to ``splitmix.rng_next`` (state shared through the same uint64[1])."""
 
     def __init__(self, state: np.ndarray) -> None:
         self.state = state
@@ -70,11 +74,18 @@ def python_steps(eng, n_steps: int) -> list[int]:
     Stops early at an episode end, like the kernel.
     """
     a = eng.arrays
-    hp, opts, ctx = a["hp"], a["opts"], a["ctx"]
-    gamma, tau, a_actor, a_critic, a_teacher, g_teacher, ifr, tthr, da_thr, dt_thr = (float(x) for x in hp)
-    batch, buf_size, gate, nofb, trust_state, wrong_mode = (int(x) for x in opts[:6])
-    assert opts[K.OPT_SAMPLING] == K.SAMPLE_WITH and opts[K.OPT_APPLY] == K.APPLY_SEQUENTIAL
-    assert opts[K.OPT_TRUST] == K.TRUST_MODEL and a["zone"].shape[0] <= 1
+    ctx = a["ctx"]
+    hp = {field: float(x) for field, x in K.by_name(a["hp"], K.HP_LAYOUT).items()}
+    opts = {field: int(x) for field, x in K.by_name(a["opts"], K.OPT_LAYOUT).items()}
+    gamma, tau, ifr, tthr = hp["agent.gamma"], hp["agent.tau"], hp["agent.ifr"], hp["agent.trust_threshold"]
+    a_actor, a_critic = hp["agent.alpha_actor"], hp["agent.alpha_critic"]
+    a_teacher, g_teacher = hp["agent.alpha_teacher"], hp["agent.gamma_teacher"]
+    da_thr, dt_thr = hp["agent.delta_agent_threshold"], hp["agent.delta_teacher_threshold"]
+    batch, buf_size = opts["agent.batch_size"], opts["agent.buffer_size"]
+    gate, nofb, trust_state = opts["reading.td_gate"], opts["reading.no_feedback"], opts["reading.trust_state"]
+    wrong_mode = opts["reading.wrong_instruction"]
+    assert opts["reading.replay_sampling"] == K.SAMPLE_WITH and opts["reading.replay_apply"] == K.APPLY_SEQUENTIAL
+    assert opts["reading.trust"] == K.TRUST_MODEL and a["zone"].shape[0] <= 1
     nxt, p_cum, n_out, rew, term = a["nxt"], a["p_cum"], a["n_out"], a["rew"], a["term"]
     opt, zone, wrong = a["opt"], a["zone"], a["wrong"]
     prefs, pi, v, h, h_dist, trust = a["prefs"], a["pi"], a["v"], a["h"], a["h_dist"], a["trust"]
@@ -86,25 +97,25 @@ def python_steps(eng, n_steps: int) -> list[int]:
     actions = []
     for _ in range(n_steps):
         s = int(ctx[K.CTX_STATE])
-        instr, chosen = -1, K.ACTOR
+        instr, chosen = -1, ACTOR
         if n_teachers:
-            if beh[0] != K.BEH_SILENT and rng.uniform() < p_instr[0]:
-                erroneous = beh[0] == K.BEH_ERRONEOUS and zone[0, s]
+            if beh[0] != BEH_SILENT and rng.uniform() < p_instr[0]:
+                erroneous = beh[0] == BEH_ERRONEOUS and zone[0, s]
                 if not erroneous:
                     optimal = np.flatnonzero(opt[s])
                     instr = int(optimal[rng.below(len(optimal))])
-                elif wrong_mode == K.WRONG_FIXED:
+                elif wrong_mode == WRONG_FIXED:
                     instr = int(wrong[0, s])
                 else:
                     wrongs = np.flatnonzero(~opt[s])
                     instr = int(wrongs[rng.below(len(wrongs))]) if len(wrongs) else -1
-            if instr >= 0 and trust[0, s] >= tthr:
+            if instr >= 0 and trust[0, s] >= tthr and trust[0, s] > 0.0:   # the follow rule, written again
                 chosen = 0
         x = rng.uniform()
-        if chosen != K.ACTOR and x <= ifr:
+        if chosen != ACTOR and x <= ifr:
             act = instr
         else:
-            chosen = K.ACTOR
+            chosen = ACTOR
             act = _sample(pi[s], rng.uniform())
         actions.append(act)
         m = 0  # a deterministic outcome draws nothing; otherwise the first cumulative probability above u
@@ -113,9 +124,9 @@ def python_steps(eng, n_steps: int) -> list[int]:
             m = next((i for i in range(n_out[s, act] - 1) if u < p_cum[s, act, i]), n_out[s, act] - 1)
         s2, done, r = int(nxt[s, act, m]), bool(term[s, act, m]), float(rew[s, act, m])
         f = 0
-        if n_teachers and beh[0] != K.BEH_SILENT and rng.uniform() < p_fb[0]:
+        if n_teachers and beh[0] != BEH_SILENT and rng.uniform() < p_fb[0]:
             good = bool(opt[s, act])
-            if beh[0] == K.BEH_ERRONEOUS and zone[0, s]:
+            if beh[0] == BEH_ERRONEOUS and zone[0, s]:
                 good = not good
             f = 1 if good else -1
         # store the transition

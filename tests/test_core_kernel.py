@@ -14,7 +14,7 @@ from core_support import binomial_message, run_digest, run_memory, small, steps_
 
 from tirl_core.engine import kernel as K
 from tirl_core.spec.config import load_config, preset_names
-from tirl_core.spec.records import step_column_names
+from tirl_core.spec.records import ACTOR, step_column_names
 from tirl_core.engine.runner import Engine
 
 REPO = Path(__file__).resolve().parents[1]
@@ -255,18 +255,27 @@ def test_mtis_in_kernel_softmax_of_trust():
 def test_mtis_in_kernel_only_validated_teachers():
     st = _drive(_engine_with_trust([0.5, 0.7]), 500)
     assert (st["chooser"] == 1).all()
-    st = _drive(_engine_with_trust([0.6, 0.61]), 500)        # 0.6 is not > 0.6
+    st = _drive(_engine_with_trust([0.5999, 0.61]), 500)     # 0.5999 < Tthr 0.6
     assert (st["chooser"] == 1).all()
 
 
+def test_trust_equal_to_the_threshold_validates_one_teacher_and_several_alike():
+    # The follow rule (spec.follow_rule.trusted): T(s) >= Tthr, for one teacher and for MTIS.
+    st = _drive(_engine_with_trust([0.6, 0.61]), 3000)
+    assert set(np.unique(st["chooser"])) == {0, 1}
+    # P(teacher 0) = e^0.6 / (e^0.6 + e^0.61) = 1 / (1 + e^0.01) = 0.497500
+    first, n = int((st["chooser"] == 0).sum()), len(st["chooser"])
+    assert within_binomial(first, n, 0.497500), binomial_message(first, n, 0.497500)
+
+
 def test_mtis_in_kernel_none_validated_the_actor_acts():
-    st = _drive(_engine_with_trust([0.5, 0.3, 0.6]), 500)
+    st = _drive(_engine_with_trust([0.5, 0.3, 0.5999]), 500)
     assert (st["chooser"] == -1).all()
     assert (st["instruction_t0"] >= 0).all() and (st["instruction_t2"] >= 0).all()
 
 
 def test_single_teacher_threshold_is_inclusive():
-    # Algorithm 6 for one teacher: valid = T(s) >= Tthr.
+    # Algorithm 6 for one teacher: valid = T(s) >= Tthr (spec.follow_rule.trusted).
     st = _drive(_engine_with_trust([0.6]), 500)
     assert (st["chooser"] == 0).all()
     st = _drive(_engine_with_trust([0.5999]), 500)
@@ -325,7 +334,7 @@ def test_no_teacher_runs_without_teacher_columns():
     assert sink.meta.n_teachers == 0
     assert sorted(st) == sorted(step_column_names(0))
     assert not any("_t" in name for name in st)
-    assert (st["chooser"] == K.ACTOR).all()
+    assert (st["chooser"] == ACTOR).all()
     assert sink.episodes[0].counters.shape == (0, 6) and sink.episodes[0].trust.shape == (0, 121)
     assert result.episodes == 2
 

@@ -24,7 +24,7 @@ def test_kernel_matches_python_reference(reading, seed):
 def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
     import numpy as np
 
-    from tirl_core.engine import kernel as K
+    from tirl_core.engine import splitmix, teacher_signals
     from tirl_core.spec.config import MazeConfig
     from tirl_core.env.maze_generators import build_maze
     from tirl_core.teachers.behaviours import fixed_wrong_actions
@@ -36,9 +36,9 @@ def test_erroneous_teacher_gives_no_instruction_where_every_action_is_optimal():
     wrong = fixed_wrong_actions(maze, np.random.default_rng(0))
     assert (wrong[all_optimal] == -1).all() and (wrong[~opt.all(axis=1)] >= 0).all()
     rng = np.zeros(1, dtype=np.uint64)
-    K.rng_seed(rng, 1)
-    for mode in (K.WRONG_FIXED, K.WRONG_RANDOM):
-        assert K._teacher_action(rng, opt[1358], wrong[1358], True, mode, np.zeros((1, 1, 4)), 0, 0) == -1
+    splitmix.rng_seed(rng, 1)
+    for mode in (teacher_signals.WRONG_FIXED, teacher_signals.WRONG_RANDOM):
+        assert teacher_signals._teacher_action(rng, opt[1358], wrong[1358], True, mode, np.zeros((1, 1, 4)), 0, 0) == -1
 
 
 def test_oracle_blocks_the_zone_even_with_a_zero_threshold():

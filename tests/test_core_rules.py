@@ -19,6 +19,8 @@ import numpy as np
 import pytest
 
 from tirl_core.engine import kernel as K
+from tirl_core.engine import splitmix
+from tirl_core.spec import follow_rule
 from tirl_core.spec.config import RunConfig, from_dict, validate
 from tirl_core.env.maze import DOWN, LEFT, RIGHT, Maze
 from tirl_core.engine.runner import Engine
@@ -129,8 +131,13 @@ def test_mtis_softmax_over_validated_teachers_only():
     n, out = _mtis([False, True, True], [0.99, 0.7, 0.5])
     assert n == 1
     np.testing.assert_allclose(out, [0.0, 1.0, 0.0], atol=0)
-    # Validation is strict (T > Tthr): trust equal to the threshold is not validated.
-    n, out = _mtis([True, True], [0.6, 0.8])
+    # Validation is inclusive (T >= Tthr, the follow rule): trust equal to the threshold is validated,
+    # 0.5999 is not: (e^0.6, e^0.8) / (e^0.6 + e^0.8) = (1, e^0.2) / (1 + e^0.2) = (0.450166, 0.549834).
+    n, out = _mtis([True, True, True], [0.6, 0.8, 0.5999])
+    assert n == 2
+    np.testing.assert_allclose(out, [0.450166, 0.549834, 0.0], atol=1e-6)
+    # Zero trust is never trust, even with Tthr = 0 (the oracle's "wrong here").
+    n, out = _mtis([True, True], [0.0, 0.3], threshold=0.0)
     assert n == 1
     np.testing.assert_allclose(out, [0.0, 1.0], atol=0)
     # Three validated: (e^1, e^0.8, e^0.7) normalised.
@@ -138,6 +145,14 @@ def test_mtis_softmax_over_validated_teachers_only():
     e = np.exp([1.0, 0.8, 0.7])
     assert n == 3
     np.testing.assert_allclose(out, e / e.sum(), atol=1e-15)
+
+
+@pytest.mark.parametrize("trust, threshold, expected", [(0.6, 0.6, True), (0.61, 0.6, True), (0.5999, 0.6, False),
+                                                        (1.0, 1.0, True), (0.0, 0.0, False), (1e-300, 0.0, True)])
+def test_the_follow_rule_compiled_and_plain(trust, threshold, expected):
+    # One rule (spec.follow_rule.trusted, plain Python); the kernel runs the same function compiled.
+    assert follow_rule.trusted(trust, threshold) is expected
+    assert K.trusted(trust, threshold) is expected
 
 
 def test_mtis_none_validated_returns_zero():
@@ -155,23 +170,23 @@ def test_mtis_trust_off_validates_every_instructed_teacher():
 
 def test_sample_index():
     probs = np.array([0.0, 0.25, 0.0, 0.75])
-    assert K.sample_index(probs, 0.0) == 1
-    assert K.sample_index(probs, 0.2499) == 1
-    assert K.sample_index(probs, 0.25) == 3
-    assert K.sample_index(probs, 0.99999) == 3
+    assert splitmix.sample_index(probs, 0.0) == 1
+    assert splitmix.sample_index(probs, 0.2499) == 1
+    assert splitmix.sample_index(probs, 0.25) == 3
+    assert splitmix.sample_index(probs, 0.99999) == 3
     # Rounding can leave the cumulative sum a hair below 1: the last positive entry is returned.
-    assert K.sample_index(np.array([0.3, 0.3, 0.3999999, 0.0]), 0.9999999999) == 2
+    assert splitmix.sample_index(np.array([0.3, 0.3, 0.3999999, 0.0]), 0.9999999999) == 2
 
 
 def test_rng_is_splitmix64():
     state = np.zeros(1, dtype=np.uint64)
     state[0] = 0
     # splitmix64 from state 0: the first output is 0xE220A8397B1DCDAF (published reference value).
-    assert int(K.rng_next(state)) == 0xE220A8397B1DCDAF
-    K.rng_seed(state, 42)
-    draws = [K.rng_uniform(state) for _ in range(2000)]
+    assert int(splitmix.rng_next(state)) == 0xE220A8397B1DCDAF
+    splitmix.rng_seed(state, 42)
+    draws = [splitmix.rng_uniform(state) for _ in range(2000)]
     assert all(0.0 <= u < 1.0 for u in draws)
-    assert all(0 <= K.rng_below(state, 3) < 3 for _ in range(500))
+    assert all(0 <= splitmix.rng_below(state, 3) < 3 for _ in range(500))
 
 
 # ----------------------------------------------------------------------------- the kernel, step by step

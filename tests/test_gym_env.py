@@ -14,6 +14,7 @@ from gymnasium.utils.env_checker import check_env
 import tirl_core  # noqa: F401  (registers tirl/Maze-v0)
 from tirl_core.spec.config import ConfigError, MazeConfig, PhaseConfig, TeacherConfig, ZoneConfig, load_config
 from tirl_core.engine.gym_env import MazeEnv, TeacherSignals
+from tirl_core.engine.runner import MemorySink, run
 from tirl_core.env.maze_generators import build_maze
 from tirl_core.env.tabular import TabularEnv
 from tirl_core.env import maze_formats
@@ -181,3 +182,40 @@ def test_the_wrapper_gives_a_presets_teachers_on_frozen_lake():
     assert sizes == [16, 16]
     given = np.array([[t["instruction"] >= 0 for t in info["teachers"]] for *_, info in walk])
     assert 0.45 < given.mean() < 0.75          # sparsity 0.6 each
+
+
+def test_the_wrapper_gives_the_kernels_signals_on_a_seeded_run():
+    """A `tirl run`'s actions replayed through the wrapper get that run's instructions and feedback, step
+    for step: the wrapper makes them with the kernel's own signal functions. The teachers signal at every
+    step on a perfect maze (one optimal action per state), so no signal depends on a random number and the
+    two RNG streams (the kernel's also draws the agent's moves) need not agree; what is compared is the
+    teacher model itself: the schedule swap, the fixed wrong instruction and flipped feedback in the zone,
+    feedback judging the action three steps earlier, nothing instructed where an episode terminated."""
+    swap = ("{name='swap', sparsity=1.0, zones=[{kind='square', row=0, col=0, edge=5}], "
+            "schedule=[{start_episode=0, behaviour='expert'}, {start_episode=2, behaviour='erroneous'}]}")
+    late = "{name='late', sparsity=1.0, error={model='delayed', delay=3}}"
+    cfg = load_config(sets=["maze.size=9", "maze.loops=0", f"teachers=[{swap}, {late}]", "train.episodes=4"], seed=3)
+    ref = MemorySink()
+    run(cfg, ref)
+    maze, st = ref.meta.maze, ref.steps
+    opt, free = maze.optimal_actions(), ~maze.walls.ravel()
+    free[maze.goal_state] = False
+    assert (opt[free].sum(axis=1) == 1).all()                # one optimal action: the expert draws nothing
+    env = TeacherSignals(MazeEnv(maze=maze, step_cut_factor=cfg.train.step_cut_factor), cfg, seed=cfg.seed)
+    n_k, compared, wrong_given, late_judged = len(cfg.teachers), 0, 0, 0
+    for episode in range(cfg.train.episodes):
+        rows = np.flatnonzero(st["episode"] == episode)
+        _, info = env.reset()
+        for i, row in enumerate(rows):
+            expected = [int(st[f"instruction_t{k}"][row]) for k in range(n_k)]
+            assert [t["instruction"] for t in info["teachers"]] == expected, (episode, i)
+            assert info["teachers"][0]["behaviour"] == ("expert" if episode < 2 else "erroneous")
+            _, _, terminated, truncated, info = env.step(int(st["action"][row]))
+            assert env.unwrapped.state == st["next_state"][row]
+            assert [t["feedback"] for t in info["teachers"]] == [int(st[f"feedback_t{k}"][row]) for k in range(n_k)]
+            compared += 1
+            wrong_given += expected[0] >= 0 and not opt[st["state"][row], expected[0]]
+            late_judged += i >= 3 and st["feedback_t1"][row] != (1 if opt[st["state"][row], st["action"][row]] else -1)
+        assert terminated or truncated
+        assert not terminated or all(t["instruction"] == -1 for t in info["teachers"])
+    assert compared == len(st["episode"]) and wrong_given > 0 and late_judged > 0

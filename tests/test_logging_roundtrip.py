@@ -7,7 +7,8 @@ import polars as pl
 import pytest
 
 import tirl_logging
-from tirl_core.engine.runner import COUNTER_NAMES, MemorySink, MultiSink, run, run_id_for
+from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
+from tirl_core.spec.records import COUNTER_NAMES
 from tirl_logging import schema as S
 
 from conftest import small_config

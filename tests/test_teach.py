@@ -85,7 +85,12 @@ def test_why_names_the_reason():
     assert explain(1, 1, 0, 0.8, **kw).startswith("followed")
     assert "< Tthr" in explain(1, 2, -1, 0.4, **kw)
     assert "ifr coin" in explain(1, 2, -1, 0.9, **kw)
+    assert "ifr coin" in explain(1, 2, -1, 0.6, **kw)              # trust at Tthr is trusted (follow_rule)
     assert explain(-1, 2, -1, 0.9, **kw) == ""
+    # the trust the step used decides under the oracle too; zero trust never passes, even at Tthr 0
+    assert "< Tthr" in explain(1, 2, -1, 0.0, **kw, trust_mode="oracle")
+    assert explain(1, 2, -1, 0.0, **{**kw, "trust_threshold": 0.0}, trust_mode="oracle") == "ignored: zero trust"
+    assert "ifr coin" in explain(1, 2, -1, 0.2, **kw, trust_mode="off")
 
 
 def test_replay_of_the_log_gives_the_live_session_bitwise(live):

@@ -176,8 +176,9 @@ class TeacherSignals(gymnasium.Wrapper):
     -1 when the teacher says nothing or the episode terminated) and ``in_zone`` (that state lies in the teacher's erroneous
     zones); after a ``step`` also ``feedback`` on the action just taken (+1, -1, 0 for none).
     ``behaviour`` is the schedule phase in force (episodes count resets). ``reset`` also reports
-    each teacher's ``zone_states``. Signals follow the engine's teacher model (kernel.teacher_behaviour
-    and _teacher_action with the run's ``reading.wrong_instruction``), drawn from the engine's RNG.
+    each teacher's ``zone_states``. The signals are made by the kernel's own compiled teacher model
+    (``teacher_signals.teacher_feedback`` and ``teacher_instruction``, with the run's
+    ``reading.wrong_instruction``) on the tables a run of this env has, drawn from an RNG of the engine's kind.
 
     ``teachers``: TeacherConfig list, a RunConfig, or a preset name; ``env``: tirl/Maze-v0 or any
     Gymnasium env with a known model (FrozenLake, CliffWalking, Taxi).
@@ -186,7 +187,9 @@ class TeacherSignals(gymnasium.Wrapper):
     def __init__(self, env, teachers: list | RunConfig | str, *, seed: int = 0, wrong_instruction: str = "fixed",
                  gamma: float = 0.99):
         super().__init__(env)
+        # numba loads with the wrapper, not with MazeEnv (gymnasium.make("tirl/Maze-v0") stays light)
         from . import kernel as K
+        from . import splitmix, teacher_signals
         from .runner import Engine
         if isinstance(teachers, str):
             teachers = load_config(teachers).teachers
@@ -203,12 +206,15 @@ class TeacherSignals(gymnasium.Wrapper):
             from tirl_core.env.gym_tasks import tabular_from_gym
             name = env.spec.id if env.spec is not None else type(base).__name__
             self.model = tabular_from_gym(env, name=name, gamma=gamma, step_cut_factor=1, seed=seed)
-        # The teacher tables a run of this env would have (teachers.build_teachers through the engine).
+        # The teacher tables a run of this env would have (teachers.build_teachers through the engine),
+        # grouped as the kernel reads them (the same arrays: begin_episode updates them in place).
         engine = Engine.build(cfg, env=self.model, capacity=1)
-        self._engine, self.tables, self._arrays = engine, engine.teachers, engine.arrays
-        self._K, self._wrong_mode = K, int(engine.arrays["opts"][K.OPT_WRONG])
+        self._engine, self.tables, self._opt = engine, engine.teachers, engine.arrays["opt"]
+        self._teachers = K.TeacherArrays(**{name: engine.arrays[name] for name in K.TeacherArrays._fields})
+        self._wrong_mode = int(engine.arrays["opts"][K.OPT_WRONG])
+        self._signal, self._seed = teacher_signals, splitmix.rng_seed
         self._rng = np.zeros(1, dtype=np.uint64)
-        K.rng_seed(self._rng, seed)
+        self._seed(self._rng, seed)
         self.episode, self._state = -1, 0
 
     def _state_of(self, obs) -> int:
@@ -218,7 +224,7 @@ class TeacherSignals(gymnasium.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
-            self._K.rng_seed(self._rng, seed)
+            self._seed(self._rng, seed)
         self.episode += 1
         self._engine.begin_episode(self.episode)   # the schedule and a drifting error model's probabilities
         self._step = 0
@@ -238,32 +244,18 @@ class TeacherSignals(gymnasium.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _signals(self, s: int, acted: tuple[int, int] | None, instruct: bool = True) -> list[dict]:
-        """Feedback on ``acted`` (s, a), then the instruction at ``s`` (none where the episode ended), per
-        teacher: the kernel's teacher steps of run_chunk (teacher_signals), on the same tables and error
-        models (keep the two in step)."""
-        from . import teacher_signals as TS
-        K, tt, rng, arr = self._K, self.tables, self._rng, self._arrays
-        opt, beh, err, lag = arr["opt"], arr["behaviour"], arr["err_mode"], arr["lag_sa"]
-        if acted is not None:   # what delayed feedback will judge, as the kernel records it
-            lag[self._step % lag.shape[0]] = acted
+        """Per teacher: its feedback on ``acted`` (s, a), then its instruction at ``s`` (none, and no
+        draw, where the episode terminated: the kernel draws nothing there either)."""
+        tt, teachers, opt, rng, signal = self.tables, self._teachers, self._opt, self._rng, self._signal
+        if acted is not None:
+            signal.remember_for_delay(teachers.lag_sa, self._step, *acted)
         out = []
         for k in range(tt.n_teachers):
-            entry = {"name": tt.names[k], "behaviour": BEHAVIOUR_NAMES[int(beh[k])]}
+            entry = {"name": tt.names[k], "behaviour": BEHAVIOUR_NAMES[int(teachers.behaviour[k])]}
             if acted is not None:
-                sp, a = acted
-                speaks, erroneous = TS.teacher_behaviour(beh[k], arr["p_wrong_f"][k, sp], rng)
-                f = 0
-                if speaks and K.rng_uniform(rng) < tt.p_feedback[k]:
-                    f = int(TS._teacher_feedback(rng, opt, sp, a, erroneous, err[k, TS.ERR_FB], tt.wrong_action[k, sp],
-                                                 arr["fb_pos"], k, lag, self._step, err[k, TS.ERR_DELAY]))
-                entry["feedback"] = f
-            speaks, erroneous = TS.teacher_behaviour(beh[k], arr["p_wrong_i"][k, s], rng)
-            instruction = -1
-            if instruct and speaks and K.rng_uniform(rng) < tt.p_instruction[k]:
-                mode = self._wrong_mode if err[k, TS.ERR_INSTR] == TS.WRONG_READING else err[k, TS.ERR_INSTR]
-                instruction = int(TS._teacher_action(rng, opt[s], tt.wrong_action[k, s], erroneous, mode,
-                                                     arr["instr_probs"], k, s))
-            entry["instruction"] = instruction
+                entry["feedback"] = int(signal.teacher_feedback(teachers, opt, k, *acted, self._step, rng))
+            entry["instruction"] = (int(signal.teacher_instruction(teachers, opt[s], k, s, self._wrong_mode, rng))
+                                    if instruct else -1)
             entry["in_zone"] = bool(tt.zone[k, s])
             out.append(entry)
         if acted is not None:

@@ -10,18 +10,19 @@ so results depend only on (config, seed), never on chunk size, process or other 
 
 from __future__ import annotations
 
+import dataclasses
 from collections import namedtuple
 
 import numpy as np
 from numba import njit
 
-from tirl_core.spec.records import ACTOR, STEP_COLUMNS, TEACHER_COLUMNS  # noqa: F401 (ACTOR re-exported)
-# The random stream and the teachers' signals are compiled into run_chunk from their own modules;
-# the names are re-exported here (runner, tests and the reference step read them from the kernel).
-from .splitmix import rng_below, rng_next, rng_seed, rng_uniform, sample_index  # noqa: F401
-from .teacher_signals import (BEH_ERRONEOUS, BEH_EXPERT, BEH_SILENT, ERR_DELAY, ERR_FB, ERR_INSTR,  # noqa: F401
-                              FB_DELAY, FB_FAVOUR, FB_FLIP, FB_SIGMOID, WRONG_FIXED, WRONG_RANDOM, WRONG_READING,
-                              WRONG_SOFTMAX, _teacher_action, _teacher_feedback, draw, teacher_behaviour)
+from tirl_core.spec import follow_rule
+from tirl_core.spec.config import RunConfig
+from tirl_core.spec.records import ACTOR, STEP_COLUMNS, TEACHER_COLUMNS
+# The random stream and the teachers' signals live in their own modules, compiled into run_chunk.
+from . import splitmix, teacher_signals
+from .splitmix import rng_below, rng_uniform, sample_index
+from .teacher_signals import BEH_ERRONEOUS, remember_for_delay, teacher_feedback, teacher_instruction
 
 # Option codes (runner.CHOICES maps the config strings onto them).
 GATE_SIGNED, GATE_ABS, GATE_NONE = 0, 1, 2
@@ -32,9 +33,43 @@ APPLY_SEQUENTIAL, APPLY_BATCH = 0, 1
 TRUST_MODEL, TRUST_OFF, TRUST_ORACLE = 0, 1, 2
 EXT_SIMULATED = -2  # Context.ext_instr[k]: no caller instruction for teacher k (session.Session), the draw stands
 
-# Indexes into the kernel's small parameter/context vectors.
+# The kernel's parameter vectors, slot by slot with the config field each holds: ``hp`` (float64) and
+# ``opts`` (int64; a reading's choice as its code above). The one definition of their layout:
+# runner.Engine fills them by these field names, tests/reference.py reads them by name (by_name);
+# _check_layout holds every slot to one field of the config, when this module is built.
 HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR = range(10)
+HP_LAYOUT = {HP_GAMMA: "agent.gamma", HP_TAU: "agent.tau", HP_A_ACTOR: "agent.alpha_actor",
+             HP_A_CRITIC: "agent.alpha_critic", HP_A_TEACHER: "agent.alpha_teacher",
+             HP_G_TEACHER: "agent.gamma_teacher", HP_IFR: "agent.ifr", HP_TTHR: "agent.trust_threshold",
+             HP_DA_THR: "agent.delta_agent_threshold", HP_DT_THR: "agent.delta_teacher_threshold"}
 OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST = range(9)
+OPT_LAYOUT = {OPT_BATCH: "agent.batch_size", OPT_BUFFER: "agent.buffer_size", OPT_GATE: "reading.td_gate",
+              OPT_NOFB: "reading.no_feedback", OPT_TRUST_STATE: "reading.trust_state",
+              OPT_WRONG: "reading.wrong_instruction", OPT_SAMPLING: "reading.replay_sampling",
+              OPT_APPLY: "reading.replay_apply", OPT_TRUST: "reading.trust"}
+
+
+def _check_layout(layout: dict, vector: str) -> None:
+    """Every slot of ``vector`` from 0 on named once, each name a field of the config."""
+    if sorted(layout) != list(range(len(layout))):
+        raise AssertionError(f"kernel {vector} layout: slots {sorted(layout)} are not 0..{len(layout) - 1}, each once")
+    defaults = RunConfig()
+    for slot, field in layout.items():
+        section, _, name = field.partition(".")
+        part = getattr(defaults, section, None)
+        if not (dataclasses.is_dataclass(part) and name in {f.name for f in dataclasses.fields(part)}):
+            raise AssertionError(f"kernel {vector}[{slot}]: {field!r} is not a field of the config")
+
+
+def by_name(vector: np.ndarray, layout: dict) -> dict:
+    """A parameter vector as {config field: value} (``layout``: HP_LAYOUT or OPT_LAYOUT)."""
+    return {field: vector[slot] for slot, field in layout.items()}
+
+
+_check_layout(HP_LAYOUT, "hp")
+_check_layout(OPT_LAYOUT, "opts")
+
+# Indexes into the kernel's small context vectors.
 ENV_START, ENV_CUT = range(2)
 CTX_STATE, CTX_STEP, CTX_GLOBAL, CTX_EPISODE, CTX_HAS_PREV, CTX_SPREV, CTX_APREV, CTX_COUNT, CTX_WRITE = range(9)
 CNT_INSTR, CNT_FOLLOWED, CNT_IGNORED, CNT_FB_POS, CNT_FB_NEG, CNT_TRUST_UPD = range(6)
@@ -147,9 +182,14 @@ def gate_passes(gate, delta_agent, delta_teacher, agent_thr, teacher_thr):
     return delta_agent <= agent_thr and delta_teacher <= teacher_thr
 
 
+# The follow rule (spec.follow_rule, plain Python): compiled here, asked for one teacher and for MTIS alike.
+trusted = njit(cache=True)(follow_rule.trusted)
+
+
 @njit(cache=True)
 def mtis_probabilities(instructed, trust, threshold, trust_off, out):
-    """Algorithm 5: softmax of trust over validated teachers (instructed and T > Tthr).
+    """Algorithm 5: softmax of trust over validated teachers (instructed and ``trusted``, or any
+    instructed teacher with ``trust_off``).
 
     Writes the selection probability of every teacher into ``out`` and returns the number of
     validated teachers (0: none validated, the actor acts).
@@ -158,7 +198,7 @@ def mtis_probabilities(instructed, trust, threshold, trust_off, out):
     m = -1e300
     for k in range(trust.shape[0]):
         out[k] = 0.0
-        if instructed[k] and (trust_off or trust[k] > threshold):
+        if instructed[k] and (trust_off or trusted(trust[k], threshold)):
             n_valid += 1
             if trust[k] > m:
                 m = trust[k]
@@ -166,7 +206,7 @@ def mtis_probabilities(instructed, trust, threshold, trust_off, out):
         return 0
     total = 0.0
     for k in range(trust.shape[0]):
-        if instructed[k] and (trust_off or trust[k] > threshold):
+        if instructed[k] and (trust_off or trusted(trust[k], threshold)):
             out[k] = np.exp(trust[k] - m)
             total += out[k]
     for k in range(trust.shape[0]):
@@ -187,9 +227,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     """
     nxt, p_cum, n_out, rew, term, opt = env.nxt, env.p_cum, env.n_out, env.rew, env.term, env.opt
     env_i, hp, opts = env.env_i, env.hp, env.opts
-    zone, wrong, p_instr, p_fb, behaviour = teachers.zone, teachers.wrong, teachers.p_instr, teachers.p_fb, teachers.behaviour
-    p_wrong_i, p_wrong_f, correct, err_mode = teachers.p_wrong_i, teachers.p_wrong_f, teachers.correct, teachers.err_mode
-    instr_probs, fb_pos, lag_sa = teachers.instr_probs, teachers.fb_pos, teachers.lag_sa
+    zone, behaviour, correct = teachers.zone, teachers.behaviour, teachers.correct
     prefs, pi, v, h, h_dist, trust = learned.prefs, learned.pi, learned.v, learned.h, learned.h_dist, learned.trust
     rb_i, rb_r, rb_f, rb_fg = replay.rb_i, replay.rb_r, replay.rb_f, replay.rb_fg
     ctx, ctx_f, ctx_fg, ep_f, counters, rng, ext_instr = (context.ctx, context.ctx_f, context.ctx_fg, context.ep_f,
@@ -222,13 +260,8 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         s = ctx[CTX_STATE]
         # ---- teachers' instructions (Algorithm 1, first loop)
         for k in range(n_teachers):
-            instr[k] = -1
-            instructed[k] = False
-            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_i[k, s], rng)
-            if speaks and rng_uniform(rng) < p_instr[k]:
-                mode = wrong_mode if err_mode[k, ERR_INSTR] == WRONG_READING else err_mode[k, ERR_INSTR]
-                instr[k] = _teacher_action(rng, opt[s], wrong[k, s], erroneous, mode, instr_probs, k, s)
-                instructed[k] = instr[k] >= 0
+            instr[k] = teacher_instruction(teachers, opt[s], k, s, wrong_mode, rng)
+            instructed[k] = instr[k] >= 0
             if ext_instr[k] != EXT_SIMULATED:  # a caller's word replaces the draw (the draws stay in order)
                 instr[k], instructed[k] = ext_instr[k], ext_instr[k] >= 0
             if trust_mode == TRUST_MODEL:
@@ -240,9 +273,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         # ---- action selection (Algorithms 5 and 6)
         chosen = ACTOR
         if n_teachers == 1:
-            # the oracle's 0 must block even with Tthr = 0 (>= would let it through)
-            if instructed[0] and (trust_mode == TRUST_OFF or (trust_now[0] >= tthr and
-                                                            (trust_mode != TRUST_ORACLE or trust_now[0] > 0.0))):
+            if instructed[0] and (trust_mode == TRUST_OFF or trusted(trust_now[0], tthr)):
                 chosen = 0
         elif n_teachers > 1:
             if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:
@@ -269,17 +300,12 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         o_terminal[written] = done
         o_chooser[written] = chosen
         o_td_agent[written] = critic_td(r, v[s], v[s2], gamma, done)
-        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 0] = s   # what delayed feedback will judge
-        lag_sa[ctx[CTX_STEP] % lag_sa.shape[0], 1] = a
         # ---- teachers' evaluative feedback on (s, a)
+        remember_for_delay(teachers.lag_sa, ctx[CTX_STEP], s, a)
         for k in range(n_teachers):
-            f = 0
-            speaks, erroneous = teacher_behaviour(behaviour[k], p_wrong_f[k, s], rng)
-            if speaks and rng_uniform(rng) < p_fb[k]:
-                f = _teacher_feedback(rng, opt, s, a, erroneous, err_mode[k, ERR_FB], wrong[k, s], fb_pos, k,
-                                      lag_sa, ctx[CTX_STEP], err_mode[k, ERR_DELAY])
-                if f != 0:
-                    counters[k, CNT_FB_POS if f > 0 else CNT_FB_NEG] += 1
+            f = teacher_feedback(teachers, opt, k, s, a, ctx[CTX_STEP], rng)
+            if f != 0:
+                counters[k, CNT_FB_POS if f > 0 else CNT_FB_NEG] += 1
             o_instr[k, written] = instr[k]
             o_fb[k, written] = f
             o_trust[k, written] = trust_now[k]
@@ -408,7 +434,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
 
 # ----------------------------------------------------------------------------- the cache of run_chunk
 
-COMPILED_IN = ("splitmix.py", "teacher_signals.py")   # modules whose functions run_chunk compiles in
+COMPILED_IN = (splitmix, teacher_signals, follow_rule)   # modules whose functions run_chunk compiles in
 
 
 def _drop_stale_cache() -> None:
@@ -418,8 +444,7 @@ def _drop_stale_cache() -> None:
     import hashlib
     import os
     from pathlib import Path
-    here = Path(__file__).parent
-    digest = hashlib.sha256(b"".join((here / name).read_bytes() for name in COMPILED_IN)).hexdigest()
+    digest = hashlib.sha256(b"".join(Path(module.__file__).read_bytes() for module in COMPILED_IN)).hexdigest()
     cache = getattr(run_chunk, "_cache", None)
     if cache is None or not hasattr(cache, "flush"):   # caching off (NUMBA_DISABLE_JIT) or another numba
         return

@@ -20,26 +20,29 @@ from . import kernel as K
 from tirl_core.spec.config import HUMAN, ConfigError, EnvConfig, RunConfig, TrainConfig, to_dict
 from tirl_core.env.maze import Maze
 from tirl_core.env.maze_generators import build_maze
-from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401
-                      step_column_names, teacher_column)
+from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, STEP_COLUMNS, TEACHER_COLUMNS, step_column_names,
+                                    teacher_column)
 from tirl_core.env.tabular import TabularEnv
 from tirl_core.teachers.behaviours import TeacherTables, build_teachers
+from .splitmix import rng_seed, rng_uniform
 from .stopping import Tally
+from .teacher_signals import (FB_DELAY, FB_FAVOUR, FB_FLIP, FB_SIGMOID, WRONG_FIXED, WRONG_RANDOM, WRONG_READING,
+                              WRONG_SOFTMAX)
 
 CHOICES = {
     "td_gate": {"signed": K.GATE_SIGNED, "abs": K.GATE_ABS, "none": K.GATE_NONE},
     "no_feedback": {"skip": K.NOFB_SKIP, "zero": K.NOFB_ZERO},
     "trust_state": {"s": K.TRUST_AT_S, "s_prev": K.TRUST_AT_SPREV},
-    "wrong_instruction": {"fixed": K.WRONG_FIXED, "random": K.WRONG_RANDOM},
+    "wrong_instruction": {"fixed": WRONG_FIXED, "random": WRONG_RANDOM},
     "replay_sampling": {"with_replacement": K.SAMPLE_WITH, "without_replacement": K.SAMPLE_WITHOUT},
     "replay_apply": {"sequential": K.APPLY_SEQUENTIAL, "batch": K.APPLY_BATCH},
     "trust": {"model": K.TRUST_MODEL, "off": K.TRUST_OFF, "oracle": K.TRUST_ORACLE},
 }
 # A teacher's error model's modes (error_models.INSTRUCTION_MODES / FEEDBACK_MODES) as kernel codes.
 ERROR_MODE_CODES = {
-    "instruction": {"reading": K.WRONG_READING, "fixed": K.WRONG_FIXED, "random": K.WRONG_RANDOM,
-                    "softmax": K.WRONG_SOFTMAX},
-    "feedback": {"flip": K.FB_FLIP, "sigmoid": K.FB_SIGMOID, "favour": K.FB_FAVOUR, "delay": K.FB_DELAY},
+    "instruction": {"reading": WRONG_READING, "fixed": WRONG_FIXED, "random": WRONG_RANDOM,
+                    "softmax": WRONG_SOFTMAX},
+    "feedback": {"flip": FB_FLIP, "sigmoid": FB_SIGMOID, "favour": FB_FAVOUR, "delay": FB_DELAY},
 }
 RESULT_CONFIG_EXCLUDE = (("train", "chunk_steps"),)  # fields that never change results
 
@@ -193,6 +196,17 @@ def check_buffers(buffers: tuple) -> None:
             raise AssertionError(f"kernel output buffers of {type(group).__name__} must be {ndim}-D")
 
 
+def parameter_vector(cfg: RunConfig, layout: dict, dtype: type) -> np.ndarray:
+    """The kernel's ``hp`` or ``opts`` (``layout``: kernel.HP_LAYOUT / OPT_LAYOUT): each slot the value of
+    the config field it names, a reading's choice as its kernel code (CHOICES)."""
+    values = []
+    for slot in range(len(layout)):
+        section, _, name = layout[slot].partition(".")
+        value = getattr(getattr(cfg, section), name)
+        values.append(CHOICES[name][value] if section == "reading" else value)
+    return np.array(values, dtype=dtype)
+
+
 @dataclass
 class Engine:
     """All arrays of one run: environment tables, learned values, replay buffer, buffers, RNG."""
@@ -226,9 +240,8 @@ class Engine:
     def _allocate(self, capacity: int) -> None:
         cfg, env, tt = self.cfg, self.env, self.teachers
         n_s, n_a, n_k, a = env.n_states, env.n_actions, tt.n_teachers, cfg.agent
-        rd = cfg.reading
         rng = np.zeros(1, dtype=np.uint64)
-        K.rng_seed(rng, cfg.seed)
+        rng_seed(rng, cfg.seed)
         p_wrong_i, p_wrong_f, correct = tt.error_arrays(0)
         err_mode = np.array([[ERROR_MODE_CODES["instruction"][e.instruction_mode],
                               ERROR_MODE_CODES["feedback"][e.feedback_mode], e.delay] for e in tt.errors],
@@ -237,13 +250,7 @@ class Engine:
         self.arrays = dict(
             **env.kernel_tables(),
             env_i=np.array([env.starts[0], env.cut_steps], dtype=np.int64),
-            hp=np.array([a.gamma, a.tau, a.alpha_actor, a.alpha_critic, a.alpha_teacher, a.gamma_teacher,
-                         a.ifr, a.trust_threshold, a.delta_agent_threshold, a.delta_teacher_threshold]),
-            opts=np.array([a.batch_size, a.buffer_size, CHOICES["td_gate"][rd.td_gate],
-                           CHOICES["no_feedback"][rd.no_feedback], CHOICES["trust_state"][rd.trust_state],
-                           CHOICES["wrong_instruction"][rd.wrong_instruction],
-                           CHOICES["replay_sampling"][rd.replay_sampling], CHOICES["replay_apply"][rd.replay_apply],
-                           CHOICES["trust"][rd.trust]], dtype=np.int64),
+            hp=parameter_vector(cfg, K.HP_LAYOUT, np.float64), opts=parameter_vector(cfg, K.OPT_LAYOUT, np.int64),
             zone=tt.zone, wrong=tt.wrong_action, p_instr=tt.p_instruction, p_fb=tt.p_feedback,
             behaviour=np.zeros(n_k, dtype=np.int8),
             p_wrong_i=p_wrong_i, p_wrong_f=p_wrong_f, correct=correct, err_mode=err_mode,
@@ -286,7 +293,7 @@ class Engine:
         starts = self.env.starts
         if len(starts) == 1:
             return int(starts[0])
-        return int(starts[min(int(np.searchsorted(self.env.start_cum, K.rng_uniform(rng), side="right")),
+        return int(starts[min(int(np.searchsorted(self.env.start_cum, rng_uniform(rng), side="right")),
                               len(starts) - 1)])
 
     def columns(self, n: int, out: dict | None = None) -> dict[str, np.ndarray]:

@@ -1,6 +1,6 @@
 """The kernel's random stream: splitmix64 with its state in a uint64[1] array owned by the run, and
-sampling from a probability vector. Compiled into ``kernel.run_chunk`` (the kernel re-exports these
-names), so results depend only on (config, seed), never on chunk size, process or other numba code.
+sampling from a probability vector. Compiled into ``kernel.run_chunk`` and the teachers' signals, so
+results depend only on (config, seed), never on chunk size, process or other numba code.
 """
 
 from __future__ import annotations

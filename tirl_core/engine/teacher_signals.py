@@ -1,7 +1,11 @@
-"""The teachers' signals, compiled into ``kernel.run_chunk``: does a teacher speak, is a signal in
-its error model's charge (``teacher_behaviour``), which instruction it gives (``_teacher_action``) and
-which feedback (``_teacher_feedback``). The tables they read are built by ``error_models`` (numpy);
-the kernel re-exports every name here.
+"""The teachers' signals: teacher k's instruction at a state (``teacher_instruction``) and its feedback
+on an action (``teacher_feedback``), each made of whether the teacher speaks and whether the signal is
+in its error model's charge (``teacher_behaviour``), its sparsity draw, and the signal itself
+(``_teacher_action`` / ``_teacher_feedback``).
+
+The one implementation of the teacher model: compiled into ``kernel.run_chunk``, and called as they are
+by the Gymnasium wrapper (``gym_env.TeacherSignals``). They read the run's ``kernel.TeacherArrays``,
+whose tables ``teachers.error_models`` builds (numpy).
 """
 
 from __future__ import annotations
@@ -87,6 +91,46 @@ def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode, probs, k, 
                 return a
             pick -= 1
     return -1
+
+
+@njit(cache=True)
+def teacher_instruction(teachers, opt_row, k, s, reading_wrong, rng):
+    """Teacher k's instruction at state s: an action, or -1 (it says nothing).
+
+    ``teachers``: the run's ``kernel.TeacherArrays``; ``opt_row``: the optimal actions at s;
+    ``reading_wrong``: the reading's erroneous instruction (WRONG_FIXED or WRONG_RANDOM) for an error
+    model that leaves it to the reading (WRONG_READING). The sparsity is drawn only for a teacher that
+    speaks, the instruction only for one that instructs.
+    """
+    speaks, erroneous = teacher_behaviour(teachers.behaviour[k], teachers.p_wrong_i[k, s], rng)
+    if not (speaks and rng_uniform(rng) < teachers.p_instr[k]):
+        return -1
+    mode = teachers.err_mode[k, ERR_INSTR]
+    if mode == WRONG_READING:
+        mode = reading_wrong
+    return _teacher_action(rng, opt_row, teachers.wrong[k, s], erroneous, mode, teachers.instr_probs, k, s)
+
+
+@njit(cache=True)
+def teacher_feedback(teachers, opt, k, s, a, step, rng):
+    """Teacher k's feedback on action a at state s, played at episode step ``step``: +1, -1 or 0 (none).
+
+    Delayed feedback judges what ``remember_for_delay`` kept ``delay`` steps earlier in the episode.
+    """
+    speaks, erroneous = teacher_behaviour(teachers.behaviour[k], teachers.p_wrong_f[k, s], rng)
+    if not (speaks and rng_uniform(rng) < teachers.p_fb[k]):
+        return 0
+    return _teacher_feedback(rng, opt, s, a, erroneous, teachers.err_mode[k, ERR_FB], teachers.wrong[k, s],
+                             teachers.fb_pos, k, teachers.lag_sa, step, teachers.err_mode[k, ERR_DELAY])
+
+
+@njit(cache=True)
+def remember_for_delay(lag_sa, step, s, a):
+    """Keep (s, a), played at episode step ``step``, for the delayed feedback of later steps (before
+    this step's feedback: a delay of 0 would judge it)."""
+    row = step % lag_sa.shape[0]
+    lag_sa[row, 0] = s
+    lag_sa[row, 1] = a
 
 
 @njit(cache=True)

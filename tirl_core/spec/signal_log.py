@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .follow_rule import trusted
+
 INSTRUCTION, FEEDBACK, STOP = "instruction", "feedback", "stop"
 SIGNAL_KINDS = (INSTRUCTION, FEEDBACK, STOP)
 SIGNAL_SOURCES = ("key", "click", "replay")
@@ -117,18 +119,18 @@ def explain(instruction: int, action: int, chooser: int, trust: float, *, k: int
             ifr: float, n_teachers: int, trust_mode: str = "model") -> str:
     """Why the agent followed or ignored teacher ``k``'s instruction at a step (one short line).
 
-    The kernel's rule (Algorithms 5 and 6): an instruction is a candidate when the trust in its
-    teacher at the state is at least Tthr (with several teachers MTIS draws one candidate by trust),
-    and a candidate is played when the ifr coin comes up (probability ifr); else the actor's policy
-    picks the action."""
+    The kernel's rule (Algorithms 5 and 6): an instruction is a candidate when its teacher is trusted
+    at the state (``follow_rule.trusted``, on the trust the step used; every instruction is one with
+    ``trust_mode`` off; with several teachers MTIS draws one candidate by trust), and a candidate is
+    played when the ifr coin comes up (probability ifr); else the actor's policy picks the action."""
     if instruction < 0:
         return ""
     if chooser == k:
         return f"followed (trust {trust:.2f} >= Tthr {trust_threshold:g}, ifr coin)"
     if chooser >= 0:
         return f"ignored: MTIS picked teacher {chooser} (trust {trust:.2f})"
-    if trust_mode == "model" and trust < trust_threshold:
-        why = f"ignored: trust {trust:.2f} < Tthr {trust_threshold:g}"
+    if trust_mode != "off" and not trusted(trust, trust_threshold):
+        why = f"ignored: trust {trust:.2f} < Tthr {trust_threshold:g}" if trust < trust_threshold else "ignored: zero trust"
     elif n_teachers > 1:
         why = f"ignored: trust {trust:.2f} >= Tthr, but the MTIS draw / ifr coin ({ifr:g}) gave the actor"
     else:
