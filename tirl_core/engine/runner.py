@@ -17,29 +17,33 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import kernel as K
-from tirl_core.spec.config import HUMAN, EnvConfig, RunConfig, to_dict
+from tirl_core.spec.config import HUMAN, EnvConfig, RunConfig, TrainConfig, to_dict
 from tirl_core.spec.text import ConfigError
 from tirl_core.env.gym_tasks import tabular_env
 from tirl_core.env.maze_generators import build_maze
-from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, N_ACTIONS, STEP_COLUMNS, TEACHER_COLUMNS,  # noqa: F401
-                      step_column_names, teacher_column)
+from tirl_core.spec.records import (BEHAVIOUR_NAMES, COUNTER_NAMES, STEP_COLUMNS, TEACHER_COLUMNS, step_column_names,
+                                    teacher_column)
 from tirl_core.env.tabular import TabularEnv
 from tirl_core.teachers.behaviours import TeacherTables, build_teachers
+from .splitmix import rng_seed, rng_uniform
+from .stopping import Tally
+from .teacher_signals import (FB_DELAY, FB_FAVOUR, FB_FLIP, FB_SIGMOID, WRONG_FIXED, WRONG_RANDOM, WRONG_READING,
+                              WRONG_SOFTMAX)
 
 CHOICES = {
     "td_gate": {"signed": K.GATE_SIGNED, "abs": K.GATE_ABS, "none": K.GATE_NONE},
     "no_feedback": {"skip": K.NOFB_SKIP, "zero": K.NOFB_ZERO},
     "trust_state": {"s": K.TRUST_AT_S, "s_prev": K.TRUST_AT_SPREV},
-    "wrong_instruction": {"fixed": K.WRONG_FIXED, "random": K.WRONG_RANDOM},
+    "wrong_instruction": {"fixed": WRONG_FIXED, "random": WRONG_RANDOM},
     "replay_sampling": {"with_replacement": K.SAMPLE_WITH, "without_replacement": K.SAMPLE_WITHOUT},
     "replay_apply": {"sequential": K.APPLY_SEQUENTIAL, "batch": K.APPLY_BATCH},
     "trust": {"model": K.TRUST_MODEL, "off": K.TRUST_OFF, "oracle": K.TRUST_ORACLE},
 }
 # A teacher's error model's modes (error_models.INSTRUCTION_MODES / FEEDBACK_MODES) as kernel codes.
 ERROR_MODE_CODES = {
-    "instruction": {"reading": K.WRONG_READING, "fixed": K.WRONG_FIXED, "random": K.WRONG_RANDOM,
-                    "softmax": K.WRONG_SOFTMAX},
-    "feedback": {"flip": K.FB_FLIP, "sigmoid": K.FB_SIGMOID, "favour": K.FB_FAVOUR, "delay": K.FB_DELAY},
+    "instruction": {"reading": WRONG_READING, "fixed": WRONG_FIXED, "random": WRONG_RANDOM,
+                    "softmax": WRONG_SOFTMAX},
+    "feedback": {"flip": FB_FLIP, "sigmoid": FB_SIGMOID, "favour": FB_FAVOUR, "delay": FB_DELAY},
 }
 RESULT_CONFIG_EXCLUDE = (("train", "chunk_steps"),)  # fields that never change results
 
@@ -201,6 +205,17 @@ def check_buffers(buffers: tuple) -> None:
             raise AssertionError(f"kernel output buffers of {type(group).__name__} must be {ndim}-D")
 
 
+def parameter_vector(cfg: RunConfig, layout: dict, dtype: type) -> np.ndarray:
+    """The kernel's ``hp`` or ``opts`` (``layout``: kernel.HP_LAYOUT / OPT_LAYOUT): each slot the value of
+    the config field it names, a reading's choice as its kernel code (CHOICES)."""
+    values = []
+    for slot in range(len(layout)):
+        section, _, name = layout[slot].partition(".")
+        value = getattr(getattr(cfg, section), name)
+        values.append(CHOICES[name][value] if section == "reading" else value)
+    return np.array(values, dtype=dtype)
+
+
 @dataclass
 class Engine:
     """All arrays of one run: environment tables, learned values, replay buffer, buffers, RNG."""
@@ -224,9 +239,8 @@ class Engine:
     def _allocate(self, capacity: int) -> None:
         cfg, env, tt = self.cfg, self.env, self.teachers
         n_s, n_a, n_k, a = env.n_states, env.n_actions, tt.n_teachers, cfg.agent
-        rd = cfg.reading
         rng = np.zeros(1, dtype=np.uint64)
-        K.rng_seed(rng, cfg.seed)
+        rng_seed(rng, cfg.seed)
         p_wrong_i, p_wrong_f, correct = tt.error_arrays(0)
         err_mode = np.array([[ERROR_MODE_CODES["instruction"][e.instruction_mode],
                               ERROR_MODE_CODES["feedback"][e.feedback_mode], e.delay] for e in tt.errors],
@@ -235,13 +249,7 @@ class Engine:
         self.arrays = dict(
             **env.kernel_tables(),
             env_i=np.array([env.starts[0], env.cut_steps], dtype=np.int64),
-            hp=np.array([a.gamma, a.tau, a.alpha_actor, a.alpha_critic, a.alpha_teacher, a.gamma_teacher,
-                         a.ifr, a.trust_threshold, a.delta_agent_threshold, a.delta_teacher_threshold]),
-            opts=np.array([a.batch_size, a.buffer_size, CHOICES["td_gate"][rd.td_gate],
-                           CHOICES["no_feedback"][rd.no_feedback], CHOICES["trust_state"][rd.trust_state],
-                           CHOICES["wrong_instruction"][rd.wrong_instruction],
-                           CHOICES["replay_sampling"][rd.replay_sampling], CHOICES["replay_apply"][rd.replay_apply],
-                           CHOICES["trust"][rd.trust]], dtype=np.int64),
+            hp=parameter_vector(cfg, K.HP_LAYOUT, np.float64), opts=parameter_vector(cfg, K.OPT_LAYOUT, np.int64),
             zone=tt.zone, wrong=tt.wrong_action, p_instr=tt.p_instruction, p_fb=tt.p_feedback,
             behaviour=np.zeros(n_k, dtype=np.int8),
             p_wrong_i=p_wrong_i, p_wrong_f=p_wrong_f, correct=correct, err_mode=err_mode,
@@ -284,7 +292,7 @@ class Engine:
         starts = self.env.starts
         if len(starts) == 1:
             return int(starts[0])
-        return int(starts[min(int(np.searchsorted(self.env.start_cum, K.rng_uniform(rng), side="right")),
+        return int(starts[min(int(np.searchsorted(self.env.start_cum, rng_uniform(rng), side="right")),
                               len(starts) - 1)])
 
     def columns(self, n: int, out: dict | None = None) -> dict[str, np.ndarray]:
@@ -356,13 +364,26 @@ class Engine:
 @dataclass
 class RunResult:
     run_id: str
-    status: str            # converged | fixed_episodes | max_episodes | trapped | diverged | failed
+    status: str            # stopping.py's outcomes (converged, fixed_episodes, ...), stopped (a Session), failed
     episodes: int
     total_steps: int
     wall_time_s: float
     converged: bool
     final_streak: int
     diverged: str | None = None  # diverged: which learned table stopped being finite, after which episode
+
+    @classmethod
+    def of(cls, run_id: str, status: str, tally: Tally, train: TrainConfig, total_steps: int,
+           wall_time_s: float) -> RunResult:
+        """The result of a run whose episodes ``tally`` counted, ended with outcome ``status``."""
+        return cls(run_id, status, tally.episodes, total_steps, wall_time_s, tally.converged(train), tally.streak,
+                   tally.diverged)
+
+    def end_info(self) -> dict:
+        """What ``Sink.end`` gets with the outcome (``diverged`` only when the run diverged)."""
+        return {"episodes": self.episodes, "total_steps": self.total_steps, "wall_time_s": self.wall_time_s,
+                "converged": self.converged, "final_streak": self.final_streak,
+                **({"diverged": self.diverged} if self.diverged else {})}
 
     @property
     def steps_per_s(self) -> float:
@@ -392,58 +413,30 @@ def run(cfg: RunConfig, sink: Sink | None = None, progress: Callable[[int, int, 
         sink.end("failed", {"error": f"{type(exc).__name__}: {exc}",
                             "wall_time_s": time.perf_counter() - t0})
         raise
-    sink.end(result.status, {"episodes": result.episodes, "total_steps": result.total_steps,
-                             "wall_time_s": result.wall_time_s, "converged": result.converged,
-                             "final_streak": result.final_streak,
-                             **({"diverged": result.diverged} if result.diverged else {})})
+    sink.end(result.status, result.end_info())
     return result
 
 
 def _f32(values: np.ndarray) -> np.ndarray:
-    """The float32 copy a sink gets; a value beyond float32 becomes inf silently (``_diverged`` reports it)."""
+    """The float32 copy a sink gets; a value beyond float32 becomes inf silently (the stopping rule's
+    ``divergence`` reports it)."""
     with np.errstate(over="ignore", invalid="ignore"):
         return values.astype(np.float32)
 
 
-def _diverged(summary: EpisodeSummary) -> str | None:
-    """The first learned table (as the sinks store it) holding NaN or inf, or None: an overflowed
-    critic or actor cannot learn on, so the run ends with the outcome ``diverged``."""
-    for name in ("v", "policy", "h", "trust"):
-        if not np.isfinite(getattr(summary, name)).all():
-            return f"{name} is not finite after episode {summary.episode}"
-    return None
-
-
 def _train(cfg: RunConfig, eng: Engine, sink: Sink, progress, rid: str, t0: float) -> RunResult:
-    arrays = eng.arrays
-    fixed = cfg.train.episodes
-    limit = fixed if fixed > 0 else cfg.train.max_episodes
-    streak, episode, cut_streak, diverged = 0, 0, 0, None
-    status = "fixed_episodes" if fixed > 0 else "max_episodes"
-    while episode < limit:
-        start_global, t_ep = eng.begin_episode(episode), time.perf_counter()
+    """Episodes until the stopping rule (``stopping.Tally.outcome``) gives the outcome."""
+    arrays, tally = eng.arrays, Tally()
+    while (status := tally.outcome(cfg.train)) is None:
+        start_global, t_ep = eng.begin_episode(tally.episodes), time.perf_counter()
         ended = False
         while not ended:  # one call per full buffer; the episode's steps reach the sink before its summary
             written, ended = eng.step()
             reached = eng.reached_goal(written - 1)
             sink.chunk(eng.columns(written))
-        summary = eng.episode_summary(episode, start_global, reached, time.perf_counter() - t_ep)
-        streak = streak + 1 if summary.success else 0
-        cut_streak = 0 if reached else cut_streak + 1
+        summary = eng.episode_summary(tally.episodes, start_global, reached, time.perf_counter() - t_ep)
+        tally = tally.after(summary)
         sink.episode(summary)
-        episode += 1
         if progress is not None:
-            progress(episode, int(arrays["ctx"][K.CTX_GLOBAL]), streak)
-        diverged = _diverged(summary)
-        if diverged is not None:
-            status = "diverged"
-            break
-        if fixed == 0 and streak >= cfg.train.success_streak:
-            status = "converged"
-            break
-        if 0 < cfg.train.stop_after_cut_episodes <= cut_streak:
-            status = "trapped"  # the guard: no single run may cost a billion steps
-            break
-    wall = time.perf_counter() - t0
-    return RunResult(rid, status, episode, int(arrays["ctx"][K.CTX_GLOBAL]), wall,
-                     diverged is None and streak >= cfg.train.success_streak, streak, diverged)
+            progress(tally.episodes, int(arrays["ctx"][K.CTX_GLOBAL]), tally.streak)
+    return RunResult.of(rid, status, tally, cfg.train, int(arrays["ctx"][K.CTX_GLOBAL]), time.perf_counter() - t0)
