@@ -198,7 +198,7 @@ def test_the_wrapper_gives_the_kernels_signals_on_a_seeded_run():
     cfg = load_config(sets=["maze.size=9", "maze.loops=0", f"teachers=[{swap}, {late}]", "train.episodes=4"], seed=3)
     ref = MemorySink()
     run(cfg, ref)
-    maze, st = ref.meta.maze, ref.steps
+    maze, st = ref.meta.env.maze, ref.steps
     opt, free = maze.optimal_actions(), ~maze.walls.ravel()
     free[maze.goal_state] = False
     assert (opt[free].sum(axis=1) == 1).all()                # one optimal action: the expert draws nothing
