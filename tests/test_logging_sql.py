@@ -24,6 +24,7 @@ import tirl_logging
 from tirl.cli import main
 from tirl_logging import query as Q
 from tirl_logging import schema as S
+from tirl_logging.labels import LABEL_COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
 spec = importlib.util.spec_from_file_location("tirl_queries", ROOT / "docs" / "queries.py")
@@ -114,6 +115,7 @@ def test_the_views_give_the_readers_answers(small_store):
     for view, frame in (("steps", store.steps()), ("episodes", store.episodes())):
         got = con.sql(f"select * from {view}").pl().sort(["run_id"] + (["global_step"] if view == "steps" else ["episode"]))
         want = frame.collect()
+        got = got.drop([c.name for c in LABEL_COLUMNS])  # the views' run labels (tested on their own)
         assert got.columns == want.columns
         for name in want.columns:
             a, b = got[name], want[name]

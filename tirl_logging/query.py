@@ -1,15 +1,15 @@
 """DuckDB over a run store: ready views, so SQL needs no project code.
 
     con = tirl_logging.query.connect("runs")
-    con.sql("select experiment, avg(length) from episodes group by 1").pl()
+    tirl_logging.query.run_sql(con, "select experiment, avg(length) from episodes group by 1")
 
-Views (complete runs only, except ``runs``):
+Views (complete runs only, except ``runs``); every view carries the key columns and the run labels
+(``labels.LABEL_COLUMNS``: ``variant``, a person's measured sparsities) after them:
 
-- ``runs``: one row per run folder: status, outcome, key columns, counts, times and the resolved
-  config flattened (``"agent.tau"``, ``"teachers.0.sparsity"``: quote names with dots);
-- ``steps``, ``episodes``: the tables of every complete run (``union_by_name``: a run without
-  teacher k has nulls in the ``_t{k}`` columns), with the columns readers give back
-  (``next_state``, ``followed_t{k}``) computed as ``schema.GiveBack`` says;
+- ``runs``: one row per run folder: status, outcome, key columns, labels, counts, times and the
+  resolved config flattened (``"agent.tau"``, ``"teachers.0.sparsity"``: quote names with dots);
+- ``steps``, ``episodes``: the tables of every complete run (a run without teacher k has nulls in
+  the ``_t{k}`` columns), with the columns readers give back (``next_state``, ``followed_t{k}``);
 - ``map_changes``: the maps tables as stored (the values that changed since the episode before);
 - ``maps``: every map per cell at every episode it was taken at: ``episode``, ``map``, ``teacher``,
   ``cell``, ``row``, ``col``, ``action`` (h and policy; null for trust and v), ``value``;
@@ -18,164 +18,242 @@ Views (complete runs only, except ``runs``):
 - ``cells`` (run_id, cell, row, col, wall, on_optimal_path) and ``zone_cells`` (run_id, teacher,
   name, cell, row, col: the cells inside teacher k's zones), from each run's ``maze.json``.
 
-Only paths the store lists (manifests checked by ``Store``) go into the views.
+Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``).
+``relations`` / ``run_sql`` give each statement views over only the runs its filters can touch
+(``query_scope``); a plain scan of ``maps`` with a LIMIT is answered a slice of runs and episodes at
+a time. A connection's memory is capped (``memory_limit``, no spilling to disk, ``threads``): a
+result that does not fit is a one-line error naming the limit.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import polars as pl
 
 from . import layout as L
+from . import query_scope as QS
+from . import query_views as QV
 from . import schema as S
 from .errors import StoreError
+from .labels import LABEL_COLUMNS, labels_of
 from .store import Store, open_store
 
-# DuckDB type names of the dtypes readers return (for the typed empty views of an empty store).
-_SQL_TYPES = {pl.String: "VARCHAR", pl.Int8: "TINYINT", pl.Int16: "SMALLINT", pl.Int32: "INTEGER",
-              pl.Int64: "BIGINT", pl.UInt8: "UTINYINT", pl.Float32: "FLOAT", pl.Float64: "DOUBLE",
-              pl.Boolean: "BOOLEAN"}
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
+# DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
+# the store, and no spilling (DuckDB spills into <cwd>/.tmp by default: 17 GB once, from one query).
+QUERY_MEMORY = "2GB"
+QUERY_THREADS = 2
+MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or raise the limit first: "
+               "set memory_limit = '8GB';")
+# A plain scan of maps (an ASOF join per run) is answered in slices of about this many dense rows.
+SLICE_ROWS = 2_000_000
+CATALOG = "_catalog"
 
 
-def _sql_type(dtype: pl.DataType) -> str:
-    return _SQL_TYPES[dtype]
+def _catalog_frame(store: Store, entries) -> pl.DataFrame:
+    """One row per complete run: what the views need (files, grid, run columns), in scan order."""
+    rows = []
+    for i, e in enumerate(entries):
+        files = {}
+        for table, name in L.TABLE_FILES.items():
+            path = e.path / name
+            if path.is_file() and L.inside(store.root, path):
+                store._check_parquet(path, e.run_id, table, e.grid, e.n_teachers)
+                files[table] = str(path)
+        maze = e.path / L.MAZE
+        size, n_rows, n_cols, n_actions = e.grid
+        key = e.manifest.get("key") or {}
+        rows.append({"index": i, **{c.name: key.get(c.name) for c in S.KEY_COLUMNS}, **labels_of(e.manifest),
+                     "episodes": int(e.manifest.get("episodes") or 0), "size": size, "n_cells": n_rows * n_cols,
+                     "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
+                     "maze_file": str(maze) if maze.is_file() and L.inside(store.root, maze) else None})
+    schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
+              "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
+              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String}
+    return pl.DataFrame(rows, schema=schema)
 
 
-def _quote(name: str) -> str:
-    return '"' + name.replace('"', '""') + '"'
+def _runs_frame(store: Store) -> pl.DataFrame:
+    """Store.runs() with the run labels after the key columns (every folder, any status)."""
+    runs = store.runs()
+    labels = {str(e.path): labels_of(e.manifest) for e in store._entries()}
+    rows = [labels.get(p) or {c.name: None for c in LABEL_COLUMNS} for p in runs["path"].to_list()]
+    frame = pl.DataFrame(rows, schema={c.name: c.dtype for c in LABEL_COLUMNS})
+    keys = [c for c in runs.columns if c in {k.name for k in S.KEY_COLUMNS}]
+    at = max(runs.columns.index(c) for c in keys) + 1 if keys else len(runs.columns)
+    return pl.concat([runs.select(runs.columns[:at]), frame, runs.select(runs.columns[at:])], how="horizontal")
 
 
-def _literal(text: str) -> str:
-    return "'" + str(text).replace("'", "''") + "'"
+def _table(con, name: str, frame: pl.DataFrame) -> None:
+    con.register(f"{name}_frame", frame.to_arrow())
+    con.execute(f"create or replace table {name} as select * from {name}_frame")
+    con.unregister(f"{name}_frame")
 
 
-def _file_list(paths: list[Path]) -> str:
-    return "[" + ", ".join(_literal(p) for p in paths) + "]"
+def catalog(con) -> list[QV.CatalogRun]:
+    """The connection's complete runs (its ``_catalog`` table), in scan order."""
+    frame = con.sql(f"select * from {CATALOG} order by index").pl()
+    return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
+                          r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"],
+                          {c.name: r[c.name] for c in QV.RUN_COLUMNS})
+            for r in frame.iter_rows(named=True)]
 
 
-def _table_view(con, table: S.Table, paths: list[Path], n_teachers: int, name: str) -> None:
-    cols = table.expanded(n_teachers)
-    if not paths:
-        select = ", ".join(f"cast(null as {_sql_type(c.dtype)}) as {_quote(c.name)}" for c in cols)
-        con.execute(f"create or replace view {name} as select {select} where false")
-        return
-    joined = {c.name for c in table.joined_keys}
-    exprs = []
-    for c in cols:
-        if c.name in joined:  # from the manifests: the file holds run_id only
-            exprs.append(f"k.{_quote(c.name)}")
-        elif c.give_back is None:
-            exprs.append(f"t.{_quote(c.name)}")
-        else:
-            exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {_quote(c.name)}")
-    source = f"read_parquet({_file_list(paths)}, union_by_name = true) t"
-    if joined:
-        source += " left join _run_keys k using (run_id)"
-    con.execute(f"create or replace view {name} as select {', '.join(exprs)} from {source}")
+def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, str] | None = None, *,
+                 next_state: bool = True, inner: dict[str, dict] | None = None) -> None:
+    """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
+    ``inner``: per view, the conditions applied in its scans, see ``query_views``)."""
+    names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
+    inner = inner or {}
+    kind = "temp view" if any(n != v for v, n in names.items()) else "view"
+    sql = {"steps": lambda: QV.table_sql(S.STEPS, runs, n_all, next_state=next_state, **inner.get("steps", {})),
+           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all),
+           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all),
+           "maps": lambda: QV.maps_sql(runs, **inner.get("maps", {})),
+           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all),
+           "cells": lambda: QV.cells_sql(runs), "zone_cells": lambda: QV.zone_cells_sql(runs)}
+    for view, name in names.items():
+        con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")
 
 
-def _episode_teachers_view(con, n_teachers: int) -> None:
-    keys = [c.name for c in S.KEY_COLUMNS] + ["episode"]
-    per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
-    parts = []
-    for k in range(max(1, n_teachers)):
-        cols = [_quote(n) for n in keys] + [f"{k} as teacher"]
-        if k < n_teachers:
-            cols += [f"{_quote(c.name.format(k=k))} as {_quote(c.name.replace('_t{k}', ''))}" for c in per_teacher]
-            where = f"where {_quote(per_teacher[0].name.format(k=k))} is not null"
-        else:  # no run has a teacher: typed, empty
-            cols += [f"cast(null as {_sql_type(c.dtype)}) as {_quote(c.name.replace('_t{k}', ''))}" for c in per_teacher]
-            where = "where false"
-        parts.append(f"select {', '.join(cols)} from episodes {where}")
-    con.execute("create or replace view episode_teachers as " + " union all ".join(parts))
-
-
-def _maps_view(con) -> None:
-    """maps: every cell (and action) of every map at every episode it was taken at, from the change
-    rows: the value of the latest row at or before the episode (an ASOF join)."""
-    keys = ", ".join(f"g.{_quote(c.name)}" for c in S.KEY_COLUMNS)
-    key_cols = ", ".join(_quote(c.name) for c in S.KEY_COLUMNS)
-    # Subqueries, not CTEs: DuckDB materializes a CTE used twice, and then no filter reaches the scans.
-    con.execute(f"""
-        create or replace view maps as
-        select {keys}, g.episode, g.map, g.teacher, g.size, g.cell,
-               case when g.size > 0 then g.cell // g.size end as "row", case when g.size > 0 then g.cell % g.size end as col,
-               cast(nullif(g.a, -1) as TINYINT) as action, c.value
-        from (select p.*, t.episode
-              from (select distinct run_id, map, teacher, episode from map_changes where cell = 0) t
-              join (select distinct {key_cols}, map, teacher, size, cell, coalesce(action, -1) as a
-                    from map_changes) p using (run_id, map, teacher)) g
-        asof join (select run_id, map, teacher, cell, coalesce(action, -1) as a, episode, value from map_changes) c
-          on c.run_id = g.run_id and c.map = g.map and c.teacher = g.teacher and c.cell = g.cell and c.a = g.a
-         and c.episode <= g.episode""")
-
-
-def _maze_views(con, mazes: dict[str, Path]) -> None:
-    """cells and zone_cells from the runs' maze.json (read lazily by DuckDB, only when asked)."""
-    if not mazes:
-        con.execute("create or replace view cells as select cast(null as VARCHAR) as run_id, 0 as cell, 0 as \"row\", "
-                    "0 as col, false as wall, false as on_optimal_path where false")
-        con.execute("create or replace view zone_cells as select cast(null as VARCHAR) as run_id, 0 as teacher, "
-                    "cast(null as VARCHAR) as name, 0 as cell, 0 as \"row\", 0 as col where false")
-        return
-    files = ", ".join(f"({_literal(rid)}, {_literal(path)})" for rid, path in mazes.items())
-    columns = ("{'size': 'INTEGER', 'shape': 'INTEGER[]', 'walls': 'VARCHAR[]', 'optimal_path': 'INTEGER[][]', "
-               "'teachers': 'STRUCT(\"index\" INTEGER, name VARCHAR, zone_mask VARCHAR[])[]'}")
-    # The maze is size x size; a gym env's document says its grid (rows, cols) in "shape".
-    con.execute(f"""
-        create or replace view _mazes as
-        select f.run_id, coalesce(m.shape[1], m.size) as n_rows, coalesce(m.shape[2], m.size) as n_cols,
-               m.walls, m.optimal_path, m.teachers
-        from read_json({_file_list(list(mazes.values()))}, columns = {columns}, filename = true) m
-        join (values {files}) f(run_id, path) on m.filename = f.path""")
-    con.execute("""
-        create or replace view cells as
-        with grid as (select run_id, n_cols, optimal_path, walls, unnest(range(n_rows * n_cols)) as cell from _mazes)
-        select run_id, cell, cell // n_cols as "row", cell % n_cols as col,
-               substr(walls[cell // n_cols + 1], cell % n_cols + 1, 1) = '#' as wall,
-               list_contains(optimal_path, [cell // n_cols, cell % n_cols]) as on_optimal_path
-        from grid""")
-    con.execute("""
-        create or replace view zone_cells as
-        with t as (select run_id, n_cols, unnest(teachers) as t from _mazes),
-        r as (select run_id, n_cols, t."index" as teacher, t.name as name,
-                     unnest(range(len(t.zone_mask))) as "row", unnest(t.zone_mask) as mask from t),
-        c as (select run_id, n_cols, teacher, name, "row", unnest(range(n_cols)) as col, mask from r)
-        select run_id, teacher, name, "row" * n_cols + col as cell, "row", col
-        from c where substr(mask, col + 1, 1) = 'z'""")
-
-
-def connect(store: Store | str | Path, database: str = ":memory:"):
+def connect(store: Store | str | Path, database: str = ":memory:", *, memory_limit: str = QUERY_MEMORY,
+            threads: int = QUERY_THREADS):
     """A DuckDB connection with the store's views (see the module doc). Needs the ``duckdb`` package."""
     import duckdb
     store = store if isinstance(store, Store) else open_store(store)
     con = duckdb.connect(database, config={"autoinstall_known_extensions": "false"})
-    runs = store.runs()
-    con.register("_runs_frame", runs.to_arrow())
-    con.execute("create or replace table runs as select * from _runs_frame")
-    con.unregister("_runs_frame")
-    entries = store._results(None)  # complete runs, checked by the store
-    n_teachers = max((e.n_teachers for e in entries), default=0)
-    keys = pl.DataFrame([{c.name: (e.manifest.get("key") or {}).get(c.name) for c in S.KEY_COLUMNS} | {"run_id": e.run_id}
-                         for e in entries], schema={c.name: c.dtype for c in S.KEY_COLUMNS})
-    con.register("_run_keys_frame", keys.to_arrow())
-    con.execute("create or replace table _run_keys as select * from _run_keys_frame")
-    con.unregister("_run_keys_frame")
-    for table, name in ((S.STEPS, "steps"), (S.EPISODES, "episodes"), (S.MAPS, "map_changes")):
-        paths = []
-        for e in entries:
-            path = e.path / L.TABLE_FILES[table.name]
-            if path.is_file() and L.inside(store.root, path):
-                store._check_parquet(path, e.run_id, table.name, e.grid, e.n_teachers)
-                paths.append(path)
-        _table_view(con, table, paths, n_teachers, name)
-    _episode_teachers_view(con, n_teachers)
-    _maps_view(con)
-    _maze_views(con, {e.run_id: e.path / L.MAZE for e in entries
-                      if (e.path / L.MAZE).is_file() and L.inside(store.root, e.path / L.MAZE)})
+    con.execute("set temp_directory = ''")
+    con.execute(f"set memory_limit = {QV.literal(memory_limit)}")
+    con.execute(f"set threads = {int(threads)}")
+    con.execute("set enable_progress_bar = false")
+    con.execute("set parquet_metadata_cache = true")
+    # The maps view's ASOF join: DuckDB turns one with a small estimated left side into a nested loop
+    # (left x right comparisons: 23 s for one 60x60 run's first episode), whatever the right side holds.
+    con.execute("set asof_loop_join_threshold = 0")
+    with store.listed_once():
+        _table(con, "runs", _runs_frame(store))
+        _table(con, CATALOG, _catalog_frame(store, store._results(None)))
+    runs = catalog(con)
+    create_views(con, runs, max((r.n_teachers for r in runs), default=0))
     return con
+
+
+# ----------------------------------------------------------------------------- one statement's views
+
+def _pruned(con, use: QS.ViewUse, everything: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
+    """The runs a view's references can touch (every run when one of them is not pruned)."""
+    import duckdb
+    if not use.conditions or any(not conds for conds in use.conditions):
+        return everything
+    keep: set[int] = set()
+    try:
+        for conds in use.conditions:
+            where = " and ".join(f"({c})" for c in conds)
+            keep |= {r[0] for r in con.execute(f"select index from {CATALOG} where {where}").fetchall()}
+    except duckdb.Error:  # the statement's own run reports the error, on the views over every run
+        return everything
+    return [r for r in everything if r.index in keep]
+
+
+def _inner(view: str, use: QS.ViewUse, lo_hi: tuple[int, int] | None = None) -> dict:
+    """The conditions a statement's view applies in its scans (see query_views)."""
+    if view == "steps":
+        where = [sql for cols, sql in use.inner]
+        return {"where": " and ".join(f"({w})" for w in where)} if where else {}
+    if view != "maps":
+        return {}
+    taken = [sql for cols, sql in use.inner if cols <= {"episode", "map", "teacher"}]
+    changes = [sql for cols, sql in use.inner if cols <= {"map", "teacher", "cell", "action"}]
+    bound = use.episode_bound
+    if lo_hi is not None:
+        taken.append(f"episode >= {lo_hi[0]} and episode < {lo_hi[1]}")
+        bound = lo_hi[1] - 1 if bound is None else min(bound, lo_hi[1] - 1)
+    if bound is not None:
+        changes.append(f"episode <= {bound}")
+    join = lambda parts: " and ".join(f"({p})" for p in parts) or None  # noqa: E731
+    return {"taken": join(taken), "changes": join(changes)}
+
+
+def scoped(con, sql: str, *, count_only: bool = False) -> tuple[str, QS.Scope | None, list]:
+    """``sql`` rewritten on views of its own over the runs it can touch (created here), its scope
+    and the catalog; ``sql`` itself when it is no SELECT over a store view."""
+    scope = QS.scope(con, sql, count_only=count_only)
+    if scope is None:
+        return sql, None, []
+    everything = catalog(con)
+    n_all = max((r.n_teachers for r in everything), default=0)
+    for view, name in scope.views.items():
+        use = scope.uses[view]
+        create_views(con, _pruned(con, use, everything), n_all, {view: name}, next_state=scope.next_state,
+                     inner={view: _inner(view, use)})
+    return scope.sql, scope, everything
+
+
+def _slices(runs: list[QV.CatalogRun]):
+    """(runs, episode range) slices of the maps view, growing: a first episode, then ever more."""
+    rows_per_episode = lambda r: r.n_cells * (1 + r.n_actions) * (r.n_teachers + 1)  # noqa: E731
+    budget = max(1, SLICE_ROWS // 64)
+    batch: list[QV.CatalogRun] = []
+    for r in runs:
+        per = max(1, rows_per_episode(r))
+        lo = 0
+        while lo < max(r.episodes, 1) and budget < per * max(r.episodes, 1) and not batch:
+            hi = min(max(r.episodes, 1), lo + max(1, budget // per))
+            yield [r], (lo, hi)
+            lo, budget = hi, min(SLICE_ROWS, budget * 4)
+        if lo > 0:
+            continue
+        batch.append(r)
+        if sum(rows_per_episode(b) * max(b.episodes, 1) for b in batch) >= budget:
+            yield batch, None
+            batch, budget = [], min(SLICE_ROWS, budget * 4)
+    if batch:
+        yield batch, None
+
+
+def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int):
+    """The first ``rows`` rows of a plain scan of maps (``scope.simple``), a slice at a time: any
+    rows of such a scan are its answer, and one slice is a small ASOF join."""
+    import pyarrow as pa
+    view, limit, offset = scope.simple
+    name = scope.views[view]
+    use = scope.uses[view]
+    runs = _pruned(con, use, everything)
+    n_all = max((r.n_teachers for r in everything), default=0)
+    want = offset + rows
+    parts, got = [], 0
+    base = con.sql(scope.sql)
+    columns = base.columns
+    unlimited = QS.without_limit(con, scope.sql)
+    for batch, lo_hi in _slices(runs):
+        create_views(con, batch, n_all, {view: name}, inner={view: _inner(view, use, lo_hi)})
+        part = con.sql(unlimited).limit(want - got).to_arrow_table()
+        parts.append(part)
+        got += part.num_rows
+        if got >= want:
+            break
+    create_views(con, runs, n_all, {view: name}, inner={view: _inner(view, use)})
+    table = pa.concat_tables(parts) if parts else base.limit(0).to_arrow_table()
+    return table.slice(offset, rows).rename_columns(columns)
+
+
+def statement(con, sql: str, title: str = "", *, rows: int | None = None):
+    """One statement run on its own views: a relation (None for a statement without a result). A
+    plain scan of maps with a LIMIT (or ``rows``: the caller wants at most that many) is answered
+    slice by slice and comes back materialized."""
+    import duckdb
+    try:
+        text, scope, everything = scoped(con, sql)
+        if scope is not None and scope.simple is not None and scope.simple[0] == "maps":
+            limit = scope.simple[1]
+            cap = limit if rows is None else (rows if limit is None else min(limit, rows))
+            if cap is not None:
+                return con.from_arrow(sliced(con, scope, everything, cap))
+        return con.sql(text)
+    except duckdb.Error as exc:
+        raise sql_error(title, exc) from None
 
 
 # ----------------------------------------------------------------------------- SQL text
@@ -225,19 +303,24 @@ def split_statements(text: str) -> list[tuple[str, str]]:
 
 
 def sql_error(title: str, exc: BaseException) -> StoreError:
+    """A DuckDB error on one line; running out of memory names the limit and what to do."""
+    import duckdb
     first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-    return StoreError(f"SQL{f' ({title})' if title else ''}: {first}")
+    where = f"SQL{f' ({title})' if title else ''}"
+    if isinstance(exc, duckdb.OutOfMemoryException):
+        used = re.search(r"\(([^()/]+)/([^()/]+) used\)", first)
+        limit = used.group(2).strip() if used else "its memory_limit"
+        return StoreError(f"{where}: the query needs more memory than DuckDB's memory_limit ({limit}, no spilling "
+                          f"to disk): {MEMORY_HINT}")
+    return StoreError(f"{where}: {first}")
 
 
 def relations(con, text: str):
-    """(title, relation or None) for every statement of ``text``, executed in order; DuckDB errors
-    (here or when the caller fetches, see ``fetch``) become one-line StoreErrors."""
-    import duckdb
-    for title, statement in split_statements(text):
-        try:
-            yield title, con.sql(statement)
-        except duckdb.Error as exc:
-            raise sql_error(title, exc) from None
+    """(title, relation or None) for every statement of ``text``, executed in order, each on views
+    over the runs it can touch (``statement``); DuckDB errors (here or when the caller fetches, see
+    ``fetch``) become one-line StoreErrors."""
+    for title, sql in split_statements(text):
+        yield title, statement(con, sql, title)
 
 
 def fetch(title: str, fn, *args):
@@ -267,7 +350,7 @@ def write(rel, fmt: str, path: Path, title: str = "") -> None:
         else:
             view = "_tirl_result"
             fetch(title, rel.create_view, view)
-            fetch(title, rel.query, view, f"copy {view} to {_literal(tmp)} (format json, array true)")
+            fetch(title, rel.query, view, f"copy {view} to {QV.literal(str(tmp))} (format json, array true)")
         os.replace(tmp, path)
     except OSError as exc:
         raise StoreError(f"cannot write {path}: {exc.strerror or exc}") from None

@@ -1,0 +1,179 @@
+"""A synthetic run store of realistic shape, made from real runs without running the engine.
+
+    python bench/make_store.py 1370 --out /tmp/store-full          # the full grid's shape (tirl reproduce)
+    python bench/make_store.py 300 --out /tmp/store-300 --from /work/store-quick-readonly
+
+The grid points are ``tirl reproduce``'s (``reproduction_points``: the full grid has 1,370; more
+than that adds seeds 1000, 1001, ... to the grid, fewer takes an even spread of it). Each point gets
+the real run of a template store (default: the quick-reproduce store) whose config differs from the
+point's at most in its seed and teacher sparsity (the nearest sparsity, the seed modulo the
+template's seeds), copied under the point's run id: its manifest (run id, seed, key columns and
+resolved config of the point), its maze document, and its Parquet tables with the point's run id
+(every key column in episodes.parquet) rewritten row group by row group with the sink's encodings,
+so the store lists and validates every copy as a complete run (``Store`` checks that a table's
+rows belong to its folder's run). Recordings are hard links (``--recordings``) or left out.
+
+A copy's numbers are its template's: the shape (runs per condition, rows per table, row groups,
+bytes) is the real grid's, the answers to a question are not. One core; ~0.1-0.3 s per run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import pyarrow as pa  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
+from tirl_core.experiments.reproduce import reproduction_points  # noqa: E402
+from tirl_core.spec.config import to_dict  # noqa: E402
+from tirl_logging import layout as L  # noqa: E402
+from tirl_logging import schema as S  # noqa: E402
+from tirl_logging.store import open_store  # noqa: E402
+
+QUICK_STORE = Path("/work/store-quick-readonly")
+EXTRA_SEED = 1000  # seeds of the points beyond the full grid (no real grid point has them)
+
+
+def shape_key(config: dict) -> str:
+    """A config without what varies inside a condition (seed, teacher sparsities): the template match."""
+    cfg = json.loads(json.dumps(config))
+    cfg.pop("seed", None)
+    for t in cfg.get("teachers", []):
+        for name in ("sparsity", "instruction_sparsity", "feedback_sparsity"):
+            t.pop(name, None)
+    return json.dumps(cfg, sort_keys=True)
+
+
+def grid_points(n: int) -> list:
+    """n points of the full grid's shape: all of it, an even spread of it, or it with more seeds."""
+    full = reproduction_points(quick=False, rerun=False)
+    if n <= len(full):
+        return [full[round(i * len(full) / n)] for i in range(n)]
+    points, extra = list(full), 0
+    while len(points) < n:
+        for p in full:
+            if len(points) == n:
+                break
+            points.append(_with_seed(p, EXTRA_SEED + extra))
+        extra += 1
+    return points
+
+
+def _with_seed(point, seed: int):
+    import dataclasses
+    from tirl_core.engine.runner import run_id_for
+    cfg = dataclasses.replace(point.config, seed=seed)
+    return dataclasses.replace(point, seed=seed, config=cfg, run_id=run_id_for(cfg))
+
+
+def templates(root: Path) -> dict[str, list]:
+    """shape key -> the template store's complete runs of that condition (entries)."""
+    store = open_store(root)
+    out: dict[str, list] = {}
+    for e in store._results(None):
+        out.setdefault(shape_key(e.manifest["config"]), []).append(e)
+    return out
+
+
+def pick(point, by_shape: dict[str, list]):
+    """The template run for a point: the same condition, the nearest teacher sparsity (a silent
+    teacher, sparsity 0, only for sparsity 0), the seed modulo the template's seeds."""
+    cfg = to_dict(point.config)
+    runs = by_shape.get(shape_key(cfg))
+    if not runs:
+        raise SystemExit(f"make_store: no template run for {point.run_id} (a condition the template store lacks)")
+    want = point.sparsity if point.config.teachers else None
+    def distance(e) -> tuple:
+        sp = e.manifest["key"].get("sparsity")
+        if want is None or sp is None:
+            return (0.0,)
+        return ((sp == 0) != (want == 0), abs(sp - want), -sp)
+    best = min(distance(e) for e in runs)
+    near = sorted((e for e in runs if distance(e) == best), key=lambda e: e.manifest["seed"])
+    return near[point.seed % len(near)]
+
+
+def _column(value, n: int, field: pa.Field) -> pa.Array:
+    if pa.types.is_dictionary(field.type):
+        return pa.DictionaryArray.from_arrays(pa.array([0] * n, pa.int32()), pa.array([value], pa.string()))
+    return pa.array([value] * n, field.type)
+
+
+def rewrite_table(src: Path, dst: Path, table: S.Table, n_teachers: int, key: dict) -> None:
+    """src's rows with the key columns the file holds set to ``key``, one row group per row group."""
+    file = pq.ParquetFile(src)
+    schema = file.schema_arrow
+    keys = [c for c in table.keys_in_file if c in schema.names]
+    writer = pq.ParquetWriter(dst, schema, compression="zstd", compression_level=3, store_schema=False,
+                              **S.writer_options(table, n_teachers))
+    try:
+        for g in range(file.num_row_groups):
+            rows = file.read_row_group(g)
+            for name in keys:
+                i = schema.get_field_index(name)
+                rows = rows.set_column(i, schema.field(i), _column(key[name], rows.num_rows, schema.field(i)))
+            writer.write_table(rows, row_group_size=max(1, rows.num_rows))
+    finally:
+        writer.close()
+
+
+def copy_run(point, template, out: Path, recordings: bool) -> None:
+    """The template run as the point's run, written into a hidden folder and renamed into place."""
+    rid, cfg = point.run_id, point.config
+    final = out / cfg.experiment / rid
+    if final.exists():
+        return
+    tmp = final.with_name(f"{L.TMP_PREFIX}{rid}-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    key = S.key_values(cfg, rid)
+    n_k = template.n_teachers
+    for name, file in L.TABLE_FILES.items():
+        if not (template.path / file).is_file():
+            continue
+        if template.run_id == rid:  # the template is this very grid point: the same files
+            os.link(template.path / file, tmp / file)
+        else:
+            rewrite_table(template.path / file, tmp / file, S.TABLES[name], n_k, key)
+    shutil.copyfile(template.path / L.MAZE, tmp / L.MAZE)
+    if recordings and (template.path / L.RECORDING).is_file():
+        os.link(template.path / L.RECORDING, tmp / L.RECORDING)
+    manifest = json.loads((template.path / L.MANIFEST).read_text())
+    manifest.update(run_id=rid, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
+    (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, final)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=int, nargs="?", default=1370, help="runs to make (1370: the full grid)")
+    p.add_argument("--out", required=True, help="store root to fill (existing runs are kept)")
+    p.add_argument("--from", dest="source", default=str(QUICK_STORE), help="template store (real runs)")
+    p.add_argument("--recordings", action="store_true", help="hard-link the templates' recording.rrd")
+    args = p.parse_args(argv)
+    if args.runs < 1:
+        p.error("runs must be >= 1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    by_shape = templates(Path(args.source))
+    points = grid_points(args.runs)
+    t0 = time.perf_counter()
+    for i, point in enumerate(points, 1):
+        copy_run(point, pick(point, by_shape), out, args.recordings)
+        if i % 100 == 0 or i == len(points):
+            print(f"{i}/{len(points)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    listed = open_store(out)._results(None)
+    print(f"{out}: {len(listed)} complete runs")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

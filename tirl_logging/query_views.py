@@ -1,0 +1,227 @@
+"""The SQL of the store's DuckDB views over a set of runs (``query`` puts them in a connection).
+
+Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call, so a LIMIT stops
+the scan early, a projection reads only its columns and a filter on a stored column skips row groups
+by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
+scan's ``file_index`` in a literal list (no join, and no row-by-row work beyond an array index).
+Derived columns are computed inside one scan in file order, never across the whole store:
+
+- ``next_state`` (``schema.NEXT_STATE``): the next row's state. A run's rows are in step order and the
+  file stores ``next_state`` at every episode's last step, so ``lead(state) over ()`` over the scan
+  (files in order, each whole) is the next row of the same episode; ``OVER ()`` is DuckDB's streaming
+  window (a partitioned window would sort the whole input first). A window stops filters from
+  reaching the scan, so the statement scope (``query_scope``) asks for it only when a statement
+  reads ``next_state`` (by name or ``*``), and then passes its run and episode filters below it.
+- ``maps``: each map per cell at every episode it was taken at, from the change rows: an ASOF join of
+  the grid (taken episodes x the run's cells, from the catalog) against the change rows.
+
+Each builder gives the same columns, in the same order, for any set of runs (teacher columns the
+set's runs lack are typed nulls), so a statement binds the same way against the whole store and
+against the few runs its filters leave.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import polars as pl
+
+from . import schema as S
+from .labels import LABEL_COLUMNS
+
+_SQL_TYPES = {pl.String: "VARCHAR", pl.Int8: "TINYINT", pl.Int16: "SMALLINT", pl.Int32: "INTEGER",
+              pl.Int64: "BIGINT", pl.UInt8: "UTINYINT", pl.Float32: "FLOAT", pl.Float64: "DOUBLE",
+              pl.Boolean: "BOOLEAN"}
+RUN_COLUMNS: tuple[S.Column, ...] = S.KEY_COLUMNS + LABEL_COLUMNS   # constant within a run, in every view
+PER_ACTION_MAPS = tuple(kind for kind, (_, per_action, _, _) in S.MAP_KINDS.items() if per_action)
+NO_ACTION = -1      # the action of a map without one (trust, v) in join keys (null does not join)
+
+
+def sql_type(dtype: pl.DataType) -> str:
+    return _SQL_TYPES[dtype]
+
+
+def quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def literal(value) -> str:
+    """A Python value as a SQL literal (text quoted, floats exact)."""
+    if value is None:
+        return "NULL"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return "'" + str(value).replace("'", "''") + "'"
+
+
+def file_list(paths: list[str]) -> str:
+    return "[" + ", ".join(literal(p) for p in paths) + "]"
+
+
+@dataclass(frozen=True)
+class CatalogRun:
+    """What the views need of one complete run (one row of the connection's ``_catalog`` table)."""
+
+    index: int              # position in the catalog (the order of every scan)
+    run_id: str
+    n_teachers: int
+    episodes: int           # episodes run (manifest): slices of the maps view
+    size: int               # grid facts of the checked maze document (validate.grid_of)
+    n_cells: int
+    n_actions: int
+    files: dict             # table name -> path, or None when the run has no such file
+    maze: str | None        # maze.json path
+    values: dict            # RUN_COLUMNS values
+
+
+def _per_file(col: S.Column, values: list, table: str = "t") -> str:
+    """A run column as an expression of the scan: a literal when every file agrees, else the file's
+    entry of a literal list."""
+    typ = sql_type(col.dtype)
+    if len(set(map(repr, values))) == 1:
+        return f"cast({literal(values[0])} as {typ})"
+    return f"(cast([{', '.join(literal(v) for v in values)}] as {typ}[]))[{table}.file_index::BIGINT + 1]"
+
+
+def _null(col: S.Column) -> str:
+    return f"cast(null as {sql_type(col.dtype)})"
+
+
+def columns(table: S.Table, n_teachers: int) -> list[S.Column]:
+    """A view's columns: the key columns, the run labels, then the table's own (readers' order)."""
+    cols = table.expanded(n_teachers)
+    keys = [c for c in cols if c in S.KEY_COLUMNS]
+    return keys + list(LABEL_COLUMNS) + [c for c in cols if c not in S.KEY_COLUMNS]
+
+
+def empty_sql(cols: list[S.Column]) -> str:
+    """A typed view without rows (no run has the table, or the filters left no run)."""
+    return "select " + ", ".join(f"{_null(c)} as {quote(c.name)}" for c in cols) + " where false"
+
+
+def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state: bool = True,
+              where: str | None = None) -> str:
+    """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
+
+    ``next_state``: give it back with the window (else the stored, partial column: for statements
+    that never read it); ``where``: a condition on the file's columns applied in the scan (below
+    the window; only whole episodes may be cut, so only conditions on ``episode``)."""
+    cols = columns(table, n_all)
+    with_files = [r for r in runs if r.files.get(table.name)]
+    if not with_files:
+        return empty_sql(cols)
+    n_here = max(r.n_teachers for r in with_files)
+    stored = {c.name for c in table.stored(n_here)}
+    derivable = {c.name for c in table.expanded(n_here)}
+    exprs = []
+    for c in cols:
+        if c.name in stored and (c.give_back is None or c.give_back is not S.NEXT_STATE):
+            exprs.append(f"t.{quote(c.name)}")
+        elif c in RUN_COLUMNS:
+            exprs.append(_per_file(c, [r.values[c.name] for r in with_files]) + f" as {quote(c.name)}")
+        elif c.give_back is S.NEXT_STATE:
+            derived = "coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state"
+            exprs.append(f"{derived} as {quote(c.name)}")
+        elif c.give_back is not None and c.name in derivable:
+            exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {quote(c.name)}")
+        else:   # a teacher no run of this set has
+            exprs.append(f"{_null(c)} as {quote(c.name)}")
+    source = f"read_parquet({file_list([r.files[table.name] for r in with_files])}, union_by_name = true) t"
+    return f"select {', '.join(exprs)} from {source}" + (f" where {where}" if where else "")
+
+
+def episode_teachers_sql(runs: list[CatalogRun], n_all: int) -> str:
+    """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``."""
+    per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
+    lead = [c.name for c in RUN_COLUMNS] + ["episode"]
+    parts = []
+    for k in range(max(1, n_all)):
+        cols = [quote(n) for n in lead] + [f"cast({k} as TINYINT) as teacher"]
+        names = [quote(c.name.replace("_t{k}", "")) for c in per_teacher]
+        if k < n_all:
+            cols += [f"{quote(c.name.format(k=k))} as {n}" for c, n in zip(per_teacher, names)]
+            where = f"where {quote(per_teacher[0].name.format(k=k))} is not null"
+        else:  # no run has a teacher: typed, empty
+            cols += [f"{_null(c)} as {n}" for c, n in zip(per_teacher, names)]
+            where = "where false"
+        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all)}) e {where}")
+    return " union all ".join(parts)
+
+
+MAPS_OUT = ("episode", "map", "teacher", "size", "cell", "row", "col", "action", "value")
+
+
+def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str | None = None) -> str:
+    """Every map per cell (and action) at every episode it was taken at (the episodes with a cell-0
+    row), the value of the latest change row at or before it. ``taken``: a condition on the change
+    rows that picks the episodes (and maps) shown; ``changes``: one on the change rows read (an
+    episode upper bound, the same maps): both cut rows in the scan, so row groups are skipped."""
+    with_files = [r for r in runs if r.files.get("maps")]
+    cols = [c for c in RUN_COLUMNS] + [c for c in S.MAPS.columns if c not in S.KEY_COLUMNS]
+    if not with_files:
+        return empty_sql([c for c in cols if c.name in {k.name for k in RUN_COLUMNS} | set(MAPS_OUT)]
+                         + [S.Column("row", pl.Int32, ""), S.Column("col", pl.Int32, "")])
+    files = file_list([r.files["maps"] for r in with_files])
+    grid = ", ".join(f"({i}, {r.size}, {r.n_cells}, {r.n_actions})" for i, r in enumerate(with_files))
+    keys = ", ".join(_per_file(c, [r.values[c.name] for r in with_files], "g") + f" as {quote(c.name)}"
+                     for c in RUN_COLUMNS)
+    per_action = ", ".join(literal(m) for m in PER_ACTION_MAPS)
+    taken_where = " and ".join(["cell = 0"] + ([f"({taken})"] if taken else []))
+    return f"""
+        select {keys}, g.episode, g.map, g.teacher, cast(g.size as SMALLINT) as size, g.cell,
+               case when g.size > 0 then g.cell // g.size end as "row",
+               case when g.size > 0 then g.cell % g.size end as col,
+               cast(nullif(g.a, {NO_ACTION}) as TINYINT) as action, c.value
+        from (select t.file_index, t.map, t.teacher, t.episode, s.size, cast(s.cell as INTEGER) as cell,
+                     unnest(case when t.map in ({per_action}) then range(s.n_actions) else [{NO_ACTION}] end) as a
+              from (select distinct file_index::BIGINT as file_index, map, teacher, episode
+                    from read_parquet({files}) where {taken_where}) t
+              join (select fi, size, n_actions, unnest(range(n_cells)) as cell
+                    from (values {grid}) v(fi, size, n_cells, n_actions)) s on s.fi = t.file_index) g
+        asof join (select file_index::BIGINT as file_index, map, teacher, cell, coalesce(action, {NO_ACTION}) as a,
+                          episode, value
+                   from read_parquet({files}){f' where {changes}' if changes else ''}) c
+          on c.file_index = g.file_index and c.map = g.map and c.teacher = g.teacher and c.cell = g.cell
+         and c.a = g.a and c.episode <= g.episode"""
+
+
+def _mazes_sql(runs: list[CatalogRun]) -> str:
+    with_maze = [r for r in runs if r.maze]
+    files = ", ".join(f"({literal(r.run_id)}, {literal(r.maze)})" for r in with_maze)
+    columns = ("{'size': 'INTEGER', 'shape': 'INTEGER[]', 'walls': 'VARCHAR[]', 'optimal_path': 'INTEGER[][]', "
+               "'teachers': 'STRUCT(\"index\" INTEGER, name VARCHAR, zone_mask VARCHAR[])[]'}")
+    # The maze is size x size; a gym env's document says its grid (rows, cols) in "shape".
+    return f"""
+        select f.run_id, coalesce(m.shape[1], m.size) as n_rows, coalesce(m.shape[2], m.size) as n_cols,
+               m.walls, m.optimal_path, m.teachers
+        from read_json({file_list([r.maze for r in with_maze])}, columns = {columns}, filename = true) m
+        join (values {files}) f(run_id, path) on m.filename = f.path"""
+
+
+def cells_sql(runs: list[CatalogRun]) -> str:
+    """run_id, cell, row, col, wall, on_optimal_path: every cell of each run's maze.json."""
+    if not any(r.maze for r in runs):
+        return ("select cast(null as VARCHAR) as run_id, 0 as cell, 0 as \"row\", 0 as col, false as wall, "
+                "false as on_optimal_path where false")
+    return f"""
+        select run_id, cell, cell // n_cols as "row", cell % n_cols as col,
+               substr(walls[cell // n_cols + 1], cell % n_cols + 1, 1) = '#' as wall,
+               list_contains(optimal_path, [cell // n_cols, cell % n_cols]) as on_optimal_path
+        from (select run_id, n_cols, optimal_path, walls, unnest(range(n_rows * n_cols)) as cell
+              from ({_mazes_sql(runs)}))"""
+
+
+def zone_cells_sql(runs: list[CatalogRun]) -> str:
+    """run_id, teacher, name, cell, row, col: the cells inside teacher k's zones (maze.json)."""
+    if not any(r.maze for r in runs):
+        return ("select cast(null as VARCHAR) as run_id, 0 as teacher, cast(null as VARCHAR) as name, 0 as cell, "
+                "0 as \"row\", 0 as col where false")
+    return f"""
+        select run_id, teacher, name, "row" * n_cols + col as cell, "row", col
+        from (select run_id, n_cols, teacher, name, "row", unnest(range(n_cols)) as col, mask
+              from (select run_id, n_cols, t."index" as teacher, t.name as name,
+                           unnest(range(len(t.zone_mask))) as "row", unnest(t.zone_mask) as mask
+                    from (select run_id, n_cols, unnest(teachers) as t from ({_mazes_sql(runs)}))))
+        where substr(mask, col + 1, 1) = 'z'"""
