@@ -8,6 +8,11 @@ The views (``runs``, ``episodes``, ``steps``, ``maps``, ``episode_teachers``, ``
 Read-only, two locks: only SELECT statements run (no COPY, ATTACH, INSTALL, SET, CREATE...), and
 the connection has file access switched off (``enable_external_access = false``, then the
 configuration locked) except for the store folder, which the views read.
+
+Bounded: each statement reads only the runs its filters can touch, a shown result is cut at
+``MAX_ROWS`` rows (a plain scan of ``maps`` is answered a slice at a time, so a LIMIT never needs the
+whole store), DuckDB's memory is capped (``tirl_logging.query.QUERY_MEMORY``, no spilling), and a
+cut result says how many rows the whole would have (``count_rows``, within ``COUNT_SECONDS``).
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ MAX_ROWS = 10_000           # rows shown in the page (downloads: up to MAX_DOWNL
 MAX_DOWNLOAD_ROWS = 1_000_000
 # A shared link runs its ?sql= on open: one question must not hold both cores or the connection for long.
 QUERY_SECONDS = 60
-QUERY_MEMORY = "2GB"
+COUNT_SECONDS = 10          # counting the rows of a cut result: given up after this long
 
 # The dashboard's own questions, after docs/queries.sql's.
 DASHBOARD_EXAMPLES = [
@@ -48,10 +53,10 @@ class Connection:
 
 
 def _lock_down(con, root: Path) -> None:
-    """No file access from SQL but the store folder (the views read its files); no spilling to a temp
-    folder (DuckDB would add it to the allowed directories, and it writes), a memory cap."""
+    """No file access from SQL but the store folder (the views read its files). The connection has
+    no temp folder (DuckDB would add it to the allowed directories, and it writes) and a memory cap
+    (``tirl_logging.query.connect``); locking the configuration keeps them."""
     con.execute("set temp_directory = ''")
-    con.execute(f"set memory_limit = '{QUERY_MEMORY}'")
     con.execute("set allowed_directories = [?]", [str(root.resolve()) + "/"])
     con.execute("set enable_external_access = false")
     con.execute("set lock_configuration = true")
@@ -102,25 +107,55 @@ def first_line(exc: BaseException) -> str:
 def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int = MAX_ROWS,
           store=None) -> tuple[pl.DataFrame, bool]:
     """The result of the last statement of ``sql`` (up to ``limit`` rows) and whether it was cut."""
+    import time
+
     import duckdb
     c = connect(store_root, signature, store)
     with c.lock:
         statements = check_read_only(c.con, sql)
         timer = threading.Timer(QUERY_SECONDS, c.con.interrupt)
         timer.start()
+        deadline = time.monotonic() + QUERY_SECONDS
         try:
-            for s in statements[:-1]:
-                c.con.execute(s.query)
-            rel = c.con.sql(statements[-1].query)
+            for s in statements[:-1]:   # checked, their results not shown
+                store_query.statement(c.con, s.query).limit(0).fetchall()
+            rel = store_query.statement(c.con, statements[-1].query, rows=limit + 1, deadline=deadline)
             frame = rel.limit(limit + 1).pl()
         except duckdb.InterruptException:
             raise QueryError(f"stopped after {QUERY_SECONDS} s: narrow the question (a where clause, a limit, "
                              "fewer runs) or run it with `tirl query`") from None
         except duckdb.Error as exc:
-            raise QueryError(first_line(exc)) from None
+            raise QueryError(str(store_query.sql_error("", exc)).removeprefix("SQL: ")) from None
         finally:
             timer.cancel()
     return frame.head(limit), frame.height > limit
+
+
+def count_rows(store_root: str | Path, sql: str, *, signature: str = "", store=None) -> int | None:
+    """How many rows the last statement of ``sql`` gives in full, or None when counting them takes
+    longer than ``COUNT_SECONDS`` (or more memory than the cap)."""
+    import duckdb
+    c = connect(store_root, signature, store)
+    with c.lock:
+        statements = check_read_only(c.con, sql)
+        timer = threading.Timer(COUNT_SECONDS, c.con.interrupt)
+        timer.start()
+        try:
+            return store_query.row_count(c.con, statements[-1].query)
+        except duckdb.Error:
+            return None
+        finally:
+            timer.cancel()
+
+
+def shown_rows(shown: int, total: int | None, cut: bool) -> str:
+    """The caption of a result: its rows, or for a cut one how many the whole result has."""
+    if not cut:
+        return f"{shown:,} row(s)."
+    whole = (f"{total:,}" if total is not None
+             else f"more than {shown:,} (counting them took longer than {COUNT_SECONDS} s)")
+    return (f"The first {shown:,} rows of {whole} (downloads have up to {MAX_DOWNLOAD_ROWS:,}): a where clause "
+            "or a limit narrows the result.")
 
 
 def examples() -> list[tuple[str, str]]:

@@ -6,6 +6,10 @@
 Each ``q*`` function takes a ``tirl_logging.Store`` and returns a polars DataFrame. Scans are lazy:
 filters and column selections reach the Parquet reader, so a question about one experiment reads
 only the columns it names. The tests run every question against a store made by real runs.
+
+Every question answers for the paper reading (``variant == "paper"``, ``tirl_logging.labels``; and
+the no-teacher baseline where it takes part), as docs/queries.sql does: a store of ``tirl
+reproduce`` holds eleven readings at the same sparsities and seeds, which must not be pooled.
 A raw glob works too, for readers without tirl_logging (runs with fewer teachers lack the later
 ``_t{k}`` columns, hence ``missing_columns``)::
 
@@ -26,18 +30,30 @@ import polars as pl
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import tirl_logging  # noqa: E402
+from tirl_logging.labels import with_labels  # noqa: E402
+from tirl_core.experiments.reproduce import PAPER_PRESETS  # noqa: E402
+from tirl_core.spec.records import NO_TEACHER, PAPER  # noqa: E402
 
 
-def _teachers(store, experiment: str | None = None) -> int:
-    runs = store.runs(status="complete", **({"experiment": experiment} if experiment else {}))
+def _runs(store, variants=(PAPER,), **filters) -> pl.DataFrame:
+    """Complete runs of the given readings (``Store.runs`` filters, ``variant`` added)."""
+    runs = with_labels(store.runs(status="complete", **filters))
+    return runs.filter(pl.col("variant").is_in(list(variants)))
+
+
+def _ids(store, **filters) -> list[str]:
+    return _runs(store, **filters)["run_id"].to_list()
+
+
+def _teachers(runs: pl.DataFrame) -> int:
     return int(runs["n_teachers"].max() or 0) if runs.height else 0
 
 
 def q1_exp2_length_after_the_swap(store, first: int = 120, last: int = 140) -> pl.DataFrame:
-    """Exp 2: mean episode length per sparsity over episodes 120-140 (the teacher turns erroneous
-    at 120), with the spread over seeds."""
-    return (store.episodes(sort=False)
-            .filter((pl.col("experiment") == "exp2") & pl.col("episode").is_between(first, last))
+    """Exp 2 (paper reading): mean episode length per sparsity over episodes 120-140 (the teacher
+    turns erroneous at 120), with the spread over seeds."""
+    return (store.episodes(_ids(store, experiment="exp2"), sort=False)
+            .filter(pl.col("episode").is_between(first, last))
             .group_by("sparsity", "seed").agg(pl.col("length").mean().alias("mean_length"))
             .group_by("sparsity").agg(pl.len().alias("seeds"), pl.col("mean_length").mean().alias("mean_length"),
                                       pl.col("mean_length").std().alias("sd_over_seeds"))
@@ -46,10 +62,11 @@ def q1_exp2_length_after_the_swap(store, first: int = 120, last: int = 140) -> p
 
 def q2_followed_inside_vs_outside_the_zone(store) -> pl.DataFrame:
     """Fraction of instructions followed inside vs outside each teacher's zone, per experiment and
-    teacher (sums over all episodes of all seeds)."""
+    teacher (paper reading; sums over all episodes of all seeds)."""
+    runs = _runs(store)
     parts = []
-    for k in range(_teachers(store)):
-        parts.append(store.episodes(sort=False)
+    for k in range(_teachers(runs)):
+        parts.append(store.episodes(runs["run_id"].to_list(), sort=False)
                      .filter(pl.col(f"instructions_t{k}").is_not_null())
                      .group_by("experiment").agg(
                          pl.lit(k).alias("teacher"),
@@ -64,18 +81,19 @@ def q2_followed_inside_vs_outside_the_zone(store) -> pl.DataFrame:
 
 
 def q3_trust_in_zone_at_the_last_episode(store, experiment: str = "exp3") -> pl.DataFrame:
-    """Trust inside the zone at the last episode, per seed (mean over the zone's free cells)."""
-    return (store.episodes(sort=False).filter(pl.col("experiment") == experiment)
+    """Trust inside the zone at the last episode, per seed (paper reading; mean over the zone's free
+    cells)."""
+    return (store.episodes(_ids(store, experiment=experiment), sort=False)
             .group_by("run_id").agg(pl.all().sort_by("episode").last())
             .select("seed", "sparsity", "episode", "trust_in_zone_t0", "trust_out_zone_t0")
             .sort("sparsity", "seed").collect())
 
 
 def q4_total_steps_per_condition(store) -> pl.DataFrame:
-    """Total steps and episodes to the end of training per experiment and sparsity (mean and sd over
-    seeds): with an expert at sparsity >= 0.3 training ends at the minimum number of episodes, so the
-    step count is the fairer comparison."""
-    return (store.runs(status="complete")
+    """Total steps and episodes to the end of training per experiment and sparsity (paper reading and
+    the no-teacher baseline; mean and sd over seeds): with an expert at sparsity >= 0.3 training ends
+    at the minimum number of episodes, so the step count is the fairer comparison."""
+    return (_runs(store, (PAPER, NO_TEACHER))
             .group_by("experiment", "sparsity").agg(
                 pl.len().alias("seeds"), pl.col("total_steps").mean().alias("mean_total_steps"),
                 pl.col("total_steps").std().alias("sd_total_steps"), pl.col("episodes").mean().alias("mean_episodes"),
@@ -84,9 +102,9 @@ def q4_total_steps_per_condition(store) -> pl.DataFrame:
 
 
 def q5_exp2_trust_drop_after_the_swap(store, swap: int = 120) -> pl.DataFrame:
-    """Exp 2: episodes after the swap until the trust inside the zone falls below the trust threshold
-    (null: it never does), and the episode length before / after the swap."""
-    runs = store.runs(experiment="exp2", status="complete").select("run_id", pl.col("agent.trust_threshold").alias("tthr"))
+    """Exp 2 (paper reading): episodes after the swap until the trust inside the zone falls below the
+    trust threshold (null: it never does), and the episode length before / after the swap."""
+    runs = _runs(store, experiment="exp2").select("run_id", pl.col("agent.trust_threshold").alias("tthr"))
     eps = store.episodes(runs["run_id"].to_list(), sort=False).join(runs.lazy(), on="run_id")
     return (eps.group_by("run_id", "sparsity", "seed").agg(
                 (pl.col("episode").filter((pl.col("episode") >= swap) & (pl.col("trust_in_zone_t0") < pl.col("tthr")))
@@ -97,10 +115,10 @@ def q5_exp2_trust_drop_after_the_swap(store, swap: int = 120) -> pl.DataFrame:
 
 
 def q6_exp4_trust_in_own_vs_other_zone(store) -> pl.DataFrame:
-    """Exp 4: at the last episode, each teacher's mean trust over the free cells of its own zone and
-    of the other teacher's zone (maps + maze: trust maps are whole tables per episode)."""
+    """Exp 4 (paper reading): at the last episode, each teacher's mean trust over the free cells of its
+    own zone and of the other teacher's zone (maps + maze: trust maps are whole tables per episode)."""
     rows = []
-    for rid, episodes in store.runs(experiment="exp4", status="complete").select("run_id", "episodes").iter_rows():
+    for rid, episodes in _runs(store, experiment="exp4").select("run_id", "episodes").iter_rows():
         maze = store.maze(rid)
         free = ~maze["walls"]
         masks = [t["zone_mask"] & free for t in maze["teachers"]]
@@ -116,8 +134,10 @@ def q6_exp4_trust_in_own_vs_other_zone(store) -> pl.DataFrame:
 
 def q7_gate_firing_inside_vs_outside(store) -> pl.DataFrame:
     """Step level: how often the trust gate fires per step (replayed samples whose trust was
-    rewritten) and the mean trust the agent saw, inside vs outside teacher 0's zone, per experiment."""
-    return (store.steps(sort=False).filter(pl.col("n_teachers") > 0)
+    rewritten) and the mean trust the agent saw, inside vs outside teacher 0's zone, per experiment
+    of the paper (paper reading, a teacher who speaks: sparsity > 0)."""
+    ids = _runs(store, experiment=list(PAPER_PRESETS)).filter(pl.col("sparsity") > 0)["run_id"].to_list()
+    return (store.steps(ids, sort=False)
             .group_by("experiment", pl.col("in_zone_t0").alias("in_zone")).agg(
                 pl.len().alias("steps"), pl.col("trust_updates_t0").cast(pl.Float64).mean().alias("gate_fires_per_step"),
                 pl.col("trust_t0").mean().alias("mean_trust_seen"),
@@ -126,9 +146,9 @@ def q7_gate_firing_inside_vs_outside(store) -> pl.DataFrame:
 
 
 def q8_trust_map_animation(store, experiment: str = "exp3") -> pl.DataFrame:
-    """Trust map over the run for one run (the frames an animation shows): frames, shape, and the
-    mean trust on the optimal path at the first, middle and last frame."""
-    runs = store.runs(experiment=experiment, status="complete")
+    """Trust map over the run for one run (paper reading; the frames an animation shows): frames,
+    shape, and the mean trust on the optimal path at the first, middle and last frame."""
+    runs = _runs(store, experiment=experiment).sort("path")
     if not runs.height:
         return pl.DataFrame()
     rid = runs["run_id"][0]

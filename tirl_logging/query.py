@@ -27,6 +27,7 @@ result that does not fit is a one-line error naming the limit.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 
@@ -49,7 +50,7 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
                "set memory_limit = '8GB';")
 # A plain scan of maps (an ASOF join per run) is answered in slices of about this many dense rows.
 SLICE_ROWS = 2_000_000
-CATALOG = "_catalog"
+CATALOG = QS.CATALOG
 
 
 def _catalog_frame(store: Store, entries) -> pl.DataFrame:
@@ -63,15 +64,18 @@ def _catalog_frame(store: Store, entries) -> pl.DataFrame:
                 store._check_parquet(path, e.run_id, table, e.grid, e.n_teachers)
                 files[table] = str(path)
         maze = e.path / L.MAZE
+        maze = maze if maze.is_file() and L.inside(store.root, maze) else None
         size, n_rows, n_cols, n_actions = e.grid
         key = e.manifest.get("key") or {}
         rows.append({"index": i, **{c.name: key.get(c.name) for c in S.KEY_COLUMNS}, **labels_of(e.manifest),
                      "episodes": int(e.manifest.get("episodes") or 0), "size": size, "n_cells": n_rows * n_cols,
                      "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": str(maze) if maze.is_file() and L.inside(store.root, maze) else None})
+                     "maze_file": str(maze) if maze else None,
+                     "maze_key": hashlib.blake2b(L.read_in_store(store.root, maze, L.MAZE_MAX_BYTES)).hexdigest()
+                     if maze else None})
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
-              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String}
+              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "maze_key": pl.String}
     return pl.DataFrame(rows, schema=schema)
 
 
@@ -96,7 +100,7 @@ def catalog(con) -> list[QV.CatalogRun]:
     """The connection's complete runs (its ``_catalog`` table), in scan order."""
     frame = con.sql(f"select * from {CATALOG} order by index").pl()
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
-                          r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"],
+                          r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
                           {c.name: r[c.name] for c in QV.RUN_COLUMNS})
             for r in frame.iter_rows(named=True)]
 
@@ -142,19 +146,11 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
 
 # ----------------------------------------------------------------------------- one statement's views
 
-def _pruned(con, use: QS.ViewUse, everything: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
-    """The runs a view's references can touch (every run when one of them is not pruned)."""
-    import duckdb
-    if not use.conditions or any(not conds for conds in use.conditions):
+def _pruned(use: QS.ViewUse, everything: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
+    """The runs a view's references may read (every run unless the scope narrowed them)."""
+    if use.run_ids is None or use.run_ids is QS.ALL:
         return everything
-    keep: set[int] = set()
-    try:
-        for conds in use.conditions:
-            where = " and ".join(f"({c})" for c in conds)
-            keep |= {r[0] for r in con.execute(f"select index from {CATALOG} where {where}").fetchall()}
-    except duckdb.Error:  # the statement's own run reports the error, on the views over every run
-        return everything
-    return [r for r in everything if r.index in keep]
+    return [r for r in everything if r.run_id in use.run_ids]
 
 
 def _inner(view: str, use: QS.ViewUse, lo_hi: tuple[int, int] | None = None) -> dict:
@@ -186,7 +182,7 @@ def scoped(con, sql: str, *, count_only: bool = False) -> tuple[str, QS.Scope | 
     n_all = max((r.n_teachers for r in everything), default=0)
     for view, name in scope.views.items():
         use = scope.uses[view]
-        create_views(con, _pruned(con, use, everything), n_all, {view: name}, next_state=scope.next_state,
+        create_views(con, _pruned(use, everything), n_all, {view: name}, next_state=scope.next_state,
                      inner={view: _inner(view, use)})
     return scope.sql, scope, everything
 
@@ -213,14 +209,18 @@ def _slices(runs: list[QV.CatalogRun]):
         yield batch, None
 
 
-def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int):
+def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int, deadline: float | None = None):
     """The first ``rows`` rows of a plain scan of maps (``scope.simple``), a slice at a time: any
-    rows of such a scan are its answer, and one slice is a small ASOF join."""
+    rows of such a scan are its answer, and one slice is a small ASOF join. Past ``deadline``
+    (``time.monotonic``) it stops between slices as an interrupted query would."""
+    import time
+
+    import duckdb
     import pyarrow as pa
     view, limit, offset = scope.simple
     name = scope.views[view]
     use = scope.uses[view]
-    runs = _pruned(con, use, everything)
+    runs = _pruned(use, everything)
     n_all = max((r.n_teachers for r in everything), default=0)
     want = offset + rows
     parts, got = [], 0
@@ -228,6 +228,8 @@ def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int):
     columns = base.columns
     unlimited = QS.without_limit(con, scope.sql)
     for batch, lo_hi in _slices(runs):
+        if deadline is not None and time.monotonic() > deadline:
+            raise duckdb.InterruptException("INTERRUPT Error: Interrupted!")
         create_views(con, batch, n_all, {view: name}, inner={view: _inner(view, use, lo_hi)})
         part = con.sql(unlimited).limit(want - got).to_arrow_table()
         parts.append(part)
@@ -239,21 +241,18 @@ def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int):
     return table.slice(offset, rows).rename_columns(columns)
 
 
-def statement(con, sql: str, title: str = "", *, rows: int | None = None):
+def statement(con, sql: str, *, rows: int | None = None, deadline: float | None = None):
     """One statement run on its own views: a relation (None for a statement without a result). A
     plain scan of maps with a LIMIT (or ``rows``: the caller wants at most that many) is answered
-    slice by slice and comes back materialized."""
-    import duckdb
-    try:
-        text, scope, everything = scoped(con, sql)
-        if scope is not None and scope.simple is not None and scope.simple[0] == "maps":
-            limit = scope.simple[1]
-            cap = limit if rows is None else (rows if limit is None else min(limit, rows))
-            if cap is not None:
-                return con.from_arrow(sliced(con, scope, everything, cap))
-        return con.sql(text)
-    except duckdb.Error as exc:
-        raise sql_error(title, exc) from None
+    slice by slice and comes back materialized (``deadline``: see ``sliced``). DuckDB's errors are
+    raised as they are (``relations`` makes them one line)."""
+    text, scope, everything = scoped(con, sql)
+    if scope is not None and scope.simple is not None and scope.simple[0] == "maps":
+        limit = scope.simple[1]
+        cap = limit if rows is None else (rows if limit is None else min(limit, rows))
+        if cap is not None:
+            return con.from_arrow(sliced(con, scope, everything, cap, deadline))
+    return con.sql(text)
 
 
 # ----------------------------------------------------------------------------- SQL text
@@ -315,12 +314,24 @@ def sql_error(title: str, exc: BaseException) -> StoreError:
     return StoreError(f"{where}: {first}")
 
 
+def row_count(con, sql: str) -> int:
+    """How many rows ``sql`` (one SELECT) gives, without reading what the count does not need (its
+    star does not bring back the next_state window). DuckDB's errors are raised as they are."""
+    text, _, _ = scoped(con, f"select count(*) from ({sql}\n)", count_only=True)
+    return int(con.execute(text).fetchall()[0][0])
+
+
 def relations(con, text: str):
     """(title, relation or None) for every statement of ``text``, executed in order, each on views
     over the runs it can touch (``statement``); DuckDB errors (here or when the caller fetches, see
     ``fetch``) become one-line StoreErrors."""
+    import duckdb
     for title, sql in split_statements(text):
-        yield title, statement(con, sql, title)
+        try:
+            rel = statement(con, sql)
+        except duckdb.Error as exc:
+            raise sql_error(title, exc) from None
+        yield title, rel
 
 
 def fetch(title: str, fn, *args):

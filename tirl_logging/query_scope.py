@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from .query_views import RUN_COLUMNS
 
 SCOPED_VIEWS = ("steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
+RUNS, CATALOG = "runs", "_catalog"   # the tables of every run folder and of the complete runs (query.connect)
 # Per view: the run columns its rows carry (conditions on them prune runs).
 RUN_NAMES = {view: {c.name for c in RUN_COLUMNS} for view in SCOPED_VIEWS} | {
     "cells": {"run_id"}, "zone_cells": {"run_id"}}
@@ -38,13 +39,15 @@ _MIRROR = {"COMPARE_GREATERTHAN": "COMPARE_LESSTHAN", "COMPARE_GREATERTHANOREQUA
 _VIEW_IDS = itertools.count(1)
 
 
+ALL = frozenset({"*"})   # ViewUse.run_ids: every run
+
+
 @dataclass
 class ViewUse:
     """What a statement asks of one store view."""
 
     refs: int = 0
-    prunable: int = 0                              # references whose rows may be pruned
-    conditions: list = field(default_factory=list)  # per prunable reference: its run conditions (SQL)
+    run_ids: frozenset | None = None                # the runs its references may read (ALL: every run)
     inner: list = field(default_factory=list)       # the one reference's (columns, SQL) on INNER_NAMES
     episode_bound: int | None = None                # the one reference's upper bound on episode
 
@@ -247,6 +250,60 @@ def _needs_next_state(tree: dict, count_only: bool) -> bool:
                or (n.get("type") == "SET_OPERATION_NODE" and not n.get("setop_all")) for n in nodes)
 
 
+def _runs_ref(ref: dict, shadowed: set[str]) -> bool:
+    """A FROM entry naming the ``runs`` table (its conditions restrict the runs joined to it)."""
+    return (ref.get("type") == "BASE_TABLE" and not ref.get("catalog_name") and ref.get("schema_name", "") in ("", "main")
+            and ref.get("table_name", "").lower() == RUNS and RUNS not in shadowed)
+
+
+def _same_run(cond: dict) -> tuple[str, str] | None:
+    """The two tables of ``a.run_id = b.run_id``."""
+    if cond.get("type") != "COMPARE_EQUAL":
+        return None
+    sides = [cond.get("left", {}), cond.get("right", {})]
+    if all(s.get("class") == "COLUMN_REF" and len(s["column_names"]) >= 2 and s["column_names"][-1].lower() == "run_id"
+           for s in sides):
+        return sides[0]["column_names"][-2].lower(), sides[1]["column_names"][-2].lower()
+    return None
+
+
+def _links(ref: dict | None, where: dict | None, names: dict[str, dict]) -> list[tuple[int, int]]:
+    """Pairs of FROM entries (ids) whose rows join on equal run ids: USING (run_id), or
+    ``a.run_id = b.run_id`` in an ON or the WHERE clause."""
+    pairs = []
+    def by_name(cond):
+        both = _same_run(cond)
+        if both and both[0] in names and both[1] in names:
+            pairs.append((id(names[both[0]]), id(names[both[1]])))
+    def walk(node):
+        if not node or node.get("type") != "JOIN":
+            return
+        walk(node.get("left"))
+        walk(node.get("right"))
+        if "run_id" in [c.lower() for c in node.get("using_columns") or []]:
+            pairs.extend((id(a), id(b)) for a, _ in _from_entries(node.get("left"))
+                         for b, _ in _from_entries(node.get("right")))
+        for cond in _conjuncts(node.get("condition")):
+            by_name(cond)
+    walk(ref)
+    for cond in _conjuncts(where):
+        by_name(cond)
+    return pairs
+
+
+def _run_set(con, table: str, conds: list[str]) -> frozenset | None:
+    """The run ids of ``table`` (the catalog or runs) that satisfy every condition; None: all of them
+    (no condition, or DuckDB refuses one: the statement's own run reports that)."""
+    import duckdb
+    if not conds:
+        return None
+    try:
+        rows = con.execute(f"select run_id from {table} where " + " and ".join(f"({c})" for c in conds)).fetchall()
+    except duckdb.Error:
+        return None
+    return frozenset(r[0] for r in rows)
+
+
 def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     """The scope of one statement, or None when it is no SELECT or names no store view."""
     tree = parse(con, sql)
@@ -260,39 +317,60 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     uses: dict[str, ViewUse] = {}
     for ref in refs:
         uses.setdefault(_store_ref(ref, shadowed), ViewUse()).refs += 1
+    sets: dict[int, frozenset | None] = {}      # per store reference: the run ids it may read (None: all)
     for node in _nodes(tree):
         if node.get("type") != "SELECT_NODE":
             continue
         entries = list(_from_entries(node.get("from_table")))
         names = {_entry_name(e): e for e, _ in entries}
         alone = len(entries) == 1
+        own: dict[int, frozenset | None] = {}
+        padded_ids = {id(e) for e, padded in entries if padded}
         for entry, padded in entries:
             view = _store_ref(entry, shadowed)
-            if view is None or padded:
+            if view is None and not _runs_ref(entry, shadowed):
                 continue
-            use, mine = uses[view], _entry_name(entry)
-            use.prunable += 1
+            mine, allowed = _entry_name(entry), RUN_NAMES.get(view) if view else None
             run_conds, inner, bound = [], [], None
             for cond in _conjuncts(node.get("where_clause")):
                 cols = _columns(cond)
-                if not cols or not _plain(cond, volatile):
+                if padded or not cols or not _plain(cond, volatile):
                     continue
-                if not all((len(c) == 1 and alone) or (len(c) >= 2 and c[-2] == mine and c[-2] in names) for c in cols):
+                if not all((len(c) == 1 and alone) or (len(c) >= 2 and c[-2] == mine) for c in cols):
                     continue
                 bare = {c[-1] for c in cols}
-                if bare <= RUN_NAMES[view]:
+                if allowed is None or bare <= allowed:
                     run_conds.append(text(_unqualified(cond)))
                 elif bare <= INNER_NAMES.get(view, set()):
                     inner.append((frozenset(bare), text(_unqualified(cond))))
                     if bare == {"episode"}:
                         found = _episode_bound(cond)
                         bound = found if bound is None or (found is not None and found < bound) else bound
-            use.conditions.append(run_conds)
-            if use.refs == 1:
-                use.inner, use.episode_bound = inner, bound
-    for use in uses.values():
-        if use.prunable < use.refs:  # a reference that may not be pruned reads every run
-            use.conditions = []
+            own[id(entry)] = _run_set(con, CATALOG if view else RUNS, run_conds)
+            if view and uses[view].refs == 1:
+                uses[view].inner, uses[view].episode_bound = inner, bound
+        # Rows that must match a row of another entry on run_id can only be of that entry's runs
+        # (not when the other is null-padded: then a row may match nothing and still be a result).
+        links = [(a, b) for a, b in _links(node.get("from_table"), node.get("where_clause"), names)
+                 if a in own and b in own]
+        changed = True
+        while changed:
+            changed = False
+            for a, b in links + [(b, a) for a, b in links]:
+                if b in padded_ids or own[b] is None:
+                    continue
+                narrowed = own[b] if own[a] is None else own[a] & own[b]
+                if narrowed != own[a]:
+                    own[a], changed = narrowed, True
+        for entry, _ in entries:
+            if _store_ref(entry, shadowed):
+                sets[id(entry)] = own.get(id(entry))
+    for ref in refs:
+        use, found = uses[_store_ref(ref, shadowed)], sets.get(id(ref))
+        if found is None or use.run_ids is ALL:
+            use.run_ids = ALL
+        else:
+            use.run_ids = found if use.run_ids is None else use.run_ids | found
     node = tree["statements"][0]["node"]
     simple = _simple(node, shadowed, _functions(con, "aggregate")) if len(refs) == 1 else None
     n = next(_VIEW_IDS)

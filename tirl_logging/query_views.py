@@ -73,6 +73,7 @@ class CatalogRun:
     n_actions: int
     files: dict             # table name -> path, or None when the run has no such file
     maze: str | None        # maze.json path
+    maze_key: str | None    # a digest of its bytes: runs of one condition share one document
     values: dict            # RUN_COLUMNS values
 
 
@@ -187,41 +188,62 @@ def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str |
          and c.a = g.a and c.episode <= g.episode"""
 
 
-def _mazes_sql(runs: list[CatalogRun]) -> str:
+def _mazes(runs: list[CatalogRun]) -> tuple[str, str] | None:
+    """(the distinct maze documents of ``runs`` as rows, the run -> document map as VALUES): runs of
+    one condition share their document (same bytes, ``CatalogRun.maze_key``), read once."""
     with_maze = [r for r in runs if r.maze]
-    files = ", ".join(f"({literal(r.run_id)}, {literal(r.maze)})" for r in with_maze)
+    if not with_maze:
+        return None
+    first: dict[str, str] = {}
+    for r in with_maze:
+        first.setdefault(r.maze_key, r.maze)
+    docs = list(first)
     columns = ("{'size': 'INTEGER', 'shape': 'INTEGER[]', 'walls': 'VARCHAR[]', 'optimal_path': 'INTEGER[][]', "
                "'teachers': 'STRUCT(\"index\" INTEGER, name VARCHAR, zone_mask VARCHAR[])[]'}")
+    paths = ", ".join(f"({i}, {literal(first[key])})" for i, key in enumerate(docs))
     # The maze is size x size; a gym env's document says its grid (rows, cols) in "shape".
-    return f"""
-        select f.run_id, coalesce(m.shape[1], m.size) as n_rows, coalesce(m.shape[2], m.size) as n_cols,
+    mazes = f"""
+        select f.doc, coalesce(m.shape[1], m.size) as n_rows, coalesce(m.shape[2], m.size) as n_cols,
                m.walls, m.optimal_path, m.teachers
-        from read_json({file_list([r.maze for r in with_maze])}, columns = {columns}, filename = true) m
-        join (values {files}) f(run_id, path) on m.filename = f.path"""
+        from read_json({file_list([first[key] for key in docs])}, columns = {columns}, filename = true) m
+        join (values {paths}) f(doc, path) on m.filename = f.path"""
+    index = {key: i for i, key in enumerate(docs)}
+    owners = ", ".join(f"({literal(r.run_id)}, {index[r.maze_key]})" for r in with_maze)
+    return mazes, f"(values {owners}) k(run_id, doc)"
 
 
 def cells_sql(runs: list[CatalogRun]) -> str:
     """run_id, cell, row, col, wall, on_optimal_path: every cell of each run's maze.json."""
-    if not any(r.maze for r in runs):
+    mazes = _mazes(runs)
+    if mazes is None:
         return ("select cast(null as VARCHAR) as run_id, 0 as cell, 0 as \"row\", 0 as col, false as wall, "
                 "false as on_optimal_path where false")
+    docs, owners = mazes
     return f"""
-        select run_id, cell, cell // n_cols as "row", cell % n_cols as col,
-               substr(walls[cell // n_cols + 1], cell % n_cols + 1, 1) = '#' as wall,
-               list_contains(optimal_path, [cell // n_cols, cell % n_cols]) as on_optimal_path
-        from (select run_id, n_cols, optimal_path, walls, unnest(range(n_rows * n_cols)) as cell
-              from ({_mazes_sql(runs)}))"""
+        select k.run_id, g.cell, g."row", g.col, g.wall, g.on_optimal_path
+        from {owners}
+        join (select d.doc, d.cell, d.cell // d.n_cols as "row", d.cell % d.n_cols as col,
+                     substr(d.walls[d.cell // d.n_cols + 1], d.cell % d.n_cols + 1, 1) = '#' as wall,
+                     p.cell is not null as on_optimal_path
+              from (select doc, n_cols, walls, unnest(range(n_rows * n_cols)) as cell from ({docs})) d
+              left join (select distinct doc, p[1] * n_cols + p[2] as cell
+                         from (select doc, n_cols, unnest(optimal_path) as p from ({docs}))) p
+                on p.doc = d.doc and p.cell = d.cell) g on g.doc = k.doc"""
 
 
 def zone_cells_sql(runs: list[CatalogRun]) -> str:
     """run_id, teacher, name, cell, row, col: the cells inside teacher k's zones (maze.json)."""
-    if not any(r.maze for r in runs):
+    mazes = _mazes(runs)
+    if mazes is None:
         return ("select cast(null as VARCHAR) as run_id, 0 as teacher, cast(null as VARCHAR) as name, 0 as cell, "
                 "0 as \"row\", 0 as col where false")
+    docs, owners = mazes
     return f"""
-        select run_id, teacher, name, "row" * n_cols + col as cell, "row", col
-        from (select run_id, n_cols, teacher, name, "row", unnest(range(n_cols)) as col, mask
-              from (select run_id, n_cols, t."index" as teacher, t.name as name,
-                           unnest(range(len(t.zone_mask))) as "row", unnest(t.zone_mask) as mask
-                    from (select run_id, n_cols, unnest(teachers) as t from ({_mazes_sql(runs)}))))
-        where substr(mask, col + 1, 1) = 'z'"""
+        select k.run_id, z.teacher, z.name, z.cell, z."row", z.col
+        from {owners}
+        join (select doc, teacher, name, "row" * n_cols + col as cell, "row", col
+              from (select doc, n_cols, teacher, name, "row", unnest(range(n_cols)) as col, mask
+                    from (select doc, n_cols, t."index" as teacher, t.name as name,
+                                 unnest(range(len(t.zone_mask))) as "row", unnest(t.zone_mask) as mask
+                          from (select doc, n_cols, unnest(teachers) as t from ({docs}))))
+              where substr(mask, col + 1, 1) = 'z') z on z.doc = k.doc"""

@@ -52,7 +52,11 @@ except sql.QueryError as exc:
     st.error(f"SQL: {exc}", icon=":material/error:")
     st.stop()
 
-st.caption(f"{result.height:,} row(s){f' shown (the first {sql.MAX_ROWS:,}; downloads have up to {sql.MAX_DOWNLOAD_ROWS:,})' if cut else ''}.")
+total = None
+if cut:
+    with st.spinner("counting the whole result…"):
+        total = sql.count_rows(k.root, text, signature=k.signature, store=data.store(k.root))
+st.caption(sql.shown_rows(result.height, total, cut))
 st.dataframe(result, hide_index=True, width="stretch", key="query_result")
 
 
