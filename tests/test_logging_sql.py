@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -265,3 +266,144 @@ def test_a_version_1_run_is_listed_incompatible_with_a_hint_and_never_read(small
     assert not store.is_complete(old_id, "exp3")  # a resumed sweep redoes it
     assert main(["runs", "--out", str(root)]) == 0
     assert "incompatible" in capsys.readouterr().out
+
+
+# ----------------------------------------------------------------------------- scale: scopes, labels, limits
+
+def _sorted(frame: pl.DataFrame) -> pl.DataFrame:
+    return frame.sort(frame.columns, nulls_last=True)
+
+
+def _everywhere(con, sql: str) -> pl.DataFrame:
+    """``sql`` on the connection's views over every run (no scope)."""
+    return con.sql(sql).pl()
+
+
+@pytest.mark.parametrize("sql", [
+    "select * from steps where run_id = '{exp3}'",
+    "select * from steps where run_id = '{exp3}' and episode between 2 and 4",          # below the window
+    "select run_id, global_step, next_state from steps where experiment = 'exp2' and sparsity = 0.3",
+    "select * from episodes where seed = 1 and experiment in ('exp1', 'exp4')",
+    "select * from episodes where (experiment = 'exp1' or seed = 1) and variant = 'paper'",
+    "select e.run_id, e.episode, e.length from episodes e join runs r using (run_id) where r.\"agent.tau\" = 2.5 "
+    "and r.experiment = 'exp3'",
+    "select s.run_id, s.episode, s.state, s.next_state from steps s, runs r where s.run_id = r.run_id "
+    "and r.seed = 0 and s.episode = 1",
+    "select r.run_id, count(s.run_id) as n from runs r left join steps s on s.run_id = r.run_id "
+    "and s.episode = 0 where r.experiment = 'exp4' group by 1",
+    "select s.run_id, count(*) as n from steps s left join runs r on r.run_id = s.run_id and r.seed = 0 "
+    "where r.run_id is null group by 1",                                                 # null-padded: not pruned
+    "select * from maps where run_id = '{exp4}' and map = 'trust' and teacher = 1 and episode = 3",
+    "select episode, cell, action, value from maps where run_id = '{exp4}' and map = 'h' and episode <= 2 "
+    "and cell < 30",
+    "select * from map_changes where experiment = 'exp4' and cell = 5",
+    "select * from episode_teachers where experiment = 'exp4' and teacher = 1",
+    "select * from cells where run_id = '{exp3}' and on_optimal_path",
+    "select z.* from zone_cells z join runs r using (run_id) where r.experiment = 'exp2'",
+    "with steps as (select 1 as run_id) select * from steps",                            # a CTE is not the view
+])
+def test_a_scoped_statement_answers_as_the_views_over_every_run(small_store, sql):
+    """Pushdown correctness: the statement on views narrowed to the runs its filters touch (and its
+    episode and map conditions applied in the scans) gives exactly the rows of the views over
+    every run."""
+    con = Q.connect(small_store.root)
+    sql = sql.format(exp3=small_store.by_preset["exp3"][0], exp4=small_store.by_preset["exp4"][0])
+    (_, got), = Q.run_sql(con, sql)
+    want = _everywhere(con, sql)
+    assert got.height == want.height and got.height > 0, sql
+    assert _sorted(got).equals(_sorted(want)), sql
+
+
+def test_the_scope_reads_only_the_runs_a_statement_names(small_store):
+    from tirl_logging import query_scope as QS
+    con = Q.connect(small_store.root)
+    exp3 = set(small_store.by_preset["exp3"])
+    def runs(sql, view="steps"):
+        use = QS.scope(con, sql).uses[view]   # (the runs table also lists runs that are no result)
+        return "all" if use.run_ids is QS.ALL else set(use.run_ids) & set(small_store.complete)
+    assert runs("select * from steps where experiment = 'exp3'") == exp3
+    assert runs("select * from steps s join runs r using (run_id) where r.experiment = 'exp3'") == exp3
+    seed0 = {r for r, cfg in small_store.complete.items() if cfg.seed == 0}
+    assert runs("select * from steps where experiment = 'exp3' or seed = 0") == exp3 | seed0   # DuckDB's own OR
+    assert runs("select * from steps where experiment = 'exp3' or trust_t0 < 0.5") == "all"  # a step column in it
+    assert runs("select * from runs r left join steps s using (run_id) where r.experiment = 'exp3'") == exp3
+    assert runs("select * from steps s left join runs r using (run_id) where r.experiment = 'exp3'") == "all"
+    assert runs("select * from steps where sparsity = 0.3") == set(
+        r for r, cfg in small_store.complete.items() if cfg.teachers and cfg.teachers[0].sparsity == 0.3)
+    assert runs("select * from steps where run_id = 'nowhere'") == set()
+    assert runs("select * from maps where variant = 'paper' and n_teachers = 2", "maps") == set(
+        small_store.by_preset["exp4"])
+    # a view without rows keeps its columns and types
+    (_, empty), = Q.run_sql(con, "select * from steps where run_id = 'nowhere'")
+    (_, some), = Q.run_sql(con, "select * from steps limit 1")
+    assert empty.height == 0 and empty.schema == some.schema
+
+
+@pytest.mark.parametrize("view", ["steps", "episodes", "maps", "map_changes", "episode_teachers", "cells",
+                                  "zone_cells"])
+def test_a_limit_gives_rows_of_the_whole_view(small_store, view):
+    """LIMIT reaches the scan (maps: answered a slice of runs and episodes at a time), and what it
+    gives are rows of the view over every run."""
+    con = Q.connect(small_store.root)
+    (_, got), = Q.run_sql(con, f"select * from {view} limit 25")
+    (_, offset), = Q.run_sql(con, f"select * from {view} limit 5 offset 3")
+    whole = _everywhere(con, f"select * from {view}")
+    assert got.height == 25 and offset.height == 5
+    for part in (got, offset):
+        assert part.join(whole, on=part.columns, how="anti", nulls_equal=True).height == 0, view
+    (_, filtered), = Q.run_sql(con, f"select * from {view} where run_id = '{small_store.by_preset['exp4'][1]}' "
+                                    "limit 7")
+    assert filtered.height == 7 and filtered["run_id"].unique().to_list() == [small_store.by_preset["exp4"][1]]
+
+
+def test_the_views_carry_the_run_labels_researchers_group_by(small_store, tmp_path):
+    """variant (records.variant_of), teacher_setup, error_model, maze_size in every view; a person's
+    measured sparsities for the run they taught, null for simulated teachers."""
+    from tirl.teach_cli import store_session
+    from tirl_core.engine.teach_session import TeachSession, teaching_config
+    from tirl_core.spec.signal_log import FEEDBACK, INSTRUCTION
+    root = tmp_path / "runs"
+    for rid in (small_store.by_preset["exp2"][0], small_store.by_preset["none"][0]):
+        exp = small_store.complete[rid].experiment
+        shutil.copytree(small_store.root / exp / rid, root / exp / rid)
+    live = TeachSession(teaching_config("exp1", ["maze.size=8"]), seed=3)
+    for r in range(30):
+        ev = [{"kind": INSTRUCTION, "value": 1, "shown": live.last_step, "t": 0}] if r % 3 == 0 else []
+        if r % 5 == 1:
+            ev.append({"kind": FEEDBACK, "value": 1, "shown": live.last_step, "t": 0})
+        live.advance(ev, 2)
+    live.stop()
+    store_session(root, live)
+    teaching = tirl_logging.open_store(root).manifest(live.run_id)["teaching"]
+    con = Q.connect(root)
+    labels = ["variant", "teacher_setup", "error_model", "maze_size", "measured_sparsity",
+              "measured_instruction_sparsity", "measured_feedback_sparsity"]
+    for view in ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers"):
+        (_, frame), = Q.run_sql(con, f"select distinct run_id, {', '.join(labels)} from {view}")
+        rows = {r["run_id"]: r for r in frame.iter_rows(named=True)}
+        assert rows[small_store.by_preset["exp2"][0]]["variant"] == "paper", view
+        assert rows[small_store.by_preset["exp2"][0]]["measured_sparsity"] is None, view
+        assert rows[small_store.by_preset["exp2"][0]]["maze_size"] == 12, view
+        person = rows[live.run_id]
+        assert person["teacher_setup"] == "human" and person["maze_size"] == 8, view
+        assert person["measured_sparsity"] == teaching["sparsity"] > 0, view
+        assert person["measured_instruction_sparsity"] == teaching["instruction_sparsity"], view
+        assert person["measured_feedback_sparsity"] == teaching["feedback_sparsity"], view
+        if view not in ("maps", "map_changes", "episode_teachers"):   # the baseline has no maps of a teacher
+            assert rows[small_store.by_preset["none"][0]]["variant"] == "no-teacher", view
+
+
+def test_a_result_that_does_not_fit_is_one_line_naming_the_limit(small_store, tmp_path, monkeypatch, capsys):
+    con = Q.connect(small_store.root, memory_limit="16MB")
+    with pytest.raises(tirl_logging.StoreError) as err:
+        Q.run_sql(con, "select * from steps order by trust_t0, global_step")
+    text = str(err.value)
+    assert "\n" not in text and "memory_limit" in text and "set memory_limit" in text, text
+    assert con.execute("select current_setting('temp_directory'), current_setting('threads')").fetchall() == \
+        [("", Q.QUERY_THREADS)]
+    monkeypatch.chdir(tmp_path)   # tirl query: the same caps, nothing spilled into the working folder
+    assert main(["query", "set memory_limit = '16MB'; select * from steps order by trust_t0, global_step",
+                 "--out", str(small_store.root)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(r"memory_limit \(1[56]\.\d MiB", err[0]) and err[0].startswith("tirl: error:"), err
+    assert not list(tmp_path.iterdir())

@@ -57,12 +57,10 @@ def _catalog_frame(store: Store, entries) -> pl.DataFrame:
     """One row per complete run: what the views need (files, grid, run columns), in scan order."""
     rows = []
     for i, e in enumerate(entries):
-        files = {}
-        for table, name in L.TABLE_FILES.items():
-            path = e.path / name
-            if path.is_file() and L.inside(store.root, path):
-                store._check_parquet(path, e.run_id, table, e.grid, e.n_teachers)
-                files[table] = str(path)
+        # Listing the store checked every table of a complete run (Store._verify: a Parquet file of
+        # this run, values in range): only those files go in.
+        files = {table: str(e.path / name) for table, name in L.TABLE_FILES.items()
+                 if (e.path / name).is_file() and L.inside(store.root, e.path / name)}
         maze = e.path / L.MAZE
         maze = maze if maze.is_file() and L.inside(store.root, maze) else None
         size, n_rows, n_cols, n_actions = e.grid

@@ -1,8 +1,8 @@
 """The SQL of the store's DuckDB views over a set of runs (``query`` puts them in a connection).
 
-Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call, so a LIMIT stops
-the scan early, a projection reads only its columns and a filter on a stored column skips row groups
-by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
+Every view reads its runs' files with one ``read_parquet`` call per column set (runs with the same
+number of teachers), so a LIMIT stops the scan early, a projection reads only its columns and a
+filter on a stored column skips row groups by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
 scan's ``file_index`` in a literal list (no join, and no row-by-row work beyond an array index).
 Derived columns are computed inside one scan in file order, never across the whole store:
 
@@ -106,6 +106,8 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
               where: str | None = None) -> str:
     """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
 
+    One scan per number of teachers (the runs of one count hold the same columns, so DuckDB reads
+    one file's schema to bind it, not every file's), their rows one after the other.
     ``next_state``: give it back with the window (else the stored, partial column: for statements
     that never read it); ``where``: a condition on the file's columns applied in the scan (below
     the window; only whole episodes may be cut, so only conditions on ``episode``)."""
@@ -113,23 +115,32 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
     with_files = [r for r in runs if r.files.get(table.name)]
     if not with_files:
         return empty_sql(cols)
-    n_here = max(r.n_teachers for r in with_files)
-    stored = {c.name for c in table.stored(n_here)}
-    derivable = {c.name for c in table.expanded(n_here)}
+    groups: dict[int, list[CatalogRun]] = {}
+    for r in with_files:
+        groups.setdefault(r.n_teachers if any(c.per_teacher for c in table.columns) else 0, []).append(r)
+    return " union all ".join(_scan_sql(table, group, n_k, cols, next_state, where)
+                              for n_k, group in sorted(groups.items()))
+
+
+def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: list[S.Column], next_state: bool,
+              where: str | None) -> str:
+    """One scan of runs that hold the same columns (``n_teachers`` teachers)."""
+    stored = {c.name for c in table.stored(n_teachers)}
+    derivable = {c.name for c in table.expanded(n_teachers)}
     exprs = []
     for c in cols:
-        if c.name in stored and (c.give_back is None or c.give_back is not S.NEXT_STATE):
+        if c.name in stored and c.give_back is not S.NEXT_STATE:
             exprs.append(f"t.{quote(c.name)}")
         elif c in RUN_COLUMNS:
-            exprs.append(_per_file(c, [r.values[c.name] for r in with_files]) + f" as {quote(c.name)}")
+            exprs.append(_per_file(c, [r.values[c.name] for r in runs]) + f" as {quote(c.name)}")
         elif c.give_back is S.NEXT_STATE:
             derived = "coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state"
             exprs.append(f"{derived} as {quote(c.name)}")
         elif c.give_back is not None and c.name in derivable:
             exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {quote(c.name)}")
-        else:   # a teacher no run of this set has
+        else:   # a teacher these runs do not have
             exprs.append(f"{_null(c)} as {quote(c.name)}")
-    source = f"read_parquet({file_list([r.files[table.name] for r in with_files])}, union_by_name = true) t"
+    source = f"read_parquet({file_list([r.files[table.name] for r in runs])}) t"
     return f"select {', '.join(exprs)} from {source}" + (f" where {where}" if where else "")
 
 
