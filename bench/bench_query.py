@@ -8,8 +8,9 @@
 
 Each query runs in a fresh process, as `tirl query` would: ``connect`` (list and check the store,
 build the views) then the statement, its result fetched as a polars DataFrame. Printed per query:
-the wall time of the statement and of connect, the process's CPU time and peak RSS (its
-``ru_maxrss``: the interpreter, polars and DuckDB included, ~150 MB before any query), the rows. A
+the wall and CPU time of the statement (all of DuckDB's threads: on a busy machine CPU time moves
+less than wall time), the wall time of connect, the process's peak RSS (its ``ru_maxrss``: the
+interpreter, polars, DuckDB and the store listing included, ~150 MB before any query), the rows. A
 process runs under an address-space cap (``--memory-cap``) and a timeout, in a temporary working
 folder that is removed after (DuckDB spills into ``<cwd>/.tmp`` when a connection lets it: the
 folder's size is printed). With ``--baseline``, the same queries also run on another version of
@@ -49,13 +50,16 @@ if module:
 else:
     from tirl_logging import query as Q
 out = {}
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 try:
     t = time.perf_counter()
     con = Q.connect(store)
     out["connect_s"] = time.perf_counter() - t
-    t = time.perf_counter()
+    t, c = time.perf_counter(), cpu()
     results = Q.run_sql(con, sql)
-    out["query_s"] = time.perf_counter() - t
+    out["query_s"], out["query_cpu_s"] = time.perf_counter() - t, cpu() - c
     out["rows"] = sum(r.height for _, r in results if r is not None)
     out["status"] = "ok"
 except BaseException as exc:  # noqa: BLE001 - reported, never raised: the parent prints one line
@@ -98,9 +102,9 @@ def run_one(store: str, sql: str, module: str, timeout: float, cap_gb: float) ->
 
 def cell(out: dict) -> str:
     if out["status"] != "ok":
-        return f"{'':>8} {'':>8} {'':>7} {'':>7} {'':>9}  {out['status']}"
+        return f"{'':>8} {'':>8} {'':>8} {'':>7} {'':>9}  {out['status']}"
     spill = f"  spilled {out['spilled_mb']:.0f} MB" if out["spilled_mb"] > 0.5 else ""
-    return (f"{out['query_s']:8.3f} {out['connect_s']:8.2f} {out['cpu_s']:7.2f} {out['rss_mb']:7.0f} "
+    return (f"{out['query_s']:8.3f} {out['query_cpu_s']:8.2f} {out['connect_s']:8.2f} {out['rss_mb']:7.0f} "
             f"{out['rows']:9,}{spill}")
 
 
@@ -135,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     mine = [q for q in queries(store, QUESTIONS) if not args.only or args.only in q[0]]
     theirs = dict(queries(store, Path(args.baseline_sql)) if args.baseline_sql else mine)
     print(f"store {store}; {load()}; cap {args.memory_cap:g} GB, timeout {args.timeout:g} s")
-    head = f"{'query':28} {'query s':>8} {'conn. s':>8} {'cpu s':>7} {'RSS MB':>7} {'rows':>9}"
+    head = f"{'query':28} {'query s':>8} {'q. cpu s':>8} {'conn. s':>8} {'RSS MB':>7} {'rows':>9}"
     print(head + (f"   | baseline{'':20} | ratio (time, RSS)" if args.baseline else ""))
     for name, sql in mine:
         out = run_one(store, sql, "", args.timeout, args.memory_cap)

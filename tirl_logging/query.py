@@ -104,17 +104,19 @@ def catalog(con) -> list[QV.CatalogRun]:
 
 
 def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, str] | None = None, *,
-                 next_state: bool = True, inner: dict[str, dict] | None = None) -> None:
+                 next_state: bool = True, inner: dict[str, dict] | None = None, needed: set[str] | None = None) -> None:
     """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
-    ``inner``: per view, the conditions applied in its scans, see ``query_views``)."""
+    ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
+    can read; see ``query_views``)."""
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
     kind = "temp view" if any(n != v for v, n in names.items()) else "view"
-    sql = {"steps": lambda: QV.table_sql(S.STEPS, runs, n_all, next_state=next_state, **inner.get("steps", {})),
-           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all),
-           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all),
-           "maps": lambda: QV.maps_sql(runs, **inner.get("maps", {})),
-           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all),
+    sql = {"steps": lambda: QV.table_sql(S.STEPS, runs, n_all, next_state=next_state, needed=needed,
+                                         **inner.get("steps", {})),
+           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed),
+           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed),
+           "maps": lambda: QV.maps_sql(runs, needed=needed, **inner.get("maps", {})),
+           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed),
            "cells": lambda: QV.cells_sql(runs), "zone_cells": lambda: QV.zone_cells_sql(runs)}
     for view, name in names.items():
         con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")
@@ -170,87 +172,113 @@ def _inner(view: str, use: QS.ViewUse, lo_hi: tuple[int, int] | None = None) -> 
     return {"taken": join(taken), "changes": join(changes)}
 
 
-def scoped(con, sql: str, *, count_only: bool = False) -> tuple[str, QS.Scope | None, list]:
-    """``sql`` rewritten on views of its own over the runs it can touch (created here), its scope
-    and the catalog; ``sql`` itself when it is no SELECT over a store view."""
+def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> tuple[str, QS.Scope | None, list]:
+    """``sql`` rewritten on views of its own over the runs it can touch (created here unless
+    ``create`` is false: ``create_scope_views``), its scope and the catalog; ``sql`` itself when it
+    names no store view."""
     scope = QS.scope(con, sql, count_only=count_only)
     if scope is None:
         return sql, None, []
     everything = catalog(con)
+    if create:
+        create_scope_views(con, scope, everything)
+    return scope.sql, scope, everything
+
+
+def create_scope_views(con, scope: QS.Scope, everything: list[QV.CatalogRun]) -> None:
     n_all = max((r.n_teachers for r in everything), default=0)
     for view, name in scope.views.items():
         use = scope.uses[view]
         create_views(con, _pruned(use, everything), n_all, {view: name}, next_state=scope.next_state,
-                     inner={view: _inner(view, use)})
-    return scope.sql, scope, everything
+                     inner={view: _inner(view, use)}, needed=scope.columns)
 
 
-def _slices(runs: list[QV.CatalogRun]):
-    """(runs, episode range) slices of the maps view, growing: a first episode, then ever more."""
-    rows_per_episode = lambda r: r.n_cells * (1 + r.n_actions) * (r.n_teachers + 1)  # noqa: E731
-    budget = max(1, SLICE_ROWS // 64)
-    batch: list[QV.CatalogRun] = []
-    for r in runs:
-        per = max(1, rows_per_episode(r))
+def _slices(view: str, runs: list[QV.CatalogRun]):
+    """(runs, episode range or None) slices of a view, each about four times the one before: runs
+    (1, 4, 16...), and for maps (an ASOF join per slice) a first episode of the first run, then
+    more of its episodes, then runs, by their dense rows (cells x values x maps per episode)."""
+    if view != "maps":
+        at, size = 0, 1
+        while at < len(runs):
+            yield runs[at:at + size], None
+            at, size = at + size, size * 4
+        return
+    budget = SLICE_ROWS // 64
+    per_episode = lambda r: r.n_cells * (1 + r.n_actions) * (r.n_teachers + 1)  # noqa: E731
+    rest = list(runs)
+    if rest:
+        first = rest.pop(0)
+        episodes = max(first.episodes, 1)
         lo = 0
-        while lo < max(r.episodes, 1) and budget < per * max(r.episodes, 1) and not batch:
-            hi = min(max(r.episodes, 1), lo + max(1, budget // per))
-            yield [r], (lo, hi)
+        while lo < episodes:
+            hi = min(episodes, lo + max(1, budget // max(1, per_episode(first))))
+            yield [first], (lo, hi)
             lo, budget = hi, min(SLICE_ROWS, budget * 4)
-        if lo > 0:
-            continue
+    batch, rows = [], 0
+    for r in rest:
         batch.append(r)
-        if sum(rows_per_episode(b) * max(b.episodes, 1) for b in batch) >= budget:
+        rows += per_episode(r) * max(r.episodes, 1)
+        if rows >= budget:
             yield batch, None
-            batch, budget = [], min(SLICE_ROWS, budget * 4)
+            batch, rows, budget = [], 0, min(SLICE_ROWS, budget * 4)
     if batch:
         yield batch, None
 
 
 def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int, deadline: float | None = None):
-    """The first ``rows`` rows of a plain scan of maps (``scope.simple``), a slice at a time: any
-    rows of such a scan are its answer, and one slice is a small ASOF join. Past ``deadline``
+    """The first ``rows`` rows of a plain scan of one view (``scope.simple``), a slice of runs (and
+    of maps' episodes) at a time: any rows of such a scan are its answer, and a slice's view is
+    small (maps: a small ASOF join; every view: a few literals). Past ``deadline``
     (``time.monotonic``) it stops between slices as an interrupted query would."""
     import time
 
     import duckdb
     import pyarrow as pa
     view, limit, offset = scope.simple
-    name = scope.views[view]
-    use = scope.uses[view]
+    name, use = scope.views[view], scope.uses[view]
     runs = _pruned(use, everything)
     n_all = max((r.n_teachers for r in everything), default=0)
     want = offset + rows
-    parts, got = [], 0
-    base = con.sql(scope.sql)
-    columns = base.columns
     unlimited = QS.without_limit(con, scope.sql)
-    for batch, lo_hi in _slices(runs):
+    parts, got = [], 0
+    for batch, lo_hi in _slices(view, runs):
         if deadline is not None and time.monotonic() > deadline:
             raise duckdb.InterruptException("INTERRUPT Error: Interrupted!")
-        create_views(con, batch, n_all, {view: name}, inner={view: _inner(view, use, lo_hi)})
+        create_views(con, batch, n_all, {view: name}, next_state=scope.next_state,
+                     inner={view: _inner(view, use, lo_hi)}, needed=scope.columns)
         part = con.sql(unlimited).limit(want - got).to_arrow_table()
         parts.append(part)
         got += part.num_rows
         if got >= want:
             break
-    create_views(con, runs, n_all, {view: name}, inner={view: _inner(view, use)})
-    table = pa.concat_tables(parts) if parts else base.limit(0).to_arrow_table()
-    return table.slice(offset, rows).rename_columns(columns)
+    if not parts:   # no run to read: the view without rows
+        create_views(con, [], n_all, {view: name}, next_state=scope.next_state, needed=scope.columns)
+        parts.append(con.sql(unlimited).to_arrow_table())
+    return pa.concat_tables(parts).slice(offset, rows)
 
 
 def statement(con, sql: str, *, rows: int | None = None, deadline: float | None = None):
     """One statement run on its own views: a relation (None for a statement without a result). A
-    plain scan of maps with a LIMIT (or ``rows``: the caller wants at most that many) is answered
+    plain scan of one view with a LIMIT (or ``rows``: the caller wants at most that many) is answered
     slice by slice and comes back materialized (``deadline``: see ``sliced``). DuckDB's errors are
     raised as they are (``relations`` makes them one line)."""
-    text, scope, everything = scoped(con, sql)
-    if scope is not None and scope.simple is not None and scope.simple[0] == "maps":
+    text, scope, everything = scoped(con, sql, create=False)
+    if scope is None:
+        return con.sql(sql)
+    if scope.simple is not None:
         limit = scope.simple[1]
         cap = limit if rows is None else (rows if limit is None else min(limit, rows))
         if cap is not None:
             return con.from_arrow(sliced(con, scope, everything, cap, deadline))
+    create_scope_views(con, scope, everything)
     return con.sql(text)
+
+
+def row_count(con, sql: str) -> int:
+    """How many rows ``sql`` (one SELECT) gives, without reading what the count does not need (its
+    star does not bring back the next_state window). DuckDB's errors are raised as they are."""
+    text, _, _ = scoped(con, f"select count(*) from ({sql}\n)", count_only=True)
+    return int(con.execute(text).fetchall()[0][0])
 
 
 # ----------------------------------------------------------------------------- SQL text
@@ -310,13 +338,6 @@ def sql_error(title: str, exc: BaseException) -> StoreError:
         return StoreError(f"{where}: the query needs more memory than DuckDB's memory_limit ({limit}, no spilling "
                           f"to disk): {MEMORY_HINT}")
     return StoreError(f"{where}: {first}")
-
-
-def row_count(con, sql: str) -> int:
-    """How many rows ``sql`` (one SELECT) gives, without reading what the count does not need (its
-    star does not bring back the next_state window). DuckDB's errors are raised as they are."""
-    text, _, _ = scoped(con, f"select count(*) from ({sql}\n)", count_only=True)
-    return int(con.execute(text).fetchall()[0][0])
 
 
 def relations(con, text: str):

@@ -59,6 +59,7 @@ class Scope:
     uses: dict[str, ViewUse]
     next_state: bool                          # steps must give next_state back (window)
     simple: tuple[str, int | None, int] | None = None   # (view, LIMIT or None, OFFSET): a plain scan of one view
+    columns: set[str] | None = None           # every column name the statement can read (None: any)
 
 
 def parse(con, sql: str) -> dict | None:
@@ -304,6 +305,27 @@ def _run_set(con, table: str, conds: list[str]) -> frozenset | None:
     return frozenset(r[0] for r in rows)
 
 
+def _referenced(tree: dict) -> set[str] | None:
+    """The column names a statement can read: every name it writes (any table), or None when a *,
+    COLUMNS(...), a NATURAL join, a PIVOT or a table used as a value (``select s from steps s``)
+    can read columns it does not name."""
+    nodes = list(_nodes(tree))
+    if any(n.get("class") == "STAR" or n.get("type") in ("PIVOT", "UNPIVOT") or n.get("ref_type") == "NATURAL"
+           for n in nodes):
+        return None
+    tables = {(n.get("alias") or n.get("table_name") or "").lower() for n in nodes if "table_name" in n or
+              n.get("type") in ("SUBQUERY", "TABLE_FUNCTION")}
+    names = set()
+    for n in nodes:
+        if n.get("class") == "COLUMN_REF":
+            parts = [p.lower() for p in n["column_names"]]
+            if len(parts) == 1 and parts[0] in tables:
+                return None
+            names.add(parts[-1])
+        names.update(c.lower() for c in n.get("using_columns") or [])
+    return names
+
+
 def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     """The scope of one statement, or None when it is no SELECT or names no store view."""
     tree = parse(con, sql)
@@ -381,8 +403,9 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
         ref["table_name"], ref["schema_name"] = views[view], ""
         ref["qualified_name"] = {"path": [views[view]]}
     next_state = "steps" in uses and _needs_next_state(tree, count_only)
+    columns = _referenced(tree)
     rewritten = con.execute("select json_deserialize_sql(?)", [json.dumps(tree)]).fetchall()[0][0]
-    return Scope(rewritten, views, uses, next_state, simple)
+    return Scope(rewritten, views, uses, next_state, simple, columns)
 
 
 def without_limit(con, sql: str) -> str:

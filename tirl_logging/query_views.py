@@ -1,8 +1,8 @@
 """The SQL of the store's DuckDB views over a set of runs (``query`` puts them in a connection).
 
-Every view reads its runs' files with one ``read_parquet`` call per column set (runs with the same
-number of teachers), so a LIMIT stops the scan early, a projection reads only its columns and a
-filter on a stored column skips row groups by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
+Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call, so a LIMIT stops
+the scan early, a projection reads only its columns and a filter on a stored column skips row groups
+by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
 scan's ``file_index`` in a literal list (no join, and no row-by-row work beyond an array index).
 Derived columns are computed inside one scan in file order, never across the whole store:
 
@@ -103,48 +103,43 @@ def empty_sql(cols: list[S.Column]) -> str:
 
 
 def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state: bool = True,
-              where: str | None = None) -> str:
+              where: str | None = None, needed: set[str] | None = None) -> str:
     """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
 
-    One scan per number of teachers (the runs of one count hold the same columns, so DuckDB reads
-    one file's schema to bind it, not every file's), their rows one after the other.
+    One scan of every file (``union_by_name``: a run without teacher k reads nulls there): DuckDB
+    then counts rows from the files' metadata, which a union of scans would not.
     ``next_state``: give it back with the window (else the stored, partial column: for statements
     that never read it); ``where``: a condition on the file's columns applied in the scan (below
-    the window; only whole episodes may be cut, so only conditions on ``episode``)."""
+    the window; only whole episodes may be cut, so only conditions on ``episode``); ``needed``: the
+    run columns a statement can read (None: all), the others are typed nulls (a lookup list per
+    run column is most of a view's text over many runs)."""
     cols = columns(table, n_all)
     with_files = [r for r in runs if r.files.get(table.name)]
     if not with_files:
         return empty_sql(cols)
-    groups: dict[int, list[CatalogRun]] = {}
-    for r in with_files:
-        groups.setdefault(r.n_teachers if any(c.per_teacher for c in table.columns) else 0, []).append(r)
-    return " union all ".join(_scan_sql(table, group, n_k, cols, next_state, where)
-                              for n_k, group in sorted(groups.items()))
-
-
-def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: list[S.Column], next_state: bool,
-              where: str | None) -> str:
-    """One scan of runs that hold the same columns (``n_teachers`` teachers)."""
-    stored = {c.name for c in table.stored(n_teachers)}
-    derivable = {c.name for c in table.expanded(n_teachers)}
+    n_here = max(r.n_teachers for r in with_files)
+    stored = {c.name for c in table.stored(n_here)}
+    derivable = {c.name for c in table.expanded(n_here)}
     exprs = []
     for c in cols:
         if c.name in stored and c.give_back is not S.NEXT_STATE:
             exprs.append(f"t.{quote(c.name)}")
+        elif c in RUN_COLUMNS and needed is not None and c.name not in needed:
+            exprs.append(f"{_null(c)} as {quote(c.name)}")
         elif c in RUN_COLUMNS:
-            exprs.append(_per_file(c, [r.values[c.name] for r in runs]) + f" as {quote(c.name)}")
+            exprs.append(_per_file(c, [r.values[c.name] for r in with_files]) + f" as {quote(c.name)}")
         elif c.give_back is S.NEXT_STATE:
             derived = "coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state"
             exprs.append(f"{derived} as {quote(c.name)}")
         elif c.give_back is not None and c.name in derivable:
             exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {quote(c.name)}")
-        else:   # a teacher these runs do not have
+        else:   # a teacher no run of this set has
             exprs.append(f"{_null(c)} as {quote(c.name)}")
-    source = f"read_parquet({file_list([r.files[table.name] for r in runs])}) t"
+    source = f"read_parquet({file_list([r.files[table.name] for r in with_files])}, union_by_name = true) t"
     return f"select {', '.join(exprs)} from {source}" + (f" where {where}" if where else "")
 
 
-def episode_teachers_sql(runs: list[CatalogRun], n_all: int) -> str:
+def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None) -> str:
     """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``."""
     per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
     lead = [c.name for c in RUN_COLUMNS] + ["episode"]
@@ -158,18 +153,20 @@ def episode_teachers_sql(runs: list[CatalogRun], n_all: int) -> str:
         else:  # no run has a teacher: typed, empty
             cols += [f"{_null(c)} as {n}" for c, n in zip(per_teacher, names)]
             where = "where false"
-        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all)}) e {where}")
+        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed)}) e {where}")
     return " union all ".join(parts)
 
 
 MAPS_OUT = ("episode", "map", "teacher", "size", "cell", "row", "col", "action", "value")
 
 
-def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str | None = None) -> str:
+def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str | None = None,
+             needed: set[str] | None = None) -> str:
     """Every map per cell (and action) at every episode it was taken at (the episodes with a cell-0
     row), the value of the latest change row at or before it. ``taken``: a condition on the change
     rows that picks the episodes (and maps) shown; ``changes``: one on the change rows read (an
-    episode upper bound, the same maps): both cut rows in the scan, so row groups are skipped."""
+    episode upper bound, the same maps): both cut rows in the scan, so row groups are skipped.
+    ``needed``: as for ``table_sql``."""
     with_files = [r for r in runs if r.files.get("maps")]
     cols = [c for c in RUN_COLUMNS] + [c for c in S.MAPS.columns if c not in S.KEY_COLUMNS]
     if not with_files:
@@ -177,7 +174,8 @@ def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str |
                          + [S.Column("row", pl.Int32, ""), S.Column("col", pl.Int32, "")])
     files = file_list([r.files["maps"] for r in with_files])
     grid = ", ".join(f"({i}, {r.size}, {r.n_cells}, {r.n_actions})" for i, r in enumerate(with_files))
-    keys = ", ".join(_per_file(c, [r.values[c.name] for r in with_files], "g") + f" as {quote(c.name)}"
+    keys = ", ".join((_null(c) if needed is not None and c.name not in needed
+                      else _per_file(c, [r.values[c.name] for r in with_files], "g")) + f" as {quote(c.name)}"
                      for c in RUN_COLUMNS)
     per_action = ", ".join(literal(m) for m in PER_ACTION_MAPS)
     taken_where = " and ".join(["cell = 0"] + ([f"({taken})"] if taken else []))
