@@ -107,16 +107,18 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
                  next_state: bool = True, inner: dict[str, dict] | None = None, needed: set[str] | None = None) -> None:
     """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
     ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
-    can read; see ``query_views``)."""
+    can read; see ``query_views``). The connection's own views (no ``names``) bind one file per
+    teacher count: a statement's views (``scoped``) count rows faster, and bind only when asked."""
+    by_name = names is not None
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
-    kind = "temp view" if any(n != v for v, n in names.items()) else "view"
+    kind = "temp view" if by_name else "view"
     sql = {"steps": lambda: QV.table_sql(S.STEPS, runs, n_all, next_state=next_state, needed=needed,
-                                         **inner.get("steps", {})),
-           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed),
-           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed),
+                                         by_name=by_name, **inner.get("steps", {})),
+           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed, by_name=by_name),
+           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed, by_name=by_name),
            "maps": lambda: QV.maps_sql(runs, needed=needed, **inner.get("maps", {})),
-           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed),
+           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed, by_name),
            "cells": lambda: QV.cells_sql(runs), "zone_cells": lambda: QV.zone_cells_sql(runs)}
     for view, name in names.items():
         con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")

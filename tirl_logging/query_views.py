@@ -1,8 +1,8 @@
 """The SQL of the store's DuckDB views over a set of runs (``query`` puts them in a connection).
 
-Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call, so a LIMIT stops
-the scan early, a projection reads only its columns and a filter on a stored column skips row groups
-by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
+Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call (``table_sql``
+says when it is one per teacher count), so a LIMIT stops the scan early, a projection reads only its
+columns and a filter on a stored column skips row groups by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
 scan's ``file_index`` in a literal list (no join, and no row-by-row work beyond an array index).
 Derived columns are computed inside one scan in file order, never across the whole store:
 
@@ -103,11 +103,14 @@ def empty_sql(cols: list[S.Column]) -> str:
 
 
 def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state: bool = True,
-              where: str | None = None, needed: set[str] | None = None) -> str:
+              where: str | None = None, needed: set[str] | None = None, by_name: bool = True) -> str:
     """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
 
-    One scan of every file (``union_by_name``: a run without teacher k reads nulls there): DuckDB
-    then counts rows from the files' metadata, which a union of scans would not.
+    Runs with the same number of teachers hold the same columns: one scan of their files, and DuckDB
+    reads one file's schema to bind it. Runs of several counts: one scan ``union_by_name`` (binding
+    it reads every file's footer and keeps a reader per file: ~0.2 MB a file) or, with ``by_name``
+    false, one scan per count one after the other (cheap to bind, but a UNION ALL reads a column
+    where one scan counts rows from the files' metadata).
     ``next_state``: give it back with the window (else the stored, partial column: for statements
     that never read it); ``where``: a condition on the file's columns applied in the scan (below
     the window; only whole episodes may be cut, so only conditions on ``episode``); ``needed``: the
@@ -117,9 +120,20 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
     with_files = [r for r in runs if r.files.get(table.name)]
     if not with_files:
         return empty_sql(cols)
-    n_here = max(r.n_teachers for r in with_files)
-    stored = {c.name for c in table.stored(n_here)}
-    derivable = {c.name for c in table.expanded(n_here)}
+    groups: dict[int, list[CatalogRun]] = {}
+    for r in with_files:
+        groups.setdefault(r.n_teachers if any(c.per_teacher for c in table.columns) else 0, []).append(r)
+    if len(groups) == 1 or by_name:
+        return _scan_sql(table, with_files, max(groups), cols, next_state, where, needed, len(groups) > 1)
+    return " union all ".join(_scan_sql(table, group, n_k, cols, next_state, where, needed, False)
+                              for n_k, group in sorted(groups.items()))
+
+
+def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: list[S.Column], next_state: bool,
+              where: str | None, needed: set[str] | None, by_name: bool) -> str:
+    """One scan of the runs' files, whose teachers are at most ``n_teachers``."""
+    stored = {c.name for c in table.stored(n_teachers)}
+    derivable = {c.name for c in table.expanded(n_teachers)}
     exprs = []
     for c in cols:
         if c.name in stored and c.give_back is not S.NEXT_STATE:
@@ -127,19 +141,21 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
         elif c in RUN_COLUMNS and needed is not None and c.name not in needed:
             exprs.append(f"{_null(c)} as {quote(c.name)}")
         elif c in RUN_COLUMNS:
-            exprs.append(_per_file(c, [r.values[c.name] for r in with_files]) + f" as {quote(c.name)}")
+            exprs.append(_per_file(c, [r.values[c.name] for r in runs]) + f" as {quote(c.name)}")
         elif c.give_back is S.NEXT_STATE:
             derived = "coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state"
             exprs.append(f"{derived} as {quote(c.name)}")
         elif c.give_back is not None and c.name in derivable:
             exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {quote(c.name)}")
-        else:   # a teacher no run of this set has
+        else:   # a teacher these runs do not have
             exprs.append(f"{_null(c)} as {quote(c.name)}")
-    source = f"read_parquet({file_list([r.files[table.name] for r in with_files])}, union_by_name = true) t"
+    options = ", union_by_name = true" if by_name else ""
+    source = f"read_parquet({file_list([r.files[table.name] for r in runs])}{options}) t"
     return f"select {', '.join(exprs)} from {source}" + (f" where {where}" if where else "")
 
 
-def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None) -> str:
+def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None,
+                         by_name: bool = True) -> str:
     """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``."""
     per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
     lead = [c.name for c in RUN_COLUMNS] + ["episode"]
@@ -153,7 +169,7 @@ def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | 
         else:  # no run has a teacher: typed, empty
             cols += [f"{_null(c)} as {n}" for c, n in zip(per_teacher, names)]
             where = "where false"
-        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed)}) e {where}")
+        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed, by_name=by_name)}) e {where}")
     return " union all ".join(parts)
 
 
