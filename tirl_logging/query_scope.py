@@ -340,6 +340,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     for ref in refs:
         uses.setdefault(_store_ref(ref, shadowed), ViewUse()).refs += 1
     sets: dict[int, frozenset | None] = {}      # per store reference: the run ids it may read (None: all)
+    settled: list[dict] = []                    # run conditions its view's runs all satisfy
     for node in _nodes(tree):
         if node.get("type") != "SELECT_NODE":
             continue
@@ -353,7 +354,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
             if view is None and not _runs_ref(entry, shadowed):
                 continue
             mine, allowed = _entry_name(entry), RUN_NAMES.get(view) if view else None
-            run_conds, inner, bound = [], [], None
+            run_conds, inner, bound, mine_conds = [], [], None, []
             for cond in _conjuncts(node.get("where_clause")):
                 cols = _columns(cond)
                 if padded or not cols or not _plain(cond, volatile):
@@ -363,6 +364,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
                 bare = {c[-1] for c in cols}
                 if allowed is None or bare <= allowed:
                     run_conds.append(text(_unqualified(cond)))
+                    mine_conds.append(cond)
                 elif bare <= INNER_NAMES.get(view, set()):
                     inner.append((frozenset(bare), text(_unqualified(cond))))
                     if bare == {"episode"}:
@@ -371,6 +373,8 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
             own[id(entry)] = _run_set(con, CATALOG if view else RUNS, run_conds)
             if view and uses[view].refs == 1:
                 uses[view].inner, uses[view].episode_bound = inner, bound
+                if own[id(entry)] is not None:   # true on every row of the view it reads: not asked again
+                    settled.extend(mine_conds)
         # Rows that must match a row of another entry on run_id can only be of that entry's runs
         # (not when the other is null-padded: then a row may match nothing and still be a result).
         links = [(a, b) for a, b in _links(node.get("from_table"), node.get("where_clause"), names)
@@ -403,6 +407,13 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
         ref["table_name"], ref["schema_name"] = views[view], ""
         ref["qualified_name"] = {"path": [views[view]]}
     next_state = "steps" in uses and _needs_next_state(tree, count_only)
+    # A settled condition would be asked per row of a view whose every run satisfies it (three per-file
+    # lookups per step row of the whole store cost more than the scan): true instead. The columns it
+    # named are then read by nothing (typed nulls in the view).
+    true = parse(con, "select true")["statements"][0]["node"]["select_list"][0]
+    for cond in settled:
+        cond.clear()
+        cond.update(json.loads(json.dumps(true)))
     columns = _referenced(tree)
     rewritten = con.execute("select json_deserialize_sql(?)", [json.dumps(tree)]).fetchall()[0][0]
     return Scope(rewritten, views, uses, next_state, simple, columns)
