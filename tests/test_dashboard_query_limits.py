@@ -1,0 +1,48 @@
+"""The Query view on results larger than a page: it shows the first rows and says how many the whole
+result has (counted by DuckDB on the store, or "more than" when counting takes too long), and a plain
+scan of maps with a LIMIT is answered a slice at a time (AppTest over the real small store)."""
+
+from __future__ import annotations
+
+import polars as pl
+from test_dashboard_views import open_view, table_with, texts
+
+import tirl_logging
+from dashboard import sql
+
+
+def test_a_cut_result_says_how_many_rows_the_whole_has(small_store, monkeypatch):
+    steps = tirl_logging.open_store(small_store.root).steps().select(pl.len()).collect().item()
+    assert steps > sql.MAX_ROWS
+    at = open_view(small_store.root, "query", monkeypatch, query={"sql": "select * from steps"})
+    assert len(table_with(at, "next_state")) == sql.MAX_ROWS
+    caption = texts(at, "caption")
+    assert f"The first {sql.MAX_ROWS:,} rows of {steps:,}" in caption, caption
+
+
+def test_a_limit_on_maps_is_answered_and_not_cut(small_store, monkeypatch):
+    rid = small_store.by_preset["exp4"][0]
+    at = open_view(small_store.root, "query", monkeypatch,
+                   query={"sql": f"select * from maps where run_id = '{rid}' and map = 'h' limit 20"})
+    shown = table_with(at, "value")
+    assert len(shown) == 20 and shown["map"].unique().tolist() == ["h"]
+    assert "20 row(s)." in texts(at, "caption")
+
+
+def test_the_caption_of_a_count_that_took_too_long():
+    assert sql.shown_rows(12, None, False) == "12 row(s)."
+    text = sql.shown_rows(sql.MAX_ROWS, None, True)
+    assert f"more than {sql.MAX_ROWS:,}" in text and f"{sql.COUNT_SECONDS} s" in text
+    assert f"of 123,456 " in sql.shown_rows(sql.MAX_ROWS, 123_456, True)
+
+
+def test_count_rows_counts_the_whole_result_and_gives_up_in_time(small_store, monkeypatch):
+    root = small_store.root
+    n = tirl_logging.open_store(root).episodes().select(pl.len()).collect().item()
+    assert sql.count_rows(root, "select * from episodes") == n
+    assert sql.count_rows(root, "select 1; select * from episodes where episode < 3") == \
+        tirl_logging.open_store(root).episodes().filter(pl.col("episode") < 3).select(pl.len()).collect().item()
+    monkeypatch.setattr(sql, "COUNT_SECONDS", 0.2)
+    assert sql.count_rows(root, "select count(*) from range(10000000000000)") is None
+    rows, cut = sql.query(root, "select count(*) as n from runs")   # the connection answers again
+    assert not cut and rows["n"].item() > 0
