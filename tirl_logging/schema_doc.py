@@ -10,6 +10,7 @@ import numpy as np
 
 from tirl_core.spec.signal_log import SIGNAL_COLUMNS
 
+from .query import QUERY_MEMORY, QUERY_THREADS
 from .schema import (KEY_COLUMNS, MANIFEST_FIELDS, MAP_KINDS, MAZE_FIELDS, RERUN_ENTITIES, SCHEMA_HISTORY,
                      SCHEMA_VERSION, TABLES, Column, Table)
 
@@ -112,7 +113,17 @@ READING = [
     "ready views (`tirl_logging/query.py`): `runs` (one row per run: manifest, outcome, config flattened as "
     "`\"agent.tau\"`), `steps`, `episodes`, `maps` (per cell and episode), `map_changes` (the maps rows as "
     "stored), `episode_teachers` (one row per episode and teacher), `cells` and `zone_cells` (from maze.json). "
-    "`docs/queries.sql` holds worked questions; `tirl query docs/queries.sql` runs them all.",
+    "Every view carries the key columns and the run labels `variant` (the reading: `paper`, a "
+    "`records.VARIANTS` label, `no-teacher`, `custom`) and, for a run a person taught, "
+    "`measured_sparsity`, `measured_instruction_sparsity`, `measured_feedback_sparsity` "
+    "(`tirl_logging/labels.py`). Each statement reads only the runs its conditions on run columns (or on "
+    "`runs`, joined on `run_id`) leave, with its `episode` conditions applied in the scans; a LIMIT stops "
+    "the scan early, and a plain scan of one view (`maps` included) is answered a slice of runs at a time "
+    f"(`tirl_logging/query_scope.py`). DuckDB runs with `memory_limit` {QUERY_MEMORY}, {QUERY_THREADS} threads "
+    "and no spilling to disk: a result that does not fit is a one-line error naming the limit "
+    "(`set memory_limit = '8GB';` first raises it). "
+    "`docs/queries.sql` holds worked questions (for the paper reading); `tirl query docs/queries.sql` runs "
+    "them all.",
     "- **polars**: `tirl_logging.open_store(root).steps()` / `.episodes()` / `.maps()` are LazyFrames over "
     "the complete runs with every column of the tables below (derived and key columns given back); "
     "`trust_map`, `trust_maps`, `h_table`, `v_map`, `policy` return numpy tables.",
