@@ -66,7 +66,7 @@ except BaseException as exc:  # noqa: BLE001 - reported, never raised: the paren
     out["status"] = " ".join(str(exc).split())[:160] or type(exc).__name__
 r = resource.getrusage(resource.RUSAGE_SELF)
 out["cpu_s"], out["rss_mb"] = r.ru_utime + r.ru_stime, r.ru_maxrss / 1024
-print(json.dumps(out))
+print("BENCH " + json.dumps(out))
 """
 
 
@@ -89,9 +89,9 @@ def run_one(store: str, sql: str, module: str, timeout: float, cap_gb: float) ->
     try:
         proc = subprocess.run([sys.executable, "-I", "-c", CHILD, store, sql, module, str(ROOT)], cwd=scratch,
                               capture_output=True, text=True, timeout=timeout, preexec_fn=limits, env=env)
-        lines = proc.stdout.strip().splitlines()
-        out = json.loads(lines[-1]) if lines else {"status": f"exit {proc.returncode}: "
-                                                               f"{' '.join(proc.stderr.split())[-160:]}"}
+        found = proc.stdout.rpartition("BENCH ")[2].strip() if "BENCH " in proc.stdout else ""  # (a progress bar)
+        out = json.loads(found) if found else {"status": f"exit {proc.returncode}: "
+                                                         f"{' '.join(proc.stderr.split())[-160:]}"}
     except subprocess.TimeoutExpired:
         out = {"status": f"timeout after {timeout:g} s"}
     out["wall_s"] = time.perf_counter() - t
