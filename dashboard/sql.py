@@ -80,6 +80,15 @@ def connect(store_root: str | Path, signature: str = "", store=None) -> Connecti
         return _connections[key]
 
 
+def _forget(con) -> None:
+    """Drop the views the last statement made for itself (its result is fetched)."""
+    import duckdb
+    try:
+        store_query.drop_statement_views(con)
+    except duckdb.Error:
+        pass
+
+
 class QueryError(ValueError):
     """A statement that is not allowed or that DuckDB rejects: one line for the page."""
 
@@ -128,6 +137,7 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
             raise QueryError(str(store_query.sql_error("", exc)).removeprefix("SQL: ")) from None
         finally:
             timer.cancel()
+            _forget(c.con)
     return frame.head(limit), frame.height > limit
 
 
@@ -146,6 +156,7 @@ def count_rows(store_root: str | Path, sql: str, *, signature: str = "", store=N
             return None
         finally:
             timer.cancel()
+            _forget(c.con)
 
 
 def shown_rows(shown: int, total: int | None, cut: bool) -> str:

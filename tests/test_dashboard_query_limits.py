@@ -46,3 +46,5 @@ def test_count_rows_counts_the_whole_result_and_gives_up_in_time(small_store, mo
     assert sql.count_rows(root, "select count(*) from range(10000000000000)") is None
     rows, cut = sql.query(root, "select count(*) as n from runs")   # the connection answers again
     assert not cut and rows["n"].item() > 0
+    views = sql.connect(root).con.execute("select view_name from duckdb_views() where not internal").fetchall()
+    assert not [v for (v,) in views if v.startswith("_tirl_")]    # a statement's own views are dropped

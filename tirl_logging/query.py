@@ -276,6 +276,15 @@ def statement(con, sql: str, *, rows: int | None = None, deadline: float | None 
     return con.sql(text)
 
 
+def drop_statement_views(con) -> None:
+    """Drop the views statements made for themselves (a long-lived connection, the dashboard's, calls
+    this once it has fetched a result: each is a few hundred kB of SQL over a large store)."""
+    rows = con.execute("select view_name from duckdb_views() where temporary and starts_with(view_name, ?)",
+                       [QS.VIEW_PREFIX]).fetchall()
+    for (name,) in rows:
+        con.execute(f"drop view if exists temp.{QV.quote(name)}")
+
+
 def row_count(con, sql: str) -> int:
     """How many rows ``sql`` (one SELECT) gives, without reading what the count does not need (its
     star does not bring back the next_state window). DuckDB's errors are raised as they are."""

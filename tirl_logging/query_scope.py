@@ -4,12 +4,15 @@ can touch, before DuckDB opens a file.
 
 For every reference to a store view (``steps``, ``maps``...) the scope collects the conditions of
 its SELECT's WHERE clause (top-level ANDs) that name only the view's run columns (key columns and
-labels): the runs a statement can touch are those of the catalog that satisfy them, in DuckDB's own
-comparison rules (``query`` evaluates them on the ``_catalog`` table). Pruning a reference's rows by
-a condition its WHERE applies anyway changes no result as long as the reference is not on the
-null-padded side of an outer join (a pruned row would come back as nulls), so those are not pruned.
-For a view referenced once, conditions on its ``episode`` (and the map keys of ``maps``) are handed
-to the view too, to be applied in its scans (below the ``next_state`` window, inside the ASOF join).
+labels); conditions on a ``runs`` table joined to it on ``run_id`` (USING, ON or WHERE equality)
+narrow it too. The runs a reference can touch are those that satisfy them, in DuckDB's own rules
+(evaluated on the ``_catalog`` and ``runs`` tables). Pruning a reference's rows by a condition its
+WHERE applies anyway changes no result as long as the reference is not on the null-padded side of an
+outer join (a pruned row would come back as nulls): those keep their own conditions out, and a
+null-padded entry narrows nothing it is joined to. For a view referenced once, conditions on its
+``episode`` (and the map keys of ``maps``) are handed to the view, to be applied in its scans (below
+the ``next_state`` window, inside the ASOF join), and its run conditions become ``true`` (every row
+of its view satisfies them). The statement also says which columns it can read at all.
 
 Anything the scope does not understand leaves the statement on the views over every run: a scope
 only ever narrows what DuckDB reads, never what a statement means. The statement is rewritten to
@@ -37,6 +40,7 @@ EPISODE_BOUND = {"COMPARE_EQUAL", "COMPARE_LESSTHAN", "COMPARE_LESSTHANOREQUALTO
 _MIRROR = {"COMPARE_GREATERTHAN": "COMPARE_LESSTHAN", "COMPARE_GREATERTHANOREQUALTO": "COMPARE_LESSTHANOREQUALTO",
            "COMPARE_EQUAL": "COMPARE_EQUAL"}
 _VIEW_IDS = itertools.count(1)
+VIEW_PREFIX = "_tirl_"   # the name of a statement's own views: _tirl_<n>_<view>
 
 
 ALL = frozenset({"*"})   # ViewUse.run_ids: every run
@@ -400,7 +404,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     node = tree["statements"][0]["node"]
     simple = _simple(node, shadowed, _functions(con, "aggregate")) if len(refs) == 1 else None
     n = next(_VIEW_IDS)
-    views = {view: f"_tirl_{n}_{view}" for view in uses}
+    views = {view: f"{VIEW_PREFIX}{n}_{view}" for view in uses}
     for ref in refs:
         view = _store_ref(ref, shadowed)
         ref["alias"] = ref.get("alias") or ref["table_name"]
