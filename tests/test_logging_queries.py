@@ -15,6 +15,7 @@ import tirl_logging
 ROOT = Path(__file__).resolve().parent.parent
 spec = importlib.util.spec_from_file_location("tirl_queries", ROOT / "docs" / "queries.py")
 queries = importlib.util.module_from_spec(spec)
+SQL = ROOT / "docs" / "queries.sql"
 spec.loader.exec_module(queries)
 
 
@@ -60,3 +61,24 @@ def test_the_script_runs_from_the_command_line(small_store):
     bad = subprocess.run([sys.executable, str(ROOT / "docs" / "queries.py"), "--runs", "/nonexistent/store"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+
+
+def test_the_questions_answer_for_the_paper_reading(story_store):
+    """A store holding another reading of Exp 2 (the literal one, seed 0 at sparsity 0.6): the worked
+    questions leave it out, in polars and in SQL alike, instead of counting it as a third seed."""
+    from tirl_logging import query as Q
+    from tirl_logging.labels import with_labels
+    store = tirl_logging.open_store(story_store["root"])
+    runs = with_labels(store.runs(status="complete"))
+    assert runs.filter(pl.col("run_id") == story_store["literal"])["variant"].to_list() == ["literal"]
+    q1 = queries.q1_exp2_length_after_the_swap(store)
+    assert q1.filter(pl.col("sparsity") == 0.6)["seeds"].to_list() == [2]
+    q4 = queries.q4_total_steps_per_condition(store)
+    assert q4.filter((pl.col("experiment") == "exp2") & (pl.col("sparsity") == 0.6))["seeds"].to_list() == [2]
+    answers = {title.split(":")[0]: frame for title, frame in Q.run_sql(Q.connect(store), SQL.read_text())}
+    for question in (queries.q1_exp2_length_after_the_swap, queries.q4_total_steps_per_condition,
+                     queries.q5_exp2_trust_drop_after_the_swap):
+        want, got = question(store), answers[question.__name__]
+        assert got.columns == want.columns and got.height == want.height, question.__name__
+        assert story_store["literal"] not in (got["run_id"].to_list() if "run_id" in got.columns else [])
+    assert answers["q1_exp2_length_after_the_swap"]["seeds"].to_list() == q1["seeds"].to_list()
