@@ -334,9 +334,11 @@ def test_the_scope_reads_only_the_runs_a_statement_names(small_store):
     assert runs("select * from maps where variant = 'paper' and n_teachers = 2", "maps") == set(
         small_store.by_preset["exp4"])
     # a view without rows keeps its columns and types
-    (_, empty), = Q.run_sql(con, "select * from steps where run_id = 'nowhere'")
-    (_, some), = Q.run_sql(con, "select * from steps limit 1")
-    assert empty.height == 0 and empty.schema == some.schema
+    for view in QS.SCOPED_VIEWS:
+        (_, empty), = Q.run_sql(con, f"select * from {view} where run_id = 'nowhere'")
+        (_, some), = Q.run_sql(con, f"select * from {view} where run_id = '{small_store.by_preset['exp4'][0]}' "
+                                    "limit 1")
+        assert empty.height == 0 and some.height == 1 and empty.schema == some.schema, view
 
 
 @pytest.mark.parametrize("view", ["steps", "episodes", "maps", "map_changes", "episode_teachers", "cells",

@@ -48,9 +48,8 @@ QUERY_MEMORY = "2GB"
 QUERY_THREADS = 2
 MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or raise the limit first: "
                "set memory_limit = '8GB';")
-# A plain scan of maps (an ASOF join per run) is answered in slices of about this many dense rows.
+# A plain scan of maps (an ASOF join per slice) grows to slices of about this many dense rows.
 SLICE_ROWS = 2_000_000
-CATALOG = QS.CATALOG
 
 
 def _catalog_frame(store: Store, entries) -> pl.DataFrame:
@@ -96,7 +95,7 @@ def _table(con, name: str, frame: pl.DataFrame) -> None:
 
 def catalog(con) -> list[QV.CatalogRun]:
     """The connection's complete runs (its ``_catalog`` table), in scan order."""
-    frame = con.sql(f"select * from {CATALOG} order by index").pl()
+    frame = con.sql(f"select * from {QS.CATALOG} order by index").pl()
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
                           r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
                           {c.name: r[c.name] for c in QV.RUN_COLUMNS})
@@ -140,7 +139,7 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     con.execute("set asof_loop_join_threshold = 0")
     with store.listed_once():
         _table(con, "runs", _runs_frame(store))
-        _table(con, CATALOG, _catalog_frame(store, store._results(None)))
+        _table(con, QS.CATALOG, _catalog_frame(store, store._results(None)))
     runs = catalog(con)
     create_views(con, runs, max((r.n_teachers for r in runs), default=0))
     return con

@@ -173,7 +173,13 @@ def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | 
     return " union all ".join(parts)
 
 
-MAPS_OUT = ("episode", "map", "teacher", "size", "cell", "row", "col", "action", "value")
+def maps_columns() -> list[S.Column]:
+    """The maps view's columns: the run columns, then the table's own with the cell's row and col."""
+    own = {c.name: c for c in S.MAPS.columns}
+    grid = [S.Column("row", pl.Int32, "row of the cell (null for a gym env's grid of size 0)"),
+            S.Column("col", pl.Int32, "column of the cell")]
+    return list(RUN_COLUMNS) + [own[n] for n in ("episode", "map", "teacher", "size", "cell")] + grid + [
+        own["action"], own["value"]]
 
 
 def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str | None = None,
@@ -184,10 +190,8 @@ def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str |
     episode upper bound, the same maps): both cut rows in the scan, so row groups are skipped.
     ``needed``: as for ``table_sql``."""
     with_files = [r for r in runs if r.files.get("maps")]
-    cols = [c for c in RUN_COLUMNS] + [c for c in S.MAPS.columns if c not in S.KEY_COLUMNS]
     if not with_files:
-        return empty_sql([c for c in cols if c.name in {k.name for k in RUN_COLUMNS} | set(MAPS_OUT)]
-                         + [S.Column("row", pl.Int32, ""), S.Column("col", pl.Int32, "")])
+        return empty_sql(maps_columns())
     files = file_list([r.files["maps"] for r in with_files])
     grid = ", ".join(f"({i}, {r.size}, {r.n_cells}, {r.n_actions})" for i, r in enumerate(with_files))
     keys = ", ".join((_null(c) if needed is not None and c.name not in needed
@@ -241,8 +245,8 @@ def cells_sql(runs: list[CatalogRun]) -> str:
     """run_id, cell, row, col, wall, on_optimal_path: every cell of each run's maze.json."""
     mazes = _mazes(runs)
     if mazes is None:
-        return ("select cast(null as VARCHAR) as run_id, 0 as cell, 0 as \"row\", 0 as col, false as wall, "
-                "false as on_optimal_path where false")
+        return ("select cast(null as VARCHAR) as run_id, 0::BIGINT as cell, 0::BIGINT as \"row\", 0::BIGINT as col, "
+                "false as wall, false as on_optimal_path where false")
     docs, owners = mazes
     return f"""
         select k.run_id, g.cell, g."row", g.col, g.wall, g.on_optimal_path
@@ -260,8 +264,8 @@ def zone_cells_sql(runs: list[CatalogRun]) -> str:
     """run_id, teacher, name, cell, row, col: the cells inside teacher k's zones (maze.json)."""
     mazes = _mazes(runs)
     if mazes is None:
-        return ("select cast(null as VARCHAR) as run_id, 0 as teacher, cast(null as VARCHAR) as name, 0 as cell, "
-                "0 as \"row\", 0 as col where false")
+        return ("select cast(null as VARCHAR) as run_id, 0 as teacher, cast(null as VARCHAR) as name, 0::BIGINT as cell, "
+                "0::BIGINT as \"row\", 0::BIGINT as col where false")
     docs, owners = mazes
     return f"""
         select k.run_id, z.teacher, z.name, z.cell, z."row", z.col
