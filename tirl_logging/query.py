@@ -344,9 +344,9 @@ def sql_error(title: str, exc: BaseException) -> StoreError:
     where = f"SQL{f' ({title})' if title else ''}"
     if isinstance(exc, duckdb.OutOfMemoryException):
         used = re.search(r"\(([^()/]+)/([^()/]+) used\)", first)
-        limit = used.group(2).strip() if used else "its memory_limit"
-        return StoreError(f"{where}: the query needs more memory than DuckDB's memory_limit ({limit}, no spilling "
-                          f"to disk): {MEMORY_HINT}")
+        limit = used.group(2).strip() if used else f"{QUERY_MEMORY} unless set otherwise"
+        return StoreError(f"{where}: the query needs more memory than DuckDB's memory_limit ({limit}; nothing "
+                          f"spills to disk): {MEMORY_HINT}")
     return StoreError(f"{where}: {first}")
 
 
