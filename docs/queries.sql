@@ -60,9 +60,9 @@ where r.experiment = 'exp2' and r.variant = 'paper' and r.status = 'complete'
 group by e.run_id, e.sparsity, e.seed order by e.sparsity, e.seed;
 
 -- q6_exp4_trust_in_own_vs_other_zone: Exp 4 (paper reading), at the last episode, each teacher's mean
--- trust over the free cells of its own zone and of the other teacher's zone only. Per cell, the value at the
--- last episode is the latest of its rows in map_changes (arg_max over the episode); the `maps` view
--- gives the same per episode, but a join into it cannot be pushed down to the files.
+-- trust over the free cells of its own zone and of the other teacher's zone only. Per cell, the value
+-- at the last episode is the latest of its rows in map_changes (arg_max over the episode): one
+-- aggregate over the change rows, where the `maps` view would fill every episode of every run in.
 with trust as (
     select m.run_id, m.teacher, m.cell, arg_max(m.value, m.episode) as value
     from map_changes m join cells c using (run_id, cell)
