@@ -199,3 +199,25 @@ def test_final_trust_on_the_route_beside_the_control(stores):
     ctx = stores["round"]
     ids = ctx.metrics.filter(pl.col("experiment") == "exp3")["run_id"].to_list()
     assert exp3.route_trust(ctx, "paper", 0.6, ids).filter(pl.col("who") == "Exp 3")["trust_route_in"].null_count() == 3
+
+
+def test_runs_on_different_mazes_are_never_measured_on_one_zone():
+    """A store holding Exp 3 on two mazes (a reproduction at another size beside the grid's runs):
+    each run's routes are measured on its own maze's zone, largest group first."""
+    def doc(n, zone_cell):
+        zone = np.zeros((n, n), bool)
+        zone[zone_cell] = True
+        return {"walls": np.zeros((n, n), bool), "east": np.zeros((n, n), bool), "south": np.zeros((n, n), bool),
+                "start": (0, 0), "goal": (n - 1, n - 1), "teachers": [{"zone_mask": zone.tolist()}]}
+
+    docs = {"a": doc(12, (11, 11)), "b": doc(10, (3, 3)), "c": doc(12, (11, 11)), "d": doc(12, (5, 5)),
+            "e": {**doc(12, (1, 1)), "teachers": []}}
+
+    class Store:
+        mazes = staticmethod(docs.__getitem__)
+
+    groups = exp3.maze_groups(Store, ["a", "b", "c", "d", "e"])
+    assert [ids for _, _, ids in groups] == [["a", "c"], ["b"], ["d"]]      # "e" has no zone: left out
+    assert [zone.shape for _, zone, _ in groups] == [(12, 12), (10, 10), (12, 12)]
+    assert exp3.maze_label(groups[1][0], groups) == "; 10x10 maze, start (0, 0), goal (9, 9)"
+    assert exp3.maze_label(groups[0][0], groups[:1]) == ""

@@ -14,7 +14,7 @@ import polars as pl
 
 from tirl_core.spec.records import PLACEMENT_EXPERIMENT, PLACEMENT_SPARSITY
 
-from .claims.exp3 import control_runs, group_zone, zone_frames
+from .claims.exp3 import control_runs, maze_groups, zone_frames
 from .metrics import GREEDY
 from .stats import mean_ci
 
@@ -43,11 +43,11 @@ def placement_rows(ctx) -> list[dict]:
         & pl.col("experiment").is_in(["exp3", PLACEMENT_EXPERIMENT]))
     rows = []
     for (fraction,), grp in sorted(m.group_by("fraction"), key=lambda kv: kv[0][0] or 0):
-        ids = grp["run_id"].to_list()
-        doc = ctx.mazes(ids[0])
-        zone = group_zone(ctx, ids)
-        if zone is None:
+        groups = maze_groups(ctx, grp["run_id"].to_list())
+        if not groups:
             continue
+        doc, zone, ids = groups[0]           # one placement row per fraction: its largest maze group
+        grp = grp.filter(pl.col("run_id").is_in(ids))
         report = doc["teachers"][0].get("zone_report") or {}
         ctrl_ids, _ = control_runs(ctx, "paper", PLACEMENT_SPARSITY, grp["seed"].to_list(), doc)
         r3, f3 = zone_frames(ctx, ids, zone)

@@ -100,7 +100,7 @@ def zone_trust(claim, ctx, variant, m):
         rows.append(trust_test(claim, variant, "exp3", s, sub["traj_out_t0"].to_numpy(),
                                "trust on last-episode trajectory cells outside the zone", False, threshold))
         trust = route_trust(ctx, variant, s, sub["run_id"].to_list())
-        for (who,), grp in sorted(trust.group_by("who"), key=lambda kv: kv[0][0] != "Exp 3"):
+        for (who,), grp in sorted(trust.group_by("who"), key=lambda kv: not kv[0][0].startswith("Exp 3")):
             for col, where in (("trust_route_in", "inside"), ("trust_route_out", "outside")):
                 v = grp[col].drop_nulls().to_numpy()
                 if len(v):
@@ -118,10 +118,33 @@ def zone_trust(claim, ctx, variant, m):
 
 # ----------------------------------------------------------------------------- E3.avoids: routes on the zone
 
-def group_zone(ctx, run_ids: list[str]) -> np.ndarray | None:
-    """Teacher 0's zone of a group of runs (one maze and zone configuration); None without one."""
-    doc = ctx.mazes(run_ids[0])
-    return np.asarray(doc["teachers"][0]["zone_mask"], dtype=bool) if doc["teachers"] else None
+def _maze_key(doc: dict) -> tuple:
+    """What makes two runs' routes comparable: the walls, start and goal, and teacher 0's zone."""
+    zone = np.asarray(doc["teachers"][0]["zone_mask"], dtype=bool) if doc["teachers"] else None
+    arrays = tuple(np.asarray(doc[k]).tobytes() for k in ("walls", "east", "south"))
+    return (np.shape(doc["walls"]), arrays, tuple(doc["start"]), tuple(doc["goal"]),
+            None if zone is None else zone.tobytes())
+
+
+def maze_groups(ctx, run_ids: list[str]) -> list[tuple[dict, np.ndarray, list[str]]]:
+    """The runs split by maze and zone, (maze document, teacher 0's zone, run ids) per group, largest
+    first; runs without a zone are left out. Routes and zones are compared only within a group: a
+    store may hold the same experiment on several mazes (e.g. a reproduction at another size)."""
+    groups: dict[tuple, tuple[dict, list[str]]] = {}
+    for rid in run_ids:
+        doc = ctx.mazes(rid)
+        if doc["teachers"]:
+            groups.setdefault(_maze_key(doc), (doc, []))[1].append(rid)
+    return [(doc, np.asarray(doc["teachers"][0]["zone_mask"], dtype=bool), ids)
+            for doc, ids in sorted(groups.values(), key=lambda g: -len(g[1]))]
+
+
+def maze_label(doc: dict, groups: list) -> str:
+    """'' for a store with one maze; else the maze named in each row ('; 10x10 maze')."""
+    if len(groups) < 2:
+        return ""
+    rows, cols = np.shape(doc["walls"])
+    return f"; {rows}x{cols} maze, start {tuple(doc['start'])}, goal {tuple(doc['goal'])}"
 
 
 def same_maze(a: dict, b: dict) -> bool:
@@ -199,48 +222,49 @@ def route_trust(ctx, variant: str, s: float, ids: list[str]) -> pl.DataFrame:
     zone, per run of an Exp 3 group and of its Exp 1 control (the paper's Figs 5-7 pairing: low trust
     where the route crosses the zone, high elsewhere; the expert's trust high on both): run_id, who
     ('Exp 3' or 'Exp 1 `reading`'), trust_route_in, trust_route_out."""
-    zone = group_zone(ctx, ids)
     schema = {"run_id": pl.String, "who": pl.String, "trust_route_in": pl.Float64, "trust_route_out": pl.Float64}
-    if zone is None:
-        return pl.DataFrame(schema=schema)
-    ctrl_ids, ctrl = control_runs(ctx, variant, s, ctx.metrics.filter(pl.col("run_id").is_in(ids))["seed"].to_list(),
-                                  ctx.mazes(ids[0]))
-    frames = [zone_frames(ctx, group, zone)[1].select("run_id", pl.lit(who).alias("who"), "trust_route_in",
-                                                      "trust_route_out")
-              for group, who in ((ids, "Exp 3"), (ctrl_ids, f"Exp 1 `{ctrl}`"))]
-    return pl.concat(frames).cast(schema)
+    groups = maze_groups(ctx, ids)
+    frames = [pl.DataFrame(schema=schema)]
+    for doc, zone, group in groups:
+        seeds = ctx.metrics.filter(pl.col("run_id").is_in(group))["seed"].to_list()
+        ctrl_ids, ctrl = control_runs(ctx, variant, s, seeds, doc)
+        where = maze_label(doc, groups)
+        frames += [zone_frames(ctx, runs, zone)[1].select("run_id", pl.lit(who + where).alias("who"),
+                                                           "trust_route_in", "trust_route_out").cast(schema)
+                   for runs, who in ((group, "Exp 3"), (ctrl_ids, f"Exp 1 `{ctrl}`"))]
+    return pl.concat(frames)
 
 
 def avoids(claim, ctx, variant, m):
     rows = []
     for s in sorted(m.filter(pl.col("sparsity") > 0)["sparsity"].unique().to_list()):
         sub = m.filter(pl.col("sparsity") == s)
-        ids = sub["run_id"].to_list()
-        zone = group_zone(ctx, ids)
-        if zone is None:
-            continue
-        doc = ctx.mazes(ids[0])
-        ctrl_ids, ctrl = control_runs(ctx, variant, s, sub["seed"].to_list(), doc)
-        r3, f3 = zone_frames(ctx, ids, zone)
-        r1, f1 = zone_frames(ctx, ctrl_ids, zone)
-        for source in ROUTE_SOURCES:
-            for column, what, statistic, alternative, threshold, deciding in COMPARISONS:
-                rows.append(compare(claim, variant, s, _values(r3, source, column), _values(r1, source, column),
-                                    f"{source}: {what}", statistic, alternative,
-                                    threshold if source in deciding else None, ctrl))
-            reached3, reached1 = _values(r3, source, "reached"), _values(r1, source, "reached")
-            if len(reached3):
-                mm, lo, hi = mean_ci(reached3)
-                rows.append(row(claim, variant, "exp3", unit(s), s, f"{source}: share of routes that reach the goal "
-                                f"(Exp 1 `{ctrl}`: {np.mean(reached1) if len(reached1) else float('nan'):.2f})",
-                                mm, lo, hi, len(reached3)))
-        rows += route_lengths(claim, variant, s, r3, doc)
-        rows += critic_dip(claim, variant, s, f3, f1, ctrl)
-        rows += why_held(claim, variant, s, sub)
+        groups = maze_groups(ctx, sub["run_id"].to_list())
+        for doc, zone, ids in groups:
+            where = maze_label(doc, groups)
+            in_group = sub.filter(pl.col("run_id").is_in(ids))
+            ctrl_ids, ctrl = control_runs(ctx, variant, s, in_group["seed"].to_list(), doc)
+            r3, f3 = zone_frames(ctx, ids, zone)
+            r1, f1 = zone_frames(ctx, ctrl_ids, zone)
+            for source in ROUTE_SOURCES:
+                for column, what, statistic, alternative, threshold, deciding in COMPARISONS:
+                    rows.append(compare(claim, variant, s, _values(r3, source, column), _values(r1, source, column),
+                                        f"{source}: {what}{where}", statistic, alternative,
+                                        threshold if source in deciding else None, ctrl))
+                reached3, reached1 = _values(r3, source, "reached"), _values(r1, source, "reached")
+                if len(reached3):
+                    mm, lo, hi = mean_ci(reached3)
+                    rows.append(row(claim, variant, "exp3", unit(s), s, f"{source}: share of routes that reach the "
+                                    f"goal (Exp 1 `{ctrl}`: "
+                                    f"{np.mean(reached1) if len(reached1) else float('nan'):.2f}){where}",
+                                    mm, lo, hi, len(reached3)))
+            rows += route_lengths(claim, variant, s, r3, doc, where)
+            rows += critic_dip(claim, variant, s, f3, f1, ctrl, where)
+            rows += why_held(claim, variant, s, in_group, where)
     return rows
 
 
-def route_lengths(claim, variant, s, r3: pl.DataFrame, doc: dict) -> list[dict]:
+def route_lengths(claim, variant, s, r3: pl.DataFrame, doc: dict, where: str = "") -> list[dict]:
     """The final greedy route's moves against the optimal path and against the shortest route that
     avoids the zone entirely (maze.json's zone report)."""
     report = (doc["teachers"][0].get("zone_report") or {}) if doc["teachers"] else {}
@@ -250,32 +274,33 @@ def route_lengths(claim, variant, s, r3: pl.DataFrame, doc: dict) -> list[dict]:
         return []
     mm, lo, hi = mean_ci(moves / optimal)
     rows = [row(claim, variant, "exp3", unit(s), s, f"{GREEDY}: moves / the optimal path's {optimal} (the paper: "
-                "'the agent policy is not optimal')", mm, lo, hi, len(moves))]
+                "'the agent policy is not optimal')" + where, mm, lo, hi, len(moves))]
     if avoiding is not None:
         mm, lo, hi = mean_ci(moves - avoiding)
         rows.append(row(claim, variant, "exp3", unit(s), s, f"{GREEDY}: moves minus the shortest route avoiding the "
-                        f"zone entirely ({avoiding} moves; > 0: longer than a full detour)", mm, lo, hi, len(moves)))
+                        f"zone entirely ({avoiding} moves; > 0: longer than a full detour){where}", mm, lo, hi,
+                        len(moves)))
     return rows
 
 
-def critic_dip(claim, variant, s, f3: pl.DataFrame, f1: pl.DataFrame, ctrl: str) -> list[dict]:
+def critic_dip(claim, variant, s, f3: pl.DataFrame, f1: pl.DataFrame, ctrl: str, where: str = "") -> list[dict]:
     """The paper's explanation, measured with a control: "the agent [estimated] expected reward in
     states overlapping the teacher's erroneous zone to be very low". V at the end on the zone's
     optimal-path cells, against the same cells under Exp 1, and against the path cells just before
     the zone (farther from the goal: below the zone's cells unless the critic holds the zone low)."""
     rows = [compare(claim, variant, s, _values(f3, None, "v_zone_route"), _values(f1, None, "v_zone_route"),
-                    "critic V on the zone's optimal-path cells", "difference", stats.LESS, None, ctrl)]
+                    "critic V on the zone's optimal-path cells" + where, "difference", stats.LESS, None, ctrl)]
     for frame, who in ((f3, "Exp 3"), (f1, f"Exp 1 `{ctrl}`")):
         both = frame.drop_nulls(["v_zone_route", "v_before_zone"])
         if both.height:
             d = (both["v_zone_route"] - both["v_before_zone"]).to_numpy()
             mm, lo, hi = mean_ci(d)
             rows.append(row(claim, variant, "exp3", unit(s), s, f"critic V, {who}: the zone's optimal-path cells minus "
-                            "the path cells just before the zone (< 0: the dip)", mm, lo, hi, both.height))
+                            "the path cells just before the zone (< 0: the dip)" + where, mm, lo, hi, both.height))
     return rows
 
 
-def why_held(claim, variant, s, sub: pl.DataFrame) -> list[dict]:
+def why_held(claim, variant, s, sub: pl.DataFrame, where: str = "") -> list[dict]:
     """How long the agent was held in the zone early on, and what a full detour costs."""
     rows = []
     for col, label in (("detour_cost", "moves a route avoiding the zone costs more than the optimal path"),
@@ -284,7 +309,7 @@ def why_held(claim, variant, s, sub: pl.DataFrame) -> list[dict]:
             v = sub[col].cast(pl.Float64).drop_nulls().to_numpy()
             if len(v):
                 mm, lo, hi = mean_ci(v)
-                rows.append(row(claim, variant, "exp3", unit(s), s, label, mm, lo, hi, len(v)))
+                rows.append(row(claim, variant, "exp3", unit(s), s, label + where, mm, lo, hi, len(v)))
     return rows
 
 
@@ -292,25 +317,23 @@ def avoids_strict(claim, ctx, variant, m):
     """The stricter reading: the zone share of the route at most STRICT_FACTOR x the optimal path's."""
     rows = []
     for s in sorted(m.filter(pl.col("sparsity") > 0)["sparsity"].unique().to_list()):
-        ids = m.filter(pl.col("sparsity") == s)["run_id"].to_list()
-        zone = group_zone(ctx, ids)
-        if zone is None:
-            continue
-        path = ctx.mazes(ids[0])["optimal_path"]
-        f_opt = float(np.mean([zone[r, c] for r, c in path]))
-        rows.append(row(claim, variant, "exp3", unit(s), s, "optimal path: zone share", f_opt))
-        r3, _ = zone_frames(ctx, ids, zone)
-        for source in DECIDING_SOURCES:
-            v = _values(r3, source, "zone_share")
-            label = f"{source}: zone share of the route (routes that reach the goal)"
-            if len(v) < MIN_RUNS:
-                rows.append(row(claim, variant, "exp3", unit(s), s, label, None, n=len(v),
-                                test=f"needs >= {MIN_RUNS} runs"))
-                continue
-            mm, lo, hi = mean_ci(v)
-            rows.append(row(claim, variant, "exp3", unit(s), s, label, mm, lo, hi, len(v),
-                            f"CI upper bound < {STRICT_FACTOR:g} x the optimal path's {f_opt:.3f}",
-                            hi < STRICT_FACTOR * f_opt))
+        groups = maze_groups(ctx, m.filter(pl.col("sparsity") == s)["run_id"].to_list())
+        for doc, zone, ids in groups:
+            where = maze_label(doc, groups)
+            f_opt = float(np.mean([zone[r, c] for r, c in doc["optimal_path"]]))
+            rows.append(row(claim, variant, "exp3", unit(s), s, "optimal path: zone share" + where, f_opt))
+            r3, _ = zone_frames(ctx, ids, zone)
+            for source in DECIDING_SOURCES:
+                v = _values(r3, source, "zone_share")
+                label = f"{source}: zone share of the route (routes that reach the goal){where}"
+                if len(v) < MIN_RUNS:
+                    rows.append(row(claim, variant, "exp3", unit(s), s, label, None, n=len(v),
+                                    test=f"needs >= {MIN_RUNS} runs"))
+                    continue
+                mm, lo, hi = mean_ci(v)
+                rows.append(row(claim, variant, "exp3", unit(s), s, label, mm, lo, hi, len(v),
+                                f"CI upper bound < {STRICT_FACTOR:g} x the optimal path's {f_opt:.3f}",
+                                hi < STRICT_FACTOR * f_opt))
     return rows
 
 
