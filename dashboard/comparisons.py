@@ -11,7 +11,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard.data import StoreKey, episodes
-from tirl_report import stats
+from tirl_report import metrics, registry, stats
 
 
 @dataclass
@@ -94,14 +94,20 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
-def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], converged: tuple[bool, ...], label: str) -> pl.DataFrame:
-    """tirl_report.stats.summary_table per group: total steps, episodes to convergence, final success."""
-    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success"))
+def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], facts: tuple[tuple, ...], label: str) -> pl.DataFrame:
+    """``tirl_report.registry.group_summary`` per group: total steps, episodes to convergence, final
+    success, each "mean [95% CI]" or why there is none. ``facts``: per run of ``labels`` (converged,
+    outcome, person), what says why a value is undefined ("fixed 240 episodes", "stopped by you")."""
+    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success", "reached_goal"))
     if frame.height == 0:
         return pl.DataFrame()
     runs = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels],
-                         "converged": list(converged)})
-    return stats.summary_table(frame, runs, label)
+                         "converged": [f[0] for f in facts], "outcome": [f[1] for f in facts],
+                         "person": [f[2] for f in facts]},
+                        schema_overrides={"converged": pl.Boolean, "outcome": pl.String, "person": pl.Boolean})
+    per_run = (metrics.episode_measures(frame).rename({"total_steps_episodes": "total_steps"})
+               .join(runs, on="run_id", how="inner"))
+    return registry.group_summary(per_run.with_columns(metrics.episodes_to_convergence(per_run)), label)
 
 
 def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:

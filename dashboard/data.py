@@ -31,6 +31,8 @@ import tirl_logging
 from dashboard import teacher_labels
 from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
 from tirl_core.spec.text import TEXT_CAP, one_line
+from tirl_report import metrics as report_metrics
+from tirl_report import registry
 from tirl_report.figures import zone_geometries
 
 _log = logging.getLogger("tirl.dashboard")
@@ -331,21 +333,24 @@ def trust_map(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarra
 
 @st.cache_data(max_entries=4, show_spinner="computing the per-run metrics (once per store change)…")
 def run_metrics(k: StoreKey) -> pl.DataFrame:
-    """Per complete run, what a researcher scans for (tirl_report.metrics.run_metrics, the report's
-    numbers): final length (mean of the last 10 episodes), final success rate (last 10 episodes),
-    episodes to convergence (converged runs), trust on the last trajectory inside / outside each
-    teacher's zone, cut episodes, outcome, wall time."""
-    from tirl_report import metrics as report_metrics
+    """Per complete run, every registry metric (``tirl_report.registry.run_table``: the report's
+    run_metrics.csv and the SQL view ``run_metrics``), without the final actor's greedy routes."""
     store_ = _store_for(k)
     runs = report_metrics.load_runs(store_)
     if runs.height == 0:
         return pl.DataFrame(schema={"run_id": pl.String})
-    out = report_metrics.run_metrics(store_, runs, greedy=False)
-    success = (store_.episodes(runs["run_id"].to_list(), sort=False).select("run_id", "episode", "success")
-               .collect().sort("run_id", "episode").group_by("run_id")
-               .agg(pl.col("success").cast(pl.Float64).tail(10).mean().alias("final_success")))
-    return out.join(success, on="run_id", how="left").with_columns(
-        pl.when(pl.col("converged")).then(pl.col("n_episodes")).alias("episodes_to_converge"))
+    return registry.run_table(store_, runs, greedy=False)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def run_metrics_of(k: StoreKey, run_id: str) -> dict:
+    """The registry metrics of one run (a view that shows one run needs no whole-store pass); {} for
+    a run the report leaves out (the teachers suite's)."""
+    store_ = _store_for(k)
+    runs = report_metrics.load_runs(store_).filter(pl.col("run_id") == run_id)
+    if runs.height == 0:
+        return {}
+    return registry.run_table(store_, runs, greedy=False).row(0, named=True)
 
 
 def table_bytes(k: StoreKey, run_id: str, table: str) -> int | None:
@@ -383,14 +388,6 @@ def swap_episodes(maze_doc: dict, teacher: int | None = None) -> list[int]:
 
 def teacher_names(maze_doc: dict) -> list[str]:
     return [str(t.get("name", f"teacher {k}")) for k, t in enumerate(maze_doc.get("teachers", []))]
-
-
-def zone_mask(maze_doc: dict, teacher: int) -> np.ndarray:
-    shape = np.asarray(maze_doc["walls"]).shape
-    teachers = maze_doc.get("teachers", [])
-    if teacher < len(teachers) and teachers[teacher].get("zone_mask") is not None:
-        return np.asarray(teachers[teacher]["zone_mask"], dtype=bool).reshape(shape)
-    return np.zeros(shape, dtype=bool)
 
 
 def grid_kind(maze_doc: dict) -> str:
@@ -452,6 +449,6 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
                                  start=doc["start"], goal=doc["goal"], teacher=teacher, zones=zone_geometries(doc),
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
                                  phases=teacher_labels.phases(doc, teacher, row), series=series, trajectory=traj,
-                                 zone_mask=zone_mask(doc, teacher), lengths=lengths,
+                                 zone_mask=report_metrics.zone_of(doc, teacher), lengths=lengths,
                                  tthr=None if tthr is None else float(tthr), note=note))
     return build(built, canvas_px=canvas_px)

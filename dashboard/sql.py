@@ -2,7 +2,9 @@
 example questions, on a DuckDB connection that can only read the store.
 
 The views (``runs``, ``episodes``, ``steps``, ``maps``, ``episode_teachers``, ``cells``, ``zone_cells``,
-``map_changes``) are ``tirl_logging.query.connect``'s, the ones ``tirl query`` uses; the examples are
+``map_changes``) are ``tirl_logging.query.connect``'s, the ones ``tirl query`` uses, and ``run_metrics``
+(the metric registry's per-run table, as run_metrics.csv; computed the first time a statement names
+it); the examples are
 ``docs/queries.sql`` (the questions the store answers in SQL) and a few of the dashboard's own.
 
 Read-only, two locks: only SELECT statements run (no COPY, ATTACH, INSTALL, SET, CREATE...), and
@@ -18,9 +20,11 @@ from pathlib import Path
 
 import polars as pl
 
+from tirl_logging import open_store
 from tirl_logging import query as store_query
+from tirl_report import registry
 
-VIEWS = store_query.VIEWS
+VIEWS = store_query.VIEWS + (registry.SQL_VIEW,)
 EXAMPLES_FILE = Path(__file__).resolve().parent.parent / "docs" / "queries.sql"
 MAX_ROWS = 10_000           # rows shown in the page (downloads: up to MAX_DOWNLOAD_ROWS)
 MAX_DOWNLOAD_ROWS = 1_000_000
@@ -38,6 +42,10 @@ select r.run_id, r.experiment, r.sparsity, r.seed, r.episodes, r.total_steps,
        sum(case when e.reached_goal then 0 else 1 end) as cut_episodes
 from runs r join episodes e using (run_id)
 where r.outcome = 'trapped' group by all order by r.experiment, r.sparsity, r.seed"""),
+    ("the metric registry's per-run numbers (as run_metrics.csv and Runs)", """
+select run_id, experiment, variant, sparsity, seed, final10, final_success, episodes_to_converge,
+       traj_own_t0, map_visited_in_t0, map_in_t0
+from run_metrics order by experiment, variant, sparsity, seed"""),
 ]
 
 
@@ -45,6 +53,8 @@ where r.outcome = 'trapped' group by all order by r.experiment, r.sparsity, r.se
 class Connection:
     con: object
     lock: threading.Lock
+    store: object = None
+    has_metrics: bool = False      # the registry's run_metrics view, added the first time a statement names it
 
 
 def _lock_down(con, root: Path) -> None:
@@ -71,7 +81,7 @@ def connect(store_root: str | Path, signature: str = "", store=None) -> Connecti
             _lock_down(con, Path(store_root))
             for old in [k for k in _connections if k[0] == key[0]]:
                 _connections.pop(old).con.close()
-            _connections[key] = Connection(con, threading.Lock())
+            _connections[key] = Connection(con, threading.Lock(), store if store is not None else store_root)
         return _connections[key]
 
 
@@ -106,6 +116,9 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
     c = connect(store_root, signature, store)
     with c.lock:
         statements = check_read_only(c.con, sql)
+        if not c.has_metrics and registry.mentions_sql_view(sql):
+            registry.register_sql(c.con, c.store if hasattr(c.store, "episodes") else open_store(c.store))
+            c.has_metrics = True
         timer = threading.Timer(QUERY_SECONDS, c.con.interrupt)
         timer.start()
         try:

@@ -9,7 +9,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import data, teacher_labels, ui
-from tirl_report import figures
+from tirl_report import figures, metrics
 
 
 def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tuple[str, ...], docs: dict,
@@ -30,7 +30,7 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
         if data.grid_kind(doc) == "states":   # a gym env without a grid (Taxi): one value per state
             states = steps["state"].to_numpy() if steps is not None and steps.height else np.zeros(0, int)
             ui.maze_chart(figures.state_values_chart(
-                np.full(doc["walls"].size, np.nan) if tmap is None else tmap, zone=data.zone_mask(doc, t),
+                np.full(doc["walls"].size, np.nan) if tmap is None else tmap, zone=metrics.zone_of(doc, t),
                 free=~doc["walls"], title=f"trust in {name} per state after episode {episode} "
                 f"(rings: the {len(states)} steps of the episode)",
                 trajectory=(states, steps[f"trust_t{t}"].cast(pl.Float64).to_numpy() if len(states) else states)),

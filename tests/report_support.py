@@ -76,6 +76,7 @@ def scripted_run(root: Path, cfg, route: list, v: np.ndarray, trust: np.ndarray,
     rid = run_id_for(cfg)
     meta = eng.meta(rid)
     zone = meta.teachers.zone[0].astype(bool)
+    free = ~ring_walls().ravel()          # the engine's zone means are over free cells
     sink = tirl_logging.make_run_sink(root, rerun=False, progress=False)
     sink.start(meta)
     states = np.array([state(rc) for rc in route[:-1]], dtype=np.int32)
@@ -100,8 +101,8 @@ def scripted_run(root: Path, cfg, route: list, v: np.ndarray, trust: np.ndarray,
             episode=e, length=n, success=True, reached_goal=True, episode_return=float(reward.sum()),
             wall_time_s=0.001, steps_total=total, counters=np.zeros((1, 6), np.int64), phase=np.zeros(1, np.int64),
             behaviour=[cfg.teachers[0].schedule[0].behaviour],
-            trust_in_zone=np.array([flat_trust[zone].mean() if zone.any() else np.nan]),
-            trust_out_zone=np.array([flat_trust[~zone].mean()]), trust=flat_trust[None, :],
+            trust_in_zone=np.array([flat_trust[zone & free].mean() if zone.any() else np.nan]),
+            trust_out_zone=np.array([flat_trust[~zone & free].mean()]), trust=flat_trust[None, :],
             h=np.zeros((1, N * N, 4), np.float32), v=v.ravel().astype(np.float32), policy=route_policy(route)))
     sink.end("converged", {"episodes": episodes, "total_steps": total, "wall_time_s": 0.01, "converged": True,
                            "final_streak": episodes})

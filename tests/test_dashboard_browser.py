@@ -179,7 +179,7 @@ def test_trust_player_draws_heatmap_zone_path_and_animates(page, served_store):
     assert frame.evaluate(ALL_VISIBLE_JS), "a canvas of the player is cut off by its frame"
     # the teacher at 120, from its stored correctness: wrong in its 16 zone cells of 144
     assert "zone: wrong in 11 % of states (100 % inside its zone, 0 % outside)" in frame.inner_text(".phase")
-    assert "trust in zone (visited cells)" in frame.inner_text(".numbers")
+    assert "trust map in zone (visited cells)" in frame.inner_text(".numbers")
     shot(page, "trust_swap_episode_120")
 
     # one control: the player's slider moves both views and the numbers; the page has no other slider

@@ -14,9 +14,9 @@ from test_dashboard_views import open_view, player, texts
 
 import tirl_logging
 from conftest import small_config
-from dashboard import data
 from tirl.cli import main
 from tirl_core.engine.runner import run
+from tirl_report import metrics as report_metrics
 
 LEVELS = {"mistake": "{model='mistake', eps=0.3}", "zone": "{model='zone'}"}
 
@@ -113,7 +113,7 @@ def test_a_mistake_teacher_is_labelled_from_its_correctness_in_trust_and_teacher
     cells of the 144 (0.5 x 16 / 144 = 5.6 %)."""
     rid = mistake_store["ids"][scope]
     ((_, correct),) = mistake_store["store"].maze(rid)["teachers"][0]["correctness"]
-    zone = data.zone_mask(mistake_store["store"].maze(rid), 0)
+    zone = report_metrics.zone_of(mistake_store["store"].maze(rid), 0)
     eps = 0.25 if scope == "everywhere" else 0.5
     np.testing.assert_allclose(1.0 - correct[zone], eps, rtol=1e-6)          # the table the label reads
     np.testing.assert_allclose(1.0 - correct[~zone], eps if scope == "everywhere" else 0.0, atol=1e-6)

@@ -19,6 +19,7 @@ from dashboard import data
 from dashboard.components import trust_frames as tf
 from dashboard.components import trust_player as tp
 from tirl_core.spec.records import NO_TRUST_CODE, TRUST_CODE_MAX, trust_codes, trust_of_codes
+from tirl_report import metrics as report_metrics
 
 
 # ----------------------------------------------------------------------------- trust player encoding
@@ -85,7 +86,7 @@ def test_player_payload_has_frames_geometry_and_series():
     assert p["series"]["trust (visited cells)"]["values"] == [0.0, 0.5, 1.0]
     assert p["trajectory"]["offsets"] == [0, 1, 2, 3]
     first = np.frombuffer(__import__("base64").b64decode(p["first_visit"]), np.int32)
-    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == tf.NEVER
+    assert first[0] == 0 and first[3] == 1 and first[15] == 2 and first[5] == report_metrics.NEVER
     assert payload["start_episode"] == 1 and tp.player_height(payload) > p["n"] * p["cell"]
 
 
@@ -119,7 +120,7 @@ def test_schedule_helpers_read_the_maze_document():
         {"name": "diag", "zones": [{"kind": "diagonal", "width": 1, "offset": 0}], "zone_mask": mask,
          "schedule": [{"start_episode": 0, "behaviour": "expert"}, {"start_episode": 30, "behaviour": "erroneous"}]}]}
     assert data.swap_episodes(doc) == [30] and data.swap_episodes(doc, 0) == []
-    assert np.array_equal(data.zone_mask(doc, 1), mask)
+    assert np.array_equal(report_metrics.zone_of(doc, 1), mask)
 
 
 def test_episodes_read_survives_a_corrupt_file(small_store, tmp_path):

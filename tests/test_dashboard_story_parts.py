@@ -12,11 +12,10 @@ import pytest
 
 from dashboard import data, sql, url
 from dashboard import teacher_labels as TL
-from dashboard.components import trust_frames as tf
-from dashboard.components import trust_player as tp
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
+from tirl_report import metrics as report_metrics
 
 
 def _doc(correctness, schedule=("erroneous",), zone_cells=4, error=None, p=0.6) -> dict:
@@ -65,15 +64,15 @@ def test_zone_means_count_visited_cells_only():
     maps = np.ones((2, 2, 2))
     maps[:, 0, 0] = 0.1                                    # the one zone cell the agent went through
     zone = np.array([[True, True], [False, False]])
-    first = np.array([1, tf.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
-    means = tf.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
+    first = np.array([1, report_metrics.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
+    means = report_metrics.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
     assert np.isnan(means[0]) and means[1] == pytest.approx(0.1)
     assert maps[1][zone].mean() == pytest.approx(0.55)     # what the old sparkline read
 
 
 def test_first_visits_take_the_earliest_episode():
-    first = tf.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
-    assert first.tolist() == [1, tf.NEVER, 2, tf.NEVER]
+    first = report_metrics.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
+    assert first.tolist() == [1, report_metrics.NEVER, 2, report_metrics.NEVER]
 
 
 def test_the_optimal_path_is_drawn_as_the_outline_of_its_cells():

@@ -120,10 +120,10 @@ def test_runs_metric_filter_and_its_url(story_store, monkeypatch):
     at = open_view(root, "runs", monkeypatch, query={"where": "trapped"})
     assert at.text_input(key="runs_metric_filter").value == "trapped"
     assert table_with(at, "flag")["flag"].to_list() == ["trapped"]
-    at.text_input(key="runs_metric_filter").set_value("trust in zone < 0.99, cut episodes > 0").run()
+    at.text_input(key="runs_metric_filter").set_value("trust in zone (trajectory) < 0.99, cut episodes > 0").run()
     rows = table_with(at, "flag")
     assert rows.height >= 1 and (rows["traj_own_t0"] < 0.99).all() and (rows["cut_episodes"] > 0).all()
-    assert at.query_params["where"] == "trust in zone < 0.99, cut episodes > 0"
+    assert at.query_params["where"] == "trust in zone (trajectory) < 0.99, cut episodes > 0"
     at.text_input(key="runs_metric_filter").set_value("banana > 3").run()
     assert "Not understood: banana > 3" in texts(at, "caption")
     at = open_view(root, "runs", monkeypatch, query={"experiment": "exp3"})

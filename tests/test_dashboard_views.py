@@ -125,7 +125,7 @@ def test_selection_persists_into_the_other_views(store_root, small_store, monkey
     at = open_view(store_root, "compare", monkeypatch, session={data.SELECTION_KEY: chosen})
     scope = at.radio(key="compare_scope")
     assert scope.value == "selected runs" and f"({len(chosen)})" in scope.format_func(scope.value)
-    assert table_with(at, "total_steps")["runs"].sum() == len(chosen)
+    assert table_with(at, "total_steps_text")["runs"].sum() == len(chosen)
     at.switch_page("views/trust.py").run()
     assert not at.exception
     assert at.selectbox(key="trust_run").value in chosen
@@ -140,8 +140,8 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     curve = json.dumps(specs[0])
     assert '"type": "log"' in curve and '"type": "rule"' in curve  # log y, Exp 2 swap marked
     assert "teacher swap at episode 120 (exp2)" in texts(at, "caption")
-    summary = table_with(at, "total_steps")
-    assert {"total_steps", "episodes_to_converge", "final_success_rate"} <= set(summary.columns)
+    summary = table_with(at, "total_steps_text")
+    assert {"total_steps_text", "episodes_to_converge_text", "final_success_text"} <= set(summary.columns)
     assert summary["runs"].sum() == len(small_store.complete)
     assert {"Figure PNG", "Figure SVG", "Table CSV"} <= {b.proto.label for b in at.get("download_button")}
 
@@ -151,7 +151,7 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     assert '"detail"' in json.dumps(charts(at)[0])  # one thin line per run
     at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
     assert not at.exception
-    grouped = table_with(at, "total_steps")
+    grouped = table_with(at, "total_steps_text")
     assert "teacher_setup" in grouped.columns and "expert" in set(grouped["teacher_setup"])
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert "IQM" in json.dumps(charts(at)[0])
@@ -187,7 +187,7 @@ def test_trust_view_opens_on_exp2_swap_with_the_papers_view_and_one_episode_cont
     panel = p["panels"][0]
     assert panel["swaps"] == [120] and panel["zones"] and panel["outline"] and len(panel["episodes"]) == 240
     assert "trajectory" in panel and "first_visit" in panel and panel["tthr"] == 0.6
-    inside = panel["series"]["trust in zone (visited cells)"]["values"]
+    inside = panel["series"]["trust map in zone (visited cells)"]["values"]
     assert inside[0] is None or inside[0] <= 1.0
     assert [ph[1:] for ph in panel["phases"]] == [   # from the stored correctness: 16 zone cells of 144
         ["correct everywhere", False], ["zone: wrong in 11 % of states (100 % inside its zone, 0 % outside)", True]]

@@ -298,6 +298,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     import polars as pl
 
     import tirl_logging  # the composition root picks the store's SQL engine
+    from tirl_report import registry
     Q = tirl_logging.query
     text = args.sql
     if text.endswith(".sql") and "\n" not in text:
@@ -307,7 +308,10 @@ def cmd_query(args: argparse.Namespace) -> int:
             raise CliError(f"cannot read {args.sql}: {exc.strerror or exc}") from None
     if args.format == "parquet" and not args.to:
         raise CliError("--format parquet writes a file: give --to FILE")
-    results = [(t, r) for t, r in Q.relations(Q.connect(args.out), text) if r is not None]
+    con = Q.connect(args.out)
+    if registry.mentions_sql_view(text):      # the metric registry's per-run table: read only when asked
+        registry.register_sql(con, tirl_logging.open_store(args.out))
+    results = [(t, r) for t, r in Q.relations(con, text) if r is not None]
     if args.to and len(results) != 1:
         raise CliError(f"--to FILE takes one result, the SQL gave {len(results)}")
     for title, rel in results:
@@ -416,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     ls.set_defaults(func=cmd_runs)
 
     q = sub.add_parser("query", help="SQL over the store with DuckDB: views runs, steps, episodes, maps, "
-                                     "episode_teachers, map_cells, cells, zone_cells (docs/queries.sql)")
+                                     "episode_teachers, map_cells, cells, zone_cells, run_metrics (the metric registry's "
+                                     "per-run table; docs/queries.sql)")
     q.add_argument("sql", help="the SQL, or a .sql file of ;-separated statements")
     q.add_argument("--out", default="runs", help="store root")
     q.add_argument("--format", choices=("table", "csv", "parquet", "json"), default="table")

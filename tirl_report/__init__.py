@@ -3,7 +3,9 @@ figures and the markdown report. Reads through ``tirl_logging`` only; never runs
 never imports Streamlit (the dashboard imports this package, not the other way round).
 
 - ``stats``: one bootstrap family (``N_BOOT`` resamples of runs) for bands and CIs;
-- ``metrics``: one row per run with every number the claims use;
+- ``metrics``: the computations of every per-run number the claims use (one row per run);
+- ``registry``: each of those numbers named once (id, label, definition, unit, format), the table
+  run_metrics.csv, the SQL view and the dashboard show, and the per-group summary;
 - ``claims``: one module per experiment plus the baselines, each claim written once;
 - ``figures``: the chart definitions the dashboard and the report share;
 - ``markdown`` (+ ``templates/``): report.md's sections; ``build``: ``build_report``.

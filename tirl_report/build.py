@@ -18,7 +18,7 @@ import polars as pl
 import tirl_logging
 from tirl_core.spec.records import variant_order
 
-from . import figures, stats
+from . import figures, registry, stats
 from . import markdown as md
 from .claims import CLAIMS, EXPERIMENTS, Context, claim_measurements, claim_verdicts, exp3
 from .claims.exp2 import swap_of
@@ -205,7 +205,7 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     verdicts = claim_verdicts(meas)
     figs = build_figures(ctx, report_dir)
     _write_csv(meas, report_dir / "claims.csv")
-    _write_csv(ctx.metrics, report_dir / "run_metrics.csv")
+    _write_csv(registry.ordered(ctx.metrics), report_dir / "run_metrics.csv")
     lines = ["# TIRL reproduction report", "",
              f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by `tirl_report.build_report` from the run store "
              f"`{root}`. Paper: Rutard, Sigaud, Chetouani, *TIRL: Enriching Actor-Critic RL with non-expert human "

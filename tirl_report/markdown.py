@@ -18,6 +18,7 @@ import polars as pl
 from tirl_core.spec.records import variant_order
 
 from . import stats
+from .metrics import FIXED_EPISODES
 from .claims import (CLAIMS, NOT_MEASURABLE, NOT_REPRODUCED, PARTLY, REPRODUCED, VERDICT_MARK, Claim, Context, exp2,
                      exp3)
 from .claims.exp1 import FINAL_TOL
@@ -140,7 +141,7 @@ def grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> lis
                                       key=lambda kv: (variant_key(kv[0][0]), kv[0][1])):
         sp = sorted(grp["sparsity"].drop_nulls().unique().to_list())
         seeds = sorted(grp["seed"].unique().to_list())
-        nc = grp.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != "fixed_episodes"))
+        nc = grp.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != FIXED_EPISODES))
         mm = ctx.metrics.filter(pl.col("run_id").is_in(grp["run_id"].implode()))
         cut = int((mm["cut_episodes"].fill_null(0) > 0).sum()) if "cut_episodes" in mm.columns else 0
         trapped = int((grp["outcome"] == "trapped").sum())
@@ -150,7 +151,7 @@ def grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> lis
     lines += table(["reading", "experiment", "runs", "sparsities", "seeds", "not converged", "trapped",
                     "runs with cut episodes", "steps", "engine s"], rows)
     lines += ["", template("grid_notes.md").strip(), ""]
-    nc = (ctx.metrics.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != "fixed_episodes")
+    nc = (ctx.metrics.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != FIXED_EPISODES)
                              & (pl.col("variant") != "no-teacher"))
           .group_by("variant", "experiment", "sparsity").agg(pl.len().alias("n"),
                                                               pl.col("cut_episodes").mean().alias("cut")))

@@ -16,13 +16,16 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
+from tirl_core.spec.config import HUMAN
 from tirl_core.spec.records import ACTION_DELTAS, variant_of
 from tirl_core.experiments.teacher_suite import PRESET as TEACHERS_SUITE
 
 AREA_EPISODES = 100          # every run has >= 100 episodes (100 successes in a row end training)
 EARLY = (0, 10)              # "the beginning of training": episodes [0, 10)
 SWAP_WINDOW = 10             # Exp 2: the 10 episodes before the swap and the 10 from it
-FINAL_WINDOW = 10            # a run's final level: mean length of its last 10 episodes
+FINAL_WINDOW = 10            # a run's final level: mean length (and success rate) of its last 10 episodes
+FIXED_EPISODES = "fixed_episodes"   # the outcome of a run that plays train.episodes, whatever it learns
+NEVER = np.iinfo(np.int32).max      # first-visit episode of a cell never visited
 
 
 def greedy_actions(values: np.ndarray, tol: float = 0.0) -> np.ndarray:
@@ -160,48 +163,69 @@ def _zone_fraction(cells: list, mask: np.ndarray) -> float:
     return float(np.mean([bool(mask[r, c]) for r, c in cells])) if cells else float("nan")
 
 
-def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:
-    """One row per complete run: every per-run number the claims use.
+def episode_measures(eps: pl.DataFrame) -> pl.DataFrame:
+    """One row per run of an episode table (run_id, episode, length, success; reached_goal,
+    swap_episode and the stored trust_in_zone_t{k} / trust_out_zone_t{k} when present): every
+    per-run number computed from the episodes alone (the registry's ``EPISODES_SOURCE`` metrics)."""
+    swap = pl.col("swap_episode") if "swap_episode" in eps.columns else pl.lit(None, pl.Int64)
+    reached = "reached_goal" if "reached_goal" in eps.columns else "success"
+    by_episode = pl.col("episode")
+    return eps.group_by("run_id").agg(
+        pl.col("length").sum().alias("total_steps_episodes"),
+        pl.len().alias("n_episodes"),
+        by_episode.max().alias("last_episode"),
+        (~pl.col("reached_goal")).sum().cast(pl.Int64).alias("cut_episodes") if "reached_goal" in eps.columns
+        else pl.lit(None, pl.Int64).alias("cut_episodes"),
+        pl.col(reached).sort_by(by_episode).last().alias("last_reached"),
+        pl.col("length").sort_by(by_episode).last().alias("last_length"),
+        pl.col("length").filter(by_episode < AREA_EPISODES).sum().alias("area100"),
+        pl.col("length").filter(by_episode.is_between(EARLY[0], EARLY[1] - 1)).mean().alias("early10"),
+        pl.col("length").sort_by(by_episode).tail(FINAL_WINDOW).mean().alias("final10"),
+        pl.col("success").cast(pl.Float64).sort_by(by_episode).tail(FINAL_WINDOW).mean().alias("final_success"),
+        pl.col("length").filter(by_episode.is_between(swap - SWAP_WINDOW, swap - 1)).mean().alias("pre"),
+        pl.col("length").filter(by_episode.is_between(swap, swap + SWAP_WINDOW - 1)).mean().alias("post"),
+        *[pl.col(c).sort_by(by_episode).last().alias(c.replace("trust_", "map_").replace("_zone", ""))
+          for c in eps.columns if c.startswith("trust_")],
+    ).with_columns((pl.col("post") / pl.col("pre")).log10().alias("drop"))
 
-    Columns (all from the store): total_steps (sum of episode lengths), episodes, area100 (steps in
-    episodes [0, 100)), early10 (mean length over episodes [0, 10)), final10 (mean length of the
-    run's last 10 episodes), pre / post (mean length over the SWAP_WINDOW episodes before / from the
-    run's ``swap_episode``, e.g. [110, 120) / [120, 130) in Exp 2; null without a swap), drop
-    (log10(post / pre)); on the last episode's trajectory (distinct cells, trust at the last visit):
-    traj_cells, traj_zone_frac (fraction of cells inside teacher 0's zone), per teacher k
-    traj_own_t{k} (mean trust on cells inside k's zone), traj_out_t{k} (outside k's zone),
-    traj_other_t{k} (inside another teacher's zone, not k's), traj_free_t{k} (outside every zone);
-    map_in_t{k} / map_out_t{k} (mean trust over all free cells in / out of k's zone at the end of the
-    last episode); opt_zone_frac (fraction of the optimal path's cells in teacher 0's zone); for
-    Exp 3 (and its zone placements) with ``greedy``: greedy_zone_frac, greedy_reaches_goal,
-    greedy_cells (the greedy policy of the last episode's actor, ``greedy_path``), and
-    ``avoidance_facts`` (detour_cost, v_zone, v_same_distance) and early_zone_steps."""
+
+def episodes_to_convergence(runs: pl.DataFrame) -> pl.Expr:
+    """The episodes a run played until its success streak ended training; null for a run that did
+    not converge or that played a fixed number of episodes (its length is the config's, not a
+    result: ``registry`` says "fixed N episodes")."""
+    fixed = pl.col("outcome") == FIXED_EPISODES if "outcome" in runs.columns else pl.lit(False)
+    return (pl.when(pl.col("converged").fill_null(False) & ~fixed.fill_null(False)).then(pl.col("n_episodes"))
+            .cast(pl.Int64).alias("episodes_to_converge"))
+
+
+def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:
+    """One row per complete run: every per-run number of the metric registry (``tirl_report.registry``
+    names, defines and labels each column) and the key columns.
+
+    From the episodes (``episode_measures``): total_steps (sum of episode lengths), n_episodes,
+    episodes_to_converge, area100, early10, final10, final_success, cut_episodes, pre / post (mean
+    length over the SWAP_WINDOW episodes before / from the run's ``swap_episode``, e.g. [110, 120) /
+    [120, 130) in Exp 2; null without a swap), drop (log10(post / pre)), map_in_t{k} / map_out_t{k}
+    (the stored trust map means over every free cell in / out of k's zone at the last episode); on
+    the last episode's trajectory (``trajectory_summary``): traj_cells, traj_zone_frac, traj_own_t{k},
+    traj_out_t{k}, traj_other_t{k}, traj_free_t{k}; over the visited cells of the last trust map
+    (``visited_trust``): map_visited_in_t{k} / map_visited_out_t{k}; opt_zone_frac; for Exp 3 (and
+    its zone placements) with ``greedy``: greedy_zone_frac, greedy_reaches_goal, greedy_cells (the
+    greedy policy of the last episode's actor, ``greedy_path``), ``avoidance_facts`` (detour_cost,
+    v_zone, v_same_distance) and early_zone_steps."""
     runs = load_runs(store) if runs is None else runs
     if runs.height == 0:
         return pl.DataFrame()
     n_k = int(runs["n_teachers"].max() or 0)
     ids = runs["run_id"].to_list()
     eps = episode_table(store, ids, n_k).join(runs.select("run_id", "swap_episode"), on="run_id", how="left")
-    swap = pl.col("swap_episode")
-    per_run = eps.group_by("run_id").agg(
-        pl.col("length").sum().alias("total_steps_episodes"),
-        pl.len().alias("n_episodes"),
-        pl.col("episode").max().alias("last_episode"),
-        (~pl.col("reached_goal")).sum().cast(pl.Int64).alias("cut_episodes") if "reached_goal" in eps.columns
-        else pl.lit(None, pl.Int64).alias("cut_episodes"),
-        pl.col("reached_goal").sort_by("episode").last().alias("last_reached") if "reached_goal" in eps.columns
-        else pl.col("success").sort_by("episode").last().alias("last_reached"),
-        pl.col("length").sort_by("episode").last().alias("last_length"),
-        pl.col("length").filter(pl.col("episode") < AREA_EPISODES).sum().alias("area100"),
-        pl.col("length").filter(pl.col("episode").is_between(EARLY[0], EARLY[1] - 1)).mean().alias("early10"),
-        pl.col("length").sort_by("episode").tail(FINAL_WINDOW).mean().alias("final10"),
-        pl.col("length").filter(pl.col("episode").is_between(swap - SWAP_WINDOW, swap - 1)).mean().alias("pre"),
-        pl.col("length").filter(pl.col("episode").is_between(swap, swap + SWAP_WINDOW - 1)).mean().alias("post"),
-        *[pl.col(c).sort_by("episode").last().alias(c.replace("trust_", "map_").replace("_zone", ""))
-          for c in eps.columns if c.startswith("trust_")],
-    ).with_columns((pl.col("post") / pl.col("pre")).log10().alias("drop"))
-    out = runs.select("run_id", "variant", "experiment", "sparsity", "seed", "n_teachers", "tthr", "converged",
-                      "outcome", "total_steps", "wall_time_s", "swap_episode").join(per_run, on="run_id", how="left")
+    per_run = episode_measures(eps)
+    facts = [c for c in ("run_id", "variant", "experiment", "sparsity", "seed", "n_teachers", "tthr", "converged",
+                         "outcome", "total_steps", "wall_time_s", "swap_episode") if c in runs.columns]
+    person = pl.any_horizontal([pl.col(c) == HUMAN for c in runs.columns if re.fullmatch(r"teachers\.\d+\.kind", c)]
+                               or [pl.lit(False)]).fill_null(False).alias("person")
+    out = runs.select(*facts, person).join(per_run, on="run_id", how="left")
+    out = out.with_columns(episodes_to_convergence(out))
 
     # the last episode's trajectory, per teacher
     mazes = MazeCache(store, runs)
@@ -209,6 +233,7 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
     cells = trajectory_cells(store, taught.select("run_id", pl.col("last_episode").alias("episode")), n_k)
     traj = trajectory_summary(cells, taught.select("run_id", "n_teachers"), n_k)
     out = out.join(traj, on="run_id", how="left")
+    out = out.join(visited_trust(store, taught.select("run_id", "n_teachers"), mazes, n_k), on="run_id", how="left")
     opt = {rid: _opt_fraction(mazes(rid)) for rid in taught["run_id"].to_list()}
     out = out.with_columns(pl.col("run_id").replace_strict(opt, default=None, return_dtype=pl.Float64)
                            .alias("opt_zone_frac"))
@@ -275,6 +300,79 @@ def early_zone_steps(store, run_ids: list[str]) -> pl.DataFrame:
     return (store.steps(sorted(run_ids), sort=False).filter(pl.col("episode") < EARLY_EPISODES)
             .group_by("run_id").agg(pl.col("in_zone_t0").cast(pl.Int64).sum().alias("early_zone_steps"))
             .collect().cast(schema))
+
+
+def first_visits(episode_of_step: np.ndarray, state_of_step: np.ndarray, n_cells: int) -> np.ndarray:
+    """(n_cells,) int32: the first episode each cell was the state of a step in, NEVER for cells never
+    visited (the Trust view hatches them: they still hold the initial trust)."""
+    first = np.full(n_cells, NEVER, dtype=np.int64)
+    np.minimum.at(first, np.asarray(state_of_step, dtype=np.int64), np.asarray(episode_of_step, dtype=np.int64))
+    return first.astype(np.int32)
+
+
+def visited_means(maps: np.ndarray, episodes: np.ndarray, first: np.ndarray, mask: np.ndarray,
+                  free: np.ndarray) -> np.ndarray:
+    """Per map, the mean over the cells of ``mask`` (and free) visited at or before its episode; NaN
+    when none was. The stored trust_in_zone averages every zone cell, visited or not, which reads
+    high while the visited zone cells are red."""
+    cells = (np.asarray(mask, dtype=bool) & np.asarray(free, dtype=bool)).ravel()
+    if not cells.any():
+        return np.full(len(episodes), np.nan)
+    seen = first[cells][None, :] <= np.asarray(episodes)[:, None]          # (E, cells)
+    vals = np.asarray(maps, dtype=np.float64).reshape(len(maps), -1)[:, cells]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = np.where(seen & ~np.isnan(vals), vals, 0.0).sum(axis=1)
+        count = (seen & ~np.isnan(vals)).sum(axis=1)
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def zone_of(doc: dict, teacher: int) -> np.ndarray:
+    """Teacher ``teacher``'s zone cells in a maze document (``Store.maze``), (rows, cols) bool."""
+    shape = np.asarray(doc["walls"]).shape
+    teachers = doc.get("teachers", [])
+    if teacher < len(teachers) and teachers[teacher].get("zone_mask") is not None:
+        return np.asarray(teachers[teacher]["zone_mask"], dtype=bool).reshape(shape)
+    return np.zeros(shape, dtype=bool)
+
+
+def visited_trust(store, taught: pl.DataFrame, mazes, n_teachers: int) -> pl.DataFrame:
+    """Per taught run (run_id, n_teachers): map_visited_in_t{k} / map_visited_out_t{k}, the mean of
+    the last stored trust map in teacher k over the free cells in / out of k's zone that the agent
+    visited at least once (``visited_means`` at the last map: the Trust view's sparkline at its end).
+    One scan of the trust maps' change rows and one of the steps' states for all the runs."""
+    cols = [f"map_visited_{w}_t{k}" for k in range(n_teachers) for w in ("in", "out")]
+    schema = {"run_id": pl.String, **{c: pl.Float64 for c in cols}}
+    if taught.height == 0:
+        return pl.DataFrame(schema=schema)
+    ids = taught["run_id"].to_list()
+    last = (store.maps(ids, sort=False).filter(pl.col("map") == "trust")
+            .group_by("run_id", "teacher", "cell")
+            .agg(pl.col("value").sort_by("episode").last()).collect())
+    seen = store.steps(ids, sort=False).select("run_id", "state").unique().collect()
+    maps_of = last.partition_by("run_id", "teacher", as_dict=True)
+    seen_of = seen.partition_by("run_id", as_dict=True)
+    rows = []
+    for rid, n_k in taught.iter_rows():
+        doc, row = mazes(rid), {"run_id": rid}
+        walls = np.asarray(doc["walls"], dtype=bool)
+        first = np.full(walls.size, NEVER, dtype=np.int32)
+        states = seen_of.get((rid,))
+        if states is not None:
+            first[states["state"].to_numpy()] = 0
+        for k in range(int(n_k or 0)):
+            part = maps_of.get((rid, k))
+            if part is None:
+                continue
+            tmap = np.full(walls.size, np.nan)
+            tmap[part["cell"].to_numpy()] = part["value"].to_numpy()
+            tmap[walls.ravel()] = np.nan
+            zone = zone_of(doc, k)
+            at = np.array([1])           # one map, taken after every visit
+            inside = visited_means(tmap[None], at, first, zone, ~walls)[0] if zone.any() else np.nan
+            row[f"map_visited_in_t{k}"] = float(inside)
+            row[f"map_visited_out_t{k}"] = float(visited_means(tmap[None], at, first, ~zone, ~walls)[0])
+        rows.append(row)
+    return pl.DataFrame(rows, schema=schema).with_columns(pl.col(c).fill_nan(None) for c in cols)
 
 
 def _opt_fraction(doc: dict) -> float:

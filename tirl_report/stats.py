@@ -161,26 +161,6 @@ def mean_ci(values: np.ndarray, ci: float = CI, n_boot: int = N_BOOT, seed: int 
     return float(center[0]), float(lo[0]), float(hi[0])
 
 
-def summary_table(episodes: pl.DataFrame, runs: pl.DataFrame, group: str, success_window: int = 10) -> pl.DataFrame:
-    """Per group: runs, total steps, episodes to convergence (converged runs), final success rate; with CIs."""
-    per_run = (episodes.sort("run_id", "episode").group_by("run_id", maintain_order=True)
-               .agg(pl.col("length").sum().alias("total_steps"), pl.len().alias("episodes"),
-                    pl.col("success").cast(pl.Float64).tail(success_window).mean().alias("final_success")))
-    per_run = per_run.join(runs.select("run_id", group, "converged"), on="run_id", how="inner")
-    rows = []
-    for g in per_run.select(group).unique().sort(group)[group].to_list():
-        sub = per_run.filter(pl.col(group) == g) if g is not None else per_run.filter(pl.col(group).is_null())
-        conv = sub.filter(pl.col("converged"))
-        ts, ts_lo, ts_hi = mean_ci(sub["total_steps"].to_numpy())
-        ec, ec_lo, ec_hi = mean_ci(conv["episodes"].to_numpy()) if conv.height else (np.nan,) * 3
-        fs, fs_lo, fs_hi = mean_ci(sub["final_success"].to_numpy())
-        rows.append({group: g, "runs": sub.height, "converged": conv.height,
-                     "total_steps": ts, "total_steps_lo": ts_lo, "total_steps_hi": ts_hi,
-                     "episodes_to_converge": ec, "episodes_to_converge_lo": ec_lo, "episodes_to_converge_hi": ec_hi,
-                     "final_success_rate": fs, "final_success_rate_lo": fs_lo, "final_success_rate_hi": fs_hi})
-    return pl.DataFrame(rows, schema_overrides={group: per_run.schema[group]}) if rows else pl.DataFrame()
-
-
 # ----------------------------------------------------------------------------- the same bands, faster (dashboard)
 #
 # ``bootstrap_band`` materialises every resample, (n_boot, runs, episodes), and reduces it with

@@ -1,7 +1,7 @@
 """What the trust player sends per frame, computed once per run: which frames to send (each map goes
 as one byte per cell, ``records.trust_codes``), the cells visited in each episode with the trust at
-the visit, the episode each cell was first visited in, and zone means over the visited cells. Plain
-numpy: the player's HTML is built from these in ``trust_player``.
+the visit, Plain numpy: the player's HTML is built from these in ``trust_player``; the first visits and the
+zone means over the visited cells are the metric registry's (``tirl_report.metrics``).
 """
 
 from __future__ import annotations
@@ -9,7 +9,6 @@ from __future__ import annotations
 import numpy as np
 
 MAX_FRAMES = 600               # ~2 MB of base64 for a 60x60 maze; longer runs are subsampled
-NEVER = np.iinfo(np.int32).max  # first-visit episode of a cell never visited
 
 
 def frame_indices(episodes: np.ndarray, keep_episodes: list[int], max_frames: int = MAX_FRAMES) -> np.ndarray:
@@ -48,27 +47,3 @@ def visited_cells(episode_of_step: np.ndarray, state_of_step: np.ndarray, value_
         counts[pos[e]] = c
     offsets = np.concatenate([[0], np.cumsum(counts)])
     return offsets, st, val
-
-
-def first_visits(episode_of_step: np.ndarray, state_of_step: np.ndarray, n_cells: int) -> np.ndarray:
-    """(n_cells,) int32: the first episode each cell was visited in (as the state of a step, or the
-    state reached by the last one), NEVER for cells never visited."""
-    first = np.full(n_cells, NEVER, dtype=np.int64)
-    np.minimum.at(first, np.asarray(state_of_step, dtype=np.int64), np.asarray(episode_of_step, dtype=np.int64))
-    return first.astype(np.int32)
-
-
-def visited_means(maps: np.ndarray, episodes: np.ndarray, first: np.ndarray, mask: np.ndarray,
-                  free: np.ndarray) -> np.ndarray:
-    """Per map, the mean over the cells of ``mask`` (and free) visited at or before its episode; NaN
-    when none was. The stored trust_in_zone averages every zone cell, visited or not, which reads
-    high while the visited zone cells are red."""
-    cells = (mask & free).ravel()
-    if not cells.any():
-        return np.full(len(episodes), np.nan)
-    seen = first[cells][None, :] <= np.asarray(episodes)[:, None]          # (E, cells)
-    vals = maps.reshape(len(maps), -1)[:, cells]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        total = np.where(seen & ~np.isnan(vals), vals, 0.0).sum(axis=1)
-        count = (seen & ~np.isnan(vals)).sum(axis=1)
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)

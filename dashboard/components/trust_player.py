@@ -23,15 +23,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dashboard.components.trust_frames import MAX_FRAMES, first_visits, frame_indices, visited_cells, visited_means
+from dashboard.components.trust_frames import MAX_FRAMES, frame_indices, visited_cells
 from tirl_core.spec.records import (NO_TRUST_CODE, TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH,
                                     trust_codes)
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, TEACHER_COLORS, WALL_COLOR, path_outline, zone_rects
+from tirl_report.metrics import first_visits, visited_means
+from tirl_report.registry import metric
 
 RDYLGN = list(TRUST_SCALE)     # the scale of Vega's "redyellowgreen": canvas and Altair agree
 MODES = {"both": "trajectory | trust map", "trajectory": "along the trajectory (paper)",
          "map": "trust map", "map+trajectory": "map + trajectory dots"}
-SERIES_IN, SERIES_OUT = "trust in zone (visited cells)", "trust outside zone (visited cells)"
+# The sparkline's lines: the registry's trust map means over the visited cells, per episode.
+SERIES_IN, SERIES_OUT = metric("map_visited_in_t0").label, metric("map_visited_out_t0").label
 
 
 @dataclass

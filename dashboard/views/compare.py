@@ -14,7 +14,7 @@ from dashboard import comparisons, data, ui, url
 from tirl_core.spec.config import HUMAN
 from tirl_core.spec.records import NO_TEACHER, PAPER, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN
-from tirl_report import figures
+from tirl_report import figures, registry
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -36,7 +36,7 @@ FACET_FROM = 12          # more groups than this over several experiments: one p
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
                  "has_parquet", "has_recording"}
-VALUES = {"length": "steps to complete the episode", "return": "episode return", "success": "success rate"}
+VALUES = {m: registry.episode_metric(m).label for m in ("length", "return", "success")}   # per-episode values
 CENTERS = {"mean": "mean", "median": "median", "iqm": "IQM"}
 X_AXES = {"episode": "episodes", "steps": "environment steps"}
 
@@ -119,7 +119,8 @@ st.session_state["compare_group"] = [c for c in st.session_state["compare_group"
 group_cols = g1.multiselect("group by (any config column)", group_options, key="compare_group",
                             on_change=data.remember, args=("compare_group",), placeholder="one group: all runs")
 url.init("compare_value", "length", "value", url.one_of(VALUES))
-value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}")
+value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}",
+                     help=" ".join(f"{v}: {registry.episode_metric(v).help}" for v in VALUES))
 
 d1, d2, d3, d4 = st.columns([1.8, 1.5, 1.6, 2.6])
 url.init("compare_estimator", "mean", "center", url.one_of(CENTERS))
@@ -301,14 +302,13 @@ x3.download_button("Curves CSV", lambda: result.curves.write_csv(), file_name=f"
 
 # ----------------------------------------------------------------------------- summary per group
 st.subheader("Summary per group")
-converged = tuple(bool(v) for v in scope_runs["converged"].fill_null(False).to_list()) \
-    if "converged" in scope_runs.columns else tuple(False for _ in labels)
-table = data.attempt("the summary table", comparisons.summary, k, labels, converged, label)
+# What says why a group value is undefined ("fixed 240 episodes", "stopped by you"), per run.
+is_person = pl.col(KIND_COLUMN) == HUMAN if KIND_COLUMN in scope_runs.columns else pl.lit(False)
+facts_of = {row[0]: row[1:] for row in scope_runs.select(
+    "run_id", "converged", "outcome", is_person.fill_null(False).alias("person")).iter_rows()}
+facts = tuple(facts_of[r] for r, _ in labels)
+table = data.attempt("the summary table", comparisons.summary, k, labels, facts, label)
 if table is not None and table.height:
-    def ci(col: str, fmt_: str) -> pl.Expr:
-        return pl.format("{} [{}, {}]", *(pl.col(c).map_elements(lambda v: format(v, fmt_) if v == v else "–",
-                                                                  return_dtype=pl.String)
-                                          for c in (col, f"{col}_lo", f"{col}_hi"))).alias(col)
     cut_runs = set(result.flagged["run_id"].unique().to_list()) if result.flagged.height else set()
     trapped = set(scope_runs.filter(pl.col("outcome") == "trapped")["run_id"].to_list()) \
         if "outcome" in scope_runs.columns else set()
@@ -316,12 +316,14 @@ if table is not None and table.height:
                           "trapped": [r in trapped for r, _ in labels]},
                          schema_overrides={label: table.schema[label]}).group_by(label).agg(
         pl.col("cut").sum().alias("runs with cut episodes"), pl.col("trapped").sum().alias("trapped"))
-    shown = table.select(label, "runs", "converged", ci("total_steps", ",.0f"), ci("episodes_to_converge", ",.1f"),
-                         ci("final_success_rate", ".2f")).join(flags, on=label, how="left")
+    group_metrics = [registry.metric(m) for m in registry.GROUP_METRICS]
+    shown = table.select(label, "runs", "converged", *[f"{m.id}_text" for m in group_metrics]).join(
+        flags, on=label, how="left")
+    ci_help = f"Mean over the group's runs with its 95% bootstrap CI ({registry.NO_CI} for one run)."
     st.dataframe(shown, hide_index=True, width="stretch", key="compare_summary",
-                 column_config={"total_steps": "total steps [95% CI]",
-                                "episodes_to_converge": "episodes to convergence [95% CI] (converged runs)",
-                                "final_success_rate": "final success rate [95% CI] (last 10 episodes)"})
+                 column_config={f"{m.id}_text": st.column_config.TextColumn(f"{m.label} [95% CI]",
+                                                                            help=f"{m.help} {ci_help}")
+                                for m in group_metrics})
     t1, t2, _ = st.columns([1, 2, 4])
     t1.download_button("Table CSV", table.write_csv(), file_name=f"{stem}_summary.csv", mime="text/csv",
                        on_click="ignore", icon=":material/table:", key="compare_csv")

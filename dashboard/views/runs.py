@@ -13,6 +13,7 @@ import streamlit as st
 
 from dashboard import data, url
 from tirl_core.spec.text import TEXT_CAP
+from tirl_report import registry
 
 st.title("Runs")
 k = data.key()
@@ -34,21 +35,21 @@ cols[5].metric("stale", status_counts.get("stale", 0),
 # ----------------------------------------------------------------------------- per-run metrics
 metrics = data.attempt("the per-run metrics", data.run_metrics, k)
 n_teachers = int(runs["n_teachers"].fill_null(0).max() or 0)
-# (column of the metrics table, column shown, what it means)
-METRICS = [("final10", "final length", "mean steps of the last 10 episodes"),
-           ("final_success", "success rate", "goal within size² steps, last 10 episodes"),
-           ("episodes_to_converge", "episodes to convergence", "converged runs only"),
-           *[(f"traj_{w}_t{t}", f"trust {'in' if w == 'own' else 'out of'} zone{'' if n_teachers < 2 else f' t{t}'}",
-              f"mean trust of teacher {t} on the last trajectory's cells {'inside' if w == 'own' else 'outside'} its zone")
-             for t in range(n_teachers) for w in ("own", "out")],
-           ("cut_episodes", "cut episodes", "episodes cut at the step limit"),
-           ("n_episodes", "episodes", "episodes run"),
-           ("total_steps", "total steps", "environment steps of the run"),
-           ("wall_time_s", "wall time (s)", "engine time of the run")]
+# The registry metrics shown, in this order (every column: the expander at the end). Three trust
+# numbers per teacher, three names: along the trajectory, the map over the visited zone cells, over all.
+SHOWN = ["final10", "final_success", "episodes_to_converge",
+         *[f"{m}_t{t}" for t in range(n_teachers) for m in ("traj_own", "map_visited_in", "map_in", "traj_out")],
+         "cut_episodes", "n_episodes", "total_steps", "wall_time_s"]
+METRICS = [registry.metric(m, n_teachers) for m in SHOWN]
+EVERY_METRIC = registry.run_columns(n_teachers)
+TEXT_METRICS = ["episodes_to_converge"]     # undefined for some runs, and the table says why ("fixed 240 episodes")
+FROM_MANIFEST = ("total_steps", "wall_time_s")  # every run has them, complete or not
 table = runs
 if metrics is not None and metrics.height:
-    have = [m for m, _, _ in METRICS if m in metrics.columns and m not in ("total_steps", "wall_time_s")]
-    table = runs.join(metrics.select("run_id", *have), on="run_id", how="left")
+    # every registry metric (the table shows SHOWN, the expander all), and what says why one is undefined
+    have = [m.id for m in EVERY_METRIC if m.id in metrics.columns and m.id not in FROM_MANIFEST]
+    table = runs.join(metrics.select("run_id", *have, *[c for c in ("person", "last_episode") if c in metrics.columns]),
+                      on="run_id", how="left")
 flag = pl.when(pl.col("outcome") == "trapped").then(pl.lit("trapped"))
 if "cut_episodes" in table.columns:
     flag = flag.when(pl.col("cut_episodes").fill_null(0) > 0).then(pl.format("cut ×{}", pl.col("cut_episodes")))
@@ -58,10 +59,11 @@ table = table.with_columns(flag.otherwise(pl.lit("")).alias("flag"), pl.col("run
 # ----------------------------------------------------------------------------- filters
 FILTERS = [("experiment", "experiment"), ("sparsity", "sparsity"), ("seed", "seed"),
            ("variant", "reading / variant"), ("teacher_setup", "teacher set-up"), ("status", "status")]
-ALIASES = {alias: col for col, alias, _ in METRICS if col in table.columns}
-ALIASES.update({"trust in zone": "traj_own_t0", "trust out of zone": "traj_out_t0", "trust outside zone": "traj_out_t0",
-                "success": "final_success", "convergence": "episodes_to_converge", "length": "final10",
-                "wall time": "wall_time_s", "steps": "total_steps", "cut": "cut_episodes", "episodes": "n_episodes"})
+ALIASES = {m.label: m.id for m in METRICS if m.id in table.columns}
+# teacher 0's trust metrics answer to their plain label too ("trust in zone (trajectory) < 0.5")
+ALIASES.update({registry.metric(m.id).label: m.id for m in METRICS if m.id.endswith("_t0") and m.id in table.columns})
+ALIASES.update({"success": "final_success", "convergence": "episodes_to_converge", "length": "final10",
+                "steps": "total_steps", "cut": "cut_episodes"})
 FLAGS = {"trapped": pl.col("outcome") == "trapped", "converged": pl.col("converged").fill_null(False),
          "not converged": ~pl.col("converged").fill_null(False),
          "cut": pl.col("cut_episodes").fill_null(0) > 0 if "cut_episodes" in table.columns else pl.lit(False)}
@@ -169,21 +171,25 @@ st.multiselect("Selected runs (used by Compare, Trust, Teachers, Replay; kept in
 # One column per fact: the id is the run id's hash (the rest of it repeats experiment, sparsity and
 # seed); the status only when some run is not complete.
 every_complete = bool((filtered["status"] == data.COMPLETE).all()) if filtered.height else True
-metric_cols = [c for c, _, _ in METRICS if c in filtered.columns]
+metric_cols = [m.id for m in METRICS if m.id in filtered.columns]
 shown_cols = [c for c in ("id", "experiment", "variant", "sparsity", "seed", "teacher_setup",
                           *([] if every_complete else ["status"]), "flag", *metric_cols, "error")
               if c in filtered.columns and not (c == "error" and filtered["error"].null_count() == filtered.height)]
-column_config = {c: st.column_config.NumberColumn(alias, help=why, format="%.3g" if c.startswith("traj") else None)
-                 for c, alias, why in METRICS if c in shown_cols}
+
+
+def metric_column(m: registry.Metric):
+    """The registry's label, definition and format for a metric's column."""
+    if m.id in TEXT_METRICS:
+        return st.column_config.TextColumn(m.label, help=m.help)
+    return st.column_config.NumberColumn(m.label, help=m.help, format=m.column_format)
+
+
+column_config = {m.id: metric_column(m) for m in METRICS if m.id in shown_cols}
 column_config.update({
     "id": st.column_config.TextColumn("id", help="the run id's hash: <experiment>-sp<sparsity>-s<seed>-<id>"),
     "teacher_setup": st.column_config.TextColumn("teacher set-up"),
     "flag": st.column_config.TextColumn("trapped / cut", help="trapped: stopped by the guard; cut ×N: N episodes "
                                                              "cut at the step limit"),
-    "final10": st.column_config.NumberColumn("final length", format="%.1f", help="mean steps of the last 10 episodes"),
-    "final_success": st.column_config.NumberColumn("success rate", format="%.2f"),
-    "wall_time_s": st.column_config.NumberColumn("wall time (s)", format="%.2f"),
-    "total_steps": st.column_config.NumberColumn("total steps", format="localized"),
     "sparsity": st.column_config.NumberColumn("sparsity", format="%g")})
 
 
@@ -199,14 +205,17 @@ def from_table(table_key: str, ids: list[str]) -> None:
 # so the table is drawn again from ``selection_default`` instead of keeping stale ticks.
 chosen = set(selected)
 table_key = "runs_table_" + hashlib.sha1(("|".join(filtered_ids) + "#" + "|".join(sorted(chosen))).encode()).hexdigest()[:12]
-st.dataframe(filtered.select(shown_cols), hide_index=True, width="stretch", key=table_key,
+shown_table = registry.texts(filtered, TEXT_METRICS, n_teachers).select(shown_cols)
+st.dataframe(shown_table, hide_index=True, width="stretch", key=table_key,
              on_select=functools.partial(from_table, table_key, filtered_ids), selection_mode="multi-row",
              selection_default={"selection": {"rows": [i for i, r in enumerate(filtered_ids) if r in chosen],
                                               "columns": []}},
              column_config=column_config)
 st.caption(f"{len(chosen)} selected" + (f" ({len(chosen - set(filtered_ids))} hidden by the filters)"
                                          if chosen - set(filtered_ids) else "") + ". Tick rows to select them. "
-           "Trust in / out of zone: on the cells of the run's last trajectory (the paper's Figs 5-7 reading).")
+           "Three trust numbers per teacher, three names (hover a column for its definition): along the last "
+           "trajectory at decision time (the paper's Figs 5-7), the trust map over the zone cells ever visited (the "
+           "Trust view's sparkline), the trust map over every zone cell (SQL `episodes.trust_in_zone_t0`).")
 
 problems = filtered.filter((pl.col("status") != data.COMPLETE) | pl.col("error").is_not_null())
 if problems.height:
@@ -230,8 +239,11 @@ def distinct_columns(frame: pl.DataFrame) -> pl.DataFrame:
     return frame.select(keep)
 
 
-with st.expander("Every column (flattened config, repeated columns dropped)"):
-    everything = distinct_columns(filtered.drop("path", "id", "flag", strict=False))
-    st.dataframe(everything, hide_index=True, width="stretch")
+with st.expander("Every column (every registry metric, the flattened config; repeated config columns dropped)"):
+    metric_ids = [m.id for m in EVERY_METRIC if m.id in filtered.columns]
+    rest = distinct_columns(filtered.drop("path", "id", "flag", *metric_ids, strict=False))
+    everything = filtered.select("run_id", *metric_ids).join(rest, on="run_id", how="left", maintain_order="left")
+    st.dataframe(everything, hide_index=True, width="stretch", key="runs_every_column",
+                 column_config={m.id: metric_column(m) for m in EVERY_METRIC if m.id in metric_ids})
     st.download_button("Download the filtered runs (CSV)", lambda: everything.write_csv(), file_name="runs.csv",
                        mime="text/csv", on_click="ignore", icon=":material/download:")

@@ -13,8 +13,8 @@ import streamlit as st
 from dashboard import data, teacher_labels, ui, url
 from tirl_core.env.maze import optimal_actions_of
 from tirl_logging.layout import correctness_at
-from tirl_report import figures
-from tirl_report.metrics import greedy_actions
+from tirl_report import figures, registry
+from tirl_report.metrics import greedy_actions, zone_of
 from tirl_report.teachers_suite import figures as suite_figures
 from tirl_report.teachers_suite import metrics as suite_metrics
 
@@ -48,7 +48,7 @@ walls = doc["walls"]
 n_rows, n_cols = walls.shape                  # a gym env: its grid, or one row of states
 kind, labels, arrows = data.grid_kind(doc), data.action_labels(doc), data.action_arrows(doc)
 zones = figures.zone_geometries(doc)
-zone = data.zone_mask(doc, teacher)
+zone = zone_of(doc, teacher)
 optimal = optimal_actions_of(doc)   # stored in maze.json; older stores: the engine's BFS on the stored maze
 swaps = data.swap_episodes(doc, teacher)
 t = teacher
@@ -183,6 +183,9 @@ correct_segments = doc["teachers"][teacher].get("correctness")
 if person:
     st.info(f"{names[teacher]} is {teacher_labels.PERSON}: no one knows where a person's instructions are right, "
             "so there is no true correctness to hold the trust against.", icon=":material/person:")
+    pc = st.columns(3)
+    for where, m in zip(pc, (registry.metric("auc"), registry.metric("calibration_gap"))):
+        where.metric(m.label, registry.UNKNOWN, help=f"{m.help} A person's correctness is {registry.UNKNOWN}.")
 elif correct_segments is None:
     st.info("This run was stored before the error models: its maze.json has no correctness map.")
 elif tmap is not None:
@@ -211,13 +214,9 @@ elif tmap is not None:
                                                            facet=None, width=260, height=260),
                            key="teachers_calibration", width="content", theme=None)
         with dc[1]:
-            auc = suite_metrics.soft_auc(1.0 - trust_v, 1.0 - correct_v)
-            m1, m2 = st.container(), st.container()
-            m1.metric("AUC of 1 − T (visited)", "–" if auc != auc else f"{auc:.3f}",
-                      help="how well low trust marks the states where the teacher is wrong (0.5: chance; "
-                           "'–': the teacher is right everywhere it was seen)")
-            m2.metric("calibration gap", f"{suite_metrics.calibration_gap(bins):.3f}",
-                      help="mean |T − c| over the bins of the diagram")
+            auc, gap = registry.metric("auc"), registry.metric("calibration_gap")
+            st.metric(auc.label, auc.text(suite_metrics.soft_auc(1.0 - trust_v, 1.0 - correct_v)), help=auc.help)
+            st.metric(gap.label, gap.text(suite_metrics.calibration_gap(bins)), help=gap.help)
     st.caption("Correctness c(s): the probability that the teacher's instruction at s is optimal under its error "
                "model (computed by the engine, stored in maze.json; 1 in expert phases). The diagram bins the visited "
                "states by c(s) and shows their mean trust: on the diagonal, trust is calibrated.")

@@ -9,6 +9,7 @@ import streamlit as st
 
 from dashboard import data, teacher_labels, ui, url
 from dashboard.components.trust_player import MODES, player_height, player_html
+from tirl_report import registry
 
 st.title("Trust")
 k = data.key()
@@ -127,6 +128,24 @@ if large:
 for s in swaps:
     st.caption(f"Teacher swap at episode {s}: " + " → ".join(
         f"{lab} from {st_}" for st_, lab, _ in teacher_labels.phases(maze_doc, panels[0][1], row)) + ".")
+
+# The run's end in the registry's numbers: the same values under the same names as Runs, the report's
+# run_metrics.csv and the SQL view run_metrics.
+TRUST_AT_END = ("traj_own", "map_visited_in", "map_in", "traj_out", "map_visited_out", "map_out")
+
+
+def end_captions() -> None:
+    for rid, t in panels:
+        end = data.attempt(f"the metrics of {rid}", data.run_metrics_of, k, rid)
+        if not end:
+            continue
+        shown = [registry.metric(f"{m}_t{t}") for m in TRUST_AT_END]
+        parts = " · ".join(f"{m.label} **{m.text(end.get(m.id), end)}**" for m in shown)
+        st.caption(f"End of {data.md_escape(rid)} (episode {end.get('last_episode')}), trust in "
+                   f"{data.md_escape(data.teacher_names(doc_of(rid))[t])}: {parts}.",
+                   help=" ".join(f"{m.label}: {m.help}" for m in shown))
+
+
 # The player draws square mazes; a gym env's other grids and state lists get the chosen episode as charts.
 docs = {r: doc_of(r) for r, _ in panels}
 if not all(data.grid_kind(docs[r]) == "square" for r, _ in panels):
@@ -134,6 +153,7 @@ if not all(data.grid_kind(docs[r]) == "square" for r, _ in panels):
     episode = ui.pick_episode("episode", episodes_, start, f"trust_episode_{run_id}")
     st.caption("No animation for this environment (the player draws square grids): the chosen episode below.")
     episode_panels(k, panels, titles, docs, episode)
+    end_captions()
     url.publish({**published, "episode": episode}, defaults={"layout": "one teacher", "teacher": 0})
     st.stop()
 
@@ -151,5 +171,7 @@ if payload is not None:
                "(the paper's Figs 5-7). Right: the trust map after the episode, cells never visited so far grey and "
                "hatched (they still hold the initial trust). The sparkline's means are over visited cells. "
                "Solid outline: the panel teacher's zone; dashed: another teacher's; magenta outline: the optimal path.")
+
+end_captions()
 url.publish(published, defaults={"layout": "two teachers" if "two teachers" in layouts else "one teacher",
                                  "teacher": 0, "episode": opening, "view": "both"})
