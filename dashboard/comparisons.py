@@ -4,6 +4,7 @@ Reads go through ``dashboard.data``."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,75 @@ class Curves:
     cuts: pl.DataFrame
     n_boot: int
     bad: dict
+
+
+# ----------------------------------------------------------------------------- groups by what differs
+#
+# A group is the runs whose resolved configs are equal except for the seed. The fields compared are
+# the manifest's flattened config (dotted names) and the two key columns that name a config in one
+# word (sparsity: teachers.k.sparsity; variant: the reading.* options); fields that change no result
+# are left out.
+NAMED_FIELDS = ("sparsity", "variant")
+NOT_A_RESULT = re.compile(r"^(train\.chunk_steps|teachers\.\d+\.name)$")   # chunking, a teacher's display name
+
+
+def config_fields(runs: pl.DataFrame) -> list[str]:
+    """The columns of a runs table that say what a run is: the named fields, then every scalar
+    flattened config field, in name order."""
+    dotted = sorted(c for c in runs.columns if "." in c and not NOT_A_RESULT.match(c)
+                    and not runs.schema[c].is_nested() and runs.schema[c] != pl.Object)
+    return [c for c in NAMED_FIELDS if c in runs.columns] + dotted
+
+
+def differing_fields(runs: pl.DataFrame, group_cols: list[str]) -> dict[str, list]:
+    """The config fields that take more than one value inside some group of ``group_cols`` (field ->
+    its values over those groups, sorted), one per fact: a field that follows from an earlier one
+    (a reading option from ``variant``, the zone edge from ``maze.size`` when it always goes with
+    it) is left out."""
+    keys = [pl.col(c) for c in group_cols] or [pl.lit(0)]
+    varies = []
+    for field in config_fields(runs):
+        if field in group_cols:
+            continue
+        counts = runs.group_by(keys).agg(pl.col(field).n_unique().alias("n"))
+        if counts["n"].max() > 1:
+            varies.append(field)
+    kept: list[str] = []
+    for field in varies:
+        if not any(_follows(runs, field, other) for other in kept):
+            kept.append(field)
+    inside = runs.with_columns(pl.struct(keys).alias("_group"))
+    out = {}
+    for field in kept:
+        mixed = inside.group_by("_group").agg(pl.col(field).n_unique().alias("n")).filter(pl.col("n") > 1)["_group"]
+        values = inside.filter(pl.col("_group").is_in(mixed.implode()))[field].unique().to_list()
+        out[field] = sorted(values, key=lambda v: (v is None, str(v)))
+    return out
+
+
+def _follows(runs: pl.DataFrame, field: str, by: str) -> bool:
+    """Each value of ``by`` comes with one value of ``field``."""
+    return runs.select(pl.struct(by, field).n_unique()).item() == runs[by].n_unique()
+
+
+def repeated_seeds(runs: pl.DataFrame, group_cols: list[str]) -> pl.DataFrame:
+    """(group columns, seed, runs) for every seed that more than one run of a group has."""
+    keys = group_cols + ["seed"]
+    return runs.group_by(keys).agg(pl.len().alias("runs")).filter(pl.col("runs") > 1).sort(keys, nulls_last=True)
+
+
+def comparable_grouping(runs: pl.DataFrame, group_cols: list[str]) -> tuple[list[str], dict[str, list]]:
+    """``group_cols`` and the config fields that still differ inside its groups, added: every group
+    then holds runs equal in every field but the seed, and a seed never counts twice. Returns the
+    grouping and the added fields with their values (what the page says it did)."""
+    added = differing_fields(runs, group_cols)
+    return group_cols + list(added), added
+
+
+def field_text(field: str, values: list) -> str:
+    """``maze.size`` (12, 60): a field and its values, for a warning."""
+    shown = ", ".join("none" if v is None else (f"{v:g}" if isinstance(v, float) else str(v)) for v in values[:6])
+    return f"`{field}` ({shown}{', …' if len(values) > 6 else ''})"
 
 
 # The robust centres (median, IQM) cost ~8 ns per resample x run x episode (stats' count-based
@@ -68,7 +138,9 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
                                      episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
     mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))
-    curves = curves.join(mean_steps, on=[label, "episode"], how="left")
+    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
+    curves = curves.join(mean_steps, on=[label, "episode"], how="left").with_columns(
+        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tirl_core.spec.config import (ConfigError, MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, to_dict,
-                              validate)
+from tirl_core.spec.config import (ConfigError, MazeConfig, RunConfig, ZoneConfig, from_dict, load_config,
+                                   preset_names, to_dict, validate)
 from tirl_core.spec.toml_file import config_toml
 from tirl_core.env.maze import Maze, MazeError, bfs_distance
 from tirl_core.env.maze_generators import build_maze
@@ -65,8 +65,52 @@ def base_maze(config: dict) -> Maze:
     return _generated(json.dumps(config.get("maze", {}), sort_keys=True))
 
 
-def from_preset(name: str) -> dict:
-    return to_dict(load_config(name))
+def from_preset(name: str, taken: set[str] | frozenset[str] = frozenset()) -> dict:
+    """The preset's config under a new experiment name (``new_experiment``): a design launched from
+    it never writes into a paper preset's experiment, where Compare would meet its runs."""
+    config = to_dict(load_config(name))
+    config["experiment"] = new_experiment(name, taken)
+    return config
+
+
+def new_experiment(preset: str, taken: set[str] | frozenset[str] = frozenset()) -> str:
+    """``<preset>-custom``, ``<preset>-custom-2``, ...: the first that is neither a preset's name nor
+    an experiment of the store (``taken``)."""
+    reserved = set(preset_names()) | set(taken)
+    name, i = f"{preset}-custom", 1
+    while name in reserved:
+        i += 1
+        name = f"{preset}-custom-{i}"
+    return name
+
+
+# A square zone this many times larger (as a share of the maze) than the preset's drew a different experiment.
+ZONE_SHARE_TOLERANCE = 2.0
+
+
+def zone_fit_warnings(config: dict, preset: str) -> list[str]:
+    """One line per square zone kept at the preset's edge on a maze of another size, when it now
+    covers a share of the maze more than ``ZONE_SHARE_TOLERANCE`` times the preset's (the paper's
+    10x10 zone is 3 % of a 60x60 maze and 69 % of a 12x12 one), with the edge that keeps the share."""
+    base = to_dict(load_config(preset))
+    n, n0 = int(config["maze"]["size"]), int(base["maze"]["size"])
+    if n == n0:
+        return []
+    out = []
+    for k, (teacher, original) in enumerate(zip(config.get("teachers", []), base.get("teachers", []))):
+        for z, (zone, zone0) in enumerate(zip(teacher.get("zones", []), original.get("zones", []))):
+            if zone.get("kind") != "square" or zone0.get("kind") != "square":
+                continue
+            edge, edge0 = int(zone["edge"]), int(zone0["edge"])
+            if edge != edge0:          # resized by hand: the designer's choice
+                continue
+            share, share0 = min(1.0, edge * edge / (n * n)), edge0 * edge0 / (n0 * n0)
+            if share > ZONE_SHARE_TOLERANCE * share0:
+                scaled = max(1, round(edge0 * n / n0))
+                out.append(f"teacher {k + 1}, zone {z + 1}: the preset's {edge}x{edge} zone was {share0:.0%} of its "
+                           f"{n0}x{n0} maze and is {share:.0%} of this {n}x{n} one: set its edge to about {scaled} "
+                           "(Config fields → teachers) to keep the experiment's shape.")
+    return out
 
 
 def edge_rows(mask: np.ndarray) -> list[str]:

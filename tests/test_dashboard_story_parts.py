@@ -224,3 +224,18 @@ def test_robust_bands_draw_fewer_resamples_only_over_many_runs():
     assert comparisons.MIN_ROBUST_RESAMPLES < many < stats.N_BOOT
     assert many * 500 * 240 <= comparisons.ROBUST_CELL_BUDGET
     assert comparisons.resamples_for("iqm", 100_000, 3000) == comparisons.MIN_ROBUST_RESAMPLES
+
+
+def test_compare_groups_hold_runs_equal_but_for_the_seed():
+    from dashboard import comparisons as C
+    runs = pl.DataFrame({"experiment": ["exp3"] * 5, "sparsity": [0.6] * 5, "variant": ["paper"] * 5,
+                         "seed": [0, 1, 0, 1, 0], "maze.size": [60, 60, 12, 12, 60],
+                         "teachers.0.zones.0.edge": [10, 10, 4, 4, 10],              # follows maze.size
+                         "train.stop_after_cut_episodes": [0, 0, 0, 0, 3], "train.chunk_steps": [1, 2, 3, 4, 5]})
+    differ = C.differing_fields(runs, ["experiment", "sparsity"])
+    assert differ == {"maze.size": [12, 60], "train.stop_after_cut_episodes": [0, 3]}
+    assert C.repeated_seeds(runs, ["experiment", "sparsity"])["seed"].to_list() == [0, 1]
+    cols, added = C.comparable_grouping(runs, ["experiment", "sparsity"])
+    assert cols == ["experiment", "sparsity", "maze.size", "train.stop_after_cut_episodes"] and added == differ
+    assert C.repeated_seeds(runs, cols).height == 0 and C.differing_fields(runs, cols) == {}
+    assert C.field_text("maze.size", [12, 60]) == "`maze.size` (12, 60)"

@@ -40,14 +40,22 @@ def legend_of(spec: dict) -> list[str]:
 def test_compare_defaults_to_the_paper_reading_with_n_in_the_legend(story_store, monkeypatch):
     at = open_view(story_store["root"], "compare", monkeypatch)
     assert at.multiselect(key="compare_readings").value == ["paper", "no-teacher"]
-    assert at.multiselect(key="compare_group").value == ["experiment", "sparsity", "variant"]
+    # the trapped and the cut runs were made with other train limits: those fields join the grouping
+    limits = ["train.step_cut_factor", "train.stop_after_cut_episodes"]
+    assert at.multiselect(key="compare_group").value == ["experiment", "sparsity", "variant", *limits]
+    assert "train.stop_after_cut_episodes" in texts(at, "caption")
     legend = legend_of(charts(at)[0])
-    assert "exp3 · 0.6 · paper (n=4)" in legend and not any("literal" in e for e in legend)
-    assert "exp3 · 0 · paper (n=1)" in legend           # the silent teacher is its own group
-    assert "no-teacher (n=1)" in legend and not any(e.startswith("none") for e in legend), legend
+    paper = "exp3 · 0.6 · paper · train.step_cut_factor=100 · train.stop_after_cut_episodes=0"
+    trapped = "exp3 · 0.6 · paper · train.step_cut_factor=1 · train.stop_after_cut_episodes=3"
+    assert f"{paper} (n=2)" in legend and not any("literal" in e for e in legend), legend
+    assert f"{trapped} (n = 1, no CI)" in legend
+    assert any(e.startswith("exp3 · 0 · paper") and e.endswith("(n = 1, no CI)") for e in legend)   # the silent teacher
+    assert any(e.startswith("no-teacher") for e in legend) and not any(e.startswith("none") for e in legend), legend
     summary = table_with(at, "runs with cut episodes")
-    exp3 = summary.filter(pl.col("experiment · sparsity · variant") == "exp3 · 0.6 · paper")
-    assert exp3["runs"].item() == 4 and exp3["trapped"].item() == 1 and exp3["runs with cut episodes"].item() >= 2
+    label = " · ".join(["experiment", "sparsity", "variant", *limits])
+    row = summary.filter(pl.col(label) == trapped)
+    assert row["runs"].item() == 1 and row["trapped"].item() == 1
+    assert row["total_steps_text"].item().endswith("(n = 1, no CI)")
     assert "had episodes cut at the step limit" in texts(at, "caption")
     spec = json.dumps(charts(at)[0])
     assert '"bind": "legend"' in spec and '"name": "brush"' in spec and "episode cut at the step limit" in spec
@@ -58,7 +66,9 @@ def test_compare_warns_when_a_group_mixes_readings_and_tells_them_apart(story_st
     at.multiselect(key="compare_readings").set_value(["paper", "literal"]).run()
     assert any("literal" in e for e in legend_of(charts(at)[0]))       # the variant is in the grouping
     at.multiselect(key="compare_group").set_value(["experiment", "sparsity"]).run()
-    assert "pools runs of 2 readings" in texts(at, "warning")
+    # seed 0 of both readings would count twice in a group: the reading joins the grouping, and the page says so
+    assert "`variant` (literal, paper)" in texts(at, "warning") and "join the grouping" in texts(at, "warning")
+    assert any("literal" in e for e in legend_of(charts(at)[0]))
     at.multiselect(key="compare_readings").set_value(["paper"]).run()
     at.multiselect(key="compare_group").set_value(["sparsity"]).run()
     assert "pools runs of" in texts(at, "warning") and "experiments" in texts(at, "warning")

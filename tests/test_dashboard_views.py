@@ -152,7 +152,8 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
     assert not at.exception
     grouped = table_with(at, "total_steps_text")
-    assert "teacher_setup" in grouped.columns and "expert" in set(grouped["teacher_setup"])
+    # seeds of several sparsities would count twice under the teacher set-up alone: the sparsity joins it
+    assert "teacher_setup · sparsity" in grouped.columns and "expert · 0.6" in set(grouped["teacher_setup · sparsity"])
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert "IQM" in json.dumps(charts(at)[0])
     at.slider(key="compare_smooth").set_value(5).run()

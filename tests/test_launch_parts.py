@@ -164,3 +164,18 @@ def test_a_launch_is_refused_while_the_store_is_busy(tmp_path):
     with pytest.raises(LN.LaunchError, match="exclusive `tirl sweep`"):
         LN.start_launch(tmp_path, ["run", "--preset", "exp3"], "launch-other", saved, "tirl run")
     assert LN.launches(tmp_path) == []
+
+
+def test_a_design_starts_under_a_new_experiment_name():
+    assert D.from_preset("exp3")["experiment"] == "exp3-custom"
+    assert D.new_experiment("exp3", {"exp3-custom", "exp3-custom-2"}) == "exp3-custom-3"
+    assert all(D.new_experiment(p) not in preset_names() for p in preset_names())
+
+
+def test_launch_warns_when_the_presets_zone_no_longer_fits_the_maze():
+    config = D.from_preset("exp3")
+    assert D.zone_fit_warnings(config, "exp3") == []                  # the paper's 60x60 maze
+    config["maze"]["size"] = 12
+    (line,) = D.zone_fit_warnings(config, "exp3")
+    assert "10x10 zone was 3% of its 60x60 maze and is 69% of this 12x12 one" in line and "about 2" in line
+    assert D.zone_fit_warnings(small("exp3"), "exp3") == []           # shrunk with the maze: it fits

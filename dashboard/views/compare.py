@@ -111,13 +111,29 @@ error_models = "error_setup" in scope_runs.columns and any(
 has_person = KIND_COLUMN in scope_runs.columns and HUMAN in scope_runs[KIND_COLUMN].drop_nulls().to_list()
 default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + ([KIND_COLUMN] if has_person else [])
                  + (["error_setup"] if error_models else [])
-                 + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options] or group_options[:1]
+                 + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options]
+# A group is the runs whose configs are equal except for the seed: every other field that differs
+# inside a default group joins it (a 12x12 and a 60x60 sweep of one experiment are two groups).
+default_group, joined = comparisons.comparable_grouping(scope_runs, default_group)
 
 g1, g2 = st.columns([3, 2])
 url.init("compare_group", default_group, "group", url.some_of(group_options))
 st.session_state["compare_group"] = [c for c in st.session_state["compare_group"] if c in group_options]
 group_cols = g1.multiselect("group by (any config column)", group_options, key="compare_group",
                             on_change=data.remember, args=("compare_group",), placeholder="one group: all runs")
+inside = comparisons.differing_fields(scope_runs, group_cols)
+fields = "; ".join(comparisons.field_text(f, v) for f, v in inside.items())
+if inside and comparisons.repeated_seeds(scope_runs, group_cols).height:
+    # the same seed never counts twice in a group: the fields that tell those runs apart join the grouping
+    st.warning(f"Runs inside these groups differ in {fields} and one seed would count twice in a group: "
+               "these fields join the grouping.", icon=":material/call_split:")
+    group_cols = group_cols + list(inside)
+elif inside:
+    st.warning(f"Runs inside these groups differ in {fields}: each curve pools them. Add the field(s) to the "
+               "grouping to tell them apart.", icon=":material/warning:")
+elif joined and group_cols == default_group:
+    st.caption("Told apart by what differs: " + "; ".join(comparisons.field_text(f, v) for f, v in joined.items())
+               + " joined the grouping (a group holds runs equal in every config field but the seed).")
 url.init("compare_value", "length", "value", url.one_of(VALUES))
 value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}",
                      help=" ".join(f"{v}: {registry.episode_metric(v).help}" for v in VALUES))
@@ -171,10 +187,11 @@ labels, series_of, facet_of = [], {}, {}
 
 
 def group_text(row: dict, cols: list[str]) -> str:
-    """The group's values joined; a no-teacher run has no experiment or sparsity to say ("none")."""
-    parts = [fmt(row[c]) for c in cols]
+    """The group's values joined; a config field says its name ("maze.size=12"); a no-teacher run
+    has no experiment or sparsity to say ("none")."""
+    parts = [f"{c}={fmt(row[c])}" if "." in c else fmt(row[c]) for c in cols]
     if row["variant"] == NO_TEACHER:
-        parts = [p for p in parts if p != "none"] or [NO_TEACHER]
+        parts = [p for p in parts if p != "none" and not p.endswith("=none")] or [NO_TEACHER]
     return " · ".join(parts)
 
 
@@ -191,6 +208,8 @@ n_of = dict(counts.iter_rows())
 def legend_label(series: str) -> str:
     """The series with its number of runs (a range over the panels when they differ)."""
     ns = sorted({n_of[g] for g, s in series_of.items() if s == series})
+    if ns == [1]:
+        return f"{series} ({registry.NO_CI})"
     return f"{series} (n={ns[0]})" if len(ns) == 1 else f"{series} (n={ns[0]}–{ns[-1]})"
 
 

@@ -36,8 +36,17 @@ def fresh(config: dict, preset: str | None) -> dict:
             "revision": old.get("revision", 0) + 1, "checked": None}
 
 
+
+
+def store_experiments() -> set[str]:
+    """The experiments the store holds (a new design's name is none of them)."""
+    k_ = data.key()
+    runs_ = data.runs_table(k_) if Path(k_.root).is_dir() else pl.DataFrame()
+    return set(runs_["experiment"].to_list()) if runs_.height else set()
+
+
 if STATE not in st.session_state:
-    st.session_state[STATE] = fresh(D.from_preset("exp3"), "exp3")
+    st.session_state[STATE] = fresh(D.from_preset("exp3", store_experiments()), "exp3")
 S = st.session_state[STATE]
 gen = S["gen"]
 
@@ -57,11 +66,16 @@ presets = preset_names()
 preset = top[0].selectbox("preset", presets, index=presets.index(S["preset"]) if S["preset"] in presets else 0,
                           key=f"{gen}.preset", help="a starting point: every field below can be changed")
 if preset != S["preset"]:
-    st.session_state[STATE] = fresh(D.from_preset(preset), preset)
+    st.session_state[STATE] = fresh(D.from_preset(preset, store_experiments()), preset)
     st.rerun()
 cfg = S["config"]
 cfg["experiment"] = top[1].text_input("experiment", cfg["experiment"], key=f"{gen}.experiment",
-                                      help="the store folder of the runs (letters, digits, . _ + = -)")
+                                      help="the store folder of the runs (letters, digits, . _ + = -); a new name "
+                                           "by default, so the runs never join a paper preset's experiment")
+if cfg["experiment"] in preset_names():
+    top[2].warning(f"`{cfg['experiment']}` is a preset's experiment: these runs will sit beside its paper runs "
+                   "(Compare tells them apart by what differs, but the report reads them as the paper's).",
+                   icon=":material/warning:")
 
 with st.expander("Config fields (every field of the config tree, with its doc and range)", expanded=False):
     tabs = st.tabs(["maze", "agent", "reading", "train", "teachers", "as TOML"])
@@ -115,6 +129,9 @@ with st.expander("Config fields (every field of the config tree, with its doc an
 
 preview = D.preview(cfg, S["edited"])
 st.subheader("Maze and zones")
+if S["preset"] in preset_names():
+    for line in D.zone_fit_warnings(cfg, S["preset"]):
+        st.warning(line, icon=":material/aspect_ratio:")
 if preview.n == 0:
     st.error(preview.error, icon=":material/error:")
     st.stop()
