@@ -15,6 +15,7 @@ from dashboard import teacher_labels as TL
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
+from tirl_report.curves import curves_chart
 from tirl_report import metrics as report_metrics
 
 
@@ -155,16 +156,16 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
                         "episode": list(range(30)) * 4, "length": np.linspace(500, 50, 120).tolist(),
                         "g": ["a (n=2)"] * 60 + ["b.1 (n=2)"] * 60})
     curves = stats.group_curves(eps, "g")
-    spec = _spec(figures.curves_chart(curves, "g", interactive=True, overview=True, swap_episode=20))
+    spec = _spec(curves_chart(curves, "g", interactive=True, overview=True, swap_episode=20))
     params = {p["name"]: p for p in spec["params"]}
     assert params["pick"]["bind"] == "legend" and len(params["pick"]["views"]) == 1
     assert params["hover"]["select"]["nearest"] and len(params["hover"]["views"]) == 1
     assert params["brush"]["select"]["encodings"] == ["x"]
     text = json.dumps(spec)
     assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
-    static = _spec(figures.curves_chart(curves, "g"))
+    static = _spec(curves_chart(curves, "g"))
     assert "params" not in static                        # the report's figure: no selections
-    assert figures.chart_bytes(figures.curves_chart(curves, "g", interactive=True, overview=True), "png")
+    assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 
 def test_policy_arrows_point_where_each_greedy_action_goes():

@@ -179,7 +179,9 @@ def log_styles(rec, meta) -> None:
     rec.log("/maze/agent", rr.Points2D.from_fields(radii=[0.35], draw_order=DRAW_AGENT), static=True)
     rec.log("/maze/trajectory", rr.LineStrips2D.from_fields(colors=[(255, 80, 80)], radii=[0.1],
                                                             draw_order=DRAW_TRAJECTORY), static=True)
-    rec.log("/curves/episode_length/steps", rr.SeriesLines(names=["episode length"], colors=[(90, 90, 90)]),
+    # the run's sparsity group colour, as Compare and the report's Fig 4 draw it
+    group = records.group_color(meta.config.teachers[0].sparsity) if meta.config.teachers else records.ACTOR_COLOR
+    rec.log("/curves/episode_length/steps", rr.SeriesLines(names=["episode length"], colors=[records.rgb(group)]),
             static=True)
     rec.log("/curves/episode_length/log10", rr.SeriesLines(names=["log10 episode length"], colors=[(200, 60, 60)]),
             static=True)

@@ -19,6 +19,7 @@ import tirl_logging
 from tirl_core.spec.records import variant_order
 
 from . import figures, registry, stats
+from .curves import curves_chart
 from . import markdown as md
 from .claims import CLAIMS, EXPERIMENTS, Context, claim_measurements, claim_verdicts, exp3
 from .claims.exp2 import swap_of
@@ -76,7 +77,7 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
         curves = stats.group_curves(eps, "sparsity", value="length")
         swap = swap_of(paper.filter(pl.col("experiment") == exp))   # each run's own, from its schedule
         n_seeds = paper.filter(pl.col("experiment") == exp).group_by("sparsity").len()["len"].max()
-        chart = figures.curves_chart(curves, "sparsity", title=f"Fig 4{letters[exp]}. {titles[exp]} "
+        chart = curves_chart(curves, "sparsity", title=f"Fig 4{letters[exp]}. {titles[exp]} "
                                     f"(mean and 95% band over {n_seeds} seeds)",
                                     swap_episode=swap, width=620, height=340)
         out[name] = {"files": figures.save_chart(chart, report_dir / name),
@@ -86,7 +87,7 @@ def build_figures(ctx: Context, report_dir: Path) -> dict[str, dict]:
         if exp == "exp2" and swap is not None:
             lo, hi = swap - 20, swap + 60
             zoom = stats.group_curves(eps, "sparsity", value="length", episode_range=(lo, hi))
-            chart = figures.curves_chart(zoom, "sparsity", title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
+            chart = curves_chart(zoom, "sparsity", title=f"Fig 4b (zoom). Exp 2, episodes {lo}-{hi}, linear axis",
                                         log_y=False, swap_episode=swap, width=620, height=300)
             out["fig4b_exp2_zoom"] = {
                 "files": figures.save_chart(chart, report_dir / "fig4b_exp2_zoom"),

@@ -10,14 +10,11 @@ from __future__ import annotations
 import altair as alt
 import polars as pl
 
+from tirl_core.spec.records import group_color
+
 SWAP_COLOR = "#444444"
 alt.data_transformers.disable_max_rows()  # curves and per-run lines: a few thousand points
 
-# Distinct line colours for groups (no two alike on white up to 20 groups; past 20 the dash pattern
-# changes too, and Compare facets by experiment before that).
-GROUP_PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
-                 "#7f7f7f", "#bcbd22", "#000075", "#f032e6", "#469990", "#9a6324", "#800000", "#4363d8",
-                 "#808000", "#3cb44b", "#000000", "#f58231")
 CUT_SHAPE = "M-1,-1L1,1M1,-1L-1,1"   # an x: an episode cut at the step limit
 X_TITLES = {"episode": "episode", "steps": "environment steps (group mean of the cumulative steps)"}
 
@@ -35,14 +32,16 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                  x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
                  cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
                  columns: int = 2, legend_title: str | None = None,
-                 panel_swaps: dict[str, int] | None = None) -> alt.Chart:
+                 panel_swaps: dict[str, int] | None = None, colors: dict[str, str] | None = None) -> alt.Chart:
     """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
 
     ``curves``: columns group, ``x`` (episode or steps), center, lo, hi (tirl_report.stats.group_curves),
     optional n_runs and ``facet``. ``per_run`` / ``flagged``: group, run_id, ``x``, value (thin lines,
     one per seed; ``flagged`` dashed: runs with cut episodes); ``cuts``: group, run_id, ``x``, value
     (an x mark per cut episode). ``facet``: one panel per value of that column; ``panel_swaps``:
-    panel -> swap episode (a swap rule only in the panels that have one).
+    panel -> swap episode (a swap rule only in the panels that have one). ``colors``: series -> colour
+    (the group's ``records.group_color`` of its key, when the series is not the key: a legend entry
+    with its run count); a series not in it is coloured by its own text.
     ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
     group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
     on that x range (the y axis follows the zoomed data).
@@ -68,8 +67,8 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                                   schema={"kind": pl.String, "facet": pl.String, "x": pl.Float64, "run_id": pl.String}))
     frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
-    palette = [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(series))]
-    dashes = [[1, 0] if i < len(GROUP_PALETTE) else [6, 2 + 2 * (i // len(GROUP_PALETTE))] for i in range(len(series))]
+    palette = [(colors or {}).get(s) or group_color(s) for s in series]
+    dashes = repeat_dashes(palette)
     scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
     title_of_legend = legend_title or group
     legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=360,
@@ -154,6 +153,18 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
     return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), owners)
+
+
+def repeat_dashes(palette: list[str]) -> list[list[int]]:
+    """Solid lines, and a dash pattern for a series whose colour an earlier series of the chart has
+    (the colour is its key's, so two keys may share one: the dash tells them apart)."""
+    seen: dict[str, int] = {}
+    out = []
+    for color in palette:
+        n = seen.get(color, 0)
+        seen[color] = n + 1
+        out.append([1, 0] if n == 0 else [6, 2 + 2 * n])
+    return out
 
 
 def _field(name: str) -> str:

@@ -16,10 +16,10 @@ import altair as alt
 import numpy as np
 import polars as pl
 
-from tirl_core.spec.records import ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH
+from tirl_core.spec.records import (ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR,
+                                    UNVISITED_HATCH, group_color)
 
-# The curves chart lives in its own module; callers find every chart definition here.
-from .curves import GROUP_PALETTE, SWAP_COLOR, X_TITLES, axis_x, curves_chart  # noqa: F401
+from .curves import SWAP_COLOR, axis_x
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"
@@ -391,11 +391,11 @@ def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | No
                   height: int = 200, log_y: bool = False, columns: int = 2,
                   colors: dict[str, str] | None = None) -> alt.Chart:
     """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``).
-    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else the group palette."""
+    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else each value's group colour."""
     scale = alt.Scale(type="symlog") if log_y else alt.Scale(zero=True)
     base = alt.Chart(frame)
     domain = list(colors) if colors else frame[color].unique(maintain_order=True).to_list()
-    rng = list(colors.values()) if colors else [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(domain))]
+    rng = list(colors.values()) if colors else [group_color(v) for v in domain]
     layers = [base.mark_line(strokeWidth=1.6).encode(
         x=alt.X("episode:Q", axis=axis_x("episode")), y=alt.Y("value:Q", title=y_title, scale=scale,
                                                                axis=alt.Axis(format="~g", labelOverlap="greedy")),

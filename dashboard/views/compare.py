@@ -12,9 +12,10 @@ import streamlit as st
 
 from dashboard import comparisons, data, ui, url
 from tirl_core.spec.config import HUMAN
-from tirl_core.spec.records import NO_TEACHER, PAPER, variant_order
+from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN
 from tirl_report import figures, registry
+from tirl_report.curves import curves_chart
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -275,24 +276,27 @@ panel_columns = 3 if n_panels > 4 else 2
 panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None) for exp, s in swaps.items()}
 
 
+# A group's colour is its key's (records.group_color): sparsity 0.6 is the colour of the report's Fig 4.
+series_colors = {legend_label(s): group_color(s) for s in set(series_of.values())}
+
+
 def chart_of(curves, per_run, *, interactive: bool):
-    return figures.curves_chart(
+    return curves_chart(
         for_chart(curves), "series", title=title, log_y=log_y, swap_episode=swap_episode,
         per_run=None if per_run is None else for_chart(per_run), y_title=VALUES[value],
         width=720 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200, x=x_axis,
         facet="panel" if facet_on else None, columns=panel_columns, legend_title=" · ".join(series_cols) or "runs",
         panel_swaps={e: v for e, v in panel_swaps.items() if v is not None},
         flagged=None if flagged is None else for_chart(flagged), cuts=None if cuts is None else for_chart(cuts),
-        interactive=interactive, overview=interactive)
+        interactive=interactive, overview=interactive, colors=series_colors)
 
 
 ui.vega_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
-n_series = len(set(series_of.values()))
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
          "drag on the strip below to zoom on episodes"]
-if n_series > len(figures.GROUP_PALETTE):
-    notes.append(f"{n_series} series: colours repeat past {len(figures.GROUP_PALETTE)}, told apart by dashes")
+if len(set(series_colors.values())) < len(series_colors):
+    notes.append("a group's colour is its key's: groups that share one are told apart by dashes")
 if smooth > 1:
     notes.append(f"smoothed over {smooth} episodes")
 if every > 1:

@@ -1,6 +1,6 @@
 """The contract every room shares: the step record (every column once), action names and moves,
-behaviour codes, counter names, reading variants and their labels, the teacher palette and the
-trust scale, the one-byte trust codes.
+behaviour codes, counter names, reading variants and their labels, the teacher palette, the group
+colours (``group_color``) and the trust scale, the one-byte trust codes.
 
 Light on purpose: numpy and ``tirl_core.spec.config`` only, never numba, so ``tirl_logging``,
 ``tirl_report`` and the dashboard import it without loading the engine (a test checks it).
@@ -10,9 +10,10 @@ Per-teacher columns exist once per teacher, suffixed ``_t{k}`` (``instruction_t0
 
 from __future__ import annotations
 
-import numpy as np
-
 import dataclasses
+import zlib
+
+import numpy as np
 
 from .config import BEHAVIOURS, ErrorConfig, ReadingConfig, to_dict
 
@@ -96,6 +97,30 @@ def trust_of_codes(codes) -> np.ndarray:
     """uint8 codes -> float32 trust, NaN where NO_TRUST_CODE (trust_codes' inverse, to 1/TRUST_CODE_MAX)."""
     c = np.asarray(codes, dtype=np.uint8)
     return np.where(c == NO_TRUST_CODE, np.nan, c / TRUST_CODE_MAX).astype(np.float32)
+
+
+# A group's colour is a function of its key, never of its rank among the groups drawn: sparsity 0.6
+# is one colour in Compare, in the report's figures and in a run's recording. A sparsity (a key
+# that reads as a number in [0, 1] on the 0.1 grid) takes its colour from SPARSITY_COLORS; any
+# other key (a person's measured sparsity, "exp3 · 0.6 · paper") the colour of GROUP_PALETTE its
+# text hashes to (two keys of one chart may meet: the chart tells them apart by dashes).
+GROUP_PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+                 "#7f7f7f", "#bcbd22", "#000075", "#f032e6", "#469990", "#9a6324", "#800000", "#4363d8",
+                 "#808000", "#3cb44b", "#000000", "#f58231")
+SPARSITY_COLORS = {0.0: "#7f7f7f", 0.1: "#17becf", 0.2: "#1f77b4", 0.3: "#bcbd22", 0.4: "#2ca02c",
+                   0.5: "#8c564b", 0.6: "#d62728", 0.7: "#e377c2", 0.8: "#9467bd", 0.9: "#000075", 1.0: "#ff7f0e"}
+
+
+def group_color(key) -> str:
+    """The colour of the group ``key`` (a sparsity, or a group's label without its run count)."""
+    text = key if isinstance(key, str) else f"{key:g}" if isinstance(key, float) else str(key)
+    try:
+        level = round(float(text), 6)
+    except ValueError:
+        level = None
+    if level in SPARSITY_COLORS:
+        return SPARSITY_COLORS[level]
+    return GROUP_PALETTE[zlib.crc32(text.strip().encode()) % len(GROUP_PALETTE)]
 
 
 def teacher_color(k: int) -> str:
