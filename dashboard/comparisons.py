@@ -13,6 +13,7 @@ import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
+from tirl_report.curves import with_smoothings
 
 
 @dataclass
@@ -114,43 +115,61 @@ def resamples_for(estimator: str, n_runs: int, n_episodes: int) -> int:
     return int(min(stats.N_BOOT, max(MIN_ROBUST_RESAMPLES, fit)))
 
 
+def group_mean_x(frame: pl.DataFrame, label: str) -> pl.DataFrame:
+    """Per (group, episode): the mean over the group's runs of the cumulative steps and engine
+    seconds at the end of the episode, a run that has stopped counting with its total (it takes no
+    more steps), so the steps and wall-time axes never run backwards when a run stops."""
+    last = frame.group_by(label).agg(pl.col("episode").max().alias("_last"))
+    grid = (frame.select(label, "run_id").unique()
+            .join(last, on=label).with_columns(pl.int_ranges(0, pl.col("_last") + 1).alias("episode"))
+            .explode("episode").drop("_last"))
+    cumulative = frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall")
+    filled = (grid.with_columns(pl.col("episode").cast(pl.Int64)).join(cumulative, on=["run_id", "episode"], how="left")
+              .sort("run_id", "episode").with_columns(pl.col("steps", "wall").forward_fill().over("run_id")))
+    return filled.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64), pl.col("wall").mean())
+
+
 @st.cache_data(max_entries=64, show_spinner=False)
-def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
+def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str,
                  episode_range: tuple[int, int] | None, label: str,
                  converged: frozenset[str] | None = None) -> Curves:
     """Center and 95% band per group, per-run lines, cut episodes. ``labels``: (run_id, group label).
     stats.group_curves_fast gives the report's numbers (group_curves, stats.N_BOOT resamples) at
-    interactive speed. ``steps``: the cumulative environment steps at the end of each episode (per
-    run), and per group their mean over the runs that reached that episode (the x of the steps axis).
-    ``converged``: the runs that keep their last-10-episode mean after they stop (the report's
-    padding); the others (trapped, cut short) leave the band where their episodes end."""
+    interactive speed. ``steps`` / ``wall``: the cumulative environment steps / engine seconds at the
+    end of each episode (per run), and per group their mean over the runs that reached that episode
+    (the x of the steps and wall-time axes). Every drawn line carries its smoothed copies
+    (``curves.with_smoothings``): the browser switches between them. ``converged``: the runs that keep
+    their last-10-episode mean after they stop (the report's padding); the others (trapped, cut
+    short) leave the band where their episodes end."""
     run_ids = tuple(r for r, _ in labels)
-    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", value))
+    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
         empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
                                      "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
         return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
+    wall = pl.col("wall_time_s") if "wall_time_s" in frame.columns else pl.lit(None, pl.Float64)
     frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
-             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"))
+             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"),
+                           wall.cast(pl.Float64).cum_sum().over("run_id").alias("wall"))
              .filter(pl.col(value).is_not_null()))
     n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
-    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
+    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
                                      episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
-    mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))
+    mean_x = group_mean_x(frame, label)
     one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
-    curves = curves.join(mean_steps, on=[label, "episode"], how="left").with_columns(
+    curves = curves.join(mean_x, on=[label, "episode"], how="left").with_columns(
         pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
-        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, smooth, episode_range)
+        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, 1, episode_range)
         if not runs:
             continue
         rr, ee = np.nonzero(~np.isnan(m))
         per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr],
                                      "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
-    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps"),
+    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall"),
                                              on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
     flagged, cuts = pl.DataFrame(), pl.DataFrame()
     if "reached_goal" in frame.columns and per_run_frame.height:
@@ -159,9 +178,13 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
             cut = cut.filter(pl.col("episode").is_between(*episode_range))
         cut_runs = cut["run_id"].unique().to_list()
         if cut_runs:
-            flagged = per_run_frame.filter(pl.col("run_id").is_in(cut_runs))
             cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
-                per_run_frame.select("run_id", "episode", "value", "steps"), on=["run_id", "episode"], how="inner")
+                per_run_frame.select("run_id", "episode", "value", "steps", "wall"), on=["run_id", "episode"],
+                how="inner")
+    curves = with_smoothings(curves, [label])
+    per_run_frame = with_smoothings(per_run_frame, [label, "run_id"]) if per_run_frame.height else per_run_frame
+    if cuts.height:
+        flagged = per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode()))
     return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
 
 

@@ -83,3 +83,39 @@ def test_a_group_of_one_run_has_no_ci_and_exp2_is_a_fixed_length_run(mixed_store
     assert "fixed 240 episodes" in cells, cells
     assert registry.NO_CI in cells, cells          # the total steps of one run: a number, no interval
     page.screenshot(path=str(ARTIFACTS / "compare_one_run.png"), full_page=True)
+
+
+def chart_state(page) -> dict:
+    """What the Compare chart draws now: its y and x axis labels and the path of its first group's line."""
+    svg = '[data-testid="stVegaLiteChart"] svg'
+    return {"y": svg_texts(page, "svg .role-axis[aria-label^='Y-axis'] .role-axis-label text"),
+            "x": svg_texts(page, "svg .role-axis[aria-label^='X-axis'] .role-axis-label text"),
+            "line": page.locator(f"{svg} .role-mark path").first.get_attribute("d")}
+
+
+def test_display_controls_answer_in_the_browser_without_a_rerun(mixed_store, page):
+    page.goto(f"{mixed_store['url']}/compare?exp=exp3")
+    page.wait_for_selector('[data-testid="stVegaLiteChart"] svg', timeout=120_000)
+    wait_for_script(page)
+    # A script rerun shows Streamlit's status widget; record every time it appears from here on.
+    page.evaluate("""() => { window.__reruns = 0;
+        new MutationObserver(() => { if (document.querySelector('[data-testid="stStatusWidget"]')) window.__reruns++; })
+          .observe(document.body, {childList: true, subtree: true}); }""")
+    bindings = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings')
+    before = chart_state(page)
+    bindings.locator("input[type=checkbox]").first.uncheck()                       # log y off
+    page.wait_for_timeout(400)
+    linear = chart_state(page)
+    assert linear["y"] != before["y"] and linear["line"] != before["line"]
+    bindings.locator("select").select_option("ema0.9")                           # smoothing
+    page.wait_for_timeout(400)
+    smoothed = chart_state(page)
+    assert smoothed["line"] != linear["line"] and smoothed["y"]
+    bindings.locator("input[type=radio][value=steps]").check()                   # x: environment steps
+    page.wait_for_timeout(400)
+    steps = chart_state(page)
+    assert steps["x"] != smoothed["x"] and "environment steps" in svg_texts(page)
+    page.wait_for_timeout(500)
+    assert page.evaluate("window.__reruns") == 0, "a display control reran the script"
+    assert page.locator('[data-testid="stStatusWidget"]').count() == 0
+    page.screenshot(path=str(ARTIFACTS / "compare_display_controls.png"), full_page=True)

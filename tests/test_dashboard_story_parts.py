@@ -164,7 +164,10 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
     text = json.dumps(spec)
     assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
     static = _spec(curves_chart(curves, "g"))
-    assert "params" not in static                        # the report's figure: no selections
+    # the report's figure: no selections, the display parameters fixed (no input bound)
+    assert {p["name"] for p in static["params"]} == {"logy", "smooth", "xaxis", "logx", "seeds", "band", "cuts"}
+    assert not any("bind" in p or "select" in p for p in static["params"])
+    assert all("bind" in p for p in _spec(curves_chart(curves, "g", controls=True))["params"])
     assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 

@@ -76,16 +76,18 @@ def test_compare_warns_when_a_group_mixes_readings_and_tells_them_apart(story_st
 
 def test_compare_settings_round_trip_through_the_url(story_store, monkeypatch):
     query = {"reading": "paper,literal", "group": "experiment,variant", "center": "median", "x": "steps",
-             "smooth": "5", "range": "10,90", "seeds": "1", "exp": "exp2,exp3"}
+             "smooth": "ema0.9", "range": "10,90", "seeds": "1", "exp": "exp2,exp3", "log": "0"}
     at = open_view(story_store["root"], "compare", monkeypatch, query=query)
     assert at.multiselect(key="compare_readings").value == ["paper", "literal"]
-    assert at.multiselect(key="compare_group").value == ["experiment", "variant"]
-    assert at.radio(key="compare_estimator").value == "median" and at.radio(key="compare_x").value == "steps"
-    assert at.slider(key="compare_smooth").value == 5 and at.slider(key="compare_range").value == (10, 90)
-    assert at.toggle(key="compare_per_seed").value is True
+    assert at.multiselect(key="compare_group").value[:2] == ["experiment", "variant"]
+    assert at.radio(key="compare_estimator").value == "median" and at.slider(key="compare_range").value == (10, 90)
     assert at.multiselect(key="compare_experiments").value == ["exp2", "exp3"]
-    spec = json.dumps(charts(at)[0])
-    assert "median" in spec and "environment steps" in spec
+    # the display controls are the chart's: the URL gives their state when the page opens
+    chart = charts(at)[0]
+    state = {p["name"]: p["value"] for p in chart["params"] if "bind" in p and "select" not in p}
+    assert state == {"logy": False, "smooth": "ema0.9", "xaxis": "steps", "logx": False, "seeds": True, "band": True,
+                     "cuts": True}
+    assert "median" in json.dumps(chart)
     assert dict(at.query_params) | {} and at.query_params["center"] == "median"
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert at.query_params["center"] == "iqm"

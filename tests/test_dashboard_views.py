@@ -138,17 +138,16 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     specs = charts(at)
     assert specs, "no chart"
     curve = json.dumps(specs[0])
-    assert '"type": "log"' in curve and '"type": "rule"' in curve  # log y, Exp 2 swap marked
+    display = {p["name"]: p for p in specs[0]["params"] if "bind" in p and "select" not in p}
+    assert display["logy"]["value"] is True and '"type": "rule"' in curve    # log y, Exp 2 swap marked
     assert "teacher swap at episode 120 (exp2)" in texts(at, "caption")
     summary = table_with(at, "total_steps_text")
     assert {"total_steps_text", "episodes_to_converge_text", "final_success_text"} <= set(summary.columns)
     assert summary["runs"].sum() == len(small_store.complete)
     assert {"Figure PNG", "Figure SVG", "Table CSV"} <= {b.proto.label for b in at.get("download_button")}
 
-    at.toggle(key="compare_log_length").set_value(False).run()
-    assert '"type": "log"' not in json.dumps(charts(at)[0])
-    at.toggle(key="compare_per_seed").set_value(True).run()
-    assert '"detail"' in json.dumps(charts(at)[0])  # one thin line per run
+    assert {"logy", "smooth", "xaxis", "seeds", "band", "cuts"} <= set(display)   # answered in the browser
+    assert '"detail"' in curve and "'run' && seeds" in curve   # every run's thin line is drawn when seeds is on
     at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
     assert not at.exception
     grouped = table_with(at, "total_steps_text")
@@ -156,10 +155,8 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     assert "teacher_setup · sparsity" in grouped.columns and "expert · 0.6" in set(grouped["teacher_setup · sparsity"])
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert "IQM" in json.dumps(charts(at)[0])
-    at.slider(key="compare_smooth").set_value(5).run()
     at.slider(key="compare_range").set_value((10, 60)).run()
     assert not at.exception
-    assert "smoothed over 5 episodes" in texts(at, "caption")
     at.multiselect(key="compare_experiments").set_value(["exp1"]).run()
     assert "teacher swap" not in json.dumps(charts(at)[0])   # no swap in Exp 1
 

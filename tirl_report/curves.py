@@ -1,8 +1,14 @@
 """The curves chart (Fig 4 and the dashboard's Compare): a center line and 95% band per group over
-episodes or environment steps, with per-run lines, the runs that had cut episodes, a swap rule, and
-for the dashboard a legend that isolates a group, a crosshair over every group and a brush strip
-that zooms the episode axis. Shared by the report (a static figure) and the dashboard (interactive);
-``tirl_report.figures`` re-exports it with the other chart definitions.
+episodes, environment steps or wall time, with per-run lines, the runs that had cut episodes, a swap
+rule, and for the dashboard a legend that isolates a group, a crosshair over every group and a brush
+strip that zooms the x axis. Shared by the report (a static figure) and the dashboard.
+
+What only changes the drawing is a Vega-Lite parameter evaluated in the browser over data sent once:
+log or linear y, the smoothing of the drawn lines (moving means and EMAs, ``SMOOTHINGS``), the x
+axis (episodes, steps with an optional log scale, wall time), per-seed lines, the band and the cut
+runs. With ``controls`` they are bound to inputs under the chart (no server round trip); without,
+they are constants (the report's figures, the exports). Vega scale types cannot follow a parameter,
+so a log axis is a linear one over log10 of the values with decade ticks labelled 10^k.
 """
 
 from __future__ import annotations
@@ -16,14 +22,101 @@ SWAP_COLOR = "#444444"
 alt.data_transformers.disable_max_rows()  # curves and per-run lines: a few thousand points
 
 CUT_SHAPE = "M-1,-1L1,1M1,-1L-1,1"   # an x: an episode cut at the step limit
-X_TITLES = {"episode": "episode", "steps": "environment steps (group mean of the cumulative steps)"}
+X_AXES = {"episode": "episode", "steps": "environment steps", "wall": "wall time (s)"}
+# Smoothing of the drawn lines (the statistics and the CSV are not smoothed): a trailing moving mean
+# over k episodes, or an exponential moving average with weight b on the past (bias-corrected).
+SMOOTHINGS = {"off": "off", "mean5": "moving mean, 5 episodes", "mean11": "moving mean, 11 episodes",
+              "mean25": "moving mean, 25 episodes", "ema0.6": "EMA 0.6", "ema0.9": "EMA 0.9", "ema0.97": "EMA 0.97"}
+SMOOTHED = ("center", "lo", "hi", "value")   # the columns that get a smoothed copy per smoothing
+SIGNIFICANT = 6                               # digits kept of the drawn numbers (the data sent once)
+LEGEND_RIGHT_CHARS = 24                       # longer legend labels: the legend goes under the chart
+
+
+def smoothing_expr(name: str, column: str) -> pl.Expr:
+    """``column`` smoothed by the smoothing ``name`` along each line (rows in drawing order)."""
+    col = pl.col(column).cast(pl.Float64)
+    if name.startswith("mean"):
+        return col.rolling_mean(int(name.removeprefix("mean")), min_samples=1)
+    return col.ewm_mean(alpha=1.0 - float(name.removeprefix("ema")), adjust=True, ignore_nulls=True)
+
+
+def with_smoothings(frame: pl.DataFrame, line: list[str], order: str = "episode") -> pl.DataFrame:
+    """``frame`` with ``{column}__{smoothing}`` for each of ``SMOOTHED`` it has and each smoothing but
+    "off", computed per line (``line``: the columns that identify one line) in ``order``."""
+    cols = [c for c in SMOOTHED if c in frame.columns]
+    if frame.height == 0 or not cols:
+        return frame
+    frame = frame.sort(*line, order)
+    extra = [smoothing_expr(name, c).over(line).round_sig_figs(SIGNIFICANT).alias(f"{c}__{name}")
+             for name in SMOOTHINGS if name != "off" for c in cols]
+    return frame.with_columns(extra)
+
+
+def _pick(column: str) -> str:
+    """The Vega expression of ``column`` under the chosen smoothing (the raw value when a line has no
+    smoothed copy: the report's curves)."""
+    key = f"'{column}' + (smooth == 'off' ? '' : '__' + smooth)"
+    return f"(isValid(datum[{key}]) ? datum[{key}] : datum['{column}'])"
+
+
+def _log_y(expr: str) -> str:
+    return f"(logy ? ({expr} > 0 ? log({expr}) / LN10 : null) : {expr})"
+
+
+def _number(value: str) -> str:
+    return f"(abs({value}) >= 1000 ? format({value}, '~s') : format({value}, '~g'))"
+
+
+def _log_label(on: str) -> str:
+    """Axis labels of a log axis drawn linear over log10: 10^k at whole k (the ticks between are
+    grid lines only), the value itself otherwise."""
+    decade = "abs(datum.value - round(datum.value)) < 1e-9"
+    return f"{on} ? ({decade} ? {_number('pow(10, round(datum.value))')} : '') : {_number('datum.value')}"
+
+
+def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts: bool, log_x: bool,
+           controls: bool) -> list:
+    """The chart's display parameters; with ``controls`` each bound to an input under the chart."""
+    def bound(binding):
+        return binding if controls else alt.Undefined
+    return [
+        alt.param(name="logy", value=log_y, bind=bound(alt.binding_checkbox(name="log y "))),
+        alt.param(name="smooth", value=smooth, bind=bound(alt.binding_select(
+            options=list(SMOOTHINGS), labels=list(SMOOTHINGS.values()), name="smoothing "))),
+        alt.param(name="xaxis", value=x, bind=bound(alt.binding_radio(
+            options=list(X_AXES), labels=list(X_AXES.values()), name="x axis "))),
+        alt.param(name="logx", value=log_x, bind=bound(alt.binding_checkbox(name="log x (steps) "))),
+        alt.param(name="seeds", value=per_seed, bind=bound(alt.binding_checkbox(name="per-seed lines "))),
+        alt.param(name="band", value=band, bind=bound(alt.binding_checkbox(name="95% band "))),
+        alt.param(name="cuts", value=cuts, bind=bound(alt.binding_checkbox(name="runs with cut episodes "))),
+    ]
+
+
+# x of each drawn point on the chosen axis: the episode; per group the mean over its runs of the
+# cumulative steps / engine seconds at the end of the episode (per run: its own).
+X_VALUE = "datum[xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode']"
+X_EXPR = f"(xaxis == 'steps' && logx ? ({X_VALUE} >= 1 ? log({X_VALUE}) / LN10 : null) : {X_VALUE})"
+X_LOG = "(xaxis == 'steps' && logx)"
+X_TITLE = ("xaxis == 'steps' ? (logx ? 'environment steps (log; group mean of the cumulative steps)' : "
+           "'environment steps (group mean of the cumulative steps)') : xaxis == 'wall' ? "
+           "'wall time, s (group mean of the cumulative engine time)' : 'episode'")
 
 
 def axis_x(field: str, title: str | None = None) -> alt.Axis:
     """x labels that never run into each other ("100102"): thinned when they would overlap."""
-    return alt.Axis(title=title if title is not None else X_TITLES.get(field, field),
+    return alt.Axis(title=title if title is not None else X_AXES.get(field, field),
                     format="~s" if field == "steps" else "d", labelOverlap="greedy", labelSeparation=6,
                     labelFlush=True, tickMinStep=1)
+
+
+def _display_axis_x(title) -> alt.Axis:
+    whole = "abs(datum.value - round(datum.value)) < 1e-9"     # an episode axis zoomed in: no "2.5"
+    labels = f"xaxis == 'episode' ? ({whole} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG)})"
+    return alt.Axis(title=title, labelOverlap="greedy", labelSeparation=6, labelFlush=True, labelExpr=labels)
+
+
+def _axis_y(title: str) -> alt.Axis:
+    return alt.Axis(title=title, labelOverlap="greedy", labelExpr=_log_label("logy"))
 
 
 def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
@@ -32,74 +125,97 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                  x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
                  cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
                  columns: int = 2, legend_title: str | None = None,
-                 panel_swaps: dict[str, int] | None = None, colors: dict[str, str] | None = None) -> alt.Chart:
-    """Center line and 95% band per group over episodes (Fig 4); optional per-run lines and swap rule.
+                 panel_swaps: dict[str, int] | None = None, colors: dict[str, str] | None = None,
+                 controls: bool = False, smooth: str = "off", per_seed: bool = True, band: bool = True,
+                 show_cuts: bool = True, log_x: bool = False) -> alt.Chart:
+    """Center line and 95% band per group (Fig 4); optional per-run lines, cut runs and swap rule.
 
-    ``curves``: columns group, ``x`` (episode or steps), center, lo, hi (tirl_report.stats.group_curves),
-    optional n_runs and ``facet``. ``per_run`` / ``flagged``: group, run_id, ``x``, value (thin lines,
-    one per seed; ``flagged`` dashed: runs with cut episodes); ``cuts``: group, run_id, ``x``, value
-    (an x mark per cut episode). ``facet``: one panel per value of that column; ``panel_swaps``:
-    panel -> swap episode (a swap rule only in the panels that have one). ``colors``: series -> colour
-    (the group's ``records.group_color`` of its key, when the series is not the key: a legend entry
-    with its run count); a series not in it is coloured by its own text.
-    ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
-    group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
-    on that x range (the y axis follows the zoomed data).
+    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves), optional
+    n_runs, steps, wall (the x of the other axes), ``facet`` and smoothed copies (``with_smoothings``).
+    ``per_run`` / ``flagged``: group, run_id, episode, value (thin lines, one per seed; ``flagged``
+    dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
+    episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
+    (a swap rule only in the panels that have one). ``colors``: series -> colour (the group's
+    ``records.group_color`` of its key, when the series is not the key: a legend entry with its run
+    count); a series not in it is coloured by its own text.
+    The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
+    the parameters' initial state; ``controls`` binds them to inputs. ``interactive``: a click on a
+    legend entry isolates its group, a vertical crosshair shows every group's value at the pointer.
+    ``overview``: a small chart below; brushing it zooms the main one on that x range.
     """
     def part(frame: pl.DataFrame | None, kind: str) -> pl.DataFrame | None:
         if frame is None or frame.height == 0:
             return None
-        cols = [pl.col(group).cast(pl.Utf8).alias("series"), pl.col(x).cast(pl.Float64).alias("x"),
+        cols = [pl.col(group).cast(pl.Utf8).alias("series"), pl.col("episode").cast(pl.Float64).alias("x_episode"),
                 pl.lit(kind).alias("kind")]
+        for axis, source in (("x_steps", "steps"), ("x_wall", "wall")):
+            cols.append(pl.col(source).cast(pl.Float64).alias(axis) if source in frame.columns
+                        else pl.lit(None, pl.Float64).alias(axis))
         if facet:
             cols.append(pl.col(facet).cast(pl.Utf8).alias("facet"))
-        keep = [c for c in ("center", "lo", "hi", "n_runs", "run_id", "value") if c in frame.columns]
+        keep = [c for c in frame.columns if c in ("n_runs", "run_id") or c.split("__")[0] in SMOOTHED]
         return frame.select(*cols, *keep)
 
     series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
-    # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row).
+    # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row);
+    # an episode, so drawn on the episode axis only.
     swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
-    if swap_rows and x == "episode":
+    if swap_rows:
         parts.append(pl.DataFrame({"kind": ["swap"] * len(swap_rows), "facet": list(swap_rows),
-                                   "x": [float(e) for e in swap_rows.values()],
+                                   "x_episode": [float(e) for e in swap_rows.values()],
                                    "run_id": [f"teacher swap (episode {e})" for e in swap_rows.values()]},
-                                  schema={"kind": pl.String, "facet": pl.String, "x": pl.Float64, "run_id": pl.String}))
+                                  schema={"kind": pl.String, "facet": pl.String, "x_episode": pl.Float64,
+                                          "run_id": pl.String}))
     frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
     palette = [(colors or {}).get(s) or group_color(s) for s in series]
     dashes = repeat_dashes(palette)
-    scale = alt.Scale(type="log") if log_y else alt.Scale(zero=False)
     title_of_legend = legend_title or group
-    legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=360,
-                        title=title_of_legend, orient="right")
+    # long group labels (config fields with their values) go under the chart, where they have the width
+    long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
+    legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=0 if long_labels else 360,
+                        title=title_of_legend, orient="bottom" if long_labels else "right",
+                        direction="vertical" if long_labels else alt.Undefined)
     color = alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=legend, title=title_of_legend)
     dash = alt.StrokeDash("series:N", scale=alt.Scale(domain=series, range=dashes), legend=None)
-    xenc = alt.X("x:Q", axis=axis_x(x), scale=alt.Scale(zero=False, nice=False))
+    y_scale = alt.Scale(zero=False)
+    x_title = None if controls else _static_x_title(x, log_x)     # with controls: a text that follows the axis
+    xenc = alt.X("xv:Q", axis=_display_axis_x(x_title), scale=alt.Scale(zero=False, nice=False))
     pick = alt.selection_point(fields=["series"], bind="legend", name="pick") if interactive else None
     brush = alt.selection_interval(encodings=["x"], name="brush") if overview else None
+    shown_when = {"curve": "true", "run": "seeds", "flagged": "cuts", "cut": "cuts", "swap": "xaxis == 'episode'"}
 
-    def of(kind: str) -> alt.Chart:
-        c = alt.Chart().transform_filter(alt.datum.kind == kind)
+    def of(kind: str, *, band_only: bool = False) -> alt.Chart:
+        c = alt.Chart().transform_filter(f"datum.kind == '{kind}' && {shown_when[kind]}"
+                                         + (" && band" if band_only else ""))
+        c = c.transform_calculate(xv=X_EXPR, x_shown=X_VALUE)
+        if kind == "curve":
+            c = c.transform_calculate(yc=_log_y(_pick("center")), ylo=_log_y(_pick("lo")), yhi=_log_y(_pick("hi")),
+                                      center_shown=_pick("center"))
+        elif kind != "swap":
+            c = c.transform_calculate(yv=_log_y(_pick("value")), value_shown=_pick("value"))
         return c.transform_filter(brush) if brush is not None else c
 
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
 
-    layers = [of("curve").mark_area(clip=True).encode(
-        x=xenc, y=alt.Y("lo:Q", scale=scale, title=y_title), y2="hi:Q", color=color, opacity=shown(0.2, 0.03))]
+    layers = [of("curve", band_only=True).mark_area(clip=True).encode(
+        x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
+        opacity=shown(0.2, 0.03))]
     if parts[1] is not None:
         layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
-            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
+            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
     if parts[2] is not None:
         layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
-            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
+            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
             tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
-                     alt.Tooltip("x:Q", title=x, format=",d"), alt.Tooltip("value:Q", format=",.0f")]))
+                     alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
     line = of("curve").mark_line(strokeWidth=2, clip=True).encode(
-        x="x:Q", y=alt.Y("center:Q", scale=scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1),
-        tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x:Q", title=x, format=",d"),
-                 alt.Tooltip("center:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
+        x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1),
+        tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                 alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
                  alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")]
                                                         if "n_runs" in curves.columns else []))
     if pick is not None:
@@ -107,32 +223,37 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     layers.append(line)
     if parts[3] is not None:
         layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
-            x="x:Q", y=alt.Y("value:Q", scale=scale), color=color, opacity=shown(1.0, 0.08),
+            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
             shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
                             legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
-            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x:Q", title=x, format=",d"),
-                     alt.Tooltip("value:Q", format=",.0f")]))
+            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
     hover_layer = None
     if interactive and series:
         # One rule per (panel, x) with every group's center pivoted into its own field: the
         # crosshair's tooltip lists all groups at the pointer.
-        hover = alt.selection_point(fields=["x"], nearest=True, on="pointerover", clear="pointerout", empty=False,
+        hover = alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
                                     name="hover")
-        keys = ["x"] + (["facet"] if facet else [])
-        hover_layer = of("curve").transform_pivot("series", value="center", groupby=keys).mark_rule(
+        keys = ["xv", "x_shown"] + (["facet"] if facet else [])
+        hover_layer = of("curve").transform_pivot("series", value="center_shown", groupby=keys).mark_rule(
             color="#555555", strokeWidth=1).encode(
-            x="x:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
-            tooltip=[alt.Tooltip("x:Q", title=x, format=",d")]
+            x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
+            tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
             + [alt.Tooltip(_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
         ).add_params(hover)
         layers.append(hover_layer)
         layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
-            x="x:Q", y=alt.Y("center:Q", scale=scale), color=color,
+            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color,
             opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
-    if swap_rows and x == "episode":
-        layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="x:Q"))
+    if swap_rows:
+        layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
         layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
-            x="x:Q", y=alt.value(8), text="run_id:N"))
+            x="xv:Q", y=alt.value(8), text="run_id:N"))
+    if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
+        panel_width = width // columns if facet else width
+        layers.append(alt.Chart().transform_filter("datum.kind == 'curve'").transform_aggregate(n="count()")
+                      .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
+                      .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
     # Named views: a selection lives in one layer (see _own_views).
     names = {id(layer): f"curves_layer{i}" for i, layer in enumerate(layers)}
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
@@ -142,17 +263,27 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
             facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=frame)
     else:
         main = alt.layer(*layers, data=frame).properties(width=width, height=height)
+    display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
+                     controls=controls)
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
-        return _own_views(main.properties(title=title, **svg), owners)
+        return _own_views(main.properties(title=title, **svg).add_params(*display), owners)
     extra = {"detail": "facet:N"} if facet else {}
-    strip = alt.Chart(frame).transform_filter(alt.datum.kind == "curve").mark_line(strokeWidth=1).encode(
-        x=alt.X("x:Q", axis=axis_x(x, title=f"drag here to zoom on a range of {X_TITLES.get(x, x)}"),
+    strip = alt.Chart(frame).transform_filter("datum.kind == 'curve'").transform_calculate(
+        xv=X_EXPR, yc=_log_y(_pick("center"))).mark_line(strokeWidth=1).encode(
+        x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),
-        y=alt.Y("center:Q", scale=scale, axis=None),
+        y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
-    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), owners)
+    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg).add_params(*display), owners)
+
+
+def _static_x_title(x: str, log_x: bool) -> str:
+    """The x title of a chart without controls (its x parameter never changes)."""
+    if x == "steps":
+        return f"environment steps ({'log; ' if log_x else ''}group mean of the cumulative steps)"
+    return "wall time, s (group mean of the cumulative engine time)" if x == "wall" else "episode"
 
 
 def repeat_dashes(palette: list[str]) -> list[list[int]]:

@@ -15,7 +15,7 @@ from tirl_core.spec.config import HUMAN
 from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN
 from tirl_report import figures, registry
-from tirl_report.curves import curves_chart
+from tirl_report.curves import SMOOTHINGS, X_AXES, curves_chart
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -39,7 +39,6 @@ NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converg
                  "has_parquet", "has_recording"}
 VALUES = {m: registry.episode_metric(m).label for m in ("length", "return", "success")}   # per-episode values
 CENTERS = {"mean": "mean", "median": "median", "iqm": "IQM"}
-X_AXES = {"episode": "episodes", "steps": "environment steps"}
 
 
 def groupable(frame: pl.DataFrame) -> list[str]:
@@ -139,16 +138,10 @@ url.init("compare_value", "length", "value", url.one_of(VALUES))
 value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}",
                      help=" ".join(f"{v}: {registry.episode_metric(v).help}" for v in VALUES))
 
-d1, d2, d3, d4 = st.columns([1.8, 1.5, 1.6, 2.6])
+d1, d4, d5 = st.columns([1.8, 2.6, 1.6])
 url.init("compare_estimator", "mean", "center", url.one_of(CENTERS))
 estimator = d1.radio("center", list(CENTERS), horizontal=True, key="compare_estimator", format_func=CENTERS.get,
                      help="median and IQM (mean of the middle 50% of runs) are not pulled by one stuck seed")
-url.init("compare_x", "episode", "x", url.one_of(X_AXES))
-x_axis = d2.radio("x axis", list(X_AXES), horizontal=True, key="compare_x", format_func=X_AXES.get,
-                  help="environment steps: per group, the mean over its runs of the steps taken up to each episode")
-url.init("compare_smooth", 1, "smooth", url.int_in(1, 51))
-smooth = d3.slider("smoothing (episodes)", 1, 51, step=2, key="compare_smooth",
-                   help="trailing rolling mean per run before aggregating")
 max_episode = max(int(scope_runs["episodes"].max() or 1) - 1 if "episodes" in scope_runs.columns else 1000, 1)
 url.init("compare_range", (0, max_episode), "range", url.int_pair_in(0, max_episode))
 lo_hi = tuple(min(max(int(v), 0), max_episode) for v in st.session_state["compare_range"])
@@ -158,25 +151,27 @@ ep_range = d4.slider("episode range (statistics)", 0, max_episode, key="compare_
 
 n_groups_guess = scope_runs.select(group_cols).unique().height if group_cols else 1
 facet_default = shown_exps > 1 and "experiment" in group_cols and n_groups_guess > FACET_FROM
-e1, e2, e3, e4 = st.columns(4)
-url.init(f"compare_log_{value}", value == "length", "log", url.flag)
-log_y = e1.toggle("log y", key=f"compare_log_{value}")
-url.init("compare_per_seed", False, "seeds", url.flag)
-per_seed = e2.toggle("per-seed lines", key="compare_per_seed")
-url.init("compare_cuts", True, "cuts", url.flag)
-show_cuts = e3.toggle("runs with cut episodes", key="compare_cuts",
-                      help="dashed line per run that had an episode cut at the step limit (a trapped or "
-                           "unconverged seed), x at each cut episode")
 url.init("compare_facet", facet_default, "facet", url.flag)
-facet_on = e4.toggle("one panel per experiment", key="compare_facet",
+facet_on = d5.toggle("one panel per experiment", key="compare_facet",
                      disabled="experiment" not in group_cols or shown_exps < 2)
 facet_on = facet_on and "experiment" in group_cols and shown_exps > 1
 
+# What only changes the drawing is the chart's own (inputs under it, answered in the browser): the
+# URL gives their state when the page opens.
+url.init("compare_x", "episode", "x", url.one_of(X_AXES))
+url.init(f"compare_log_{value}", value == "length", "log", url.flag)
+url.init("compare_smooth", "off", "smooth", url.one_of(SMOOTHINGS))
+url.init("compare_per_seed", False, "seeds", url.flag)
+url.init("compare_cuts", True, "cuts", url.flag)
+display = {"x": st.session_state["compare_x"], "log_y": st.session_state[f"compare_log_{value}"],
+           "smooth": st.session_state["compare_smooth"], "per_seed": st.session_state["compare_per_seed"],
+           "show_cuts": st.session_state["compare_cuts"]}
+
 url.publish({"scope": scope, "exp": chosen_exps, "reading": chosen_variants, "group": group_cols, "value": value,
-             "center": estimator, "x": x_axis, "smooth": smooth, "range": list(ep_range), "log": log_y,
-             "seeds": per_seed, "cuts": show_cuts, "facet": facet_on},
+             "center": estimator, "x": display["x"], "smooth": display["smooth"], "range": list(ep_range),
+             "log": display["log_y"], "seeds": display["per_seed"], "cuts": display["show_cuts"], "facet": facet_on},
             defaults={"scope": scope_options[0], "exp": [], "reading": paper_default, "group": default_group,
-                      "value": "length", "center": "mean", "x": "episode", "smooth": 1, "range": [0, max_episode],
+                      "value": "length", "center": "mean", "x": "episode", "smooth": "off", "range": [0, max_episode],
                       "log": value == "length", "seeds": False, "cuts": True, "facet": facet_default})
 
 # ----------------------------------------------------------------------------- group labels
@@ -190,7 +185,8 @@ labels, series_of, facet_of = [], {}, {}
 def group_text(row: dict, cols: list[str]) -> str:
     """The group's values joined; a config field says its name ("maze.size=12"); a no-teacher run
     has no experiment or sparsity to say ("none")."""
-    parts = [f"{c}={fmt(row[c])}" if "." in c else fmt(row[c]) for c in cols]
+    parts = [f"{c}={fmt(row[c])}" if "." in c else fmt(row[c]) for c in cols
+             if not ("." in c and row[c] is None)]           # a field the run does not have is not said
     if row["variant"] == NO_TEACHER:
         parts = [p for p in parts if p != "none" and not p.endswith("=none")] or [NO_TEACHER]
     return " · ".join(parts)
@@ -224,7 +220,7 @@ if shown_exps > 1 and "experiment" not in group_cols:
 
 converged_runs = frozenset(scope_runs.filter(pl.col("converged").fill_null(False))["run_id"].to_list()) \
     if "converged" in scope_runs.columns else None
-result = data.attempt("the episode tables", comparisons.group_curves, k, labels, value, estimator, smooth,
+result = data.attempt("the episode tables", comparisons.group_curves, k, labels, value, estimator,
                       (int(ep_range[0]), int(ep_range[1])), label, converged_runs)
 if result is None:
     st.stop()
@@ -264,11 +260,12 @@ def for_chart(frame: pl.DataFrame) -> pl.DataFrame:
 center_name = CENTERS[estimator]
 title = f"{VALUES[value]} ({center_name}, 95% bootstrap band over seeds)"
 shown_curves, every = comparisons.thin_for_display(result.curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
+# Every line is sent once, shown or not: the per-seed lines and the cut runs are switched in the browser.
 shown_runs = None
-if per_seed and result.per_run.height:
+if result.per_run.height:
     shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
-flagged = result.flagged if show_cuts and result.flagged.height else None
-cuts = result.cuts if show_cuts and result.cuts.height else None
+flagged = result.flagged if result.flagged.height else None
+cuts = result.cuts if result.cuts.height else None
 
 
 n_panels = len({f for f in facet_of.values() if f is not None})
@@ -281,43 +278,44 @@ series_colors = {legend_label(s): group_color(s) for s in set(series_of.values()
 
 
 def chart_of(curves, per_run, *, interactive: bool):
+    """The chart, its display parameters bound to inputs in the page (``interactive``) or fixed at the
+    state the page opened with (the PNG / SVG exports)."""
     return curves_chart(
-        for_chart(curves), "series", title=title, log_y=log_y, swap_episode=swap_episode,
+        for_chart(curves), "series", title=title, swap_episode=swap_episode,
         per_run=None if per_run is None else for_chart(per_run), y_title=VALUES[value],
-        width=720 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200, x=x_axis,
+        width=640 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200,
         facet="panel" if facet_on else None, columns=panel_columns, legend_title=" · ".join(series_cols) or "runs",
         panel_swaps={e: v for e, v in panel_swaps.items() if v is not None},
         flagged=None if flagged is None else for_chart(flagged), cuts=None if cuts is None else for_chart(cuts),
-        interactive=interactive, overview=interactive, colors=series_colors)
+        interactive=interactive, overview=interactive, colors=series_colors, controls=interactive, **display)
 
 
 ui.vega_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
+         "the inputs under the chart (log y, smoothing, x axis, per-seed lines, band, cut runs) redraw it in the "
+         "browser; smoothing smooths the drawn lines (the statistics and the CSV are not smoothed)",
          "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
-         "drag on the strip below to zoom on episodes"]
+         "drag on the strip below to zoom on x"]
 if len(set(series_colors.values())) < len(series_colors):
     notes.append("a group's colour is its key's: groups that share one are told apart by dashes")
-if smooth > 1:
-    notes.append(f"smoothed over {smooth} episodes")
 if every > 1:
     notes.append(f"drawn every {every} episodes (statistics use all; the exports and the curves CSV have every one)")
 if swaps:
     notes.append("teacher swap at episode " + ", ".join(f"{e} ({exp})" for exp, s in swaps.items() for e in s))
 if result.flagged.height:
     n_cut = result.flagged["run_id"].n_unique()
-    notes.append(f"{n_cut} run(s) had episodes cut at the step limit" + (" (dashed, x at each cut episode)"
-                                                                         if show_cuts else ""))
+    notes.append(f"{n_cut} run(s) had episodes cut at the step limit (dashed, x at each cut episode)")
 notes.append("a run that converged keeps its last-10-episode mean in the band after it stops; a trapped one "
              "leaves the band where its episodes end")
 st.caption("; ".join(notes) + ".")
 
 stem = f"compare_{value}_by_{'_'.join(group_cols) or 'all'}"
 x1, x2, x3, _ = st.columns([1, 1, 1, 4])
-x1.download_button("Figure PNG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run if per_seed else None,
-                                                                      interactive=False), "png"),
+x1.download_button("Figure PNG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run, interactive=False),
+                                                             "png"),
                    file_name=f"{stem}.png", mime="image/png", on_click="ignore", icon=":material/image:", key="compare_png")
-x2.download_button("Figure SVG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run if per_seed else None,
-                                                                      interactive=False), "svg"),
+x2.download_button("Figure SVG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run, interactive=False),
+                                                             "svg"),
                    file_name=f"{stem}.svg", mime="image/svg+xml", on_click="ignore", icon=":material/draw:",
                    key="compare_svg")
 x3.download_button("Curves CSV", lambda: result.curves.write_csv(), file_name=f"{stem}_curves.csv", mime="text/csv",
