@@ -132,7 +132,7 @@ def group_mean_x(frame: pl.DataFrame, label: str) -> pl.DataFrame:
 @st.cache_data(max_entries=64, show_spinner=False)
 def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str,
                  episode_range: tuple[int, int] | None, label: str,
-                 converged: frozenset[str] | None = None) -> Curves:
+                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
     """Center and 95% band per group, per-run lines, cut episodes. ``labels``: (run_id, group label).
     stats.group_curves_fast gives the report's numbers (group_curves, stats.N_BOOT resamples) at
     interactive speed. ``steps`` / ``wall``: the cumulative environment steps / engine seconds at the
@@ -140,7 +140,8 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     (the x of the steps and wall-time axes). Every drawn line carries its smoothed copies
     (``curves.with_smoothings``): the browser switches between them. ``converged``: the runs that keep
     their last-10-episode mean after they stop (the report's padding); the others (trapped, cut
-    short) leave the band where their episodes end."""
+    short) leave the band where their episodes end. ``stopped``: runs a person stopped (their last
+    episode ended there, not at the step limit: no cut)."""
     run_ids = tuple(r for r, _ in labels)
     frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
@@ -173,7 +174,8 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
                                              on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
     flagged, cuts = pl.DataFrame(), pl.DataFrame()
     if "reached_goal" in frame.columns and per_run_frame.height:
-        cut = frame.filter(~pl.col("reached_goal").fill_null(True))
+        last = pl.col("episode") == pl.col("episode").max().over("run_id")
+        cut = frame.filter(~pl.col("reached_goal").fill_null(True) & ~(pl.col("run_id").is_in(list(stopped)) & last))
         if episode_range is not None:
             cut = cut.filter(pl.col("episode").is_between(*episode_range))
         cut_runs = cut["run_id"].unique().to_list()

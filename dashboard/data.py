@@ -30,6 +30,7 @@ import streamlit as st
 import tirl_logging
 from dashboard import teacher_labels
 from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
+from tirl_core.spec.signal_log import HUMAN_TEACHER, sparsity_text
 from tirl_core.spec.text import TEXT_CAP, one_line
 from tirl_report import metrics as report_metrics
 from tirl_report import registry
@@ -220,8 +221,7 @@ def run_row(k: StoreKey, run_id: str) -> dict:
 
 
 def run_label(row: dict) -> str:
-    sp = row.get("sparsity")
-    sp_text = "no teacher" if sp is None else f"sparsity {sp:g}"
+    sp_text = sparsity_text(row.get("sparsity"), teacher_labels.is_person(row, HUMAN_TEACHER))
     return f"{row.get('experiment')} · {sp_text} · seed {row.get('seed')} · {row.get('variant', '')}"
 
 

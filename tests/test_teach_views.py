@@ -14,7 +14,7 @@ from test_dashboard_views import open_view, player, texts
 
 import tirl_logging
 from tirl.cli import main
-from tirl.teach_cli import store_session
+from tirl.teach_cli import _view, store_session
 from tirl_core.engine.teach_session import TeachSession, teaching_config
 from tirl_core.spec.signal_log import FEEDBACK, INSTRUCTION
 
@@ -28,12 +28,17 @@ def human_store(tmp_path_factory) -> dict:
         if r % 5 == 1:
             ev.append({"kind": FEEDBACK, "value": 1, "shown": live.last_step, "t": 0})
         live.advance(ev, 2)
+        if r == 7:        # a press replaced before the step it was meant for, and feedback replaced at one step
+            live.advance([{"kind": INSTRUCTION, "value": 0, "shown": live.last_step, "t": 0},
+                          {"kind": INSTRUCTION, "value": 3, "shown": live.last_step, "t": 0}], 1)
+            live.advance([{"kind": FEEDBACK, "value": 1, "shown": live.last_step, "t": 0},
+                          {"kind": FEEDBACK, "value": -1, "shown": live.last_step, "t": 0}], 0)
     live.stop()
     stored = store_session(root, live)
     counterpart = Path(stored["run_dir"]) / "counterpart.toml"
     assert main(["sweep", "--config", str(counterpart), "--seeds", "2", "--out", str(root), "--quiet",
                  "--jobs", "1", "--no-rerun"]) == 0
-    return {"root": root, "run_id": live.run_id}
+    return {"root": root, "run_id": live.run_id, "view": _view(live, live.view([])), "presses": len(live.signals)}
 
 
 def test_the_counterparts_teach_as_often_as_the_person(human_store):
@@ -77,3 +82,26 @@ def test_teach_view_on_an_empty_store(tmp_path, monkeypatch):
     (tmp_path / "runs").mkdir()
     at = open_view(tmp_path / "runs", "teach", monkeypatch)
     assert "No stopped teaching session" in texts(at, "caption")
+
+
+def test_the_teach_counter_is_the_stored_runs_count(human_store):
+    store = tirl_logging.open_store(human_store["root"])
+    episodes = store.episodes(human_store["run_id"]).collect()
+    stored = sum(int(episodes[c].sum()) for c in ("instructions_t0", "feedback_pos_t0", "feedback_neg_t0"))
+    assert human_store["view"]["used"] == stored
+    assert human_store["presses"] > stored          # replaced presses and the stop are not signals
+
+
+def test_a_persons_run_is_labelled_as_theirs(human_store, monkeypatch):
+    root, run_id = human_store["root"], human_store["run_id"]
+    sparsity = tirl_logging.open_store(root).runs(run_id=run_id)["sparsity"][0]
+    at = open_view(root, "runs", monkeypatch)
+    table = next(f.value for f in at.dataframe if "flag" in f.value.columns)
+    row = table[table["id"] == run_id.rsplit("-", 1)[-1]].iloc[0]
+    assert row["flag"] == "stopped by you" and row["cut_episodes"] == 0      # the stop is not a cut
+    at = open_view(root, "compare", monkeypatch)
+    legend = " ".join(c.proto.spec for c in at.get("vega_lite_chart"))
+    assert f"{sparsity:g}" not in legend                   # never the six stored digits
+    assert "episode cut at the step limit" not in legend      # the person's last episode ended where they stopped
+    at = open_view(root, "trust", monkeypatch, query={"run": run_id})
+    assert f"measured sparsity {sparsity:.2f}" in " ".join(player(at)["panels"][0]["title"].split())

@@ -28,7 +28,7 @@ from pathlib import Path
 from .errors import CliError
 from tirl_core.spec.config import RunConfig, from_dict, to_dict
 from tirl_core.engine.teach_session import TeachSession, now_ms, teaching_config
-from tirl_core.spec.signal_log import signals_from_rows
+from tirl_core.spec.signal_log import signals_from_rows, used_signals
 from tirl_core.spec.text import one_line
 
 JOURNAL_EVERY_S = 3.0
@@ -139,6 +139,12 @@ def _replies():
     return _REPLIES
 
 
+def _view(live, view: dict) -> dict:
+    """The session's view with ``used``: the signals the run used, the count its stored run holds
+    (``signals`` counts every press, replaced ones and stops too)."""
+    return {**view, "used": used_signals(live.signals)}
+
+
 def _reply(doc: dict) -> None:
     out = _replies()
     out.write(json.dumps(doc, separators=(",", ":")) + "\n")
@@ -163,7 +169,7 @@ def cmd_teach_serve(args) -> int:
     _reply({"ok": True, "hello": {"run_id": live.run_id, "teachers": live.session.names, "sitting": live.sitting,
                                   "blind": live.blind,
                                   "trust_threshold": agent.trust_threshold, "ifr": agent.ifr,
-                                  "config": to_dict(live.cfg), **source}, "view": live.view([])})
+                                  "config": to_dict(live.cfg), **source}, "view": _view(live, live.view([]))})
     last_journal, journalled = time.monotonic(), (live.session.steps, len(live.signals))
     waiting = {"now": False, "terminated": False}
 
@@ -198,7 +204,7 @@ def cmd_teach_serve(args) -> int:
                     raise CliError("teach: events must be a list of objects")
                 if len(events) > MAX_EVENTS:
                     raise CliError(f"teach: {len(events)} events in one request, at most {MAX_EVENTS}")
-                _reply({"ok": True, "view": live.advance(events, request.get("n", 0))})
+                _reply({"ok": True, "view": _view(live, live.advance(events, request.get("n", 0)))})
             elif op == "stop":
                 live.stop()
                 if live.session.steps == 0:      # nothing was played: nothing to store

@@ -198,6 +198,16 @@ def episodes_to_convergence(runs: pl.DataFrame) -> pl.Expr:
             .cast(pl.Int64).alias("episodes_to_converge"))
 
 
+STOPPED = "stopped"           # the outcome of a run a person stopped (a teaching session)
+
+
+def stopped_by_person(runs: pl.DataFrame) -> pl.Expr:
+    """A person stopped the run (a teaching session's outcome): its last episode ended where they
+    stopped, not at the step limit. ``runs``: person, outcome, last_reached."""
+    return (pl.col("person").fill_null(False) & (pl.col("outcome") == STOPPED)
+            & ~pl.col("last_reached").fill_null(True)).alias("stopped_by_person")
+
+
 def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:
     """One row per complete run: every per-run number of the metric registry (``tirl_report.registry``
     names, defines and labels each column) and the key columns.
@@ -225,7 +235,10 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
     person = pl.any_horizontal([pl.col(c) == HUMAN for c in runs.columns if re.fullmatch(r"teachers\.\d+\.kind", c)]
                                or [pl.lit(False)]).fill_null(False).alias("person")
     out = runs.select(*facts, person).join(per_run, on="run_id", how="left")
-    out = out.with_columns(episodes_to_convergence(out))
+    out = out.with_columns(episodes_to_convergence(out), stopped_by_person(out))
+    # the episode a person stopped is not cut at the step limit
+    out = out.with_columns(pl.when(pl.col("stopped_by_person")).then(pl.col("cut_episodes") - 1)
+                           .otherwise(pl.col("cut_episodes")).alias("cut_episodes"))
 
     # the last episode's trajectory, per teacher
     mazes = MazeCache(store, runs)

@@ -87,9 +87,9 @@ def _convergence_undefined(row: dict) -> str | None:
     outcome = row.get("outcome")
     if outcome == M.FIXED_EPISODES:
         return f"fixed {row.get('n_episodes') or row.get('episodes')} episodes"
-    if row.get("person") and outcome == "stopped":
+    if row.get("person") and outcome == M.STOPPED:
         return STOPPED_BY_YOU
-    if row.get("converged") is False or outcome in ("trapped", "max_episodes", "diverged", "stopped"):
+    if row.get("converged") is False or outcome in ("trapped", "max_episodes", "diverged", M.STOPPED):
         return {"trapped": "trapped (not converged)"}.get(outcome, "not converged")
     return None
 
@@ -119,8 +119,8 @@ RUN_METRICS: tuple[Metric, ...] = (
            M.episode_measures, "%.1f"),
     Metric("final_success", "success rate", f"Fraction of the run's last {M.FINAL_WINDOW} episodes that reached "
            "the goal within size² steps.", "fraction of episodes", RUN, M.episode_measures, "%.2f"),
-    Metric("cut_episodes", "cut episodes", "Episodes cut at the step limit before the goal (a person's run: "
-           "the episode you stopped counts too).", "episodes", RUN, M.episode_measures, "%d"),
+    Metric("cut_episodes", "cut episodes", "Episodes cut at the step limit before the goal (the episode a "
+           "person stopped is not one: stopped by you).", "episodes", RUN, M.episode_measures, "%d"),
     Metric("area100", "steps in episodes 0-99", f"Steps the run took in its first {M.AREA_EPISODES} episodes.",
            "steps", RUN, M.episode_measures, "%d"),
     Metric("early10", "early length", f"Mean steps of episodes {M.EARLY[0]}-{M.EARLY[1] - 1}.", "steps", RUN,
@@ -238,7 +238,8 @@ def run_columns(n_teachers: int) -> list[Metric]:
 
 # ----------------------------------------------------------------------------- the per-run table
 
-KEY_COLUMNS = ("run_id", "experiment", "variant", "sparsity", "seed", "n_teachers", "outcome", "converged", "person")
+KEY_COLUMNS = ("run_id", "experiment", "variant", "sparsity", "seed", "n_teachers", "outcome", "converged", "person",
+               "stopped_by_person")
 
 
 def run_table(store, runs: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:

@@ -13,7 +13,8 @@ import streamlit as st
 from dashboard import comparisons, data, ui, url
 from tirl_core.spec.config import HUMAN
 from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
-from tirl_core.spec.signal_log import KIND_COLUMN
+from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
+from tirl_report.metrics import STOPPED
 from tirl_report import figures, registry
 from tirl_report.curves import SMOOTHINGS, X_AXES, curves_chart
 
@@ -177,7 +178,8 @@ url.publish({"scope": scope, "exp": chosen_exps, "reading": chosen_variants, "gr
 # ----------------------------------------------------------------------------- group labels
 label = " · ".join(group_cols) if group_cols else "all runs"
 series_cols = [c for c in group_cols if not (facet_on and c == "experiment")]
-rows = scope_runs.select(["run_id", "experiment", "variant",
+person_col = [KIND_COLUMN] if KIND_COLUMN in scope_runs.columns and KIND_COLUMN not in group_cols else []
+rows = scope_runs.select(["run_id", "experiment", "variant", *person_col,
                           *[c for c in group_cols if c not in ("experiment", "variant")]]).iter_rows(named=True)
 labels, series_of, facet_of = [], {}, {}
 
@@ -185,7 +187,9 @@ labels, series_of, facet_of = [], {}, {}
 def group_text(row: dict, cols: list[str]) -> str:
     """The group's values joined; a config field says its name ("maze.size=12"); a no-teacher run
     has no experiment or sparsity to say ("none")."""
-    parts = [f"{c}={fmt(row[c])}" if "." in c else fmt(row[c]) for c in cols
+    person = row.get(KIND_COLUMN) == HUMAN
+    parts = [sparsity_text(row[c], True) if c == "sparsity" and person and row[c] is not None    # measured
+             else f"{c}={fmt(row[c])}" if "." in c else fmt(row[c]) for c in cols
              if not ("." in c and row[c] is None)]           # a field the run does not have is not said
     if row["variant"] == NO_TEACHER:
         parts = [p for p in parts if p != "none" and not p.endswith("=none")] or [NO_TEACHER]
@@ -220,8 +224,11 @@ if shown_exps > 1 and "experiment" not in group_cols:
 
 converged_runs = frozenset(scope_runs.filter(pl.col("converged").fill_null(False))["run_id"].to_list()) \
     if "converged" in scope_runs.columns else None
+# a person's teaching session ends where they stopped: that last episode is no cut
+stopped_runs = frozenset(scope_runs.filter((pl.col(KIND_COLUMN) == HUMAN) & (pl.col("outcome") == STOPPED))["run_id"]
+                         .to_list()) if KIND_COLUMN in scope_runs.columns else frozenset()
 result = data.attempt("the episode tables", comparisons.group_curves, k, labels, value, estimator,
-                      (int(ep_range[0]), int(ep_range[1])), label, converged_runs)
+                      (int(ep_range[0]), int(ep_range[1])), label, converged_runs, stopped_runs)
 if result is None:
     st.stop()
 if result.bad:

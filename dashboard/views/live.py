@@ -84,8 +84,7 @@ def _recent_runs(runs: pl.DataFrame) -> list[dict]:
 
 
 def _run_label(row: dict) -> str:
-    sp = row.get("sparsity")
-    return f"{row['run_id']} ({row['status']}" + (f", sparsity {sp:g}" if sp is not None else "") + ")"
+    return f"{row['run_id']} ({row['status']}, {data.run_label(row).split(' · ')[1]})"
 
 
 def _live_link(doc: dict | None) -> None:

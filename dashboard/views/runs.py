@@ -48,9 +48,11 @@ table = runs
 if metrics is not None and metrics.height:
     # every registry metric (the table shows SHOWN, the expander all), and what says why one is undefined
     have = [m.id for m in EVERY_METRIC if m.id in metrics.columns and m.id not in FROM_MANIFEST]
-    table = runs.join(metrics.select("run_id", *have, *[c for c in ("person", "last_episode") if c in metrics.columns]),
-                      on="run_id", how="left")
+    extra = [c for c in ("person", "stopped_by_person", "last_episode") if c in metrics.columns]
+    table = runs.join(metrics.select("run_id", *have, *extra), on="run_id", how="left")
 flag = pl.when(pl.col("outcome") == "trapped").then(pl.lit("trapped"))
+if "stopped_by_person" in table.columns:   # a person's stop is no cut
+    flag = flag.when(pl.col("stopped_by_person").fill_null(False)).then(pl.lit(registry.STOPPED_BY_YOU))
 if "cut_episodes" in table.columns:
     flag = flag.when(pl.col("cut_episodes").fill_null(0) > 0).then(pl.format("cut ×{}", pl.col("cut_episodes")))
 table = table.with_columns(flag.otherwise(pl.lit("")).alias("flag"), pl.col("run_id").map_elements(
@@ -189,7 +191,8 @@ column_config.update({
     "id": st.column_config.TextColumn("id", help="the run id's hash: <experiment>-sp<sparsity>-s<seed>-<id>"),
     "teacher_setup": st.column_config.TextColumn("teacher set-up"),
     "flag": st.column_config.TextColumn("trapped / cut", help="trapped: stopped by the guard; cut ×N: N episodes "
-                                                             "cut at the step limit"),
+                                                             f"cut at the step limit; {registry.STOPPED_BY_YOU}: a "
+                                                             "person's teaching session, ended where they stopped"),
     "sparsity": st.column_config.NumberColumn("sparsity", format="%g")})
 
 

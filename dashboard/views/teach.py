@@ -244,7 +244,9 @@ def canvas() -> None:
                "reply": st.session_state.get(REPLY), "error": st.session_state.get(ERROR)}
     teach_canvas(payload, CANVAS, on_request)
     v = p.view
-    st.caption(f"{v['global']} steps · {v['signals']} signals · your measured sparsity: instructions "
+    used = v.get("used", v["signals"])
+    st.caption(f"{v['global']} steps · {used} signals used (the stored run's count; {v['signals']} presses, "
+               f"replaced ones and stops included) · your measured sparsity: instructions "
                f"{v['instruction_sparsity']:.3f}, feedback {v['feedback_sparsity']:.3f} per step")
 
 

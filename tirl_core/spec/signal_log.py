@@ -113,6 +113,22 @@ def measured_sparsity(signals: list[Signal], steps: int) -> dict:
             "sparsity": round(len(spoken) / n, 6)}
 
 
+def used_signals(signals: list[Signal]) -> int:
+    """The signals the run used (what its stored counters hold): the applied instructions, one per
+    step at most, and the applied feedback; a press replaced before it was used, and a stop, are
+    not signals."""
+    plan = replay_plan(signals)
+    return len(plan.instruction) + sum(len(values) for values in plan.feedback.values())
+
+
+def sparsity_text(sparsity: float | None, person: bool = False) -> str:
+    """A run's sparsity in words: "sparsity 0.6", a person's "measured sparsity 0.69" (measured from
+    their signals, six digits stored: two say it), "no teacher"."""
+    if sparsity is None:
+        return "no teacher"
+    return f"measured sparsity {sparsity:.2f}" if person else f"sparsity {sparsity:g}"
+
+
 def explain(instruction: int, action: int, chooser: int, trust: float, *, k: int, trust_threshold: float,
             ifr: float, n_teachers: int, trust_mode: str = "model") -> str:
     """Why the agent followed or ignored teacher ``k``'s instruction at a step (one short line).
