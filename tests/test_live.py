@@ -20,7 +20,7 @@ import tirl_logging
 from tirl.cli import main
 from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
 from tirl_logging.layout import decode_map, encode_map
-from tirl_logging.live import SweepPublisher, progress_trust_maps, read_sweeps, sweep_counts
+from tirl_logging.live import SweepPublisher, progress_trust_maps, progress_visited, read_sweeps, sweep_counts
 from tirl_logging.viewer import free_port, listening, rerun_executable
 
 from conftest import StopHere, _Abandon, small_config
@@ -54,6 +54,12 @@ def test_a_run_in_flight_publishes_its_progress_and_the_store_lists_it_running(t
     assert doc["trust_out_zone"][0] == pytest.approx([float(e.trust_out_zone[0]) for e in mem.episodes], abs=1e-5)
     trust = progress_trust_maps(doc)[0]
     np.testing.assert_array_equal(trust.ravel(), mem.episodes[-1].trust[0].astype(np.float32))   # as maze.json's maps
+    # the cells visited up to that map's episode, which Live hatches as the Trust view does
+    steps = mem.steps
+    seen = np.zeros(trust.size, dtype=bool)
+    seen[steps["state"][steps["episode"] <= doc["trust_episode"]]] = True
+    np.testing.assert_array_equal(progress_visited(doc).ravel(), seen)
+    assert 0 < seen.sum() < trust.size
     assert doc["trust_episode"] == 3 and doc["status"] == "running"
     assert main(["runs", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -260,3 +266,32 @@ def test_live_spawns_a_web_viewer_bound_to_localhost(tmp_path, capsys):
         os.killpg(pid, signal.SIGTERM)
     rid = tirl_logging.open_store(tmp_path).runs()["run_id"][0]
     assert tirl_logging.open_store(tmp_path).progress(rid)["live"]["web"].startswith("http://127.0.0.1:")
+
+
+def test_live_shows_the_runs_in_flight_and_the_last_finished_with_visits_hatched(tmp_path, monkeypatch):
+    """Live over a store holding one run in flight and four finished: the run in flight, at most the
+    chosen number of finished ones, one curve per run coloured by its sparsity, and the run's trust
+    map so far with the never-visited cells hatched (as the Trust view draws them)."""
+    from streamlit.testing.v1 import AppTest
+
+    from dashboard import data
+    from tirl_core.spec.records import group_color
+    for seed in range(4):
+        run(small_config("exp3", seed=seed, sparsity=0.6), tirl_logging.make_run_sink(tmp_path, rerun=False))
+    cfg, _mem, _keep = _run_paused(tmp_path, episodes=3, seed=9)
+    monkeypatch.setenv(data.RUNS_ENV, str(tmp_path))
+    at = AppTest.from_file(str(Path(__file__).resolve().parent.parent / "dashboard" / "app.py"), default_timeout=90)
+    at.switch_page("views/live.py")
+    at.run()
+    assert not at.exception, [e.value for e in at.exception]
+    at.number_input(key="live_finished").set_value(2).run()
+    table = at.table[0].value
+    assert list(table["status"]) == ["running", "complete", "complete"]
+    assert table["run"].iloc[0] == run_id_for(cfg)
+    specs = [json.loads(c.proto.spec) for c in at.get("vega_lite_chart")]
+    curves = next(s for s in specs if "episode length" in json.dumps(s.get("title", "")))
+    colors = json.dumps(curves["encoding"]["color"]["scale"])
+    assert group_color(0.6) in colors and len(curves["encoding"]["color"]["scale"]["domain"]) == 1
+    assert "labelOverlap" in json.dumps(curves["encoding"]["y"])
+    trust = next(s for s in specs if "never visited" in json.dumps(s))
+    assert "hatched: never visited" in json.dumps(trust)

@@ -58,12 +58,15 @@ class ProgressWriter:
             "trust_maps": None, "trust_episode": None, "live": self.live, **L.process_identity(),
         }
         self._trust: np.ndarray | None = None
+        self._visited = np.zeros(int(np.prod(shape)), dtype=bool)   # states of a step so far (Live hatches the rest)
+        self._shape = shape
         self._t0 = time.perf_counter()
         self._last = float("-inf")
         self._publish()
 
     def chunk(self, columns) -> None:
         self.doc["steps_in_episode"] += len(columns["state"])
+        self._visited[np.asarray(columns["state"], dtype=np.int64)] = True
         self._publish_if_due()
 
     def episode(self, summary) -> None:
@@ -77,6 +80,7 @@ class ProgressWriter:
             d["trust_in_zone"][k].append(_finite(summary.trust_in_zone[k]))
             d["trust_out_zone"][k].append(_finite(summary.trust_out_zone[k]))
         self._trust, d["trust_episode"] = summary.trust, summary.episode  # encoded only when published
+        self._seen = self._visited.copy()          # the visits up to the map's episode (later chunks go on)
         self._publish_if_due()
 
     def end(self, status: str, info: dict) -> None:
@@ -95,6 +99,7 @@ class ProgressWriter:
         d["updated"] = L.now_iso()
         if self._trust is not None:
             d["trust_maps"] = [L.encode_map(m) for m in self._trust]
+            d["visited"] = L.encode_map(self._seen.reshape(self._shape).astype(np.float32))
             self._trust = None
         L.write_json(self.directory / PROGRESS, d)
         self._last = time.perf_counter()
@@ -138,6 +143,15 @@ def progress_trust_maps(doc: dict) -> list[np.ndarray] | None:
         if not (np.isnan(m) | ((m >= 0) & (m <= 1))).all():
             raise StoreError(f"progress trust map {k}: a trust outside [0, 1]")
     return out
+
+
+def progress_visited(doc: dict) -> np.ndarray | None:
+    """The cells of the run's grid that were the state of a step when its trust maps were published
+    (rows, cols) bool, or None (a progress written before the visits were published)."""
+    text = doc.get("visited")
+    if not text:
+        return None
+    return L.decode_map(text, tuple(doc["shape"]), "progress visited cells") > 0.5
 
 
 # ----------------------------------------------------------------------------- a sweep in flight

@@ -411,15 +411,25 @@ def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | No
 
 # ----------------------------------------------------------------------------- runs in flight
 
-def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620, height: int = 260) -> alt.Chart:
-    """Episode lengths of runs in flight (the dashboard's Live view): one line per run, log y.
+def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620, height: int = 260,
+                       colors: dict[str, str] | None = None) -> alt.Chart:
+    """Episode lengths of runs in flight (the dashboard's Live view): one line per run, log y with
+    labels that never overlap, each run in its group's colour (``colors``: group -> colour, e.g. the
+    ``group_color`` of its sparsity, as Compare and the report draw it; else the group's own), the
+    run named in the tooltip.
 
-    ``frame``: columns run (label), episode, length.
+    ``frame``: columns run (label), group (the legend's entry), episode, length.
     """
-    scale = alt.Scale(type="log")
+    groups = frame["group"].unique(maintain_order=True).to_list()
+    colors = colors or {}
+    axis = alt.Axis(format="~s", labelOverlap="greedy", labelSeparation=4, tickCount=5)
     return alt.Chart(frame).mark_line(strokeWidth=1.4, point=alt.OverlayMarkDef(size=10)).encode(
-        x=alt.X("episode:Q", title="episode"), y=alt.Y("length:Q", scale=scale, title="steps to complete the episode"),
-        color=alt.Color("run:N", title="run", legend=alt.Legend(orient="bottom", columns=2, labelLimit=320)),
+        x=alt.X("episode:Q", title="episode", axis=alt.Axis(format="d", labelOverlap="greedy", tickMinStep=1)),
+        y=alt.Y("length:Q", scale=alt.Scale(type="log"), title="steps to complete the episode", axis=axis),
+        color=alt.Color("group:N", title="sparsity",
+                        scale=alt.Scale(domain=groups, range=[colors.get(g) or group_color(g) for g in groups]),
+                        legend=alt.Legend(orient="right", labelLimit=200)),
+        detail="run:N",
         tooltip=["run:N", "episode:Q", alt.Tooltip("length:Q", format=",d")],
     ).properties(title=title, width=width, height=height)
 

@@ -19,7 +19,8 @@ import streamlit as st
 import tirl_logging
 from dashboard import data, ui
 from dashboard.launching import LIVE
-from tirl_logging.live import progress_trust_maps, read_progress, read_sweeps, sweep_counts
+from tirl_core.spec.records import ACTOR_COLOR, group_color
+from tirl_logging.live import progress_trust_maps, progress_visited, read_progress, read_sweeps, sweep_counts
 from tirl_report import figures
 
 REFRESH_S = 3
@@ -33,8 +34,11 @@ if not root.is_dir():
             icon=":material/info:")
     st.stop()
 st.session_state["live_page_runs"] = st.session_state.get("live_page_runs", 0) + 1
-st.caption("Sweeps and runs in flight or finished in the last 30 minutes, refreshed every "
+st.caption("Sweeps and runs in flight, and the last runs finished in the last 30 minutes, refreshed every "
            f"{REFRESH_S} s without rerunning the page.")
+FINISHED_SHOWN = int(st.number_input("finished runs shown beside those in flight", 0, 50, 5, key="live_finished",
+                                     help="the latest finished runs (of the last 30 minutes) shown with the runs "
+                                          "still running"))
 
 
 def _age(stamp: str | None) -> dt.timedelta | None:
@@ -71,16 +75,17 @@ def _sweeps(runs: pl.DataFrame) -> None:
         st.progress(min(1.0, frac), text=text)
 
 
-def _recent_runs(runs: pl.DataFrame) -> list[dict]:
+def _recent_runs(runs: pl.DataFrame, finished: int) -> list[dict]:
+    """The runs in flight (oldest first), then at most ``finished`` of those finished in the last
+    30 minutes (the latest first): a sweep of 144 runs does not bury the ones still running."""
     rows = []
     for row in runs.iter_rows(named=True):
         if row["status"] == "running" or (row["status"] in ("complete", "failed")
                                           and (_age(row.get("finished")) or RECENT) < RECENT):
             rows.append(row)
-    # runs in flight first (oldest first), then the most recently finished
     running = sorted((r for r in rows if r["status"] == "running"), key=lambda r: str(r.get("started")))
     done = sorted((r for r in rows if r["status"] != "running"), key=lambda r: str(r.get("finished")), reverse=True)
-    return running + done
+    return running + done[:finished]
 
 
 def _run_label(row: dict) -> str:
@@ -122,11 +127,16 @@ def _trust_so_far(row: dict, doc: dict | None) -> None:
     if maps[k].shape != walls.shape:
         st.caption("Its trust map does not fit its maze document.")
         return
+    try:
+        visited = progress_visited(doc)     # never-visited cells hatched, as in the Trust view
+    except tirl_logging.StoreError:
+        visited = None
     chart = figures.trust_map_chart(
         walls, values=np.where(walls, np.nan, maps[k]), path=maze_doc["optimal_path"],
         zones=figures.zone_geometries(maze_doc), segments=maze_doc["wall_segments"], teacher_names=names,
-        cell=max(4, min(24, 420 // max(walls.shape))),
-        title=f"trust in {names[k] if k < len(names) else k} after episode {doc.get('trust_episode')}")
+        cell=max(4, min(24, 420 // max(walls.shape))), visited=visited,
+        title=f"trust in {names[k] if k < len(names) else k} after episode {doc.get('trust_episode')}"
+              + (" (hatched: never visited)" if visited is not None else ""))
     ui.maze_chart(chart, key="live_trust_chart")
     st.caption(f"trust map after episode {doc.get('trust_episode')}"
                + (" (the run is still in flight)" if doc.get("status") == "running" else ""))
@@ -145,7 +155,7 @@ def live_panel() -> None:
     st.subheader("Sweeps")
     _sweeps(runs)
     st.subheader("Runs")
-    recent = _recent_runs(runs)
+    recent = _recent_runs(runs, FINISHED_SHOWN)
     if not recent:
         st.caption("No run in flight or finished lately.")
     else:
@@ -159,12 +169,18 @@ def live_panel() -> None:
             "last episode length": ((docs[r["run_id"]] or {}).get("lengths") or [None])[-1],
         } for r in recent], infer_schema_length=None)
         st.table(table.head(30))
-        curves = pl.DataFrame([{"run": r["run_id"], "episode": i, "length": v}
+        group_of = {r["run_id"]: data.run_label(r).split(" · ")[1] for r in recent}    # "sparsity 0.6"
+        colors = {group_of[r["run_id"]]: group_color(r["sparsity"]) if r.get("sparsity") is not None else ACTOR_COLOR
+                  for r in recent}
+        curves = pl.DataFrame([{"run": _run_label(r), "group": group_of[r["run_id"]], "episode": i, "length": v}
                                for r in recent for i, v in enumerate((docs[r["run_id"]] or {}).get("lengths") or [])],
-                              schema={"run": pl.String, "episode": pl.Int64, "length": pl.Int64})
+                              schema={"run": pl.String, "group": pl.String, "episode": pl.Int64, "length": pl.Int64})
         if curves.height:
-            st.altair_chart(figures.live_lengths_chart(curves, title="episode length of runs in flight"),
-                            key="live_curves", theme=None)
+            n_running = sum(r["status"] == "running" for r in recent)
+            st.altair_chart(figures.live_lengths_chart(
+                curves, title=f"episode length: {n_running} run(s) in flight, {len(recent) - n_running} finished",
+                colors=colors),
+                key="live_curves", theme=None)
         ids = [r["run_id"] for r in recent]
         rows = {r["run_id"]: r for r in recent}
         if st.session_state.get("live_run") not in rows or not st.session_state.get("live_run_picked"):
