@@ -4,6 +4,7 @@
     .venv/bin/python bench/bench_dashboard.py /tmp/store500 [--browser]
     .venv/bin/tirl run --preset exp2 --seed 0 --out /tmp/exp2-60      # a 60x60 Exp 2 run (python -m tirl.cli)
     .venv/bin/python bench/bench_dashboard.py /tmp/exp2-60 --trust    # the trust animation's frame rate
+    .venv/bin/python bench/bench_dashboard.py /work/store-quick-readonly --first   # each view's first picture
 
 Server side: one AppTest session; the first run of Compare reads the store, later runs hit the
 caches (st.cache_data) or recompute only what a changed control needs. Browser: the real server and
@@ -47,18 +48,15 @@ def server_side(root: Path, repeats: int) -> None:
     caption = next(c.value for c in at.caption if "runs in" in c.value)
     runs = caption.split(" runs in")[0]
     warm = [timed(f"rerun, warm ({i + 1})", at.run) for i in range(repeats)]
+    # the data controls (a rerun each); the display controls are the chart's own (``browser``)
     changes = [
-        ("smoothing 1 -> 11 (curves recomputed)", lambda: at.slider(key="compare_smooth").set_value(11).run()),
         ("center: median", lambda: at.radio(key="compare_estimator").set_value("median").run()),
         ("center: IQM", lambda: at.radio(key="compare_estimator").set_value("iqm").run()),
-        ("x axis: environment steps", lambda: at.radio(key="compare_x").set_value("steps").run()),
         ("every reading (variant joins the groups)", lambda: at.multiselect(key="compare_readings").set_value([]).run()),
         ("group by variant (curves + summary)", lambda: at.multiselect(key="compare_group").set_value(["variant"]).run()),
         ("group by experiment, sparsity, variant",
          lambda: at.multiselect(key="compare_group").set_value(["experiment", "sparsity", "variant"]).run()),
         ("one panel per experiment", lambda: at.toggle(key="compare_facet").set_value(True).run()),
-        ("per-seed lines on", lambda: at.toggle(key="compare_per_seed").set_value(True).run()),
-        ("runs with cut episodes off", lambda: at.toggle(key="compare_cuts").set_value(False).run()),
         ("episode range 100-160", lambda: at.slider(key="compare_range").set_value((100, 160)).run()),
         ("experiment = exp2 only", lambda: at.multiselect(key="compare_experiments").set_value(["exp2"]).run()),
     ]
@@ -118,12 +116,89 @@ def browser(root: Path) -> None:
             print(f"  {'(baseline: page load of the empty Report view)':44s} {time.perf_counter() - t:6.2f} s")
             page.goto(f"http://127.0.0.1:{port}/compare")
             page.wait_for_function(painted, timeout=600_000, polling=50)
-            toggle = page.get_by_text("log y", exact=True)
-            t = time.perf_counter()
-            toggle.click()
-            page.wait_for_timeout(150)
-            page.wait_for_function(painted, timeout=600_000, polling=50)
-            print(f"  {'toggle log y (rerun, cached data)':44s} {time.perf_counter() - t:6.2f} s")
+            display_controls(page)
+            b.close()
+    finally:
+        stop_server(proc)
+
+
+# The chart's SVG changed since the mark was set: Vega redrew it (a display control answered).
+REDRAWN = """() => { const svg = document.querySelector('[data-testid="stVegaLiteChart"] svg');
+    return svg && svg.getAttribute('data-bench') === null; }"""
+
+
+def display_controls(page) -> None:
+    """Each display control of Compare (an input under the chart, answered by Vega in the browser):
+    the time from the input's change until the chart's SVG is redrawn; a script rerun would show."""
+    bindings = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings')
+    controls = [("log y off", lambda: bindings.locator("input[type=checkbox]").first.uncheck()),
+                ("log y on", lambda: bindings.locator("input[type=checkbox]").first.check()),
+                ("smoothing: EMA 0.9", lambda: bindings.locator("select").select_option("ema0.9")),
+                ("smoothing: moving mean 25", lambda: bindings.locator("select").select_option("mean25")),
+                ("x axis: environment steps", lambda: bindings.locator("input[type=radio][value=steps]").check()),
+                ("log x (steps)", lambda: bindings.locator("input[type=checkbox]").nth(1).check()),
+                ("x axis: wall time", lambda: bindings.locator("input[type=radio][value=wall]").check()),
+                ("x axis: episodes", lambda: bindings.locator("input[type=radio][value=episode]").check()),
+                ("per-seed lines on", lambda: bindings.locator("input[type=checkbox]").nth(2).check()),
+                ("band off", lambda: bindings.locator("input[type=checkbox]").nth(3).uncheck())]
+    page.evaluate("""() => { window.__reruns = 0; new MutationObserver(() => {
+        if (document.querySelector('[data-testid="stStatusWidget"]')) window.__reruns++; })
+        .observe(document.body, {childList: true, subtree: true}); }""")
+    times = []
+    for label, act in controls:
+        page.evaluate("""() => { const svg = document.querySelector('[data-testid="stVegaLiteChart"] svg');
+            svg.setAttribute('data-bench', '1');
+            new MutationObserver((m, o) => { svg.removeAttribute('data-bench'); o.disconnect(); })
+              .observe(svg, {childList: true, subtree: true, attributes: true, attributeFilter: ['d', 'transform']}); }""")
+        t = time.perf_counter()
+        act()
+        page.wait_for_function(REDRAWN, timeout=60_000, polling=10)
+        page.wait_for_timeout(50)
+        times.append(time.perf_counter() - t)
+        print(f"  {'display: ' + label:44s} {times[-1]:6.2f} s")
+    print(f"  display controls: max {max(times):.2f} s, script reruns {page.evaluate('window.__reruns')}")
+
+
+# What each view's first picture is: a chart with marks, a figure image, the trust player's first frame
+# (drawn while the script may still run: Streamlit streams the page).
+PICTURE = """() => {
+    for (const el of document.querySelectorAll('[data-testid="stVegaLiteChart"]')) {
+      if (el.querySelector('svg .role-mark path, svg .role-mark rect, svg .role-mark symbol')) return true;
+      const c = el.querySelector('canvas'); if (c && c.width) return true; }
+    for (const img of document.querySelectorAll('[data-testid="stImage"] img, [data-testid="stFullScreenFrame"] img'))
+      if (img.complete && img.naturalWidth > 0) return true;
+    for (const f of document.querySelectorAll('iframe')) {
+      try { const w = f.contentWindow; if (w.tirlPlayer && w.tirlPlayer.framesDrawn > 0) return true; } catch (e) {} }
+    return false; }"""
+VIEWS = ("teachers", "report", "replay", "trust", "compare")
+
+
+def first_pictures(root: Path) -> None:
+    """Each view's first picture on a warm server: open it once (the server's caches fill), then
+    from a new page load until the first chart, figure or trust frame is drawn."""
+    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
+    from playwright.sync_api import sync_playwright
+    port = free_port()
+    proc = start_server(root, port, Path("/tmp/bench_dashboard_streamlit.log"))
+    try:
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            page = b.new_page(viewport={"width": 1400, "height": 1400})
+            print(f"First picture of each view over {root} (real server + Chromium; cold: the first visit, "
+                  "warm: a new page load after it)")
+            for view in VIEWS:
+                out = []
+                for _ in ("cold", "warm"):
+                    t = time.perf_counter()
+                    page.goto(f"http://127.0.0.1:{port}/{view}")
+                    page.wait_for_timeout(100)
+                    page.wait_for_function(PICTURE, timeout=120_000, polling=50)
+                    out.append(time.perf_counter() - t)
+                    page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]')",
+                                           timeout=600_000, polling=100)
+                    out.append(time.perf_counter() - t)
+                print(f"  {view:10s} first picture: cold {out[0]:6.2f} s, warm {out[2]:6.2f} s   "
+                      f"(whole page: cold {out[1]:6.2f} s, warm {out[3]:6.2f} s)")
             b.close()
     finally:
         stop_server(proc)
@@ -169,10 +244,15 @@ if __name__ == "__main__":
     ap.add_argument("root", type=Path)
     ap.add_argument("--browser", action="store_true", help="also time the real server in Chromium")
     ap.add_argument("--trust", action="store_true", help="only time the trust animation in Chromium")
+    ap.add_argument("--first", action="store_true", help="only time each view's first picture in Chromium")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     if args.trust:
         trust_player(args.root)
+        sys.exit(0)
+    if args.first:
+        first_pictures(args.root)
+        print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
         sys.exit(0)
     server_side(args.root, args.repeats)
     if args.browser:

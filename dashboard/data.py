@@ -220,8 +220,13 @@ def run_row(k: StoreKey, run_id: str) -> dict:
     return rows.row(0, named=True) if rows.height else {}
 
 
+def sparsity_of(row: dict) -> str:
+    """A run's sparsity in words ("sparsity 0.6", a person's "measured sparsity 0.69", "no teacher")."""
+    return sparsity_text(row.get("sparsity"), teacher_labels.is_person(row, HUMAN_TEACHER))
+
+
 def run_label(row: dict) -> str:
-    sp_text = sparsity_text(row.get("sparsity"), teacher_labels.is_person(row, HUMAN_TEACHER))
+    sp_text = sparsity_of(row)
     return f"{row.get('experiment')} · {sp_text} · seed {row.get('seed')} · {row.get('variant', '')}"
 
 

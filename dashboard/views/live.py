@@ -89,7 +89,7 @@ def _recent_runs(runs: pl.DataFrame, finished: int) -> list[dict]:
 
 
 def _run_label(row: dict) -> str:
-    return f"{row['run_id']} ({row['status']}, {data.run_label(row).split(' · ')[1]})"
+    return f"{row['run_id']} ({row['status']}, {data.sparsity_of(row)})"
 
 
 def _live_link(doc: dict | None) -> None:
@@ -169,7 +169,7 @@ def live_panel() -> None:
             "last episode length": ((docs[r["run_id"]] or {}).get("lengths") or [None])[-1],
         } for r in recent], infer_schema_length=None)
         st.table(table.head(30))
-        group_of = {r["run_id"]: data.run_label(r).split(" · ")[1] for r in recent}    # "sparsity 0.6"
+        group_of = {r["run_id"]: data.sparsity_of(r) for r in recent}    # "sparsity 0.6"
         colors = {group_of[r["run_id"]]: group_color(r["sparsity"]) if r.get("sparsity") is not None else ACTOR_COLOR
                   for r in recent}
         curves = pl.DataFrame([{"run": _run_label(r), "group": group_of[r["run_id"]], "episode": i, "length": v}

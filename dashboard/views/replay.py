@@ -1,5 +1,5 @@
-"""Replay: a run's Rerun recording in the embedded Rerun web viewer (served on 127.0.0.1), and the
-command that opens it in the native viewer."""
+"""Replay: a run's episode lengths at once, its Rerun recording in the embedded Rerun web viewer
+(served on 127.0.0.1, started on demand), and the command that opens it in the native viewer."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import streamlit as st
 
 from dashboard import data, ui
 from dashboard.rerun_viewer import VIEWER, rerun_executable
+from tirl_core.spec.records import ACTOR_COLOR, group_color
+from tirl_report import figures
 
 st.title("Replay")
 k = data.key()
@@ -31,6 +33,17 @@ if "has_recording" in scope.columns:
 else:
     prefer = [{"experiment": "exp2"}]
 run_id = ui.pick_run(k, scope, "replay_run", prefer)
+
+# The first picture: the run's episode lengths from its episode table (a few KB), drawn while the
+# Rerun viewer, a separate process and a WebGL page, starts only when asked.
+row = data.run_row(k, run_id)
+frame, _ = data.episodes(k, (run_id,), ("length",))
+if frame.height and "length" in frame.columns:
+    group = data.sparsity_of(row)
+    color = group_color(row["sparsity"]) if row.get("sparsity") is not None else ACTOR_COLOR
+    lengths = frame.select(pl.lit(run_id).alias("run"), pl.lit(group).alias("group"), "episode", "length")
+    st.altair_chart(figures.live_lengths_chart(lengths, title=f"episode length of {run_id}", height=180,
+                                               colors={group: color}), key="replay_lengths", theme=None)
 
 path = data.attempt(f"the recording of {run_id}", data.recording_path, k, run_id)
 if path is None:

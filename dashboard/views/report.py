@@ -52,6 +52,11 @@ def figure_of(target: str) -> Path | None:
 
 
 def show_figure(path: Path, caption: str) -> None:
+    """The figure, as its SVG twin when the report wrote one (``save_chart`` writes both): an SVG goes
+    to the page as it is, a PNG wider than the page is decoded, resized and re-encoded by Streamlit
+    on every visit (~1 s a figure, the view's first picture waited for all of them)."""
+    vector = inside_report(path.with_suffix(".svg"))
+    path = vector if vector is not None else path
     try:
         raw = L.read_in_store(root, path, FIGURE_MAX_BYTES)
     except L.StoreError as exc:
