@@ -86,7 +86,7 @@ def browser(root: Path) -> None:
         const c = el.querySelector('canvas');
         if (c && c.width) { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
           for (let i = 3; i < d.length; i += 400) if (d[i] > 0) return true; return false; }
-        return !!el.querySelector('svg g[class*="curves_layer2"] path'); }"""   # the center lines drawn
+        return !!el.querySelector('svg g[class*="curves_center"] path'); }"""   # the center lines drawn
     try:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)

@@ -17,7 +17,7 @@ pytestmark = [pytest.mark.browser,
 VIEWPORT = {"width": 1500, "height": 1700}
 CHART = '[data-testid="stVegaLiteChart"]'
 LEGEND_LABELS = f"() => [...document.querySelectorAll('{CHART} svg .role-legend-label text')].map(t => t.textContent)"
-CENTER_LINES = f"""() => [...document.querySelectorAll('{CHART} svg g.curves_layer2_0_marks path')]
+CENTER_LINES = f"""() => [...document.querySelectorAll('{CHART} svg g.curves_center_0_marks path')]
     .map(p => Number(p.getAttribute('stroke-opacity') || p.getAttribute('opacity') || 1))"""
 # visible tick labels of each axis of the curves chart: [text, left, right, top, bottom]
 AXIS_LABELS = f"""() => [...document.querySelectorAll('{CHART} svg g.concat_0_group .role-axis')].map(a =>
@@ -39,7 +39,7 @@ def served(story_store, tmp_path_factory):
 
 
 def curves_ready(page) -> None:
-    page.wait_for_selector(f"{CHART} svg g.curves_layer2_0_marks path", timeout=60_000)
+    page.wait_for_selector(f"{CHART} svg g.curves_center_0_marks path", timeout=60_000)
     settle(page)
 
 
@@ -60,23 +60,27 @@ def test_every_view_has_a_stable_url(page, served):
     assert not page.errors
 
 
+EXP3_PAPER = "exp3 · 0.6 · paper · train.step_cut_factor=100 · train.stop_after_cut_episodes=0 (n=2)"
+
+
 def test_compare_legend_isolates_a_group_crosshair_zoom_and_readable_labels(page, served):
     open_view(page, served, "compare", CHART)
     curves_ready(page)
     legend = page.evaluate(LEGEND_LABELS)
-    assert "exp3 · 0.6 · paper (n=4)" in legend and "episode cut at the step limit" in legend
+    # the trapped and the cut runs had other train limits: the paper runs' group holds the other two
+    assert EXP3_PAPER in legend and "episode cut at the step limit" in legend, legend
     assert not any("literal" in e for e in legend)                       # the paper reading by default
     strokes = page.evaluate(f"""() => [...document.querySelectorAll('{CHART} svg .role-legend-symbol path')]
         .map(p => p.getAttribute('stroke')).filter(s => s && s !== 'transparent')""")
     assert len(set(strokes)) >= 7, strokes                               # every group its own colour
-    cut_marks = page.locator(f"{CHART} svg g.curves_layer3_0_marks path").count()
+    cut_marks = page.locator(f"{CHART} svg g.curves_cuts_0_marks path").count()
     assert cut_marks >= 3, "the cut episodes are marked"
     for axis in page.evaluate(AXIS_LABELS):
         assert not overlapping(axis), overlapping(axis)
     shot(page, "story_compare", full_page=False)
 
     # a click on a legend entry isolates its group
-    page.locator(f"{CHART} svg .role-legend-label text", has_text="exp3 · 0.6 · paper (n=4)").click()
+    page.locator(f"{CHART} svg .role-legend-label text", has_text=EXP3_PAPER).click()
     page.wait_for_timeout(600)
     opacities = page.evaluate(CENTER_LINES)
     assert sum(o > 0.9 for o in opacities) == 1 and sum(o < 0.2 for o in opacities) == len(opacities) - 1
@@ -84,7 +88,7 @@ def test_compare_legend_isolates_a_group_crosshair_zoom_and_readable_labels(page
     page.keyboard.press("Escape")
 
     # the crosshair: a vertical rule and every group's value at the pointer
-    box = page.evaluate(f"""() => {{ const r = document.querySelector('{CHART} svg g.curves_layer0_0_pathgroup')
+    box = page.evaluate(f"""() => {{ const r = document.querySelector('{CHART} svg g.curves_band_0_pathgroup')
         .getBoundingClientRect(); return [r.x, r.y, r.width, r.height]; }}""")
     page.mouse.move(box[0] + box[2] * 0.1, box[1] + box[3] * 0.5)
     page.wait_for_timeout(700)
@@ -126,7 +130,8 @@ def test_compare_settings_and_selection_survive_a_reload(page, served):
 
     open_view(page, served, "compare?x=steps", CHART)
     curves_ready(page)
-    titles = page.evaluate(f"() => [...document.querySelectorAll('{CHART} svg .role-axis-title text')].map(t => t.textContent)")
+    # the x title follows the chart's x parameter: a text under the axis (an axis title cannot follow one)
+    titles = page.evaluate(f"() => [...document.querySelectorAll('{CHART} svg text')].map(t => t.textContent)")
     assert any(t.startswith("environment steps") for t in titles), titles
 
     # the selection: made in Runs, carried by the URL, back after a reload, used by Compare

@@ -200,13 +200,16 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
 
+    roles = ["band"]
     layers = [of("curve", band_only=True).mark_area(clip=True).encode(
         x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
         opacity=shown(0.2, 0.03))]
     if parts[1] is not None:
+        roles.append("runs")
         layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
     if parts[2] is not None:
+        roles.append("flagged")
         layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
             tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
@@ -220,8 +223,10 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
                                                         if "n_runs" in curves.columns else []))
     if pick is not None:
         line = line.add_params(pick)
+    roles.append("center")
     layers.append(line)
     if parts[3] is not None:
+        roles.append("cuts")
         layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
             shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
@@ -241,21 +246,25 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
             tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
             + [alt.Tooltip(_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
         ).add_params(hover)
+        roles += ["crosshair", "hover_points"]
         layers.append(hover_layer)
         layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
             x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color,
             opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
     if swap_rows:
+        roles += ["swap", "swap_label"]
         layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
         layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
             x="xv:Q", y=alt.value(8), text="run_id:N"))
     if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
         panel_width = width // columns if facet else width
+        roles.append("x_title")
         layers.append(alt.Chart().transform_filter("datum.kind == 'curve'").transform_aggregate(n="count()")
                       .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
                       .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
-    # Named views: a selection lives in one layer (see _own_views).
-    names = {id(layer): f"curves_layer{i}" for i, layer in enumerate(layers)}
+    # Named views, by what they draw (tests and the page's scripts find them so): a selection lives
+    # in one layer (see _own_views).
+    names = {id(layer): f"curves_{role}" for layer, role in zip(layers, roles)}
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
     layers = [layer.properties(name=names[id(layer)]) for layer in layers]
     if facet:
