@@ -4,6 +4,7 @@ Reads go through ``dashboard.data``."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,7 +12,8 @@ import polars as pl
 import streamlit as st
 
 from dashboard.data import StoreKey, episodes
-from tirl_report import stats
+from tirl_report import metrics, registry, stats
+from tirl_report.curves import with_smoothings
 
 
 @dataclass
@@ -29,6 +31,75 @@ class Curves:
     bad: dict
 
 
+# ----------------------------------------------------------------------------- groups by what differs
+#
+# A group is the runs whose resolved configs are equal except for the seed. The fields compared are
+# the manifest's flattened config (dotted names) and the two key columns that name a config in one
+# word (sparsity: teachers.k.sparsity; variant: the reading.* options); fields that change no result
+# are left out.
+NAMED_FIELDS = ("sparsity", "variant")
+NOT_A_RESULT = re.compile(r"^(train\.chunk_steps|teachers\.\d+\.name)$")   # chunking, a teacher's display name
+
+
+def config_fields(runs: pl.DataFrame) -> list[str]:
+    """The columns of a runs table that say what a run is: the named fields, then every scalar
+    flattened config field, in name order."""
+    dotted = sorted(c for c in runs.columns if "." in c and not NOT_A_RESULT.match(c)
+                    and not runs.schema[c].is_nested() and runs.schema[c] != pl.Object)
+    return [c for c in NAMED_FIELDS if c in runs.columns] + dotted
+
+
+def differing_fields(runs: pl.DataFrame, group_cols: list[str]) -> dict[str, list]:
+    """The config fields that take more than one value inside some group of ``group_cols`` (field ->
+    its values over those groups, sorted), one per fact: a field that follows from an earlier one
+    (a reading option from ``variant``, the zone edge from ``maze.size`` when it always goes with
+    it) is left out."""
+    keys = [pl.col(c) for c in group_cols] or [pl.lit(0)]
+    varies = []
+    for field in config_fields(runs):
+        if field in group_cols:
+            continue
+        counts = runs.group_by(keys).agg(pl.col(field).n_unique().alias("n"))
+        if counts["n"].max() > 1:
+            varies.append(field)
+    kept: list[str] = []
+    for field in varies:
+        if not any(_follows(runs, field, other) for other in kept):
+            kept.append(field)
+    inside = runs.with_columns(pl.struct(keys).alias("_group"))
+    out = {}
+    for field in kept:
+        mixed = inside.group_by("_group").agg(pl.col(field).n_unique().alias("n")).filter(pl.col("n") > 1)["_group"]
+        values = inside.filter(pl.col("_group").is_in(mixed.implode()))[field].unique().to_list()
+        out[field] = sorted(values, key=lambda v: (v is None, str(v)))
+    return out
+
+
+def _follows(runs: pl.DataFrame, field: str, by: str) -> bool:
+    """Each value of ``by`` comes with one value of ``field``."""
+    return runs.select(pl.struct(by, field).n_unique()).item() == runs[by].n_unique()
+
+
+def repeated_seeds(runs: pl.DataFrame, group_cols: list[str]) -> pl.DataFrame:
+    """(group columns, seed, runs) for every seed that more than one run of a group has."""
+    keys = group_cols + ["seed"]
+    return runs.group_by(keys).agg(pl.len().alias("runs")).filter(pl.col("runs") > 1).sort(keys, nulls_last=True)
+
+
+def comparable_grouping(runs: pl.DataFrame, group_cols: list[str]) -> tuple[list[str], dict[str, list]]:
+    """``group_cols`` and the config fields that still differ inside its groups, added: every group
+    then holds runs equal in every field but the seed, and a seed never counts twice. Returns the
+    grouping and the added fields with their values (what the page says it did)."""
+    added = differing_fields(runs, group_cols)
+    return group_cols + list(added), added
+
+
+def field_text(field: str, values: list) -> str:
+    """``maze.size`` (12, 60): a field and its values, for a warning."""
+    shown = ", ".join("none" if v is None else (f"{v:g}" if isinstance(v, float) else str(v)) for v in values[:6])
+    return f"`{field}` ({shown}{', …' if len(values) > 6 else ''})"
+
+
 # The robust centres (median, IQM) cost ~8 ns per resample x run x episode (stats' count-based
 # bands); Compare keeps one control change near 0.3 s of them by drawing fewer resamples over many
 # runs (never fewer than MIN_ROBUST_RESAMPLES; the caption says how many). The mean's band is a
@@ -44,64 +115,96 @@ def resamples_for(estimator: str, n_runs: int, n_episodes: int) -> int:
     return int(min(stats.N_BOOT, max(MIN_ROBUST_RESAMPLES, fit)))
 
 
+def group_mean_x(frame: pl.DataFrame, label: str) -> pl.DataFrame:
+    """Per (group, episode): the mean over the group's runs of the cumulative steps and engine
+    seconds at the end of the episode, a run that has stopped counting with its total (it takes no
+    more steps), so the steps and wall-time axes never run backwards when a run stops."""
+    last = frame.group_by(label).agg(pl.col("episode").max().alias("_last"))
+    grid = (frame.select(label, "run_id").unique()
+            .join(last, on=label).with_columns(pl.int_ranges(0, pl.col("_last") + 1).alias("episode"))
+            .explode("episode").drop("_last"))
+    cumulative = frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall")
+    filled = (grid.with_columns(pl.col("episode").cast(pl.Int64)).join(cumulative, on=["run_id", "episode"], how="left")
+              .sort("run_id", "episode").with_columns(pl.col("steps", "wall").forward_fill().over("run_id")))
+    return filled.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64), pl.col("wall").mean())
+
+
 @st.cache_data(max_entries=64, show_spinner=False)
-def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, smooth: int,
+def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str,
                  episode_range: tuple[int, int] | None, label: str,
-                 converged: frozenset[str] | None = None) -> Curves:
+                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
     """Center and 95% band per group, per-run lines, cut episodes. ``labels``: (run_id, group label).
     stats.group_curves_fast gives the report's numbers (group_curves, stats.N_BOOT resamples) at
-    interactive speed. ``steps``: the cumulative environment steps at the end of each episode (per
-    run), and per group their mean over the runs that reached that episode (the x of the steps axis).
-    ``converged``: the runs that keep their last-10-episode mean after they stop (the report's
-    padding); the others (trapped, cut short) leave the band where their episodes end."""
+    interactive speed. ``steps`` / ``wall``: the cumulative environment steps / engine seconds at the
+    end of each episode (per run), and per group their mean over the runs that reached that episode
+    (the x of the steps and wall-time axes). Every drawn line carries its smoothed copies
+    (``curves.with_smoothings``): the browser switches between them. ``converged``: the runs that keep
+    their last-10-episode mean after they stop (the report's padding); the others (trapped, cut
+    short) leave the band where their episodes end. ``stopped``: runs a person stopped (their last
+    episode ended there, not at the step limit: no cut)."""
     run_ids = tuple(r for r, _ in labels)
-    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", value))
+    frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
         empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
                                      "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
         return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
+    wall = pl.col("wall_time_s") if "wall_time_s" in frame.columns else pl.lit(None, pl.Float64)
     frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
-             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"))
+             .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"),
+                           wall.cast(pl.Float64).cum_sum().over("run_id").alias("wall"))
              .filter(pl.col(value).is_not_null()))
     n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
-    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator, smooth=smooth,
+    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
                                      episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
-    mean_steps = frame.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64))
-    curves = curves.join(mean_steps, on=[label, "episode"], how="left")
+    mean_x = group_mean_x(frame, label)
+    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
+    curves = curves.join(mean_x, on=[label, "episode"], how="left").with_columns(
+        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
-        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, smooth, episode_range)
+        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, 1, episode_range)
         if not runs:
             continue
         rr, ee = np.nonzero(~np.isnan(m))
         per_run.append(pl.DataFrame({label: [g] * len(rr), "run_id": np.array(runs)[rr],
                                      "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
-    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps"),
+    per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall"),
                                              on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
     flagged, cuts = pl.DataFrame(), pl.DataFrame()
     if "reached_goal" in frame.columns and per_run_frame.height:
-        cut = frame.filter(~pl.col("reached_goal").fill_null(True))
+        last = pl.col("episode") == pl.col("episode").max().over("run_id")
+        cut = frame.filter(~pl.col("reached_goal").fill_null(True) & ~(pl.col("run_id").is_in(list(stopped)) & last))
         if episode_range is not None:
             cut = cut.filter(pl.col("episode").is_between(*episode_range))
         cut_runs = cut["run_id"].unique().to_list()
         if cut_runs:
-            flagged = per_run_frame.filter(pl.col("run_id").is_in(cut_runs))
             cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
-                per_run_frame.select("run_id", "episode", "value", "steps"), on=["run_id", "episode"], how="inner")
+                per_run_frame.select("run_id", "episode", "value", "steps", "wall"), on=["run_id", "episode"],
+                how="inner")
+    curves = with_smoothings(curves, [label])
+    per_run_frame = with_smoothings(per_run_frame, [label, "run_id"]) if per_run_frame.height else per_run_frame
+    if cuts.height:
+        flagged = per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode()))
     return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
-def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], converged: tuple[bool, ...], label: str) -> pl.DataFrame:
-    """tirl_report.stats.summary_table per group: total steps, episodes to convergence, final success."""
-    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success"))
+def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], facts: tuple[tuple, ...], label: str) -> pl.DataFrame:
+    """``tirl_report.registry.group_summary`` per group: total steps, episodes to convergence, final
+    success, each "mean [95% CI]" or why there is none. ``facts``: per run of ``labels`` (converged,
+    outcome, person), what says why a value is undefined ("fixed 240 episodes", "stopped by you")."""
+    frame, _ = episodes(k, tuple(r for r, _ in labels), ("length", "success", "reached_goal"))
     if frame.height == 0:
         return pl.DataFrame()
     runs = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels],
-                         "converged": list(converged)})
-    return stats.summary_table(frame, runs, label)
+                         "converged": [f[0] for f in facts], "outcome": [f[1] for f in facts],
+                         "person": [f[2] for f in facts]},
+                        schema_overrides={"converged": pl.Boolean, "outcome": pl.String, "person": pl.Boolean})
+    per_run = (metrics.episode_measures(frame).rename({"total_steps_episodes": "total_steps"})
+               .join(runs, on="run_id", how="inner"))
+    return registry.group_summary(per_run.with_columns(metrics.episodes_to_convergence(per_run)), label)
 
 
 def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:

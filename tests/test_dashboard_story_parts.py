@@ -12,12 +12,11 @@ import pytest
 
 from dashboard import data, sql, url
 from dashboard import teacher_labels as TL
-from dashboard.components import trust_frames as tf
-from dashboard.components import trust_player as tp
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
 from tirl_report.curves import curves_chart
+from tirl_report import metrics as report_metrics
 
 
 def _doc(correctness, schedule=("erroneous",), zone_cells=4, error=None, p=0.6) -> dict:
@@ -66,15 +65,15 @@ def test_zone_means_count_visited_cells_only():
     maps = np.ones((2, 2, 2))
     maps[:, 0, 0] = 0.1                                    # the one zone cell the agent went through
     zone = np.array([[True, True], [False, False]])
-    first = np.array([1, tf.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
-    means = tf.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
+    first = np.array([1, report_metrics.NEVER, 0, 0], dtype=np.int32)  # (0, 0) first visited in episode 1
+    means = report_metrics.visited_means(maps, np.array([0, 1]), first, zone, np.ones((2, 2), bool))
     assert np.isnan(means[0]) and means[1] == pytest.approx(0.1)
     assert maps[1][zone].mean() == pytest.approx(0.55)     # what the old sparkline read
 
 
 def test_first_visits_take_the_earliest_episode():
-    first = tf.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
-    assert first.tolist() == [1, tf.NEVER, 2, tf.NEVER]
+    first = report_metrics.first_visits(np.array([3, 1, 2, 5]), np.array([0, 0, 2, 2]), 4)
+    assert first.tolist() == [1, report_metrics.NEVER, 2, report_metrics.NEVER]
 
 
 def test_the_optimal_path_is_drawn_as_the_outline_of_its_cells():
@@ -165,7 +164,10 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
     text = json.dumps(spec)
     assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
     static = _spec(curves_chart(curves, "g"))
-    assert "params" not in static                        # the report's figure: no selections
+    # the report's figure: no selections, the display parameters fixed (no input bound)
+    assert {p["name"] for p in static["params"]} == {"logy", "smooth", "xaxis", "logx", "seeds", "band", "cuts"}
+    assert not any("bind" in p or "select" in p for p in static["params"])
+    assert all("bind" in p for p in _spec(curves_chart(curves, "g", controls=True))["params"])
     assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 
@@ -226,3 +228,18 @@ def test_robust_bands_draw_fewer_resamples_only_over_many_runs():
     assert comparisons.MIN_ROBUST_RESAMPLES < many < stats.N_BOOT
     assert many * 500 * 240 <= comparisons.ROBUST_CELL_BUDGET
     assert comparisons.resamples_for("iqm", 100_000, 3000) == comparisons.MIN_ROBUST_RESAMPLES
+
+
+def test_compare_groups_hold_runs_equal_but_for_the_seed():
+    from dashboard import comparisons as C
+    runs = pl.DataFrame({"experiment": ["exp3"] * 5, "sparsity": [0.6] * 5, "variant": ["paper"] * 5,
+                         "seed": [0, 1, 0, 1, 0], "maze.size": [60, 60, 12, 12, 60],
+                         "teachers.0.zones.0.edge": [10, 10, 4, 4, 10],              # follows maze.size
+                         "train.stop_after_cut_episodes": [0, 0, 0, 0, 3], "train.chunk_steps": [1, 2, 3, 4, 5]})
+    differ = C.differing_fields(runs, ["experiment", "sparsity"])
+    assert differ == {"maze.size": [12, 60], "train.stop_after_cut_episodes": [0, 3]}
+    assert C.repeated_seeds(runs, ["experiment", "sparsity"])["seed"].to_list() == [0, 1]
+    cols, added = C.comparable_grouping(runs, ["experiment", "sparsity"])
+    assert cols == ["experiment", "sparsity", "maze.size", "train.stop_after_cut_episodes"] and added == differ
+    assert C.repeated_seeds(runs, cols).height == 0 and C.differing_fields(runs, cols) == {}
+    assert C.field_text("maze.size", [12, 60]) == "`maze.size` (12, 60)"

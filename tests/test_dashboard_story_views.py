@@ -40,14 +40,22 @@ def legend_of(spec: dict) -> list[str]:
 def test_compare_defaults_to_the_paper_reading_with_n_in_the_legend(story_store, monkeypatch):
     at = open_view(story_store["root"], "compare", monkeypatch)
     assert at.multiselect(key="compare_readings").value == ["paper", "no-teacher"]
-    assert at.multiselect(key="compare_group").value == ["experiment", "sparsity", "variant"]
+    # the trapped and the cut runs were made with other train limits: those fields join the grouping
+    limits = ["train.step_cut_factor", "train.stop_after_cut_episodes"]
+    assert at.multiselect(key="compare_group").value == ["experiment", "sparsity", "variant", *limits]
+    assert "train.stop_after_cut_episodes" in texts(at, "caption")
     legend = legend_of(charts(at)[0])
-    assert "exp3 · 0.6 · paper (n=4)" in legend and not any("literal" in e for e in legend)
-    assert "exp3 · 0 · paper (n=1)" in legend           # the silent teacher is its own group
-    assert "no-teacher (n=1)" in legend and not any(e.startswith("none") for e in legend), legend
+    paper = "exp3 · 0.6 · paper · train.step_cut_factor=100 · train.stop_after_cut_episodes=0"
+    trapped = "exp3 · 0.6 · paper · train.step_cut_factor=1 · train.stop_after_cut_episodes=3"
+    assert f"{paper} (n=2)" in legend and not any("literal" in e for e in legend), legend
+    assert f"{trapped} (n = 1, no CI)" in legend
+    assert any(e.startswith("exp3 · 0 · paper") and e.endswith("(n = 1, no CI)") for e in legend)   # the silent teacher
+    assert any(e.startswith("no-teacher") for e in legend) and not any(e.startswith("none") for e in legend), legend
     summary = table_with(at, "runs with cut episodes")
-    exp3 = summary.filter(pl.col("experiment · sparsity · variant") == "exp3 · 0.6 · paper")
-    assert exp3["runs"].item() == 4 and exp3["trapped"].item() == 1 and exp3["runs with cut episodes"].item() >= 2
+    label = " · ".join(["experiment", "sparsity", "variant", *limits])
+    row = summary.filter(pl.col(label) == trapped)
+    assert row["runs"].item() == 1 and row["trapped"].item() == 1
+    assert row["total_steps_text"].item().endswith("(n = 1, no CI)")
     assert "had episodes cut at the step limit" in texts(at, "caption")
     spec = json.dumps(charts(at)[0])
     assert '"bind": "legend"' in spec and '"name": "brush"' in spec and "episode cut at the step limit" in spec
@@ -58,7 +66,9 @@ def test_compare_warns_when_a_group_mixes_readings_and_tells_them_apart(story_st
     at.multiselect(key="compare_readings").set_value(["paper", "literal"]).run()
     assert any("literal" in e for e in legend_of(charts(at)[0]))       # the variant is in the grouping
     at.multiselect(key="compare_group").set_value(["experiment", "sparsity"]).run()
-    assert "pools runs of 2 readings" in texts(at, "warning")
+    # seed 0 of both readings would count twice in a group: the reading joins the grouping, and the page says so
+    assert "`variant` (literal, paper)" in texts(at, "warning") and "join the grouping" in texts(at, "warning")
+    assert any("literal" in e for e in legend_of(charts(at)[0]))
     at.multiselect(key="compare_readings").set_value(["paper"]).run()
     at.multiselect(key="compare_group").set_value(["sparsity"]).run()
     assert "pools runs of" in texts(at, "warning") and "experiments" in texts(at, "warning")
@@ -66,16 +76,18 @@ def test_compare_warns_when_a_group_mixes_readings_and_tells_them_apart(story_st
 
 def test_compare_settings_round_trip_through_the_url(story_store, monkeypatch):
     query = {"reading": "paper,literal", "group": "experiment,variant", "center": "median", "x": "steps",
-             "smooth": "5", "range": "10,90", "seeds": "1", "exp": "exp2,exp3"}
+             "smooth": "ema0.9", "range": "10,90", "seeds": "1", "exp": "exp2,exp3", "log": "0"}
     at = open_view(story_store["root"], "compare", monkeypatch, query=query)
     assert at.multiselect(key="compare_readings").value == ["paper", "literal"]
-    assert at.multiselect(key="compare_group").value == ["experiment", "variant"]
-    assert at.radio(key="compare_estimator").value == "median" and at.radio(key="compare_x").value == "steps"
-    assert at.slider(key="compare_smooth").value == 5 and at.slider(key="compare_range").value == (10, 90)
-    assert at.toggle(key="compare_per_seed").value is True
+    assert at.multiselect(key="compare_group").value[:2] == ["experiment", "variant"]
+    assert at.radio(key="compare_estimator").value == "median" and at.slider(key="compare_range").value == (10, 90)
     assert at.multiselect(key="compare_experiments").value == ["exp2", "exp3"]
-    spec = json.dumps(charts(at)[0])
-    assert "median" in spec and "environment steps" in spec
+    # the display controls are the chart's: the URL gives their state when the page opens
+    chart = charts(at)[0]
+    state = {p["name"]: p["value"] for p in chart["params"] if "bind" in p and "select" not in p}
+    assert state == {"logy": False, "smooth": "ema0.9", "xaxis": "steps", "logx": False, "seeds": True, "band": True,
+                     "cuts": True}
+    assert "median" in json.dumps(chart)
     assert dict(at.query_params) | {} and at.query_params["center"] == "median"
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert at.query_params["center"] == "iqm"
@@ -120,10 +132,10 @@ def test_runs_metric_filter_and_its_url(story_store, monkeypatch):
     at = open_view(root, "runs", monkeypatch, query={"where": "trapped"})
     assert at.text_input(key="runs_metric_filter").value == "trapped"
     assert table_with(at, "flag")["flag"].to_list() == ["trapped"]
-    at.text_input(key="runs_metric_filter").set_value("trust in zone < 0.99, cut episodes > 0").run()
+    at.text_input(key="runs_metric_filter").set_value("trust in zone (trajectory) < 0.99, cut episodes > 0").run()
     rows = table_with(at, "flag")
     assert rows.height >= 1 and (rows["traj_own_t0"] < 0.99).all() and (rows["cut_episodes"] > 0).all()
-    assert at.query_params["where"] == "trust in zone < 0.99, cut episodes > 0"
+    assert at.query_params["where"] == "trust in zone (trajectory) < 0.99, cut episodes > 0"
     at.text_input(key="runs_metric_filter").set_value("banana > 3").run()
     assert "Not understood: banana > 3" in texts(at, "caption")
     at = open_view(root, "runs", monkeypatch, query={"experiment": "exp3"})

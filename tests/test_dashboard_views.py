@@ -125,7 +125,7 @@ def test_selection_persists_into_the_other_views(store_root, small_store, monkey
     at = open_view(store_root, "compare", monkeypatch, session={data.SELECTION_KEY: chosen})
     scope = at.radio(key="compare_scope")
     assert scope.value == "selected runs" and f"({len(chosen)})" in scope.format_func(scope.value)
-    assert table_with(at, "total_steps")["runs"].sum() == len(chosen)
+    assert table_with(at, "total_steps_text")["runs"].sum() == len(chosen)
     at.switch_page("views/trust.py").run()
     assert not at.exception
     assert at.selectbox(key="trust_run").value in chosen
@@ -138,27 +138,25 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     specs = charts(at)
     assert specs, "no chart"
     curve = json.dumps(specs[0])
-    assert '"type": "log"' in curve and '"type": "rule"' in curve  # log y, Exp 2 swap marked
+    display = {p["name"]: p for p in specs[0]["params"] if "bind" in p and "select" not in p}
+    assert display["logy"]["value"] is True and '"type": "rule"' in curve    # log y, Exp 2 swap marked
     assert "teacher swap at episode 120 (exp2)" in texts(at, "caption")
-    summary = table_with(at, "total_steps")
-    assert {"total_steps", "episodes_to_converge", "final_success_rate"} <= set(summary.columns)
+    summary = table_with(at, "total_steps_text")
+    assert {"total_steps_text", "episodes_to_converge_text", "final_success_text"} <= set(summary.columns)
     assert summary["runs"].sum() == len(small_store.complete)
     assert {"Figure PNG", "Figure SVG", "Table CSV"} <= {b.proto.label for b in at.get("download_button")}
 
-    at.toggle(key="compare_log_length").set_value(False).run()
-    assert '"type": "log"' not in json.dumps(charts(at)[0])
-    at.toggle(key="compare_per_seed").set_value(True).run()
-    assert '"detail"' in json.dumps(charts(at)[0])  # one thin line per run
+    assert {"logy", "smooth", "xaxis", "seeds", "band", "cuts"} <= set(display)   # answered in the browser
+    assert '"detail"' in curve and "'run' && seeds" in curve   # every run's thin line is drawn when seeds is on
     at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
     assert not at.exception
-    grouped = table_with(at, "total_steps")
-    assert "teacher_setup" in grouped.columns and "expert" in set(grouped["teacher_setup"])
+    grouped = table_with(at, "total_steps_text")
+    # seeds of several sparsities would count twice under the teacher set-up alone: the sparsity joins it
+    assert "teacher_setup · sparsity" in grouped.columns and "expert · 0.6" in set(grouped["teacher_setup · sparsity"])
     at.radio(key="compare_estimator").set_value("iqm").run()
     assert "IQM" in json.dumps(charts(at)[0])
-    at.slider(key="compare_smooth").set_value(5).run()
     at.slider(key="compare_range").set_value((10, 60)).run()
     assert not at.exception
-    assert "smoothed over 5 episodes" in texts(at, "caption")
     at.multiselect(key="compare_experiments").set_value(["exp1"]).run()
     assert "teacher swap" not in json.dumps(charts(at)[0])   # no swap in Exp 1
 
@@ -187,7 +185,7 @@ def test_trust_view_opens_on_exp2_swap_with_the_papers_view_and_one_episode_cont
     panel = p["panels"][0]
     assert panel["swaps"] == [120] and panel["zones"] and panel["outline"] and len(panel["episodes"]) == 240
     assert "trajectory" in panel and "first_visit" in panel and panel["tthr"] == 0.6
-    inside = panel["series"]["trust in zone (visited cells)"]["values"]
+    inside = panel["series"]["trust map in zone (visited cells)"]["values"]
     assert inside[0] is None or inside[0] <= 1.0
     assert [ph[1:] for ph in panel["phases"]] == [   # from the stored correctness: 16 zone cells of 144
         ["correct everywhere", False], ["zone: wrong in 11 % of states (100 % inside its zone, 0 % outside)", True]]

@@ -17,9 +17,9 @@ import numpy as np
 import polars as pl
 
 from tirl_core.spec.records import (ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR,
-                                    UNVISITED_HATCH)
+                                    UNVISITED_HATCH, group_color)
 
-from .curves import GROUP_PALETTE, SWAP_COLOR, axis_x
+from .curves import SWAP_COLOR, axis_x
 
 PATH_COLOR = "#d6249f"          # the paper draws the optimal path in magenta
 WALL_COLOR = "#2b2b2b"
@@ -397,11 +397,11 @@ def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | No
                   height: int = 200, log_y: bool = False, columns: int = 2,
                   colors: dict[str, str] | None = None) -> alt.Chart:
     """Lines of teacher signals over episodes. ``frame``: episode, value, ``color`` (and ``facet``).
-    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else the group palette."""
+    ``colors``: value of ``color`` -> colour (e.g. inside / outside the zone); else each value's group colour."""
     scale = alt.Scale(type="symlog") if log_y else alt.Scale(zero=True)
     base = alt.Chart(frame)
     domain = list(colors) if colors else frame[color].unique(maintain_order=True).to_list()
-    rng = list(colors.values()) if colors else [GROUP_PALETTE[i % len(GROUP_PALETTE)] for i in range(len(domain))]
+    rng = list(colors.values()) if colors else [group_color(v) for v in domain]
     layers = [base.mark_line(strokeWidth=1.6).encode(
         x=alt.X("episode:Q", axis=axis_x("episode")), y=alt.Y("value:Q", title=y_title, scale=scale,
                                                                axis=alt.Axis(format="~g", labelOverlap="greedy")),
@@ -417,15 +417,25 @@ def signals_chart(frame: pl.DataFrame, *, color: str = "signal", facet: str | No
 
 # ----------------------------------------------------------------------------- runs in flight
 
-def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620, height: int = 260) -> alt.Chart:
-    """Episode lengths of runs in flight (the dashboard's Live view): one line per run, log y.
+def live_lengths_chart(frame: pl.DataFrame, *, title: str = "", width: int = 620, height: int = 260,
+                       colors: dict[str, str] | None = None) -> alt.Chart:
+    """Episode lengths of runs in flight (the dashboard's Live view): one line per run, log y with
+    labels that never overlap, each run in its group's colour (``colors``: group -> colour, e.g. the
+    ``group_color`` of its sparsity, as Compare and the report draw it; else the group's own), the
+    run named in the tooltip.
 
-    ``frame``: columns run (label), episode, length.
+    ``frame``: columns run (label), group (the legend's entry), episode, length.
     """
-    scale = alt.Scale(type="log")
+    groups = frame["group"].unique(maintain_order=True).to_list()
+    colors = colors or {}
+    axis = alt.Axis(format="~s", labelOverlap="greedy", labelSeparation=4, tickCount=5)
     return alt.Chart(frame).mark_line(strokeWidth=1.4, point=alt.OverlayMarkDef(size=10)).encode(
-        x=alt.X("episode:Q", title="episode"), y=alt.Y("length:Q", scale=scale, title="steps to complete the episode"),
-        color=alt.Color("run:N", title="run", legend=alt.Legend(orient="bottom", columns=2, labelLimit=320)),
+        x=alt.X("episode:Q", title="episode", axis=alt.Axis(format="d", labelOverlap="greedy", tickMinStep=1)),
+        y=alt.Y("length:Q", scale=alt.Scale(type="log"), title="steps to complete the episode", axis=axis),
+        color=alt.Color("group:N", title="sparsity",
+                        scale=alt.Scale(domain=groups, range=[colors.get(g) or group_color(g) for g in groups]),
+                        legend=alt.Legend(orient="right", labelLimit=200)),
+        detail="run:N",
         tooltip=["run:N", "episode:Q", alt.Tooltip("length:Q", format=",d")],
     ).properties(title=title, width=width, height=height)
 
