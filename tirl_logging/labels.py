@@ -7,6 +7,8 @@ to ``Store.runs()`` with ``with_labels``, so both answer "the paper reading only
 
 from __future__ import annotations
 
+import functools
+
 import polars as pl
 
 from tirl_core.spec.config import HUMAN
@@ -32,9 +34,14 @@ LABEL_COLUMNS: tuple[S.Column, ...] = (
 
 def variant_from_key(key: dict) -> str:
     """The reading label of a run from its key columns (reading_* and n_teachers)."""
-    reading = {name.removeprefix(READING_PREFIX): value for name, value in key.items()
-               if name.startswith(READING_PREFIX) and value is not None}
-    return variant_of(reading, int(key.get("n_teachers") or 0))
+    reading = tuple(sorted((name.removeprefix(READING_PREFIX), value) for name, value in key.items()
+                           if name.startswith(READING_PREFIX) and value is not None))
+    return _variant(reading, int(key.get("n_teachers") or 0))
+
+
+@functools.lru_cache(maxsize=1024)
+def _variant(reading: tuple, n_teachers: int) -> str:   # a store holds a few readings, in 1,000s of runs
+    return variant_of(dict(reading), n_teachers)
 
 
 def _rate(value) -> float | None:

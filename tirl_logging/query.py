@@ -39,6 +39,7 @@ from . import query_views as QV
 from . import schema as S
 from .errors import StoreError
 from .labels import LABEL_COLUMNS, labels_of
+from .readers import is_regular_file
 from .store import Store, open_store
 
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
@@ -56,12 +57,10 @@ def _catalog_frame(store: Store, entries) -> pl.DataFrame:
     """One row per complete run: what the views need (files, grid, run columns), in scan order."""
     rows = []
     for i, e in enumerate(entries):
-        # Listing the store checked every table of a complete run (Store._verify: a Parquet file of
-        # this run, values in range): only those files go in.
-        files = {table: str(e.path / name) for table, name in L.TABLE_FILES.items()
-                 if (e.path / name).is_file() and L.inside(store.root, e.path / name)}
-        maze = e.path / L.MAZE
-        maze = maze if maze.is_file() and L.inside(store.root, maze) else None
+        # Listing the store checked every file of a complete run (Store._verify: opened below the
+        # root without following a symlink; a table is a Parquet file of this run, values in range).
+        files = {table: str(e.path / name) for table, name in L.TABLE_FILES.items() if is_regular_file(e.path / name)}
+        maze = e.path / L.MAZE if is_regular_file(e.path / L.MAZE) else None
         size, n_rows, n_cols, n_actions = e.grid
         key = e.manifest.get("key") or {}
         rows.append({"index": i, **{c.name: key.get(c.name) for c in S.KEY_COLUMNS}, **labels_of(e.manifest),
@@ -95,7 +94,7 @@ def _table(con, name: str, frame: pl.DataFrame) -> None:
 
 def catalog(con) -> list[QV.CatalogRun]:
     """The connection's complete runs (its ``_catalog`` table), in scan order."""
-    frame = con.sql(f"select * from {QS.CATALOG} order by index").pl()
+    frame = con.sql(f"select * from {QV.CATALOG} order by index").pl()
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
                           r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
                           {c.name: r[c.name] for c in QV.RUN_COLUMNS})
@@ -139,7 +138,9 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     con.execute("set asof_loop_join_threshold = 0")
     with store.listed_once():
         _table(con, "runs", _runs_frame(store))
-        _table(con, QS.CATALOG, _catalog_frame(store, store._results(None)))
+        _table(con, QV.CATALOG, _catalog_frame(store, store._results(None)))
+    lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
+    con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
     runs = catalog(con)
     create_views(con, runs, max((r.n_teachers for r in runs), default=0))
     return con

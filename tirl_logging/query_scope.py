@@ -26,10 +26,10 @@ import itertools
 import json
 from dataclasses import dataclass, field
 
-from .query_views import RUN_COLUMNS
+from .query_views import CATALOG, RUN_COLUMNS
 
 SCOPED_VIEWS = ("steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
-RUNS, CATALOG = "runs", "_catalog"   # the tables of every run folder and of the complete runs (query.connect)
+RUNS = "runs"   # the table of every run folder (query.connect)
 # Per view: the run columns its rows carry (conditions on them prune runs).
 RUN_NAMES = {view: {c.name for c in RUN_COLUMNS} for view in SCOPED_VIEWS} | {
     "cells": {"run_id"}, "zone_cells": {"run_id"}}

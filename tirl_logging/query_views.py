@@ -77,13 +77,35 @@ class CatalogRun:
     values: dict            # RUN_COLUMNS values
 
 
-def _per_file(col: S.Column, values: list, table: str = "t") -> str:
-    """A run column as an expression of the scan: a literal when every file agrees, else the file's
-    entry of a literal list."""
-    typ = sql_type(col.dtype)
+RUN_LISTS = "_run_lists"   # one row: per run column, the list of its values in catalog order (query.connect)
+CATALOG = "_catalog"       # one row per complete run (query.connect)
+
+
+def _catalog_index(runs: list[CatalogRun], table: str) -> str:
+    """The catalog index of the run whose file a row of ``table``'s scan comes from."""
+    first = runs[0].index
+    if [r.index for r in runs] == list(range(first, first + len(runs))):
+        return f"({table}.file_index::BIGINT + {first})"
+    return f"(cast([{', '.join(str(r.index) for r in runs)}] as INTEGER[]))[{table}.file_index::BIGINT + 1]"
+
+
+def _catalog_runs(runs: list[CatalogRun]) -> str:
+    """A condition on the catalog's ``index`` that keeps ``runs``."""
+    first = runs[0].index
+    if [r.index for r in runs] == list(range(first, first + len(runs))):
+        return f"index between {first} and {first + len(runs) - 1}"
+    return f"index in ({', '.join(str(r.index) for r in runs)})"
+
+
+def _per_file(col: S.Column, runs: list[CatalogRun], run: str) -> str:
+    """A run column as an expression of a scan's rows: a literal when every run agrees (DuckDB folds a
+    condition on it), else the row's run's entry of the column's list in ``RUN_LISTS`` (alias ``l``;
+    ``run``: the expression of the row's catalog index). A list in the view's text instead costs
+    ~25 ms of binding per 1,000 runs and column, at every statement."""
+    values = [r.values[col.name] for r in runs]
     if len(set(map(repr, values))) == 1:
-        return f"cast({literal(values[0])} as {typ})"
-    return f"(cast([{', '.join(literal(v) for v in values)}] as {typ}[]))[{table}.file_index::BIGINT + 1]"
+        return f"cast({literal(values[0])} as {sql_type(col.dtype)})"
+    return f"l.{quote(col.name)}[{run} + 1]"
 
 
 def _null(col: S.Column) -> str:
@@ -134,24 +156,30 @@ def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: lis
     """One scan of the runs' files, whose teachers are at most ``n_teachers``."""
     stored = {c.name for c in table.stored(n_teachers)}
     derivable = {c.name for c in table.expanded(n_teachers)}
-    exprs = []
+    inner, outer = ["t.*"], []
     for c in cols:
+        name = quote(c.name)
         if c.name in stored and c.give_back is not S.NEXT_STATE:
-            exprs.append(f"t.{quote(c.name)}")
+            outer.append(f"s.{name}")
         elif c in RUN_COLUMNS and needed is not None and c.name not in needed:
-            exprs.append(f"{_null(c)} as {quote(c.name)}")
+            outer.append(f"{_null(c)} as {name}")
         elif c in RUN_COLUMNS:
-            exprs.append(_per_file(c, [r.values[c.name] for r in runs]) + f" as {quote(c.name)}")
+            outer.append(_per_file(c, runs, "s._run") + f" as {name}")
         elif c.give_back is S.NEXT_STATE:
-            derived = "coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state"
-            exprs.append(f"{derived} as {quote(c.name)}")
+            inner.append(("coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state")
+                         + " as _next_state")
+            outer.append(f"s._next_state as {name}")
         elif c.give_back is not None and c.name in derivable:
-            exprs.append(f"{c.give_back.sql.format(k=c.teacher)} as {quote(c.name)}")
+            outer.append(f"{c.give_back.sql.format(k=c.teacher)} as {name}")
         else:   # a teacher these runs do not have
-            exprs.append(f"{_null(c)} as {quote(c.name)}")
+            outer.append(f"{_null(c)} as {name}")
+    lookups = any(e.startswith("l.") for e in outer)
+    if lookups:
+        inner.append(f"{_catalog_index(runs, 't')} as _run")
     options = ", union_by_name = true" if by_name else ""
-    source = f"read_parquet({file_list([r.files[table.name] for r in runs])}{options}) t"
-    return f"select {', '.join(exprs)} from {source}" + (f" where {where}" if where else "")
+    scan = (f"select {', '.join(inner)} from read_parquet({file_list([r.files[table.name] for r in runs])}{options}) t"
+            + (f" where {where}" if where else ""))
+    return f"select {', '.join(outer)} from ({scan}) s" + (f" cross join {RUN_LISTS} l" if lookups else "")
 
 
 def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None,
@@ -193,28 +221,29 @@ def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str |
     if not with_files:
         return empty_sql(maps_columns())
     files = file_list([r.files["maps"] for r in with_files])
-    grid = ", ".join(f"({i}, {r.size}, {r.n_cells}, {r.n_actions})" for i, r in enumerate(with_files))
-    keys = ", ".join((_null(c) if needed is not None and c.name not in needed
-                      else _per_file(c, [r.values[c.name] for r in with_files], "g")) + f" as {quote(c.name)}"
-                     for c in RUN_COLUMNS)
+    keys = [(_null(c) if needed is not None and c.name not in needed else _per_file(c, with_files, "g._run"))
+            + f" as {quote(c.name)}" for c in RUN_COLUMNS]
+    lookups = any(k.startswith("l.") for k in keys)
     per_action = ", ".join(literal(m) for m in PER_ACTION_MAPS)
     taken_where = " and ".join(["cell = 0"] + ([f"({taken})"] if taken else []))
+    # The grid of each run (its cells, and actions for h and policy) comes from the catalog.
     return f"""
-        select {keys}, g.episode, g.map, g.teacher, cast(g.size as SMALLINT) as size, g.cell,
+        select {', '.join(keys)}, g.episode, g.map, g.teacher, cast(g.size as SMALLINT) as size, g.cell,
                case when g.size > 0 then g.cell // g.size end as "row",
                case when g.size > 0 then g.cell % g.size end as col,
                cast(nullif(g.a, {NO_ACTION}) as TINYINT) as action, c.value
-        from (select t.file_index, t.map, t.teacher, t.episode, s.size, cast(s.cell as INTEGER) as cell,
+        from (select t.file_index, t._run, t.map, t.teacher, t.episode, s.size, cast(s.cell as INTEGER) as cell,
                      unnest(case when t.map in ({per_action}) then range(s.n_actions) else [{NO_ACTION}] end) as a
-              from (select distinct file_index::BIGINT as file_index, map, teacher, episode
-                    from read_parquet({files}) where {taken_where}) t
-              join (select fi, size, n_actions, unnest(range(n_cells)) as cell
-                    from (values {grid}) v(fi, size, n_cells, n_actions)) s on s.fi = t.file_index) g
+              from (select distinct file_index::BIGINT as file_index, {_catalog_index(with_files, "r")} as _run,
+                           map, teacher, episode
+                    from read_parquet({files}) r where {taken_where}) t
+              join (select index, size, n_actions, unnest(range(n_cells)) as cell
+                    from {CATALOG} where {_catalog_runs(with_files)}) s on s.index = t._run) g
         asof join (select file_index::BIGINT as file_index, map, teacher, cell, coalesce(action, {NO_ACTION}) as a,
                           episode, value
                    from read_parquet({files}){f' where {changes}' if changes else ''}) c
           on c.file_index = g.file_index and c.map = g.map and c.teacher = g.teacher and c.cell = g.cell
-         and c.a = g.a and c.episode <= g.episode"""
+         and c.a = g.a and c.episode <= g.episode{f" cross join {RUN_LISTS} l" if lookups else ""}"""
 
 
 def _mazes(runs: list[CatalogRun]) -> tuple[str, str] | None:
