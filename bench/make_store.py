@@ -14,7 +14,10 @@ so the store lists and validates every copy as a complete run (``Store`` checks 
 rows belong to its folder's run). Recordings are hard links (``--recordings``) or left out.
 
 A copy's numbers are its template's: the shape (runs per condition, rows per table, row groups,
-bytes) is the real grid's, the answers to a question are not. One core; ~0.1-0.3 s per run.
+bytes) is the real grid's, the answers to a question are not. A sparsity the template store lacks
+takes its nearest one's runs (the full grid's 0.2 and 0.4 take the quick store's 0.6: real runs there
+are longer, so the copy has fewer steps than `tirl reproduce` would write). One core, ~0.35 s of CPU
+per run (1,370 runs: 8 min of CPU, 2.7 GB without recordings).
 """
 
 from __future__ import annotations
