@@ -436,3 +436,32 @@ def test_cached_kernel_code_is_dropped_when_a_compiled_in_module_changes():
     assert stamp.read_text() == good
     K._drop_stale_cache()                            # unchanged sources: nothing dropped, nothing rewritten
     assert stamp.read_text() == good
+
+
+# ----------------------------------------------------------------------------- the parameter vectors
+
+def test_each_config_field_reaches_the_kernel_slot_named_for_it():
+    cfg = load_config("exp3", sets=["agent.ifr=0.3", "agent.trust_threshold=0.45", "agent.tau=1.5",
+                                    "agent.batch_size=7", "agent.buffer_size=321", "reading.td_gate=abs",
+                                    "reading.trust_state=s_prev", "reading.replay_apply=batch", "reading.trust=oracle"])
+    eng = Engine.build(cfg)
+    hp, opts = eng.arrays["hp"], eng.arrays["opts"]
+    assert (hp.dtype, opts.dtype, len(hp), len(opts)) == (np.float64, np.int64, len(K.HP_LAYOUT), len(K.OPT_LAYOUT))
+    # the indices the kernel reads, by hand
+    assert (hp[K.HP_IFR], hp[K.HP_TTHR], hp[K.HP_TAU], hp[K.HP_GAMMA]) == (0.3, 0.45, 1.5, 0.99)
+    assert (opts[K.OPT_BATCH], opts[K.OPT_BUFFER], opts[K.OPT_GATE], opts[K.OPT_TRUST_STATE], opts[K.OPT_APPLY],
+            opts[K.OPT_TRUST], opts[K.OPT_SAMPLING]) == (7, 321, K.GATE_ABS, K.TRUST_AT_SPREV, K.APPLY_BATCH,
+                                                         K.TRUST_ORACLE, K.SAMPLE_WITH)
+    # and every slot by its name (as tests/reference.py reads them)
+    for field, value in K.by_name(hp, K.HP_LAYOUT).items():
+        assert value == getattr(cfg.agent, field.removeprefix("agent."))
+    assert K.by_name(opts, K.OPT_LAYOUT)["agent.buffer_size"] == 321
+
+
+def test_a_layout_with_a_gap_or_an_unknown_field_fails_when_the_kernel_is_built():
+    with pytest.raises(AssertionError, match="not 0..1"):
+        K._check_layout({0: "agent.gamma", 2: "agent.tau"}, "hp")
+    with pytest.raises(AssertionError, match="'agent.gama' is not a field"):
+        K._check_layout({0: "agent.gama"}, "hp")
+    with pytest.raises(AssertionError, match="'train.trust' is not a field"):
+        K._check_layout({0: "agent.gamma", 1: "train.trust"}, "opts")

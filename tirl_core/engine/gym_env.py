@@ -254,7 +254,7 @@ class TeacherSignals(gymnasium.Wrapper):
             entry = {"name": tt.names[k], "behaviour": BEHAVIOUR_NAMES[int(teachers.behaviour[k])]}
             if acted is not None:
                 entry["feedback"] = int(signal.teacher_feedback(teachers, opt, k, *acted, self._step, rng))
-            entry["instruction"] = (int(signal.teacher_instruction(teachers, opt[s], k, s, self._wrong_mode, rng))
+            entry["instruction"] = (int(signal.teacher_instruction(teachers, opt, k, s, self._wrong_mode, rng))
                                     if instruct else -1)
             entry["in_zone"] = bool(tt.zone[k, s])
             out.append(entry)

@@ -183,7 +183,7 @@ def gate_passes(gate, delta_agent, delta_teacher, agent_thr, teacher_thr):
 
 
 # The follow rule (spec.follow_rule, plain Python): compiled here, asked for one teacher and for MTIS alike.
-trusted = njit(cache=True)(follow_rule.trusted)
+trusted = njit(cache=True, inline="always")(follow_rule.trusted)
 
 
 @njit(cache=True)
@@ -260,7 +260,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
         s = ctx[CTX_STATE]
         # ---- teachers' instructions (Algorithm 1, first loop)
         for k in range(n_teachers):
-            instr[k] = teacher_instruction(teachers, opt[s], k, s, wrong_mode, rng)
+            instr[k] = teacher_instruction(teachers, opt, k, s, wrong_mode, rng)
             instructed[k] = instr[k] >= 0
             if ext_instr[k] != EXT_SIMULATED:  # a caller's word replaces the draw (the draws stay in order)
                 instr[k], instructed[k] = ext_instr[k], ext_instr[k] >= 0

@@ -93,11 +93,13 @@ def _teacher_action(rng, opt_row, wrong_fixed, erroneous, wrong_mode, probs, k, 
     return -1
 
 
-@njit(cache=True)
-def teacher_instruction(teachers, opt_row, k, s, reading_wrong, rng):
+# The three functions below are inlined into run_chunk (numba IR): its step loop reads the teachers'
+# arrays as it did when this code was written there (valgrind: +1.7 % instructions per Exp 4 step).
+@njit(cache=True, inline="always")
+def teacher_instruction(teachers, opt, k, s, reading_wrong, rng):
     """Teacher k's instruction at state s: an action, or -1 (it says nothing).
 
-    ``teachers``: the run's ``kernel.TeacherArrays``; ``opt_row``: the optimal actions at s;
+    ``teachers``: the run's ``kernel.TeacherArrays``; ``opt``: the optimal actions (S, A);
     ``reading_wrong``: the reading's erroneous instruction (WRONG_FIXED or WRONG_RANDOM) for an error
     model that leaves it to the reading (WRONG_READING). The sparsity is drawn only for a teacher that
     speaks, the instruction only for one that instructs.
@@ -108,10 +110,10 @@ def teacher_instruction(teachers, opt_row, k, s, reading_wrong, rng):
     mode = teachers.err_mode[k, ERR_INSTR]
     if mode == WRONG_READING:
         mode = reading_wrong
-    return _teacher_action(rng, opt_row, teachers.wrong[k, s], erroneous, mode, teachers.instr_probs, k, s)
+    return _teacher_action(rng, opt[s], teachers.wrong[k, s], erroneous, mode, teachers.instr_probs, k, s)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def teacher_feedback(teachers, opt, k, s, a, step, rng):
     """Teacher k's feedback on action a at state s, played at episode step ``step``: +1, -1 or 0 (none).
 
@@ -124,7 +126,7 @@ def teacher_feedback(teachers, opt, k, s, a, step, rng):
                              teachers.fb_pos, k, teachers.lag_sa, step, teachers.err_mode[k, ERR_DELAY])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def remember_for_delay(lag_sa, step, s, a):
     """Keep (s, a), played at episode step ``step``, for the delayed feedback of later steps (before
     this step's feedback: a delay of 0 would judge it)."""
