@@ -420,9 +420,9 @@ def build_parser() -> argparse.ArgumentParser:
     ls.add_argument("--out", default="runs", help="store root")
     ls.set_defaults(func=cmd_runs)
 
-    q = sub.add_parser("query", help="SQL over the store with DuckDB: views runs, steps, episodes, maps, "
-                                     "episode_teachers, map_cells, cells, zone_cells, run_metrics (the metric registry's "
-                                     "per-run table; docs/queries.sql)")
+    from tirl_logging.query import VIEWS
+    q = sub.add_parser("query", help=f"SQL over the store with DuckDB: views {', '.join(VIEWS)}, run_metrics (the "
+                                     "metric registry's per-run table; docs/queries.sql)")
     q.add_argument("sql", help="the SQL, or a .sql file of ;-separated statements")
     q.add_argument("--out", default="runs", help="store root")
     q.add_argument("--format", choices=("table", "csv", "parquet", "json"), default="table")
