@@ -207,6 +207,17 @@ def test_tirl_query_answers_the_sql_file_and_writes_every_format(small_store, tm
     assert not list(tmp_path.glob(".*tmp*"))  # written, then renamed
 
 
+def test_tirl_query_shows_the_rows_asked_for_and_says_when_there_are_more(small_store, capsys):
+    sql = "select run_id, episode, step from steps order by run_id, global_step"
+    assert main(["query", sql, "--out", str(small_store.root), "--rows", "5"]) == 0
+    out = capsys.readouterr().out
+    shown = [line for line in out.splitlines() if line.startswith("│ exp")]
+    assert [line.split("┆")[2].strip(" │") for line in shown] == ["0", "1", "2", "3", "4"]   # the first five
+    assert "(the first 5 rows; the result has more" in out
+    assert main(["query", "select count(*) as n from runs", "--out", str(small_store.root), "--rows", "5"]) == 0
+    assert "the result has more" not in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("argv, message", [
     (["query", "select * from nowhere"], "SQL: Catalog Error"),
     (["query", "select 1", "--format", "parquet"], "--format parquet writes a file"),

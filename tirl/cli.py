@@ -322,8 +322,13 @@ def cmd_query(args: argparse.Namespace) -> int:
         elif args.format == "table":
             if len(results) > 1:
                 print(f"## {title}" if title else "##")
-            with pl.Config(tbl_rows=args.rows, tbl_cols=-1, tbl_width_chars=200):
-                print(Q.fetch(title, rel.pl))
+            # Only what is shown is fetched: a plain `select * from steps` never materialises the store.
+            shown = Q.fetch(title, rel.pl) if args.rows < 0 else Q.fetch(title, rel.limit(args.rows + 1).pl)
+            more = 0 <= args.rows < shown.height
+            with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_width_chars=200):
+                print(shown.head(args.rows) if more else shown)
+            if more:
+                print(f"(the first {args.rows} rows; the result has more: --rows -1 shows all, --to FILE writes all)")
         else:
             sys.stdout.write(Q.text(rel, args.format, title))
     return 0
