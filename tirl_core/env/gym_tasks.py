@@ -25,6 +25,7 @@ from tirl_core.spec.config import (GYM_PREFIX, MINIGRID_PREFIX, RunConfig, Teach
                                    validate)
 from tirl_core.spec.text import ConfigError
 from . import minigrid_tasks
+from .layouts import layout_of_gym
 from .tabular import TabularEnv
 
 # Action names of the toy-text envs (their docs); any other env's actions are a0, a1, ...
@@ -99,7 +100,7 @@ def tabular_from_gym(env, *, name: str, gamma: float, step_cut_factor: int, seed
         return TabularEnv.from_model(name, P, n_s, n_a, np.asarray(initial, dtype=np.float64), gamma=gamma,
                                      step_cut_factor=step_cut_factor, grid=grid_of(u, n_s),
                                      action_names=ACTION_NAMES.get(type(u).__name__, getattr(u, "action_names", None)),
-                                     reward_scale=reward_scale)
+                                     reward_scale=reward_scale, layout_of=functools.partial(layout_of_gym, u))
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise ConfigError(f"{where}: env.unwrapped.P is not a model P[s][a] = [(p, s', r, terminated), ...] "
                           f"({type(exc).__name__}: {exc})") from None

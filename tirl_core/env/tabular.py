@@ -17,6 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tirl_core.spec.state_layout import StateLayout
+
+from .layouts import maze_layout, model_layout
 from .maze import Maze
 
 VALUE_ITERATION_TOL = 1e-10     # stop when no Q value moves more than this
@@ -50,6 +53,7 @@ class TabularEnv:
     maze: Maze | None = None       # the layout of a maze env (thin walls, zone reports, the recording); None for a model
     stochastic: bool = False
     q: np.ndarray | None = None    # (S, A) Q*: a model env's (its rewards at its gamma); None: in steps, on first use
+    layout: StateLayout | None = None   # how the states are drawn (spec.state_layout); every builder sets it
 
     # ------------------------------------------------------------------ what the teachers and sinks read
     @property
@@ -134,14 +138,17 @@ class TabularEnv:
             starts=np.array([maze.start_state], np.int64), start_cum=np.ones(1), goal_states=goal,
             opt=maze.optimal_actions(), success_steps=n2, cut_steps=step_cut_factor * n2,
             shape=(maze.size, maze.size), has_grid=True, walls=maze.walls, start=maze.start, goal=maze.goal,
-            path=maze.optimal_path(), action_names=("up", "right", "down", "left"), maze=maze)
+            path=maze.optimal_path(), action_names=("up", "right", "down", "left"), maze=maze,
+            layout=maze_layout(maze))
 
     @classmethod
     def from_model(cls, name: str, P: dict, n_states: int, n_actions: int, initial: np.ndarray, *,
                    gamma: float, step_cut_factor: int, grid: tuple[int, int] | None = None,
-                   action_names: tuple | None = None, reward_scale: float = 1.0) -> TabularEnv:
+                   action_names: tuple | None = None, reward_scale: float = 1.0,
+                   layout_of=model_layout) -> TabularEnv:
         """Any model ``P[s][a] = [(p, s', r, terminated), ...]`` with start distribution ``initial``,
-        rewards times ``reward_scale``.
+        rewards times ``reward_scale``, drawn by ``layout_of(n_states, grid, cells, start_state, goal_states)``
+        (``layouts.model_layout``: the grid, or a strip of states).
 
         The expert's actions are greedy in Q* (value iteration with discount ``gamma``). The goal is
         where the best-rewarded termination leads (a FrozenLake hole ends the episode too, with 0).
@@ -191,13 +198,15 @@ class TabularEnv:
         for s in starts:
             r, c = divmod(int(s), cols)
             cells[r][c] = "S"
+        cells = ["".join(row) for row in cells]
         return cls(
             name=name, next_state=nxt, p_cum=p_cum, n_outcomes=n_out, reward=rew, terminal=term,
             starts=starts, start_cum=start_cum, goal_states=goal, opt=opt,
             success_steps=int(occupied.sum()), cut_steps=step_cut_factor * int(occupied.sum()),
             shape=(rows, cols), has_grid=grid is not None, walls=walls, start=divmod(ref_start, cols),
             goal=path[-1], path=path, action_names=tuple(action_names or (f"a{a}" for a in range(n_actions))),
-            cells=["".join(row) for row in cells], stochastic=bool((n_out > 1).any()), q=q)
+            cells=cells, stochastic=bool((n_out > 1).any()), q=q,
+            layout=layout_of(n_states, grid, cells, ref_start, goal))
 
 
 def q_values(nxt: np.ndarray, prob: np.ndarray, rew: np.ndarray, term: np.ndarray, gamma: float,
