@@ -4,13 +4,17 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 import tirl_logging
 from tirl.cli import main
 
+RERUN = Path(sys.executable).with_name("rerun")
 QUIET = ["run", "--quiet"]
 FROZEN = ["--env", "gym:FrozenLake-v1", "--env-kwargs", '{"map_name": "8x8", "is_slippery": false}']
 
@@ -35,11 +39,17 @@ def test_a_frozen_lake_run_is_stored_with_what_drawing_needs(tmp_path, capsys):
     assert manifest["config"]["env"] == {"id": "gym:FrozenLake-v1", "kwargs": '{"is_slippery": false, "map_name": "8x8"}',
                                          "reward_scale": 1.0}
     assert manifest["config"]["teachers"][0]["zones"][0]["edge"] == 4   # the preset's 10-cell zone fitted to 8x8
-    assert not (tmp_path / "exp3-FrozenLake-v1" / rid / "recording.rrd").exists()   # the recording draws the maze
+    # the recording draws the env's layout: Rerun's own verifier accepts it
+    recording = tmp_path / "exp3-FrozenLake-v1" / rid / "recording.rrd"
+    assert store.recording_path(rid) == recording and recording.is_file()
+    verify = subprocess.run([str(RERUN), "rrd", "verify", str(recording)], capture_output=True, text=True,
+                            env=dict(os.environ, CI="1"), timeout=120)
+    assert verify.returncode == 0, verify.stderr[-2000:]
     doc = store.maze(rid)
     assert doc["shape"] == (8, 8) and doc["env"]["grid"] == [8, 8] and doc["env"]["cells"][7] == "...H...G"
     assert doc["action_names"] == ("left", "down", "right", "up") and doc["optimal_actions"].shape == (8, 8, 4)
     assert doc["teachers"][0]["zone_mask"].sum() == 16
+    assert doc["layout"].kind == "grid" and doc["layout"].shape == (8, 8)
     episodes, maps = store.trust_maps(rid, 0)
     assert maps.shape == (len(episodes), 8, 8) and store.h_table(rid, int(episodes[-1]), 0).shape == (8, 8, 4)
 

@@ -182,9 +182,10 @@ def test_an_empty_8x8_run_with_an_expert_converges_and_is_stored(tmp_path):
     assert manifest["config"]["env"] == {"id": "minigrid:MiniGrid-Empty-8x8-v0", "kwargs": '{"seed": 0}',
                                          "reward_scale": 1.0}
     assert manifest["outcome"] == "converged", manifest["outcome"]
-    assert (run_dir / "steps.parquet").exists() and not (run_dir / "recording.rrd").exists()
+    assert (run_dir / "steps.parquet").exists() and (run_dir / "recording.rrd").is_file()
     doc = store.maze(rid)
     assert doc["env"]["n_states"] == 142 and doc["env"]["action_names"] == ["left", "right", "forward"]
+    assert doc["layout"].describe() == "8x8 grid x direction (4) x layer (1)"
     episodes, maps = store.trust_maps(rid, 0)
     assert maps.shape == (len(episodes), 1, 142)
 

@@ -93,7 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from tirl_core.engine import runner
     cfg = _config_from(args)
     sink, run_dir = runner.NullSink(), None
-    rerun = not args.no_rerun and not cfg.env.is_gym   # the recording draws the maze
+    rerun = not args.no_rerun   # every env's recording draws its layout (maze, gym, minigrid)
     live, viewer = _live_target(args, rerun)
     if not (args.no_parquet and not rerun):
         import tirl_logging  # the composition root picks the concrete sinks
@@ -116,7 +116,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _live_target(args: argparse.Namespace, recorded: bool = True):
     """(live, viewer): where runs stream (``--live``: a new viewer on 127.0.0.1, ``--connect``: a running one)."""
     if (args.live or args.connect) and (args.no_rerun or not recorded):
-        raise CliError("--live/--connect stream the Rerun recording: drop --no-rerun (gym env runs have none)")
+        raise CliError("--live/--connect stream the Rerun recording: drop --no-rerun")
     import tirl_logging  # the composition root picks the viewer
     return tirl_logging.viewer.live_target(args.live, args.connect, args.out, quiet=args.quiet)
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from tirl_core.spec.config import to_dict
 from tirl_core.spec.records import error_label
+from tirl_core.spec.state_layout import to_document as layout_document
 from tirl_core.spec.text import one_line
 
 from .errors import StoreError
@@ -359,6 +360,7 @@ def maze_document(meta) -> dict:
         "edge_walls": _edge_rows(maze.east, maze.south), "start": list(maze.start), "goal": list(maze.goal),
         "optimal_path": [list(map(int, c)) for c in meta.env.path],
         "optimal_actions": _action_rows(maze.optimal_actions(), n), "teachers": teachers,
+        "layout": layout_document(meta.env.layout),
     }
 
 
@@ -456,6 +458,7 @@ def env_document(meta) -> dict:
                 "stochastic": bool(env.stochastic), "success_steps": int(env.success_steps),
                 "cut_steps": int(env.cut_steps),
                 "optimal_actions": [np.flatnonzero(row).tolist() for row in env.opt]},
+        "layout": layout_document(env.layout),   # how the states are drawn: readers never guess
     }
 
 

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from tirl_core.spec import records
-from tirl_core.spec.records import ACTION_NAMES, TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
+from tirl_core.spec.state_layout import AGGREGATE_RULE, CELL_KINDS, StateLayout, grid_layout
 
 from .errors import StoreError
 from .layout import RECORDING, wall_segments
@@ -50,10 +51,31 @@ def teacher_color(k: int) -> tuple[int, int, int]:
     return records.rgb(records.teacher_color(k))
 
 
-def cell_centres(states: np.ndarray, n: int) -> np.ndarray:
-    """(x, y) = (col + 0.5, row + 0.5) of each state, float32 (image pixel (col, row) spans [col, col+1])."""
-    rows, cols = np.divmod(states.astype(np.int64), n)
-    return np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float32)
+def as_layout(layout: StateLayout | int) -> StateLayout:
+    """A layout, or an n x n grid of free cells for ``n`` (the square maze's shape)."""
+    return grid_layout(np.zeros((layout, layout), np.uint8)) if isinstance(layout, (int, np.integer)) else layout
+
+
+def cell_centres(states: np.ndarray, layout: StateLayout | int) -> np.ndarray:
+    """(x, y) = (col + 0.5, row + 0.5) of each state's drawing cell, float32 (image pixel (col, row)
+    spans [col, col+1]); several states of a factored layout share their cell's centre."""
+    return as_layout(layout).centres(states)
+
+
+def tile_grid(n_actions: int) -> tuple[int, int]:
+    """(tile rows, tile cols) of the H mosaic: ceil(sqrt(A)) tiles to a row (the maze's 4: 2 x 2)."""
+    cols = max(1, int(np.ceil(np.sqrt(n_actions))))
+    return int(np.ceil(n_actions / cols)), cols
+
+
+def kind_rgba(layout: StateLayout) -> np.ndarray:
+    """(rows, cols, 4) uint8: each cell drawn in its kind's colour (walls, holes, cliff, lava,
+    padding), transparent where the value beneath shows."""
+    rgba = np.zeros(layout.shape + (4,), dtype=np.uint8)
+    for code, (_, color) in enumerate(CELL_KINDS.values()):
+        if color is not None:
+            rgba[layout.kinds == code] = (*rgb(color), 255)
+    return rgba
 
 
 # ----------------------------------------------------------------------------- blueprint
@@ -61,14 +83,16 @@ def cell_centres(states: np.ndarray, n: int) -> np.ndarray:
 def make_blueprint(meta):
     import rerun.blueprint as rrb
     names = meta.teachers.names
+    where = "maze" if meta.env.maze is not None else meta.env.name
     maze_views = []
     for k, name in enumerate(names):
         maze_views.append(rrb.Spatial2DView(
-            name=f"maze · trust in {name}", origin="/maze",
+            name=f"{where} · trust in {name}", origin="/maze",
             contents=["+ /maze/**", "- /maze/trust/**", f"+ /maze/trust/t{k}", "- /maze/value"]))
-    maze_views.append(rrb.Spatial2DView(name="maze · V", origin="/maze",
+    maze_views.append(rrb.Spatial2DView(name=f"{where} · V", origin="/maze",
                                         contents=["+ /maze/**", "- /maze/trust/**"]))
-    h_tabs = [rrb.Spatial2DView(name=f"H · {name} (quadrant per action)", origin=f"/h/t{k}")
+    tiles = "quadrant" if len(meta.env.action_names) == 4 else "tile"
+    h_tabs = [rrb.Spatial2DView(name=f"H · {name} ({tiles} per action)", origin=f"/h/t{k}")
               for k, name in enumerate(names)]
     # the raw length and its log10 on separate axes: log10 values on the raw axis would read as ~0
     curves = [rrb.TimeSeriesView(name="episode length", origin="/curves/episode_length",
@@ -96,32 +120,49 @@ def make_blueprint(meta):
 def log_config(rec, meta) -> None:
     import rerun as rr
     from tirl_core.spec.config import to_dict
+    layout = meta.env.layout
+    where = (f"maze {meta.env.maze.size}x{meta.env.maze.size}" if meta.env.maze is not None
+             else f"{meta.config.env.id}, {meta.env.n_states} states drawn as a {layout.describe()}")
+    aggregate = ("" if layout.one_state_per_cell else
+                 f"\n\nSeveral states share a drawn cell: {AGGREGATE_RULE}.")
     text = (f"# {meta.run_id}\n\nexperiment `{meta.config.experiment}`, seed {meta.config.seed}, "
-            f"{meta.n_teachers} teacher(s), maze {meta.env.maze.size}x{meta.env.maze.size}\n\n"
+            f"{meta.n_teachers} teacher(s), {where}{aggregate}\n\n"
             f"```json\n{json.dumps(to_dict(meta.config), indent=2)}\n```\n")
     rec.log("/config", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
+def path_states(env) -> np.ndarray:
+    """The optimal path's states: ``env.path`` holds cells of the env's table shape (s = row * cols + col)."""
+    return np.array([r * env.shape[1] + c for r, c in env.path], dtype=np.int64)
+
+
 def log_maze(rec, meta) -> None:
+    """The layout: cells drawn in their kind's colour (the maze's wall cells, FrozenLake's holes, the
+    cliff, lava), thin walls, the optimal path, start and goal, the layout's marks (Taxi's R G Y B)."""
     import rerun as rr
-    maze = meta.env.maze
-    rgba = np.zeros(maze.walls.shape + (4,), dtype=np.uint8)
-    rgba[maze.walls] = (45, 45, 45, 255)
-    rec.log("/maze/walls", rr.Image(rgba, draw_order=DRAW_WALLS), static=True)
+    layout = meta.env.layout
+    rec.log("/maze/walls", rr.Image(kind_rgba(layout), draw_order=DRAW_WALLS), static=True)
     # Thin walls (between cells) as line strips over the cell grid, the outer border as one closed strip.
-    segs = wall_segments(maze.east, maze.south).astype(np.float32)
-    n = float(maze.size)
-    strips = [np.array([(0, 0), (n, 0), (n, n), (0, n), (0, 0)], dtype=np.float32)]
-    strips += list(segs.reshape(-1, 2, 2))
+    rows, cols = float(layout.rows), float(layout.cols)
+    strips = [np.array([(0, 0), (cols, 0), (cols, rows), (0, rows), (0, 0)], dtype=np.float32)]
+    if layout.east is not None:
+        strips += list(wall_segments(layout.east, layout.south).astype(np.float32).reshape(-1, 2, 2))
     rec.log("/maze/wall_lines", rr.LineStrips2D(strips, colors=[(45, 45, 45)], radii=[0.09],
                                                 draw_order=DRAW_WALLS), static=True)
-    path = np.array([(c + 0.5, r + 0.5) for r, c in meta.env.path], dtype=np.float32)
-    rec.log("/maze/optimal_path", rr.LineStrips2D([path], colors=[(255, 255, 255)], radii=[0.08],
-                                                  labels=["optimal path"], draw_order=DRAW_PATH), static=True)
-    ends = np.array([(maze.start[1] + 0.5, maze.start[0] + 0.5), (maze.goal[1] + 0.5, maze.goal[0] + 0.5)],
-                    dtype=np.float32)
-    rec.log("/maze/start_goal", rr.Points2D(ends, labels=["start", "goal"], colors=[(0, 200, 0), (230, 30, 30)],
+    rec.log("/maze/optimal_path", rr.LineStrips2D([layout.centres(path_states(meta.env))], colors=[(255, 255, 255)],
+                                                  radii=[0.08], labels=["optimal path"], draw_order=DRAW_PATH),
+            static=True)
+    ends = [layout.start] + list(layout.goals)
+    labels = ["start"] + ["goal"] * len(layout.goals)
+    ends_xy = np.array([(c + 0.5, r + 0.5) for r, c in ends], dtype=np.float32)
+    rec.log("/maze/start_goal", rr.Points2D(ends_xy, labels=labels,
+                                            colors=[(0, 200, 0)] + [(230, 30, 30)] * len(layout.goals),
                                             radii=[0.4], draw_order=DRAW_AGENT), static=True)
+    if layout.marks:
+        marks = np.array([(c + 0.5, r + 0.5) for (r, c), _ in layout.marks], dtype=np.float32)
+        rec.log("/maze/marks", rr.Points2D(marks, labels=[label for _, label in layout.marks],
+                                           colors=[(250, 250, 250)], radii=[0.15], show_labels=True,
+                                           draw_order=DRAW_ZONES), static=True)
 
 
 def zone_boxes(geometries: list, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,9 +189,11 @@ def zone_boxes(geometries: list, mask: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def log_zones(rec, meta) -> None:
     import rerun as rr
-    tt, n, cfg = meta.teachers, meta.env.maze.size, meta.config
+    tt, layout, cfg = meta.teachers, meta.env.layout, meta.config
     for k in range(tt.n_teachers):
-        mins, sizes = zone_boxes(tt.geometries[k], tt.zone[k].reshape(n, n))
+        # a zone is a set of states: drawn on the cells of its states (boxes of squares on a one-state-per-cell grid)
+        geometries = tt.geometries[k] if layout.one_state_per_cell else []
+        mins, sizes = zone_boxes(geometries, layout.cell_mask(tt.zone[k]))
         if not len(mins):
             continue
         phases = ", ".join(f"{p.behaviour} from episode {p.start_episode}" for p in cfg.teachers[k].schedule)
@@ -163,18 +206,24 @@ def log_zones(rec, meta) -> None:
 def log_styles(rec, meta) -> None:
     """Static styling: heatmap formats and colormaps, agent classes, series names and colours."""
     import rerun as rr
-    n, names = meta.env.maze.size, meta.teachers.names
-    fmt = rr.components.ImageFormat(width=n, height=n, color_model="L", channel_datatype=IMAGE_CHANNEL)
-    fmt_h = rr.components.ImageFormat(width=2 * n, height=2 * n, color_model="L", channel_datatype=IMAGE_CHANNEL)
+    layout, names = meta.env.layout, meta.teachers.names
+    rows, cols = layout.shape
+    actions = list(meta.env.action_names)
+    tile_rows, tile_cols = tile_grid(len(actions))
+    fmt = rr.components.ImageFormat(width=cols, height=rows, color_model="L", channel_datatype=IMAGE_CHANNEL)
+    fmt_h = rr.components.ImageFormat(width=tile_cols * cols, height=tile_rows * rows, color_model="L",
+                                      channel_datatype=IMAGE_CHANNEL)
     # |H| <= 1 / (1 - gamma_teacher): the discounted sum of +-1 feedback.
     bound = 1.0 / max(1e-6, 1.0 - meta.config.agent.gamma_teacher)
-    quadrant_mins = np.array([(0, 0), (n, 0), (0, n), (n, n)], dtype=np.float32)
-    fmt_rgb = rr.components.ImageFormat(width=n, height=n, color_model="RGB", channel_datatype="U8")
+    quadrant_mins = np.array([((a % tile_cols) * cols, (a // tile_cols) * rows) for a in range(len(actions))],
+                             dtype=np.float32)
+    fmt_rgb = rr.components.ImageFormat(width=cols, height=rows, color_model="RGB", channel_datatype="U8")
     for k, name in enumerate(names):
         rec.log(f"/maze/trust/t{k}", rr.Image.from_fields(format=fmt_rgb, draw_order=DRAW_HEATMAP), static=True)
         rec.log(f"/h/t{k}/values", rr.DepthImage.from_fields(format=fmt_h, colormap=rr.components.Colormap.CyanToYellow,
                                                              depth_range=[-bound, bound]), static=True)
-        rec.log(f"/h/t{k}/quadrants", rr.Boxes2D(mins=quadrant_mins, sizes=[(n, n)] * 4, labels=list(ACTION_NAMES),
+        rec.log(f"/h/t{k}/quadrants", rr.Boxes2D(mins=quadrant_mins, sizes=[(cols, rows)] * len(actions),
+                                                 labels=actions,
                                                  colors=[(200, 200, 200)], radii=[0.1], show_labels=True), static=True)
     rec.log("/maze/value", rr.DepthImage.from_fields(format=fmt, colormap="viridis", depth_range=[0.0, 1.0],
                                                      draw_order=DRAW_HEATMAP), static=True)
@@ -206,11 +255,20 @@ def log_styles(rec, meta) -> None:
 
 # ----------------------------------------------------------------------------- columnar logging
 
-def h_mosaic(h: np.ndarray, n: int) -> np.ndarray:
-    """(E, S, 4) teacher values -> (E, 2n, 2n) images, one maze-shaped quadrant per action in action
-    order: top-left up, top-right right, bottom-left down, bottom-right left (one transposed copy)."""
-    quads = np.asarray(h).reshape(len(h), n, n, 2, 2)           # action a = 2 * quadrant_row + quadrant_col
-    return np.ascontiguousarray(quads.transpose(0, 3, 1, 4, 2)).reshape(len(h), 2 * n, 2 * n)
+def h_mosaic(h: np.ndarray, layout: StateLayout | int, weight: np.ndarray | None = None) -> np.ndarray:
+    """(E, S, A) teacher values -> (E, tile_rows * rows, tile_cols * cols) images, one layout-shaped
+    tile per action in action order, ``tile_grid(A)`` (the maze: top-left up, top-right right,
+    bottom-left down, bottom-right left); a tile past the last action is 0. ``weight``: the states
+    a shared cell's mean is taken over (``StateLayout.to_cells``)."""
+    layout = as_layout(layout)
+    h = np.asarray(h)
+    e, _, n_a = h.shape
+    tile_rows, tile_cols = tile_grid(n_a)
+    cells = np.nan_to_num(layout.to_cells(np.moveaxis(h, 2, 1), weight))     # (E, A, rows, cols)
+    pad = np.zeros((e, tile_rows * tile_cols - n_a) + layout.shape)
+    tiles = np.concatenate([cells, pad], axis=1).reshape(e, tile_rows, tile_cols, *layout.shape)
+    return np.ascontiguousarray(tiles.transpose(0, 1, 3, 2, 4)).reshape(
+        e, tile_rows * layout.rows, tile_cols * layout.cols)
 
 
 def trust_rgb(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.ndarray:
@@ -256,9 +314,10 @@ def positions(points: np.ndarray):
     return pa.FixedSizeListArray.from_arrays(flat, type=rr.components.Position2DBatch._ARROW_DATATYPE)
 
 
-def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool], walls: np.ndarray | None = None) -> None:
+def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: list[bool]) -> None:
     """Maps and curves of a batch of episodes: one send_columns per entity (the Python cost of a
-    call is paid per call, not per episode)."""
+    call is paid per call, not per episode). Per-state tables are drawn on the layout's cells; a cell
+    several states share shows the mean over its states visited by then (all of them before any is)."""
     import rerun as rr
     idx = [rr.TimeColumn("episode", sequence=[b["episode"] for b in batch]),
            rr.TimeColumn("step", sequence=[b["steps_total"] for b in batch])]
@@ -272,15 +331,25 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool], walls: 
     def scalars(path: str, values: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Scalars.columns(scalars=np.asarray(values, np.float64)))
 
-    images("/maze/value", np.stack([b["v"] for b in batch]).reshape(-1, n, n))
+    layout = as_layout(layout)
+    shared = not layout.one_state_per_cell
+    weights = [b["visited"] if shared and b["visited"].any() else None for b in batch]
+
+    def cells(values: np.ndarray, i: int) -> np.ndarray:
+        return layout.to_cells(values, weights[i])
+
+    images("/maze/value", np.nan_to_num(np.stack([cells(b["v"], i) for i, b in enumerate(batch)])))
+    visited = np.stack([layout.cell_mask(b["visited"]) for b in batch])
+    walls = layout.wall_cells()
     length = np.array([b["length"] for b in batch], dtype=np.float64)
     scalars("/curves/episode_length/steps", length)
     scalars("/curves/episode_length/log10", np.log10(np.maximum(length, 1)))
     for k, has_zone in enumerate(zoned):
-        visited = np.stack([b["visited"] for b in batch]).reshape(-1, n, n)
-        rgb_images(f"/maze/trust/t{k}", trust_rgb(np.stack([b["trust"][k] for b in batch]).reshape(-1, n, n), visited,
-                                                  np.zeros((n, n), bool) if walls is None else walls))
-        images(f"/h/t{k}/values", h_mosaic(np.stack([b["h"][k] for b in batch]), n))
+        trust = np.stack([cells(b["trust"][k], i) for i, b in enumerate(batch)])
+        rgb_images(f"/maze/trust/t{k}", trust_rgb(trust, visited, walls))
+        images(f"/h/t{k}/values", np.concatenate([h_mosaic(b["h"][k][None], layout, weights[i])
+                                                  for i, b in enumerate(batch)]) if shared
+               else h_mosaic(np.stack([b["h"][k] for b in batch]), layout))
         counters = np.stack([b["counters"][k] for b in batch])  # COUNTER_NAMES order
         scalars(f"/curves/instructions/t{k}", counters[:, [0, 1]])
         scalars(f"/curves/feedback/t{k}", counters[:, [3, 4]])
@@ -289,7 +358,7 @@ def log_episode_batch(rec, batch: list[dict], n: int, zoned: list[bool], walls: 
         scalars(f"/curves/trust/t{k}", np.array(trust, dtype=np.float64))
 
 
-def log_agent(rec, episodes: list[EpisodeSteps], n: int) -> None:
+def log_agent(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> None:
     """Agent positions on the step timeline, one row per step; class id = who chose the action."""
     import rerun as rr
     if not episodes:
@@ -304,10 +373,10 @@ def log_agent(rec, episodes: list[EpisodeSteps], n: int) -> None:
     # positions as an (N, 2) array: Points2D.columns takes numpy's fast path (an Arrow array here
     # would be shape-probed by numpy, element by element)
     rec.send_columns("/maze/agent", indexes=[rr.TimeColumn("step", sequence=steps)],
-                     columns=rr.Points2D.columns(positions=cell_centres(states, n), class_ids=classes))
+                     columns=rr.Points2D.columns(positions=cell_centres(states, layout), class_ids=classes))
 
 
-def log_trajectories(rec, episodes: list[EpisodeSteps], n: int) -> None:
+def log_trajectories(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> None:
     """One line strip per episode: its states, then s' of its last step unless the episode was cut."""
     import pyarrow as pa
     import rerun as rr
@@ -316,7 +385,7 @@ def log_trajectories(rec, episodes: list[EpisodeSteps], n: int) -> None:
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
     offsets = np.concatenate(([0], np.cumsum([ep.kept + (ep.kept == ep.length) for ep in episodes])))
-    strips = pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), positions(cell_centres(paths, n)),
+    strips = pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), positions(cell_centres(paths, layout)),
                                       type=rr.components.LineStrip2DBatch._ARROW_DATATYPE)
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
@@ -354,12 +423,12 @@ class RerunSink:
     def start(self, meta) -> None:
         if self.directory is None or not self.directory.is_dir():
             raise StoreError(f"RerunSink: directory {self.directory} does not exist")
-        if meta.env.maze is None:
-            raise StoreError(f"RerunSink: the recording draws the maze; {meta.config.env.id} runs are stored "
-                             "without one (--no-rerun)")
-        self.meta, self.n, self.n_teachers = meta, meta.env.maze.size, meta.n_teachers
+        if getattr(meta.env, "layout", None) is None:
+            raise StoreError(f"RerunSink: the recording draws the states' layout; {meta.config.env.id} has none "
+                             "(--no-rerun)")
+        self.meta, self.layout, self.n_teachers = meta, meta.env.layout, meta.n_teachers
         self.zoned = [bool(z.any()) for z in meta.teachers.zone]
-        self._visited = np.zeros(meta.env.maze.size ** 2, dtype=bool)   # cells visited so far (trust map colours)
+        self._visited = np.zeros(meta.env.n_states, dtype=bool)   # states visited so far (trust map colours)
         self.path = self.directory / RECORDING
         self.trajectories = StepChannel(self.step_budget, self._send_trajectories)
         self.agent = StepChannel(self.agent_budget, self._send_agent)
@@ -464,15 +533,14 @@ class RerunSink:
         self.live_lost = finish(rec, self.path, self.live_url)
 
     def _send_trajectories(self, episodes: list[EpisodeSteps]) -> None:
-        log_trajectories(self.rec, episodes, self.n)
+        log_trajectories(self.rec, episodes, self.layout)
 
     def _send_agent(self, episodes: list[EpisodeSteps]) -> None:
-        log_agent(self.rec, episodes, self.n)
+        log_agent(self.rec, episodes, self.layout)
 
     def _send_episode_batch(self) -> None:
         if self._episode_batch:
-            walls = self.meta.env.maze.walls
-            self.background.submit(lambda batch: log_episode_batch(self.rec, batch, self.n, self.zoned, walls),
+            self.background.submit(lambda batch: log_episode_batch(self.rec, batch, self.layout, self.zoned),
                                    self._episode_batch)
             self.episodes_logged += len(self._episode_batch)
             self._episode_batch = []

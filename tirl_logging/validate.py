@@ -24,6 +24,7 @@ from tirl_core.spec.config import (EnvConfig, MazeConfig, PhaseConfig, RunConfig
 from tirl_core.spec.fields import MAX_EPISODES, MAX_MAZE_SIZE, MAX_NAME_LENGTH, MAX_TEACHERS
 from tirl_core.spec.text import ConfigError
 from tirl_core.spec.records import ACTION_NAMES
+from tirl_core.spec.state_layout import KIND_CODES, StateLayout, from_document, grid_layout
 
 from . import layout as L
 from . import schema as S
@@ -242,9 +243,23 @@ def read_maze(root: Path, folder: Path, size: int, n_teachers: int) -> dict:
                "model": doc.get("model", "cells"), "walls": walls, "east": east, "south": south,
                "optimal_actions": optimal, "start": tuple(doc["start"]), "goal": tuple(doc["goal"]),
                "optimal_path": [tuple(c) for c in doc["optimal_path"]], "teachers": teachers}
+        out["layout"] = _layout_of(doc, out, path)
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
         raise StoreError(f"{path}: not a maze document ({type(exc).__name__}: {L.one_line(str(exc), 200)})") from None
     return check_maze(out, path, size, n_teachers)
+
+
+def _layout_of(doc: dict, out: dict, path: Path) -> StateLayout:
+    """The document's state layout (``spec.state_layout``); a store written before layouts: its
+    grid, wall cells and thin walls as a one-state-per-cell layout (what those runs drew)."""
+    shape = out["shape"]
+    if doc.get("layout") is None:
+        kinds = np.where(out["walls"], KIND_CODES["wall"], KIND_CODES["free"])
+        return grid_layout(kinds, start=out["start"], goals=(out["goal"],), east=out["east"], south=out["south"])
+    layout = from_document(doc["layout"], f"{path}: layout")
+    if layout.n_states != shape[0] * shape[1]:
+        raise ValueError(f"layout: {layout.n_states} states, the tables' grid {shape} holds {shape[0] * shape[1]}")
+    return layout
 
 
 def _check_error(error: Any, path: Path, k: int) -> dict | None:

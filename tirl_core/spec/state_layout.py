@@ -171,3 +171,55 @@ def _codes(kinds: np.ndarray) -> np.ndarray:
 
 def _cell(c) -> tuple[int, int] | None:
     return None if c is None else (int(c[0]), int(c[1]))
+
+
+# ----------------------------------------------------------------------------- the run's document
+
+def to_document(layout: StateLayout) -> dict:
+    """The layout as JSON (maze.json's ``layout``): readers draw from it and never guess a shape.
+    ``cell`` is left out of a one-state-per-cell layout (state s is cell s)."""
+    letters = [CELL_KINDS[name][0] for name in CELL_KINDS]
+    doc = {
+        "kind": layout.kind, "rows": layout.rows, "cols": layout.cols, "describe": layout.describe(),
+        "kinds": ["".join(letters[int(v)] for v in row) for row in layout.kinds],
+        "start": None if layout.start is None else list(layout.start), "goals": [list(g) for g in layout.goals],
+        "cell": None if layout.one_state_per_cell else layout.cell.tolist(),
+        "n_states": layout.n_states,
+        "dims": [{"name": name, "values": list(values)} for name, values in layout.dims],
+        "coords": None if layout.coords is None else layout.coords.tolist(),
+        "marks": [{"cell": list(map(int, rc)), "label": str(label)} for rc, label in layout.marks],
+        "aggregate": AGGREGATE_RULE if not layout.one_state_per_cell else None,
+    }
+    if layout.east is not None:
+        digits = np.asarray(layout.east, np.uint8) + 2 * np.asarray(layout.south, np.uint8)
+        doc["edge_walls"] = ["".join(str(int(v)) for v in row) for row in digits]
+    return doc
+
+
+def from_document(doc: dict, where: str = "layout") -> StateLayout:
+    """``to_document``'s dict back to a StateLayout; a malformed one raises ValueError naming ``where``."""
+    try:
+        kind, rows, cols = doc["kind"], int(doc["rows"]), int(doc["cols"])
+        if kind not in LAYOUT_KINDS or rows < 1 or cols < 1 or len(doc["kinds"]) != rows:
+            raise ValueError("kind or shape")
+        kinds = np.array([[KIND_CODES[KIND_OF_LETTER[ch]] for ch in row] for row in doc["kinds"]], dtype=np.uint8)
+        if kinds.shape != (rows, cols):
+            raise ValueError("kinds rows")
+        n_states = int(doc["n_states"])
+        cell = np.arange(n_states, dtype=np.int64) if doc.get("cell") is None else np.asarray(doc["cell"], np.int64)
+        if len(cell) != n_states or (n_states and (cell.min() < 0 or cell.max() >= rows * cols)):
+            raise ValueError("cell of a state outside the grid")
+        dims = tuple((d["name"], tuple(d["values"])) for d in doc.get("dims") or [])
+        coords = None if doc.get("coords") is None else np.asarray(doc["coords"], np.int64).reshape(n_states, len(dims))
+        east = south = None
+        if doc.get("edge_walls") is not None:
+            digits = np.array([[int(ch) for ch in row] for row in doc["edge_walls"]], dtype=np.uint8)
+            if digits.shape != (rows, cols):
+                raise ValueError("edge_walls rows")
+            east, south = (digits & 1).astype(bool), (digits & 2).astype(bool)
+        return StateLayout(kind, rows, cols, cell, kinds, _cell(doc.get("start")),
+                           tuple(_cell(g) for g in doc.get("goals") or []), east, south, dims, coords,
+                           tuple(((int(m["cell"][0]), int(m["cell"][1])), str(m["label"]))
+                                 for m in doc.get("marks") or []))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ValueError(f"{where}: not a state layout ({type(exc).__name__}: {exc})") from None
