@@ -9,6 +9,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import data, teacher_labels, ui
+from tirl_logging.layout import wall_segments
 from tirl_report import figures, metrics
 
 
@@ -29,6 +30,9 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
         name = data.teacher_names(doc)[t]
         if data.grid_kind(doc) == "states":   # a gym env without a grid (Taxi): one value per state
             states = steps["state"].to_numpy() if steps is not None and steps.height else np.zeros(0, int)
+            layout = doc["layout"]
+            if layout.kind == "factored":     # Taxi, Minigrid: their grid first, the states' means per cell
+                layout_panels(doc, layout, tmap, first, episode, states, steps, t, name, rid, left, right)
             ui.maze_chart(figures.state_values_chart(
                 np.full(doc["walls"].size, np.nan) if tmap is None else tmap, zone=metrics.zone_of(doc, t),
                 free=~doc["walls"], title=f"trust in {name} per state after episode {episode} "
@@ -56,3 +60,29 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
         label = teacher_labels.label_at(teacher_labels.phases(doc, t, data.run_row(k, rid)), episode)
         if label:
             st.caption(f"teacher at episode {episode}: {label}")
+
+
+def layout_panels(doc: dict, layout, tmap, first, episode: int, states: np.ndarray, steps, t: int, name: str,
+                  rid: str, left, right) -> None:
+    """A factored layout's grid (the run's maze.json ``layout``): the trust map as each cell's mean over
+    its states visited by then (hatched: none of them yet), the episode's trajectory at its cells."""
+    segments = None if layout.east is None else wall_segments(layout.east, layout.south)
+    cell = max(6, min(40, 340 // max(layout.shape)))
+    walls = layout.wall_cells()
+    right.caption(f"{layout.n_states} states drawn on a {layout.describe()}: a cell shows the mean over its "
+                  "states visited so far; the chart below has every state.")
+    if tmap is not None:
+        seen = (np.zeros(layout.n_states, bool) if first is None
+                else ((first >= 0) & (first <= episode)).ravel()[:layout.n_states])
+        values = layout.to_cells(np.asarray(tmap, np.float64).ravel(), seen if seen.any() else None)
+        ui.maze_chart(figures.trust_map_chart(
+            walls, values=np.where(walls, np.nan, values), show_path=False, segments=segments, cell=cell,
+            visited=layout.cell_mask(seen), title=f"trust in {name} after episode {episode} (hatched: never visited)"),
+            key=f"trust_layout_{rid}_{t}", where=right)
+    if len(states):
+        rows, cols = np.divmod(layout.cell[states], layout.cols)
+        ui.maze_chart(figures.trust_map_chart(
+            walls, show_path=False, segments=segments, cell=cell, trajectory=list(zip(rows, cols)),
+            trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
+            title=f"trust along the trajectory of episode {episode} ({len(states)} steps)"),
+            key=f"trust_layout_traj_{rid}_{t}", where=left)

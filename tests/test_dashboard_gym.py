@@ -1,6 +1,7 @@
 """The dashboard on a store of Gymnasium env runs (FrozenLake 8x8, CliffWalking 4x12, Taxi without a
-grid): Runs, Compare, Teachers and Trust open without an error; Trust draws the grid where the env
-has one and a per-state chart where it has none."""
+grid), recorded with the default sinks: Runs, Compare, Teachers, Trust, Query and Replay open without
+an error; Trust draws the grid where the env has one, Taxi on its layout's 5x5 taxi cells and as a
+per-state chart; Replay offers each run's recording."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ def gym_store(tmp_path_factory) -> tuple[Path, dict[str, str]]:
     ids = {}
     for name, (preset, env_id, kwargs, sets) in RUNS.items():
         cfg = for_env(load_config(preset, sets=[f'env.id="gym:{env_id}"', *sets], sparsity=0.6), kwargs=kwargs)
-        ids[name] = run(cfg, tirl_logging.make_run_sink(root, rerun=False)).run_id
+        ids[name] = run(cfg, tirl_logging.make_run_sink(root)).run_id
     return root, ids
 
 
@@ -44,7 +45,7 @@ def _charts(at: AppTest) -> list[dict]:
     return [json.loads(c.proto.spec) for c in at.get("vega_lite_chart")]
 
 
-@pytest.mark.parametrize("view", ["runs", "compare", "teachers", "trust"])
+@pytest.mark.parametrize("view", ["runs", "compare", "teachers", "trust", "query", "replay"])
 @pytest.mark.parametrize("name", sorted(RUNS))
 def test_every_view_opens_on_a_gym_run(gym_store, monkeypatch, view, name):
     root, ids = gym_store
@@ -74,7 +75,18 @@ def test_trust_draws_taxi_as_a_value_per_state(gym_store, monkeypatch):
     root, ids = gym_store
     at = _open(root, "trust", ids["taxi"], monkeypatch)
     specs = _charts(at)
-    assert len(specs) == 2        # exp4: two teachers side by side
-    for spec in specs:
+    per_state = [s for s in specs if s["layer"][0]["encoding"].get("x", {}).get("field") == "state"]
+    assert len(per_state) == 2        # exp4: two teachers, a value per state each
+    for spec in per_state:
         encodings = [layer["encoding"] for layer in spec["layer"]]
         assert encodings[0]["x"]["field"] == "state" and encodings[0]["y"]["field"] == "value"
+    grids = [s for s in specs if s not in per_state]
+    assert grids and all(s["width"] == s["height"] for s in grids), "the 5x5 taxi grid of the layout"
+    assert "500 states drawn on a 5x5 grid x passenger (5) x destination (4)" in " ".join(c.value for c in at.caption)
+
+
+def test_replay_offers_the_recording_of_a_gym_run(gym_store, monkeypatch):
+    root, ids = gym_store
+    at = _open(root, "replay", ids["frozen"], monkeypatch)
+    assert not [w.value for w in at.warning if "has no recording" in w.value]
+    assert any("recording.rrd" in c.value for c in at.code), [c.value for c in at.code]

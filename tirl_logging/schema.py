@@ -483,13 +483,24 @@ MAZE_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("env", "dict", "a gym:<ID> env (docs/gymnasium.md): id, kwargs, reward_scale, n_states, n_actions, action_names, "
                     "grid (null without one), cells (S start, G goal, H hole, X never entered), optimal_actions "
                     "(per state), stochastic, success_steps, cut_steps; absent for the maze"),
+    ("layout", "dict", "how the states are drawn (tirl_core.spec.state_layout, every env; absent in stores written "
+                       "before layouts: the grid above, one state per cell): kind (grid, factored, strip), rows, "
+                       "cols, describe, kinds (rows of letters: . free, # wall, H hole, C cliff, ~ lava, o object, "
+                       "space none), start, goals, cell (the drawing cell of each state; null when state s is cell s), "
+                       "n_states, dims [{name, values}] and coords (each state's value of each; Taxi: passenger, "
+                       "destination; Minigrid: direction, layer), marks [{cell, label}], edge_walls (thin walls, "
+                       "as above), aggregate (the rule a cell several states share is drawn by)"),
 )
 
 # Rerun entity paths (the recording sink logs exactly these; {k} = teacher index).
 RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
     ("/config", "TextDocument", "static", "the resolved config (TOML-like markdown)"),
     ("/notes", "TextDocument", "static", "what the recording holds: step-level selections, budgets, precision"),
-    ("/maze/walls", "Image (RGBA)", "static", "wall cells dark, free cells transparent"),
+    ("/maze/walls", "Image (RGBA)", "static",
+     "cells of the layout's kinds in their colour (walls, FrozenLake's holes, the cliff, lava; maze.json layout), "
+     "free cells transparent. Every map below is drawn on the run's layout: a cell several states share "
+     "(Taxi, Minigrid) shows the mean over its states visited so far"),
+    ("/maze/marks", "Points2D", "static", "letters the layout draws on cells (Taxi's R G Y B, Minigrid's K key, D door)"),
     ("/maze/wall_lines", "LineStrips2D", "static",
      "walls between cells and the outer border, as lines over the cell grid"),
     ("/maze/optimal_path", "LineStrips2D", "static", "the optimal path through cell centres"),
@@ -504,9 +515,10 @@ RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
     ("/maze/agent", "Points2D", "step",
      "agent cell per step (episodes within agent_budget); class id = who chose the action (0 actor, k+1 teacher k)"),
     ("/h/t{k}/values", "DepthImage (2n x 2n, F16)", "episode, step",
-     "H_k at the end of the episode, one maze-shaped quadrant per action: top-left up, top-right right, "
-     "bottom-left down, bottom-right left; colormap cyan-to-yellow in +-1/(1-gamma_teacher)"),
-    ("/h/t{k}/quadrants", "Boxes2D", "static", "the four quadrants, labelled with their action"),
+     "H_k at the end of the episode, one layout-shaped tile per action, ceil(sqrt(A)) tiles to a row (the maze: "
+     "top-left up, top-right right, bottom-left down, bottom-right left); colormap cyan-to-yellow in "
+     "+-1/(1-gamma_teacher)"),
+    ("/h/t{k}/quadrants", "Boxes2D", "static", "the tiles, labelled with their action"),
     ("/curves/episode_length/steps", "Scalars", "episode, step", "episode length"),
     ("/curves/episode_length/log10", "Scalars", "episode, step", "log10 of the episode length"),
     ("/curves/instructions/t{k}", "Scalars (2)", "episode, step", "instructions given, followed"),

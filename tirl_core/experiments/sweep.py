@@ -88,14 +88,14 @@ def expand_grid(presets: Iterable[str | None], sparsities: Iterable[float | None
                                                            list(itertools.product(*axes)), seeds):
         sets = tuple(fixed_sets) + tuple(combo)
         cfg = load_config(preset, config_file, list(sets), sparsity, seed)
-        if cfg.env.is_gym:   # as tirl run --env: the env's experiment folder, zones fitted, no recording
+        if cfg.env.is_gym:   # as tirl run --env: the env's experiment folder, zones fitted
             from tirl_core.env.gym_tasks import for_env
             cfg = for_env(cfg)
         rid = run_id_for(cfg)
         if rid in seen:
             continue
         seen.add(rid)
-        points.append(GridPoint(preset, sparsity, seed, sets, cfg, rid, {"rerun": False} if cfg.env.is_gym else {}))
+        points.append(GridPoint(preset, sparsity, seed, sets, cfg, rid, {}))
     if not points:
         raise ConfigError("the sweep grid expands to zero runs")
     return points
