@@ -424,6 +424,15 @@ def forget_store() -> None:
 # ----------------------------------------------------------------------------- trust player
 
 @st.cache_data(max_entries=16, show_spinner=False)
+def _square_kinds(doc: dict) -> np.ndarray | None:
+    """The layout's cell kinds when it draws one state per cell of the player's square grid (FrozenLake's
+    holes); None otherwise (the maze's walls are the document's ``walls``)."""
+    layout = doc.get("layout")
+    if layout is None or not layout.one_state_per_cell or layout.shape != tuple(doc["walls"].shape):
+        return None
+    return layout.kinds
+
+
 def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tuple[str, ...],
                    with_trajectory: bool, canvas_px: int) -> dict:
     """Everything the in-browser trust player needs for ``panels`` ((run_id, teacher) pairs), once."""
@@ -455,5 +464,6 @@ def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tup
                                  teacher_names=teacher_names(doc), swaps=swap_episodes(doc, teacher),
                                  phases=teacher_labels.phases(doc, teacher, row), series=series, trajectory=traj,
                                  zone_mask=report_metrics.zone_of(doc, teacher), lengths=lengths,
-                                 tthr=None if tthr is None else float(tthr), note=note))
+                                 tthr=None if tthr is None else float(tthr), note=note,
+                                 kinds=_square_kinds(doc)))
     return build(built, canvas_px=canvas_px)

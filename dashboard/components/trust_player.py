@@ -26,6 +26,7 @@ import numpy as np
 from dashboard.components.trust_frames import MAX_FRAMES, frame_indices, visited_cells
 from tirl_core.spec.records import (NO_TRUST_CODE, TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, UNVISITED_HATCH,
                                     trust_codes)
+from tirl_core.spec.state_layout import CELL_KINDS
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, TEACHER_COLORS, WALL_COLOR, path_outline, zone_rects
 from tirl_report.metrics import first_visits, visited_means
 from tirl_report.registry import metric
@@ -60,6 +61,8 @@ class PlayerPanel:
     lengths: tuple | None = None              # (episodes, steps of each episode)
     tthr: float | None = None                 # trust threshold: the line on the sparkline
     note: str = ""                            # a line under the title (e.g. why the trajectories are missing)
+    kinds: np.ndarray | None = None           # (n, n) uint8 cell kinds of the run's layout (spec.state_layout):
+                                              # holes, the cliff, lava drawn in their colour, like walls
 
 
 def _b64(a: np.ndarray) -> str:
@@ -87,6 +90,7 @@ def _panel_payload(p: PlayerPanel, canvas_px: int, max_frames: int) -> dict:
     outline = path_outline(p.path or [], n) if p.path else np.zeros((0, 4))
     out = {"title": p.title, "note": p.note, "n": n, "cell": max(2, canvas_px // n),
            "walls": _b64(p.walls.astype(np.uint8).ravel()),
+           "kinds": None if p.kinds is None else _b64(np.asarray(p.kinds, np.uint8).ravel()),
            "segments": segments.astype(int).ravel().tolist(), "outline": outline.astype(int).ravel().tolist(),
            "start": [int(v) for v in p.start] if p.start is not None else None,
            "goal": [int(v) for v in p.goal] if p.goal is not None else None,
@@ -129,7 +133,8 @@ def player_payload(panels: list[PlayerPanel], *, start_episode: int = 0, fps: in
     return {"start_episode": int(start_episode), "fps": int(fps), "mode": mode, "modes": MODES,
             "codes": {"max": TRUST_CODE_MAX, "none": NO_TRUST_CODE},
             "colors": {"wall": WALL_COLOR, "path": PATH_COLOR, "scheme": RDYLGN, "none": EMPTY_CELL_COLOR,
-                       "unvisited": UNVISITED_COLOR, "hatch": UNVISITED_HATCH},
+                       "unvisited": UNVISITED_COLOR, "hatch": UNVISITED_HATCH,
+                       "kinds": [None if name in ("free", "wall") else color for name, (_, color) in CELL_KINDS.items()]},
             "panels": [_panel_payload(p, canvas_px, max_frames) for p in panels]}
 
 
@@ -210,6 +215,7 @@ _TEMPLATE = r"""<!doctype html>
     for (let c = 0; c < 3; c++) lut[v * 3 + c] = stops[i][c] + (stops[i + 1][c] - stops[i][c]) * f;
   }
   const WALL = hex(P.colors.wall), NONE = hex(P.colors.none), UNVISITED = hex(P.colors.unvisited);
+  const KIND = (P.colors.kinds || []).map((c) => (c ? hex(c) : null));   // a layout's cell kinds drawn instead of a value
   document.getElementById("pathswatch").style.cssText += `border:1.5px solid ${P.colors.path}`;
   document.getElementById("offswatch").style.background = P.colors.none;
   document.getElementById("offswatch").style.border = "1px solid #ccc";
@@ -240,7 +246,9 @@ _TEMPLATE = r"""<!doctype html>
     if (Object.keys(pp.series).length) { spark = document.createElement("canvas"); spark.width = 2 * px + 10; spark.height = __SPARK_PX__; spark.className = "spark"; el.append(spark); }
     document.getElementById("panels").append(el);
     const off = document.createElement("canvas"); off.width = n; off.height = n;
-    const p = { pp, n, cell, px, walls: b64(pp.walls), views, off, octx: off.getContext("2d"), img: null, phase, spark, numbers,
+    const walls = b64(pp.walls), kinds = pp.kinds ? b64(pp.kinds) : null;
+    if (kinds) for (let i = 0; i < walls.length; i++) if (KIND[kinds[i]]) walls[i] = 1;   // no value, no hatch
+    const p = { pp, n, cell, px, walls, kinds, views, off, octx: off.getContext("2d"), img: null, phase, spark, numbers,
                 frames: b64(pp.frames), episodes: pp.episodes, traj: null, first: null };
     p.img = p.octx.createImageData(n, n);
     if (pp.trajectory) {
@@ -285,7 +293,7 @@ _TEMPLATE = r"""<!doctype html>
     const hatch = kind !== "trajectory" && p.first;
     for (let i = 0; i < nn; i++) {
       let r, g, b;
-      if (walls[i]) { [r, g, b] = WALL; }
+      if (walls[i]) { [r, g, b] = p.kinds && KIND[p.kinds[i]] ? KIND[p.kinds[i]] : WALL; }
       else if (kind === "trajectory") {
         const v = onTraj && onTraj[i] ? trajVal[i] : NO_CODE;
         if (v === NO_CODE) { [r, g, b] = NONE; } else { r = lut[v * 3]; g = lut[v * 3 + 1]; b = lut[v * 3 + 2]; }
