@@ -433,6 +433,21 @@ def _square_kinds(doc: dict) -> np.ndarray | None:
     return layout.kinds
 
 
+def kinds_caption(doc: dict) -> str | None:
+    """One line naming the layout's cell kinds drawn without a value (FrozenLake's holes, the cliff,
+    lava); None when the layout has none but walls."""
+    from tirl_core.spec.state_layout import CELL_KINDS
+    layout = doc.get("layout")
+    if layout is None:
+        return None
+    names = list(CELL_KINDS)
+    shown = [names[c] for c in np.unique(layout.kinds) if names[c] in ("hole", "cliff", "lava")]
+    if not shown:
+        return None
+    return ("Cells drawn in their kind's colour, without a value (the run's layout, maze.json `layout`): "
+            + ", ".join(f"{name} {CELL_KINDS[name][1]}" for name in shown) + ".")
+
+
 def player_payload(k: StoreKey, panels: tuple[tuple[str, int], ...], titles: tuple[str, ...],
                    with_trajectory: bool, canvas_px: int) -> dict:
     """Everything the in-browser trust player needs for ``panels`` ((run_id, teacher) pairs), once."""

@@ -77,6 +77,7 @@ def test_trust_animates_frozen_lake_with_its_holes_drawn(frozen_store, page):
     painted = frame.evaluate(COLOR_COUNT_JS, [MAP, list(rgb(CELL_KINDS["hole"][1])), 2])
     # every hole cell is filled in the hole colour (less the grid's lines at most)
     assert holes == 10 and painted >= holes * cell * cell * 0.6, (painted, holes, cell)
+    assert f"hole {CELL_KINDS['hole'][1]}" in page.inner_text("body"), "the page names what the dark cells are"
     before = frame.evaluate("window.tirlPlayer.framesDrawn")
     frame.click("#play")
     page.wait_for_timeout(1500)

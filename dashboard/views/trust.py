@@ -172,6 +172,8 @@ if payload is not None:
                "hatched (they still hold the initial trust). The sparkline's means are over visited cells. "
                "Solid outline: the panel teacher's zone; dashed: another teacher's; magenta outline: the optimal path.")
 
+for note in {data.kinds_caption(docs[r]) for r, _ in panels} - {None}:   # the player draws them (holes)
+    st.caption(note)
 end_captions()
 url.publish(published, defaults={"layout": "two teachers" if "two teachers" in layouts else "one teacher",
                                  "teacher": 0, "episode": opening, "view": "both"})
