@@ -133,3 +133,33 @@ def test_a_malformed_layout_is_refused_with_its_place():
     with pytest.raises(ValueError, match="maze.json: layout: not a state layout"):
         from_document({"kind": "grid", "rows": 2, "cols": 2, "kinds": ["..", "."], "n_states": 4},
                       "maze.json: layout")
+
+
+def _edited_store(root: Path, rid: str, tmp_path: Path, edit) -> tirl_logging.Store:
+    """A copy of the store with run ``rid``'s maze.json edited by ``edit(doc)``."""
+    import json
+    import shutil
+    copy = tmp_path / "runs"
+    shutil.copytree(root, copy)
+    path = next(copy.glob(f"*/{rid}/maze.json"))
+    doc = json.loads(path.read_text())
+    edit(doc)
+    path.write_text(json.dumps(doc))
+    return tirl_logging.open_store(copy)
+
+
+def test_a_store_written_before_layouts_reads_its_grid_as_the_layout(gym_recordings, tmp_path):
+    root, ids, _ = gym_recordings
+    store = _edited_store(root, ids["frozen"], tmp_path, lambda doc: doc.pop("layout"))
+    layout = store.maze(ids["frozen"])["layout"]
+    assert layout.kind == "grid" and layout.shape == (8, 8) and layout.one_state_per_cell
+
+
+def test_a_layout_that_does_not_fit_the_runs_grid_makes_the_run_corrupt(gym_recordings, tmp_path):
+    root, ids, _ = gym_recordings
+
+    def shrink(doc):
+        doc["layout"].update(n_states=3, cell=[0, 1, 2])
+    store = _edited_store(root, ids["frozen"], tmp_path, shrink)
+    with pytest.raises(tirl_logging.StoreError, match="layout: 3 states"):
+        store.maze(ids["frozen"])
