@@ -40,26 +40,45 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
                 trajectory=(states, steps[f"trust_t{t}"].cast(pl.Float64).to_numpy() if len(states) else states)),
                 key=f"trust_states_{rid}_{t}", where=st)
             continue
+        walls = _drawn_dark(doc)
         if tmap is not None:
             visited = None if first is None else ((first >= 0) & (first <= episode)).reshape(n_rows, n_cols)
             ui.maze_chart(figures.trust_map_chart(
-                doc["walls"], values=np.where(doc["walls"], np.nan, tmap), path=doc["optimal_path"], zones=zones,
+                walls, values=np.where(walls, np.nan, tmap), path=doc["optimal_path"], zones=zones,
                 title=f"trust in {name} after episode {episode} (hatched: never visited)", visited=visited,
                 segments=doc["wall_segments"], teacher_names=data.teacher_names(doc), cell=cell),
                 key=f"trust_map_{rid}_{t}", where=right)
         if steps is not None and steps.height:
             states = steps["state"].to_numpy()
             ui.maze_chart(figures.trust_map_chart(
-                doc["walls"], path=doc["optimal_path"], zones=zones, trajectory=list(zip(*np.divmod(states, n_cols))),
+                walls, path=doc["optimal_path"], zones=zones, trajectory=list(zip(*np.divmod(states, n_cols))),
                 trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
                 title=f"trust along the trajectory of episode {episode} ({steps.height} steps)",
                 segments=doc["wall_segments"], teacher_names=data.teacher_names(doc), cell=cell),
                 key=f"trust_traj_{rid}_{t}", where=left)
         elif steps is not None:
             left.info(f"No steps stored for episode {episode}.")
+        if walls is not doc["walls"]:
+            st.caption("Dark cells: walls and the layout's " + ", ".join(_dark_kinds(doc)) + " (no value drawn).")
         label = teacher_labels.label_at(teacher_labels.phases(doc, t, data.run_row(k, rid)), episode)
         if label:
             st.caption(f"teacher at episode {episode}: {label}")
+
+
+def _dark_kinds(doc: dict) -> list[str]:
+    from tirl_core.spec.state_layout import CELL_KINDS
+    names = list(CELL_KINDS)
+    return [names[c] for c in np.unique(doc["layout"].kinds) if names[c] in ("hole", "cliff", "lava")]
+
+
+def _drawn_dark(doc: dict) -> np.ndarray:
+    """The cells drawn dark, without a value: the document's walls, and on a one-state-per-cell layout
+    of the same grid its holes, cliff or lava (CliffWalking's cliff)."""
+    layout = doc.get("layout")
+    if layout is None or not layout.one_state_per_cell or layout.shape != tuple(doc["walls"].shape) \
+            or not _dark_kinds(doc):
+        return doc["walls"]
+    return doc["walls"] | layout.wall_cells()
 
 
 def layout_panels(doc: dict, layout, tmap, first, episode: int, states: np.ndarray, steps, t: int, name: str,

@@ -67,6 +67,7 @@ def test_trust_draws_cliff_walking_on_its_4x12_grid(gym_store, monkeypatch):
     root, ids = gym_store
     at = _open(root, "trust", ids["cliff"], monkeypatch)
     assert not at.get("iframe") and "No animation" in " ".join(c.value for c in at.caption)
+    assert "Dark cells: walls and the layout's cliff" in " ".join(c.value for c in at.caption)
     specs = _charts(at)
     assert specs and all(s["width"] == 3 * s["height"] for s in specs)     # 12 columns, 4 rows
 
