@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit
 
 from tirl_core.spec import follow_rule
-from tirl_core.spec.config import RunConfig
+from tirl_core.spec.config import ADVICE_MODELS, RunConfig
 from tirl_core.spec.records import ACTOR, STEP_COLUMNS, TEACHER_COLUMNS
 # The random stream and the teachers' signals live in their own modules, compiled into run_chunk.
 from . import splitmix, teacher_signals
@@ -31,22 +31,29 @@ TRUST_AT_S, TRUST_AT_SPREV = 0, 1
 SAMPLE_WITH, SAMPLE_WITHOUT = 0, 1
 APPLY_SEQUENTIAL, APPLY_BATCH = 0, 1
 TRUST_MODEL, TRUST_OFF, TRUST_ORACLE = 0, 1, 2
+# agent.advice: how the teachers' signals are used (the rules below, "advice models"; docs/advice-models.md).
+ADVICE_TIRL, ADVICE_ADVISE, ADVICE_ADVISE_ONLINE, ADVICE_BAYES, ADVICE_BAYES_THRESHOLD, ADVICE_COACH = range(6)
+ADVICE_CODES = dict(zip(ADVICE_MODELS, range(len(ADVICE_MODELS))))
+if ADVICE_CODES["coach"] != ADVICE_COACH or ADVICE_CODES["tirl"] != ADVICE_TIRL:
+    raise AssertionError("kernel ADVICE_* codes and config.ADVICE_MODELS disagree")
 EXT_SIMULATED = -2  # Context.ext_instr[k]: no caller instruction for teacher k (session.Session), the draw stands
 
 # The kernel's parameter vectors, slot by slot with the config field each holds: ``hp`` (float64) and
 # ``opts`` (int64; a reading's choice as its code above). The one definition of their layout:
 # runner.Engine fills them by these field names, tests/reference.py reads them by name (by_name);
 # _check_layout holds every slot to one field of the config, when this module is built.
-HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR = range(10)
+(HP_GAMMA, HP_TAU, HP_A_ACTOR, HP_A_CRITIC, HP_A_TEACHER, HP_G_TEACHER, HP_IFR, HP_TTHR, HP_DA_THR, HP_DT_THR,
+ HP_ADVICE_C) = range(11)
 HP_LAYOUT = {HP_GAMMA: "agent.gamma", HP_TAU: "agent.tau", HP_A_ACTOR: "agent.alpha_actor",
              HP_A_CRITIC: "agent.alpha_critic", HP_A_TEACHER: "agent.alpha_teacher",
              HP_G_TEACHER: "agent.gamma_teacher", HP_IFR: "agent.ifr", HP_TTHR: "agent.trust_threshold",
-             HP_DA_THR: "agent.delta_agent_threshold", HP_DT_THR: "agent.delta_teacher_threshold"}
-OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST = range(9)
+             HP_DA_THR: "agent.delta_agent_threshold", HP_DT_THR: "agent.delta_teacher_threshold",
+             HP_ADVICE_C: "agent.advice_c"}
+OPT_BATCH, OPT_BUFFER, OPT_GATE, OPT_NOFB, OPT_TRUST_STATE, OPT_WRONG, OPT_SAMPLING, OPT_APPLY, OPT_TRUST, OPT_ADVICE = range(10)
 OPT_LAYOUT = {OPT_BATCH: "agent.batch_size", OPT_BUFFER: "agent.buffer_size", OPT_GATE: "reading.td_gate",
               OPT_NOFB: "reading.no_feedback", OPT_TRUST_STATE: "reading.trust_state",
               OPT_WRONG: "reading.wrong_instruction", OPT_SAMPLING: "reading.replay_sampling",
-              OPT_APPLY: "reading.replay_apply", OPT_TRUST: "reading.trust"}
+              OPT_APPLY: "reading.replay_apply", OPT_TRUST: "reading.trust", OPT_ADVICE: "agent.advice"}
 
 
 def _check_layout(layout: dict, vector: str) -> None:
@@ -84,7 +91,9 @@ Env = namedtuple("Env", ["nxt", "p_cum", "n_out", "rew", "term", "opt", "env_i",
 # tables, and the (state, action) history of the episode that delayed feedback judges.
 TeacherArrays = namedtuple("TeacherArrays", ["zone", "wrong", "p_instr", "p_fb", "behaviour", "p_wrong_i",
                                              "p_wrong_f", "correct", "err_mode", "instr_probs", "fb_pos", "lag_sa"])
-Learned = namedtuple("Learned", ["prefs", "pi", "v", "h", "h_dist", "trust"])
+# labels, beta, agree: the advice models' own tables (advise's label counts, bayes' Beta(alpha, beta) per
+# teacher and state, the pooled agreement counts behind advise_online's C); TIRL never reads them.
+Learned = namedtuple("Learned", ["prefs", "pi", "v", "h", "h_dist", "trust", "labels", "beta", "agree"])
 Replay = namedtuple("Replay", ["rb_i", "rb_r", "rb_f", "rb_fg"])
 Context = namedtuple("Context", ["ctx", "ctx_f", "ctx_fg", "ep_f", "counters", "rng", "ext_instr"])
 ARRAY_GROUPS = (Env, TeacherArrays, Learned, Replay, Context)
@@ -214,6 +223,186 @@ def mtis_probabilities(instructed, trust, threshold, trust_off, out):
     return n_valid
 
 
+# ----------------------------------------------------------------------------- advice models (agent.advice)
+#
+# TIRL's rule is the one above (H by SAFSA, trust_value, gate_passes, trusted). The others are below,
+# one function per update; run_chunk branches on opts[OPT_ADVICE]. What each keeps in the trust map
+# (trust[k, s], the trust_t* columns): initial_trust's docstring.
+
+ADVISE_C_MAX = 1.0 - 1e-12   # C = 1 is the limit C -> 1: a finite log-odds (27.6) that no label count overflows
+
+
+def initial_trust(advice: int, n_actions: int) -> float:
+    """The trust map's value before any signal, per advice model. What the map holds:
+
+    - tirl: T(s) = exp(-Bhattacharyya distance) of softmax H(s, .) and pi(s, .) (Section III-E); 1 at first.
+    - advise, advise_online: max_a P_k(a | s), the probability the teacher's policy (``advise_policy``)
+      gives the action its labels favour at s: how sure the labels make Advise; 1/|A| at first.
+    - bayes, bayes_threshold: the posterior mean alpha / (alpha + beta) of the Beta reliability
+      (``beta_update``); 1/2 at first (Beta(1, 1)).
+    - coach: NaN, it holds no trust (records.NO_TRUST_CODE when stored as codes).
+    """
+    if advice == ADVICE_TIRL:
+        return 1.0
+    if advice in (ADVICE_ADVISE, ADVICE_ADVISE_ONLINE):
+        return 1.0 / n_actions
+    if advice in (ADVICE_BAYES, ADVICE_BAYES_THRESHOLD):
+        return 0.5
+    return np.nan
+
+
+@njit(cache=True)
+def advise_log_odds(c):
+    """log(C / (1 - C)): the weight of one net label in Advise's teacher policy (C clipped below 1)."""
+    c = min(c, ADVISE_C_MAX)
+    return np.log(c) - np.log(1.0 - c)
+
+
+@njit(cache=True)
+def advise_policy(labels, k, s, log_odds, out):
+    """Advise / policy shaping (Griffith, Subramanian, Scholz, Isbell, Thomaz, NeurIPS 2013), the teacher's
+    policy at s from its labels:
+
+        P_k(a | s) = C^D(s,a) (1 - C)^-D(s,a) / sum_b C^D(s,b) (1 - C)^-D(s,b)
+                   = softmax_a( D(s, a) log(C / (1 - C)) )
+
+    D(s, a) = labels[k, s, a]: positive minus negative labels teacher k gave (s, a) (a feedback +1 / -1
+    on (s, a); an instruction a* at s counts as a positive label on (s, a*)). Writes ``out`` (|A|) and
+    returns max_a P_k(a | s), what the trust map keeps for Advise.
+    """
+    n = labels.shape[2]
+    m = labels[k, s, 0] * log_odds
+    for a in range(1, n):
+        m = max(m, labels[k, s, a] * log_odds)
+    total = 0.0
+    for a in range(n):
+        out[a] = np.exp(labels[k, s, a] * log_odds - m)
+        total += out[a]
+    best = 0.0
+    for a in range(n):
+        out[a] /= total
+        best = max(best, out[a])
+    return best
+
+
+@njit(cache=True)
+def advise_combine(pi, labels, s, log_odds, out):
+    """Advise's action distribution at s: the agent's policy times every teacher's (``advise_policy``),
+    normalised, pi_c(a) proportional to pi(a | s) prod_k P_k(a | s) (Griffith et al. 2013, Section 4).
+
+    In logs, log pi(a | s) + sum_k D_k(s, a) log(C_k / (1 - C_k)); each teacher's normaliser cancels.
+    ``log_odds``: per teacher. Writes ``out`` (|A|).
+    """
+    n = pi.shape[1]
+    m = -np.inf
+    for a in range(n):
+        w = np.log(pi[s, a])
+        for k in range(labels.shape[0]):
+            w += labels[k, s, a] * log_odds[k]
+        out[a] = w
+        m = max(m, w)
+    total = 0.0
+    for a in range(n):
+        out[a] = np.exp(out[a] - m)
+        total += out[a]
+    for a in range(n):
+        out[a] /= total
+
+
+@njit(cache=True)
+def td_evidence(prefs, s, a):
+    """The agent's own TD evidence that a is better than the other actions at s: its actor preference
+    relative to the state's mean, e(s, a) = p(s, a) - mean_b p(s, b). The actor's preferences are the
+    sums of alpha_actor delta over the replayed transitions from (s, a) (Algorithm 2), so e > 0 says the
+    TD errors after a were above those after the others. 0 where the agent has no evidence (s unvisited)."""
+    n = prefs.shape[1]
+    mean = 0.0
+    for b in range(n):
+        mean += prefs[s, b]
+    return prefs[s, a] - mean / n
+
+
+@njit(cache=True)
+def agreement(label, evidence):
+    """Whether a label (+1: the teacher says a is good at s; -1: bad) agrees with the agent's evidence
+    e(s, a) (``td_evidence``): +1 agrees (same sign), -1 disagrees, 0 no evidence (e = 0)."""
+    if evidence == 0.0:
+        return 0
+    return 1 if (label > 0) == (evidence > 0.0) else -1
+
+
+@njit(cache=True)
+def beta_update(beta, k, s, agrees):
+    """The Bayesian per-state reliability of teacher k (Beta-Bernoulli, in the spirit of CLUE's Beta
+    trust, Scherf et al. 2022): Beta(alpha, beta)(s), prior Beta(1, 1), one count per signal judged by
+    ``agreement``:
+
+        agrees = +1: alpha(s) += 1;   agrees = -1: beta(s) += 1;   agrees = 0: unchanged
+
+    Returns the posterior mean alpha / (alpha + beta), what the trust map keeps."""
+    if agrees > 0:
+        beta[k, s, 0] += 1.0
+    elif agrees < 0:
+        beta[k, s, 1] += 1.0
+    return beta[k, s, 0] / (beta[k, s, 0] + beta[k, s, 1])
+
+
+@njit(cache=True)
+def estimated_c(agree, k):
+    """advise_online's consistency of teacher k: the posterior mean of a Beta(1, 1) over all its judged
+    labels, C = (agreeing + 1) / (agreeing + disagreeing + 2) (``agreement``, pooled over states)."""
+    return (agree[k, 0] + 1.0) / (agree[k, 0] + agree[k, 1] + 2.0)
+
+
+@njit(cache=True)
+def coach_update(prefs, pi, s, a, f, alpha, tau):
+    """COACH (MacGlashan, Ho, Loftin, Peng, Wang, Roberts, Taylor, Littman, ICML 2017): the human's
+    feedback is the advantage in the actor's update. The actor's update here is Algorithm 2's,
+    p(s, a) += alpha_actor delta; COACH's replaces delta by the feedback f (+1 / -1) on (s, a):
+
+        p(s, a) += alpha_actor f,   pi(s, .) = softmax(p(s, .) / tau)
+
+    applied when the feedback arrives (no eligibility trace: the paper's lambda = 0). No trust model;
+    the critic and the TD actor update go on as without a teacher, so f = 0 everywhere is the plain
+    actor-critic."""
+    prefs[s, a] += alpha * f
+    softmax_at(prefs, s, tau, pi)
+
+
+@njit(cache=True)
+def teacher_c(advice, agree, k, advice_c):
+    """Advise's C for teacher k: agent.advice_c (advise), or estimated online (advise_online)."""
+    return estimated_c(agree, k) if advice == ADVICE_ADVISE_ONLINE else advice_c
+
+
+@njit(cache=True)
+def absorb_label(advice, prefs, labels, beta, agree, trust, k, s, a, label, advice_c, row):
+    """Teacher k's label (+1 / -1) on (s, a) into the tables of an advise or bayes model, its trust map
+    at s rewritten; returns the trust-map writes (0 or 1). tirl and coach keep no labels: 0.
+
+    advise: D(s, a) += label. advise_online: the label is first judged (``agreement`` with
+    ``td_evidence``, before this step's updates) into the pooled counts behind ``estimated_c``.
+    bayes: judged into Beta(alpha, beta)(s) (``beta_update``); a label without evidence changes nothing.
+    """
+    if advice == ADVICE_ADVISE or advice == ADVICE_ADVISE_ONLINE:
+        if advice == ADVICE_ADVISE_ONLINE:
+            judged = agreement(label, td_evidence(prefs, s, a))
+            if judged > 0:
+                agree[k, 0] += 1.0
+            elif judged < 0:
+                agree[k, 1] += 1.0
+        labels[k, s, a] += label
+        trust[k, s] = advise_policy(labels, k, s, advise_log_odds(teacher_c(advice, agree, k, advice_c)), row)
+        return 1
+    if advice == ADVICE_BAYES or advice == ADVICE_BAYES_THRESHOLD:
+        judged = agreement(label, td_evidence(prefs, s, a))
+        if judged == 0:
+            return 0
+        trust[k, s] = beta_update(beta, k, s, judged)
+        return 1
+    return 0
+
+
 # ----------------------------------------------------------------------------- the step loop
 
 @njit(cache=True, nogil=True)  # only arrays inside: the sinks' writer threads run beside it
@@ -229,6 +418,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     env_i, hp, opts = env.env_i, env.hp, env.opts
     zone, behaviour, correct = teachers.zone, teachers.behaviour, teachers.correct
     prefs, pi, v, h, h_dist, trust = learned.prefs, learned.pi, learned.v, learned.h, learned.h_dist, learned.trust
+    labels, beta, agree = learned.labels, learned.beta, learned.agree
     rb_i, rb_r, rb_f, rb_fg = replay.rb_i, replay.rb_r, replay.rb_f, replay.rb_fg
     ctx, ctx_f, ctx_fg, ep_f, counters, rng, ext_instr = (context.ctx, context.ctx_f, context.ctx_fg, context.ep_f,
                                                           context.counters, context.rng, context.ext_instr)
@@ -244,6 +434,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     batch, buf_size = opts[OPT_BATCH], opts[OPT_BUFFER]
     gate, nofb, trust_state, wrong_mode = opts[OPT_GATE], opts[OPT_NOFB], opts[OPT_TRUST_STATE], opts[OPT_WRONG]
     sampling, apply_mode, trust_mode = opts[OPT_SAMPLING], opts[OPT_APPLY], opts[OPT_TRUST]
+    advice, advice_c = opts[OPT_ADVICE], hp[HP_ADVICE_C]
     start, cut = env_i[ENV_START], env_i[ENV_CUT]
 
     instr = np.empty(n_teachers, dtype=np.int64)
@@ -254,6 +445,10 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     d_agent = np.empty(batch, dtype=np.float64)
     d_teacher = np.empty(batch, dtype=np.float64)
     usable = np.empty(batch, dtype=np.bool_)
+    row = np.empty(pi.shape[1], dtype=np.float64)          # advise: a policy row
+    log_odds = np.empty(n_teachers, dtype=np.float64)      # advise: log(C / (1 - C)) per teacher
+    valid = np.zeros(n_teachers, dtype=np.bool_)           # bayes: instructions its coins let through
+    absorbed = np.zeros(n_teachers, dtype=np.int64)        # advise, bayes: trust-map writes of this step
 
     written = 0
     while written < max_steps:
@@ -264,26 +459,59 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             instructed[k] = instr[k] >= 0
             if ext_instr[k] != EXT_SIMULATED:  # a caller's word replaces the draw (the draws stay in order)
                 instr[k], instructed[k] = ext_instr[k], ext_instr[k] >= 0
+            if advice != ADVICE_TIRL:   # an instruction a* is a positive label on (s, a*), before the choice
+                absorbed[k] = 0
+                if instructed[k]:
+                    absorbed[k] += absorb_label(advice, prefs, labels, beta, agree, trust, k, s, instr[k], 1,
+                                                advice_c, row)
             if trust_mode == TRUST_MODEL:
                 trust_now[k] = trust[k, s]
             elif trust_mode == TRUST_ORACLE:  # the teacher's true correctness at s
                 trust_now[k] = correct[k, s] if behaviour[k] == BEH_ERRONEOUS else 1.0
             else:
                 trust_now[k] = 1.0
-        # ---- action selection (Algorithms 5 and 6)
+        # ---- action selection (Algorithms 5 and 6; the advice models' own rules)
         chosen = ACTOR
-        if n_teachers == 1:
-            if instructed[0] and (trust_mode == TRUST_OFF or trusted(trust_now[0], tthr)):
-                chosen = 0
-        elif n_teachers > 1:
-            if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:
-                chosen = sample_index(sel_probs, rng_uniform(rng))
-        x = rng_uniform(rng)
-        if chosen != ACTOR and x <= ifr:
-            a = instr[chosen]
-        else:
-            chosen = ACTOR
+        if advice == ADVICE_TIRL or advice == ADVICE_BAYES_THRESHOLD:   # T(s) >= Tthr, then the ifr coin
+            if n_teachers == 1:
+                if instructed[0] and (trust_mode == TRUST_OFF or trusted(trust_now[0], tthr)):
+                    chosen = 0
+            elif n_teachers > 1:
+                if mtis_probabilities(instructed, trust_now, tthr, trust_mode == TRUST_OFF, sel_probs) > 0:
+                    chosen = sample_index(sel_probs, rng_uniform(rng))
+            x = rng_uniform(rng)
+            if chosen != ACTOR and x <= ifr:
+                a = instr[chosen]
+            else:
+                chosen = ACTOR
+                a = sample_index(pi[s], rng_uniform(rng))
+        elif advice == ADVICE_BAYES:   # an instruction followed with probability its posterior mean
+            for k in range(n_teachers):
+                valid[k] = False
+                if instructed[k]:
+                    valid[k] = rng_uniform(rng) < trust_now[k]
+            if n_teachers == 1:
+                if valid[0]:
+                    chosen = 0
+            elif n_teachers > 1:   # several let through: Algorithm 5's softmax of trust among them
+                if mtis_probabilities(valid, trust_now, tthr, True, sel_probs) > 0:
+                    chosen = sample_index(sel_probs, rng_uniform(rng))
+            if chosen != ACTOR:
+                a = instr[chosen]
+            else:
+                a = sample_index(pi[s], rng_uniform(rng))
+        elif advice == ADVICE_COACH:   # instructions unused; the plain actor's draws in its order
+            x = rng_uniform(rng)
             a = sample_index(pi[s], rng_uniform(rng))
+        else:   # advise, advise_online: a draw from pi times the teachers' policies
+            for k in range(n_teachers):
+                log_odds[k] = advise_log_odds(teacher_c(advice, agree, k, advice_c))
+            advise_combine(pi, labels, s, log_odds, row)
+            a = sample_index(row, rng_uniform(rng))
+            for k in range(n_teachers):   # the action an instruction named counts as followed
+                if instructed[k] and instr[k] == a:
+                    chosen = k
+                    break
         # ---- environment
         m, u = 0, (rng_uniform(rng) if n_out[s, a] > 1 else 0.0)  # a draw only where there are several outcomes
         while m < n_out[s, a] - 1 and u >= p_cum[s, a, m]:
@@ -306,11 +534,15 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             f = teacher_feedback(teachers, opt, k, s, a, ctx[CTX_STEP], rng)
             if f != 0:
                 counters[k, CNT_FB_POS if f > 0 else CNT_FB_NEG] += 1
+                if advice == ADVICE_COACH:
+                    coach_update(prefs, pi, s, a, f, a_actor, tau)
+                elif advice != ADVICE_TIRL:
+                    absorbed[k] += absorb_label(advice, prefs, labels, beta, agree, trust, k, s, a, f, advice_c, row)
             o_instr[k, written] = instr[k]
             o_fb[k, written] = f
             o_trust[k, written] = trust_now[k]
             o_in_zone[k, written] = zone[k, s]
-            if ctx[CTX_HAS_PREV] == 1 and (ctx_fg[k] or nofb == NOFB_ZERO):
+            if advice == ADVICE_TIRL and ctx[CTX_HAS_PREV] == 1 and (ctx_fg[k] or nofb == NOFB_ZERO):
                 o_td_teacher[k, written] = safsa_td(ctx_f[k], h[k, s, a], h[k, ctx[CTX_SPREV], ctx[CTX_APREV]], g_teacher)
             else:
                 o_td_teacher[k, written] = np.nan
@@ -383,8 +615,8 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                 sj = rb_i[idx[j], RB_S]
                 softmax_at(prefs, sj, tau, pi)
 
-        # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust
-        for k in range(n_teachers):
+        # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust (TIRL only)
+        for k in range(n_teachers if advice == ADVICE_TIRL else 0):
             for j in range(n_batch):
                 b = idx[j]
                 usable[j] = rb_i[b, RB_HAS_PREV] == 1 and (rb_fg[k, b] or nofb == NOFB_ZERO)
@@ -415,6 +647,9 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                     fired += 1
             o_trust_upd[k, written] = fired
             counters[k, CNT_TRUST_UPD] += fired
+        for k in range(0 if advice == ADVICE_TIRL else n_teachers):   # the advice models wrote at step time
+            o_trust_upd[k, written] = absorbed[k]
+            counters[k, CNT_TRUST_UPD] += absorbed[k]
 
         written += 1
         ctx[CTX_GLOBAL] += 1

@@ -17,7 +17,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import kernel as K
-from tirl_core.spec.config import HUMAN, EnvConfig, RunConfig, TrainConfig, to_dict
+from tirl_core.spec.config import HUMAN, AgentConfig, EnvConfig, RunConfig, TrainConfig, to_dict
 from tirl_core.spec.text import ConfigError
 from tirl_core.env.gym_tasks import tabular_env
 from tirl_core.env.maze_generators import build_maze
@@ -38,6 +38,7 @@ CHOICES = {
     "replay_sampling": {"with_replacement": K.SAMPLE_WITH, "without_replacement": K.SAMPLE_WITHOUT},
     "replay_apply": {"sequential": K.APPLY_SEQUENTIAL, "batch": K.APPLY_BATCH},
     "trust": {"model": K.TRUST_MODEL, "off": K.TRUST_OFF, "oracle": K.TRUST_ORACLE},
+    "advice": K.ADVICE_CODES,
 }
 # A teacher's error model's modes (error_models.INSTRUCTION_MODES / FEEDBACK_MODES) as kernel codes.
 ERROR_MODE_CODES = {
@@ -46,6 +47,9 @@ ERROR_MODE_CODES = {
     "feedback": {"flip": FB_FLIP, "sigmoid": FB_SIGMOID, "favour": FB_FAVOUR, "delay": FB_DELAY},
 }
 RESULT_CONFIG_EXCLUDE = (("train", "chunk_steps"),)  # fields that never change results
+# Fields added after runs were stored: left out of the fingerprint at their defaults, so a run that does
+# not set them keeps the run id it had before they existed (its results are bitwise the same).
+LATER_AGENT_FIELDS = ("advice", "advice_c")
 
 
 # ----------------------------------------------------------------------------- run identity
@@ -58,6 +62,10 @@ def config_fingerprint(cfg: RunConfig) -> str:
     data = to_dict(cfg)
     for section, key in RESULT_CONFIG_EXCLUDE:
         data[section].pop(key, None)
+    defaults = to_dict(AgentConfig())
+    for key in LATER_AGENT_FIELDS:
+        if data["agent"].get(key) == defaults[key]:
+            del data["agent"][key]
     if data["env"] == to_dict(EnvConfig()):
         del data["env"]  # the maze: run ids from before env.id existed stay the same
     if cfg.maze.generator == "file" and not cfg.env.is_gym:
@@ -207,12 +215,12 @@ def check_buffers(buffers: tuple) -> None:
 
 def parameter_vector(cfg: RunConfig, layout: dict, dtype: type) -> np.ndarray:
     """The kernel's ``hp`` or ``opts`` (``layout``: kernel.HP_LAYOUT / OPT_LAYOUT): each slot the value of
-    the config field it names, a reading's choice as its kernel code (CHOICES)."""
+    the config field it names, a choice (a reading's, agent.advice) as its kernel code (CHOICES)."""
     values = []
     for slot in range(len(layout)):
         section, _, name = layout[slot].partition(".")
         value = getattr(getattr(cfg, section), name)
-        values.append(CHOICES[name][value] if section == "reading" else value)
+        values.append(CHOICES[name][value] if isinstance(value, str) else value)
     return np.array(values, dtype=dtype)
 
 
@@ -258,7 +266,9 @@ class Engine:
             lag_sa=np.zeros((lag, 2), dtype=np.int64),
             prefs=np.zeros((n_s, n_a)), pi=np.full((n_s, n_a), 1.0 / n_a),
             v=np.zeros(n_s), h=np.zeros((n_k, n_s, n_a)),
-            h_dist=np.full((n_k, n_s, n_a), 1.0 / n_a), trust=np.ones((n_k, n_s)),
+            h_dist=np.full((n_k, n_s, n_a), 1.0 / n_a),
+            trust=np.full((n_k, n_s), K.initial_trust(K.ADVICE_CODES[a.advice], n_a)),
+            labels=np.zeros((n_k, n_s, n_a)), beta=np.ones((n_k, n_s, 2)), agree=np.zeros((n_k, 2)),
             rb_i=np.zeros((a.buffer_size, 7), dtype=np.int32), rb_r=np.zeros(a.buffer_size),
             rb_f=np.zeros((n_k, a.buffer_size), dtype=np.int8), rb_fg=np.zeros((n_k, a.buffer_size), dtype=np.bool_),
             ctx=np.array([self.next_start(rng), 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.int64),

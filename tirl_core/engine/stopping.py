@@ -32,9 +32,11 @@ LEARNED_TABLES = ("v", "policy", "h", "trust")   # the EpisodeSummary tables div
 
 def divergence(summary) -> str | None:
     """The first learned table of an ``EpisodeSummary`` (float32, as the sinks store it) holding NaN
-    or inf, and after which episode; None while every table is finite."""
+    or inf, and after which episode; None while every table is finite. A NaN trust is no trust, not a
+    divergence (agent.advice = coach holds none; TIRL's trust is NaN only after its H, read first, is)."""
     for name in LEARNED_TABLES:
-        if not np.isfinite(getattr(summary, name)).all():
+        values = getattr(summary, name)
+        if not (np.isfinite(values) | (np.isnan(values) if name == "trust" else False)).all():
             return f"{name} is not finite after episode {summary.episode}"
     return None
 

@@ -28,6 +28,9 @@ PRESET_DIR = Path(__file__).parent / "presets"
 BEHAVIOURS = ("expert", "erroneous", "silent")
 SIMULATED, HUMAN = "simulated", "human"     # teacher kinds (a human teaches through the Session)
 TEACHER_KINDS = (SIMULATED, HUMAN)
+# How a teacher's signals are used (agent.advice); each model's rule: tirl_core.engine.kernel, its paper and
+# assumptions: docs/advice-models.md. The first is the paper's and the default.
+ADVICE_MODELS = ("tirl", "advise", "advise_online", "bayes", "bayes_threshold", "coach")
 
 
 
@@ -164,6 +167,18 @@ class AgentConfig:
                                                "are bounded by the rewards, 1e6 lets every one pass)", ge=0, le=1e6)
     delta_teacher_threshold: float = param(1e-3, "teacher TD-error threshold of the trust gate (Table I: 1e-3; 1e6 "
                                                  "lets every one pass)", ge=0, le=1e6)
+    advice: str = param("tirl", "how the teacher's signals are used (docs/advice-models.md): tirl (the paper: H by "
+                                "SAFSA, trust = Bhattacharyya(softmax H, pi), instructions followed at T(s) >= Tthr), "
+                                "advise (policy shaping, Griffith et al. 2013: label counts, the teacher's policy "
+                                "C^D (1-C)^-D multiplied into pi, C = advice_c), advise_online (advise with C "
+                                "estimated online from agreement with the agent's TD evidence), bayes (a Beta "
+                                "reliability per state from that agreement; an instruction followed with "
+                                "probability its posterior mean), bayes_threshold (followed at posterior mean >= "
+                                "Tthr, with the ifr coin), coach (MacGlashan et al. 2017: feedback as the actor's "
+                                "advantage, instructions unused, no trust)", choices=ADVICE_MODELS)
+    advice_c: float = param(0.8, "advice=advise: the teacher's consistency C, the probability a label is right "
+                                 "(Griffith et al. 2013; 0.5 ignores the teacher; 1 is taken as 1 - 1e-12)",
+                            gt=0, le=1)
 
 
 @dataclass
