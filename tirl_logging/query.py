@@ -39,8 +39,7 @@ from . import query_views as QV
 from . import schema as S
 from .errors import StoreError
 from .labels import LABEL_COLUMNS, labels_of
-from .readers import is_regular_file
-from .store import Store, open_store
+from .store import Store, is_regular_file, open_store
 
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
