@@ -195,7 +195,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     store = _store_callables(args.out, parquet=True)
     if args.suite == "teachers":
         points = teacher_suite_points(args.quick, args.sets, rerun=False)
-        what = "error models x levels x sparsities x trust model/off/oracle, no-teacher baseline"
+        what = "error models x levels x sparsities x trust model/off/oracle, advice models, no-teacher baseline"
     else:
         points = reproduction_points(args.quick, args.sets, rerun=not args.no_rerun)
         what = "paper grid, no-teacher baseline, readings and baselines"

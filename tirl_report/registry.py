@@ -28,9 +28,10 @@ from tirl_logging.schema import EPISODES
 
 from . import metrics as M
 from . import stats
+from .teachers_suite import leaderboard as board
 from .teachers_suite import metrics as suite
 
-RUN, EPISODE, TEACHER = "run", "episode", "teacher"   # what one value describes
+RUN, EPISODE, TEACHER, METHOD = "run", "episode", "teacher", "method"   # what one value describes
 NO_CI = "n = 1, no CI"
 UNKNOWN = "unknown"
 STOPPED_BY_YOU = "stopped by you"
@@ -198,8 +199,31 @@ TEACHER_METRICS: tuple[Metric, ...] = (
            suite.calibration_gap, "%.3f"),
 )
 
+# The teachers suite's leaderboard of advice models (tirl_report.teachers_suite.leaderboard): one value per
+# method (an advice model, or a baseline) over its runs of one error model's cells.
+LEADERBOARD_METRICS: tuple[Metric, ...] = (
+    Metric("steps_iqm", "steps to converge (IQM)", "Interquartile mean of the runs' total steps until training "
+           "ended (a run stopped by a guard counts its steps as a lower bound) with its 95% bootstrap CI over runs.",
+           "steps", METHOD, board.steps_iqm, "%.0f"),
+    Metric("benefit_vs_none", "benefit vs no teacher", "IQM total steps over the IQM of the no-teacher runs "
+           "(below 1: the teacher saves steps) with its 95% bootstrap CI.", "ratio", METHOD, board.benefit_vs_none,
+           "%.2f"),
+    Metric("regret_vs_oracle", "regret vs oracle trust", "IQM total steps minus that of TIRL with trust=oracle "
+           "(T(s) = the teacher's true correctness) on the same cells and seeds (above 0: steps lost against "
+           "knowing where the teacher is right) with its 95% bootstrap CI.", "steps", METHOD, board.regret_vs_oracle,
+           "%.0f"),
+    Metric("ratio_vs_tirl", "steps / TIRL", "IQM total steps over TIRL's (trust model) on the same cells and seeds "
+           "with its 95% bootstrap CI; significant when the CI excludes 1.", "ratio", METHOD, board.ratio_vs_tirl,
+           "%.2f"),
+    Metric("auc_trajectory", "AUC of 1 − T (final trajectories)", "How well the method's per-state trust map "
+           "(config.ADVICE_TRUST_MAP) marks the states of the last trajectory where the teacher is wrong, pooled "
+           "over the method's runs (0.5: chance; undefined for a method without a per-state trust).",
+           "area under the ROC curve (0-1)", METHOD, board.pooled_auc, "%.3f"),
+)
+
 METRICS: tuple[Metric, ...] = RUN_METRICS + EPISODE_METRICS + TEACHER_METRICS
 _BY_ID = {m.id: m for m in RUN_METRICS + TEACHER_METRICS}
+LEADERBOARD_BY_ID = {m.id: m for m in LEADERBOARD_METRICS}
 _EPISODE_BY_ID = {m.id: m for m in EPISODE_METRICS}
 _TEACHER_ID = re.compile(r"^(.*_t)(\d+)$")
 

@@ -353,24 +353,33 @@ def _two_groups(a, b) -> tuple[np.ndarray, np.ndarray]:
     return a[~np.isnan(a)], b[~np.isnan(b)]
 
 
+def _centre(values: np.ndarray, estimator: str) -> np.ndarray:
+    """The mean or the IQM (``iqm``) of the last axis."""
+    if estimator == "iqm":
+        return iqm(values, axis=-1)
+    if estimator != "mean":
+        raise ValueError(f"unknown estimator {estimator!r} (mean or iqm)")
+    return values.mean(axis=-1)
+
+
 def diff_ci(a: np.ndarray, b: np.ndarray, ci: float = CI, n_boot: int = N_BOOT,
-            seed: int = BOOT_SEED) -> tuple[float, float, float]:
-    """mean(a) - mean(b) with a bootstrap CI (a and b resampled independently)."""
+            seed: int = BOOT_SEED, estimator: str = "mean") -> tuple[float, float, float]:
+    """mean(a) - mean(b) (or the IQMs') with a bootstrap CI (a and b resampled independently)."""
     a, b = _two_groups(a, b)
     if not len(a) or not len(b):
         return float("nan"), float("nan"), float("nan")
-    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean(axis=-1) - g[1].mean(axis=-1), ci, n_boot,
-                                seed, vectorized=True)
+    return stratified_bootstrap({0: a, 1: b}, lambda g: _centre(g[0], estimator) - _centre(g[1], estimator), ci,
+                                n_boot, seed, vectorized=True)
 
 
 def ratio_ci(a: np.ndarray, b: np.ndarray, ci: float = CI, n_boot: int = N_BOOT,
-             seed: int = BOOT_SEED) -> tuple[float, float, float]:
-    """mean(a) / mean(b) with a bootstrap CI (a and b resampled independently)."""
+             seed: int = BOOT_SEED, estimator: str = "mean") -> tuple[float, float, float]:
+    """mean(a) / mean(b) (or the IQMs') with a bootstrap CI (a and b resampled independently)."""
     a, b = _two_groups(a, b)
     if not len(a) or not len(b):
         return float("nan"), float("nan"), float("nan")
-    return stratified_bootstrap({0: a, 1: b}, lambda g: g[0].mean(axis=-1) / g[1].mean(axis=-1), ci, n_boot,
-                                seed, vectorized=True)
+    return stratified_bootstrap({0: a, 1: b}, lambda g: _centre(g[0], estimator) / _centre(g[1], estimator), ci,
+                                n_boot, seed, vectorized=True)
 
 
 def argmin_distribution(groups: dict, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> dict:

@@ -98,13 +98,16 @@ def reproduction_points(quick: bool = False, sets: list[str] | tuple = (), rerun
 
 def teacher_suite_points(quick: bool = False, sets: list[str] | tuple = (), rerun: bool = False) -> list:
     """Every run of the teachers suite (``teacher_suite``), resolved: models x levels x sparsities x
-    trust sources x seeds, then the no-teacher baseline. ``sets`` apply to every run."""
+    trust sources x seeds, the advice models on their cells, then the no-teacher baseline. ``sets``
+    apply to every run."""
     from . import teacher_suite as T
     from .sweep import expand_grid
     seeds = range(T.QUICK_SEEDS if quick else T.SEEDS)
     points, seen = [], set()
     blocks = [(T.suite_sets(level, trust), T.SPARSITIES) for m in T.MODELS for level in m.levels
               for trust in T.TRUST_SOURCES]
+    blocks += [(T.suite_sets(level, "model", advice), sparsities) for level, sparsities in T.advice_cells(quick)
+               for advice in T.ADVICE]
     # The baseline has no teacher: --set teachers.* (e.g. a smaller zone) does not apply to it.
     blocks.append((["teachers=[]"], (None,)))
     for fixed, sparsities in blocks:

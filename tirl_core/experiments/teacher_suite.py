@@ -1,4 +1,5 @@
-"""The teachers suite as data: error models x parameter levels x sparsities x trust sources x seeds.
+"""The teachers suite as data: error models x parameter levels x sparsities x trust sources x seeds, and
+the advice models (``agent.advice``) beside TIRL's trust on the same teachers.
 
 ``tirl reproduce --suite teachers`` runs these points (``reproduce.teacher_suite_points``) into one
 store (experiment ``teachers``, the ``teachers`` preset) and builds ``tirl_report.teachers_suite``'s
@@ -6,16 +7,27 @@ report from it; both read this module (config and records only: no engine). Each
 run with the trust model, with ``trust=off`` (instructions always followed) and ``trust=oracle``
 (trust = the teacher's true correctness), so the report can say what trust buys; a no-teacher
 baseline on the same maze gives the third reference.
+
+The advice axis: every other advice model (``ADVICE``, config.ADVICE_MODELS) runs on the cells of
+``advice_cells`` (the quick grid: each model's first level at sparsity 0.6, so it stays a few minutes),
+with the trust source left to the model (``reading.trust = model``). TIRL's runs of those cells are the
+trust-model runs above (no ``agent.advice`` set: the same run ids), so the leaderboard compares every
+advice model with TIRL, trust=off, trust=oracle and no teacher on the same cells and seeds.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from tirl_core.spec.config import ADVICE_MODELS
+
 PRESET = "teachers"
 SPARSITIES = (0.2, 0.6, 1.0)
 SEEDS, QUICK_SEEDS = 10, 3
 TRUST_SOURCES = ("model", "off", "oracle")
+TIRL = ADVICE_MODELS[0]
+ADVICE = ADVICE_MODELS[1:]             # the advice models run beside TIRL's trust
+QUICK_ADVICE_SPARSITIES = (0.6,)
 
 
 @dataclass(frozen=True)
@@ -50,8 +62,18 @@ MODELS: tuple[SuiteModel, ...] = (
 )
 
 
-def suite_sets(level: str, trust: str) -> list[str]:
-    return [f"teachers.0.error={level}", f"reading.trust={trust}"]
+def suite_sets(level: str, trust: str, advice: str = TIRL) -> list[str]:
+    """The --set list of one suite cell (TIRL's runs set no agent.advice: their run ids stay the same)."""
+    return [f"teachers.0.error={level}", f"reading.trust={trust}"] + ([] if advice == TIRL else
+                                                                     [f"agent.advice={advice}"])
+
+
+def advice_cells(quick: bool) -> list[tuple[str, tuple[float, ...]]]:
+    """(level, sparsities) the advice models run on: every level and sparsity, or with ``quick`` each
+    model's first level at QUICK_ADVICE_SPARSITIES."""
+    if quick:
+        return [(m.levels[0], QUICK_ADVICE_SPARSITIES) for m in MODELS]
+    return [(level, SPARSITIES) for m in MODELS for level in m.levels]
 
 
 def model_of(error_setup: str) -> str | None:

@@ -31,6 +31,15 @@ TEACHER_KINDS = (SIMULATED, HUMAN)
 # How a teacher's signals are used (agent.advice); each model's rule: tirl_core.engine.kernel, its paper and
 # assumptions: docs/advice-models.md. The first is the paper's and the default.
 ADVICE_MODELS = ("tirl", "advise", "advise_online", "bayes", "bayes_threshold", "coach")
+# What each advice model keeps in the per-state trust map (trust_t* columns, maps.parquet's trust; its value
+# before any signal: kernel.initial_trust). None: no trust, the map is NaN. The Trust and Teachers views and
+# the teachers suite's detection AUC read it.
+ADVICE_TRUST_MAP = {"tirl": "trust T(s) = Bhattacharyya coefficient of softmax H(s, .) and pi(s, .)",
+                    "advise": "max_a P(a | s) of the teacher's label policy",
+                    "advise_online": "max_a P(a | s) of the teacher's label policy",
+                    "bayes": "posterior mean of the teacher's Beta reliability at s",
+                    "bayes_threshold": "posterior mean of the teacher's Beta reliability at s",
+                    "coach": None}
 
 
 

@@ -18,13 +18,15 @@ import json
 import numpy as np
 import polars as pl
 
-from tirl_core.experiments.teacher_suite import PRESET, model_of
+from tirl_core.experiments.teacher_suite import PRESET, TIRL, model_of
+from tirl_core.spec.config import ADVICE_TRUST_MAP
 from tirl_logging import StoreError
 from tirl_logging.layout import correctness_at
 
 CAL_EDGES = np.linspace(0.0, 1.0, 11)     # ten bins of the true correctness
 LABEL_EPS = 1e-6                          # weight below which a class counts as absent
 VISIT_BATCH = 100                         # runs whose steps are scanned together (memory stays small)
+ADVICE_FIELD = "agent.advice"             # the runs frame's config column of the advice model
 
 
 def soft_auc(score: np.ndarray, wrong: np.ndarray) -> float:
@@ -72,9 +74,11 @@ def suite_runs(store) -> pl.DataFrame:
     if runs.height == 0:
         return runs
     models = [None if setup in (None, "none") else model_of(setup) for setup in runs["error_setup"].to_list()]
-    return runs.with_columns(pl.Series("model", models, pl.String),
-                             pl.col("reading_trust").alias("trust")).sort("model", "error_setup", "sparsity",
-                                                                           "trust", "seed", nulls_last=True)
+    # agent.advice: the advice model (a run stored before the field existed is TIRL's)
+    advice = pl.col(ADVICE_FIELD).fill_null(TIRL) if ADVICE_FIELD in runs.columns else pl.lit(TIRL)
+    return runs.with_columns(pl.Series("model", models, pl.String), pl.col("reading_trust").alias("trust"),
+                             advice.alias("advice")).sort("model", "error_setup", "sparsity", "advice", "trust",
+                                                          "seed", nulls_last=True)
 
 
 def visits(store, run_ids: list[str]) -> dict[str, pl.DataFrame]:
@@ -148,7 +152,8 @@ def suite_metrics(store, runs: pl.DataFrame) -> tuple[pl.DataFrame, pl.DataFrame
     """(per-run metrics, per-episode detection, per-run calibration bins, run_id -> {'visited' |
     'trajectory': (trust, correctness) of those states at the end}) for every run with a teacher."""
     taught = runs.filter(pl.col("model").is_not_null())
-    ids = taught["run_id"].to_list()
+    holds_trust = [a for a, held in ADVICE_TRUST_MAP.items() if held is not None]
+    ids = taught.filter(pl.col("advice").is_in(holds_trust))["run_id"].to_list()   # coach: no trust to judge
     rows, curves, bins, pools = [], [], [], {}
     with store.listed_once():
         correctness = CorrectnessCache(store, taught)
@@ -163,8 +168,8 @@ def suite_metrics(store, runs: pl.DataFrame) -> tuple[pl.DataFrame, pl.DataFrame
                 pools[rid] = {"visited": final.pop("pool_visited"), "trajectory": final.pop("pool_trajectory")}
                 rows.append({"run_id": rid, **{k: v for k, v in final.items() if k != "episode"}})
     metrics = pl.DataFrame(rows) if rows else pl.DataFrame(schema={"run_id": pl.String})
-    keep = ["run_id", "model", "error_setup", "sparsity", "trust", "seed", "episodes", "total_steps", "converged",
-            "outcome"]
+    keep = ["run_id", "model", "error_setup", "sparsity", "advice", "trust", "seed", "episodes", "total_steps",
+            "converged", "outcome"]
     table = runs.select([c for c in keep if c in runs.columns]).join(metrics, on="run_id", how="left")
     curves_f = pl.concat(curves) if curves else pl.DataFrame(schema={"run_id": pl.String, "episode": pl.Int32})
     bins_f = pl.concat(bins) if bins else pl.DataFrame(schema={"run_id": pl.String})

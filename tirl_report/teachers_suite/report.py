@@ -23,12 +23,13 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
-from tirl_core.experiments.teacher_suite import MODELS, SPARSITIES, TRUST_SOURCES
+from tirl_core.experiments.teacher_suite import ADVICE, MODELS, SPARSITIES, TIRL, TRUST_SOURCES
 
-from .. import figures, stats
+from .. import figures, registry, stats
 from ..markdown import fmt, table
 from . import figures as suite_figures
-from .metrics import soft_auc, suite_metrics, suite_runs
+from .leaderboard import NO_TEACHER, leaderboard, pooled_auc, significant
+from .metrics import suite_metrics, suite_runs
 
 DETECTS, PARTLY = 0.75, 0.55
 
@@ -42,26 +43,6 @@ def _text(c: tuple[float, float, float], digits: str = ".2f") -> str:
     if v != v:
         return "–"
     return f"{v:{digits}} [{lo:{digits}}, {hi:{digits}}]"
-
-
-def pooled_auc(pools: dict, run_ids: list[str], where: str) -> tuple[float, float, float]:
-    """Soft AUC over the states (``where``: visited or trajectory) of all ``run_ids`` together, 95%
-    bootstrap CI over runs (the suite's one bootstrap family: stats.resample_indices)."""
-    ids = [r for r in run_ids if r in pools]
-    if not ids:
-        return float("nan"), float("nan"), float("nan")
-    trust = [pools[r][where][0] for r in ids]
-    wrong = [1.0 - pools[r][where][1] for r in ids]
-    value = soft_auc(1.0 - np.concatenate(trust), np.concatenate(wrong))
-    if value != value or len(ids) < 2:
-        return value, value, value
-    reps = []
-    for draw in stats.resample_indices([len(ids)])[0]:
-        reps.append(soft_auc(1.0 - np.concatenate([trust[i] for i in draw]), np.concatenate([wrong[i] for i in draw])))
-    reps = np.asarray(reps)
-    reps = reps[~np.isnan(reps)]
-    lo, hi = np.quantile(reps, [(1 - stats.CI) / 2, 1 - (1 - stats.CI) / 2]) if len(reps) else (value, value)
-    return value, float(lo), float(hi)
 
 
 def benefit_rows(table_: pl.DataFrame, baseline: np.ndarray) -> pl.DataFrame:
@@ -134,8 +115,11 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     per_run, curves, bins, pools = suite_metrics(store, runs)
     baseline = runs.filter(pl.col("model").is_null())["total_steps"].cast(pl.Float64).to_numpy()
     tthr = float(runs["agent.trust_threshold"].drop_nulls()[0]) if "agent.trust_threshold" in runs.columns else 0.6
-    mine = per_run.filter((pl.col("trust") == "model") & pl.col("model").is_not_null())
-    benefit = benefit_rows(per_run.filter(pl.col("model").is_not_null()), baseline)
+    tirl = per_run.filter(pl.col("advice") == TIRL)      # the sections below are TIRL's; the leaderboard all
+    mine = tirl.filter((pl.col("trust") == "model") & pl.col("model").is_not_null())
+    benefit = benefit_rows(tirl.filter(pl.col("model").is_not_null()), baseline)
+    boards = {m.name: leaderboard(per_run, baseline, pools, m.name) for m in MODELS}
+    boards = {name: board for name, board in boards.items() if board.height}
     t_metrics = time.perf_counter() - t0
 
     sections, verdicts = [], []
@@ -160,14 +144,19 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
              "of the `teachers` preset. Definitions: docs/teachers.md.", "",
              _guard_text(per_run), "",
              "## Verdicts", "", *[f"- {v}" for v in verdicts], "", _method_text(tthr), ""]
+    lines += _leaderboard_section(boards)
     lines += sections
     lines += ["## Files", "", "- `run_metrics.csv`: one row per run (detection and calibration at the end, steps)",
               "- `detection_curves.csv`: per run and episode, AUC over visited states and the trajectory",
               "- `calibration_bins.csv`: per run, the reliability diagram's bins at the end",
-              "- `benefit.csv`: per model, level and sparsity, mean total steps and the ratios with 95% CIs", "",
+              "- `benefit.csv`: per model, level and sparsity, mean total steps and the ratios with 95% CIs",
+              "- `leaderboard.csv`: per error model and method (advice model or baseline), the leaderboard's numbers "
+              "with 95% CIs", "",
               f"*Metrics in {t_metrics:.0f} s, report in {time.perf_counter() - t0:.0f} s.*", ""]
     _write_csv(per_run, report_dir / "run_metrics.csv")
     _write_csv(_flat(benefit), report_dir / "benefit.csv")
+    _write_csv(_flat(pl.concat([b.with_columns(pl.lit(n).alias("model")) for n, b in boards.items()],
+                               how="diagonal_relaxed") if boards else pl.DataFrame()), report_dir / "leaderboard.csv")
     _write_csv(curves, report_dir / "detection_curves.csv")
     _write_csv(bins, report_dir / "calibration_bins.csv")
     path = report_dir / "report.md"
@@ -175,6 +164,55 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     tmp.write_text("\n".join(lines))
     os.replace(tmp, path)
     return path
+
+
+def _leaderboard_section(boards: dict[str, pl.DataFrame]) -> list[str]:
+    """The advice models side by side: the summary (each method's steps over TIRL's, per error model) and
+    one leaderboard per error model."""
+    if not boards:
+        return []
+    label = {mid: registry.LEADERBOARD_BY_ID[mid].label for mid in registry.LEADERBOARD_BY_ID}
+    out = ["## Advice models side by side", "",
+           "Every advice model (`agent.advice`, docs/advice-models.md) on the same cells (levels x sparsities) and "
+           "seeds of each error model, beside TIRL with trust=off and trust=oracle and no teacher. "
+           f"*{label['steps_iqm']}*: the IQM of the runs' total steps; *{label['benefit_vs_none']}*: its ratio to "
+           f"the no-teacher IQM; *{label['regret_vs_oracle']}*: its difference from TIRL with trust=oracle; "
+           f"*{label['ratio_vs_tirl']}*: its ratio to TIRL's (trust model). Brackets: 95% bootstrap CIs over runs; a "
+           "difference is **significant** when its CI excludes no difference (1 for a ratio, 0 for a difference). "
+           f"*{label['auc_trajectory']}*: for a method with a per-state trust map (Advise's holds max_a P(a | s), "
+           "Bayes' the posterior mean; COACH holds none).", "",
+           "### Steps against TIRL, per error model", "",
+           "IQM total steps of each method over TIRL's on the same cells (< 1: fewer steps); * significant.", ""]
+    methods = [m for m in (*ADVICE, "tirl, trust=off", "tirl, trust=oracle", NO_TEACHER)
+               if any(m in b["method"].to_list() for b in boards.values())]
+    rows = []
+    for name, board in boards.items():
+        by = {r["method"]: r for r in board.iter_rows(named=True)}
+        cells = []
+        for method in methods:
+            r = by.get(method)
+            if r is None or r["ratio_vs_tirl"][0] != r["ratio_vs_tirl"][0]:
+                cells.append("–")
+            else:
+                cells.append(f"{r['ratio_vs_tirl'][0]:.2f}{'*' if r['significant_vs_tirl'] else ''}")
+        rows.append([name, by["tirl"]["runs"] if "tirl" in by else 0, board["method"][0], *cells])
+    out += table(["error model", "TIRL runs", "fewest steps", *methods], rows) + [""]
+    for name, board in boards.items():
+        out += [f"### Leaderboard: {name}", ""]
+        head = ["rank", "method", "runs", "not converged", label["steps_iqm"], label["benefit_vs_none"],
+                label["regret_vs_oracle"], label["ratio_vs_tirl"], label["auc_trajectory"]]
+        body = []
+        for i, r in enumerate(board.iter_rows(named=True), 1):
+            ratio = "–" if r["method"] == "tirl" else _text(tuple(r["ratio_vs_tirl"]))
+            if r["significant_vs_tirl"]:
+                ratio += " **significant**"
+            benefit = _text(tuple(r["benefit_vs_none"])) + (" **significant**" if r["method"] != NO_TEACHER and
+                                                            significant(tuple(r["benefit_vs_none"]), 1.0) else "")
+            body.append([i, f"`{r['method']}`", r["runs"], r["not_converged"], _text(tuple(r["steps_iqm"]), ",.0f"),
+                         benefit, _text(tuple(r["regret_vs_oracle"]), ",.0f"), ratio,
+                         _text(tuple(r["auc_trajectory"]))])
+        out += table(head, body) + [""]
+    return out
 
 
 def _guard_text(per_run: pl.DataFrame) -> str:
@@ -185,7 +223,8 @@ def _guard_text(per_run: pl.DataFrame) -> str:
         return "Every run converged (100 successful episodes in a row)."
     parts = []
     for (source, outcome), part in stopped.group_by(
-            pl.when(pl.col("model").is_null()).then(pl.lit("no teacher")).otherwise(pl.col("trust")).alias("source"),
+            pl.when(pl.col("model").is_null()).then(pl.lit("no teacher"))
+            .when(pl.col("advice") != TIRL).then(pl.col("advice")).otherwise(pl.col("trust")).alias("source"),
             "outcome", maintain_order=True):
         parts.append(f"{part.height} {outcome} ({source})")
     return ("Runs that stopped at a guard instead of converging, their total steps counting as lower bounds: "
