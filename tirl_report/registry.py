@@ -219,6 +219,11 @@ LEADERBOARD_METRICS: tuple[Metric, ...] = (
            "(config.ADVICE_TRUST_MAP) marks the states of the last trajectory where the teacher is wrong, pooled "
            "over the method's runs (0.5: chance; undefined for a method without a per-state trust).",
            "area under the ROC curve (0-1)", METHOD, board.pooled_auc, "%.3f"),
+    Metric("calibration_ece", "calibration error (ECE)", "Expected calibration error of the method's per-state "
+           "trust: its runs' visited states at the end pooled and binned by the true correctness c(s), the sum over "
+           "bins of (share of states) × |mean T − mean c| (0: trust says how often the teacher is right there), "
+           "with its 95% bootstrap CI over runs; undefined for a method without a per-state trust.",
+           "trust (0-1)", METHOD, board.pooled_calibration, "%.3f"),
 )
 
 METRICS: tuple[Metric, ...] = RUN_METRICS + EPISODE_METRICS + TEACHER_METRICS

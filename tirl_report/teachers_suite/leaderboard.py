@@ -6,7 +6,9 @@ Per method: steps to converge (IQM of the runs' total steps, 95% bootstrap CI ov
 against no teacher (IQM ratio), the regret against oracle trust (IQM difference from TIRL with
 trust=oracle), the ratio to TIRL (IQM ratio: *significant* when its 95% CI excludes 1) and, for a
 method that holds a per-state trust (config.ADVICE_TRUST_MAP), the detection AUC over the final
-trajectories. The numbers' names and definitions: ``tirl_report.registry.LEADERBOARD_METRICS``.
+trajectories and the calibration over the visited states: the reliability diagram of the method's
+runs pooled (``pooled_bins``: mean trust against mean true correctness per bin) and its expected
+calibration error (``pooled_calibration``, metrics.calibration_gap of those bins). The numbers' names and definitions: ``tirl_report.registry.LEADERBOARD_METRICS``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from tirl_core.experiments.teacher_suite import ADVICE, TIRL
 from tirl_core.spec.config import ADVICE_TRUST_MAP
 
 from .. import stats
-from .metrics import soft_auc
+from .metrics import calibration_bins, calibration_gap, soft_auc
 
 NO_TEACHER, TRUST_OFF, TRUST_ORACLE = "no teacher", "tirl, trust=off", "tirl, trust=oracle"
 NAN3 = (float("nan"),) * 3
@@ -70,6 +72,39 @@ def pooled_auc(pools: dict, run_ids: list[str], where: str) -> tuple[float, floa
     return value, float(lo), float(hi)
 
 
+def pooled_bins(pools: dict, run_ids: list[str], where: str = "visited") -> pl.DataFrame:
+    """The reliability diagram of ``run_ids`` pooled: their states (``where``) at the end of training
+    together, binned by the true correctness (metrics.calibration_bins); empty without a pooled run."""
+    ids = [r for r in run_ids if r in pools]
+    if not ids:
+        return calibration_bins(np.empty(0), np.empty(0))
+    return calibration_bins(np.concatenate([pools[r][where][0] for r in ids]),
+                            np.concatenate([pools[r][where][1] for r in ids]))
+
+
+def pooled_calibration(pools: dict, run_ids: list[str], where: str = "visited") -> tuple[float, float, float]:
+    """Expected calibration error of the pooled reliability diagram (``pooled_bins``): sum over bins of
+    (share of states) x |mean trust - mean correctness| (metrics.calibration_gap), 95% bootstrap CI
+    over runs. 0: trust says how often the teacher is right; NaN without a pooled run."""
+    ids = [r for r in run_ids if r in pools]
+    if not ids:
+        return NAN3
+    value = calibration_gap(pooled_bins(pools, ids, where))
+    if len(ids) < 2:
+        return value, value, value
+    reps = np.asarray([calibration_gap(pooled_bins(pools, [ids[i] for i in draw], where))
+                       for draw in stats.resample_indices([len(ids)])[0]])
+    reps = reps[~np.isnan(reps)]
+    lo, hi = np.quantile(reps, [(1 - stats.CI) / 2, 1 - (1 - stats.CI) / 2]) if len(reps) else (value, value)
+    return value, float(lo), float(hi)
+
+
+def holds_trust(method: str) -> bool:
+    """The method keeps a per-state trust map to judge (config.ADVICE_TRUST_MAP; baselines do not:
+    trust=off is 1 and trust=oracle is the truth itself)."""
+    return ADVICE_TRUST_MAP.get(method) is not None
+
+
 def advice_cells(per_run: pl.DataFrame, model: str) -> pl.DataFrame:
     """(error_setup, sparsity) of ``model`` on which the advice models ran."""
     return (per_run.filter((pl.col("model") == model) & (pl.col("advice") != TIRL))
@@ -92,7 +127,8 @@ def leaderboard(per_run: pl.DataFrame, baseline: np.ndarray, pools: dict, model:
     """One row per method of error model ``model`` (empty when no advice model ran on it), sorted by
     steps IQM: runs, not converged, steps (IQM, CI), benefit vs no teacher, regret vs oracle, ratio to
     TIRL and whether it is significant, detection AUC (final trajectories; NaN where the method holds
-    no per-state trust, or its teacher is right everywhere it was seen)."""
+    no per-state trust, or its teacher is right everywhere it was seen) and calibration error (visited
+    states; NaN without a per-state trust)."""
     runs = method_runs(per_run, model)
     if runs[TIRL].height == 0 or all(runs[a].height == 0 for a in ADVICE):
         return pl.DataFrame()
@@ -104,13 +140,24 @@ def leaderboard(per_run: pl.DataFrame, baseline: np.ndarray, pools: dict, model:
             (n, f, steps(f)) for n, f in runs.items()]:
         if len(values) == 0:
             continue
-        auc = (pooled_auc(pools, frame["run_id"].to_list(), "trajectory")
-               if frame is not None and ADVICE_TRUST_MAP.get(name) is not None else NAN3)
+        judged = frame is not None and holds_trust(name)
+        ids = frame["run_id"].to_list() if judged else []
+        auc = pooled_auc(pools, ids, "trajectory") if judged else NAN3
+        ece = pooled_calibration(pools, ids, "visited") if judged else NAN3
         vs_tirl = ratio_vs_tirl(values, tirl) if name != TIRL else NAN3
         rows.append({"method": name, "runs": len(values),
                      "not_converged": 0 if frame is None else int((~frame["converged"].fill_null(False)).sum()),
                      "steps_iqm": steps_iqm(values), "benefit_vs_none": benefit_vs_none(values, baseline),
                      "regret_vs_oracle": regret_vs_oracle(values, oracle) if len(oracle) else NAN3,
                      "ratio_vs_tirl": vs_tirl, "significant_vs_tirl": significant(vs_tirl, 1.0),
-                     "auc_trajectory": auc})
+                     "auc_trajectory": auc, "calibration_ece": ece})
     return pl.DataFrame(rows).sort(pl.col("steps_iqm").list.first())
+
+
+def method_reliability(per_run: pl.DataFrame, pools: dict, model: str) -> pl.DataFrame:
+    """The reliability diagram of every method of error model ``model`` that holds a per-state trust
+    (``holds_trust``), on the advice cells: method, bin, states, correctness, trust (``pooled_bins``)."""
+    frames = [pooled_bins(pools, frame["run_id"].to_list()).with_columns(pl.lit(name).alias("method"))
+              for name, frame in method_runs(per_run, model).items() if holds_trust(name) and frame.height]
+    frames = [f for f in frames if f.height]
+    return pl.concat(frames).select("method", pl.exclude("method")) if frames else pl.DataFrame()

@@ -28,7 +28,7 @@ from tirl_core.experiments.teacher_suite import ADVICE, MODELS, SPARSITIES, TIRL
 from .. import figures, registry, stats
 from ..markdown import fmt, table
 from . import figures as suite_figures
-from .leaderboard import NO_TEACHER, leaderboard, pooled_auc, significant
+from .leaderboard import NO_TEACHER, leaderboard, method_reliability, pooled_auc, significant
 from .metrics import suite_metrics, suite_runs
 
 DETECTS, PARTLY = 0.75, 0.55
@@ -120,6 +120,7 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     benefit = benefit_rows(tirl.filter(pl.col("model").is_not_null()), baseline)
     boards = {m.name: leaderboard(per_run, baseline, pools, m.name) for m in MODELS}
     boards = {name: board for name, board in boards.items() if board.height}
+    reliability = {name: method_reliability(per_run, pools, name) for name in boards}
     t_metrics = time.perf_counter() - t0
 
     sections, verdicts = [], []
@@ -144,19 +145,24 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
              "of the `teachers` preset. Definitions: docs/teachers.md.", "",
              _guard_text(per_run), "",
              "## Verdicts", "", *[f"- {v}" for v in verdicts], "", _method_text(tthr), ""]
-    lines += _leaderboard_section(boards)
+    lines += _leaderboard_section(boards, reliability, report_dir)
     lines += sections
     lines += ["## Files", "", "- `run_metrics.csv`: one row per run (detection and calibration at the end, steps)",
               "- `detection_curves.csv`: per run and episode, AUC over visited states and the trajectory",
               "- `calibration_bins.csv`: per run, the reliability diagram's bins at the end",
               "- `benefit.csv`: per model, level and sparsity, mean total steps and the ratios with 95% CIs",
               "- `leaderboard.csv`: per error model and method (advice model or baseline), the leaderboard's numbers "
-              "with 95% CIs", "",
+              "with 95% CIs",
+              "- `leaderboard_calibration.csv`: per error model and method with a per-state trust, the pooled "
+              "reliability diagram's bins (visited states at the end)", "",
               f"*Metrics in {t_metrics:.0f} s, report in {time.perf_counter() - t0:.0f} s.*", ""]
     _write_csv(per_run, report_dir / "run_metrics.csv")
     _write_csv(_flat(benefit), report_dir / "benefit.csv")
     _write_csv(_flat(pl.concat([b.with_columns(pl.lit(n).alias("model")) for n, b in boards.items()],
                                how="diagonal_relaxed") if boards else pl.DataFrame()), report_dir / "leaderboard.csv")
+    _write_csv(pl.concat([b.with_columns(pl.lit(n).alias("model")) for n, b in reliability.items() if b.height])
+               if any(b.height for b in reliability.values()) else pl.DataFrame(),
+               report_dir / "leaderboard_calibration.csv")
     _write_csv(curves, report_dir / "detection_curves.csv")
     _write_csv(bins, report_dir / "calibration_bins.csv")
     path = report_dir / "report.md"
@@ -166,9 +172,11 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     return path
 
 
-def _leaderboard_section(boards: dict[str, pl.DataFrame]) -> list[str]:
+def _leaderboard_section(boards: dict[str, pl.DataFrame], reliability: dict[str, pl.DataFrame],
+                         report_dir: Path) -> list[str]:
     """The advice models side by side: the summary (each method's steps over TIRL's, per error model) and
-    one leaderboard per error model."""
+    one leaderboard per error model, with the reliability diagram of the methods holding a per-state
+    trust."""
     if not boards:
         return []
     label = {mid: registry.LEADERBOARD_BY_ID[mid].label for mid in registry.LEADERBOARD_BY_ID}
@@ -180,7 +188,9 @@ def _leaderboard_section(boards: dict[str, pl.DataFrame]) -> list[str]:
            f"*{label['ratio_vs_tirl']}*: its ratio to TIRL's (trust model). Brackets: 95% bootstrap CIs over runs; a "
            "difference is **significant** when its CI excludes no difference (1 for a ratio, 0 for a difference). "
            f"*{label['auc_trajectory']}*: for a method with a per-state trust map (Advise's holds max_a P(a | s), "
-           "Bayes' the posterior mean; COACH holds none).", "",
+           f"Bayes' the posterior mean; COACH holds none). *{label['calibration_ece']}*: "
+           f"{registry.LEADERBOARD_BY_ID['calibration_ece'].help} Advise's map is how sure its labels make it, not a "
+           "probability that the teacher is right: its calibration error says how far the two are apart.", "",
            "### Steps against TIRL, per error model", "",
            "IQM total steps of each method over TIRL's on the same cells (< 1: fewer steps); * significant.", ""]
     methods = [m for m in (*ADVICE, "tirl, trust=off", "tirl, trust=oracle", NO_TEACHER)
@@ -200,7 +210,7 @@ def _leaderboard_section(boards: dict[str, pl.DataFrame]) -> list[str]:
     for name, board in boards.items():
         out += [f"### Leaderboard: {name}", ""]
         head = ["rank", "method", "runs", "not converged", label["steps_iqm"], label["benefit_vs_none"],
-                label["regret_vs_oracle"], label["ratio_vs_tirl"], label["auc_trajectory"]]
+                label["regret_vs_oracle"], label["ratio_vs_tirl"], label["auc_trajectory"], label["calibration_ece"]]
         body = []
         for i, r in enumerate(board.iter_rows(named=True), 1):
             ratio = "–" if r["method"] == "tirl" else _text(tuple(r["ratio_vs_tirl"]))
@@ -210,8 +220,17 @@ def _leaderboard_section(boards: dict[str, pl.DataFrame]) -> list[str]:
                                                             significant(tuple(r["benefit_vs_none"]), 1.0) else "")
             body.append([i, f"`{r['method']}`", r["runs"], r["not_converged"], _text(tuple(r["steps_iqm"]), ",.0f"),
                          benefit, _text(tuple(r["regret_vs_oracle"]), ",.0f"), ratio,
-                         _text(tuple(r["auc_trajectory"]))])
+                         _text(tuple(r["auc_trajectory"])), _text(tuple(r["calibration_ece"]))])
         out += table(head, body) + [""]
+        bins = reliability.get(name, pl.DataFrame())
+        if bins.height:
+            chart = suite_figures.calibration_chart(
+                bins.with_columns(pl.col("method").alias("level"), pl.col("trust").alias("lo"),
+                                  pl.col("trust").alias("hi")),
+                title=f"{name}: each method's per-state trust against the teacher's true correctness "
+                      "(visited states at the end, runs pooled)", facet=None, width=320, height=260)
+            files = _save(chart, report_dir / f"leaderboard_calibration_{name.replace(' ', '_')}")
+            out += [f"![{f}]({f})" for f in files if f.endswith(".png")] + [""]
     return out
 
 
