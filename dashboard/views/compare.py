@@ -11,7 +11,7 @@ import polars as pl
 import streamlit as st
 
 from dashboard import comparisons, data, ui, url
-from tirl_core.spec.config import HUMAN
+from tirl_core.spec.config import ADVICE_FIELD, HUMAN
 from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
 from tirl_report.metrics import STOPPED
@@ -101,8 +101,8 @@ if scope_runs.height == 0:
 group_options = groupable(scope_runs)
 shown_exps = scope_runs["experiment"].n_unique()
 shown_variants = scope_runs["variant"].n_unique()
-# Honest default groups: the experiment, the reading and the teachers' error model (the teachers
-# suite) join the grouping whenever they vary.
+# Honest default groups: the experiment, the reading, the advice model and the teachers' error model
+# (the teachers suite) join the grouping whenever they vary.
 # ("zone+zone": Exp 4's two teachers, both the paper's zone model)
 error_models = "error_setup" in scope_runs.columns and any(
     part not in ("zone", "none") for model in scope_runs["error_model"].drop_nulls().unique().to_list()
@@ -110,8 +110,10 @@ error_models = "error_setup" in scope_runs.columns and any(
 # A person teaching (teachers.0.kind = human) is never pooled with the simulated teachers of the
 # same set-up (their counterpart sweep runs at the person's measured sparsity: the same group otherwise).
 has_person = KIND_COLUMN in scope_runs.columns and HUMAN in scope_runs[KIND_COLUMN].drop_nulls().to_list()
+# The advice model (agent.advice) names the method: TIRL, Advise, Bayes and COACH are never pooled.
+advice_models = ADVICE_FIELD in scope_runs.columns and scope_runs[ADVICE_FIELD].n_unique() > 1
 default_group = [c for c in (["experiment"] if shown_exps > 1 else []) + ([KIND_COLUMN] if has_person else [])
-                 + (["error_setup"] if error_models else [])
+                 + ([ADVICE_FIELD] if advice_models else []) + (["error_setup"] if error_models else [])
                  + ["sparsity"] + (["variant"] if shown_variants > 1 else []) if c in group_options]
 # A group is the runs whose configs are equal except for the seed: every other field that differs
 # inside a default group joins it (a 12x12 and a 60x60 sweep of one experiment are two groups).

@@ -12,6 +12,7 @@ import streamlit as st
 
 from dashboard import data, teacher_labels, ui, url
 from tirl_core.env.maze import optimal_actions_of
+from tirl_core.spec.config import ADVICE_FIELD, ADVICE_MODELS, ADVICE_TRUST_MAP
 from tirl_logging.layout import correctness_at
 from tirl_report import figures, registry
 from tirl_report.metrics import greedy_actions, zone_of
@@ -23,6 +24,8 @@ H_EXPLAINED = ("**H(s, a)** is what the agent learned from the teacher's ±1 fee
                "feedback (paper Alg. 3). H > 0: the teacher's feedback favours action a in s; H < 0: it "
                "disapproves; 0: no feedback there yet. Trust T(s) is the overlap of softmax(H(s, ·)) with π(s, ·).")
 CELL_PICK = "cell"          # the policy maps' click selection
+TIRL = ADVICE_MODELS[0]
+NO_TRUST = "no per-state trust"
 
 st.title("Teachers")
 k = data.key()
@@ -77,6 +80,13 @@ eps_with_maps = [int(e) for e in map_episodes[0]]
 url.init(episode_key, eps_with_maps[-1], "episode", url.one_of(eps_with_maps))
 episode = ui.pick_episode("episode", map_episodes[0], st.session_state[episode_key], episode_key, where=top[2])
 person = teacher_labels.is_person(rows[run_id], teacher)
+# The run's advice model (docs/advice-models.md): what its trust map holds, if it holds one (COACH: none).
+advice = rows[run_id].get(ADVICE_FIELD) or TIRL
+held = ADVICE_TRUST_MAP.get(advice)
+if advice != TIRL:
+    st.caption(f"Advice model **{advice}**: the trust map holds "
+               + (f"the {held}" if held else f"nothing ({NO_TRUST}: feedback enters the actor's update directly)")
+               + "; H (below) is TIRL's and stays 0 under this model. docs/advice-models.md")
 label = teacher_labels.label_at(teacher_labels.phases(doc, teacher, rows[run_id]), episode)
 if label:
     st.caption(f"**{data.md_escape(names[teacher])}** at episode {episode}: {data.md_escape(label)}")
@@ -124,7 +134,8 @@ elif h is not None and pi is not None:
     trust_here = float(tmap[state]) if tmap is not None else float("nan")
     with s3:
         m = st.columns(4)
-        m[0].metric("trust at s", f"{trust_here:.3f}")
+        m[0].metric("trust at s", f"{trust_here:.3f}" if held else NO_TRUST,
+                    help=None if held else f"{advice} holds {NO_TRUST}")
         m[1].metric("zone", f"{where}")
         h_best, pi_best = int(greedy_actions(h[state])), int(greedy_actions(pi[state], 1e-6))
         m[2].metric("argmax H", arrows[h_best] if h_best >= 0 else "·",
@@ -188,6 +199,18 @@ if person:
         where.metric(m.label, registry.UNKNOWN, help=f"{m.help} A person's correctness is {registry.UNKNOWN}.")
 elif correct_segments is None:
     st.info("This run was stored before the error models: its maze.json has no correctness map.")
+elif not held:
+    st.info(f"**{advice}** holds {NO_TRUST}: there is no trust map to hold against the teacher's true correctness "
+            "(the map below). Its detection AUC and calibration are undefined.", icon=":material/block:")
+    if kind != "states":
+        error = doc["teachers"][teacher].get("error") or {}
+        cell = max(3, min(24, 340 // max(n_rows, n_cols)))
+        correct = correctness_at(correct_segments, episode).astype(np.float64)
+        ui.maze_chart(figures.trust_map_chart(walls, values=np.where(walls, np.nan, correct), path=doc["optimal_path"],
+                                              zones=zones, title=f"true correctness of {names[teacher]} "
+                                              f"({error.get('label', 'zone')})", value_title="correctness", cell=cell,
+                                              teacher_names=names, segments=doc["wall_segments"]),
+                      key="teachers_correct_map")
 elif tmap is not None:
     correct = correctness_at(correct_segments, episode).astype(np.float64)
     first = data.attempt("the visited states", data.first_visits, k, run_id)
@@ -196,7 +219,8 @@ elif tmap is not None:
     cc = st.columns(2) if kind != "states" else []
     cell = max(3, min(24, 340 // max(n_rows, n_cols)))
     for where, values, title, key_, vt in [] if kind == "states" else (
-            (cc[0], tmap, f"trust in {names[teacher]} after episode {episode} (hatched: never visited)",
+            (cc[0], tmap, f"trust in {names[teacher]} after episode {episode}"
+             + ("" if advice == TIRL else f": {advice}'s {held}") + " (hatched: never visited)",
              "teachers_trust_map", "trust"),
             (cc[1], correct, f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
              "teachers_correct_map", "correctness")):

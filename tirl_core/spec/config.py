@@ -31,6 +31,8 @@ TEACHER_KINDS = (SIMULATED, HUMAN)
 # How a teacher's signals are used (agent.advice); each model's rule: tirl_core.engine.kernel, its paper and
 # assumptions: docs/advice-models.md. The first is the paper's and the default.
 ADVICE_MODELS = ("tirl", "advise", "advise_online", "bayes", "bayes_threshold", "coach")
+# The runs table's column of a run's advice model; null in a run stored before the field existed (TIRL's).
+ADVICE_FIELD = "agent.advice"
 # What each advice model keeps in the per-state trust map (trust_t* columns, maps.parquet's trust; its value
 # before any signal: kernel.initial_trust). None: no trust, the map is NaN. The Trust and Teachers views and
 # the teachers suite's detection AUC read it.

@@ -19,14 +19,13 @@ import numpy as np
 import polars as pl
 
 from tirl_core.experiments.teacher_suite import PRESET, TIRL, model_of
-from tirl_core.spec.config import ADVICE_TRUST_MAP
+from tirl_core.spec.config import ADVICE_FIELD, ADVICE_TRUST_MAP
 from tirl_logging import StoreError
 from tirl_logging.layout import correctness_at
 
 CAL_EDGES = np.linspace(0.0, 1.0, 11)     # ten bins of the true correctness
 LABEL_EPS = 1e-6                          # weight below which a class counts as absent
 VISIT_BATCH = 100                         # runs whose steps are scanned together (memory stays small)
-ADVICE_FIELD = "agent.advice"             # the runs frame's config column of the advice model
 
 
 def soft_auc(score: np.ndarray, wrong: np.ndarray) -> float:
