@@ -69,6 +69,13 @@ def test_teachers_view_says_coach_holds_no_per_state_trust(advice_store, monkeyp
     assert {m.label: m.value for m in at.metric}["trust at s"] == "no per-state trust"
 
 
+def test_trust_view_names_the_models_map_and_says_coach_holds_none(advice_store, monkeypatch):
+    at = open_view(advice_store["root"], "trust", monkeypatch, query={"run": advice_store["ids"]["coach"][0]})
+    assert "advice model **coach** holds no per-state trust" in texts(at, "info")
+    at = open_view(advice_store["root"], "trust", monkeypatch, query={"run": advice_store["ids"]["advise"][0]})
+    assert "advice model **advise**, the map holds the max_a P(a | s)" in texts(at, "caption")
+
+
 @pytest.mark.parametrize("view", VIEWS)
 @pytest.mark.parametrize("advice", ("advise", "coach"))
 def test_every_view_renders_an_advice_run(advice_store, monkeypatch, view, advice):

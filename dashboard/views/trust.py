@@ -9,6 +9,7 @@ import streamlit as st
 
 from dashboard import data, teacher_labels, ui, url
 from dashboard.components.trust_player import MODES, player_height, player_html
+from tirl_core.spec.config import ADVICE_FIELD, ADVICE_MODELS, ADVICE_TRUST_MAP
 from tirl_report import registry
 
 st.title("Trust")
@@ -92,6 +93,16 @@ def panel_title(rid: str, t: int) -> str:
 
 
 titles = tuple(panel_title(r, t) for r, t in panels)
+
+# An advice model other than TIRL's (docs/advice-models.md) keeps its own value in the map; COACH none.
+for rid in dict.fromkeys(r for r, _ in panels):
+    advice = rows[rid].get(ADVICE_FIELD) or ADVICE_MODELS[0]
+    held = ADVICE_TRUST_MAP.get(advice)
+    if held is None:
+        st.info(f"{data.md_escape(rid)}: advice model **{advice}** holds no per-state trust (feedback enters the "
+                "actor's update directly): its maps have no trust to colour.", icon=":material/block:")
+    elif advice != ADVICE_MODELS[0]:
+        st.caption(f"{data.md_escape(rid)}: advice model **{advice}**, the map holds the {held}.")
 
 # ----------------------------------------------------------------------------- the player (one episode control)
 first_eps = data.attempt(f"the trust maps of {run_id}", data.trust_maps, k, *panels[0])
