@@ -50,8 +50,9 @@ def test_the_suite_runs_end_to_end_and_states_a_verdict_per_model(suite):
     assert suite.exit_code == 0
     store = tirl_logging.open_store(suite.root)
     runs = store.runs(status="complete")
-    # models x 1 level x 3 sparsities x 3 trust sources x 2 seeds, and 2 no-teacher runs
-    assert runs.height == len(MODELS) * 3 * 3 * 2 + 2
+    # models x 1 level x 3 sparsities x 3 trust sources x 2 seeds, the advice models on each model's
+    # first level at sparsity 0.6 x 2 seeds, and 2 no-teacher runs
+    assert runs.height == len(MODELS) * 3 * 3 * 2 + len(MODELS) * len(teacher_suite.ADVICE) * 2 + 2
     assert set(runs["error_model"].to_list()) == {"zone", "mistake", "delayed", "none"}
     report = (suite.report_dir / "report.md").read_text()
     verdicts = report.split("## Verdicts", 1)[1].split("How to read it", 1)[0]
@@ -65,6 +66,28 @@ def test_the_suite_runs_end_to_end_and_states_a_verdict_per_model(suite):
         assert (suite.report_dir / f"calibration_{name}.png").stat().st_size > 1000
         assert f"## {name}" in report
     assert (suite.report_dir / "auc_zone.png").is_file() and (suite.report_dir / "auc_zone.svg").is_file()
+
+
+def test_the_leaderboard_ranks_every_advice_model_with_auc_and_calibration_where_a_trust_map_is_held(suite):
+    report = (suite.report_dir / "report.md").read_text()
+    assert "## Advice models side by side" in report
+    board = pl.read_csv(suite.report_dir / "leaderboard.csv")
+    for name in MODELS:
+        methods = set(board.filter(pl.col("model") == name)["method"].to_list())
+        assert methods == {"tirl", *teacher_suite.ADVICE, "tirl, trust=off", "tirl, trust=oracle", "no teacher"}
+        assert f"### Leaderboard: {name}" in report
+    zone = board.filter(pl.col("model") == "zone")
+    held = zone.filter(pl.col("method").is_in(["tirl", "advise", "bayes"]))
+    assert held["calibration_ece"].is_between(0, 1).all()
+    none = zone.filter(pl.col("method").is_in(["coach", "tirl, trust=off", "no teacher"]))
+    assert none["calibration_ece"].is_nan().all() and none["auc_trajectory"].is_nan().all()
+    # the ECE is the gap of the pooled reliability diagram in leaderboard_calibration.csv
+    bins = pl.read_csv(suite.report_dir / "leaderboard_calibration.csv").filter(
+        (pl.col("model") == "zone") & (pl.col("method") == "bayes"))
+    w = bins["states"].to_numpy() / bins["states"].sum()
+    ece = float((w * np.abs(bins["trust"].to_numpy() - bins["correctness"].to_numpy())).sum())
+    assert zone.filter(pl.col("method") == "bayes")["calibration_ece"].item() == pytest.approx(ece)
+    assert (suite.report_dir / "leaderboard_calibration_zone.png").stat().st_size > 1000
 
 
 def _pairwise_auc(score: np.ndarray, wrong: np.ndarray) -> float:

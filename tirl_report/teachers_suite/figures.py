@@ -62,10 +62,10 @@ def trust_level_chart(trust: pl.DataFrame, correctness: pl.DataFrame, *, title: 
 
 
 def calibration_chart(bins: pl.DataFrame, *, title: str = "", facet: str | None = "sparsity", width: int = 220,
-                      height: int = 220) -> alt.Chart:
+                      height: int = 220, color_title: str = "level") -> alt.Chart:
     """Reliability diagram: mean trust (95% CI) against the teacher's true correctness per bin, one
-    colour per ``level``, the diagonal = perfect calibration. ``bins``: level, correctness, trust, lo,
-    hi, states (and ``facet``)."""
+    colour per ``level`` (legend ``color_title``: the leaderboard colours methods), the diagonal =
+    perfect calibration. ``bins``: level, correctness, trust, lo, hi, states (and ``facet``)."""
     def panel(part: pl.DataFrame, sub: str) -> alt.Chart:
         data = part.with_columns(pl.col("level").cast(pl.Utf8))
         axis_x = alt.X("correctness:Q", scale=alt.Scale(domain=[0, 1]),
@@ -73,14 +73,14 @@ def calibration_chart(bins: pl.DataFrame, *, title: str = "", facet: str | None 
         axis_y = alt.Y("trust:Q", scale=alt.Scale(domain=[0, 1]), title="mean trust T(s)")
         diagonal = alt.Chart(pl.DataFrame({"correctness": [0.0, 1.0], "trust": [0.0, 1.0]})).mark_line(
             color=CHANCE_COLOR, strokeDash=[4, 4]).encode(x=axis_x, y=axis_y)
-        color = alt.Color("level:N", title="level", sort=None)
+        color = alt.Color("level:N", title=color_title, sort=None)
         base = alt.Chart(data)
         line = base.mark_line(strokeWidth=1.2, opacity=0.7).encode(x="correctness:Q", y="trust:Q", color=color)
         whiskers = base.mark_rule().encode(x="correctness:Q", y="lo:Q", y2="hi:Q", color=color)
         dots = base.mark_circle(opacity=0.9).encode(
             x="correctness:Q", y="trust:Q", color=color,
             size=alt.Size("states:Q", title="states", scale=alt.Scale(range=[20, 220])),
-            tooltip=["level:N", alt.Tooltip("correctness:Q", format=".2f"), alt.Tooltip("trust:Q", format=".3f"),
+            tooltip=[alt.Tooltip("level:N", title=color_title), alt.Tooltip("correctness:Q", format=".2f"), alt.Tooltip("trust:Q", format=".3f"),
                      alt.Tooltip("lo:Q", format=".3f"), alt.Tooltip("hi:Q", format=".3f"), "states:Q"])
         return alt.layer(diagonal, line, whiskers, dots).properties(title=sub, width=width, height=height)
 

@@ -228,7 +228,8 @@ def _leaderboard_section(boards: dict[str, pl.DataFrame], reliability: dict[str,
                 bins.with_columns(pl.col("method").alias("level"), pl.col("trust").alias("lo"),
                                   pl.col("trust").alias("hi")),
                 title=f"{name}: each method's per-state trust against the teacher's true correctness "
-                      "(visited states at the end, runs pooled)", facet=None, width=320, height=260)
+                      "(visited states at the end, runs pooled)", facet=None, width=320, height=260,
+                color_title="method")
             files = _save(chart, report_dir / f"leaderboard_calibration_{name.replace(' ', '_')}")
             out += [f"![{f}]({f})" for f in files if f.endswith(".png")] + [""]
     return out
