@@ -101,7 +101,13 @@ def test_final_auc_and_steps_recomputed_from_the_store(suite):
     metrics = pl.read_csv(suite.report_dir / "run_metrics.csv")
     store = tirl_logging.open_store(suite.root)
     checked = 0
-    for row in metrics.filter((pl.col("trust") == "model") & pl.col("model").is_not_null()).iter_rows(named=True):
+    taught = metrics.filter((pl.col("trust") == "model") & pl.col("model").is_not_null())
+    # COACH holds no per-state trust: no detection, no calibration (every other advice model is checked below)
+    coach = taught.filter(pl.col("advice") == "coach")
+    assert coach.height and coach["auc_visited"].is_null().all() and coach["calibration_gap"].is_null().all()
+    taught = taught.filter(pl.col("advice") != "coach")
+    assert set(taught["advice"].to_list()) == {"tirl", *(a for a in teacher_suite.ADVICE if a != "coach")}
+    for row in taught.iter_rows(named=True):
         rid = row["run_id"]
         run_dir = store.run_dir(rid)
         doc = json.loads((run_dir / L.MAZE).read_text())
@@ -122,13 +128,14 @@ def test_final_auc_and_steps_recomputed_from_the_store(suite):
         assert row["total_steps"] == total
     assert checked >= 12
     # A uniformly unreliable teacher leaves nothing to tell apart: exactly chance.
-    mistake = metrics.filter((pl.col("error_setup") == "mistake(eps=0.1)") & (pl.col("trust") == "model"))
+    mistake = taught.filter(pl.col("error_setup") == "mistake(eps=0.1)")
     assert mistake["auc_visited"].to_list() == pytest.approx([0.5] * mistake.height)
 
 
 def test_benefit_ratios_are_the_ratios_of_mean_total_steps(suite):
     benefit = pl.read_csv(suite.report_dir / "benefit.csv")
     metrics = pl.read_csv(suite.report_dir / "run_metrics.csv")
+    metrics = metrics.filter(pl.col("advice") == "tirl")     # the benefit table is TIRL's; the leaderboard all
     for row in benefit.iter_rows(named=True):
         cell = metrics.filter((pl.col("error_setup") == row["level"]) & (pl.col("sparsity") == row["sparsity"]))
         mean = {t: cell.filter(pl.col("trust") == t)["total_steps"].mean() for t in ("model", "off", "oracle")}
@@ -148,7 +155,7 @@ def test_the_paper_report_leaves_the_suite_out(suite):
 
 
 def test_an_empty_store_is_a_one_line_error(tmp_path, capsys):
-    from tirl_report.teachers_suite import build_teachers_report
+    from tirl_report.teachers_report import build_teachers_report
     (tmp_path / "runs").mkdir()
     with pytest.raises(tirl_logging.StoreError, match="no complete runs of the teachers suite"):
         build_teachers_report(tmp_path / "runs", tmp_path / "report")

@@ -215,7 +215,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         return 130
     runs_s = time.perf_counter() - t0
     if args.suite == "teachers":
-        from tirl_report.teachers_suite import build_teachers_report  # the composition root calls the report
+        from tirl_report.teachers_report import build_teachers_report  # the composition root calls the report
         report_dir = Path(args.report) if args.report else Path(args.out) / "report-teachers"
         report_path = build_teachers_report(args.out, report_dir, quick=args.quick)
     else:

@@ -2,7 +2,7 @@
 the advice models (``agent.advice``) beside TIRL's trust on the same teachers.
 
 ``tirl reproduce --suite teachers`` runs these points (``reproduce.teacher_suite_points``) into one
-store (experiment ``teachers``, the ``teachers`` preset) and builds ``tirl_report.teachers_suite``'s
+store (experiment ``teachers``, the ``teachers`` preset) and builds ``tirl_report.teachers_report``'s
 report from it; both read this module (config and records only: no engine). Each model level is
 run with the trust model, with ``trust=off`` (instructions always followed) and ``trust=oracle``
 (trust = the teacher's true correctness), so the report can say what trust buys; a no-teacher

@@ -1,4 +1,5 @@
-"""The teachers suite's report: per error model, trust detection over episodes (AUC with CIs), the
+"""The teachers suite's report (beside the registry it takes its labels from, outside the
+``teachers_suite`` package the registry imports): per error model, trust detection over episodes (AUC with CIs), the
 reliability diagram, the benefit table (total steps against no teacher, trust=off and trust=oracle,
 with CIs) and one verdict line; ``report.md`` with its figures and CSVs, from the store only.
 
@@ -25,11 +26,11 @@ import polars as pl
 import tirl_logging
 from tirl_core.experiments.teacher_suite import ADVICE, MODELS, SPARSITIES, TIRL, TRUST_SOURCES
 
-from .. import figures, registry, stats
-from ..markdown import fmt, table
-from . import figures as suite_figures
-from .leaderboard import NO_TEACHER, leaderboard, method_reliability, pooled_auc, significant
-from .metrics import suite_metrics, suite_runs
+from . import figures, registry, stats
+from .markdown import fmt, table
+from .teachers_suite import figures as suite_figures
+from .teachers_suite.leaderboard import NO_TEACHER, leaderboard, method_reliability, pooled_auc, significant
+from .teachers_suite.metrics import suite_metrics, suite_runs
 
 DETECTS, PARTLY = 0.75, 0.55
 
@@ -138,7 +139,7 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     seeds = int(runs["seed"].n_unique())
     size = int(runs["maze_size"].max())
     lines = ["# TIRL teachers suite: which unreliable teachers does trust detect, and does it pay off?", "",
-             f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by `tirl_report.teachers_suite` from the run store "
+             f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by `tirl_report.teachers_report` from the run store "
              f"`{root}` ({'quick grid' if quick else 'full grid'}). Runs: {runs.height} complete "
              f"({n_models} error models, their levels x sparsities {', '.join(f'{s:g}' for s in SPARSITIES)} x trust "
              f"model / off / oracle x {seeds} seeds, and {len(baseline)} no-teacher runs) on the {size}x{size} maze "
