@@ -50,8 +50,9 @@ def test_the_suite_runs_end_to_end_and_states_a_verdict_per_model(suite):
     assert suite.exit_code == 0
     store = tirl_logging.open_store(suite.root)
     runs = store.runs(status="complete")
-    # models x 1 level x 3 sparsities x 3 trust sources x 2 seeds, and 2 no-teacher runs
-    assert runs.height == len(MODELS) * 3 * 3 * 2 + 2
+    # models x 1 level x 3 sparsities x 3 trust sources x 2 seeds, the advice models on each model's
+    # first level at sparsity 0.6 x 2 seeds, and 2 no-teacher runs
+    assert runs.height == len(MODELS) * 3 * 3 * 2 + len(MODELS) * len(teacher_suite.ADVICE) * 2 + 2
     assert set(runs["error_model"].to_list()) == {"zone", "mistake", "delayed", "none"}
     report = (suite.report_dir / "report.md").read_text()
     verdicts = report.split("## Verdicts", 1)[1].split("How to read it", 1)[0]
@@ -67,6 +68,28 @@ def test_the_suite_runs_end_to_end_and_states_a_verdict_per_model(suite):
     assert (suite.report_dir / "auc_zone.png").is_file() and (suite.report_dir / "auc_zone.svg").is_file()
 
 
+def test_the_leaderboard_ranks_every_advice_model_with_auc_and_calibration_where_a_trust_map_is_held(suite):
+    report = (suite.report_dir / "report.md").read_text()
+    assert "## Advice models side by side" in report
+    board = pl.read_csv(suite.report_dir / "leaderboard.csv")
+    for name in MODELS:
+        methods = set(board.filter(pl.col("model") == name)["method"].to_list())
+        assert methods == {"tirl", *teacher_suite.ADVICE, "tirl, trust=off", "tirl, trust=oracle", "no teacher"}
+        assert f"### Leaderboard: {name}" in report
+    zone = board.filter(pl.col("model") == "zone")
+    held = zone.filter(pl.col("method").is_in(["tirl", "advise", "bayes"]))
+    assert held["calibration_ece"].is_between(0, 1).all()
+    none = zone.filter(pl.col("method").is_in(["coach", "tirl, trust=off", "no teacher"]))
+    assert none["calibration_ece"].is_nan().all() and none["auc_trajectory"].is_nan().all()
+    # the ECE is the gap of the pooled reliability diagram in leaderboard_calibration.csv
+    bins = pl.read_csv(suite.report_dir / "leaderboard_calibration.csv").filter(
+        (pl.col("model") == "zone") & (pl.col("method") == "bayes"))
+    w = bins["states"].to_numpy() / bins["states"].sum()
+    ece = float((w * np.abs(bins["trust"].to_numpy() - bins["correctness"].to_numpy())).sum())
+    assert zone.filter(pl.col("method") == "bayes")["calibration_ece"].item() == pytest.approx(ece)
+    assert (suite.report_dir / "leaderboard_calibration_zone.png").stat().st_size > 1000
+
+
 def _pairwise_auc(score: np.ndarray, wrong: np.ndarray) -> float:
     """The definition, every pair: sum w+_i w-_j (1[s_i > s_j] + 1/2 1[s_i = s_j]) / (W+ W-)."""
     right = 1.0 - wrong
@@ -78,7 +101,13 @@ def test_final_auc_and_steps_recomputed_from_the_store(suite):
     metrics = pl.read_csv(suite.report_dir / "run_metrics.csv")
     store = tirl_logging.open_store(suite.root)
     checked = 0
-    for row in metrics.filter((pl.col("trust") == "model") & pl.col("model").is_not_null()).iter_rows(named=True):
+    taught = metrics.filter((pl.col("trust") == "model") & pl.col("model").is_not_null())
+    # COACH holds no per-state trust: no detection, no calibration (every other advice model is checked below)
+    coach = taught.filter(pl.col("advice") == "coach")
+    assert coach.height and coach["auc_visited"].is_null().all() and coach["calibration_gap"].is_null().all()
+    taught = taught.filter(pl.col("advice") != "coach")
+    assert set(taught["advice"].to_list()) == {"tirl", *(a for a in teacher_suite.ADVICE if a != "coach")}
+    for row in taught.iter_rows(named=True):
         rid = row["run_id"]
         run_dir = store.run_dir(rid)
         doc = json.loads((run_dir / L.MAZE).read_text())
@@ -99,13 +128,14 @@ def test_final_auc_and_steps_recomputed_from_the_store(suite):
         assert row["total_steps"] == total
     assert checked >= 12
     # A uniformly unreliable teacher leaves nothing to tell apart: exactly chance.
-    mistake = metrics.filter((pl.col("error_setup") == "mistake(eps=0.1)") & (pl.col("trust") == "model"))
+    mistake = taught.filter(pl.col("error_setup") == "mistake(eps=0.1)")
     assert mistake["auc_visited"].to_list() == pytest.approx([0.5] * mistake.height)
 
 
 def test_benefit_ratios_are_the_ratios_of_mean_total_steps(suite):
     benefit = pl.read_csv(suite.report_dir / "benefit.csv")
     metrics = pl.read_csv(suite.report_dir / "run_metrics.csv")
+    metrics = metrics.filter(pl.col("advice") == "tirl")     # the benefit table is TIRL's; the leaderboard all
     for row in benefit.iter_rows(named=True):
         cell = metrics.filter((pl.col("error_setup") == row["level"]) & (pl.col("sparsity") == row["sparsity"]))
         mean = {t: cell.filter(pl.col("trust") == t)["total_steps"].mean() for t in ("model", "off", "oracle")}
@@ -125,7 +155,7 @@ def test_the_paper_report_leaves_the_suite_out(suite):
 
 
 def test_an_empty_store_is_a_one_line_error(tmp_path, capsys):
-    from tirl_report.teachers_suite import build_teachers_report
+    from tirl_report.teachers_report import build_teachers_report
     (tmp_path / "runs").mkdir()
     with pytest.raises(tirl_logging.StoreError, match="no complete runs of the teachers suite"):
         build_teachers_report(tmp_path / "runs", tmp_path / "report")

@@ -195,7 +195,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     store = _store_callables(args.out, parquet=True)
     if args.suite == "teachers":
         points = teacher_suite_points(args.quick, args.sets, rerun=False)
-        what = "error models x levels x sparsities x trust model/off/oracle, no-teacher baseline"
+        what = "error models x levels x sparsities x trust model/off/oracle, advice models, no-teacher baseline"
     else:
         points = reproduction_points(args.quick, args.sets, rerun=not args.no_rerun)
         what = "paper grid, no-teacher baseline, readings and baselines"
@@ -215,7 +215,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         return 130
     runs_s = time.perf_counter() - t0
     if args.suite == "teachers":
-        from tirl_report.teachers_suite import build_teachers_report  # the composition root calls the report
+        from tirl_report.teachers_report import build_teachers_report  # the composition root calls the report
         report_dir = Path(args.report) if args.report else Path(args.out) / "report-teachers"
         report_path = build_teachers_report(args.out, report_dir, quick=args.quick)
     else:
