@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tirl_core.spec.atomic_file import write_atomic
 from tirl_core.spec.config import (MazeConfig, RunConfig, ZoneConfig, from_dict, load_config, preset_names, to_dict,
                                    validate)
 from tirl_core.spec.text import ConfigError
@@ -31,7 +32,7 @@ from tirl_core.env.tabular import TabularEnv
 from tirl_core.spec.records import teacher_color
 from tirl_core.teachers.zones import zone_mask
 from tirl_core.env import maze_formats
-from tirl_logging.layout import check_name
+from tirl_logging.layout import check_name, make_store_folder
 
 LAUNCHES = ".launches"       # hidden: the store lists <root>/<experiment>/<run>/ folders only
 ZONE_KINDS = {"square": "square", "strip": "diagonal", "free cells": "mask"}
@@ -298,7 +299,7 @@ def save_design(root: str | Path, config: dict, edited: dict | None, p: Preview)
     design_id = check_name(f"design-{digest.hexdigest()[:12]}", "design id")
     root = Path(root).resolve()
     folder = root / LAUNCHES / "designs" / design_id
-    folder.mkdir(parents=True, exist_ok=True)
+    make_store_folder(root, folder)                        # never through a planted symlink
     maze_path = folder / "maze.txt"
     maze_formats.save(p.maze, maze_path)                                   # atomic (maze_io.save)
     final = copy.deepcopy(config)
@@ -309,8 +310,6 @@ def save_design(root: str | Path, config: dict, edited: dict | None, p: Preview)
             f"maze.txt draws the maze the {cfg.maze.generator} generator builds (seed {cfg.maze.seed})")
     text = config_toml(cfg, header=f"{design_id}: designed in the dashboard's Launch view\n{note}")
     config_path = folder / "config.toml"
-    tmp = config_path.with_name(config_path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(config_path)
+    write_atomic(config_path, text)
     load_config(config_file=str(config_path))               # what the CLI will read, checked now
     return SavedDesign(design_id, folder, config_path, maze_path)

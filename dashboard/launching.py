@@ -24,7 +24,6 @@ import re
 import shlex
 import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -35,11 +34,14 @@ import polars as pl
 
 import tirl_logging
 from tirl_core.spec.config import apply_set
-from tirl_core.spec.text import ConfigError
+from tirl_core.spec.text import ConfigError, one_line
 from tirl_logging import layout as L
 from tirl_logging.live import read_sweeps, sweep_path
 
+from tirl_logging.viewer import rerun_env
+
 from .design import LAUNCHES, SavedDesign
+from .processes import neutral_cwd, tirl_command
 
 DRY_RUN_TIMEOUT_S = 120
 _KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*$")
@@ -118,10 +120,6 @@ def cli_command(argv: list[str]) -> str:
     return "tirl " + shlex.join(shown)
 
 
-def _tirl(argv: list[str]) -> list[str]:
-    return [sys.executable, "-m", "tirl", *argv]
-
-
 def dry_run(argv: list[str]) -> dict:
     """``tirl sweep --dry-run``: the grid the CLI will run (run ids, already complete), or LaunchError
     with the CLI's own one-line message."""
@@ -133,8 +131,8 @@ def dry_run(argv: list[str]) -> dict:
         i = core.index("--connect")
         del core[i:i + 2]
     try:
-        out = subprocess.run(_tirl(core + ["--dry-run"]), capture_output=True, text=True,
-                             timeout=DRY_RUN_TIMEOUT_S, env={**os.environ, "CI": "1"}, stdin=subprocess.DEVNULL)
+        out = subprocess.run(tirl_command(core + ["--dry-run"]), capture_output=True, text=True,
+                             timeout=DRY_RUN_TIMEOUT_S, env=rerun_env(), stdin=subprocess.DEVNULL, cwd=neutral_cwd())
     except subprocess.TimeoutExpired:
         raise LaunchError(f"expanding the grid took longer than {DRY_RUN_TIMEOUT_S} s") from None
     if out.returncode != 0:
@@ -208,6 +206,78 @@ def launches_dir(root: Path) -> Path:
     return Path(root).resolve() / LAUNCHES
 
 
+# A launch record is data the page wrote and reads back: these fields, each checked on the way in,
+# from which the argv is rebuilt (``resume_launch``). It never holds an argv to replay.
+RECORD_FIELDS = frozenset({"launch_id", "design", "config", "grid", "log", "pid", "started", "cancelled"})
+GRID_FIELDS = {"sparsities": list, "seeds": int, "seed_start": int, "axes": list, "jobs": int, "rerun": bool}
+MAX_AXES, MAX_SPARSITIES, MAX_AXIS_CHARS = 32, 101, 4096
+
+
+def grid_record(grid: Grid) -> dict:
+    return {"sparsities": list(grid.sparsities), "seeds": int(grid.seeds), "seed_start": int(grid.seed_start),
+            "axes": list(grid.axes), "jobs": int(grid.jobs), "rerun": bool(grid.rerun)}
+
+
+def _grid_from(doc) -> Grid:
+    if not isinstance(doc, dict) or set(doc) != set(GRID_FIELDS):
+        raise LaunchError(f"grid: expected the fields {', '.join(GRID_FIELDS)}")
+    for name, kind in GRID_FIELDS.items():
+        value = doc[name]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise LaunchError(f"grid.{name}: expected {kind.__name__}")
+    sparsities, axes = doc["sparsities"], doc["axes"]
+    if len(sparsities) > MAX_SPARSITIES or not all(
+            isinstance(s, (int, float)) and not isinstance(s, bool) and 0.0 <= s <= 1.0 for s in sparsities):
+        raise LaunchError(f"grid.sparsities: at most {MAX_SPARSITIES} numbers in [0, 1]")
+    if len(axes) > MAX_AXES or not all(isinstance(a, str) and len(a) <= MAX_AXIS_CHARS for a in axes):
+        raise LaunchError(f"grid.axes: at most {MAX_AXES} lines key=v1,v2")
+    return Grid(tuple(float(s) for s in sparsities), doc["seeds"], doc["seed_start"], tuple(axes), doc["jobs"],
+                doc["rerun"])
+
+
+def _design_from(root: Path, design_id, config) -> SavedDesign:
+    """The design a record names: a Launch design (``.launches/designs/<id>/config.toml``) or a taught
+    run's counterparts (``<experiment>/<id>/counterpart.toml``), a regular file of this store reached
+    without a symlink; nothing else."""
+    from tirl_core.spec.signal_log import COUNTERPART_FILE
+    design_id = L.check_name(design_id, "design id")
+    if not isinstance(config, str) or not os.path.isabs(config):
+        raise LaunchError("config: expected the absolute path of the design's config.toml")
+    path = Path(config)
+    designs = root / LAUNCHES / "designs" / design_id / "config.toml"
+    counterpart = path.parent.name == design_id and path.name == COUNTERPART_FILE and path.parent.parent.parent == root
+    if path != designs and not counterpart:
+        raise LaunchError(f"config {one_line(config, 120)!r} is neither a design of this store nor a run's counterparts")
+    L.check_file(root, path)
+    maze = path.with_name("maze.txt") if path == designs else path.with_name(L.MAZE)
+    return SavedDesign(design_id, path.parent, path, maze)
+
+
+def parse_record(root: Path, record: dict, launch_id: str) -> tuple[SavedDesign, Grid]:
+    """A launch record checked field by field (``RECORD_FIELDS``): its design and grid, or LaunchError."""
+    root = Path(root).resolve()
+    extra = sorted(set(record) - RECORD_FIELDS)
+    if extra:
+        raise LaunchError(f"unexpected fields {', '.join(map(repr, extra))[:120]}: not a record this page wrote")
+    if record.get("launch_id") != launch_id:
+        raise LaunchError("its launch_id is not its file name")
+    try:
+        return _design_from(root, record.get("design"), record.get("config")), _grid_from(record.get("grid"))
+    except tirl_logging.StoreError as exc:
+        raise LaunchError(str(exc)) from None
+
+
+def record_argv(root: Path, design: SavedDesign, grid: Grid, sweep_id: str | None = None,
+                live_url: str | None = None) -> list[str]:
+    """The argv of a design and grid, rebuilt: the axes checked against the design's own config."""
+    from tirl_core.spec.config import load_config, to_dict
+    try:
+        config = to_dict(load_config(config_file=str(design.config_path)))
+    except (ConfigError, OSError) as exc:
+        raise LaunchError(f"{design.config_path.name}: {one_line(str(exc), 200)}") from None
+    return sweep_argv(design, grid, root, config, sweep_id=sweep_id, live_url=live_url)
+
+
 def new_launch_id() -> str:
     return time.strftime("launch-%Y%m%dT%H%M%S", time.gmtime()) + f"-{os.getpid() % 100000}"
 
@@ -219,41 +289,77 @@ def starting(root: Path) -> bool:
         return any(p.poll() is None and getattr(p, "tirl_root", None) == root for p in _PROCS.values())
 
 
-def start_launch(root: Path, argv: list[str], launch_id: str, design: SavedDesign, command: str) -> dict:
-    """Start ``tirl sweep`` in the background, in its own session (it outlives this page and this
-    server); its output goes to ``<store>/.launches/<launch_id>.log``. Refused while a launch runs."""
+def start_launch(root: Path, design: SavedDesign, grid: Grid, launch_id: str, *, config: dict | None = None,
+                 live_url: str | None = None) -> dict:
+    """Start ``tirl sweep`` of ``design`` over ``grid`` in the background, in its own session (it
+    outlives this page and this server); its output goes to ``<store>/.launches/<launch_id>.log``.
+    Refused while a launch runs. ``config``: the design as a dict (axes are checked against it;
+    None: read from its file). The record written holds the checked fields, never the argv."""
     root = Path(root).resolve()
+    L.check_name(launch_id, "launch id")
+    if config is None:
+        argv = record_argv(root, design, grid, sweep_id=launch_id, live_url=live_url)
+    else:
+        argv = sweep_argv(design, grid, root, config, sweep_id=launch_id, live_url=live_url)
     if starting(root) or tirl_logging.launch_running(root):
         raise LaunchError("a launch is already running on this store: wait for it or cancel it")
-    if argv[:1] != ["sweep"] or "--exclusive" not in argv:
-        raise LaunchError("the page starts exclusive `tirl sweep` runs only")
     folder = launches_dir(root)
-    folder.mkdir(parents=True, exist_ok=True)
-    log_path = folder / f"{L.check_name(launch_id, 'launch id')}.log"
-    with open(log_path, "ab") as log:
-        proc = subprocess.Popen(_tirl(argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                cwd=root, env={**os.environ, "CI": "1"}, start_new_session=True)
+    try:
+        L.make_store_folder(root, folder)
+    except tirl_logging.StoreError as exc:
+        raise LaunchError(str(exc)) from None
+    log_path = folder / f"{launch_id}.log"
+    try:
+        log = open(log_path, "ab", opener=_no_follow)
+    except OSError as exc:
+        raise LaunchError(f"{log_path}: cannot open the log ({exc.strerror or exc}); {L.SYMLINK_RULE}") from None
+    with log:
+        proc = subprocess.Popen(tirl_command(argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                cwd=neutral_cwd(), env=rerun_env(), start_new_session=True)
     proc.tirl_root = root
     with _LOCK:
         _PROCS[launch_id] = proc
-    record = {"launch_id": launch_id, "argv": argv, "command": command, "design": design.design_id,
-              "config": str(design.config_path), "maze": str(design.maze_path), "log": str(log_path),
-              "pid": proc.pid, "started": L.now_iso()}
+    record = {"launch_id": launch_id, "design": design.design_id, "config": str(design.config_path),
+              "grid": grid_record(grid), "log": str(log_path), "pid": proc.pid, "started": L.now_iso()}
     L.write_json(folder / f"{launch_id}.json", record)
-    return record
+    return {**record, "command": cli_command(argv)}
+
+
+def _no_follow(path: str, flags: int) -> int:
+    return os.open(path, flags | os.O_NOFOLLOW, 0o644)
+
+
+def resume_launch(root: Path, record: dict) -> dict:
+    """The grid of a listed launch started again under a new launch id (complete runs are skipped),
+    its argv rebuilt from the record's checked design and grid."""
+    design, grid = parse_record(root, {k: v for k, v in record.items() if k in RECORD_FIELDS},
+                                record.get("launch_id"))
+    return start_launch(root, design, grid, new_launch_id())
 
 
 def launches(root: Path) -> list[dict]:
     """Every launch of the store, newest first, with its state: starting / running / cancelling, or
     the sweep's final status (complete, failed, interrupted, stopped) and the exit code when known."""
     folder = launches_dir(root)
+    if os.path.islink(folder) or not folder.is_dir():   # a symlinked .launches is no folder of the store
+        return []
     sweeps = {d.get("sweep_id"): d for d in read_sweeps(root)}
     out = []
-    for path in sorted(folder.glob("launch-*.json"), reverse=True) if folder.is_dir() else []:
+    for path in sorted(folder.glob("launch-*.json"), reverse=True):
         try:
             rec = L.read_json(Path(root).resolve(), path)
         except tirl_logging.StoreError:
             continue
+        try:
+            design, grid = parse_record(root, rec, path.stem)
+            command, problem = cli_command(record_argv(root, design, grid)), None
+        except (LaunchError, tirl_logging.StoreError) as exc:
+            command, problem = "", one_line(str(exc), 300)
+        cancelled = rec.get("cancelled", 0)
+        rec = {"launch_id": path.stem, "design": rec.get("design"), "config": rec.get("config"),
+               "grid": rec.get("grid"), "started": one_line(str(rec.get("started", "")), 40),
+               "cancelled": cancelled if isinstance(cancelled, int) and not isinstance(cancelled, bool) else 0,
+               "command": command, "problem": problem}
         with _LOCK:
             proc = _PROCS.get(rec.get("launch_id"))
         code = proc.poll() if proc is not None else None
@@ -304,12 +410,24 @@ def cancel_launch(root: Path, launch_id: str) -> bool:
     return True
 
 
-def log_tail(record: dict, lines: int = 12) -> str:
-    path = Path(record.get("log", ""))
+LOG_TAIL_BYTES = 64 << 10
+
+
+def log_tail(root: Path, launch_id: str, lines: int = 12) -> str:
+    """The last lines of a launch's log, ``<store>/.launches/<launch_id>.log`` (never a path a record names)."""
+    root = Path(root).resolve()
     try:
-        text = path.read_text(errors="replace")
+        fd = L.open_in_store(root, launches_dir(root) / f"{L.check_name(launch_id, 'launch id')}.log")
+    except tirl_logging.StoreError:
+        return ""
+    try:
+        size = os.fstat(fd).st_size
+        os.lseek(fd, max(0, size - LOG_TAIL_BYTES), os.SEEK_SET)
+        text = os.read(fd, LOG_TAIL_BYTES).decode("utf-8", "replace")
     except OSError:
         return ""
+    finally:
+        os.close(fd)
     return "\n".join(text.strip().splitlines()[-lines:])
 
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
-from tirl_logging.viewer import HOST, START_TIMEOUT_S, rerun_executable
+from tirl_logging.viewer import HOST, START_TIMEOUT_S, rerun_env, rerun_executable
 from tirl_logging.viewer import free_port as _free_port
 from tirl_logging.viewer import listening as _listening
 
@@ -129,7 +129,7 @@ class RerunViewer:
             cmd = [exe, "--serve-web", "--bind", HOST, "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)]
             log = open(self._log, "ab")
             self._proc = SPAWNER.popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                       env={**os.environ, "CI": "1"}, start_new_session=True)
+                                       env=rerun_env(), start_new_session=True)
             log.close()
             deadline = time.monotonic() + START_TIMEOUT_S
             while time.monotonic() < deadline:

@@ -11,7 +11,6 @@ import json
 import os
 import selectors
 import subprocess
-import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -20,6 +19,8 @@ from tirl_core.spec.config import preset_names
 from tirl_core.spec.text import one_line
 
 from tirl_logging import layout as L
+
+from .processes import neutral_cwd, tirl_command
 
 REPLY_TIMEOUT_S = 120.0        # the first reply waits for numba's cached kernels to load
 SET_KEYS = ("maze.size", "maze.seed", "maze.loops")   # what the page lets a person change in a preset
@@ -44,8 +45,7 @@ class TeachError(Exception):
 def serve_argv(root: Path, *, preset: str | None = None, sets: dict | None = None, keep: list[int] = (),
                zones_of: int | None = None, seed: int = 0, blind: bool = False, resume: str | None = None,
                idle_timeout_s: float = 1800.0) -> list[str]:
-    argv = [sys.executable, "-m", "tirl", "teach", "serve", "--out", str(root),
-            "--idle-timeout", f"{float(idle_timeout_s):g}"]
+    argv = tirl_command(["teach", "serve", "--out", str(root), "--idle-timeout", f"{float(idle_timeout_s):g}"])
     if resume:
         argv += ["--resume", L.check_name(resume, "run id")]
         return argv
@@ -69,7 +69,7 @@ class TeachProcess:
         self.stderr = tempfile.TemporaryFile()
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.stderr,
-                                     env=env, cwd=str(Path(__file__).resolve().parent.parent))
+                                     env=env, cwd=neutral_cwd(), start_new_session=True)
         self.lock = threading.Lock()
         self.closed = False
         self.stored: dict | None = None

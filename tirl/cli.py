@@ -342,7 +342,8 @@ def cmd_open(args: argparse.Namespace) -> int:
     if args.print_only:
         print(" ".join(cmd))
         return 0
-    return subprocess.call(cmd)
+    from tirl_logging.viewer import rerun_env
+    return subprocess.call(cmd, env=rerun_env())
 
 
 # ----------------------------------------------------------------------------- entry point

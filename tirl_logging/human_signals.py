@@ -10,13 +10,13 @@ store renames into place whole. ``read_signals`` reads it back checked (one-line
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from tirl_core.spec.atomic_file import replace_from_temp, write_atomic
 from tirl_core.spec.signal_log import SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES, SIGNALS_FILE
 from tirl_core.spec.text import one_line
 
@@ -51,9 +51,8 @@ def signals_table(run_id: str, rows: list[dict]) -> pa.Table:
 
 def write_signals(path: Path, run_id: str, rows: list[dict]) -> int:
     """Write the table (then rename): returns its size in bytes."""
-    part = path.with_name(path.name + L.PART_SUFFIX)
-    pq.write_table(signals_table(run_id, rows), part, compression="zstd")
-    os.replace(part, path)
+    table = signals_table(run_id, rows)
+    replace_from_temp(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
     return path.stat().st_size
 
 
@@ -80,9 +79,7 @@ class HumanSignalsWriter:
         self.summary = {"rows": len(rows), "files": {SIGNALS_FILE: size}}
         if self.counterpart_toml is not None:   # the simulated teacher at the person's sparsity
             path = self.directory / COUNTERPART_FILE
-            tmp = path.with_name(path.name + L.PART_SUFFIX)
-            tmp.write_text(self.counterpart_toml)
-            os.replace(tmp, path)
+            write_atomic(path, self.counterpart_toml)
             self.summary["files"][COUNTERPART_FILE] = path.stat().st_size
 
 
@@ -122,8 +119,7 @@ def journal_path(root: Path, run_id: str) -> Path:
 def write_journal(root: Path, doc: dict) -> None:
     """Rewrite a session's journal (then rename), with the identity of the process writing it."""
     folder = Path(root) / TEACH_JOURNALS
-    L.store_folder(Path(root), folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    L.make_store_folder(Path(root), folder)
     L.write_json(journal_path(root, doc["run_id"]), {**doc, **L.process_identity()})
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tirl_core.spec.atomic_file import write_atomic
 from tirl_core.spec.config import to_dict
 from tirl_core.spec.records import error_label
 from tirl_core.spec.text import one_line
@@ -63,13 +64,9 @@ def now_iso() -> str:
 # ----------------------------------------------------------------------------- atomic writes
 
 def write_json(path: Path, data: dict) -> None:
-    """Write then rename, so a reader never sees half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(json.dumps(data, indent=1, default=_json_default))
-        os.replace(tmp, path)
-    finally:  # a failed write (a full disk) leaves no half file behind
-        tmp.unlink(missing_ok=True)
+    """Write then rename (``atomic_file``: never through a planted temporary name), so a reader never
+    sees half a file; a failed write (a full disk) leaves no half file behind."""
+    write_atomic(path, json.dumps(data, indent=1, default=_json_default))
 
 
 def _json_default(value):
@@ -222,6 +219,23 @@ def store_folder(root: Path, path: Path) -> Path:
             raise StoreError(f"{here} is a symlink: {SYMLINK_RULE}; write to a store without symlinks")
         if os.path.lexists(here) and not os.path.isdir(here):
             raise StoreError(f"{here} is not a folder")
+    return path
+
+
+def make_store_folder(root: Path, path: Path) -> Path:
+    """``path`` under ``root`` created one folder at a time, each checked by ``store_folder``'s rule
+    (the store's own folders, ``.launches``, ``.teach``, ``.sweeps``, ``.locks``, designs, are never a
+    path out of it); a StoreError in one line otherwise."""
+    here = Path(root)
+    for part in _below(root, path):
+        here = here / part
+        try:
+            os.mkdir(here)
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise StoreError(f"cannot create {here}: {exc.strerror or exc}") from None
+        store_folder(root, here)
     return path
 
 

@@ -179,8 +179,7 @@ class SweepPublisher:
 
     def start(self, skipped_complete: list[str]) -> None:
         try:
-            L.store_folder(self.path.parent.parent, self.path.parent)   # never through a symlink
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            L.make_store_folder(self.path.parent.parent, self.path.parent)   # never through a symlink
         except OSError as exc:
             raise StoreError(f"cannot create {self.path.parent}: {exc.strerror or exc}") from None
         self.doc["skipped_complete"] = list(skipped_complete)

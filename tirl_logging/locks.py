@@ -58,7 +58,7 @@ def _flock(path: Path) -> Iterator[bool]:
         raise StoreError(f"{path.parent} is a symlink: {SYMLINK_RULE}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o644)
+        fd = os.open(path, os.O_CREAT | os.O_RDWR | os.O_NOFOLLOW, 0o644)   # a planted link is refused
     except OSError as exc:
         raise StoreError(f"cannot create lock {path}: {exc.strerror}") from None
     try:

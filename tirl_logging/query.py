@@ -39,8 +39,7 @@ from . import query_views as QV
 from . import schema as S
 from .errors import StoreError
 from .labels import LABEL_COLUMNS, labels_of
-from .readers import is_regular_file
-from .store import Store, open_store
+from .store import Store, is_regular_file, open_store
 
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
@@ -380,10 +379,10 @@ def run_sql(con, text: str) -> list[tuple[str, pl.DataFrame | None]]:
 
 def write(rel, fmt: str, path: Path, title: str = "") -> None:
     """A result as csv, parquet or json (an array of objects) at ``path``: written, then renamed."""
-    import os
+    from tirl_core.spec.atomic_file import replace_from_temp
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
+
+    def fill(tmp: Path) -> None:
         if fmt in ("table", "csv"):
             fetch(title, rel.write_csv, str(tmp))
         elif fmt == "parquet":
@@ -392,11 +391,10 @@ def write(rel, fmt: str, path: Path, title: str = "") -> None:
             view = "_tirl_result"
             fetch(title, rel.create_view, view)
             fetch(title, rel.query, view, f"copy {view} to {QV.literal(str(tmp))} (format json, array true)")
-        os.replace(tmp, path)
+    try:
+        replace_from_temp(path, fill)
     except OSError as exc:
         raise StoreError(f"cannot write {path}: {exc.strerror or exc}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def text(rel, fmt: str, title: str = "") -> str:

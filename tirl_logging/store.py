@@ -155,9 +155,9 @@ class Store:
         that grid, the recording is a recording. Returns the grid; a StoreError names the first problem."""
         run_id, n_k = manifest["run_id"], int(manifest["n_teachers"])
         grid = V.grid_of(self._maze_doc(folder, int(manifest["key"]["maze_size"]), n_k))
-        for table, name in L.TABLE_FILES.items():
-            if os.path.lexists(folder / name):
-                self._check_parquet(folder / name, run_id, table, grid, n_k)
+        rows = {table: self._check_parquet(folder / name, run_id, table, grid, n_k)
+                for table, name in L.TABLE_FILES.items() if os.path.lexists(folder / name)}
+        V.check_counts(self.root, folder, manifest, rows)
         if os.path.lexists(folder / L.RECORDING):
             self._check_recording(folder / L.RECORDING)
         return grid
@@ -296,8 +296,8 @@ class Store:
         by_id = _by_id(self._entries())  # one listing for all ids
         return [self._entry(rid, result=True, by_id=by_id) for rid in dict.fromkeys(run_ids)]
 
-    def _check_parquet(self, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> None:
-        V.check_parquet_file(self.root, path, run_id, table, grid, n_teachers)
+    def _check_parquet(self, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> int:
+        return V.check_parquet_file(self.root, path, run_id, table, grid, n_teachers)
 
     def _scan(self, table: str, run_ids, sort: bool) -> pl.LazyFrame:
         entries = self._results(run_ids)

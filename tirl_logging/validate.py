@@ -415,7 +415,7 @@ def _check_schedule(path: Path, where: str, schedule: Any) -> list[dict]:
 # ----------------------------------------------------------------------------- checked once per file version
 
 CACHE_ENTRIES = 200_000
-CHECKED: dict[tuple, None] = {}                  # Parquet file versions that passed check_parquet_file
+CHECKED: dict[tuple, int] = {}                   # Parquet file versions that passed check_parquet_file: rows
 MANIFESTS: dict[str, tuple[tuple, object]] = {}  # manifest path -> (version, checked manifest or its StoreError)
 VERIFIED: dict[tuple, str | None] = {}           # file versions of a complete run -> None or the reason it is corrupt
 
@@ -440,18 +440,18 @@ def folder_versions(folder: Path) -> tuple:
 
 # ----------------------------------------------------------------------------- tables
 
-def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> None:
-    """A truncated, foreign or borrowed file is a StoreError now, not a polars error (or another
-    run's rows) deep inside someone's query. Checks, once per file version: a regular file
-    inside the store, the magic bytes and footer length, that every row group belongs to
-    ``run_id`` and that the column statistics fit the run (``TABLE_RANGES``); damage
-    inside a file that keeps its footer surfaces as a polars error when read."""
+def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> int:
+    """A truncated, foreign, borrowed or retyped file is a StoreError now, not a polars error (or
+    another run's rows) deep inside someone's query. Checks, once per file version: a regular file
+    inside the store, the magic bytes and footer length, then the footer (``check_parquet_metadata``:
+    schema, run_id, ranges, decompressed size). Returns its row count; damage inside a file that
+    keeps an honest footer surfaces as a polars error when read."""
     fd = L.open_in_store(root, path)
     try:
         st = os.fstat(fd)
-        key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino)
+        key = (str(path), st.st_size, st.st_mtime_ns, st.st_ino, n_teachers)
         if key in CHECKED:
-            return
+            return CHECKED[key]
         with os.fdopen(os.dup(fd), "rb") as fh:
             head = fh.read(4)
             fh.seek(max(0, st.st_size - 8))
@@ -460,12 +460,64 @@ def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tu
             if head != b"PAR1" or tail[4:] != b"PAR1" or not 0 < footer <= st.st_size - 12:
                 raise StoreError(f"{path}: corrupt Parquet file (truncated or not Parquet: {st.st_size} bytes)")
             fh.seek(0)
-            check_parquet_metadata(fh, path, run_id, table, grid, n_teachers)
+            rows = check_parquet_metadata(fh, path, run_id, table, grid, n_teachers)
     except OSError as exc:
         raise StoreError(f"{path}: cannot read ({exc.strerror or exc})") from None
     finally:
         os.close(fd)
-    remember(CHECKED, key, None)
+    remember(CHECKED, key, rows)
+    return rows
+
+
+# What one stored value can cost once decompressed, by Parquet physical type (bytes), plus the
+# levels and page headers around it: a column chunk whose footer promises more than its values can
+# hold (a 29 KB zstd file holding a 300 MB string) is refused before any reader inflates it.
+# Strings are names and labels (run ids, map kinds): a few hundred bytes at most.
+MAX_STRING_BYTES = 4 * 1024
+VALUE_BYTES = {"BOOLEAN": 1, "INT32": 4, "INT64": 8, "INT96": 12, "FLOAT": 4, "DOUBLE": 8,
+               "FIXED_LEN_BYTE_ARRAY": 16, "BYTE_ARRAY": MAX_STRING_BYTES}
+VALUE_OVERHEAD_BYTES = 16
+CHUNK_SLACK_BYTES = 1 << 20
+
+
+def _arrow_type(tp):
+    """A column's type as the schema module compares it: a dictionary-encoded string is a string."""
+    import pyarrow as pa
+    return tp.value_type if pa.types.is_dictionary(tp) else tp
+
+
+def check_schema(meta, path: Path, table: str, n_teachers: int) -> None:
+    """The file holds exactly the schema module's columns for this run (``schema.arrow_schema``):
+    none missing, none retyped, none extra (an extra column is refused, not projected away: a file
+    that is not what the writer writes is not this run's result)."""
+    try:
+        got = {f.name: _arrow_type(f.type) for f in meta.schema.to_arrow_schema()}
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a schema it cannot map
+        raise StoreError(f"{path}: unreadable schema ({type(exc).__name__})") from None
+    want = {f.name: _arrow_type(f.type) for f in S.arrow_schema(S.TABLES[table], n_teachers)}
+    missing = [n for n in want if n not in got]
+    if missing:
+        raise StoreError(f"{path}: required column {L.one_line(', '.join(missing), 120)} is missing")
+    extra = [n for n in got if n not in want]
+    if extra:
+        raise StoreError(f"{path}: column {L.one_line(', '.join(extra), 120)} is not in the schema of {table}")
+    for name, tp in want.items():
+        if got[name] != tp:
+            raise StoreError(f"{path}: column {name} is {L.one_line(str(got[name]), 60)}, the schema says {tp}")
+
+
+def check_decompressed_size(meta, path: Path) -> None:
+    """Every column chunk's decompressed size (footer) within what its values can hold (``VALUE_BYTES``)."""
+    for g in range(meta.num_row_groups):
+        group = meta.row_group(g)
+        for j in range(group.num_columns):
+            col = group.column(j)
+            width = VALUE_BYTES.get(col.physical_type, MAX_STRING_BYTES)
+            most = col.num_values * (width + VALUE_OVERHEAD_BYTES) + CHUNK_SLACK_BYTES
+            if col.total_uncompressed_size > most:
+                raise StoreError(f"{path}: column {L.one_line(col.path_in_schema, 60)} decompresses to "
+                                 f"{col.total_uncompressed_size:,} bytes for {col.num_values:,} values "
+                                 f"(more than the {most:,} they can hold)")
 
 
 # Columns whose stored values have a range a reader relies on (a state indexes the grid, an
@@ -491,10 +543,11 @@ def _bound(value, grid: tuple[int, int, int, int], n_teachers: int):
     return {"n2": rows * cols - 1, "n": size, "a": n_actions - 1, "k": n_teachers - 1}[value]
 
 
-def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> None:
-    """From the footer of an open Parquet file: every row group's ``run_id`` is ``run_id`` (a copied
-    folder keeps the rows of the run it was copied from) and the ranged columns hold values in
-    range. A StoreError names the first problem."""
+def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> int:
+    """From the footer of an open Parquet file: its schema is the schema module's, every row group's
+    ``run_id`` is ``run_id`` and never null (a copied folder keeps the rows of the run it was copied
+    from), the ranged columns hold values in range and no column decompresses to more than its
+    values can hold. Returns the row count; a StoreError names the first problem."""
     import pyarrow.parquet as pq
     try:
         meta = pq.read_metadata(fh)
@@ -506,8 +559,10 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
         for k in (range(n_teachers) if "{k}" in name else (None,)):
             ranges[name.format(k=k) if k is not None else name] = (_bound(lo, grid, n_teachers),
                                                                    _bound(hi, grid, n_teachers))
+    check_schema(meta, path, table, n_teachers)
+    check_decompressed_size(meta, path)
     if meta.num_row_groups == 0:
-        return
+        return meta.num_rows
     first = meta.row_group(0)
     index = {first.column(j).path_in_schema: j for j in range(first.num_columns)}
     if "run_id" not in index:
@@ -515,7 +570,9 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
     for g in range(meta.num_row_groups):
         group = meta.row_group(g)
         stats = group.column(index["run_id"]).statistics
-        if stats is not None and stats.has_min_max and not (stats.min == stats.max == run_id):
+        if group.num_rows and (stats is None or not stats.has_min_max or stats.null_count):
+            raise StoreError(f"{path}: run_id is null (or has no statistics) in row group {g}")
+        if group.num_rows and not (stats.min == stats.max == run_id):
             raise StoreError(f"{path}: rows of run {L.one_line(str(stats.min), 120)!r}, not of {run_id!r} "
                              "(a copied run folder?)")
         for name, (lo, hi) in ranges.items():
@@ -531,3 +588,35 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
             if below or above or not_finite:
                 raise StoreError(f"{path}: column {name} holds values in [{low}, {high}], outside "
                                  f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}] for this run")
+    return meta.num_rows
+
+
+def check_counts(root: Path, folder: Path, manifest: dict, rows: dict[str, int]) -> None:
+    """A complete run's tables hold what its manifest counts (``rows``: table -> rows, from the
+    footers): one episodes row per episode, one steps row per step, and the episode lengths add up
+    to the steps (read from the length column alone: at most MAX_EPISODES values). Duplicated or
+    dropped rows make the run corrupt instead of silently wrong sums and counts."""
+    import pyarrow.parquet as pq
+    episodes, steps = manifest.get("episodes"), manifest.get("total_steps")
+    if "episodes" in rows and rows["episodes"] != episodes:
+        raise StoreError(f"{folder / L.TABLE_FILES['episodes']}: {rows['episodes']:,} rows, the manifest counts "
+                         f"{episodes:,} episodes")
+    if "steps" in rows and rows["steps"] != steps:
+        raise StoreError(f"{folder / L.TABLE_FILES['steps']}: {rows['steps']:,} rows, the manifest counts "
+                         f"{steps:,} steps")
+    if "episodes" not in rows:
+        return
+    path = folder / L.TABLE_FILES["episodes"]
+    fd = L.open_in_store(root, path)
+    try:
+        with os.fdopen(os.dup(fd), "rb") as fh:
+            lengths = pq.read_table(fh, columns=["length"]).column("length")
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for damaged pages
+        raise StoreError(f"{path}: unreadable length column ({type(exc).__name__})") from None
+    finally:
+        os.close(fd)
+    total = sum(v for v in lengths.to_pylist() if v is not None)
+    if lengths.null_count or total != steps:
+        raise StoreError(f"{path}: the episode lengths add up to {total:,} steps"
+                         f"{f' ({lengths.null_count} null)' if lengths.null_count else ''}, the manifest counts "
+                         f"{steps:,}")

@@ -27,6 +27,12 @@ HOST = "127.0.0.1"
 START_TIMEOUT_S = 20.0
 
 
+def rerun_env() -> dict[str, str]:
+    """The environment of every Rerun process this project starts: ``CI=1`` turns Rerun's analytics
+    off (they phone home and can stall the first call on a machine without network)."""
+    return {**os.environ, "CI": "1"}
+
+
 def rerun_executable() -> str | None:
     """The native viewer binary when rerun-sdk ships one (one process to stop, no wrapper), else the
     ``rerun`` command beside this Python, else on PATH."""
@@ -131,7 +137,7 @@ def spawn_viewer(*, web: bool, log: Path | None = None, memory_limit: str = "25%
     out = open(log, "ab") if log is not None else subprocess.DEVNULL
     try:
         proc = popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                     env={**os.environ, "CI": "1"}, start_new_session=True)
+                     env=rerun_env(), start_new_session=True)
     finally:
         if log is not None:
             out.close()

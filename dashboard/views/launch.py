@@ -24,7 +24,7 @@ from tirl_core.spec.config import (AgentConfig, MazeConfig, ReadingConfig, RunCo
                                    ZoneConfig, from_dict, preset_names, to_dict, validate)
 from tirl_core.spec.text import ConfigError
 from tirl_core.spec.toml_file import config_toml
-from tirl_logging import launch_running
+from tirl_logging import StoreError, launch_running
 
 st.title("Launch")
 root = data.store_root()
@@ -251,7 +251,7 @@ if st.button("Check the grid and estimate", key="launch_check", disabled=bool(pr
         S["checked"] = {"fingerprint": fingerprint, "saved": saved, "argv": argv, "grid": result,
                         "estimate": LN.estimate(result["runs"], learned(k) if root.is_dir() else
                                                 LN.past_runs(pl.DataFrame()), jobs, record)}
-    except (LN.LaunchError, ConfigError, OSError) as exc:
+    except (LN.LaunchError, ConfigError, StoreError, OSError) as exc:
         S["checked"] = None
         problems.append(str(exc))
 for p in dict.fromkeys(problems):
@@ -285,10 +285,9 @@ if checked:
         launch_id = LN.new_launch_id()
         try:
             live_url = LN.LIVE.get(root / D.LAUNCHES / "rerun-live.log").live["grpc"] if live else None
-            argv = LN.sweep_argv(saved, grid, root, cfg, sweep_id=launch_id, live_url=live_url)
-            LN.start_launch(root, argv, launch_id, saved, LN.cli_command(argv))
+            LN.start_launch(root, saved, grid, launch_id, config=cfg, live_url=live_url)
             st.toast(f"{launch_id} started: watch it in Live", icon=":material/rocket_launch:")
-        except (LN.LaunchError, ConfigError, OSError) as exc:
+        except (LN.LaunchError, ConfigError, StoreError, OSError) as exc:
             st.error(str(exc), icon=":material/error:")
 
 # ----------------------------------------------------------------------------- the launches of this store
@@ -307,7 +306,10 @@ def launches_panel() -> None:
             c = st.columns([4, 1, 1])
             c[0].markdown(f"**{rec['launch_id']}** · `{rec['state']}`"
                           + (f" · exit {rec['exit_code']}" if rec["exit_code"] is not None else ""))
-            c[0].code(rec["command"], language="bash", wrap_lines=True)
+            if rec["problem"]:
+                c[0].caption(f"Not resumable: {rec['problem']}")
+            else:
+                c[0].code(rec["command"], language="bash", wrap_lines=True)
             if rec["state"] in ("starting", "running"):
                 if c[1].button("Cancel", key=f"cancel.{rec['launch_id']}",
                                help="start no further run; the runs in flight land (Ctrl-C)"):
@@ -317,19 +319,15 @@ def launches_panel() -> None:
                 if c[1].button("Stop now", key=f"stop.{rec['launch_id']}",
                                help="interrupt the runs in flight too: they are stored as failed"):
                     LN.cancel_launch(root, rec["launch_id"])
-            elif rec["state"] in ("interrupted", "stopped", "failed") and c[2].button(
+            elif rec["state"] in ("interrupted", "stopped", "failed") and not rec["problem"] and c[2].button(
                     "Resume", key=f"resume.{rec['launch_id']}", help="the same grid: complete runs are skipped"):
-                launch_id = LN.new_launch_id()
-                argv = list(rec["argv"])
-                argv[argv.index("--sweep-id") + 1] = launch_id
-                saved = D.SavedDesign(rec["design"], Path(rec["config"]).parent, Path(rec["config"]),
-                                      Path(rec["maze"]))
                 try:
-                    LN.start_launch(root, argv, launch_id, saved, rec["command"])
-                except (LN.LaunchError, OSError) as exc:
-                    st.error(str(exc))
-                st.rerun(scope="fragment")
-            tail = LN.log_tail(rec)
+                    LN.resume_launch(root, rec)      # the argv rebuilt from the record's checked fields
+                except (LN.LaunchError, StoreError, OSError) as exc:
+                    st.error(str(exc), icon=":material/error:")
+                else:
+                    st.rerun(scope="fragment")
+            tail = LN.log_tail(root, rec["launch_id"])
             if tail:
                 st.code(tail, language=None)
 

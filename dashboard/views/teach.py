@@ -66,14 +66,13 @@ def run_counterparts(stored: dict) -> None:
     if not c[1].button("Run the simulated counterparts now", icon=":material/rocket_launch:",
                        help="a background tirl sweep of counterpart.toml into this store; Live shows it"):
         return
-    run_dir = Path(stored["run_dir"])
+    run_dir = Path(stored["run_dir"]).resolve()
     design = SavedDesign(design_id=stored["run_id"], folder=run_dir, config_path=run_dir / COUNTERPART_FILE,
                          maze_path=run_dir / "maze.json")
     launch_id = LN.new_launch_id()
     try:
-        argv = LN.sweep_argv(design, LN.Grid(seeds=int(seeds), jobs=1), root, {}, sweep_id=launch_id)
-        LN.start_launch(root, argv, launch_id, design, LN.cli_command(argv))
-    except LN.LaunchError as exc:
+        LN.start_launch(root, design, LN.Grid(seeds=int(seeds), jobs=1), launch_id)
+    except (LN.LaunchError, OSError) as exc:
         st.error(str(exc), icon=":material/error:")
         return
     st.success(f"Started {int(seeds)} counterpart runs: **Live** shows them; then **Compare**.",

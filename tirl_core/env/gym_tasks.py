@@ -21,8 +21,8 @@ import json
 
 import numpy as np
 
-from tirl_core.spec.config import (GYM_PREFIX, MINIGRID_PREFIX, RunConfig, TeacherConfig, ZoneConfig, env_kwargs,
-                                   validate)
+from tirl_core.spec.config import (GYM_PREFIX, MINIGRID_PREFIX, RunConfig, TeacherConfig, ZoneConfig,
+                                   check_registered_id, env_kwargs, validate)
 from tirl_core.spec.text import ConfigError
 from . import minigrid_tasks
 from .tabular import TabularEnv
@@ -39,6 +39,7 @@ ACTION_NAMES = {
 def make(env_id: str, kwargs: dict | None = None, prefix: str = GYM_PREFIX):
     """gymnasium.make(env_id, **kwargs), every failure as a one-line ConfigError."""
     import gymnasium  # importing tirl_core registered tirl/Maze-v0
+    check_registered_id(env_id, prefix + env_id)
     if prefix == GYM_PREFIX and env_id.startswith(minigrid_tasks.ID_STARTS):
         raise ConfigError(f"env.id={prefix}{env_id}: a Minigrid task has no model P; run it as "
                           f"{MINIGRID_PREFIX}{env_id} (its enumerated model)")

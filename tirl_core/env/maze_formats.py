@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tirl_core.spec.atomic_file import exclusive_temp
 from tirl_core.spec.maze_file import MazeError, array_grid_size, checked_path, text_grid_size
 from tirl_core.spec.records import DOWN, LEFT, RIGHT, UP
 from .maze import Maze
@@ -204,9 +205,9 @@ def _load_npy(path: Path) -> Maze:
 def save(maze: Maze, path: str | Path) -> None:
     """Write ``maze`` to ``path`` (.npy array, anything else text) atomically."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd, tmp = exclusive_temp(path)
     try:
-        with open(tmp, "wb") as fh:
+        with os.fdopen(fd, "wb") as fh:
             if path.suffix == ".npy":
                 if maze.model == "cells":
                     arr = maze.walls.astype(np.int8)

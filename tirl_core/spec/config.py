@@ -384,13 +384,22 @@ def env_kwargs(env: EnvConfig) -> dict:
     return value
 
 
+def check_registered_id(gym_id: str, shown: str) -> str:
+    """A Gymnasium id as the registry names it (``FrozenLake-v1``, ``ns/Name-v0``), never ``module:Name``:
+    ``gymnasium.make`` imports the module before the colon, so a config, a Launch axis or ``--env``
+    would run any importable module (a planted ``<store>/evil.py`` included)."""
+    if ":" in gym_id:
+        raise ConfigError(f"env.id={_shown(shown)}: a Gymnasium env is a registered id such as FrozenLake-v1 or "
+                          "MiniGrid-Empty-8x8-v0, never module:Name")
+    return gym_id
+
+
 def _validate_env(env: EnvConfig) -> None:
     if env.id != "maze" and not (env.is_gym and env.gym_id.strip()):
         raise ConfigError(f"env.id={_shown(env.id)}: expected maze, {GYM_PREFIX}<ID> or {MINIGRID_PREFIX}<ID>, e.g. "
                           f"{GYM_PREFIX}FrozenLake-v1, {MINIGRID_PREFIX}MiniGrid-Empty-8x8-v0")
-    if env.is_minigrid and ":" in env.gym_id:   # gymnasium.make would import the module before the colon
-        raise ConfigError(f"env.id={_shown(env.id)}: a Minigrid task is a registered id such as MiniGrid-Empty-8x8-v0, "
-                          "never module:Name")
+    if env.is_gym:
+        check_registered_id(env.gym_id, env.id)
     env_kwargs(env)
     if env.id == "maze" and (env.kwargs.strip() not in ("", "{}") or env.reward_scale != 1.0):
         raise ConfigError("env.kwargs and env.reward_scale apply to gym:<ID> and minigrid:<ID> envs; the maze is "
