@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import selectors
+import signal
 import subprocess
 import tempfile
 import threading
@@ -90,7 +91,8 @@ class TeachProcess:
         sel.register(self.proc.stdout, selectors.EVENT_READ)
         try:
             if not sel.select(REPLY_TIMEOUT_S):
-                raise TeachError(f"the teaching process gave no reply within {REPLY_TIMEOUT_S:g} s")
+                self.kill()     # blocked (a replay that never ends): it and its children, never left spinning
+                raise TeachError(f"the teaching process gave no reply within {REPLY_TIMEOUT_S:g} s: it was stopped")
         finally:
             sel.close()
         line = self.proc.stdout.readline()
@@ -140,6 +142,18 @@ class TeachProcess:
         except subprocess.TimeoutExpired:
             self.proc.kill()
         return self.stored
+
+    def kill(self) -> None:
+        """SIGKILL to the process group (it runs in its own session, see ``__init__``)."""
+        self.closed = True
+        try:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
 
     def abandon(self) -> None:
         """Close its input: the process stores what was taught and ends."""

@@ -24,6 +24,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tirl_core.spec.config import load_config
@@ -106,9 +107,54 @@ def _negative_length(folder: Path, ctx: dict) -> None:
     table = pq.read_table(path)
     lengths = table.column("length").to_pylist()
     lengths[0] = -5
-    import pyarrow as pa
     table = table.set_column(table.schema.get_field_index("length"), "length", pa.array(lengths, pa.int64()))
     pq.write_table(table, path)
+
+
+def _table(name: str, change):
+    """A damage that rewrites ``<name>.parquet`` as ``change(table)`` returns it (a real Parquet file)."""
+    def damage(folder: Path, ctx: dict) -> None:
+        path = folder / f"{name}.parquet"
+        pq.write_table(change(pq.read_table(path)), path, compression="zstd")
+    return damage
+
+
+def _retyped(column: str, to):
+    def change(table):
+        i = table.schema.get_field_index(column)
+        return table.set_column(i, column, table.column(column).cast(to))
+    return change
+
+
+def _with_extra(table):
+    return table.append_column("planted", pa.array(["x"] * table.num_rows))
+
+
+def _all_null_run_id(table):
+    i = table.schema.get_field_index("run_id")
+    return table.set_column(i, "run_id", pa.nulls(table.num_rows, table.schema.field("run_id").type))
+
+
+def _duplicated(times: int):
+    return lambda table: pa.concat_tables([table] * times)
+
+
+def _huge_string(table):
+    """One value of a string column a 30 MB string (zstd: the file stays tens of KB)."""
+    values = table.column("teacher_setup").to_pylist()
+    values[0] = "x" * (30 << 20)
+    i = table.schema.get_field_index("teacher_setup")
+    return table.set_column(i, "teacher_setup", pa.array(values, pa.string()).dictionary_encode())
+
+
+def _longer_first_episode(table):
+    lengths = table.column("length").to_pylist()
+    lengths[0] += 1
+    return table.set_column(table.schema.get_field_index("length"), "length", pa.array(lengths, pa.int64()))
+
+
+def _renamed(old: str, new: str):
+    return lambda table: table.rename_columns([new if n == old else n for n in table.column_names])
 
 
 def _failed_with(error: str):
@@ -144,6 +190,26 @@ VICTIM_DAMAGE = [
     ("episodes.parquet a symlink outside", _symlink("episodes.parquet", lambda c: c["outside"] / "passwd.txt"),
      "corrupt", "episodes.parquet is a symlink"),
     ("a negative episode length", _negative_length, "corrupt", "column length holds values"),
+    # issue 29: damaged tables are never results
+    ("episodes.parquet without its length column", _table("episodes", lambda t: t.drop_columns(["length"])),
+     "corrupt", "required column length is missing"),
+    ("episodes.length retyped as string", _table("episodes", _retyped("length", pa.string())), "corrupt",
+     "column length is string"),
+    ("maps.cell retyped as string", _table("maps", _retyped("cell", pa.string())), "corrupt", "column cell is string"),
+    ("steps.reward retyped as float64", _table("steps", _retyped("reward", pa.float64())), "corrupt",
+     "column reward is double"),
+    ("an extra column in episodes", _table("episodes", _with_extra), "corrupt", "planted is not in the schema"),
+    ("an extra column in steps", _table("steps", _with_extra), "corrupt", "planted is not in the schema"),
+    ("a column renamed in steps", _table("steps", _renamed("action", "Action")), "corrupt",
+     "required column action is missing"),
+    ("an all-null run_id in steps", _table("steps", _all_null_run_id), "corrupt", "run_id is null"),
+    ("an all-null run_id in maps", _table("maps", _all_null_run_id), "corrupt", "run_id is null"),
+    ("episode rows duplicated 500x", _table("episodes", _duplicated(500)), "corrupt", "the manifest counts"),
+    ("steps rows duplicated", _table("steps", _duplicated(2)), "corrupt", "the manifest counts"),
+    ("steps rows dropped", _table("steps", lambda t: t.slice(0, t.num_rows // 2)), "corrupt", "the manifest counts"),
+    ("episode lengths that do not add up to the steps", _table("episodes", _longer_first_episode), "corrupt",
+     "episode lengths add up to"),
+    ("a 30 MB string in a small zstd file", _table("episodes", _huge_string), "corrupt", "decompresses to"),
     ("a 10 MB error string", _failed_with("boom " * 2_000_000), "failed", "boom boom"),
     ("markdown image in the error", _failed_with(f"![t]({EXTERNAL_URL}) and <!--<script>"), "failed", "203.0.113.9"),
 ]

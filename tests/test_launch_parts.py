@@ -158,12 +158,11 @@ def test_the_estimate_learns_from_the_stores_own_runs(small_store):
 def test_a_launch_is_refused_while_the_store_is_busy(tmp_path):
     config = small("exp3")
     saved = D.save_design(tmp_path, config, None, D.preview(config))
-    argv = LN.sweep_argv(saved, LN.Grid(), tmp_path, config, sweep_id="launch-held")
     with tirl_logging.launch_lock(tmp_path):
         with pytest.raises(LN.LaunchError, match="already running"):
-            LN.start_launch(tmp_path, argv, "launch-held", saved, "tirl sweep")
-    with pytest.raises(LN.LaunchError, match="exclusive `tirl sweep`"):
-        LN.start_launch(tmp_path, ["run", "--preset", "exp3"], "launch-other", saved, "tirl run")
+            LN.start_launch(tmp_path, saved, LN.Grid(), "launch-held", config=config)
+    with pytest.raises(tirl_logging.StoreError, match="cannot name a store folder"):
+        LN.start_launch(tmp_path, saved, LN.Grid(), "../launch-other", config=config)
     assert LN.launches(tmp_path) == []
 
 

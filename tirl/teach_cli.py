@@ -18,6 +18,7 @@ stored steps, episodes and maps are those of the replay, bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import select
 import signal
@@ -28,7 +29,8 @@ from pathlib import Path
 from .errors import CliError
 from tirl_core.spec.config import RunConfig, from_dict, to_dict
 from tirl_core.engine.teach_session import TeachSession, now_ms, teaching_config
-from tirl_core.spec.signal_log import signals_from_rows, used_signals
+from tirl_core.spec.signal_log import MAX_SIGNALS, MAX_TEACH_STEPS, signals_from_rows, valid_rows
+from tirl_core.spec.records import ACTION_NAMES      # a person teaches on the maze: its four moves
 from tirl_core.spec.text import one_line
 
 JOURNAL_EVERY_S = 3.0
@@ -73,9 +75,7 @@ def load_session(root: Path, run_id: str) -> tuple[TeachSession, dict]:
     from tirl_logging.human_signals import read_journal, read_signals
     journal = read_journal(root, run_id)
     if journal is not None:
-        cfg, seed, steps, rows = (from_dict(RunConfig, journal["config"]), int(journal["seed"]),
-                                  int(journal["steps"]), journal["signals"])
-        blind = bool(journal.get("blind"))
+        cfg, seed, steps, rows, blind = _checked_journal(journal, run_id)
         source = {"from": "journal"}
     else:
         store = open_store(root)
@@ -86,10 +86,31 @@ def load_session(root: Path, run_id: str) -> tuple[TeachSession, dict]:
         steps, rows = int(manifest["total_steps"]), read_signals(root, store.run_dir(run_id))
         blind = bool(manifest["teaching"].get("blind"))
         source = {"from": "run"}
+    rows, dropped = valid_rows(rows, steps, len(ACTION_NAMES))
+    if dropped:
+        source["dropped"] = dropped
     signals = signals_from_rows(rows)
     session = TeachSession.replayed(cfg, seed, run_id, signals, steps, blind=blind)
     session.sitting = max((s.sitting for s in signals), default=-1) + 1
     return session, source
+
+
+def _checked_journal(journal: dict, run_id: str) -> tuple:
+    """A journal's fields, each typed and ranged (a journal is anyone's file), or one CliError line."""
+    where = f"teach: the journal of {run_id}"
+    config, seed, steps, rows = (journal.get(k) for k in ("config", "seed", "steps", "signals"))
+    if not isinstance(config, dict):
+        raise CliError(f"{where}: config is not a table")
+    cfg = from_dict(RunConfig, config)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise CliError(f"{where}: seed {one_line(repr(seed), 40)} is not an integer >= 0")
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_TEACH_STEPS:
+        raise CliError(f"{where}: steps {one_line(repr(steps), 40)} is not an integer in [0, {MAX_TEACH_STEPS:,}]")
+    if not isinstance(rows, list) or len(rows) > MAX_SIGNALS:
+        raise CliError(f"{where}: signals is not a list of at most {MAX_SIGNALS:,} events")
+    if journal.get("run_id") != run_id:
+        raise CliError(f"{where}: it names another run ({one_line(repr(journal.get('run_id')), 60)})")
+    return cfg, seed, steps, rows, bool(journal.get("blind"))
 
 
 def store_session(root: Path, live: TeachSession) -> dict:
@@ -98,21 +119,23 @@ def store_session(root: Path, live: TeachSession) -> dict:
     manifest. Returns where it went and the live session's fingerprints (equal to the replay's)."""
     from tirl_logging import make_run_sink
     from tirl_logging.human_signals import HumanSignalsWriter, remove_journal
-    rows = [s.row() for s in live.signals]
+    rows, dropped = valid_rows([s.row() for s in live.signals], live.session.steps, len(ACTION_NAMES))
     sink = make_run_sink(root, progress=False)
     from tirl_core.spec.toml_file import config_toml
     sink.writers["human"] = HumanSignalsWriter(lambda: rows, config_toml(live.counterpart_config()))
-    stored = TeachSession.replayed(live.stored_config(), live.cfg.seed, live.run_id, live.signals,
+    signals = signals_from_rows(rows) if dropped else live.signals    # what is valid is stored, never nothing
+    stored = TeachSession.replayed(live.stored_config(), live.cfg.seed, live.run_id, signals,
                                    live.session.steps, sink=sink, sitting=live.sitting, blind=live.blind)
     # the live session's learned tables (sha256 of float64 bytes): a replay of the stored signals gives them
     sink.manifest["teaching"] = {**live.teaching_summary(), "fingerprints": live.fingerprints(),
                                  "sitting_wall_time_s": round((now_ms() - live.started_ms) / 1000, 3)}
     result = stored.session.close()
-    if stored.fingerprints() != live.fingerprints():   # cannot happen: the Session is deterministic
+    if not dropped and stored.fingerprints() != live.fingerprints():   # cannot happen: the Session is deterministic
         raise CliError(f"teach: the replay of {live.run_id} differs from the live session")
     remove_journal(root, live.run_id)
     return {"run_id": live.run_id, "run_dir": str(sink.run_dir), "status": result.status,
-            "episodes": result.episodes, "total_steps": result.total_steps, "fingerprints": live.fingerprints()}
+            "episodes": result.episodes, "total_steps": result.total_steps, "fingerprints": stored.fingerprints(),
+            "dropped": dropped}
 
 
 def journal(root: Path, live: TeachSession) -> None:
@@ -142,7 +165,7 @@ def _replies():
 def _view(live, view: dict) -> dict:
     """The session's view with ``used``: the signals the run used, the count its stored run holds
     (``signals`` counts every press, replaced ones and stops too)."""
-    return {**view, "used": used_signals(live.signals)}
+    return {**view, "used": live.used()}
 
 
 def _reply(doc: dict) -> None:
@@ -151,16 +174,33 @@ def _reply(doc: dict) -> None:
     out.flush()
 
 
+def _hold_session(stack: contextlib.ExitStack, root: Path, run_id: str) -> None:
+    """One live session per run: this process holds ``run_id``'s session lock until it ends, or
+    refuses in one line naming the process that holds it."""
+    from tirl_logging.locks import session_lock
+    holder = stack.enter_context(session_lock(root, run_id))
+    if holder is not None:
+        raise CliError(f"teach: run {run_id} is being taught by another session ({holder}): one live session per run")
+
+
 def cmd_teach_serve(args) -> int:
+    with contextlib.ExitStack() as stack:
+        return _serve(args, stack)
+
+
+def _serve(args, stack: contextlib.ExitStack) -> int:
     root = Path(args.out)
     _replies()
     try:
         if args.resume:
+            _hold_session(stack, root, args.resume)
             live, source = load_session(root, args.resume)
         else:
             if not args.preset:
                 raise CliError("teach serve: give --preset (a new session) or --resume RUN_ID")
-            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep, zones_of=args.zones_of), args.seed, blind=args.blind)
+            live = TeachSession(teaching_config(args.preset, args.sets, keep=args.keep, zones_of=args.zones_of),
+                                args.seed, blind=args.blind)
+            _hold_session(stack, root, live.run_id)
             source = {"from": "new"}
     except Exception as exc:  # noqa: BLE001 - the page shows the reason
         _reply({"ok": False, "error": one_line(exc)})

@@ -17,7 +17,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from tirl_core.spec.atomic_file import replace_from_temp, write_atomic
-from tirl_core.spec.signal_log import SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES, SIGNALS_FILE
+from tirl_core.spec.signal_log import (MAX_SIGNALS, SIGNAL_COLUMNS, SIGNAL_KINDS, SIGNAL_NAMES, SIGNAL_SOURCES,
+                                      SIGNALS_FILE)
 from tirl_core.spec.text import one_line
 
 from . import layout as L
@@ -25,7 +26,6 @@ from .errors import StoreError
 
 TEACH_JOURNALS = ".teach"          # hidden: the store lists <root>/<experiment>/<run>/ folders only
 COUNTERPART_FILE = "counterpart.toml"   # the run's config with teacher 0 simulated: tirl sweep --config
-MAX_SIGNALS = 10_000_000           # a person at 20 key presses a second for 5 days
 _ARROW = {np.int8: pa.int8(), np.int16: pa.int16(), np.int32: pa.int32(), np.int64: pa.int64(),
           np.bool_: pa.bool_(), str: pa.dictionary(pa.int32(), pa.string())}
 

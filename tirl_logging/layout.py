@@ -227,6 +227,10 @@ def make_store_folder(root: Path, path: Path) -> Path:
     (the store's own folders, ``.launches``, ``.teach``, ``.sweeps``, ``.locks``, designs, are never a
     path out of it); a StoreError in one line otherwise."""
     here = Path(root)
+    try:
+        here.mkdir(parents=True, exist_ok=True)      # the root itself is the caller's choice
+    except OSError as exc:
+        raise StoreError(f"cannot create the store {root}: {exc.strerror or exc}") from None
     for part in _below(root, path):
         here = here / part
         try:

@@ -9,13 +9,16 @@ Ray tasks take the lock themselves), as they receive ``is_complete_in``.
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from tirl_core.spec.text import one_line
+
 from .errors import StoreError
-from .layout import SYMLINK_RULE, store_folder
+from .layout import SYMLINK_RULE, check_name, make_store_folder, now_iso, process_identity, store_folder
 
 LOCKS_DIR = ".locks"   # hidden: the store lists <root>/<experiment>/<run>/ folders only
 
@@ -52,22 +55,47 @@ def launch_running(root: str | Path) -> bool:
         return not held
 
 
+TEACH_LOCK_PREFIX = ".teach-"   # a dot again: never a run's own lock
+HOLDER_MAX_BYTES = 4096
+
+
 @contextmanager
-def _flock(path: Path) -> Iterator[bool]:
+def session_lock(root: str | Path, run_id: str) -> Iterator[str | None]:
+    """One live teaching session per run: the lock of ``run_id``'s session for the ``with`` body.
+    Yields None when this process holds it (its identity is written into the lock file), else one
+    line naming the process that does (host, pid, since when)."""
+    path = Path(root) / LOCKS_DIR / f"{TEACH_LOCK_PREFIX}{check_name(run_id, 'run id')}.lock"
+    with _flock(path, keep_fd=True) as (held, fd):
+        if held:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, json.dumps({**process_identity(), "since": now_iso()}).encode(), 0)
+            yield None
+            return
+        try:
+            holder = json.loads(os.pread(fd, HOLDER_MAX_BYTES, 0).decode("utf-8", "replace") or "{}")
+        except ValueError:
+            holder = {}
+        holder = holder if isinstance(holder, dict) else {}
+        yield one_line(f"pid {holder.get('pid', '?')} on {holder.get('host', '?')} since {holder.get('since', '?')}",
+                       200)
+
+
+@contextmanager
+def _flock(path: Path, keep_fd: bool = False) -> Iterator:
     if path.parent.is_symlink():  # the store's rule: no symlink inside it (the locks would land elsewhere)
         raise StoreError(f"{path.parent} is a symlink: {SYMLINK_RULE}")
+    make_store_folder(path.parent.parent, path.parent)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
         fd = os.open(path, os.O_CREAT | os.O_RDWR | os.O_NOFOLLOW, 0o644)   # a planted link is refused
     except OSError as exc:
-        raise StoreError(f"cannot create lock {path}: {exc.strerror}") from None
+        raise StoreError(f"cannot create lock {path}: {exc.strerror}; {SYMLINK_RULE}") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            yield False
+            yield (False, fd) if keep_fd else False
             return
-        yield True
+        yield (True, fd) if keep_fd else True
     finally:
         os.close(fd)  # closing drops the flock
 

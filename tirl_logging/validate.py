@@ -472,8 +472,8 @@ def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tu
 # What one stored value can cost once decompressed, by Parquet physical type (bytes), plus the
 # levels and page headers around it: a column chunk whose footer promises more than its values can
 # hold (a 29 KB zstd file holding a 300 MB string) is refused before any reader inflates it.
-# Strings are names and labels (run ids, map kinds): a few hundred bytes at most.
-MAX_STRING_BYTES = 4 * 1024
+# Strings are names and labels (run ids, map kinds), dictionary-encoded: a few hundred bytes at most.
+MAX_STRING_BYTES = 256      # a run id is at most 200 characters (layout.check_name), a label fewer
 VALUE_BYTES = {"BOOLEAN": 1, "INT32": 4, "INT64": 8, "INT96": 12, "FLOAT": 4, "DOUBLE": 8,
                "FIXED_LEN_BYTE_ARRAY": 16, "BYTE_ARRAY": MAX_STRING_BYTES}
 VALUE_OVERHEAD_BYTES = 16

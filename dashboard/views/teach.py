@@ -89,6 +89,8 @@ if proc is None or not proc.alive():
     elif stored:
         st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episode(s), "
                    f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
+        if stored.get("dropped"):
+            st.warning(f"Stored what was valid: {stored['dropped']}.", icon=":material/warning:")
         summary = data.attempt("the stored session", lambda: tirl_logging.open_store(root).manifest(stored["run_id"]))
         teaching = (summary or {}).get("teaching") or {}
         if teaching:
@@ -192,6 +194,8 @@ st.caption(f"Run `{hello['run_id']}` · sitting {hello['sitting'] + 1} · teache
            + ", ".join(f"{t}{' (you)' if k == 0 else ''}" for k, t in enumerate(teachers))
            + f" · Tthr {hello['trust_threshold']:g}, ifr {hello['ifr']:g}"
            + (" · blind: the optimal path and the zones are hidden" if blind else ""))
+if hello.get("dropped"):
+    st.warning(f"Resumed from what was valid: {hello['dropped']}.", icon=":material/warning:")
 st.caption("Keys: arrows instruct the next action · `+`/`-` judge the last action · space plays/pauses · "
            "`.` one step. The agent's colour says who chose its action (grey: its own policy).")
 

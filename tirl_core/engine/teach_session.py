@@ -24,8 +24,8 @@ from tirl_core.spec.text import ConfigError
 from tirl_core.spec.records import NO_TRUST_CODE, trust_codes
 from .runner import NullSink, Sink, run_id_for
 from .session import Session, SessionError
-from tirl_core.spec.signal_log import (FEEDBACK, HUMAN_TEACHER, INSTRUCTION, STOP, Signal, explain, measured_sparsity,
-                       replay_plan)
+from tirl_core.spec.signal_log import (FEEDBACK, HUMAN_TEACHER, INSTRUCTION, MAX_TEACH_STEPS, STOP, Signal, explain,
+                                      measured_sparsity, replay_plan, wall_clock_ms)
 
 MAX_BATCH = 64              # steps per request (the page asks for ~speed x round trip)
 HUMAN_NAME = "human"
@@ -76,6 +76,9 @@ class TeachSession:
         self.cfg, self.run_id, self.sitting = self.session.cfg, run_id, sitting
         self.blind = blind            # the person saw neither the optimal path nor the simulated zones
         self.signals: list[Signal] = []
+        self._judged: dict[int, Signal] = {}        # global step -> its applied feedback (O(1) replacement)
+        self._instructed: set[int] = set()          # global steps played with an applied instruction
+        self._spoken: set[int] = set()              # global steps with either
         self.visited = np.zeros(self.session.engine.env.n_states, dtype=bool)   # cells with a trust worth reading
         self.pending: Signal | None = None            # the instruction waiting for the next step
         self.started_ms = now_ms()
@@ -89,6 +92,8 @@ class TeachSession:
         last_sitting = max((s.sitting for s in signals), default=0)
         self = cls(cfg, seed, run_id=run_id, sink=sink, sitting=last_sitting if sitting is None else sitting,
                    blind=blind)
+        if not 0 <= int(steps) <= MAX_TEACH_STEPS:
+            raise ConfigError(f"teach: {steps} steps, outside [0, {MAX_TEACH_STEPS:,}] (a session a person plays)")
         plan = replay_plan(signals)
         session = self.session
         if -1 in plan.stops:
@@ -102,6 +107,9 @@ class TeachSession:
             if g in plan.stops:
                 session.reset()
         self.signals = list(signals)
+        self._judged = {s.step: s for s in self.signals if s.kind == FEEDBACK and s.applied}
+        self._instructed = set(plan.instruction)
+        self._spoken = self._instructed | self._judged.keys()
         return self
 
     # ------------------------------------------------------------------ the live loop
@@ -117,7 +125,11 @@ class TeachSession:
         for e in events:
             self._event(e, received)
         played = []
-        for _ in range(max(0, min(int(n), MAX_BATCH))):
+        room = MAX_TEACH_STEPS - self.session.steps     # what a resume can replay (signal_log.MAX_TEACH_STEPS)
+        if n and room <= 0:
+            raise SessionError(f"teach: the session holds {MAX_TEACH_STEPS:,} steps, the most a session can: "
+                               "stop it and start another")
+        for _ in range(max(0, min(int(n), MAX_BATCH, room))):
             played.append(self._play())
             if self.session.done:
                 break
@@ -135,9 +147,12 @@ class TeachSession:
             raise SessionError(f"teach: instruction {value} is not an action 0..{n_actions - 1}")
         if kind == FEEDBACK and value not in (-1, 1):
             raise SessionError(f"teach: feedback {value} is not +1 or -1")
-        sig = Signal(seq=len(self.signals), kind=kind, value=value, shown_step=_int(e.get("shown"), -1),
+        shown = e.get("shown")
+        sig = Signal(seq=len(self.signals), kind=kind, value=value,
+                     shown_step=shown if isinstance(shown, int) and not isinstance(shown, bool)
+                     and -1 <= shown <= self.session.steps else -1,
                      source="click" if e.get("source") == "click" else "key", sitting=self.sitting,
-                     pressed_at=_int(e.get("t"), received), received_at=received)
+                     pressed_at=wall_clock_ms(e.get("t"), received), received_at=received)
         self.signals.append(sig)
         if kind == INSTRUCTION:
             self.pending = sig                  # the last press before the next step applies
@@ -145,11 +160,13 @@ class TeachSession:
         g = self.last_step
         if g < 0 or self.session._fill == 0:
             return       # nothing played yet, or since the stop (its episode was cut): nothing to judge
-        for old in self.signals[:-1]:
-            if old.kind == FEEDBACK and old.step == g and old.applied:
-                old.applied = False             # replaced by this one
+        old = self._judged.get(g)
+        if old is not None:
+            old.applied = False                 # replaced by this one
         self.session.give_feedback({HUMAN_TEACHER: value})
         self._place(sig, g)
+        self._judged[g] = sig
+        self._spoken.add(g)
 
     def _place(self, sig: Signal, g: int) -> None:
         rows = self.session._rows
@@ -162,6 +179,8 @@ class TeachSession:
         step = self.session.step(instruction={HUMAN_TEACHER: sig.value} if sig is not None else None)
         if sig is not None:
             self._place(sig, self.last_step)
+            self._instructed.add(self.last_step)
+            self._spoken.add(self.last_step)
         self.visited[[step.state, step.obs]] = True
         return self._describe(step)
 
@@ -198,7 +217,18 @@ class TeachSession:
         return {"steps": played, "state": s.state, "global": s.steps, "episodes": tally.episodes, "streak": tally.streak,
                 "done": s.done, "trust_codes": base64.b64encode(codes.tobytes()).decode("ascii"),
                 "probs": [round(float(p), 4) for p in s.engine.arrays["pi"][s.state]],
-                "signals": len(self.signals), **measured_sparsity(self.signals, s.steps)}
+                "signals": len(self.signals), **self.rates()}
+
+    def rates(self) -> dict:
+        """``measured_sparsity`` of the log, from the counts kept as it grows (O(1) per request)."""
+        n = max(int(self.session.steps), 1)
+        return {"instruction_sparsity": round(len(self._instructed) / n, 6),
+                "feedback_sparsity": round(len(self._judged) / n, 6),
+                "sparsity": round(len(self._spoken) / n, 6)}
+
+    def used(self) -> int:
+        """``used_signals`` of the log, from the same counts."""
+        return len(self._instructed) + len(self._judged)
 
     def fingerprints(self) -> dict:
         s = self.session
@@ -234,5 +264,4 @@ class TeachSession:
                 **measured_sparsity(self.signals, self.session.steps)}
 
 
-def _int(value, default: int) -> int:
-    return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else default
+

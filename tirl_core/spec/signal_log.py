@@ -75,6 +75,75 @@ class Signal:
         return {name: getattr(self, name) for name in SIGNAL_NAMES}
 
 
+# The ranges of a signal's fields, what a journal or a stored table is checked against on load (a
+# journal is anyone's file: ``"t": 1e300`` once made Stop fail with OverflowError and lost every
+# signal; ``steps = 1e10`` blocked a replay for minutes).
+# The steps of one session: a resume replays them all through the Session (~8,600 steps/s measured
+# on the 2-core CI machine: 250,000 steps is a ~30 s resume, well inside the page's 120 s reply wait).
+MAX_TEACH_STEPS = 250_000
+MAX_SIGNALS = 10_000_000           # a person at 20 key presses a second for 5 days
+MAX_SITTINGS = 32_767              # the sitting column is int16
+WALL_CLOCK_MS = (0, 2**53)         # ms since 1970: a browser's Date.now(), exact in a float64
+
+
+def _int_in(value, lo: int, hi: int) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and lo <= value <= hi
+
+
+def wall_clock_ms(value, default: int) -> int:
+    """A browser's time stamp as ms since 1970, ``default`` when it is no finite time in range."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+        return default
+    return int(value) if WALL_CLOCK_MS[0] <= value <= WALL_CLOCK_MS[1] else default
+
+
+def signal_problem(row, steps: int, n_actions: int = 127) -> str | None:
+    """Why ``row`` (a dict of SIGNAL_COLUMNS) is no signal of a session of ``steps`` steps, or None."""
+    if not isinstance(row, dict):
+        return "not an object"
+    missing = [n for n in SIGNAL_NAMES if n not in row]
+    if missing:
+        return f"no {missing[0]}"
+    kind, value = row["kind"], row["value"]
+    if kind not in SIGNAL_KINDS:
+        return "an unknown kind"
+    if row["source"] not in SIGNAL_SOURCES:
+        return "an unknown source"
+    if not (kind == INSTRUCTION and _int_in(value, 0, n_actions - 1) or kind == FEEDBACK and _int_in(value, -1, 1)
+            and value != 0 or kind == STOP and _int_in(value, 0, 0)):
+        return f"a {kind} value out of range"
+    for name in ("step", "episode", "episode_step", "shown_step"):
+        if not _int_in(row[name], -1, max(steps, 0)):
+            return f"{name} outside [-1, {steps}]"
+    if not _int_in(row["seq"], 0, MAX_SIGNALS) or not _int_in(row["sitting"], 0, MAX_SITTINGS):
+        return "seq or sitting out of range"
+    if not isinstance(row["applied"], (bool, np.bool_)):
+        return "applied is not true or false"
+    for name in ("pressed_at", "received_at"):
+        if not _int_in(row[name], *WALL_CLOCK_MS):
+            return f"{name} is no time in ms since 1970"
+    return None
+
+
+def valid_rows(rows: list, steps: int, n_actions: int = 127) -> tuple[list[dict], str | None]:
+    """The rows that are signals of a session of ``steps`` steps (renumbered 0.. in seq order) and
+    one line saying what was dropped (None when nothing was): a session keeps what is valid."""
+    kept, dropped = [], {}
+    for row in rows:
+        problem = signal_problem(row, steps, n_actions)
+        if problem is None:
+            kept.append(dict(row))
+        else:
+            dropped[problem] = dropped.get(problem, 0) + 1
+    kept.sort(key=lambda r: r["seq"])
+    for i, row in enumerate(kept):
+        row["seq"] = i
+    if not dropped:
+        return kept, None
+    return kept, (f"dropped {sum(dropped.values())} of {len(rows)} signals: "
+                  + "; ".join(f"{n} with {why}" for why, n in list(dropped.items())[:4]))
+
+
 def signals_from_rows(rows: list[dict]) -> list[Signal]:
     """Signals from table rows (a stored human_signals table), in ``seq`` order."""
     out = [Signal(**{name: r[name] for name in SIGNAL_NAMES}) for r in rows]
