@@ -124,8 +124,9 @@ def first_line(exc: BaseException) -> str:
 
 
 def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int = MAX_ROWS,
-          store=None) -> tuple[pl.DataFrame, bool]:
-    """The result of the last statement of ``sql`` (up to ``limit`` rows) and whether it was cut."""
+          store=None) -> tuple[pl.DataFrame, store_query.Capped | None]:
+    """The result of the last statement of ``sql`` (up to ``limit`` rows and
+    ``tirl_logging.query.RESULT_MAX_BYTES``) and, when it was cut, how (None: the whole result)."""
     import time
 
     import duckdb
@@ -142,7 +143,7 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
             for s in statements[:-1]:   # checked, their results not shown
                 store_query.statement(c.con, s.query).limit(0).fetchall()
             rel = store_query.statement(c.con, statements[-1].query, rows=limit + 1, deadline=deadline)
-            frame = rel.limit(limit + 1).pl()
+            got = store_query.capped_fetch(rel.limit(limit + 1), limit + 1)
         except duckdb.InterruptException:
             raise QueryError(f"stopped after {QUERY_SECONDS} s: narrow the question (a where clause, a limit, "
                              "fewer runs) or run it with `tirl query`") from None
@@ -151,7 +152,9 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
         finally:
             timer.cancel()
             _forget(c.con)
-    return frame.head(limit), frame.height > limit
+    if got.cut == "bytes":
+        return got.frame, got
+    return got.frame.head(limit), got if got.frame.height > limit else None
 
 
 def count_rows(store_root: str | Path, sql: str, *, signature: str = "", store=None) -> int | None:

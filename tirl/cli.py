@@ -322,8 +322,11 @@ def cmd_query(args: argparse.Namespace) -> int:
         elif args.format == "table":
             if len(results) > 1:
                 print(f"## {title}" if title else "##")
+            got = Q.fetch(title, Q.capped_fetch, rel, Q.CLI_MAX_ROWS)   # rows and bytes capped before printing
             with pl.Config(tbl_rows=args.rows, tbl_cols=-1, tbl_width_chars=200):
-                print(Q.fetch(title, rel.pl))
+                print(got.frame)
+            if got.cut:
+                print(f"tirl: {got.message() or f'the first {got.frame.height:,} rows shown'}", file=sys.stderr)
         else:
             sys.stdout.write(Q.text(rel, args.format, title))
     return 0

@@ -21,8 +21,11 @@ from typing import Iterator
 
 import numpy as np
 
+from tirl_core.spec.fields import MAX_EPISODES
+
 from . import layout as L
 from .errors import StoreError
+from .validate import MAX_STEPS
 
 PROGRESS = "progress.json"
 PROGRESS_MAX_BYTES = 64 << 20   # lengths and trust means of up to ~1 M episodes
@@ -112,7 +115,52 @@ def read_progress(root: str | Path, run_dir: Path) -> dict | None:
         doc = L.read_json(Path(root), Path(run_dir) / PROGRESS, PROGRESS_MAX_BYTES, max_depth=4)
     except StoreError:
         return None
-    return doc if _is_progress(doc) else None
+    return ranged_progress(doc) if _is_progress(doc) else None
+
+
+# The numbers of a progress or sweep document, ranged before anything (Arrow, a chart) sees them: a
+# document is anyone's file (``total_steps = 10**30`` overflowed Int64 in Live; ``wall_time_s``
+# Infinity or NaN broke the sweep bar). A value out of its range reads as unknown (None).
+PROGRESS_COUNTS = {"episodes": MAX_EPISODES, "episode_budget": MAX_EPISODES, "total_steps": MAX_STEPS,
+                   "steps_in_episode": MAX_STEPS, "streak": MAX_EPISODES, "success_streak": MAX_EPISODES,
+                   "trust_episode": MAX_EPISODES}
+MAX_SECONDS = 10.0 ** 9          # 31 years of wall time
+MAX_SWEEP_JOBS = 100_000
+
+
+def count_in(value, most: int) -> int | None:
+    """``value`` when it is an integer in [0, most], else None."""
+    return value if isinstance(value, int) and not isinstance(value, bool) and 0 <= value <= most else None
+
+
+def seconds_in(value) -> float | None:
+    """``value`` when it is a finite number of seconds in [0, MAX_SECONDS], else None."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    return float(value) if ok and 0 <= value <= MAX_SECONDS else None
+
+
+def ranged_progress(doc: dict) -> dict:
+    """A progress document whose counts, times and series hold only values a reader can draw."""
+    out = {**doc, **{k: count_in(doc.get(k), most) for k, most in PROGRESS_COUNTS.items()},
+           "wall_time_s": seconds_in(doc.get("wall_time_s"))}
+    out["lengths"] = [count_in(v, MAX_STEPS) for v in doc["lengths"]]
+    for key in ("trust_in_zone", "trust_out_zone"):
+        out[key] = [[v if isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1 else None for v in series]
+                    for series in doc[key]]
+    return out
+
+
+DISPLAY_POINTS = 2_000           # points of a series a chart draws (a million lengths never drew)
+
+
+def decimated(values: list, most: int = DISPLAY_POINTS) -> list[tuple[int, object]]:
+    """(index, value) pairs of a long series thinned to at most ``most`` evenly spaced points, the
+    last one always kept (what a chart of a run in flight needs)."""
+    n = len(values)
+    if n <= most:
+        return list(enumerate(values))
+    picks = np.unique(np.linspace(0, n - 1, most).round().astype(np.int64))
+    return [(int(i), values[int(i)]) for i in picks]
 
 
 def _is_progress(doc: dict) -> bool:
@@ -233,6 +281,7 @@ def read_sweeps(root: str | Path) -> list[dict]:
             continue
         if not _is_sweep(doc):
             continue
+        doc = ranged_sweep(doc)
         if doc.get("status") == SWEEP_RUNNING and not L.writer_alive(doc):
             doc["status"] = SWEEP_STOPPED
         docs.append(doc)
@@ -248,6 +297,14 @@ def _is_sweep(doc: dict) -> bool:
             and isinstance(outcomes, dict) and all(
                 isinstance(o, dict) and isinstance(o.get("status"), str)
                 and isinstance(o.get("wall_time_s"), (int, float)) for o in outcomes.values()))
+
+
+def ranged_sweep(doc: dict) -> dict:
+    """A sweep document whose jobs, times and step counts hold only values a reader can use."""
+    outcomes = {run_id: {**o, "wall_time_s": seconds_in(o.get("wall_time_s")),
+                         "total_steps": count_in(o.get("total_steps"), MAX_STEPS)}
+                for run_id, o in doc["outcomes"].items()}
+    return {**doc, "jobs": count_in(doc.get("jobs"), MAX_SWEEP_JOBS) or 1, "outcomes": outcomes}
 
 
 def sweep_counts(doc: dict, run_status: dict[str, str]) -> dict:
@@ -272,7 +329,8 @@ def sweep_counts(doc: dict, run_status: dict[str, str]) -> dict:
     total = len(doc.get("points") or [])
     to_go = max(0, total - done - failed - running)
     times = [o["wall_time_s"] for o in outcomes.values() if o.get("status") not in ("failed", "skipped_locked",
-                                                                                      "skipped_complete")]
+                                                                                      "skipped_complete")
+             and o.get("wall_time_s") is not None]
     left = to_go + running
     eta = None
     if times and left and doc.get("status") == SWEEP_RUNNING:

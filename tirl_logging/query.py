@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import hashlib
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import polars as pl
@@ -375,6 +376,54 @@ def fetch(title: str, fn, *args):
 def run_sql(con, text: str) -> list[tuple[str, pl.DataFrame | None]]:
     """Every statement of ``text``; a statement with a result gives a polars DataFrame."""
     return [(title, None if rel is None else fetch(title, rel.pl)) for title, rel in relations(con, text)]
+
+
+# A result a page (or a terminal) receives is capped in rows *and* bytes: DuckDB's memory_limit covers
+# its own buffers only, and `select repeat('x', 10000000) from range(200)` once drove a server past
+# 9 GB converting the result. It is read a batch at a time and cut where either cap is reached.
+RESULT_MAX_BYTES = 64 << 20
+RESULT_BATCH_ROWS = 64
+CLI_MAX_ROWS = 1_000_000      # a printed table shows its head and tail: more rows only cost memory
+
+
+@dataclass(frozen=True)
+class Capped:
+    """What a capped fetch kept and why it stopped (``cut``: None, "rows" or "bytes")."""
+
+    frame: pl.DataFrame
+    cut: str | None
+    nbytes: int
+
+    def message(self, max_bytes: int = RESULT_MAX_BYTES) -> str | None:
+        """One line saying what was dropped (None when nothing was)."""
+        if self.cut != "bytes":
+            return None
+        return (f"The result was cut after {self.frame.height:,} rows ({self.nbytes / 2**20:.1f} MB): the rest "
+                f"would pass the {max_bytes / 2**20:.0f} MB a result may hold; select fewer or shorter columns.")
+
+
+def capped_fetch(rel, rows: int, max_bytes: int = RESULT_MAX_BYTES) -> Capped:
+    """At most ``rows`` rows and ``max_bytes`` bytes (Arrow buffers) of ``rel``, read in small batches."""
+    import pyarrow as pa
+    reader = rel.fetch_arrow_reader(RESULT_BATCH_ROWS)
+    kept, n, size, cut = [], 0, 0, None
+    for batch in reader:
+        if n + batch.num_rows > rows:
+            batch, cut = batch.slice(0, rows - n), "rows"
+        if size + batch.nbytes <= max_bytes:
+            size += batch.nbytes
+        else:               # the rows of this batch that still fit, one at a time
+            take = 0
+            while take < batch.num_rows and size + batch.slice(take, 1).nbytes <= max_bytes:
+                size += batch.slice(take, 1).nbytes
+                take += 1
+            batch, cut = batch.slice(0, take), "bytes"
+        kept.append(batch)
+        n += batch.num_rows
+        if cut is not None:
+            break
+    table = pa.Table.from_batches(kept, schema=reader.schema)
+    return Capped(pl.from_arrow(table) if table.num_columns else pl.DataFrame(), cut, size)
 
 
 def write(rel, fmt: str, path: Path, title: str = "") -> None:

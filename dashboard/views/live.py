@@ -20,7 +20,8 @@ import tirl_logging
 from dashboard import data, ui
 from dashboard.launching import LIVE
 from tirl_core.spec.records import ACTOR_COLOR, group_color
-from tirl_logging.live import progress_trust_maps, progress_visited, read_progress, read_sweeps, sweep_counts
+from tirl_logging.live import (decimated, progress_trust_maps, progress_visited, read_progress, read_sweeps,
+                               sweep_counts)
 from tirl_report import figures
 
 REFRESH_S = 3
@@ -173,7 +174,7 @@ def live_panel() -> None:
         colors = {group_of[r["run_id"]]: group_color(r["sparsity"]) if r.get("sparsity") is not None else ACTOR_COLOR
                   for r in recent}
         curves = pl.DataFrame([{"run": _run_label(r), "group": group_of[r["run_id"]], "episode": i, "length": v}
-                               for r in recent for i, v in enumerate((docs[r["run_id"]] or {}).get("lengths") or [])],
+                               for r in recent for i, v in decimated((docs[r["run_id"]] or {}).get("lengths") or [])],
                               schema={"run": pl.String, "group": pl.String, "episode": pl.Int64, "length": pl.Int64})
         if curves.height:
             n_running = sum(r["status"] == "running" for r in recent)

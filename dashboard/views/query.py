@@ -56,7 +56,9 @@ total = None
 if cut:
     with st.spinner("counting the whole result…"):
         total = sql.count_rows(k.root, text, signature=k.signature, store=data.store(k.root))
-st.caption(sql.shown_rows(result.height, total, cut))
+if cut and cut.message():
+    st.warning(cut.message(), icon=":material/content_cut:")
+st.caption(sql.shown_rows(result.height, total, bool(cut)))
 st.dataframe(result, hide_index=True, width="stretch", key="query_result")
 
 
