@@ -239,7 +239,7 @@ def _design_from(root: Path, design_id, config) -> SavedDesign:
     """The design a record names: a Launch design (``.launches/designs/<id>/config.toml``) or a taught
     run's counterparts (``<experiment>/<id>/counterpart.toml``), a regular file of this store reached
     without a symlink; nothing else."""
-    from tirl_core.spec.signal_log import COUNTERPART_FILE
+    from tirl_logging.human_signals import COUNTERPART_FILE
     design_id = L.check_name(design_id, "design id")
     if not isinstance(config, str) or not os.path.isabs(config):
         raise LaunchError("config: expected the absolute path of the design's config.toml")
@@ -331,9 +331,15 @@ def _no_follow(path: str, flags: int) -> int:
 
 def resume_launch(root: Path, record: dict) -> dict:
     """The grid of a listed launch started again under a new launch id (complete runs are skipped),
-    its argv rebuilt from the record's checked design and grid."""
-    design, grid = parse_record(root, {k: v for k, v in record.items() if k in RECORD_FIELDS},
-                                record.get("launch_id"))
+    its argv rebuilt from its record file read again and checked whole (``parse_record``): only the
+    launch id of ``record`` is used, so a record the listing refused is never started."""
+    root = Path(root).resolve()
+    try:
+        launch_id = L.check_name(record.get("launch_id"), "launch id")
+        stored = L.read_json(root, launches_dir(root) / f"{launch_id}.json", max_depth=8)
+    except tirl_logging.StoreError as exc:
+        raise LaunchError(str(exc)) from None
+    design, grid = parse_record(root, stored, launch_id)
     return start_launch(root, design, grid, new_launch_id())
 
 

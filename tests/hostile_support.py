@@ -157,6 +157,28 @@ def _renamed(old: str, new: str):
     return lambda table: table.rename_columns([new if n == old else n for n in table.column_names])
 
 
+def _truncated(name: str, keep: float):
+    """``<name>.parquet`` cut to ``keep`` of its bytes (a copy interrupted, a disk that filled)."""
+    def damage(folder: Path, ctx: dict) -> None:
+        path = folder / f"{name}.parquet"
+        data = path.read_bytes()
+        path.write_bytes(data[:int(len(data) * keep)])
+    return damage
+
+
+def _foreign(name: str, other: str):
+    """``<name>.parquet`` replaced by this run's ``<other>.parquet`` (a real file of another schema)."""
+    def damage(folder: Path, ctx: dict) -> None:
+        shutil.copy(folder / f"{other}.parquet", folder / f"{name}.parquet")
+    return damage
+
+
+def _garbage(name: str):
+    def damage(folder: Path, ctx: dict) -> None:
+        (folder / f"{name}.parquet").write_bytes(b"PAR1" + os.urandom(3000) + b"PAR1")
+    return damage
+
+
 def _failed_with(error: str):
     def damage(folder: Path, ctx: dict) -> None:
         m = _manifest(folder)
@@ -210,6 +232,21 @@ VICTIM_DAMAGE = [
     ("episode lengths that do not add up to the steps", _table("episodes", _longer_first_episode), "corrupt",
      "episode lengths add up to"),
     ("a 30 MB string in a small zstd file", _table("episodes", _huge_string), "corrupt", "decompresses to"),
+    # issue 29, own variants: truncated, foreign-schema, garbage and wrong-row-count files
+    ("episodes.parquet cut to half its bytes", _truncated("episodes", 0.5), "corrupt", "corrupt Parquet file"),
+    ("steps.parquet of zero bytes", _truncated("steps", 0.0), "corrupt", "corrupt Parquet file"),
+    ("maps.parquet without its footer's last byte", _truncated("maps", 0.999), "corrupt", "corrupt Parquet file"),
+    ("episodes.parquet holding the steps table", _foreign("episodes", "steps"), "corrupt", "is missing"),
+    ("maps.parquet holding the episodes table", _foreign("maps", "episodes"), "corrupt", "is missing"),
+    ("steps.parquet holding the maps table", _foreign("steps", "maps"), "corrupt", "is missing"),
+    ("random bytes between two PAR1 marks", _garbage("steps"), "corrupt", "steps.parquet"),
+    ("episodes.length retyped as int32", _table("episodes", _retyped("length", pa.int32())), "corrupt",
+     "column length is int32"),
+    ("an extra column in maps", _table("maps", _with_extra), "corrupt", "planted is not in the schema"),
+    ("one episode row dropped", _table("episodes", lambda t: t.slice(0, t.num_rows - 1)), "corrupt",
+     "the manifest counts"),
+    ("an empty episodes table", _table("episodes", lambda t: t.slice(0, 0)), "corrupt", "the manifest counts"),
+    ("episode rows duplicated 18,000x", _table("episodes", _duplicated(18_000)), "corrupt", "the manifest counts"),
     ("a 10 MB error string", _failed_with("boom " * 2_000_000), "failed", "boom boom"),
     ("markdown image in the error", _failed_with(f"![t]({EXTERNAL_URL}) and <!--<script>"), "failed", "203.0.113.9"),
 ]

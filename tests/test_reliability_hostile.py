@@ -111,6 +111,42 @@ def test_store_api_lists_bad_runs_and_serves_only_genuine_ones(hostile):
     assert outside_snapshot(hostile["outside"]) == hostile["before"]
 
 
+@pytest.fixture(scope="module")
+def hostile_listing(hostile) -> dict:
+    """The store API's listing of the hostile store, read once for the per-case tests."""
+    return listed(hostile["root"])
+
+
+@pytest.mark.parametrize("case_index", range(len(VICTIM_DAMAGE)), ids=[d[0][:60] for d in VICTIM_DAMAGE])
+def test_each_damaged_run_is_refused_in_one_line_and_the_others_still_read(hostile, hostile_listing, case_index):
+    """One input each (issue 29: the damaged tables, truncated, foreign, retyped, recounted): the
+    run is listed with its status and a one-line reason, none of its rows is a result, and every
+    genuine run is still complete and readable."""
+    case = hostile["cases"][case_index]
+    experiment, folder = case.folder.split("/")
+    row = hostile_listing[(experiment, folder)]
+    assert row["status"] == case.status and case.reason in row["error"], (case, row["error"])
+    assert "\n" not in row["error"] and len(row["error"]) <= 500
+    store = tirl_logging.open_store(hostile["root"])
+    with pytest.raises(StoreError) as err:
+        store.episodes(folder).collect()
+    assert "\n" not in str(err.value)
+    complete = {r for (_, r), v in hostile_listing.items() if v["status"] == "complete"}
+    assert set(hostile["small"].complete) <= complete and folder not in complete
+    assert store.episodes(hostile["genuine"]).collect().height > 0
+
+
+@pytest.mark.parametrize("view", ["runs", "episodes", "steps", "maps"])
+def test_tirl_query_over_the_hostile_store_counts_only_the_genuine_runs(hostile, hostile_listing, view):
+    complete = {r for (_, r), v in hostile_listing.items() if v["status"] == "complete"}
+    proc = tirl("query", f"select count(distinct run_id) as n from {view}", "--out", hostile["root"],
+                "--format", "csv")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    n = int(proc.stdout.strip().splitlines()[-1])
+    assert n >= len(complete) if view == "runs" else n == len(complete), (view, n)
+    assert OUTSIDE_CANARY not in proc.stdout
+
+
 def test_tirl_open_refuses_the_impostor(hostile):
     one_error_line(tirl("open", "0shadow2", "--out", hostile["root"], "--print-only"), "0shadow2", "rows of run")
     proc = tirl("open", hostile["genuine"], "--out", hostile["root"], "--print-only")

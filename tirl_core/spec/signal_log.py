@@ -22,6 +22,8 @@ The signal log has one row per event (``SIGNAL_COLUMNS``; stored as ``human_sign
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,7 +94,9 @@ def _int_in(value, lo: int, hi: int) -> bool:
 
 def wall_clock_ms(value, default: int) -> int:
     """A browser's time stamp as ms since 1970, ``default`` when it is no finite time in range."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return default
+    if isinstance(value, float) and not math.isfinite(value):     # an int of any size compares exactly
         return default
     return int(value) if WALL_CLOCK_MS[0] <= value <= WALL_CLOCK_MS[1] else default
 
