@@ -722,3 +722,111 @@ def test_tirl_open_starts_the_viewer_with_analytics_off(small_store, tmp_path, m
     monkeypatch.delenv("CI", raising=False)
     code = cli.cmd_open(argparse.Namespace(out=str(small_store.root), run_id=rrd.parent.name, print_only=False))
     assert code == 0 and seen.read_text().split() == ["CI=1", str(rrd.resolve())]
+
+
+# ----------------------------------------------------------------------------- a blocked teaching process
+
+def test_a_teaching_process_that_never_replies_is_killed_with_its_children(tmp_path, monkeypatch):
+    """The page's wait for a reply ends in one line, and the process and every child it started are
+    gone (once, a blocked resume was left at 60 % CPU, ignoring SIGTERM, one per click)."""
+    from dashboard import teaching
+    pids = tmp_path / "pids"
+    blocked = [sys.executable, "-c", f"""import os, signal, subprocess, time
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+child = subprocess.Popen(["sleep", "300"])
+open({str(pids)!r}, "w").write(f"{{os.getpid()}} {{child.pid}}")
+while True:
+    pass
+"""]
+    monkeypatch.setattr(teaching, "REPLY_TIMEOUT_S", 3.0)
+    started = time.monotonic()
+    with pytest.raises(teaching.TeachError, match="no reply within 3 s: it was stopped"):
+        teaching.TeachProcess(blocked)
+    assert time.monotonic() - started < 30
+    for pid in map(int, pids.read_text().split()):
+        deadline = time.time() + 10
+        while time.time() < deadline and _alive(pid):
+            time.sleep(0.1)
+        assert not _alive(pid), f"process {pid} outlived the refusal"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+# ----------------------------------------------------------------------------- generated hostile values
+
+from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402 - this section's own
+
+JSON_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-2**100, 2**100) | st.floats() | st.text(max_size=8),
+                           lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
+                                                                                       max_size=3), max_leaves=6)
+SIGNAL_ROW_FIELDS = ["seq", "kind", "value", "step", "episode", "episode_step", "shown_step", "source", "sitting",
+                     "applied", "pressed_at", "received_at"]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.dictionaries(st.sampled_from(SIGNAL_ROW_FIELDS), JSON_VALUES, max_size=12) | JSON_VALUES,
+                max_size=6), st.integers(-5, 10**6))
+def test_generated_signal_rows_are_kept_only_when_valid_and_never_raise(rows, steps):
+    from tirl_core.spec.signal_log import signal_problem, signals_from_rows, valid_rows
+    kept, dropped = valid_rows(rows, steps)
+    assert all(signal_problem(r, steps) is None for r in kept)
+    assert [r["seq"] for r in kept] == list(range(len(kept)))
+    assert (dropped is None) == (len(kept) == len(rows))
+    assert dropped is None or "\n" not in dropped
+    signals_from_rows(kept)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(["episodes", "episode_budget", "total_steps", "steps_in_episode",
+                                        "wall_time_s"]), JSON_VALUES),
+       st.lists(st.integers(-2**70, 2**70), max_size=5),
+       st.lists(st.lists(st.none() | st.floats() | st.integers(-2**70, 2**70), max_size=4), max_size=2))
+def test_generated_progress_numbers_are_ranged(numbers, lengths, trust):
+    import polars as pl
+
+    from tirl_logging.live import ranged_progress
+    doc = ranged_progress({**_progress_doc(), **numbers, "lengths": lengths, "trust_in_zone": trust})
+    frame = pl.DataFrame([{k: doc[k] for k in ("episodes", "total_steps")}],
+                         schema={"episodes": pl.Int64, "total_steps": pl.Int64})
+    assert frame.height == 1
+    pl.Series(doc["lengths"], dtype=pl.Int64)
+    assert doc["wall_time_s"] is None or 0 <= doc["wall_time_s"] <= 1e9
+    assert all(v is None or 0.0 <= v <= 1.0 for s in doc["trust_in_zone"] for v in s)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.sampled_from(["wall_time_s", "total_steps", "error"]), JSON_VALUES), JSON_VALUES)
+def test_generated_sweep_outcomes_are_ranged(outcome, jobs):
+    from tirl_logging.live import ranged_sweep, sweep_counts
+    doc = _sweep()
+    doc["outcomes"]["a"].update(outcome)
+    if isinstance(jobs, int) and not isinstance(jobs, bool):
+        doc["jobs"] = jobs
+    if not isinstance(doc["outcomes"]["a"].get("wall_time_s"), (int, float)):
+        return                        # read_sweeps skips such a document (``_is_sweep``)
+    ranged = ranged_sweep(doc)
+    assert 1 <= ranged["jobs"] <= 100_000
+    json.dumps(sweep_counts(ranged, {"a": "complete"}), allow_nan=False)
+
+
+def test_feedback_costs_the_same_late_in_a_session_as_early():
+    """100 requests of 1,000 feedback events (the issue's case: once ~7 s each, every feedback
+    scanning every earlier signal): the last requests take no longer than a few times the first."""
+    from tirl_core.engine.teach_session import TeachSession, teaching_config
+    live = TeachSession(teaching_config("exp1", ["maze.size=8"]), 0)
+    batch = [{"kind": "feedback", "value": 1, "t": 1}] * 1000
+    times = []
+    for _ in range(100):
+        t0 = time.perf_counter()
+        live.advance(batch, 1)
+        times.append(time.perf_counter() - t0)
+    early, late = sorted(times[5:15])[5], sorted(times[-10:])[5]      # medians of ten
+    assert len(live.signals) == 100_000
+    assert late < max(5 * early, 0.05), (early, late)
+    print(f"feedback: {early * 1e3:.1f} ms early, {late * 1e3:.1f} ms late per 1,000 events")

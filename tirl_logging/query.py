@@ -405,7 +405,7 @@ class Capped:
 def capped_fetch(rel, rows: int, max_bytes: int = RESULT_MAX_BYTES) -> Capped:
     """At most ``rows`` rows and ``max_bytes`` bytes (Arrow buffers) of ``rel``, read in small batches."""
     import pyarrow as pa
-    reader = rel.fetch_arrow_reader(RESULT_BATCH_ROWS)
+    reader = rel.to_arrow_reader(RESULT_BATCH_ROWS)
     kept, n, size, cut = [], 0, 0, None
     for batch in reader:
         if n + batch.num_rows > rows:
