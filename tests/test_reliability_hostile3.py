@@ -830,3 +830,45 @@ def test_feedback_costs_the_same_late_in_a_session_as_early():
     assert len(live.signals) == 100_000
     assert late < max(5 * early, 0.05), (early, late)
     print(f"feedback: {early * 1e3:.1f} ms early, {late * 1e3:.1f} ms late per 1,000 events")
+
+
+# ----------------------------------------------------------------------------- the report folder of the store
+
+@pytest.fixture(scope="module")
+def report_store(small_store, tmp_path_factory):
+    """A copy of the small store with its report built once (the names the report writes)."""
+    from tirl_report.build import build_report
+    root = tmp_path_factory.mktemp("report-store") / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    shutil.rmtree(root / "report", ignore_errors=True)
+    build_report(root, root / "report", quick=True)
+    return root
+
+
+def test_the_report_never_writes_through_a_planted_temporary_name(report_store, tmp_path):
+    from tirl_report.build import build_report
+    victim = tmp_path / "victim.txt"
+    victim.write_text("untouched")
+    names = sorted(p.name for p in (report_store / "report").iterdir() if p.is_file())
+    assert "report.md" in names and any(n.endswith(".png") for n in names)
+    for name in names:                  # the old fixed temporary names, each a link to the victim
+        os.symlink(victim, report_store / "report" / f".{name}.tmp")
+    build_report(report_store, report_store / "report", quick=True)
+    assert victim.read_text() == "untouched"
+    assert all((report_store / "report" / n).is_file() and not (report_store / "report" / n).is_symlink()
+               for n in names)
+
+
+def test_a_symlinked_report_folder_is_refused_in_one_line(report_store, tmp_path):
+    from tirl_report.build import build_report
+    outside = _outside(tmp_path)
+    shutil.move(report_store / "report", tmp_path / "kept")
+    os.symlink(outside, report_store / "report")
+    try:
+        with pytest.raises(StoreError) as err:
+            build_report(report_store, report_store / "report", quick=True)
+        assert "report is a symlink" in str(err.value) and "\n" not in str(err.value)
+        assert not any(outside.iterdir())
+    finally:
+        os.unlink(report_store / "report")
+        shutil.move(tmp_path / "kept", report_store / "report")

@@ -243,6 +243,20 @@ def make_store_folder(root: Path, path: Path) -> Path:
     return path
 
 
+def make_output_folder(root: Path, path: Path) -> Path:
+    """A folder a command writes its output to (``tirl reproduce``'s report): under the store's
+    symlink rule (``make_store_folder``) when it lies in the store as written, so a planted
+    ``<store>/report`` link never sends the report elsewhere; anywhere else, created as asked."""
+    root, path = Path(os.path.abspath(root)), Path(os.path.abspath(path))
+    if path.is_relative_to(root):
+        return make_store_folder(root, path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"cannot create {path}: {exc.strerror or exc}") from None
+    return path
+
+
 # ----------------------------------------------------------------------------- process identity
 
 def _pid_start(pid: int) -> int | None:

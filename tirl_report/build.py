@@ -8,7 +8,6 @@ is never run here. The figures are the chart definitions the dashboard draws (``
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -16,7 +15,9 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
+from tirl_logging.layout import make_output_folder
 from tirl_core.spec.records import variant_order
+from tirl_core.spec.atomic_file import replace_from_temp, write_atomic
 
 from . import figures, registry, stats
 from .curves import curves_chart
@@ -198,7 +199,7 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     t0 = time.perf_counter()
     root, report_dir = Path(store_root), Path(report_dir)
     store = tirl_logging.open_store(root)
-    report_dir.mkdir(parents=True, exist_ok=True)
+    make_output_folder(root, report_dir)   # never through a planted link
     ctx = Context(store)
     if ctx.runs.height == 0:
         raise tirl_logging.StoreError(f"no complete runs in {root}: nothing to report")
@@ -224,13 +225,9 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     lines += md.figures_section(figs)
     lines += [f"*Report built in {time.perf_counter() - t0:.0f} s.*", ""]
     path = report_dir / "report.md"
-    tmp = path.with_name(".report.md.tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, path)
+    write_atomic(path, "\n".join(lines))          # never through a planted temporary name
     return path
 
 
 def _write_csv(df: pl.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    df.select([c for c in df.columns if df.schema[c] != pl.Object]).write_csv(tmp)
-    os.replace(tmp, path)
+    replace_from_temp(path, lambda tmp: df.select([c for c in df.columns if df.schema[c] != pl.Object]).write_csv(tmp))

@@ -9,13 +9,13 @@ recording.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import altair as alt
 import numpy as np
 import polars as pl
 
+from tirl_core.spec.atomic_file import write_atomic
 from tirl_core.spec.records import (ACTION_ARROWS, ACTION_NAMES, TEACHER_PALETTE, TRUST_SCALE, UNVISITED_COLOR,
                                     UNVISITED_HATCH, group_color)
 
@@ -275,10 +275,7 @@ def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("
     written = []
     for fmt in formats:
         final = base.with_suffix(f".{fmt}")
-        tmp = final.with_name(f".{final.name}.tmp")
-        data = chart_bytes(chart, fmt, scale)
-        tmp.write_bytes(data)
-        os.replace(tmp, final)
+        write_atomic(final, chart_bytes(chart, fmt, scale))    # never through a planted temporary name
         written.append(final)
     return written
 

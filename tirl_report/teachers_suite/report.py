@@ -15,7 +15,6 @@ Verdict rules (fixed before looking at the numbers, stated in the report):
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -23,7 +22,9 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
+from tirl_logging.layout import make_output_folder
 from tirl_core.experiments.teacher_suite import MODELS, SPARSITIES, TRUST_SOURCES
+from tirl_core.spec.atomic_file import replace_from_temp, write_atomic
 
 from .. import figures, stats
 from ..markdown import fmt, table
@@ -130,7 +131,7 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     if runs.height == 0 or runs.filter(pl.col("model").is_not_null()).height == 0:
         raise tirl_logging.StoreError(f"no complete runs of the teachers suite in {root}: nothing to report "
                                       "(tirl reproduce --suite teachers)")
-    report_dir.mkdir(parents=True, exist_ok=True)
+    make_output_folder(root, report_dir)   # never through a planted link
     per_run, curves, bins, pools = suite_metrics(store, runs)
     baseline = runs.filter(pl.col("model").is_null())["total_steps"].cast(pl.Float64).to_numpy()
     tthr = float(runs["agent.trust_threshold"].drop_nulls()[0]) if "agent.trust_threshold" in runs.columns else 0.6
@@ -171,9 +172,7 @@ def build_teachers_report(store_root: str | Path, report_dir: str | Path, quick:
     _write_csv(curves, report_dir / "detection_curves.csv")
     _write_csv(bins, report_dir / "calibration_bins.csv")
     path = report_dir / "report.md"
-    tmp = path.with_name(".report.md.tmp")
-    tmp.write_text("\n".join(lines))
-    os.replace(tmp, path)
+    write_atomic(path, "\n".join(lines))          # never through a planted temporary name
     return path
 
 
@@ -280,7 +279,5 @@ def _flat(benefit: pl.DataFrame) -> pl.DataFrame:
 
 
 def _write_csv(df: pl.DataFrame, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
     flat = [c for c in df.columns if df.schema[c] not in (pl.Object,) and not df.schema[c].is_nested()]
-    df.select(flat).write_csv(tmp)
-    os.replace(tmp, path)
+    replace_from_temp(path, lambda tmp: df.select(flat).write_csv(tmp))
