@@ -33,6 +33,7 @@ import numpy as np
 import polars as pl
 
 import tirl_logging
+from tirl_core.spec.atomic_file import open_append
 from tirl_core.spec.config import apply_set
 from tirl_core.spec.text import ConfigError, one_line
 from tirl_logging import layout as L
@@ -310,7 +311,7 @@ def start_launch(root: Path, design: SavedDesign, grid: Grid, launch_id: str, *,
         raise LaunchError(str(exc)) from None
     log_path = folder / f"{launch_id}.log"
     try:
-        log = open(log_path, "ab", opener=_no_follow)
+        log = open_append(log_path)
     except OSError as exc:
         raise LaunchError(f"{log_path}: cannot open the log ({exc.strerror or exc}); {L.SYMLINK_RULE}") from None
     with log:
@@ -323,10 +324,6 @@ def start_launch(root: Path, design: SavedDesign, grid: Grid, launch_id: str, *,
               "grid": grid_record(grid), "log": str(log_path), "pid": proc.pid, "started": L.now_iso()}
     L.write_json(folder / f"{launch_id}.json", record)
     return {**record, "command": cli_command(argv)}
-
-
-def _no_follow(path: str, flags: int) -> int:
-    return os.open(path, flags | os.O_NOFOLLOW, 0o644)
 
 
 def resume_launch(root: Path, record: dict) -> dict:
@@ -454,6 +451,7 @@ class LiveServer:
                 from tirl_logging.viewer import spawn_viewer
 
                 from .rerun_viewer import SPAWNER   # the viewer dies with the server (PR_SET_PDEATHSIG)
+                L.make_store_folder(log.parent.parent, log.parent)      # .launches: never a symlink out
                 self.viewer = spawn_viewer(web=True, log=log, popen=SPAWNER.popen)
             return self.viewer
 

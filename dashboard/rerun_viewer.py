@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
+from tirl_core.spec.atomic_file import open_append
+
 from tirl_logging.viewer import HOST, START_TIMEOUT_S, rerun_env, rerun_executable
 from tirl_logging.viewer import free_port as _free_port
 from tirl_logging.viewer import listening as _listening
@@ -127,7 +129,7 @@ class RerunViewer:
             while grpc == web:
                 grpc = _free_port()
             cmd = [exe, "--serve-web", "--bind", HOST, "--web-viewer-port", str(web), "--port", str(grpc), str(rrd)]
-            log = open(self._log, "ab")
+            log = open_append(self._log)
             self._proc = SPAWNER.popen(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
                                        env=rerun_env(), start_new_session=True)
             log.close()

@@ -872,3 +872,28 @@ def test_a_symlinked_report_folder_is_refused_in_one_line(report_store, tmp_path
     finally:
         os.unlink(report_store / "report")
         shutil.move(tmp_path / "kept", report_store / "report")
+
+
+@pytest.mark.parametrize("log", [".rerun-viewer.log", ".launches/rerun-live.log"])
+def test_a_viewer_log_planted_as_a_symlink_is_never_appended_to(tmp_path, log):
+    """``tirl run --live`` logs its viewer to ``<store>/.rerun-viewer.log``, the Launch view to
+    ``<store>/.launches/rerun-live.log``: a link planted at either name is refused, never followed."""
+    from tirl_logging.viewer import rerun_executable, spawn_viewer
+    if rerun_executable() is None:
+        pytest.skip("no rerun viewer installed")
+    victim = tmp_path / "victim.txt"
+    victim.write_text("untouched")
+    root = tmp_path / "runs"
+    _link(root, log, victim)
+    with pytest.raises(StoreError, match="never followed"):
+        spawn_viewer(web=True, log=root / log, popen=lambda *a, **k: pytest.fail("a viewer was started"))
+    assert victim.read_text() == "untouched"
+
+
+def test_the_live_viewer_refuses_a_symlinked_launches_folder(tmp_path):
+    root, outside = tmp_path / "runs", _outside(tmp_path)
+    root.mkdir()
+    _link(root, D.LAUNCHES, outside)
+    with pytest.raises(StoreError, match=".launches is a symlink"):
+        LN.LiveServer().get(root / D.LAUNCHES / "rerun-live.log")
+    assert not any(outside.iterdir())

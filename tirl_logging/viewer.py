@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote, urlsplit
 
+from tirl_core.spec.atomic_file import open_append
+
 from .errors import StoreError
 
 HOST = "127.0.0.1"
@@ -134,7 +136,11 @@ def spawn_viewer(*, web: bool, log: Path | None = None, memory_limit: str = "25%
             web_port = free_port()
         cmd = [exe, "--serve-web", "--bind", HOST, "--port", str(grpc), "--web-viewer-port", str(web_port),
                "--server-memory-limit", memory_limit]
-    out = open(log, "ab") if log is not None else subprocess.DEVNULL
+    try:
+        out = open_append(log) if log is not None else subprocess.DEVNULL     # never through a planted link
+    except OSError as exc:
+        raise StoreError(f"{log}: cannot open the viewer's log ({exc.strerror or exc}); a symlink there is "
+                         "never followed") from None
     try:
         proc = popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                      env=rerun_env(), start_new_session=True)

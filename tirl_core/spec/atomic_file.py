@@ -53,3 +53,9 @@ def replace_from_temp(path: str | Path, write) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def open_append(path: str | Path):
+    """A log file opened for appending (binary), created if missing: never through a symlink
+    planted at its name (``O_NOFOLLOW``: an OSError instead)."""
+    return open(path, "ab", opener=lambda p, flags: os.open(p, flags | os.O_NOFOLLOW, FILE_MODE))
