@@ -897,3 +897,34 @@ def test_the_live_viewer_refuses_a_symlinked_launches_folder(tmp_path):
     with pytest.raises(StoreError, match=".launches is a symlink"):
         LN.LiveServer().get(root / D.LAUNCHES / "rerun-live.log")
     assert not any(outside.iterdir())
+
+
+def _counterpart_record(root: Path, run_id: str, config: str, design: str | None = None) -> dict:
+    return {"launch_id": "launch-20260101T000000-2", "design": design or run_id, "config": config,
+            "grid": LN.grid_record(LN.Grid(seeds=2)), "log": "", "pid": 1, "started": "x"}
+
+
+def test_a_counterpart_record_names_its_own_runs_counterpart_toml_or_is_refused(taught, tmp_path):
+    """The Teach view's "run the simulated counterparts" launch: its record is resumable only when
+    it names ``counterpart.toml`` of the run it is named after, in this store."""
+    from tirl_logging.human_signals import COUNTERPART_FILE
+    root, run_id = taught
+    run_dir = tirl_logging.open_store(root).run_dir(run_id).resolve()
+    folder = root.resolve() / D.LAUNCHES
+    folder.mkdir()
+    cases = {"genuine": _counterpart_record(root, run_id, str(run_dir / COUNTERPART_FILE)),
+             "another run's name": _counterpart_record(root, run_id, str(run_dir / COUNTERPART_FILE),
+                                                       design="exp1-other"),
+             "its config.toml": _counterpart_record(root, run_id, str(run_dir / "run.json"))}
+    copy = tmp_path / "copy" / run_id
+    shutil.copytree(run_dir, copy)
+    cases["a copy outside"] = _counterpart_record(root, run_id, str(copy / COUNTERPART_FILE))
+    for name, rec in cases.items():
+        (folder / f"{rec['launch_id']}.json").write_text(json.dumps(rec))
+        [listed] = LN.launches(root)
+        if name == "genuine":
+            assert listed["problem"] is None and f"--config {run_dir / COUNTERPART_FILE}" in listed["command"]
+        else:
+            assert listed["problem"] and listed["command"] == "", (name, listed)
+            with pytest.raises(LN.LaunchError):
+                LN.resume_launch(root, rec)

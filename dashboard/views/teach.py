@@ -25,6 +25,7 @@ from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, G
                                     TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, teacher_color)
 from tirl_core.spec.signal_log import HUMAN_TEACHER, KIND_COLUMN
 import tirl_logging
+from tirl_logging import StoreError
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR
 
@@ -72,7 +73,7 @@ def run_counterparts(stored: dict) -> None:
     launch_id = LN.new_launch_id()
     try:
         LN.start_launch(root, design, LN.Grid(seeds=int(seeds), jobs=1), launch_id)
-    except (LN.LaunchError, OSError) as exc:
+    except (LN.LaunchError, StoreError, OSError) as exc:
         st.error(str(exc), icon=":material/error:")
         return
     st.success(f"Started {int(seeds)} counterpart runs: **Live** shows them; then **Compare**.",
