@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import tirl_logging
 from dashboard import design as D
@@ -760,8 +761,6 @@ def _alive(pid: int) -> bool:
 
 # ----------------------------------------------------------------------------- generated hostile values
 
-from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402 - this section's own
-
 JSON_VALUES = st.recursive(st.none() | st.booleans() | st.integers(-2**100, 2**100) | st.floats() | st.text(max_size=8),
                            lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
                                                                                        max_size=3), max_leaves=6)
@@ -928,3 +927,17 @@ def test_a_counterpart_record_names_its_own_runs_counterpart_toml_or_is_refused(
             assert listed["problem"] and listed["command"] == "", (name, listed)
             with pytest.raises(LN.LaunchError):
                 LN.resume_launch(root, rec)
+
+
+def test_the_query_view_of_the_shared_link_shows_a_capped_result_and_one_warning(query_store, monkeypatch):
+    """``/query?sql=select repeat('x',10000000) from range(200)``: the page shows the rows that fit
+    and one line saying how much was cut, never a MessageSizeError or an exception box."""
+    from test_dashboard_views import open_view
+    from tirl_logging.query import RESULT_MAX_BYTES
+    at = open_view(query_store, "query", monkeypatch, query={"sql": "select repeat('x',10000000) from range(200)"},
+                   timeout=180)
+    [warning] = [w.value for w in at.warning if "cut after" in str(w.value)]
+    assert "\n" not in warning and "MB" in warning
+    [frame] = [f.value for f in at.dataframe]
+    assert 0 < len(frame) < 200 and int(frame.memory_usage(deep=True).sum()) <= RESULT_MAX_BYTES * 1.2
+    assert not at.exception and not at.error
