@@ -322,13 +322,17 @@ def cmd_query(args: argparse.Namespace) -> int:
         elif args.format == "table":
             if len(results) > 1:
                 print(f"## {title}" if title else "##")
-            # Only what is shown is fetched: a plain `select * from steps` never materialises the store.
-            shown = Q.fetch(title, rel.pl) if args.rows < 0 else Q.fetch(title, rel.limit(args.rows + 1).pl)
-            more = 0 <= args.rows < shown.height
+            # Only what is shown is fetched (rows+1 says whether there is more), and the bytes are capped
+            # too: a plain `select * from steps` never materialises the store.
+            cap = Q.CLI_MAX_ROWS if args.rows < 0 else args.rows + 1
+            got = Q.fetch(title, Q.capped_fetch, rel.limit(cap), cap)
+            more = 0 <= args.rows < got.frame.height
             with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_width_chars=200):
-                print(shown.head(args.rows) if more else shown)
+                print(got.frame.head(args.rows) if more else got.frame)
             if more:
                 print(f"(the first {args.rows} rows; the result has more: --rows -1 shows all, --to FILE writes all)")
+            elif got.cut:
+                print(f"tirl: {got.message() or f'the first {got.frame.height:,} rows shown'}", file=sys.stderr)
         else:
             sys.stdout.write(Q.text(rel, args.format, title))
     return 0
@@ -347,7 +351,8 @@ def cmd_open(args: argparse.Namespace) -> int:
     if args.print_only:
         print(" ".join(cmd))
         return 0
-    return subprocess.call(cmd)
+    from tirl_logging.viewer import rerun_env
+    return subprocess.call(cmd, env=rerun_env())
 
 
 # ----------------------------------------------------------------------------- entry point

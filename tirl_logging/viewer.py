@@ -21,10 +21,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote, urlsplit
 
+from tirl_core.spec.atomic_file import open_append
+
 from .errors import StoreError
 
 HOST = "127.0.0.1"
 START_TIMEOUT_S = 20.0
+
+
+def rerun_env() -> dict[str, str]:
+    """The environment of every Rerun process this project starts: ``CI=1`` turns Rerun's analytics
+    off (they phone home and can stall the first call on a machine without network)."""
+    return {**os.environ, "CI": "1"}
 
 
 def rerun_executable() -> str | None:
@@ -128,10 +136,14 @@ def spawn_viewer(*, web: bool, log: Path | None = None, memory_limit: str = "25%
             web_port = free_port()
         cmd = [exe, "--serve-web", "--bind", HOST, "--port", str(grpc), "--web-viewer-port", str(web_port),
                "--server-memory-limit", memory_limit]
-    out = open(log, "ab") if log is not None else subprocess.DEVNULL
+    try:
+        out = open_append(log) if log is not None else subprocess.DEVNULL     # never through a planted link
+    except OSError as exc:
+        raise StoreError(f"{log}: cannot open the viewer's log ({exc.strerror or exc}); a symlink there is "
+                         "never followed") from None
     try:
         proc = popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                     env={**os.environ, "CI": "1"}, start_new_session=True)
+                     env=rerun_env(), start_new_session=True)
     finally:
         if log is not None:
             out.close()

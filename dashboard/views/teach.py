@@ -25,6 +25,7 @@ from tirl_core.spec.records import (ACTION_ARROWS, ACTION_DELTAS, ACTOR_COLOR, G
                                     TRUST_CODE_MAX, TRUST_SCALE, UNVISITED_COLOR, teacher_color)
 from tirl_core.spec.signal_log import HUMAN_TEACHER, KIND_COLUMN
 import tirl_logging
+from tirl_logging import StoreError
 from tirl_logging.human_signals import COUNTERPART_FILE, journals
 from tirl_report.figures import EMPTY_CELL_COLOR, PATH_COLOR, WALL_COLOR
 
@@ -66,14 +67,13 @@ def run_counterparts(stored: dict) -> None:
     if not c[1].button("Run the simulated counterparts now", icon=":material/rocket_launch:",
                        help="a background tirl sweep of counterpart.toml into this store; Live shows it"):
         return
-    run_dir = Path(stored["run_dir"])
+    run_dir = Path(stored["run_dir"]).resolve()
     design = SavedDesign(design_id=stored["run_id"], folder=run_dir, config_path=run_dir / COUNTERPART_FILE,
                          maze_path=run_dir / "maze.json")
     launch_id = LN.new_launch_id()
     try:
-        argv = LN.sweep_argv(design, LN.Grid(seeds=int(seeds), jobs=1), root, {}, sweep_id=launch_id)
-        LN.start_launch(root, argv, launch_id, design, LN.cli_command(argv))
-    except LN.LaunchError as exc:
+        LN.start_launch(root, design, LN.Grid(seeds=int(seeds), jobs=1), launch_id)
+    except (LN.LaunchError, StoreError, OSError) as exc:
         st.error(str(exc), icon=":material/error:")
         return
     st.success(f"Started {int(seeds)} counterpart runs: **Live** shows them; then **Compare**.",
@@ -90,6 +90,8 @@ if proc is None or not proc.alive():
     elif stored:
         st.success(f"Stored run `{stored['run_id']}`: {stored['total_steps']} steps, {stored['episodes']} episode(s), "
                    f"outcome {stored['status']}. It is in Runs, Compare, Trust and Replay.", icon=":material/check:")
+        if stored.get("dropped"):
+            st.warning(f"Stored what was valid: {stored['dropped']}.", icon=":material/warning:")
         summary = data.attempt("the stored session", lambda: tirl_logging.open_store(root).manifest(stored["run_id"]))
         teaching = (summary or {}).get("teaching") or {}
         if teaching:
@@ -193,6 +195,8 @@ st.caption(f"Run `{hello['run_id']}` · sitting {hello['sitting'] + 1} · teache
            + ", ".join(f"{t}{' (you)' if k == 0 else ''}" for k, t in enumerate(teachers))
            + f" · Tthr {hello['trust_threshold']:g}, ifr {hello['ifr']:g}"
            + (" · blind: the optimal path and the zones are hidden" if blind else ""))
+if hello.get("dropped"):
+    st.warning(f"Resumed from what was valid: {hello['dropped']}.", icon=":material/warning:")
 st.caption("Keys: arrows instruct the next action · `+`/`-` judge the last action · space plays/pauses · "
            "`.` one step. The agent's colour says who chose its action (grey: its own policy).")
 
