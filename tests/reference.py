@@ -99,7 +99,7 @@ def python_steps(eng, n_steps: int) -> list[int]:
         s = int(ctx[K.CTX_STATE])
         instr, chosen = -1, ACTOR
         if n_teachers:
-            if beh[0] != BEH_SILENT and rng.uniform() < p_instr[0]:
+            if beh[0] != BEH_SILENT and p_instr[0] > 0 and rng.uniform() < p_instr[0]:
                 erroneous = beh[0] == BEH_ERRONEOUS and zone[0, s]
                 if not erroneous:
                     optimal = np.flatnonzero(opt[s])
@@ -124,7 +124,7 @@ def python_steps(eng, n_steps: int) -> list[int]:
             m = next((i for i in range(n_out[s, act] - 1) if u < p_cum[s, act, i]), n_out[s, act] - 1)
         s2, done, r = int(nxt[s, act, m]), bool(term[s, act, m]), float(rew[s, act, m])
         f = 0
-        if n_teachers and beh[0] != BEH_SILENT and rng.uniform() < p_fb[0]:
+        if n_teachers and beh[0] != BEH_SILENT and p_fb[0] > 0 and rng.uniform() < p_fb[0]:
             good = bool(opt[s, act])
             if beh[0] == BEH_ERRONEOUS and zone[0, s]:
                 good = not good

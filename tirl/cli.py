@@ -75,16 +75,19 @@ def _executor(args: argparse.Namespace):
 
 
 def _store_callables(out: str, **sink_options):
-    """The sweep's three ways into the store (sink factory, completeness, lock), with absolute paths:
+    """The sweep's ways into the store (sink factory, completeness, lock, shared trajectories), with absolute paths:
     Ray workers do not share the driver's working directory."""
     import functools
 
     import tirl_logging  # the composition root picks the concrete store
     store = tirl_logging.open_store(out, create=True)
     root = os.path.abspath(out)
+    # Runs of one trajectory share its stored steps (tirl_logging.trajectories), so only with Parquet.
+    shared = sink_options.get("parquet", True)
     return dict(sink_factory=functools.partial(tirl_logging.make_run_sink, root, **sink_options),
                 is_complete=functools.partial(tirl_logging.is_complete_in, store.root),
-                lock=functools.partial(tirl_logging.run_lock, root))
+                lock=functools.partial(tirl_logging.run_lock, root),
+                trajectory_sink=functools.partial(tirl_logging.make_trajectory_sink, root) if shared else None)
 
 
 # ----------------------------------------------------------------------------- commands

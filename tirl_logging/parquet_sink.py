@@ -129,7 +129,8 @@ class ParquetSink:
 
     Options: ``step_floats`` quantized (default: the documented rounding of ``schema.Quantum``) or
     float32 (exact); ``row_group_rows`` rows per row group (steps, and map changes); ``maps_every``
-    keeps maps of every N-th episode (and the last).
+    keeps maps of every N-th episode (and the last); ``tables`` the tables written (a shared run keeps
+    no steps of its own, a stored trajectory only its steps: docs/schema.md, "Shared runs").
 
     Per call the sink only copies: step columns into the row-group buffer, episode summaries into a
     list, maps into a job for the background thread. Everything computed (quantization, the
@@ -137,7 +138,11 @@ class ParquetSink:
     """
 
     def __init__(self, directory: str | Path | None = None, *, step_floats: str = "quantized",
-                 row_group_rows: int = 262_144, maps_every: int = 1, compression_level: int = 3) -> None:
+                 row_group_rows: int = 262_144, maps_every: int = 1, compression_level: int = 3,
+                 tables: tuple[str, ...] = tuple(TABLE_FILES)) -> None:
+        if not tables or set(tables) - set(TABLE_FILES):
+            raise StoreError(f"tables={tables!r}: a non-empty subset of {', '.join(TABLE_FILES)}")
+        self.tables = tuple(tables)
         if step_floats not in S.STEP_FLOAT_CHOICES:
             raise StoreError(f"step_floats={step_floats!r} is not one of {', '.join(S.STEP_FLOAT_CHOICES)}")
         if not 1 <= row_group_rows <= 16_777_216 or maps_every < 1:
@@ -165,12 +170,12 @@ class ParquetSink:
                              f"{sorted(set(expected) ^ set(meta.column_names))}")
         self.quanta = S.quanta(meta.config, n_k) if self.step_floats == "quantized" else {}
         self.schemas = {name: S.arrow_schema(t, n_k) for name, t in S.TABLES.items()}
-        self.paths = {name: self.directory / (TABLE_FILES[name] + PART_SUFFIX) for name in TABLE_FILES}
+        self.paths = {name: self.directory / (TABLE_FILES[name] + PART_SUFFIX) for name in self.tables}
         self.writers = {name: pq.ParquetWriter(self.paths[name], self.schemas[name], compression="zstd",
                                                compression_level=self.compression_level,
                                                store_schema=False,
                                                **S.writer_options(S.TABLES[name], n_k))
-                        for name in TABLE_FILES}
+                        for name in self.tables}
         self.background = BackgroundWriter(f"parquet-{meta.run_id}")
         self._new_step_buffer()
         self.steps_written = 0
@@ -209,6 +214,8 @@ class ParquetSink:
     def episode(self, summary) -> None:
         # The summary's arrays are fresh per episode, but the protocol says copy what you keep.
         self._episodes.append({name: np.copy(getattr(summary, name)) for name in self._sources})
+        if "maps" not in self.tables:
+            return
         if summary.episode % self.maps_every == 0:
             self._add_maps(summary.episode, summary)
         else:
@@ -232,7 +239,7 @@ class ParquetSink:
         error = None
         try:
             self.begin_end()
-            if self._episodes:
+            if self._episodes and "episodes" in self.tables:
                 self.background.submit(self._write_episodes, self._episodes)
             self.background.close()
         except BaseException as exc:
@@ -272,6 +279,8 @@ class ParquetSink:
     def _write_steps(self, buf: dict[str, np.ndarray], keep_next: np.ndarray, n: int) -> None:
         """Background thread: zone counts, quantization, one row group."""
         self._count_zones(buf, n)
+        if "steps" not in self.writers:
+            return
         schema = self.schemas["steps"]
         arrays = self._key_arrays(n, schema)
         for col in self._step_cols:
@@ -409,7 +418,8 @@ class ParquetSink:
 
     # ------------------------------------------------------------------ files
     def _write(self, name: str, table: pa.Table) -> None:
-        self.writers[name].write_table(table, row_group_size=max(1, table.num_rows))
+        if name in self.writers:   # a table not written (``tables``) is still computed: zone counts need the steps
+            self.writers[name].write_table(table, row_group_size=max(1, table.num_rows))
 
     def _close_writers(self) -> None:
         for writer in getattr(self, "writers", {}).values():

@@ -28,6 +28,7 @@ result that does not fit is a one-line error naming the limit.
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from pathlib import Path
 
@@ -37,10 +38,10 @@ from . import layout as L
 from . import query_scope as QS
 from . import query_views as QV
 from . import schema as S
+from . import trajectories as T
 from .errors import StoreError
 from .labels import LABEL_COLUMNS, labels_of
-from .readers import is_regular_file
-from .store import Store, open_store
+from .store import Store, is_regular_file, open_store
 
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
@@ -60,18 +61,24 @@ def _catalog_frame(store: Store, entries) -> pl.DataFrame:
         # Listing the store checked every file of a complete run (Store._verify: opened below the
         # root without following a symlink; a table is a Parquet file of this run, values in range).
         files = {table: str(e.path / name) for table, name in L.TABLE_FILES.items() if is_regular_file(e.path / name)}
+        shared = T.shared_of(e.manifest) is not None
+        zones = None
+        if shared:   # its steps are the trajectory's, cut and with its silent teachers (trajectories.py)
+            files["steps"] = str(store._shared_steps(e.manifest, e.grid))
+            zones = json.dumps([c.tolist() for c in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers))])
         maze = e.path / L.MAZE if is_regular_file(e.path / L.MAZE) else None
         size, n_rows, n_cols, n_actions = e.grid
         key = e.manifest.get("key") or {}
         rows.append({"index": i, **{c.name: key.get(c.name) for c in S.KEY_COLUMNS}, **labels_of(e.manifest),
                      "episodes": int(e.manifest.get("episodes") or 0), "size": size, "n_cells": n_rows * n_cols,
                      "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": str(maze) if maze else None,
+                     "maze_file": str(maze) if maze else None, "shared_zones": zones,
                      "maze_key": hashlib.blake2b(L.read_in_store(store.root, maze, L.MAZE_MAX_BYTES)).hexdigest()
                      if maze else None})
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
-              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "maze_key": pl.String}
+              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "shared_zones": pl.String,
+              "maze_key": pl.String}
     return pl.DataFrame(rows, schema=schema)
 
 
@@ -97,7 +104,8 @@ def catalog(con) -> list[QV.CatalogRun]:
     frame = con.sql(f"select * from {QV.CATALOG} order by index").pl()
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
                           r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
-                          {c.name: r[c.name] for c in QV.RUN_COLUMNS})
+                          {c.name: r[c.name] for c in QV.RUN_COLUMNS},
+                          None if r["shared_zones"] is None else tuple(map(tuple, json.loads(r["shared_zones"]))))
             for r in frame.iter_rows(named=True)]
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import polars as pl
 
 from . import schema as S
+from . import trajectories as T
 from .labels import LABEL_COLUMNS
 
 _SQL_TYPES = {pl.String: "VARCHAR", pl.Int8: "TINYINT", pl.Int16: "SMALLINT", pl.Int32: "INTEGER",
@@ -75,6 +76,7 @@ class CatalogRun:
     maze: str | None        # maze.json path
     maze_key: str | None    # a digest of its bytes: runs of one condition share one document
     values: dict            # RUN_COLUMNS values
+    shared_zones: tuple | None = None   # a shared run (its steps file the trajectory's): per teacher, its zone's states
 
 
 RUN_LISTS = "_run_lists"   # one row: per run column, the list of its values in catalog order (query.connect)
@@ -142,6 +144,12 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
     with_files = [r for r in runs if r.files.get(table.name)]
     if not with_files:
         return empty_sql(cols)
+    shared = [r for r in with_files if table is S.STEPS and r.shared_zones is not None]
+    if shared:   # each a scan of its trajectory of its own (trajectories.py), beside the other runs' scan
+        own = [r for r in with_files if r not in shared]
+        parts = [table_sql(table, own, n_all, next_state=next_state, where=where, needed=needed, by_name=by_name)] if own else []
+        parts += [_shared_scan_sql(r, cols, next_state, where, needed) for r in shared]
+        return " union all ".join(parts)
     groups: dict[int, list[CatalogRun]] = {}
     for r in with_files:
         groups.setdefault(r.n_teachers if any(c.per_teacher for c in table.columns) else 0, []).append(r)
@@ -180,6 +188,42 @@ def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: lis
     scan = (f"select {', '.join(inner)} from read_parquet({file_list([r.files[table.name] for r in runs])}{options}) t"
             + (f" where {where}" if where else ""))
     return f"select {', '.join(outer)} from ({scan}) s" + (f" cross join {RUN_LISTS} l" if lookups else "")
+
+
+def _shared_scan_sql(run: CatalogRun, cols: list[S.Column], next_state: bool, where: str | None,
+                     needed: set[str] | None) -> str:
+    """A shared run's steps: its trajectory's rows of its episodes, its run columns, its silent
+    teachers' columns (``_silent_sql``), the columns of ``cols``."""
+    n_k = len(run.shared_zones)
+    own = {c.name for c in S.STEPS.stored(n_k)} - {c.name for c in RUN_COLUMNS}
+    inner, outer = ["t.*"], []
+    inner += [f"{_silent_sql(c, run.shared_zones[c.teacher], 't.state')} as {quote(c.name)}"
+              for c in S.STEPS.stored(n_k) if c.teacher is not None]
+    for c in cols:
+        name = quote(c.name)
+        if c in RUN_COLUMNS:
+            outer.append((_null(c) if needed is not None and c.name not in needed else _per_file(c, [run], "0"))
+                         + f" as {name}")
+        elif c.give_back is S.NEXT_STATE:
+            inner.append(("coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state")
+                         + " as _next_state")
+            outer.append(f"s._next_state as {name}")
+        elif c.name in own and c.give_back is None:
+            outer.append(f"s.{name}")
+        elif c.give_back is not None and c.teacher is not None and c.teacher < n_k:
+            outer.append(f"{c.give_back.sql.format(k=c.teacher)} as {name}")
+        else:   # a teacher this run does not have
+            outer.append(f"{_null(c)} as {name}")
+    cut = f"episode < {int(run.episodes)}" + (f" and ({where})" if where else "")
+    scan = f"select {', '.join(inner)} from read_parquet({file_list([run.files['steps']])}) t where {cut}"
+    return f"select {', '.join(outer)} from ({scan}) s"
+
+
+def _silent_sql(col: S.Column, zone_cells, state: str) -> str:
+    """``trajectories.silent_value`` in SQL (``state``: the expression of the row's state)."""
+    if T.silent_base(col) == T.IN_ZONE:
+        return f"({state} in ({', '.join(str(int(s)) for s in zone_cells)}))" if len(zone_cells) else "false"
+    return f"cast({literal(T.silent_stored(col))} as {sql_type(col.dtype)})"
 
 
 def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None,

@@ -27,9 +27,10 @@ class RunSink:
     ``end`` the folder is at ``run_dir``.
     """
 
-    def __init__(self, root: str | Path, writers: dict) -> None:
+    def __init__(self, root: str | Path, writers: dict, shared: dict | None = None) -> None:
         self.root = Path(root)
         self.writers = dict(writers)
+        self.shared = shared   # the stored trajectory whose steps this run's are (trajectories.py)
         self.run_dir: Path | None = None
         self.work_dir: Path | None = None
         self.manifest: dict = {}
@@ -55,6 +56,7 @@ class RunSink:
             "n_teachers": meta.n_teachers, "column_names": list(meta.column_names),
             "started": L.now_iso(), "finished": None, **L.process_identity(),
             "versions": L.versions(), "git": L.git_state(), "writers": {name: None for name in self.writers},
+            **({"shared": dict(self.shared)} if self.shared else {}),
         }
         try:
             L.write_json(self.work_dir / L.MANIFEST, self.manifest)
@@ -212,12 +214,15 @@ def _is_complete(root: Path, folder: Path) -> bool:
 
 def make_run_sink(root: str | Path, *, parquet: bool = True, rerun: bool = True,
                   parquet_options: dict | None = None, rerun_options: dict | None = None,
-                  progress: bool = True, live: dict | None = None, progress_options: dict | None = None) -> RunSink:
+                  progress: bool = True, live: dict | None = None, progress_options: dict | None = None,
+                  shared: dict | None = None) -> RunSink:
     """The sink ``tirl run`` uses: a run folder under ``root`` with Parquet tables, a Rerun recording
     and the progress a reader sees while the run is in flight (``live.ProgressWriter``).
 
     ``live``: where the run streams, ``{"grpc": rerun+http://.../proxy, "web": viewer page or None}``;
-    the recording then goes to that viewer and to ``recording.rrd`` at once.
+    the recording then goes to that viewer and to ``recording.rrd`` at once. ``shared``: the run's
+    steps are those of a stored trajectory (``{"trajectory": id, "key": key}``, written by
+    ``trajectories.TrajectorySink``): the run keeps no steps table of its own.
     """
     writers: dict = {}
     if progress:
@@ -225,8 +230,9 @@ def make_run_sink(root: str | Path, *, parquet: bool = True, rerun: bool = True,
         writers["progress"] = ProgressWriter(live=live, **(progress_options or {}))
     if parquet:
         from .parquet_sink import ParquetSink
-        writers["parquet"] = ParquetSink(**(parquet_options or {}))
+        own = {"tables": ("episodes", "maps")} if shared else {}
+        writers["parquet"] = ParquetSink(**{**(parquet_options or {}), **own})
     if rerun:
         from .rerun_sink import RerunSink
         writers["rerun"] = RerunSink(**{"live_url": (live or {}).get("grpc"), **(rerun_options or {})})
-    return RunSink(root, writers)
+    return RunSink(root, writers, shared)

@@ -25,6 +25,7 @@ from tirl_core.spec.text import one_line
 
 from . import layout as L
 from . import schema as S
+from . import trajectories as T
 from . import validate as V
 from .errors import StoreError
 
@@ -41,7 +42,9 @@ RUN_COLUMNS: dict[str, pl.DataType] = {
     **{c.name: c.dtype for c in S.KEY_COLUMNS if c.name not in ("run_id", "experiment")},
     "episodes": pl.Int64, "total_steps": pl.Int64, "converged": pl.Boolean, "final_streak": pl.Int64,
     "wall_time_s": pl.Float64, "started": pl.String, "finished": pl.String, "error": pl.String,
-    "has_parquet": pl.Boolean, "has_recording": pl.Boolean, "path": pl.String,
+    "has_parquet": pl.Boolean, "has_recording": pl.Boolean,
+    "shared": pl.String,   # the stored trajectory whose steps the run's are (trajectories.py), null: its own
+    "path": pl.String,
 }
 
 
@@ -113,7 +116,7 @@ class Store:
             manifest, error, grid = self._read_manifest(folder / L.MANIFEST), None, None
             status = _status(manifest, hidden, None)
             if status == L.STATUS_COMPLETE:
-                versions = V.folder_versions(folder)
+                versions = V.folder_versions(folder) + T.versions(self.root, manifest)
                 if versions not in V.VERIFIED:
                     try:
                         V.remember(V.VERIFIED, versions, (None, self._verify(folder, manifest)))
@@ -158,6 +161,10 @@ class Store:
         for table, name in L.TABLE_FILES.items():
             if os.path.lexists(folder / name):
                 self._check_parquet(folder / name, run_id, table, grid, n_k)
+        if T.shared_of(manifest) is not None:
+            if os.path.lexists(folder / L.TABLE_FILES["steps"]):
+                raise StoreError(f"{folder}: a shared run holds a {L.TABLE_FILES['steps']} of its own")
+            self._shared_steps(manifest, grid)
         if os.path.lexists(folder / L.RECORDING):
             self._check_recording(folder / L.RECORDING)
         return grid
@@ -181,7 +188,8 @@ class Store:
                         "finished": m.get("finished"), "error": why_not_result(m, e.error) or (
                             S.incompatible_hint(m.get("schema_version")) if e.status == STATUS_INCOMPATIBLE else None),
                         "has_parquet": is_regular_file(e.path / L.TABLE_FILES["episodes"]),
-                        "has_recording": is_regular_file(e.path / L.RECORDING), "path": str(e.path)})
+                        "has_recording": is_regular_file(e.path / L.RECORDING),
+                        "shared": (T.shared_of(m) or {}).get("trajectory"), "path": str(e.path)})
             if e.status == L.STATUS_RUNNING:  # in flight: its progress so far (live.py)
                 row.update(progress_columns(self.root, e.path))
             row.update(flatten_config(m.get("config") or {}))
@@ -299,11 +307,32 @@ class Store:
     def _check_parquet(self, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> None:
         V.check_parquet_file(self.root, path, run_id, table, grid, n_teachers)
 
+    def _shared_steps(self, manifest: dict, grid: tuple) -> Path:
+        """The checked steps file of the trajectory a shared run reads (``trajectories.reference``)."""
+        path, doc = T.reference(self.root, manifest)
+        self._check_parquet(path, doc["trajectory"], "steps", grid, 0)
+        return path
+
+    def _shared_scan(self, e: RunEntry, n_max: int) -> pl.LazyFrame:
+        """A shared run's steps as a scan of its own would give them (its stored columns, ``n_max`` teachers)."""
+        path = self._shared_steps(e.manifest, e.grid)
+        zones = T.zone_cells(self._maze_doc(e.path, e.maze_size, e.n_teachers))
+        lf = pl.scan_parquet(str(path), schema=S.polars_schema(S.STEPS, 0, stored=True), missing_columns="insert",
+                             extra_columns="raise")
+        lf = lf.filter(pl.col("episode") < int(e.manifest["episodes"]))
+        lf = lf.with_columns(pl.lit(e.run_id, dtype=pl.String).alias("run_id"),
+                             *T.silent_columns(e.n_teachers, n_max, zones))
+        return lf.select(list(S.polars_schema(S.STEPS, n_max, stored=True)))
+
     def _scan(self, table: str, run_ids, sort: bool) -> pl.LazyFrame:
         entries = self._results(run_ids)
         explicit = run_ids is not None
         paths, with_files, n_max = [], [], 0
+        shared = [e for e in entries if table == "steps" and T.shared_of(e.manifest) is not None]
+        n_max = max([e.n_teachers for e in shared], default=0)
         for e in entries:
+            if e in shared:
+                continue
             path = e.path / L.TABLE_FILES[table]
             if not os.path.lexists(path):
                 if explicit:
@@ -314,7 +343,7 @@ class Store:
             with_files.append(e)
             n_max = max(n_max, e.n_teachers)
         spec = S.TABLES[table]
-        if not paths:
+        if not paths and not shared:
             return pl.LazyFrame(schema=S.polars_schema(spec, n_max))
         # One scan per file, concatenated: runs with fewer teachers lack some _t{k} columns (read as
         # null), float16 map values are upcast to the Float32 the schema promises, the key columns a
@@ -324,13 +353,13 @@ class Store:
             return pl.scan_parquet([str(p) for p in files], schema=S.polars_schema(spec, n_max, stored=True),
                                    missing_columns="insert", extra_columns="raise",
                                    cast_options=pl.ScanCastOptions(float_cast="upcast"))
+        own = [scan([path]) for path in paths] if spec.joined_keys else ([scan(paths)] if paths else [])
+        frames = own + [self._shared_scan(e, n_max) for e in shared]
         if spec.joined_keys:
-            frames = [scan([path]).with_columns([pl.lit((e.manifest.get("key") or {}).get(c.name), dtype=c.dtype)
-                                                 .alias(c.name) for c in spec.joined_keys])
-                      for e, path in zip(with_files, paths)]
-            lf = pl.concat(frames, how="vertical") if len(frames) > 1 else frames[0]
-        else:
-            lf = scan(paths)
+            frames = [frame.with_columns([pl.lit((e.manifest.get("key") or {}).get(c.name), dtype=c.dtype)
+                                          .alias(c.name) for c in spec.joined_keys])
+                      for e, frame in zip(with_files + shared, frames)]
+        lf = pl.concat(frames, how="vertical") if len(frames) > 1 else frames[0]
         derived = [c.give_back.polars(c.teacher).alias(c.name) for c in spec.expanded(n_max) if c.give_back]
         if derived:
             lf = lf.with_columns(derived)

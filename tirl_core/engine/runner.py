@@ -50,8 +50,8 @@ RESULT_CONFIG_EXCLUDE = (("train", "chunk_steps"),)  # fields that never change 
 
 # ----------------------------------------------------------------------------- run identity
 
-def config_fingerprint(cfg: RunConfig) -> str:
-    """sha256 of the resolved config (seed included) minus fields that cannot change results.
+def result_data(cfg: RunConfig) -> dict:
+    """The resolved config (seed included) as data, minus fields that cannot change results.
 
     A file maze counts by its content, not its path: edit the file and the run is a new run.
     """
@@ -63,7 +63,17 @@ def config_fingerprint(cfg: RunConfig) -> str:
     if cfg.maze.generator == "file" and not cfg.env.is_gym:
         from tirl_core.env.maze_formats import file_digest
         data["maze"]["file_sha256"] = file_digest(cfg.maze.file)
+    return data
+
+
+def digest(data: dict) -> str:
+    """sha256 of JSON data, keys sorted."""
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def config_fingerprint(cfg: RunConfig) -> str:
+    """sha256 of ``result_data(cfg)``."""
+    return digest(result_data(cfg))
 
 
 def sparsity_label(cfg: RunConfig) -> str:
@@ -348,15 +358,18 @@ class Engine:
         return bool(self.out["terminal"][row]) and bool(self.env.goal_states[self.out["next_state"][row]])
 
     def zone_trust_means(self) -> tuple[np.ndarray, np.ndarray]:
-        free = self.env.free_states
-        trust = self.arrays["trust"]
-        inside, outside = [], []
-        for k in range(self.teachers.n_teachers):
-            zin = self.teachers.zone[k] & free
-            zout = ~self.teachers.zone[k] & free
-            inside.append(float(trust[k, zin].mean()) if zin.any() else float("nan"))
-            outside.append(float(trust[k, zout].mean()) if zout.any() else float("nan"))
-        return np.array(inside), np.array(outside)
+        return zone_trust_means(self.arrays["trust"], self.teachers.zone, self.env.free_states)
+
+
+def zone_trust_means(trust: np.ndarray, zone: np.ndarray, free: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per teacher, the mean trust (K, S) over free cells inside / outside its zone (NaN: no such cell)."""
+    inside, outside = [], []
+    for k in range(zone.shape[0]):
+        zin = zone[k] & free
+        zout = ~zone[k] & free
+        inside.append(float(trust[k, zin].mean()) if zin.any() else float("nan"))
+        outside.append(float(trust[k, zout].mean()) if zout.any() else float("nan"))
+    return np.array(inside), np.array(outside)
 
 
 # ----------------------------------------------------------------------------- run

@@ -102,8 +102,12 @@ def teacher_instruction(teachers, opt, k, s, reading_wrong, rng):
     ``teachers``: the run's ``kernel.TeacherArrays``; ``opt``: the optimal actions (S, A);
     ``reading_wrong``: the reading's erroneous instruction (WRONG_FIXED or WRONG_RANDOM) for an error
     model that leaves it to the reading (WRONG_READING). The sparsity is drawn only for a teacher that
-    speaks, the instruction only for one that instructs.
+    speaks, the instruction only for one that instructs; a teacher whose sparsity is 0 draws nothing
+    at all (not even its error model's), so a sparsity-0 run is bitwise the run without the teacher
+    (``shared_runs``: such runs are computed once).
     """
+    if teachers.p_instr[k] <= 0.0:   # silent: no draw, so the run is the run without this teacher
+        return -1
     speaks, erroneous = teacher_behaviour(teachers.behaviour[k], teachers.p_wrong_i[k, s], rng)
     if not (speaks and rng_uniform(rng) < teachers.p_instr[k]):
         return -1
@@ -119,6 +123,8 @@ def teacher_feedback(teachers, opt, k, s, a, step, rng):
 
     Delayed feedback judges what ``remember_for_delay`` kept ``delay`` steps earlier in the episode.
     """
+    if teachers.p_fb[k] <= 0.0:   # silent: no draw (as teacher_instruction)
+        return 0
     speaks, erroneous = teacher_behaviour(teachers.behaviour[k], teachers.p_wrong_f[k, s], rng)
     if not (speaks and rng_uniform(rng) < teachers.p_fb[k]):
         return 0

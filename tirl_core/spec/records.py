@@ -158,6 +158,14 @@ TEACHER_COLUMNS: list[tuple[str, type, str]] = [
     ("trust_updates", np.uint8, "replayed samples of this step whose trust gate fired (trust rewritten)"),
 ]
 
+# What a silent teacher (it never speaks: sparsity 0, or only silent phases) records at every step
+# under a reading where only feedback moves H and trust (no_feedback "skip", trust "model" or "off"):
+# nothing said, trust at its start value 1, no H update, no trust rewrite; in_zone (not listed) is
+# its zones' geometry at s, followed is False. A run whose teachers are all silent is the run without
+# them plus these columns (engine.shared_runs; readers of a shared run add them: docs/schema.md).
+SILENT_TEACHER_VALUES: dict[str, float] = {"instruction": -1, "feedback": 0, "trust": 1.0, "td_teacher": float("nan"),
+                                           "trust_updates": 0}
+
 # Derived per chunk by the runner (vectorised), not by the kernel.
 DERIVED_TEACHER_COLUMNS: list[tuple[str, type, str]] = [
     ("followed", np.bool_, "the instruction was given and played (chooser == k)"),
