@@ -287,8 +287,14 @@ def cmd_runs(args: argparse.Namespace) -> int:
         return 0
     cols = [c for c in ("run_id", "experiment", "status", "outcome", "sparsity", "seed", "episodes", "total_steps")
             if c in table.columns]
-    with pl.Config(tbl_rows=-1, tbl_width_chars=200):
+    shared = table["shared"].drop_nulls() if "shared" in table.columns else pl.Series([], dtype=pl.String)
+    if shared.len():   # runs computed once for many (docs/schema.md, "Shared runs")
+        cols.append("shared")
+    with pl.Config(tbl_rows=-1, tbl_width_chars=200, fmt_str_lengths=40):
         print(table.select(cols))
+    if shared.len():
+        print(f"{shared.len()} runs share {shared.n_unique()} computed trajectories (shared: the trajectory whose "
+              "steps they read)")
     # Why each run that is not a plain result is so (failed, corrupt, diverged): one line each.
     for row in table.filter(table["error"].is_not_null()).select("status", "run_id", "error").iter_rows():
         print(f"  {row[0]} {one_line(row[1])}: {row[2]}")

@@ -452,6 +452,8 @@ MANIFEST_FIELDS: tuple[tuple[str, str, str], ...] = (
     ("versions", "dict", "python, numpy, numba, pyarrow, polars, rerun-sdk versions"),
     ("git", "dict", "commit and dirty flag of the source tree, when it is a git checkout"),
     ("writers", "dict", "per writer: its options and what it wrote (files, bytes, step selection of the recording)"),
+    ("shared", "dict", "a shared run only: {trajectory: the stored trajectory id, key: its trajectory key}; its "
+                       "steps are that trajectory's (see Shared runs), it has no steps.parquet of its own"),
 )
 
 MAZE_FIELDS: tuple[tuple[str, str, str], ...] = (

@@ -73,6 +73,7 @@ LAYOUT = [
     "runs/.launches/                designs (config.toml + maze.txt) and launches of the dashboard's Launch view",
     "runs/.locks/                   run locks (<run_id>.lock) and the launch lock (.launch.lock)",
     "runs/.teach/<run_id>.json      the signal log of a teaching session in flight (or whose process died)",
+    "runs/.trajectories/<trajectory_id>/   trajectory.json + steps.parquet: the steps shared runs read (below)",
     "```",
     "",
     "`progress.json` is rewritten whole (write, then rename) at most once a second while the run trains: "
@@ -105,6 +106,41 @@ LAYOUT = [
     "of ms of opening the footers of files a filter rejects, and only for raw globs: the readers "
     "(`Store`, `tirl query`) already pick the files of complete runs from the manifests before opening "
     "any. Keeping the layout keeps every existing store and tool (sweep resume, dashboard) as they are.",
+    "",
+]
+
+SHARED = [
+    "## Shared runs",
+    "",
+    "A teacher that never speaks (sparsity 0, or a schedule of silent phases only) draws no random number, so a "
+    "run whose teachers are all silent is, step for step, the run without them: in the paper grid Exp 1-4 at "
+    "sparsity 0 and the no-teacher baseline of one seed are one trajectory. `tirl sweep` / `tirl reproduce` "
+    "compute such a trajectory once (`tirl_core/engine/shared_runs.py`). Its *trajectory key* is the digest "
+    "of the resolved config (seed, maze, env, agent, the `replay_*` reading fields, the step cut) without "
+    "what cannot act: the experiment name, the silent teachers, the reading fields that act only through "
+    "teachers' signals (`td_gate`, `no_feedback`, `trust_state`, `wrong_instruction`, `trust`) and the "
+    "stopping fields (`train.episodes`, `success_streak`, `max_episodes`, `stop_after_cut_episodes`: they "
+    "decide where a run stops, never what it does before). A run is shared only under a reading where a "
+    "silent teacher's records are constants (`no_feedback = \"skip\"`, `trust` `model` or `off`); under "
+    "`no_feedback = \"zero\"` or `trust = \"oracle\"` it is computed on its own, as is every run with a "
+    "teacher that speaks and a grid point no other point shares a key with.",
+    "",
+    "The trajectory runs until every run of the group has stopped by its own rule (counted on its own "
+    "episodes), so the longest (Exp 2's fixed 240 episodes) is computed once and each other run is its "
+    "prefix. Its steps are stored once, in `runs/.trajectories/<trajectory_id>/steps.parquet` (`run_id` = "
+    "the trajectory id, no teacher columns; `trajectory.json`: id, key, status, episodes, total steps, the "
+    "computed config, versions), written in a hidden working folder and renamed into place before any run "
+    "that reads it is complete. Every run of the group is still a run folder of its own experiment with "
+    "its own manifest, maze, episodes, maps and recording, exactly as computed alone; its manifest says "
+    "`\"shared\": {\"trajectory\": id, \"key\": key}` and it has no `steps.parquet`. Readers (`Store.steps`, "
+    "the SQL `steps` view and every view built on it) give back its steps as the trajectory's rows of "
+    "episodes `< episodes` of its manifest, `run_id` its own, and its silent teachers' columns added: "
+    "`instruction` -1, `feedback` 0, `trust` 1, `td_teacher` null, `trust_updates` 0, `followed` false, "
+    "`in_zone` its zones at the row's state (`records.SILENT_TEACHER_VALUES`). `tests/test_shared_runs.py` "
+    "checks that this reads back bitwise as the run computed on its own. The reference is checked as every "
+    "file: below the store root, no symlink, a complete trajectory of the same key at least as long as "
+    "the run; a reference that does not check out makes the run `corrupt` with the reason, and a resumed "
+    "sweep computes it again. `tirl runs` and the report's grid table say which runs are shared.",
     "",
 ]
 
@@ -233,6 +269,7 @@ def render_markdown() -> str:
         "the readers scan them together (a missing teacher's columns read as null).",
         "",
         *LAYOUT,
+        *SHARED,
         *READING,
         "## Key columns",
         "",

@@ -99,6 +99,8 @@ class Store:
             return self._listed
         entries = []
         for exp in _listing(self.root):
+            if exp.name == T.TRAJECTORIES:   # the steps shared runs read, no runs (checked by each reference)
+                continue
             if exp.is_symlink():
                 entries.append(_refused(Path(exp.path), exp.name))
             elif exp.is_dir(follow_symlinks=False):

@@ -177,7 +177,7 @@ def silent_stored(col: S.Column):
 def silent_value(col: S.Column, zone_cells: np.ndarray) -> pl.Expr:
     """A silent teacher's stored column ``col`` (of the steps table) as an expression of the trajectory's rows."""
     if silent_base(col) == IN_ZONE:
-        return pl.col("state").is_in(pl.Series(zone_cells.tolist(), dtype=pl.Int32)).alias(col.name)
+        return pl.col("state").is_in(pl.Series(zone_cells.tolist(), dtype=pl.Int32).implode()).alias(col.name)
     return pl.lit(silent_stored(col), dtype=col.dtype).alias(col.name)
 
 

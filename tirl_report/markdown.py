@@ -147,12 +147,14 @@ def grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> lis
         mm = ctx.metrics.filter(pl.col("run_id").is_in(grp["run_id"].implode()))
         cut = int((mm["cut_episodes"].fill_null(0) > 0).sum()) if "cut_episodes" in mm.columns else 0
         trapped = int((grp["outcome"] == "trapped").sum())
+        shared = int(grp["shared"].is_not_null().sum()) if "shared" in grp.columns else 0
         rows.append([variant, exp, grp.height, ", ".join(f"{s:g}" for s in sp) or "–",
-                     f"{len(seeds)} ({seeds[0]}–{seeds[-1]})", nc.height, trapped, cut,
+                     f"{len(seeds)} ({seeds[0]}–{seeds[-1]})", nc.height, trapped, cut, shared,
                      f"{int(grp['total_steps'].sum() or 0):,}", f"{float(grp['wall_time_s'].sum() or 0):.0f}"])
     lines += table(["reading", "experiment", "runs", "sparsities", "seeds", "not converged", "trapped",
-                    "runs with cut episodes", "steps", "engine s"], rows)
+                    "runs with cut episodes", "shared", "steps", "engine s"], rows)
     lines += ["", template("grid_notes.md").strip(), ""]
+    lines += shared_lines(runs)
     nc = (ctx.metrics.filter(~pl.col("converged").fill_null(False) & (pl.col("outcome") != FIXED_EPISODES)
                              & (pl.col("variant") != "no-teacher"))
           .group_by("variant", "experiment", "sparsity").agg(pl.len().alias("n"),
@@ -167,6 +169,20 @@ def grid_section(ctx: Context, root: Path, report_dir: Path, quick: bool) -> lis
         lines += ["**Runs that did not converge** (trapped or out of episodes): " + "; ".join(cells) + ".", ""]
     lines += timing_lines(runs)
     return lines
+
+
+def shared_lines(runs: pl.DataFrame) -> list[str]:
+    """Which runs were computed once for many (docs/schema.md, "Shared runs")."""
+    if "shared" not in runs.columns or runs["shared"].drop_nulls().len() == 0:
+        return []
+    shared = runs.filter(pl.col("shared").is_not_null())
+    by = shared.group_by("shared").agg(pl.col("experiment").sort().unique(maintain_order=True).alias("experiments"))
+    combos = by.group_by(pl.col("experiments").list.join(", ")).len().sort("len", descending=True)
+    what = "; ".join(f"{n} of {exps}" for exps, n in combos.iter_rows())
+    return [f"**Shared runs**: {shared.height} runs read {shared['shared'].n_unique()} trajectories, each computed "
+            f"once (their teachers never speak, so each run is, step for step, the run without them; "
+            f"`docs/schema.md`, Shared runs): {what}. Their *engine s* is the shared computation's time up to "
+            "where each run stopped, counted once per run.", ""]
 
 
 def timing_lines(runs: pl.DataFrame) -> list[str]:
