@@ -9,7 +9,6 @@ import os
 import shutil
 
 import numpy as np
-import polars as pl
 import pytest
 
 import tirl_logging
@@ -37,7 +36,7 @@ def _points(sparsities=(0.0,), seeds=(0,), presets=PRESETS, none=True):
     return points
 
 
-def _store(root, parquet_only=True):
+def _store(root):
     root.mkdir(exist_ok=True)
     return dict(sink_factory=functools.partial(tirl_logging.make_run_sink, str(root), rerun=False, progress=False),
                 is_complete=functools.partial(tirl_logging.is_complete_in, str(root)),

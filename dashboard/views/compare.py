@@ -37,7 +37,7 @@ MAX_SEED_POINTS = 20000
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
-                 "has_parquet", "has_recording"}
+                 "has_parquet", "has_recording", "shared"}   # shared: where the steps are stored, not a condition
 VALUES = {m: registry.episode_metric(m).label for m in ("length", "return", "success")}   # per-episode values
 CENTERS = {"mean": "mean", "median": "median", "iqm": "IQM"}
 

@@ -19,5 +19,9 @@ class Executor(Protocol):
             on_outcome: Callable[[RunOutcome], None]) -> tuple[list[RunOutcome], bool]:
         """``task(point)`` for every point (``task`` is picklable and never raises), ``on_outcome``
         called in this process as each finishes. Returns (outcomes, interrupted): on Ctrl-C, runs
-        in flight finish and land whole, the others are not started, and interrupted is True."""
+        in flight finish and land whole, the others are not started, and interrupted is True.
+
+        A "point" is a unit of work (``sweep.work_units``): a grid point, or a ``SharedGroup`` of
+        points computed as one trajectory, whose task returns a list of outcomes; an executor's own
+        failure report for a unit is one outcome per ``sweep.unit_points(unit)``."""
         ...

@@ -18,7 +18,7 @@ import os
 from typing import Callable
 
 from tirl_core.spec.text import ConfigError
-from tirl_core.experiments.sweep import GridPoint, RunOutcome
+from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_points
 
 
 def _ray():
@@ -68,8 +68,9 @@ class RayExecutor:
                     try:
                         outcome = ray.get(ref)
                     except Exception as exc:  # the worker died or the task raised: report, go on
-                        outcome = RunOutcome(by_ref[ref].run_id, "failed", error=f"ray: {type(exc).__name__}: "
-                                             f"{str(exc).splitlines()[0] if str(exc) else ''}")
+                        why = f"ray: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+                        # every point of the unit (a shared group: several) failed
+                        outcome = [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(by_ref[ref])]
                     outcomes.append(outcome)
                     on_outcome(outcome)
         except KeyboardInterrupt:
