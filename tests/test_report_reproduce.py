@@ -85,6 +85,13 @@ def test_quick_reproduce_runs_end_to_end(repro):
     assert (repro.report_dir / "report.md").is_file()
 
 
+def test_report_says_which_runs_are_shared(repro):
+    """Exp 1-4 at sparsity 0 and the no-teacher run of a seed are one trajectory (3 seeds: 3 of 5 runs)."""
+    text = (repro.report_dir / "report.md").read_text()
+    assert "**Shared runs**: 15 runs read 3 trajectories" in text
+    assert "3 of exp1, exp2, exp3, exp4, none" in text
+
+
 def test_every_figure_is_written_as_png_and_svg_and_linked(repro):
     text = (repro.report_dir / "report.md").read_text()
     for name in FIGURES:

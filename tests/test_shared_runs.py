@@ -211,3 +211,29 @@ def test_a_trajectory_of_another_key_is_refused(shared_store, tmp_path):
     runs = tirl_logging.open_store(root).runs()
     assert runs["status"].to_list() == ["corrupt"] * 5
     assert all("another trajectory key" in e for e in runs["error"].to_list())
+
+
+def test_tirl_runs_says_which_runs_are_shared(shared_store, capsys):
+    from tirl.cli import main
+    root, points = shared_store
+    assert main(["runs", "--out", str(root)]) == 0
+    out = capsys.readouterr().out
+    trajectory = next((root / TRAJECTORIES).iterdir()).name
+    assert "shared" in out and out.count(trajectory) == 5
+    assert "5 runs share 1 computed trajectories" in out
+
+
+def test_dry_run_counts_the_trajectories_the_grid_computes(tmp_path, capsys):
+    """Exp 1 and Exp 3 at sparsities 0 and 0.6, two seeds: 8 runs, 6 trajectories (per seed one
+    shared by Exp 1 and Exp 3 at sparsity 0; the four runs at 0.6 each alone)."""
+    import json
+    from tirl.cli import main
+    from conftest import SMALL_MAZE
+    sets = [a for s in SMALL_MAZE + GUARD for a in ("--set", s)]
+    assert main(["sweep", "--preset", "exp1,exp3", "--sparsity", "0,0.6", "--seeds", "2", "--out", str(tmp_path),
+                 "--dry-run", *sets]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["total"] == 4 * 2 and doc["trajectories"] == 2 + 4
+    shared = [r for r in doc["runs"] if r["shared"]]
+    assert len(shared) == 4 and all(r["sparsity"] == 0 for r in shared)
+    assert len({r["shared"] for r in shared}) == 2

@@ -51,10 +51,16 @@ def progress_line(run_id: str, doc: dict | None) -> str:
 
 def grid_json(points, store) -> str:
     """``tirl sweep --dry-run``: a sweep's grid points (run id, key values, already complete in
-    ``store`` or not; None: a store not made yet) as one JSON document."""
+    ``store`` or not; None: a store not made yet, the shared trajectory it reads or None) as one JSON
+    document, with the number of trajectories the grid computes (``sweep.work_units``)."""
+    from tirl_core.experiments.sweep import SharedGroup, work_units
+    units = work_units(points, True)
+    shared = {p.run_id: u.run_id for u in units if isinstance(u, SharedGroup) for p in u.points}
     rows = [{"run_id": p.run_id, "experiment": p.experiment, "seed": p.seed, "maze_size": p.config.maze.size,
              "n_teachers": len(p.config.teachers),
              "sparsity": p.config.teachers[0].sparsity if p.config.teachers else None,
              "episodes": p.config.train.episodes, "max_episodes": p.config.train.max_episodes,
+             "shared": shared.get(p.run_id),
              "complete": bool(store is not None and store.is_complete(p.run_id, p.experiment))} for p in points]
-    return json.dumps({"runs": rows, "total": len(rows), "complete": sum(r["complete"] for r in rows)})
+    return json.dumps({"runs": rows, "total": len(rows), "trajectories": len(units),
+                       "complete": sum(r["complete"] for r in rows)})
