@@ -284,13 +284,31 @@ def cmd_runs(args: argparse.Namespace) -> int:
         return 0
     cols = [c for c in ("run_id", "experiment", "status", "outcome", "sparsity", "seed", "episodes", "total_steps")
             if c in table.columns]
+    everything = table
+    if args.limit >= 0 and table.height > args.limit:
+        table = table.head(args.limit)
     with pl.Config(tbl_rows=-1, tbl_width_chars=200):
         print(table.select(cols))
+    if table.height < everything.height:
+        print(f"(the first {table.height} of {everything.height} run folders: --limit -1 shows all)")
+    table = everything
     # Why each run that is not a plain result is so (failed, corrupt, diverged): one line each.
     for row in table.filter(table["error"].is_not_null()).select("status", "run_id", "error").iter_rows():
         print(f"  {row[0]} {one_line(row[1])}: {row[2]}")
     for row in table.filter(table["status"] == "running").iter_rows(named=True):
         print(progress_line(row["run_id"], store.progress(row["run_id"])))
+    return 0
+
+
+def cmd_store(args: argparse.Namespace) -> int:
+    """``tirl store reindex``: the catalog rebuilt from the run folders (every folder checked)."""
+    import time
+
+    from tirl_logging.store import reindex
+    started = time.perf_counter()
+    listed, catalogued = reindex(args.out)
+    print(f"catalogued {catalogued} of {listed} run folders in {time.perf_counter() - started:.1f} s "
+          f"(running, stale and corrupt runs are checked at every listing)")
     return 0
 
 
@@ -423,7 +441,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("runs", help="list the runs of a store")
     ls.add_argument("--out", default="runs", help="store root")
+    ls.add_argument("--limit", type=int, default=200, help="run folders shown (-1: all); failures and runs in "
+                                                           "flight are always named below the table")
     ls.set_defaults(func=cmd_runs)
+
+    stp = sub.add_parser("store", help="the store's own bookkeeping: reindex rebuilds its catalog from the run folders")
+    stp.add_argument("action", choices=("reindex",))
+    stp.add_argument("--out", default="runs", help="store root")
+    stp.set_defaults(func=cmd_store)
 
     from tirl_logging.query import VIEWS
     q = sub.add_parser("query", help=f"SQL over the store with DuckDB: views {', '.join(VIEWS)}, run_metrics (the "

@@ -18,6 +18,7 @@ from tirl_core.spec.text import one_line
 from . import layout as L
 from . import schema as S
 from .errors import StoreError
+from .store import catalog_run
 
 
 class RunSink:
@@ -163,6 +164,8 @@ class RunSink:
             raise StoreError(f"cannot finalize run folder {self.work_dir}: {exc.strerror or exc}") from None
         if complete:
             self._remove_dead_attempts()
+        if self.run_dir == self.final_dir:
+            catalog_run(self.root, self.final_dir)
 
     def _remove_dead_attempts(self) -> None:
         """Once the run is stored, earlier attempts killed mid-write (hidden, writer gone) are

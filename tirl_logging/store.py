@@ -11,7 +11,6 @@ the reason, and leave every other run as it was.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from contextlib import contextmanager
@@ -23,6 +22,7 @@ import polars as pl
 
 from tirl_core.spec.text import one_line
 
+from . import catalog as C
 from . import layout as L
 from . import schema as S
 from . import validate as V
@@ -33,6 +33,9 @@ SORT_KEYS = {"steps": ["run_id", "global_step"], "episodes": ["run_id", "episode
              "maps": ["run_id", "episode", "map", "teacher", "cell", "action"]}
 STATUS_INCOMPATIBLE = "incompatible"  # written by another schema version: listed, never read as a result
 STATUS_CORRUPT = "corrupt"            # a document or file of the run fails its checks: listed with the reason
+# What a catalog row may stand for: a folder that no longer changes by itself (``catalog``). A running
+# run turns stale when its process dies, a corrupt one is read again until it is repaired.
+CATALOGUED = (L.STATUS_COMPLETE, L.STATUS_FAILED, STATUS_INCOMPATIBLE)
 STATUS_PREFERENCE = (L.STATUS_COMPLETE, L.STATUS_FAILED, L.STATUS_RUNNING, L.STATUS_STALE, STATUS_INCOMPATIBLE,
                      STATUS_CORRUPT)
 
@@ -45,14 +48,30 @@ RUN_COLUMNS: dict[str, pl.DataType] = {
 }
 
 
-@dataclasses.dataclass
 class RunEntry:
-    run_id: str
-    path: Path
-    status: str
-    manifest: dict
-    error: str | None = None
-    grid: tuple | None = None   # complete runs: (size, rows, cols, actions) of the checked maze document
+    """One run folder as listed: its run id, folder, status, checked manifest, the reason it is
+    corrupt and (complete runs) the (size, rows, cols, actions) grid its tables were checked on. A
+    catalogued run's manifest is the catalog's text, parsed and checked when first used."""
+
+    def __init__(self, run_id: str, path: Path, status: str, manifest: dict | None, error: str | None = None,
+                 grid: tuple | None = None, *, manifest_text: str | None = None) -> None:
+        self.run_id, self.path, self.status, self.error, self.grid = run_id, path, status, error, grid
+        self._manifest, self._text = manifest, manifest_text
+
+    @property
+    def manifest(self) -> dict:
+        return self.checked()._manifest
+
+    def checked(self) -> "RunEntry":
+        """The entry with its catalogued manifest parsed and checked as a run.json is: a text that
+        fails the checks makes the run corrupt, with the reason."""
+        if self._manifest is None:
+            try:
+                self._manifest = V.check_manifest(json.loads(self._text or ""), self.path / L.MANIFEST)
+            except (StoreError, ValueError, TypeError, RecursionError) as exc:
+                self._manifest, self.status = {}, STATUS_CORRUPT
+                self.error = one_line(f"{self.path}: its catalog row does not hold a valid manifest ({exc})")
+        return self
 
     @property
     def n_teachers(self) -> int:
@@ -83,29 +102,84 @@ class Store:
     def listed_once(self):
         """Inside the block the run folders are listed once: an analysis of a finished store makes a
         lookup per run, and each would list every run again (quadratic in the store size)."""
-        self._listed = self._entries()
+        self._listed = self._list()
         try:
             yield self
         finally:
             self._listed = None
 
     def _entries(self) -> list[RunEntry]:
-        """Every run folder (``<root>/<experiment>/<folder>`` with a run.json), never through a
-        symlink: a symlinked experiment or run folder is listed corrupt, not followed."""
+        return self._list()[0]
+
+    def _list(self) -> tuple[list[RunEntry], pl.DataFrame]:
+        """Every run folder (``<root>/<experiment>/<folder>`` with a run.json; an experiment never
+        starts with a dot), never through a symlink (a symlinked experiment or run folder is listed corrupt, not followed), and the
+        catalog rows that stood for some of them (``catalog``: each with ``_pos``, its entry's index).
+
+        A settled folder whose catalog row has its stamp is taken from the row; every other folder is
+        checked (manifest, maze, tables, recording) and, once settled, catalogued for the next listing."""
         if self._listed is not None:
             return self._listed
-        entries = []
+        catalog = C.load(self.root, RUN_COLUMNS)
+        index = catalog.index
+        entries: list[RunEntry] = []
+        listed: set[str] = set()
+        from_catalog, positions, fresh = [], [], []
+        run_ids, statuses, grids, texts = None, None, None, None
         for exp in _listing(self.root):
+            if exp.name.startswith("."):   # the store's own folders (.catalog, .locks...): no experiment
+                continue
             if exp.is_symlink():
                 entries.append(_refused(Path(exp.path), exp.name))
-            elif exp.is_dir(follow_symlinks=False):
-                for run in _listing(Path(exp.path)):
-                    folder = Path(run.path)
-                    if run.is_symlink():
-                        entries.append(_refused(folder, exp.name))
-                    elif run.is_dir(follow_symlinks=False) and os.path.lexists(folder / L.MANIFEST):
-                        entries.append(self._entry_of(folder))
-        return entries
+                continue
+            if not exp.is_dir(follow_symlinks=False):
+                continue
+            for run in _listing(Path(exp.path)):
+                folder = Path(run.path)
+                if run.is_symlink():
+                    entries.append(_refused(folder, exp.name))
+                    continue
+                if not run.is_dir(follow_symlinks=False):
+                    continue
+                try:
+                    stamp = C.stamp(run.path, run.inode(), run.stat(follow_symlinks=False).st_mtime_ns)
+                except OSError:
+                    continue
+                if stamp is None:
+                    continue
+                name = f"{exp.name}/{run.name}"
+                listed.add(name)
+                row = index.get(name)
+                if row is not None and row[0] == stamp:
+                    if run_ids is None:
+                        run_ids, statuses = catalog.rows["run_id"].to_list(), catalog.rows["status"].to_list()
+                        grids, texts = catalog.rows[C.GRID].to_list(), catalog.rows[C.MANIFEST_TEXT].to_list()
+                    i = row[1]
+                    from_catalog.append(i)
+                    positions.append(len(entries))
+                    grid = tuple(json.loads(grids[i])) if grids[i] else None
+                    entries.append(RunEntry(run_ids[i], folder, statuses[i], None, None, grid, manifest_text=texts[i]))
+                else:
+                    entry = self._entry_of(folder)
+                    if entry.status in CATALOGUED:
+                        fresh.append((name, stamp, entry))
+                    entries.append(entry)
+        rows = catalog.rows[from_catalog].with_columns(pl.Series("_pos", positions, dtype=pl.Int64))
+        if fresh:
+            C.append(self.root, self._catalog_rows(fresh))
+        if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or len(index) > len(listed) + C.COMPACT_AFTER:
+            C.compact(self.root, RUN_COLUMNS, listed)
+        return entries, rows
+
+    def _catalog_rows(self, settled: list[tuple[str, str, RunEntry]]) -> pl.DataFrame:
+        """The catalog rows of checked, settled run folders: (``experiment/folder``, stamp, entry)."""
+        rows = []
+        for name, stamp, e in settled:
+            row = self._row(e)
+            row.update({C.FOLDER: name, C.STAMP: stamp, C.MANIFEST_TEXT: json.dumps(e.manifest),
+                        C.GRID: json.dumps(list(e.grid)) if e.grid else None, C.MAZE_KEY: None})
+            rows.append(row)
+        return self._runs_frame(rows, hidden=True)
 
     def _entry_of(self, folder: Path) -> RunEntry:
         hidden = folder.name.startswith(".")
@@ -168,25 +242,22 @@ class Store:
         Filter by any column: ``runs(experiment='exp2', status='complete')``; a list/tuple/set means
         "one of"; a config column is named with dots (``**{'agent.tau': 2.5}``) or ``agent__tau=2.5``.
         """
+        entries, catalogued = self._list()
+        by_pos = set(catalogued["_pos"].to_list())
         rows = []
-        for e in self._entries():
-            m = e.manifest
-            key = m.get("key") or {}
-            row = {"run_id": e.run_id, "experiment": m.get("experiment", _experiment_of(e.path)), "status": e.status,
-                   "outcome": m.get("outcome")}
-            row.update({c: key.get(c) for c in RUN_COLUMNS if c in key and c not in row})
-            row.update({"episodes": m.get("episodes"), "total_steps": m.get("total_steps"),
-                        "converged": m.get("converged"), "final_streak": m.get("final_streak"),
-                        "wall_time_s": m.get("wall_time_s"), "started": m.get("started"),
-                        "finished": m.get("finished"), "error": why_not_result(m, e.error) or (
-                            S.incompatible_hint(m.get("schema_version")) if e.status == STATUS_INCOMPATIBLE else None),
-                        "has_parquet": is_regular_file(e.path / L.TABLE_FILES["episodes"]),
-                        "has_recording": is_regular_file(e.path / L.RECORDING), "path": str(e.path)})
-            if e.status == L.STATUS_RUNNING:  # in flight: its progress so far (live.py)
-                row.update(progress_columns(self.root, e.path))
-            row.update(flatten_config(m.get("config") or {}))
-            rows.append(row)
-        table = self._runs_frame(rows)
+        for pos, e in enumerate(entries):
+            if pos not in by_pos:
+                rows.append(self._row(e) | {"_pos": pos})
+        fresh = self._runs_frame(rows)
+        if catalogued.height:
+            catalogued = catalogued.drop(C.HIDDEN[1:]).with_columns(
+                path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
+            table = pl.concat([fresh.with_columns(pl.lit(None, pl.String).alias(C.FOLDER)), catalogued],
+                              how="diagonal_relaxed").sort("_pos")
+            extra = sorted(set(table.columns) - set(RUN_COLUMNS) - {"_pos", C.FOLDER})
+            table = table.select(*RUN_COLUMNS, *extra)
+        else:
+            table = fresh.drop("_pos", strict=False)
         for name, value in filters.items():
             column = name if name in table.columns else name.replace("__", ".")
             if column not in table.columns:
@@ -201,12 +272,35 @@ class Store:
                 table = table.filter(expr == value)
         return table
 
+    def _row(self, e: RunEntry) -> dict:
+        """The ``runs()`` row of one listed run folder."""
+        m = e.manifest
+        key = m.get("key") or {}
+        row = {"run_id": e.run_id, "experiment": m.get("experiment", _experiment_of(e.path)), "status": e.status,
+               "outcome": m.get("outcome")}
+        row.update({c: key.get(c) for c in RUN_COLUMNS if c in key and c not in row})
+        row.update({"episodes": m.get("episodes"), "total_steps": m.get("total_steps"),
+                    "converged": m.get("converged"), "final_streak": m.get("final_streak"),
+                    "wall_time_s": m.get("wall_time_s"), "started": m.get("started"),
+                    "finished": m.get("finished"), "error": why_not_result(m, e.error) or (
+                        S.incompatible_hint(m.get("schema_version")) if e.status == STATUS_INCOMPATIBLE else None),
+                    "has_parquet": is_regular_file(e.path / L.TABLE_FILES["episodes"]),
+                    "has_recording": is_regular_file(e.path / L.RECORDING), "path": str(e.path)})
+        if e.status == L.STATUS_RUNNING:  # in flight: its progress so far (live.py)
+            row.update(progress_columns(self.root, e.path))
+        row.update(flatten_config(m.get("config") or {}))
+        return row
+
     @staticmethod
-    def _runs_frame(rows: list[dict]) -> pl.DataFrame:
+    def _runs_frame(rows: list[dict], *, hidden: bool = False) -> pl.DataFrame:
+        """``runs()``' table of rows (``hidden``: with the catalog's own columns, as text)."""
+        fixed_schema = RUN_COLUMNS | ({c: pl.String for c in C.HIDDEN} if hidden else {})
+        if rows and "_pos" in rows[0]:
+            fixed_schema = fixed_schema | {"_pos": pl.Int64}
         if not rows:
-            return pl.DataFrame(schema=RUN_COLUMNS)
-        extra = sorted({k for r in rows for k in r} - set(RUN_COLUMNS))
-        fixed = pl.DataFrame([{c: r.get(c) for c in RUN_COLUMNS} for r in rows], schema=RUN_COLUMNS, strict=False)
+            return pl.DataFrame(schema=fixed_schema)
+        extra = sorted({k for r in rows for k in r} - set(fixed_schema))
+        fixed = pl.DataFrame([{c: r.get(c) for c in fixed_schema} for r in rows], schema=fixed_schema, strict=False)
         if not extra:
             return fixed
         try:
@@ -221,7 +315,7 @@ class Store:
         if not isinstance(run_id, str):
             raise StoreError(f"run id must be a string, got {type(run_id).__name__}")
         L.check_name(run_id, "run id")
-        matches = (by_id if by_id is not None else _by_id(self._entries())).get(run_id)
+        matches = [e.checked() for e in (by_id if by_id is not None else _by_id(self._entries())).get(run_id, ())]
         if not matches:
             raise StoreError(f"no run {run_id!r} in {self.root}")
         entry = min(matches, key=lambda e: STATUS_PREFERENCE.index(e.status))
@@ -247,8 +341,18 @@ class Store:
         L.check_name(run_id, "run id")
         L.check_name(experiment, "experiment")
         folder = self.root / experiment / run_id
-        if not os.path.lexists(folder / L.MANIFEST) or os.path.islink(folder):
+        try:
+            st = os.lstat(folder)
+        except OSError:
             return False
+        if not os.path.isdir(folder) or os.path.islink(folder) or os.path.islink(folder.parent):
+            return False
+        stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
+        if stamp is None:
+            return False
+        row = C.load(self.root, RUN_COLUMNS).index.get(f"{experiment}/{run_id}")
+        if row is not None and row[0] == stamp:   # catalogued with this stamp: settled as it was listed
+            return C.load(self.root, RUN_COLUMNS).rows["status"][row[1]] == L.STATUS_COMPLETE
         # corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 
@@ -288,7 +392,7 @@ class Store:
         if run_ids is None:
             best: dict[str, RunEntry] = {}
             for e in self._entries():
-                if e.status == L.STATUS_COMPLETE:
+                if e.status == L.STATUS_COMPLETE and e.checked().status == L.STATUS_COMPLETE:
                     best.setdefault(e.run_id, e)
             return [best[k] for k in sorted(best)]
         if isinstance(run_ids, str):
@@ -538,6 +642,34 @@ def fill_forward(df: pl.DataFrame, shape: tuple[int, int], width: int) -> tuple[
         current[pos[a:b]] = values[a:b]
         frames[i] = current
     return taken, frames.reshape((len(taken), *shape) + ((width,) if width > 1 else ()))
+
+
+def catalog_run(root: str | Path, folder: Path) -> None:
+    """Add a just-finalized run folder to its store's catalog (``catalog``: the next listing need not
+    check it) and fold the deltas into the index when they pile up. A store without a usable
+    catalog is only listed slower: this never fails the run."""
+    try:
+        store = Store(root)
+        st = os.lstat(folder)
+        stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
+        entry = store._entry_of(folder)
+        if stamp is None or entry.status not in CATALOGUED:
+            return
+        C.append(store.root, store._catalog_rows([(f"{folder.parent.name}/{folder.name}", stamp, entry)]))
+        if C.deltas(store.root) > C.COMPACT_AFTER:
+            C.compact(store.root, RUN_COLUMNS)
+    except (OSError, StoreError, pl.exceptions.PolarsError):
+        pass
+
+
+def reindex(root: str | Path) -> tuple[int, int]:
+    """Rebuild the store's catalog from its folders (``tirl store reindex``): (run folders listed,
+    of them catalogued)."""
+    store = Store(root)
+    C.clear(store.root)
+    entries, _ = store._list()
+    C.compact(store.root, RUN_COLUMNS)
+    return len(entries), C.load(store.root, RUN_COLUMNS).rows.height
 
 
 def is_complete_in(root: str | Path, point) -> bool:

@@ -1,0 +1,133 @@
+"""The store's catalog (tirl_logging.catalog): a listing from it equals a listing from the folders,
+and a catalog that lies, is damaged or is planted elsewhere never changes what a reader sees."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import polars as pl
+import pytest
+from polars.testing import assert_frame_equal
+
+import tirl_logging
+from tirl.cli import main
+from tirl_logging import catalog as C
+from tirl_logging.store import RUN_COLUMNS, Store
+
+
+@pytest.fixture
+def copied(small_store, tmp_path):
+    """A copy of the session store without its catalog (every folder new to the copy)."""
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    shutil.rmtree(root / C.CATALOG_DIR, ignore_errors=True)
+    return root
+
+
+def _uncatalogued(root):
+    """runs() of ``root`` read from the folders alone (the catalog moved aside)."""
+    aside = root.parent / "catalog-aside"
+    os.replace(root / C.CATALOG_DIR, aside)
+    try:
+        os.mkdir(root / C.CATALOG_DIR)   # an empty catalog folder: nothing catalogued
+        table = Store(root).runs()
+    finally:
+        shutil.rmtree(root / C.CATALOG_DIR)
+        os.replace(aside, root / C.CATALOG_DIR)
+    return table
+
+
+def test_a_listing_from_the_catalog_equals_the_listing_from_the_folders(copied):
+    first = Store(copied).runs()                       # checks every folder, catalogues the settled ones
+    settled = first.filter(pl.col("status").is_in(["complete", "failed"])).height
+    assert settled >= 10 and C.load(copied, RUN_COLUMNS).rows.height == settled
+    assert first.filter(pl.col("status") == "running").height == 1   # never catalogued: its writer may die
+    second = Store(copied).runs()
+    assert_frame_equal(second, first)
+    assert_frame_equal(second, _uncatalogued(copied))
+    assert second.columns[:len(RUN_COLUMNS)] == list(RUN_COLUMNS) and "agent.tau" in second.columns
+    # the readers find catalogued runs as before: one run's tables, every complete run's episodes
+    rid = first.filter(pl.col("status") == "complete")["run_id"][0]
+    store = Store(copied)
+    assert store.episodes(rid).collect().height == first.filter(pl.col("run_id") == rid)["episodes"][0]
+    assert store.manifest(rid)["run_id"] == rid and store.is_complete(rid, store.manifest(rid)["experiment"])
+
+
+def test_settled_folders_are_taken_from_their_rows_without_reading_them(copied, monkeypatch):
+    Store(copied).runs()
+    calls = []
+    original = Store._entry_of
+    monkeypatch.setattr(Store, "_entry_of", lambda self, folder: calls.append(folder.name) or original(self, folder))
+    table = Store(copied).runs()
+    checked = table.filter(pl.col("path").is_in([str(p) for p in (copied.glob("*/*"))]) &
+                           pl.col("run_id").is_in(calls))
+    assert set(checked["status"].to_list()) <= {"running", "stale"}, "only unsettled folders are read again"
+
+
+def test_a_catalog_that_lies_is_caught_and_the_runs_checked_again(copied):
+    table = Store(copied).runs()
+    complete = table.filter(pl.col("status") == "complete")
+    gone, damaged, moved = complete["path"][0], complete["path"][1], complete["path"][2]
+    shutil.rmtree(gone)                                           # a row for a deleted run
+    with open(os.path.join(damaged, "episodes.parquet"), "r+b") as f:   # a table rewritten in place
+        f.write(b"not parquet at all")
+    new_home = copied / "by-hand"                                 # a run folder copied in by hand
+    shutil.copytree(moved, new_home / os.path.basename(moved))
+    (copied / C.CATALOG_DIR / "delta-0-0-1.parquet").write_bytes(b"PAR1 truncated")   # a damaged delta
+    after = Store(copied).runs()
+    assert gone not in after["path"].to_list()
+    row = after.filter(pl.col("path") == damaged)
+    assert row["status"][0] == "corrupt" and "\n" not in row["error"][0] and "Parquet" in row["error"][0]
+    assert after.filter(pl.col("experiment") == "by-hand").height == 1
+    assert_frame_equal(after, _uncatalogued(copied))
+    assert C.compact(copied, RUN_COLUMNS, {f"{p.parent.name}/{p.name}" for p in copied.glob("*/*")})
+    assert not (copied / C.CATALOG_DIR / "delta-0-0-1.parquet").exists(), "a damaged delta is removed"
+    folders = set(C.load(copied, RUN_COLUMNS).rows[C.FOLDER].to_list())
+    assert not any(gone.endswith(f) for f in folders), "a deleted run's row is dropped"
+
+
+def test_a_forged_row_with_a_true_stamp_is_checked_when_its_manifest_is_used(copied):
+    table = Store(copied).runs()
+    C.compact(copied, RUN_COLUMNS)
+    rid = table.filter(pl.col("status") == "complete")["run_id"][0]
+    index = copied / C.CATALOG_DIR / C.INDEX
+    rows = pl.read_parquet(index)
+    forged = {"run_id": "someone-else", "schema_version": 1, "key": {"maze_size": -5}}
+    rows = rows.with_columns(pl.when(pl.col("run_id") == rid).then(pl.lit(json.dumps(forged)))
+                             .otherwise(pl.col(C.MANIFEST_TEXT)).alias(C.MANIFEST_TEXT))
+    rows.write_parquet(index)
+    store = Store(copied)
+    with pytest.raises(tirl_logging.StoreError) as err:
+        store.episodes(rid)
+    assert "\n" not in str(err.value) and "catalog row" in str(err.value)
+    assert rid not in store.episodes().collect()["run_id"].unique().to_list()   # the other runs still read
+    assert store.episodes().collect().height > 0
+
+
+def test_a_symlinked_catalog_is_never_followed_nor_written(copied, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    os.symlink(elsewhere, copied / C.CATALOG_DIR)
+    first = Store(copied).runs()
+    assert not list(elsewhere.iterdir()), "nothing written through the symlink"
+    assert first.filter(pl.col("status") == "complete").height >= 8
+    os.unlink(copied / C.CATALOG_DIR)
+    assert_frame_equal(first, Store(copied).runs())
+
+
+def test_a_finished_run_is_catalogued_by_its_writer_and_reindex_rebuilds(tmp_path, capsys):
+    root = tmp_path / "runs"
+    assert main(["run", "--preset", "exp3", "--sparsity", "0.6", "--seed", "3", "--set", "maze.size=6",
+                 "--set", "teachers.0.zones.0.edge=2", "--out", str(root), "--no-rerun"]) == 0
+    rows = C.load(root, RUN_COLUMNS).rows
+    assert rows.height == 1 and rows["status"][0] == "complete"
+    folder = next(root.glob("exp3/*"))
+    assert rows[C.FOLDER][0] == f"exp3/{folder.name}"
+    assert Store(root).is_complete(rows["run_id"][0], "exp3")
+    capsys.readouterr()
+    shutil.rmtree(root / C.CATALOG_DIR)
+    assert main(["store", "reindex", "--out", str(root)]) == 0
+    assert capsys.readouterr().out.startswith("catalogued 1 of 1 run folders")
+    assert (root / C.CATALOG_DIR / C.INDEX).is_file() and C.deltas(root) == 0
