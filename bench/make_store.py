@@ -13,6 +13,11 @@ resolved config of the point), its maze document, and its Parquet tables with th
 so the store lists and validates every copy as a complete run (``Store`` checks that a table's
 rows belong to its folder's run). Recordings are hard links (``--recordings``) or left out.
 
+``--small`` (a store of many runs in minutes: ``bench/bench_store.py``'s 100,000) takes any template
+store's complete runs as they are, each copied under N new seeds (run ids of its own config), its
+tables read once and written again per copy with the copy's key columns (~5 ms a run), its maze
+document hard-linked. The shape is the template's (a 12x12 quick store: ~100 KB a run).
+
 A copy's numbers are its template's: the shape (runs per condition, rows per table, row groups,
 bytes) is the real grid's, the answers to a question are not. A sparsity the template store lacks
 takes its nearest one's runs (the full grid's 0.2 and 0.4 take the quick store's 0.6: real runs there
@@ -155,17 +160,74 @@ def copy_run(point, template, out: Path, recordings: bool) -> None:
     os.replace(tmp, final)
 
 
+def small_copies(templates_: list, n: int):
+    """n (point-like, template) pairs: the templates in turn, each under seeds 1000, 1001, ..."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from tirl_core.engine.runner import run_id_for
+    from tirl_core.spec.config import RunConfig, from_dict, validate
+    configs = [validate(from_dict(RunConfig, e.manifest["config"])) for e in templates_]
+    for i in range(n):
+        cfg = dataclasses.replace(configs[i % len(configs)], seed=EXTRA_SEED + i // len(configs))
+        yield SimpleNamespace(run_id=run_id_for(cfg), config=cfg), templates_[i % len(templates_)]
+
+
+def write_small(point, template, tables: dict, out: Path) -> None:
+    """The template's run as ``point`` (tables from ``tables``, the template's pa.Tables), renamed into place."""
+    rid, cfg = point.run_id, point.config
+    final = out / cfg.experiment / rid
+    if final.exists():
+        return
+    tmp = final.with_name(f"{L.TMP_PREFIX}{rid}-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    key = S.key_values(cfg, rid)
+    for name, rows in tables.items():
+        spec = S.TABLES[name]
+        for c in spec.keys_in_file:
+            if c in rows.schema.names:
+                i = rows.schema.get_field_index(c)
+                rows = rows.set_column(i, rows.schema.field(i), _column(key[c], rows.num_rows, rows.schema.field(i)))
+        pq.write_table(rows, tmp / L.TABLE_FILES[name], compression="zstd", compression_level=1, store_schema=False,
+                       **S.writer_options(spec, template.n_teachers))
+    os.link(template.path / L.MAZE, tmp / L.MAZE)
+    manifest = json.loads((template.path / L.MANIFEST).read_text())
+    manifest.update(run_id=rid, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
+    (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, final)
+
+
+def make_small(source: Path, out: Path, n: int) -> None:
+    runs = open_store(source)._results(None)
+    if not runs:
+        raise SystemExit(f"make_store: no complete run in {source}")
+    tables = {e.run_id: {name: pq.read_table(e.path / file) for name, file in L.TABLE_FILES.items()
+                         if (e.path / file).is_file()} for e in runs}
+    t0 = time.perf_counter()
+    for i, (point, template) in enumerate(small_copies(runs, n), 1):
+        write_small(point, template, tables[template.run_id], out)
+        if i % 5000 == 0 or i == n:
+            print(f"{i}/{n} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", type=int, nargs="?", default=1370, help="runs to make (1370: the full grid)")
     p.add_argument("--out", required=True, help="store root to fill (existing runs are kept)")
     p.add_argument("--from", dest="source", default=str(QUICK_STORE), help="template store (real runs)")
     p.add_argument("--recordings", action="store_true", help="hard-link the templates' recording.rrd")
+    p.add_argument("--small", action="store_true", help="copies of the template store's runs under new seeds "
+                                                        "(~5 ms a run: 100,000 runs in minutes)")
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("runs must be >= 1")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.small:
+        make_small(Path(args.source), out, args.runs)
+        print(f"{out}: {args.runs} runs written (not yet listed: the first listing checks and catalogues them)")
+        return 0
     by_shape = templates(Path(args.source))
     points = grid_points(args.runs)
     t0 = time.perf_counter()

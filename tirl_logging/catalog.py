@@ -62,18 +62,19 @@ STAMPED = (L.MANIFEST, L.MAZE, L.RECORDING, *L.TABLE_FILES.values())   # every f
 def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
     """The version of a run folder the catalog keys its row by: the folder's (inode, mtime) and the
     (inode, size, mtime, type) of every file a reader opens; None when the folder holds no run.json
-    (it is no run folder)."""
-    parts = [f"{folder_inode}:{folder_mtime_ns}"]
+    (it is no run folder). A listing computes one per folder: kept to the stat calls."""
+    lstat, parts = os.lstat, [folder_inode, folder_mtime_ns]
+    prefix = folder + os.sep
     for name in STAMPED:
         try:
-            st = os.lstat(os.path.join(folder, name))
+            st = lstat(prefix + name)
         except OSError:
             if name == L.MANIFEST:
                 return None
-            parts.append("-")
+            parts.append(-1)
             continue
-        parts.append(f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}:{st.st_mode >> 12}")
-    return ";".join(parts)
+        parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
+    return ":".join(map(str, parts))
 
 
 def catalog_dir(root: Path) -> Path | None:

@@ -54,9 +54,15 @@ class RunEntry:
     catalogued run's manifest is the catalog's text, parsed and checked when first used."""
 
     def __init__(self, run_id: str, path: Path, status: str, manifest: dict | None, error: str | None = None,
-                 grid: tuple | None = None, *, manifest_text: str | None = None) -> None:
-        self.run_id, self.path, self.status, self.error, self.grid = run_id, path, status, error, grid
+                 grid: tuple | str | None = None, *, manifest_text: str | None = None) -> None:
+        self.run_id, self.path, self.status, self.error, self._grid = run_id, path, status, error, grid
         self._manifest, self._text = manifest, manifest_text
+
+    @property
+    def grid(self) -> tuple | None:
+        if isinstance(self._grid, str):   # a catalog row's JSON list, parsed when a reader needs it
+            self._grid = tuple(json.loads(self._grid))
+        return self._grid
 
     @property
     def manifest(self) -> dict:
@@ -157,8 +163,7 @@ class Store:
                     i = row[1]
                     from_catalog.append(i)
                     positions.append(len(entries))
-                    grid = tuple(json.loads(grids[i])) if grids[i] else None
-                    entries.append(RunEntry(run_ids[i], folder, statuses[i], None, None, grid, manifest_text=texts[i]))
+                    entries.append(RunEntry(run_ids[i], folder, statuses[i], None, None, grids[i], manifest_text=texts[i]))
                 else:
                     entry = self._entry_of(folder)
                     if entry.status in CATALOGUED:
