@@ -73,6 +73,8 @@ LAYOUT = [
     "runs/.launches/                designs (config.toml + maze.txt) and launches of the dashboard's Launch view",
     "runs/.locks/                   run locks (<run_id>.lock) and the launch lock (.launch.lock)",
     "runs/.teach/<run_id>.json      the signal log of a teaching session in flight (or whose process died)",
+    "runs/.catalog/                 the store's index of its settled run folders: catalog.parquet and "
+    "delta-*.parquet (below)",
     "```",
     "",
     "`progress.json` is rewritten whole (write, then rename) at most once a second while the run trains: "
@@ -98,6 +100,21 @@ LAYOUT = [
     "with a one-line reason, never read as a result, and redone by a resumed sweep. A run whose learned "
     "values overflowed ends with the outcome `diverged` (a complete result up to the divergence). On a full "
     "disk the attempt's files are removed and the run is marked `failed` when its manifest still fits.",
+    "",
+    "**The catalog** (`tirl_logging/catalog.py`): checking a run costs ~3 ms (its manifest and every "
+    "Parquet footer), so the store keeps an index of its settled run folders (complete, failed, of another "
+    "schema version): one row per folder with what `Store.runs()` shows of it, its checked manifest's text "
+    "and grid, keyed by the folder's *stamp* (the inode and mtime of the folder and the inode, size, mtime "
+    "and type of every file a reader opens). Each finalized run appends a one-row `delta-*.parquet` (write, "
+    "rename), a listing that checked folders the index lacked appends theirs, and past 16 deltas a listing "
+    "folds them into `catalog.parquet` under `.catalog/.lock` (taken without waiting). A row stands for its "
+    "folder only while the stamp matches; any other folder (copied in by hand, changed, written by an older "
+    "version) is checked as before and catalogued again. Running, stale and corrupt folders are read at every "
+    "listing. The catalog is store content like the rest: a symlinked `.catalog` is neither followed nor "
+    "written, an unreadable or mistyped catalog file is skipped (its runs checked from their folders) and "
+    "removed at the next compaction, and a catalogued manifest is checked as a run.json when a reader first "
+    "uses it. `tirl store reindex` rebuilds the index from the folders. An experiment folder never starts "
+    "with a dot: `.catalog`, `.locks`, `.sweeps`, `.launches` and `.teach` are never listed as runs.",
     "",
     "**Not hive-partitioned** (`experiment=exp3/run_id=.../`), by measurement (`bench/bench_partitioning.py`, "
     "200 runs on 2 cores; median ms plain / hive): DuckDB, episodes of one experiment 137 / 120, steps of one "
