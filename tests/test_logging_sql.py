@@ -415,8 +415,9 @@ def test_a_result_that_does_not_fit_is_one_line_naming_the_limit(small_store, tm
     assert con.execute("select current_setting('temp_directory'), current_setting('threads')").fetchall() == \
         [("", Q.QUERY_THREADS)]
     monkeypatch.chdir(tmp_path)   # tirl query: the same caps, nothing spilled into the working folder
+    # --rows -1: every row (a table of the first rows only is a top-N that fits)
     assert main(["query", "set memory_limit = '16MB'; select * from steps order by trust_t0, global_step",
-                 "--out", str(small_store.root)]) == 2
+                 "--out", str(small_store.root), "--rows", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(r"memory_limit \(1[56]\.\d MiB", err[0]) and err[0].startswith("tirl: error:"), err
     assert not list(tmp_path.iterdir())

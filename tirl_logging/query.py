@@ -27,19 +27,23 @@ result that does not fit is a one-line error naming the limit.
 
 from __future__ import annotations
 
-import hashlib
+import json
 import re
 from pathlib import Path
 
 import polars as pl
 
+from tirl_core.spec.text import one_line
+
+from . import catalog as C
 from . import layout as L
 from . import query_scope as QS
 from . import query_views as QV
 from . import schema as S
+from . import validate as V
 from .errors import StoreError
-from .labels import LABEL_COLUMNS, labels_of
-from .store import Store, is_regular_file, open_store
+from .labels import LABEL_COLUMNS
+from .store import EXTRAS, Store, is_regular_file, open_store
 
 VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
@@ -52,37 +56,50 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
 SLICE_ROWS = 2_000_000
 
 
-def _catalog_frame(store: Store, entries) -> pl.DataFrame:
-    """One row per complete run: what the views need (files, grid, run columns), in scan order."""
+def _catalog_frame(listing: pl.DataFrame) -> pl.DataFrame:
+    """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
+    what the views need (files, grid, run columns), in scan order, from the store's listing alone."""
+    done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
+            .sort("run_id"))
     rows = []
-    for i, e in enumerate(entries):
+    for i, r in enumerate(done.iter_rows(named=True)):
         # Listing the store checked every file of a complete run (Store._verify: opened below the
         # root without following a symlink; a table is a Parquet file of this run, values in range).
-        files = {table: str(e.path / name) for table, name in L.TABLE_FILES.items() if is_regular_file(e.path / name)}
-        maze = e.path / L.MAZE if is_regular_file(e.path / L.MAZE) else None
-        size, n_rows, n_cols, n_actions = e.grid
-        key = e.manifest.get("key") or {}
-        rows.append({"index": i, **{c.name: key.get(c.name) for c in S.KEY_COLUMNS}, **labels_of(e.manifest),
-                     "episodes": int(e.manifest.get("episodes") or 0), "size": size, "n_cells": n_rows * n_cols,
+        folder = Path(r["path"])
+        files = {table: str(folder / name) for table, name in L.TABLE_FILES.items() if is_regular_file(folder / name)}
+        size, n_rows, n_cols, n_actions = _grid(r[C.GRID], r["run_id"])
+        rows.append({"index": i, **{c.name: r.get(c.name) for c in S.KEY_COLUMNS},
+                     **{c.name: r[f"{C.LABEL_PREFIX}{c.name}"] for c in LABEL_COLUMNS},
+                     "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,
                      "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": str(maze) if maze else None,
-                     "maze_key": hashlib.blake2b(L.read_in_store(store.root, maze, L.MAZE_MAX_BYTES)).hexdigest()
-                     if maze else None})
+                     "maze_file": str(folder / L.MAZE) if r[C.MAZE_KEY] else None, "maze_key": r[C.MAZE_KEY]})
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "maze_key": pl.String}
     return pl.DataFrame(rows, schema=schema)
 
 
-def _runs_frame(store: Store) -> pl.DataFrame:
+def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
+    """(size, rows, cols, actions) of a listed complete run, in the bounds any checked maze has (a
+    catalog row is store content: a forged one names no grid a view could not build)."""
+    try:
+        grid = json.loads(text or "null")
+        size, rows, cols, actions = (int(v) for v in grid)
+        if 0 <= size <= V.MAX_MAZE_SIZE and 0 < rows * cols <= V.MAX_STATES and 0 < actions <= V.MAX_ACTIONS:
+            return size, rows, cols, actions
+    except (TypeError, ValueError):
+        pass
+    raise StoreError(f"run {run_id!r}: its listing holds no valid grid ({one_line(str(text), 80)}); "
+                     "tirl store reindex checks every run again")
+
+
+def _runs_frame(listing: pl.DataFrame) -> pl.DataFrame:
     """Store.runs() with the run labels after the key columns (every folder, any status)."""
-    runs = store.runs()
-    labels = {str(e.path): labels_of(e.manifest) for e in store._entries()}
-    rows = [labels.get(p) or {c.name: None for c in LABEL_COLUMNS} for p in runs["path"].to_list()]
-    frame = pl.DataFrame(rows, schema={c.name: c.dtype for c in LABEL_COLUMNS})
+    labels = listing.select([pl.col(f"{C.LABEL_PREFIX}{c.name}").alias(c.name) for c in LABEL_COLUMNS])
+    runs = listing.drop(list(EXTRAS))
     keys = [c for c in runs.columns if c in {k.name for k in S.KEY_COLUMNS}]
     at = max(runs.columns.index(c) for c in keys) + 1 if keys else len(runs.columns)
-    return pl.concat([runs.select(runs.columns[:at]), frame, runs.select(runs.columns[at:])], how="horizontal")
+    return pl.concat([runs.select(runs.columns[:at]), labels, runs.select(runs.columns[at:])], how="horizontal")
 
 
 def _table(con, name: str, frame: pl.DataFrame) -> None:
@@ -135,9 +152,9 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     # The maps view's ASOF join: DuckDB turns one with a small estimated left side into a nested loop
     # (left x right comparisons: 23 s for one 60x60 run's first episode), whatever the right side holds.
     con.execute("set asof_loop_join_threshold = 0")
-    with store.listed_once():
-        _table(con, "runs", _runs_frame(store))
-        _table(con, QV.CATALOG, _catalog_frame(store, store._results(None)))
+    listing = store.listing()
+    _table(con, "runs", _runs_frame(listing))
+    _table(con, QV.CATALOG, _catalog_frame(listing))
     lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
     con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
     runs = catalog(con)

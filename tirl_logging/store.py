@@ -11,6 +11,7 @@ the reason, and leave every other run as it was.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from contextlib import contextmanager
@@ -27,6 +28,7 @@ from . import layout as L
 from . import schema as S
 from . import validate as V
 from .errors import StoreError
+from .labels import LABEL_COLUMNS, labels_of
 
 # Sort keys of each table: polars' streaming engine does not keep file or row order.
 SORT_KEYS = {"steps": ["run_id", "global_step"], "episodes": ["run_id", "episode"],
@@ -46,6 +48,12 @@ RUN_COLUMNS: dict[str, pl.DataType] = {
     "wall_time_s": pl.Float64, "started": pl.String, "finished": pl.String, "error": pl.String,
     "has_parquet": pl.Boolean, "has_recording": pl.Boolean, "path": pl.String,
 }
+
+# What a listing knows of each folder beyond runs() (``Store.listing``, the SQL views): the run labels,
+# the grid its tables were checked on (JSON list) and its maze document's digest (complete runs).
+LABELS = {f"{C.LABEL_PREFIX}{c.name}": c.dtype for c in LABEL_COLUMNS}
+EXTRAS = {C.GRID: pl.String, C.MAZE_KEY: pl.String} | LABELS
+CATALOG_SCHEMA = RUN_COLUMNS | LABELS   # the typed columns of a catalog row (the rest: config columns, text)
 
 
 class RunEntry:
@@ -126,7 +134,7 @@ class Store:
         checked (manifest, maze, tables, recording) and, once settled, catalogued for the next listing."""
         if self._listed is not None:
             return self._listed
-        catalog = C.load(self.root, RUN_COLUMNS)
+        catalog = C.load(self.root, CATALOG_SCHEMA)
         index = catalog.index
         entries: list[RunEntry] = []
         listed: set[str] = set()
@@ -173,17 +181,13 @@ class Store:
         if fresh:
             C.append(self.root, self._catalog_rows(fresh))
         if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or len(index) > len(listed) + C.COMPACT_AFTER:
-            C.compact(self.root, RUN_COLUMNS, listed)
+            C.compact(self.root, CATALOG_SCHEMA, listed)
         return entries, rows
 
     def _catalog_rows(self, settled: list[tuple[str, str, RunEntry]]) -> pl.DataFrame:
         """The catalog rows of checked, settled run folders: (``experiment/folder``, stamp, entry)."""
-        rows = []
-        for name, stamp, e in settled:
-            row = self._row(e)
-            row.update({C.FOLDER: name, C.STAMP: stamp, C.MANIFEST_TEXT: json.dumps(e.manifest),
-                        C.GRID: json.dumps(list(e.grid)) if e.grid else None, C.MAZE_KEY: None})
-            rows.append(row)
+        rows = [self._row(e, extras=True) | {C.FOLDER: name, C.STAMP: stamp, C.MANIFEST_TEXT: json.dumps(e.manifest)}
+                for name, stamp, e in settled]
         return self._runs_frame(rows, hidden=True)
 
     def _entry_of(self, folder: Path) -> RunEntry:
@@ -247,22 +251,7 @@ class Store:
         Filter by any column: ``runs(experiment='exp2', status='complete')``; a list/tuple/set means
         "one of"; a config column is named with dots (``**{'agent.tau': 2.5}``) or ``agent__tau=2.5``.
         """
-        entries, catalogued = self._list()
-        by_pos = set(catalogued["_pos"].to_list())
-        rows = []
-        for pos, e in enumerate(entries):
-            if pos not in by_pos:
-                rows.append(self._row(e) | {"_pos": pos})
-        fresh = self._runs_frame(rows)
-        if catalogued.height:
-            catalogued = catalogued.drop(C.HIDDEN[1:]).with_columns(
-                path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
-            table = pl.concat([fresh.with_columns(pl.lit(None, pl.String).alias(C.FOLDER)), catalogued],
-                              how="diagonal_relaxed").sort("_pos")
-            extra = sorted(set(table.columns) - set(RUN_COLUMNS) - {"_pos", C.FOLDER})
-            table = table.select(*RUN_COLUMNS, *extra)
-        else:
-            table = fresh.drop("_pos", strict=False)
+        table = self._table(extras=False)
         for name, value in filters.items():
             column = name if name in table.columns else name.replace("__", ".")
             if column not in table.columns:
@@ -277,8 +266,31 @@ class Store:
                 table = table.filter(expr == value)
         return table
 
-    def _row(self, e: RunEntry) -> dict:
-        """The ``runs()`` row of one listed run folder."""
+    def listing(self) -> pl.DataFrame:
+        """``runs()`` with what the SQL views need of each folder without opening it (``EXTRAS``): its
+        labels (``_label_variant``...), the grid its tables were checked on (``_grid``, a JSON list)
+        and its maze document's digest (``_maze_key``), from the catalog where it stands for the folder."""
+        return self._table(extras=True)
+
+    def _table(self, extras: bool) -> pl.DataFrame:
+        entries, catalogued = self._list()
+        by_pos = set(catalogued["_pos"].to_list())
+        rows = [self._row(e, extras) | {"_pos": pos} for pos, e in enumerate(entries) if pos not in by_pos]
+        fresh = self._runs_frame(rows, hidden=extras)
+        kept = list(EXTRAS) if extras else []
+        if not catalogued.height:
+            return fresh.drop("_pos", C.FOLDER, C.STAMP, C.MANIFEST_TEXT, strict=False).select(
+                *RUN_COLUMNS, *kept, *sorted(set(fresh.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS)
+                                             - {"_pos"}))
+        catalogued = catalogued.drop(C.STAMP, C.MANIFEST_TEXT).with_columns(
+            path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
+        table = pl.concat([fresh.drop(C.STAMP, C.MANIFEST_TEXT, C.FOLDER, strict=False), catalogued.drop(C.FOLDER)],
+                          how="diagonal_relaxed").sort("_pos")
+        config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS) - {"_pos"})
+        return table.select(*RUN_COLUMNS, *kept, *config)
+
+    def _row(self, e: RunEntry, extras: bool = False) -> dict:
+        """The ``runs()`` row of one listed run folder (``extras``: with ``EXTRAS``)."""
         m = e.manifest
         key = m.get("key") or {}
         row = {"run_id": e.run_id, "experiment": m.get("experiment", _experiment_of(e.path)), "status": e.status,
@@ -294,12 +306,19 @@ class Store:
         if e.status == L.STATUS_RUNNING:  # in flight: its progress so far (live.py)
             row.update(progress_columns(self.root, e.path))
         row.update(flatten_config(m.get("config") or {}))
+        if extras:
+            maze = e.path / L.MAZE
+            row[C.GRID] = json.dumps(list(e.grid)) if e.grid else None
+            row[C.MAZE_KEY] = (hashlib.blake2b(L.read_in_store(self.root, maze, L.MAZE_MAX_BYTES)).hexdigest()
+                               if e.status == L.STATUS_COMPLETE and is_regular_file(maze) else None)
+            if e.status != STATUS_CORRUPT:
+                row.update({f"{C.LABEL_PREFIX}{k}": v for k, v in labels_of(m).items()})
         return row
 
     @staticmethod
     def _runs_frame(rows: list[dict], *, hidden: bool = False) -> pl.DataFrame:
         """``runs()``' table of rows (``hidden``: with the catalog's own columns, as text)."""
-        fixed_schema = RUN_COLUMNS | ({c: pl.String for c in C.HIDDEN} if hidden else {})
+        fixed_schema = RUN_COLUMNS | ({c: pl.String for c in C.HIDDEN} | EXTRAS if hidden else {})
         if rows and "_pos" in rows[0]:
             fixed_schema = fixed_schema | {"_pos": pl.Int64}
         if not rows:
@@ -355,9 +374,9 @@ class Store:
         stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
         if stamp is None:
             return False
-        row = C.load(self.root, RUN_COLUMNS).index.get(f"{experiment}/{run_id}")
+        row = C.load(self.root, CATALOG_SCHEMA).index.get(f"{experiment}/{run_id}")
         if row is not None and row[0] == stamp:   # catalogued with this stamp: settled as it was listed
-            return C.load(self.root, RUN_COLUMNS).rows["status"][row[1]] == L.STATUS_COMPLETE
+            return C.load(self.root, CATALOG_SCHEMA).rows["status"][row[1]] == L.STATUS_COMPLETE
         # corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 
@@ -662,7 +681,7 @@ def catalog_run(root: str | Path, folder: Path) -> None:
             return
         C.append(store.root, store._catalog_rows([(f"{folder.parent.name}/{folder.name}", stamp, entry)]))
         if C.deltas(store.root) > C.COMPACT_AFTER:
-            C.compact(store.root, RUN_COLUMNS)
+            C.compact(store.root, CATALOG_SCHEMA)
     except (OSError, StoreError, pl.exceptions.PolarsError):
         pass
 
@@ -673,8 +692,8 @@ def reindex(root: str | Path) -> tuple[int, int]:
     store = Store(root)
     C.clear(store.root)
     entries, _ = store._list()
-    C.compact(store.root, RUN_COLUMNS)
-    return len(entries), C.load(store.root, RUN_COLUMNS).rows.height
+    C.compact(store.root, CATALOG_SCHEMA)
+    return len(entries), C.load(store.root, CATALOG_SCHEMA).rows.height
 
 
 def is_complete_in(root: str | Path, point) -> bool:
