@@ -133,31 +133,44 @@ def rewrite_table(src: Path, dst: Path, table: S.Table, n_teachers: int, key: di
         writer.close()
 
 
-def copy_run(point, template, out: Path, recordings: bool) -> None:
-    """The template run as the point's run, written into a hidden folder and renamed into place."""
-    rid, cfg = point.run_id, point.config
-    final = out / cfg.experiment / rid
+def _start(point, out: Path) -> Path | None:
+    """The hidden folder the point's run is written into (None: the run is in the store already)."""
+    final = out / point.config.experiment / point.run_id
     if final.exists():
-        return
-    tmp = final.with_name(f"{L.TMP_PREFIX}{rid}-{os.getpid()}")
+        return None
+    tmp = final.with_name(f"{L.TMP_PREFIX}{point.run_id}-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    key = S.key_values(cfg, rid)
+    return tmp
+
+
+def _finish(point, template, tmp: Path, key: dict) -> None:
+    """The template's manifest as the point's, then the folder renamed into place."""
+    cfg = point.config
+    manifest = json.loads((template.path / L.MANIFEST).read_text())
+    manifest.update(run_id=point.run_id, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
+    (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, tmp.with_name(point.run_id))
+
+
+def copy_run(point, template, out: Path, recordings: bool) -> None:
+    """The template run as the point's run, written into a hidden folder and renamed into place."""
+    tmp = _start(point, out)
+    if tmp is None:
+        return
+    key = S.key_values(point.config, point.run_id)
     n_k = template.n_teachers
     for name, file in L.TABLE_FILES.items():
         if not (template.path / file).is_file():
             continue
-        if template.run_id == rid:  # the template is this very grid point: the same files
+        if template.run_id == point.run_id:  # the template is this very grid point: the same files
             os.link(template.path / file, tmp / file)
         else:
             rewrite_table(template.path / file, tmp / file, S.TABLES[name], n_k, key)
     shutil.copyfile(template.path / L.MAZE, tmp / L.MAZE)
     if recordings and (template.path / L.RECORDING).is_file():
         os.link(template.path / L.RECORDING, tmp / L.RECORDING)
-    manifest = json.loads((template.path / L.MANIFEST).read_text())
-    manifest.update(run_id=rid, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
-    (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, final)
+    _finish(point, template, tmp, key)
 
 
 def small_copies(templates_: list, n: int):
@@ -175,14 +188,10 @@ def small_copies(templates_: list, n: int):
 
 def write_small(point, template, tables: dict, out: Path) -> None:
     """The template's run as ``point`` (tables from ``tables``, the template's pa.Tables), renamed into place."""
-    rid, cfg = point.run_id, point.config
-    final = out / cfg.experiment / rid
-    if final.exists():
+    tmp = _start(point, out)
+    if tmp is None:
         return
-    tmp = final.with_name(f"{L.TMP_PREFIX}{rid}-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    key = S.key_values(cfg, rid)
+    key = S.key_values(point.config, point.run_id)
     for name, rows in tables.items():
         spec = S.TABLES[name]
         for c in spec.keys_in_file:
@@ -192,10 +201,7 @@ def write_small(point, template, tables: dict, out: Path) -> None:
         pq.write_table(rows, tmp / L.TABLE_FILES[name], compression="zstd", compression_level=1, store_schema=False,
                        **S.writer_options(spec, template.n_teachers))
     os.link(template.path / L.MAZE, tmp / L.MAZE)
-    manifest = json.loads((template.path / L.MANIFEST).read_text())
-    manifest.update(run_id=rid, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
-    (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, final)
+    _finish(point, template, tmp, key)
 
 
 def make_small(source: Path, out: Path, n: int) -> None:
