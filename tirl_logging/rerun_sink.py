@@ -41,6 +41,9 @@ DRAW_TRAJECTORY = 4.0
 DRAW_AGENT = 5.0
 
 
+TRUST_STOPS = np.array([rgb(c) for c in TRUST_SCALE], dtype=np.float64)   # (stops, 3) of the trust scale
+WALL_RGB = (45, 45, 45)
+
 # Heatmaps are float16 in the recording (hover shows the value to 3 digits; the maps table holds the
 # same float16 values): half the bytes of float32.
 IMAGE_CHANNEL = "F16"
@@ -144,10 +147,11 @@ def log_maze(rec, meta) -> None:
     rec.log("/maze/walls", rr.Image(kind_rgba(layout), draw_order=DRAW_WALLS), static=True)
     # Thin walls (between cells) as line strips over the cell grid, the outer border as one closed strip.
     rows, cols = float(layout.rows), float(layout.cols)
-    strips = [np.array([(0, 0), (cols, 0), (cols, rows), (0, rows), (0, 0)], dtype=np.float32)]
-    if layout.east is not None:
-        strips += list(wall_segments(layout.east, layout.south).astype(np.float32).reshape(-1, 2, 2))
-    rec.log("/maze/wall_lines", rr.LineStrips2D(strips, colors=[(45, 45, 45)], radii=[0.09],
+    border = np.array([(0, 0), (cols, 0), (cols, rows), (0, rows), (0, 0)], dtype=np.float32)
+    segments = (wall_segments(layout.east, layout.south).astype(np.float32).reshape(-1, 2)
+                if layout.east is not None else np.zeros((0, 2), np.float32))
+    strips = line_strips(np.concatenate([border, segments]), [len(border)] + [2] * (len(segments) // 2))
+    rec.log("/maze/wall_lines", rr.LineStrips2D(strips, colors=[WALL_RGB], radii=[0.09],
                                                 draw_order=DRAW_WALLS), static=True)
     rec.log("/maze/optimal_path", rr.LineStrips2D([layout.centres(path_states(meta.env))], colors=[(255, 255, 255)],
                                                   radii=[0.08], labels=["optimal path"], draw_order=DRAW_PATH),
@@ -262,27 +266,53 @@ def h_mosaic(h: np.ndarray, layout: StateLayout | int, weight: np.ndarray | None
     a shared cell's mean is taken over (``StateLayout.to_cells``)."""
     layout = as_layout(layout)
     h = np.asarray(h)
-    e, _, n_a = h.shape
-    tile_rows, tile_cols = tile_grid(n_a)
     cells = np.nan_to_num(layout.to_cells(np.moveaxis(h, 2, 1), weight))     # (E, A, rows, cols)
-    pad = np.zeros((e, tile_rows * tile_cols - n_a) + layout.shape)
+    return tile_mosaic(cells, layout)
+
+
+def tile_mosaic(cells: np.ndarray, layout: StateLayout) -> np.ndarray:
+    """(E, A, rows, cols) per-action cell images (any dtype) -> the (E, tile_rows * rows, tile_cols *
+    cols) mosaic of ``h_mosaic``, zero past the last action: a permutation, so it commutes with an
+    elementwise conversion (the recording converts to float16 first and moves half the bytes)."""
+    e, n_a = cells.shape[:2]
+    tile_rows, tile_cols = tile_grid(n_a)
+    pad = np.zeros((e, tile_rows * tile_cols - n_a) + layout.shape, dtype=cells.dtype)
     tiles = np.concatenate([cells, pad], axis=1).reshape(e, tile_rows, tile_cols, *layout.shape)
     return np.ascontiguousarray(tiles.transpose(0, 1, 3, 2, 4)).reshape(
         e, tile_rows * layout.rows, tile_cols * layout.cols)
+
+
+def h_mosaic_half(h: np.ndarray, layout: StateLayout) -> np.ndarray:
+    """``h_mosaic`` of (E, S, A) float32 values on a one-state-per-cell layout as float16, bit for bit
+    ``to_float16(h_mosaic(h, layout))``: converted before the permutation (NaN to 0 first, as there)."""
+    half = to_float16(np.nan_to_num(np.asarray(h, dtype=np.float32)))
+    e, _, n_a = half.shape
+    return tile_mosaic(np.moveaxis(half, 2, 1).reshape(e, n_a, *layout.shape), layout)
 
 
 def trust_rgb(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.ndarray:
     """(E, n, n) trust in [0, 1] -> (E, n, n, 3) uint8 on the dashboard's scale (records.TRUST_SCALE,
     red 0 to green 1); cells not visited by then UNVISITED_COLOR (their trust is the initial one),
     wall cells the wall colour."""
-    stops = np.array([rgb(c) for c in TRUST_SCALE], dtype=np.float64)
-    pos = np.clip(np.nan_to_num(np.asarray(maps, dtype=np.float64), nan=1.0), 0.0, 1.0) * (len(stops) - 1)
-    lo = np.minimum(np.floor(pos).astype(np.int64), len(stops) - 2)
-    frac = (pos - lo)[..., None]
-    out = stops[lo] * (1.0 - frac) + stops[lo + 1] * frac
-    out[~np.asarray(visited, dtype=bool)] = rgb(UNVISITED_COLOR)
-    out[..., np.asarray(walls, dtype=bool), :] = (45, 45, 45)
-    return np.rint(out).astype(np.uint8)
+    # one colour channel at a time, grey and wall cells set before the rounding: the same float64
+    # arithmetic per value as interpolating whole (N, 3) rows, without (N, 3) fancy indexing and
+    # boolean row assignment (which took most of a recording's map time)
+    pos = np.nan_to_num(np.asarray(maps, dtype=np.float64), nan=1.0)
+    np.clip(pos, 0.0, 1.0, out=pos)
+    pos *= len(TRUST_STOPS) - 1
+    lo = np.minimum(np.floor(pos), len(TRUST_STOPS) - 2).astype(np.intp)
+    frac = pos - lo
+    rest = 1.0 - frac
+    unvisited = ~np.broadcast_to(np.asarray(visited, dtype=bool), pos.shape)
+    wall = np.broadcast_to(np.asarray(walls, dtype=bool), pos.shape)
+    out = np.empty(pos.shape + (3,), dtype=np.uint8)
+    for c, (grey, dark) in enumerate(zip(rgb(UNVISITED_COLOR), WALL_RGB)):
+        value = np.take(TRUST_STOPS[:, c], lo) * rest
+        value += np.take(TRUST_STOPS[:, c], lo + 1) * frac
+        np.copyto(value, grey, where=unvisited)
+        np.copyto(value, dark, where=wall)
+        out[..., c] = np.rint(value)
+    return out
 
 
 def rgb_buffers(stack: np.ndarray):
@@ -298,9 +328,14 @@ def rgb_buffers(stack: np.ndarray):
 def image_buffers(stack: np.ndarray):
     """E images (any shape, float32) as Rerun's float16 ImageBuffer column, one conversion, no other
     copy: ``DepthImage.columns(buffer=ndarray)`` copies each image twice on the way to Arrow."""
+    return half_buffers(to_float16(np.asarray(stack, dtype=np.float32)))
+
+
+def half_buffers(stack: np.ndarray):
+    """E float16 images as Rerun's ImageBuffer column, no copy."""
     import pyarrow as pa
     import rerun as rr
-    flat = to_float16(np.asarray(stack, dtype=np.float32).reshape(-1)).view(np.uint8)
+    flat = np.ascontiguousarray(stack, dtype=np.float16).reshape(-1).view(np.uint8)
     per = flat.size // len(stack)
     offsets = pa.array(np.arange(0, flat.size + 1, per, dtype=np.int32))
     return pa.ListArray.from_arrays(offsets, pa.array(flat), type=rr.components.ImageBufferBatch._ARROW_DATATYPE)
@@ -314,6 +349,16 @@ def positions(points: np.ndarray):
     return pa.FixedSizeListArray.from_arrays(flat, type=rr.components.Position2DBatch._ARROW_DATATYPE)
 
 
+def line_strips(points: np.ndarray, lengths):
+    """Consecutive runs of ``lengths`` points as Rerun's LineStrip2D column, built in Arrow: the SDK
+    converts a list of strips one strip at a time (~0.1 ms each; a 60x60 maze has ~1,700 walls)."""
+    import pyarrow as pa
+    import rerun as rr
+    offsets = np.concatenate(([0], np.cumsum(lengths, dtype=np.int64))).astype(np.int32)
+    return pa.ListArray.from_arrays(pa.array(offsets), positions(points),
+                                    type=rr.components.LineStrip2DBatch._ARROW_DATATYPE)
+
+
 def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: list[bool]) -> None:
     """Maps and curves of a batch of episodes: one send_columns per entity (the Python cost of a
     call is paid per call, not per episode). Per-state tables are drawn on the layout's cells; a cell
@@ -324,6 +369,9 @@ def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: 
 
     def images(path: str, stack: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=image_buffers(stack)))
+
+    def half_images(path: str, stack: np.ndarray) -> None:
+        rec.send_columns(path, indexes=idx, columns=rr.DepthImage.columns(buffer=half_buffers(stack)))
 
     def rgb_images(path: str, stack: np.ndarray) -> None:
         rec.send_columns(path, indexes=idx, columns=rr.Image.columns(buffer=rgb_buffers(stack)))
@@ -347,9 +395,11 @@ def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: 
     for k, has_zone in enumerate(zoned):
         trust = np.stack([cells(b["trust"][k], i) for i, b in enumerate(batch)])
         rgb_images(f"/maze/trust/t{k}", trust_rgb(trust, visited, walls))
-        images(f"/h/t{k}/values", np.concatenate([h_mosaic(b["h"][k][None], layout, weights[i])
-                                                  for i, b in enumerate(batch)]) if shared
-               else h_mosaic(np.stack([b["h"][k] for b in batch]), layout))
+        if shared:
+            images(f"/h/t{k}/values", np.concatenate([h_mosaic(b["h"][k][None], layout, weights[i])
+                                                      for i, b in enumerate(batch)]))
+        else:
+            half_images(f"/h/t{k}/values", h_mosaic_half(np.stack([b["h"][k] for b in batch]), layout))
         counters = np.stack([b["counters"][k] for b in batch])  # COUNTER_NAMES order
         scalars(f"/curves/instructions/t{k}", counters[:, [0, 1]])
         scalars(f"/curves/feedback/t{k}", counters[:, [3, 4]])
@@ -378,15 +428,12 @@ def log_agent(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> N
 
 def log_trajectories(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> None:
     """One line strip per episode: its states, then s' of its last step unless the episode was cut."""
-    import pyarrow as pa
     import rerun as rr
     if not episodes:
         return
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
-    offsets = np.concatenate(([0], np.cumsum([ep.kept + (ep.kept == ep.length) for ep in episodes])))
-    strips = pa.ListArray.from_arrays(pa.array(offsets.astype(np.int32)), positions(cell_centres(paths, layout)),
-                                      type=rr.components.LineStrip2DBatch._ARROW_DATATYPE)
+    strips = line_strips(cell_centres(paths, layout), [ep.kept + (ep.kept == ep.length) for ep in episodes])
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
                               rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],
