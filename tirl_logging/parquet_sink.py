@@ -129,7 +129,9 @@ class ParquetSink:
 
     Options: ``step_floats`` quantized (default: the documented rounding of ``schema.Quantum``) or
     float32 (exact); ``row_group_rows`` rows per row group (steps, and map changes); ``maps_every``
-    keeps maps of every N-th episode (and the last); ``tables`` the tables written (a shared run keeps
+    keeps maps of every N-th episode (and the last), diffed ``maps_batch`` taken episodes at a time (one
+    background job and a few numpy calls per map for the batch: the rows are those of one episode at a
+    time); ``tables`` the tables written (a shared run keeps
     no steps of its own, a stored trajectory only its steps: docs/schema.md, "Shared runs").
 
     Per call the sink only copies: step columns into the row-group buffer, episode summaries into a
@@ -138,18 +140,18 @@ class ParquetSink:
     """
 
     def __init__(self, directory: str | Path | None = None, *, step_floats: str = "quantized",
-                 row_group_rows: int = 262_144, maps_every: int = 1, compression_level: int = 3,
+                 row_group_rows: int = 262_144, maps_every: int = 1, maps_batch: int = 32, compression_level: int = 3,
                  tables: tuple[str, ...] = tuple(TABLE_FILES)) -> None:
         if not tables or set(tables) - set(TABLE_FILES):
             raise StoreError(f"tables={tables!r}: a non-empty subset of {', '.join(TABLE_FILES)}")
         self.tables = tuple(tables)
         if step_floats not in S.STEP_FLOAT_CHOICES:
             raise StoreError(f"step_floats={step_floats!r} is not one of {', '.join(S.STEP_FLOAT_CHOICES)}")
-        if not 1 <= row_group_rows <= 16_777_216 or maps_every < 1:
-            raise StoreError("row_group_rows and maps_every must be positive")
+        if not 1 <= row_group_rows <= 16_777_216 or maps_every < 1 or maps_batch < 1:
+            raise StoreError("row_group_rows, maps_every and maps_batch must be positive")
         self.directory = Path(directory) if directory is not None else None
         self.step_floats, self.row_group_rows = step_floats, row_group_rows
-        self.maps_every = maps_every
+        self.maps_every, self.maps_batch = maps_every, maps_batch
         self.compression_level = compression_level
         self.summary: dict = {}
         self.background: BackgroundWriter | None = None
@@ -187,6 +189,9 @@ class ParquetSink:
         self._maps_previous: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
         self._maps_rows: list[dict[str, np.ndarray]] = []  # change rows not written yet (background thread)
         self._maps_pending = 0
+        self._maps_kinds: list[tuple[str, int]] = []   # (kind, teacher) of each map, in row order
+        self._maps_batch: dict[tuple[str, int], np.ndarray] = {}   # (batch, cells x width) float32 per map
+        self._maps_episodes: list[int] = []   # the taken episodes in the batch being filled
         self._held_maps = None   # the latest thinned-out episode, so the last episode always has maps
         self._last_maps_episode = -1
 
@@ -226,6 +231,7 @@ class ParquetSink:
         if self._held_maps is not None and self._held_maps[0] > self._last_maps_episode:
             self._add_maps(*self._held_maps)
             self._held_maps = None
+        self._submit_maps()
         if self._fill:
             self._flush_steps()
         self.background.submit(self._write_maps)
@@ -354,37 +360,94 @@ class ParquetSink:
         return out + [("v", -1, summary.v), ("policy", -1, summary.policy)]
 
     def _add_maps(self, episode: int, summary) -> None:
-        # copies: the background thread diffs them against the previous taken episode
-        tables = [(kind, k, np.array(table, dtype=np.float32).reshape(-1))
-                  for kind, k, table in self._map_tables(summary)]
+        # copied into the batch's buffers: the background thread diffs them against the previous taken episode
+        tables = self._map_tables(summary)
+        if not self._maps_episodes:
+            self._maps_kinds = [(kind, k) for kind, k, _ in tables]
+            self._maps_batch = {(kind, k): np.empty((self.maps_batch, np.size(table)), np.float32)
+                                for kind, k, table in tables}
+        row = len(self._maps_episodes)
+        for kind, k, table in tables:
+            self._maps_batch[(kind, k)][row] = np.reshape(table, -1)
+        self._maps_episodes.append(episode)
         self._last_maps_episode = episode
-        self.background.submit(self._diff_maps, episode, tables)
+        if len(self._maps_episodes) == self.maps_batch:
+            self._submit_maps()
 
-    def _diff_maps(self, episode: int, tables: list) -> None:
-        """Background thread: the values whose float16 changed since the map's previous taken episode
-        (every value the first time, cell 0 always: its rows say which episodes have maps)."""
-        for kind, k, values in tables:
-            width = S.map_width(kind, self.n_actions)
-            previous = self._maps_previous.get((kind, k))
-            if previous is None:
-                bits = to_float16(values).view(np.uint16)
-                pos = np.arange(len(bits))
-            else:  # only values that changed in float32 can have changed in float16
-                old_values, bits = previous
-                moved = np.flatnonzero(values != old_values)
-                new_bits = to_float16(values[moved]).view(np.uint16)
-                differs = new_bits != bits[moved]
-                bits[moved[differs]] = new_bits[differs]
-                pos = moved[differs]
-                pos = np.concatenate((np.arange(width), pos[pos >= width]))  # sorted, cell 0 first
-            self._maps_previous[(kind, k)] = (values, bits)
-            self._maps_rows.append({"episode": np.full(len(pos), episode, np.int32), "map": kind, "teacher": k,
-                                    "cell": (pos // width).astype(np.int32),
-                                    "action": (pos % width).astype(np.int8) if width > 1 else None,
-                                    "value": bits[pos]})
-            self._maps_pending += len(pos)
-        if self._maps_pending >= self.row_group_rows:
-            self._write_maps()
+    def _submit_maps(self) -> None:
+        if self._maps_episodes:
+            n = len(self._maps_episodes)
+            batch = {key: values[:n] for key, values in self._maps_batch.items()}
+            self.background.submit(self._diff_maps, np.array(self._maps_episodes, np.int32), batch)
+            self._maps_episodes, self._maps_batch = [], {}
+
+    def _diff_maps(self, episodes: np.ndarray, batch: dict[tuple[str, int], np.ndarray]) -> None:
+        """Background thread: per taken episode of the batch, the values whose float16 changed since the
+        map's previous taken episode (every value the first time, cell 0 always: its rows say which
+        episodes have maps), in the order of one episode at a time: episode, map, cell, action."""
+        parts = []   # per map: (row in batch, position, float16 bits) of each row, and the map's index
+        for index, key in enumerate(self._maps_kinds):
+            values = batch[key]
+            width = S.map_width(key[0], self.n_actions)
+            previous = self._maps_previous.get(key)
+            if previous is None:   # the first taken episode: every value
+                bits = to_float16(values[0]).view(np.uint16).copy()
+                parts.append((np.zeros(len(bits), np.intp), np.arange(len(bits)), bits.copy(), index))
+                previous, first = (values[0], bits), 1
+            else:
+                first = 0
+            old_values, bits = previous
+            rows = values[first:]
+            if len(rows):
+                # only values that changed in float32 can have changed in float16; taken position by
+                # position (then episode), each moved value is compared with the one before it
+                stacked = np.concatenate((old_values[None], rows))
+                pos, row = np.nonzero((stacked[1:] != stacked[:-1]).T)
+                new_bits = to_float16(rows[row, pos]).view(np.uint16)
+                same_pos = np.zeros(len(pos), bool)
+                same_pos[1:] = pos[1:] == pos[:-1]
+                before = bits[pos]
+                before[same_pos] = new_bits[:-1][same_pos[1:]]
+                differs = new_bits != before
+                last = np.ones(len(pos), bool)
+                last[:-1] = ~same_pos[1:]
+                bits[pos[last]] = new_bits[last]
+                keep = differs & (pos >= width)
+                # cell 0 of every episode, whether it changed or not
+                head = to_float16(rows[:, :width]).view(np.uint16)
+                every = np.arange(len(rows))
+                parts.append((np.concatenate((np.repeat(every, width), row[keep])) + first,
+                              np.concatenate((np.tile(np.arange(width), len(rows)), pos[keep])),
+                              np.concatenate((head.reshape(-1), new_bits[keep])), index))
+                old_values = rows[-1].copy()
+            self._maps_previous[key] = (old_values, bits)
+        row = np.concatenate([p[0] for p in parts])
+        table = np.concatenate([np.full(len(p[0]), p[3], np.int32) for p in parts])
+        pos = np.concatenate([p[1] for p in parts])
+        order = np.lexsort((pos, table, row))
+        row, table, pos = row[order], table[order], pos[order]
+        widths = np.array([S.map_width(kind, self.n_actions) for kind, _ in self._maps_kinds])
+        width = widths[table]
+        kinds = list(S.MAP_KINDS)
+        block = {"episode": episodes[row],
+                 "map": np.array([kinds.index(kind) for kind, _ in self._maps_kinds], np.int32)[table],
+                 "teacher": np.array([k for _, k in self._maps_kinds], np.int8)[table],
+                 "cell": (pos // width).astype(np.int32),
+                 "action": np.where(width > 1, pos % width, -1).astype(np.int8),
+                 "value": np.concatenate([p[2] for p in parts])[order]}
+        # a row group ends after the first episode that brings it to row_group_rows (as one at a time did)
+        cut = 0
+        for end in np.searchsorted(row, np.arange(len(episodes)), side="right").tolist():
+            if self._maps_pending + end - cut >= self.row_group_rows:
+                self._add_map_rows(block, cut, end)
+                self._write_maps()
+                cut = end
+        if cut < len(row):
+            self._add_map_rows(block, cut, len(row))
+
+    def _add_map_rows(self, block: dict[str, np.ndarray], start: int, stop: int) -> None:
+        self._maps_rows.append({name: values[start:stop] for name, values in block.items()})
+        self._maps_pending += stop - start
 
     def _write_maps(self) -> None:
         """Background thread: the change rows gathered so far as one row group."""
@@ -394,19 +457,15 @@ class ParquetSink:
         self._maps_pending = 0
         schema = self.schemas["maps"]
         arrays = self._key_arrays(n, schema)
-        lengths = np.array([len(r["cell"]) for r in rows])
         kinds = list(S.MAP_KINDS)
-        arrays["episode"] = pa.array(np.concatenate([r["episode"] for r in rows]))
-        arrays["map"] = pa.DictionaryArray.from_arrays(
-            pa.array(np.repeat([kinds.index(r["map"]) for r in rows], lengths).astype(np.int32)), pa.array(kinds))
-        arrays["teacher"] = pa.array(np.repeat([r["teacher"] for r in rows], lengths).astype(np.int8))
+        column = {name: np.concatenate([r[name] for r in rows]) for name in rows[0]}
+        arrays["episode"] = pa.array(column["episode"])
+        arrays["map"] = pa.DictionaryArray.from_arrays(pa.array(column["map"]), pa.array(kinds))
+        arrays["teacher"] = pa.array(column["teacher"])
         arrays["size"] = pa.array(np.full(n, self.size, np.int16))
-        arrays["cell"] = pa.array(np.concatenate([r["cell"] for r in rows]))
-        action = np.concatenate([r["action"] if r["action"] is not None else np.full(len(r["cell"]), -1, np.int8)
-                                 for r in rows])
-        arrays["action"] = to_arrow(action, pa.int8(), action < 0)
-        arrays["value"] = pa.Array.from_buffers(pa.float16(), n, [None, pa.py_buffer(
-            np.concatenate([r["value"] for r in rows]))])
+        arrays["cell"] = pa.array(column["cell"])
+        arrays["action"] = to_arrow(column["action"], pa.int8(), column["action"] < 0)
+        arrays["value"] = pa.Array.from_buffers(pa.float16(), n, [None, pa.py_buffer(column["value"])])
         self._write("maps", pa.Table.from_pydict(arrays, schema=schema))
 
     def _key_arrays(self, n: int, schema: pa.Schema) -> dict[str, pa.Array]:
