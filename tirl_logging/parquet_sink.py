@@ -185,8 +185,8 @@ class ParquetSink:
         self._zone_counts = np.zeros((64, n_k, len(S.ZONE_SPLIT), 2), np.int64)
         self._sources = sorted({c.source[0] for c in S.EPISODES.columns if c.source} - {S.ZONE_COUNTS})
         self._episodes: list[dict] = []
-        # (kind, teacher) -> (float32 values, float16 bits) of the map's previous taken episode
-        self._maps_previous: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}
+        # (kind, teacher) -> float32 values of the map's previous taken episode
+        self._maps_previous: dict[tuple[str, int], np.ndarray] = {}
         self._maps_rows: list[dict[str, np.ndarray]] = []  # change rows not written yet (background thread)
         self._maps_pending = 0
         self._maps_kinds: list[tuple[str, int]] = []   # (kind, teacher) of each map, in row order
@@ -385,47 +385,46 @@ class ParquetSink:
         """Background thread: per taken episode of the batch, the values whose float16 changed since the
         map's previous taken episode (every value the first time, cell 0 always: its rows say which
         episodes have maps), in the order of one episode at a time: episode, map, cell, action."""
-        parts = []   # per map: (row in batch, position, float16 bits) of each row, and the map's index
+        rows_of, pos_of, bits_of, key_of = [], [], [], []   # the rows' batch row, position, float16, sort key
+        n_maps = len(self._maps_kinds)
+        key_type = np.int16 if len(episodes) * n_maps < 2 ** 15 else np.int64   # int16: numpy's radix sort
+
+        def add(row: np.ndarray, pos: np.ndarray, bits: np.ndarray, index: int) -> None:
+            rows_of.append(row)
+            pos_of.append(pos)
+            bits_of.append(bits)
+            key_of.append((row * n_maps + index).astype(key_type))
+
         for index, key in enumerate(self._maps_kinds):
             values = batch[key]
-            width = S.map_width(key[0], self.n_actions)
-            previous = self._maps_previous.get(key)
-            if previous is None:   # the first taken episode: every value
-                bits = to_float16(values[0]).view(np.uint16).copy()
-                parts.append((np.zeros(len(bits), np.intp), np.arange(len(bits)), bits.copy(), index))
-                previous, first = (values[0], bits), 1
-            else:
-                first = 0
-            old_values, bits = previous
+            n, width = values.shape[1], S.map_width(key[0], self.n_actions)
+            old = self._maps_previous.get(key)
+            first = 0
+            if old is None:   # the first taken episode: every value
+                add(np.zeros(n, np.intp), np.arange(n), to_float16(values[0]).view(np.uint16), index)
+                old, first = values[0], 1
             rows = values[first:]
             if len(rows):
-                # only values that changed in float32 can have changed in float16; taken position by
-                # position (then episode), each moved value is compared with the one before it
-                stacked = np.concatenate((old_values[None], rows))
-                pos, row = np.nonzero((stacked[1:] != stacked[:-1]).T)
-                new_bits = to_float16(rows[row, pos]).view(np.uint16)
-                same_pos = np.zeros(len(pos), bool)
-                same_pos[1:] = pos[1:] == pos[:-1]
-                before = bits[pos]
-                before[same_pos] = new_bits[:-1][same_pos[1:]]
-                differs = new_bits != before
-                last = np.ones(len(pos), bool)
-                last[:-1] = ~same_pos[1:]
-                bits[pos[last]] = new_bits[last]
-                keep = differs & (pos >= width)
-                # cell 0 of every episode, whether it changed or not
-                head = to_float16(rows[:, :width]).view(np.uint16)
+                # only values that changed in float32 can have changed in float16 (a pure function of
+                # the value: the one before is converted again rather than looked up)
+                stacked = np.concatenate((old[None], rows))
+                moved = np.flatnonzero(stacked[1:] != stacked[:-1])
+                now = to_float16(rows.reshape(-1)[moved]).view(np.uint16)
+                before = to_float16(stacked.reshape(-1)[moved]).view(np.uint16)
+                row, pos = np.divmod(moved, n)
+                keep = (now != before) & (pos >= width)
                 every = np.arange(len(rows))
-                parts.append((np.concatenate((np.repeat(every, width), row[keep])) + first,
-                              np.concatenate((np.tile(np.arange(width), len(rows)), pos[keep])),
-                              np.concatenate((head.reshape(-1), new_bits[keep])), index))
-                old_values = rows[-1].copy()
-            self._maps_previous[key] = (old_values, bits)
-        row = np.concatenate([p[0] for p in parts])
-        table = np.concatenate([np.full(len(p[0]), p[3], np.int32) for p in parts])
-        pos = np.concatenate([p[1] for p in parts])
-        order = np.lexsort((pos, table, row))
-        row, table, pos = row[order], table[order], pos[order]
+                # cell 0 of every episode, whether it changed or not, ahead of the episode's changes
+                add(np.repeat(every, width) + first, np.tile(np.arange(width), len(rows)),
+                    to_float16(rows[:, :width]).view(np.uint16).reshape(-1), index)
+                add(row[keep] + first, pos[keep], now[keep], index)
+                old = rows[-1].copy()
+            self._maps_previous[key] = old
+        # a stable sort on (row, map) keeps each map's cell 0 first and its changes in cell order
+        order = np.argsort(np.concatenate(key_of), kind="stable")
+        row = np.concatenate(rows_of)[order]
+        table = np.concatenate(key_of)[order] % n_maps
+        pos = np.concatenate(pos_of)[order]
         widths = np.array([S.map_width(kind, self.n_actions) for kind, _ in self._maps_kinds])
         width = widths[table]
         kinds = list(S.MAP_KINDS)
@@ -434,7 +433,7 @@ class ParquetSink:
                  "teacher": np.array([k for _, k in self._maps_kinds], np.int8)[table],
                  "cell": (pos // width).astype(np.int32),
                  "action": np.where(width > 1, pos % width, -1).astype(np.int8),
-                 "value": np.concatenate([p[2] for p in parts])[order]}
+                 "value": np.concatenate(bits_of)[order]}
         # a row group ends after the first episode that brings it to row_group_rows (as one at a time did)
         cut = 0
         for end in np.searchsorted(row, np.arange(len(episodes)), side="right").tolist():
