@@ -2,6 +2,12 @@
 
     python bench/bench_logging.py                 # Exp 3 sp0.6 and the no-teacher preset on 60x60, 100-run scan
     python bench/bench_logging.py --repeats 5 --scan-runs 0 --keep /tmp/bench-store
+    python bench/bench_logging.py --repeats 5 --scan-runs 0 --presets --sweep-runs 24   # the sweep case only
+
+A sweep case (``--sweep-runs``, default 24 Exp 3 runs: sparsities 0.2-0.8 x seeds, ``--jobs 2``) runs the
+same grid through ``run_sweep`` on a pool of worker processes with the null sink and with Parquet + Rerun
+into a fresh store, interleaved; its CPU is the workers' (``RUSAGE_CHILDREN``), pool start-up included in
+both.
 
 Bytes per step are also measured for Exp 2 and Exp 4 at sparsity 0.6 (one logged run each).
 
@@ -15,6 +21,8 @@ is printed: on 2 cores, other processes make the background writers wait and the
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import os
 import resource
 import shutil
@@ -31,6 +39,8 @@ import polars as pl  # noqa: E402
 import tirl_logging  # noqa: E402
 from tirl_core.spec.config import load_config  # noqa: E402
 from tirl_core.engine.runner import NullSink, run, run_id_for  # noqa: E402
+from tirl_core.experiments.executors.local import LocalExecutor  # noqa: E402
+from tirl_core.experiments.sweep import expand_grid, run_sweep  # noqa: E402
 
 
 def cpu_seconds() -> float:
@@ -76,9 +86,58 @@ def compare(preset: str, repeats: int, root: Path) -> dict:
     best = {k: tuple(min(r[i] for r in v) for i in range(3)) for k, v in rows.items()}
     return {"preset": preset, "steps": result.total_steps, "episodes": result.episodes, "best": best,
             "median": {k: statistics.median(r[0] for r in v) for k, v in rows.items()},
+            "median_cpu": {k: statistics.median(r[1] for r in v) for k, v in rows.items()},
+            "paired_cpu": statistics.median(b[1] / n[1] for b, n in zip(rows["both"], rows["null"])),
             # each repeat's both / null: the two runs of a pair meet about the same load
             "paired": statistics.median(b[0] / n[0] for b, n in zip(rows["both"], rows["null"])),
             "bytes": sizes(cfg, root.with_name(root.name + "-sizes"))}
+
+
+SWEEP_SPARSITIES = (0.2, 0.4, 0.6, 0.8)
+
+
+def null_sink(**_options) -> NullSink:
+    return NullSink()
+
+
+def never_complete(_point) -> bool:
+    return False
+
+
+@contextlib.contextmanager
+def no_lock(_point):
+    yield True
+
+
+def children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def sweep_case(n_runs: int, jobs: int, repeats: int, tmp: Path) -> dict:
+    """Wall and worker CPU of a ``jobs``-process sweep of n Exp 3 runs, null sink vs Parquet + Rerun."""
+    seeds = range(-(-n_runs // len(SWEEP_SPARSITIES)))
+    points = expand_grid(["exp3"], SWEEP_SPARSITIES, seeds)[:n_runs]
+    rows = {"null": [], "both": []}
+    for i in range(repeats):
+        for name in rows:
+            root = tmp / f"sweep-{i}"
+            if name == "null":
+                store = dict(sink_factory=null_sink, is_complete=never_complete, lock=no_lock)
+            else:
+                tirl_logging.open_store(root, create=True)
+                store = dict(sink_factory=functools.partial(tirl_logging.make_run_sink, str(root)),
+                             is_complete=functools.partial(tirl_logging.is_complete_in, str(root)),
+                             lock=functools.partial(tirl_logging.run_lock, str(root)))
+            c, t = children_cpu(), time.perf_counter()
+            result = run_sweep(points, LocalExecutor(jobs), **store)
+            rows[name].append((time.perf_counter() - t, children_cpu() - c))
+            assert not result.failed, result.failed[0].error
+        shutil.rmtree(tmp / f"sweep-{i}", ignore_errors=True)
+    med = {k: tuple(statistics.median(r[j] for r in v) for j in range(2)) for k, v in rows.items()}
+    return {"runs": len(points), "jobs": jobs, "median": med,
+            "paired": statistics.median(b[0] / n[0] for b, n in zip(rows["both"], rows["null"])),
+            "paired_cpu": statistics.median(b[1] / n[1] for b, n in zip(rows["both"], rows["null"]))}
 
 
 SCAN_GUARD = ["train.max_episodes=400", "train.step_cut_factor=20"]  # bounds a run that never converges
@@ -108,7 +167,9 @@ def scan_query(root: Path) -> pl.DataFrame:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--presets", nargs="+", default=["exp3 sp0.6", "none"], choices=list(PRESETS))
+    p.add_argument("--presets", nargs="*", default=["exp3 sp0.6", "none"], choices=list(PRESETS))
+    p.add_argument("--sweep-runs", type=int, default=24, help="Exp 3 runs of the sweep case (0: none)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes of the sweep case")
     p.add_argument("--scan-runs", type=int, default=100)
     p.add_argument("--keep", help="folder for the scan store (reused when it exists; default: a temp folder)")
     args = p.parse_args(argv)
@@ -122,17 +183,28 @@ def main(argv: list[str] | None = None) -> int:
               f"{time.perf_counter() - t:.2f} s\n")
         results = [compare(preset, args.repeats, tmp / preset) for preset in args.presets]
         print(f"{'60x60 preset':14}{'steps':>11}{'episodes':>9}{'null s':>9}{'parquet':>9}{'rerun':>9}"
-              f"{'both':>9}{'ratio':>7}{'median':>8}{'paired':>8}{'cpu':>7}{'main':>7}")
+              f"{'both':>9}{'ratio':>7}{'median':>8}{'paired':>8}{'cpu':>7}{'cpu med':>8}{'p.cpu':>7}{'main':>7}")
         for r in results:
             b, m = r["best"], r["median"]
             print(f"{r['preset']:14}{r['steps']:>11,}{r['episodes']:>9}{b['null'][0]:>9.3f}{b['parquet'][0]:>9.3f}"
                   f"{b['rerun'][0]:>9.3f}{b['both'][0]:>9.3f}{b['both'][0] / b['null'][0]:>7.2f}"
                   f"{m['both'] / m['null']:>8.2f}{r['paired']:>8.2f}{b['both'][1] / b['null'][1]:>7.2f}"
+                  f"{r['median_cpu']['both'] / r['median_cpu']['null']:>8.2f}{r['paired_cpu']:>7.2f}"
                   f"{b['both'][2] / b['null'][2]:>7.2f}")
         print("ratio = best logged / best null wall time (both sinks); median = the same on medians; paired = "
-              "median over repeats of (logged / null) of the same repeat; cpu = "
-              "process CPU (all threads); main = main-thread CPU, what the ratio tends to when the writer "
-              "threads have a core of their own")
+              "median over repeats of (logged / null) of the same repeat; cpu = best "
+              "process CPU (all threads), cpu med = on medians, p.cpu = paired; main = main-thread CPU, what the "
+              "ratio tends to when the writer threads have a core of their own")
+        if args.sweep_runs:
+            sw = sweep_case(args.sweep_runs, args.jobs, args.repeats, tmp)
+            (nw, nc), (bw, bc) = sw["median"]["null"], sw["median"]["both"]
+            print(f"\nsweep of {sw['runs']} Exp 3 runs (sparsity {', '.join(map(str, SWEEP_SPARSITIES))}), --jobs "
+                  f"{sw['jobs']}, median of {args.repeats}: null {nw:.2f} s wall / {nc:.2f} s CPU, Parquet + Rerun "
+                  f"{bw:.2f} s / {bc:.2f} s: wall {bw / nw:.2f}x (paired {sw['paired']:.2f}), "
+                  f"CPU {bc / nc:.2f}x (paired {sw['paired_cpu']:.2f})")
+        if not results:
+            print(f"load average at end: {', '.join(f'{x:.2f}' for x in os.getloadavg())}")
+            return 0
         print(f"\n{'bytes per step':14}" + "".join(f"{t:>18}" for t in TABLES))
         per_table = {r["preset"]: r["bytes"] for r in results}
         for preset in PRESETS:  # the other presets: one logged run each, for their bytes per step
@@ -142,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         for preset, b in per_table.items():
             print(f"{preset:14}" + "".join(f"{b.get(t, float('nan')):>18.2f}" for t in TABLES))
         print("targets: steps <= 3.0 B/step with a teacher (Exp 2-4 sp0.6), <= 1.2 without; maps and rrd <= 10 on "
-              "Exp 3; ratio <= 1.5 (Exp 3), <= 1.25 (no teacher)")
+              "Exp 3; wall and CPU <= 1.5x (Exp 3), <= 1.15x (no teacher); a --jobs 2 sweep of 24 Exp 3 runs <= 1.4x")
         if args.scan_runs:
             root = Path(args.keep) if args.keep else tmp / "scan"
             built = build_scan_store(root, args.scan_runs)

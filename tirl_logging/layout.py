@@ -304,6 +304,12 @@ def writer_alive(manifest: dict) -> bool:
 
 @lru_cache(maxsize=1)
 def versions() -> dict:
+    return dict(_versions())
+
+
+@lru_cache(maxsize=1)
+def _versions() -> dict:
+    """Once per process: each lookup scans the installed distributions (~1 ms apiece)."""
     from importlib import metadata
     out = {"python": sys.version.split()[0]}
     for dist in ("numpy", "numba", "pyarrow", "polars", "rerun-sdk", "tirl"):
@@ -330,14 +336,21 @@ def git_state() -> dict:
 
 # ----------------------------------------------------------------------------- maze document
 
+def _text_rows(codes: np.ndarray, alphabet: bytes) -> list[str]:
+    """One character per cell, ``alphabet[code]``, a string per row (a table lookup: the per-cell
+    Python loop this replaces took ~10 ms of a 60x60 run's start)."""
+    chars = np.frombuffer(alphabet, dtype=np.uint8)[np.asarray(codes, dtype=np.intp)]
+    return [row.tobytes().decode("ascii") for row in np.atleast_2d(chars)]
+
+
 def _rows(mask: np.ndarray, on: str) -> list[str]:
-    return ["".join(on if v else "." for v in row) for row in mask]
+    return _text_rows(np.asarray(mask, dtype=bool), ("." + on).encode("ascii"))
 
 
 def _edge_rows(east: np.ndarray, south: np.ndarray) -> list[str]:
     """One digit per cell: 1 a wall on its east side, 2 on its south side, 3 both (outer border included)."""
     digits = east.astype(np.uint8) + 2 * south.astype(np.uint8)
-    return ["".join(str(int(v)) for v in row) for row in digits]
+    return _text_rows(digits, b"0123")
 
 
 def parse_edge_rows(rows: list, n: int, where: str) -> tuple[np.ndarray, np.ndarray]:
@@ -351,7 +364,9 @@ def parse_edge_rows(rows: list, n: int, where: str) -> tuple[np.ndarray, np.ndar
 def _action_rows(optimal: np.ndarray, n: int) -> list[str]:
     """One hex digit per cell: bit a set when action a is optimal there."""
     bits = (optimal.astype(np.uint8) << np.arange(optimal.shape[1], dtype=np.uint8)).sum(axis=1)
-    return ["".join(f"{int(v):x}" for v in row) for row in bits.reshape(n, n)]
+    if bits.max(initial=0) > 15:   # more than four actions: several hex digits to a cell
+        return ["".join(f"{int(v):x}" for v in row) for row in bits.reshape(n, n)]
+    return _text_rows(bits.reshape(n, n), b"0123456789abcdef")
 
 
 def parse_action_rows(rows: list, n: int, where: str) -> np.ndarray:
