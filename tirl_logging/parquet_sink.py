@@ -85,14 +85,16 @@ def float16_bits(values: np.ndarray) -> np.ndarray:
 
 
 def to_float16(values: np.ndarray) -> np.ndarray:
-    """float32 -> float16 like ``astype``: numpy's own conversion (~2 ns a value) when no value
-    becomes a float16 subnormal, ``float16_bits`` (~10 ns) otherwise."""
+    """float32 -> float16 like ``astype`` (round half to even, NaN payloads and infinities as numpy
+    makes them), through Arrow's cast: ~1 ns a value against numpy's 5-10 ns (~70 ns for values that
+    become subnormals). Checked bit for bit against ``astype`` on every float32 whose low 13 bits
+    are a rounding boundary, for every sign, exponent and kept mantissa, and 20 M random patterns."""
+    import pyarrow.compute as pc
     x = np.ascontiguousarray(values, dtype=np.float32)
-    if not ((np.abs(x) < np.float32(2.0 ** -14)) & (x != 0)).any():
-        # Beyond float16's range (65504) only a diverged run's values: they become inf, as they should.
-        with np.errstate(over="ignore"):
-            return x.astype(np.float16)
-    return float16_bits(x)
+    if x.size == 0:
+        return np.zeros(x.shape, np.float16)
+    half = pc.cast(pa.array(x.reshape(-1)), pa.float16(), safe=False)
+    return np.frombuffer(half.buffers()[1], np.float16, count=x.size, offset=2 * half.offset).reshape(x.shape)
 
 
 def to_arrow(values: np.ndarray, typ: pa.DataType, null: np.ndarray | None = None) -> pa.Array:

@@ -284,10 +284,19 @@ def tile_mosaic(cells: np.ndarray, layout: StateLayout) -> np.ndarray:
 
 def h_mosaic_half(h: np.ndarray, layout: StateLayout) -> np.ndarray:
     """``h_mosaic`` of (E, S, A) float32 values on a one-state-per-cell layout as float16, bit for bit
-    ``to_float16(h_mosaic(h, layout))``: converted before the permutation (NaN to 0 first, as there)."""
-    half = to_float16(np.nan_to_num(np.asarray(h, dtype=np.float32)))
+    ``to_float16(h_mosaic(h, layout))``: converted first (half the bytes to move), NaN set to 0 in
+    the float16 bits (``nan_to_num`` there), each action's tile written once into the mosaic."""
+    half = to_float16(np.asarray(h, dtype=np.float32)).view(np.uint16)
+    half = np.where((half & np.uint16(0x7FFF)) > np.uint16(0x7C00), np.uint16(0), half)
     e, _, n_a = half.shape
-    return tile_mosaic(np.moveaxis(half, 2, 1).reshape(e, n_a, *layout.shape), layout)
+    tile_rows, tile_cols = tile_grid(n_a)
+    rows, cols = layout.shape
+    out = np.zeros((e, tile_rows * rows, tile_cols * cols), np.uint16)
+    cells = half.reshape(e, rows, cols, n_a)
+    for a in range(n_a):
+        r, c = divmod(a, tile_cols)
+        out[:, r * rows:(r + 1) * rows, c * cols:(c + 1) * cols] = cells[..., a]
+    return out.view(np.float16)
 
 
 def trust_rgb(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.ndarray:
