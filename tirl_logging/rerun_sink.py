@@ -282,12 +282,18 @@ def tile_mosaic(cells: np.ndarray, layout: StateLayout) -> np.ndarray:
         e, tile_rows * layout.rows, tile_cols * layout.cols)
 
 
+def half_no_nan(values: np.ndarray) -> np.ndarray:
+    """float32 values as float16 bits (uint16), NaN as 0: ``to_float16(np.nan_to_num(values))``
+    bit for bit (an infinity stays one either way)."""
+    half = to_float16(np.asarray(values, dtype=np.float32)).view(np.uint16)
+    return np.where((half & np.uint16(0x7FFF)) > np.uint16(0x7C00), np.uint16(0), half)
+
+
 def h_mosaic_half(h: np.ndarray, layout: StateLayout) -> np.ndarray:
     """``h_mosaic`` of (E, S, A) float32 values on a one-state-per-cell layout as float16, bit for bit
     ``to_float16(h_mosaic(h, layout))``: converted first (half the bytes to move), NaN set to 0 in
     the float16 bits (``nan_to_num`` there), each action's tile written once into the mosaic."""
-    half = to_float16(np.asarray(h, dtype=np.float32)).view(np.uint16)
-    half = np.where((half & np.uint16(0x7FFF)) > np.uint16(0x7C00), np.uint16(0), half)
+    half = half_no_nan(h)
     e, _, n_a = half.shape
     tile_rows, tile_cols = tile_grid(n_a)
     rows, cols = layout.shape
@@ -322,6 +328,32 @@ def trust_rgb(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.nd
         np.copyto(value, dark, where=wall)
         out[..., c] = np.rint(value)
     return out
+
+
+def trust_rgb_frames(maps: np.ndarray, visited: np.ndarray, walls: np.ndarray) -> np.ndarray:
+    """``trust_rgb`` of E successive frames (E, rows, cols), equal to it value for value, computed only
+    where a cell's trust or visited flag differs from the frame before (a few percent of the cells
+    per episode) and carried forward elsewhere."""
+    maps = np.asarray(maps)
+    e = len(maps)
+    if e < 2:
+        return trust_rgb(maps, visited, walls)
+    m = maps.reshape(e, -1)
+    v = np.broadcast_to(np.asarray(visited, dtype=bool), maps.shape).reshape(e, -1)
+    n = m.shape[1]
+    changed = np.ones((e, n), dtype=bool)
+    changed[1:] = (m[1:] != m[:-1]) | (v[1:] != v[:-1])   # NaN != NaN: computed again, as it should
+    where = np.flatnonzero(changed)
+    wall = np.broadcast_to(np.asarray(walls, dtype=bool).reshape(-1), (e, n)).reshape(-1)[where]
+    colors = np.zeros((len(where), 4), dtype=np.uint8)
+    colors[:, :3] = trust_rgb(m.reshape(-1)[where], v.reshape(-1)[where], wall)
+    packed = np.zeros(e * n, dtype=np.uint32)   # RGB and a pad byte as one word: a 1-D gather
+    packed[where] = colors.view(np.uint32).reshape(-1)
+    # each cell's source: the latest frame at or before this one where it was computed
+    source = np.where(changed, np.arange(e * n).reshape(e, n), 0)
+    np.maximum.accumulate(source, axis=0, out=source)
+    out = packed[source].view(np.uint8).reshape(maps.shape + (4,))
+    return np.ascontiguousarray(out[..., :3])
 
 
 def rgb_buffers(stack: np.ndarray):
@@ -395,7 +427,11 @@ def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: 
     def cells(values: np.ndarray, i: int) -> np.ndarray:
         return layout.to_cells(values, weights[i])
 
-    images("/maze/value", np.nan_to_num(np.stack([cells(b["v"], i) for i, b in enumerate(batch)])))
+    if shared:
+        images("/maze/value", np.nan_to_num(np.stack([cells(b["v"], i) for i, b in enumerate(batch)])))
+    else:
+        half_images("/maze/value", half_no_nan(np.stack([b["v"] for b in batch]).reshape(
+            len(batch), *layout.shape)).view(np.float16))
     visited = np.stack([layout.cell_mask(b["visited"]) for b in batch])
     walls = layout.wall_cells()
     length = np.array([b["length"] for b in batch], dtype=np.float64)
@@ -403,7 +439,7 @@ def log_episode_batch(rec, batch: list[dict], layout: StateLayout | int, zoned: 
     scalars("/curves/episode_length/log10", np.log10(np.maximum(length, 1)))
     for k, has_zone in enumerate(zoned):
         trust = np.stack([cells(b["trust"][k], i) for i, b in enumerate(batch)])
-        rgb_images(f"/maze/trust/t{k}", trust_rgb(trust, visited, walls))
+        rgb_images(f"/maze/trust/t{k}", trust_rgb_frames(trust, visited, walls))
         if shared:
             images(f"/h/t{k}/values", np.concatenate([h_mosaic(b["h"][k][None], layout, weights[i])
                                                       for i, b in enumerate(batch)]))
