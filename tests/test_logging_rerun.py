@@ -14,7 +14,8 @@ import rerun.chunk as rc
 
 import tirl_logging
 from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
-from tirl_logging.rerun_sink import h_mosaic, zone_boxes
+from tirl_logging.parquet_sink import to_float16
+from tirl_logging.rerun_sink import h_mosaic, h_mosaic_half, trust_rgb, trust_rgb_frames, zone_boxes
 from tirl_logging.rerun_steps import EpisodeSteps, StepSelection, ranges_text
 
 from conftest import small_config
@@ -215,6 +216,30 @@ def test_h_mosaic_puts_each_action_in_its_quadrant():
     grid = h[0].reshape(n, n, 4)
     assert np.array_equal(img[:n, :n], grid[..., 0]) and np.array_equal(img[:n, n:], grid[..., 1])
     assert np.array_equal(img[n:, :n], grid[..., 2]) and np.array_equal(img[n:, n:], grid[..., 3])
+
+
+def test_h_mosaic_in_float16_is_the_float32_mosaic_converted():
+    """The recording converts H before tiling it (half the bytes to move): the same bits, NaN as 0."""
+    from tirl_core.spec.state_layout import grid_layout
+    rng = np.random.default_rng(3)
+    layout = grid_layout(np.zeros((5, 7), np.uint8))
+    for n_actions in (4, 3, 6):
+        h = (rng.standard_normal((4, 35, n_actions)) * 10.0 ** rng.integers(-7, 5, (4, 35, n_actions))).astype(np.float32)
+        h[0, :3, 0] = [np.nan, np.inf, -np.inf]
+        want = to_float16(np.asarray(h_mosaic(h, layout), dtype=np.float32)).view(np.uint16)
+        assert np.array_equal(h_mosaic_half(h, layout).view(np.uint16), want)
+
+
+def test_trust_colours_of_successive_frames_equal_each_frame_coloured_alone():
+    """The recording colours only the cells that changed since the frame before and carries the rest."""
+    rng = np.random.default_rng(4)
+    frames = np.repeat(rng.random((6, 9, 9)), 3, axis=0)
+    frames[rng.random(frames.shape) < 0.1] = rng.random() * 1.4 - 0.2
+    frames[4, 2, 2], frames[7, 1, 1] = np.nan, 1.0
+    visited = np.maximum.accumulate(rng.random(frames.shape) < 0.2, axis=0)
+    walls = rng.random((9, 9)) < 0.15
+    assert np.array_equal(trust_rgb_frames(frames, visited, walls), trust_rgb(frames, visited, walls))
+    assert np.array_equal(trust_rgb_frames(frames[:1], visited[:1], walls), trust_rgb(frames[:1], visited[:1], walls))
 
 
 def test_zone_boxes_square_and_masks():

@@ -282,8 +282,24 @@ def test_small_row_groups_split_chunks_without_losing_rows(tmp_path):
     assert pq.read_metadata(store.run_dir(rid) / "maps.parquet").num_row_groups > 1
 
 
+@pytest.mark.parametrize("options", [{"maps_batch": 7}, {"maps_batch": 5, "maps_every": 3, "row_group_rows": 400}])
+def test_maps_diffed_in_batches_are_the_maps_of_one_episode_at_a_time(tmp_path, options):
+    """Map changes are diffed maps_batch episodes at a time: the file holds the rows (and row groups)
+    of diffing each taken episode alone (maps_batch=1)."""
+    import pyarrow.parquet as pq
+    cfg = small_config("exp4", seed=2)
+    files = []
+    for i, batch in enumerate((1, options["maps_batch"])):
+        root = tmp_path / f"s{i}"
+        run(cfg, tirl_logging.make_run_sink(root, rerun=False, parquet_options={**options, "maps_batch": batch}))
+        files.append(tirl_logging.open_store(root).run_dir(run_id_for(cfg)) / "maps.parquet")
+    one, batched = (pq.read_table(f) for f in files)
+    assert one.num_rows > 0 and batched.equals(one)
+    assert pq.read_metadata(files[1]).num_row_groups == pq.read_metadata(files[0]).num_row_groups
+
+
 def test_float16_conversion_is_bit_identical_to_numpy():
-    from tirl_logging.parquet_sink import float16_bits
+    from tirl_logging.parquet_sink import float16_bits, to_float16
     rng = np.random.default_rng(0)
     bits = rng.integers(0, 2 ** 32, 1_000_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
     special = np.array([0.0, -0.0, np.inf, -np.inf, 65504, 65519, 65520, 6.1e-5, 5.96e-8, 2.98e-8, 2.99e-8,
@@ -295,6 +311,8 @@ def test_float16_conversion_is_bit_identical_to_numpy():
         nan = np.isnan(want)
         assert np.array_equal(np.isnan(got), nan)
         assert np.array_equal(got[~nan].view(np.uint16), want[~nan].view(np.uint16))
+        # to_float16 (Arrow's cast) gives numpy's bits, NaN payloads included
+        assert np.array_equal(to_float16(values).view(np.uint16), want.view(np.uint16))
 
 
 def test_float16_of_a_diverged_run_is_inf_without_a_warning():
