@@ -226,7 +226,8 @@ def test_h_mosaic_in_float16_is_the_float32_mosaic_converted():
     for n_actions in (4, 3, 6):
         h = (rng.standard_normal((4, 35, n_actions)) * 10.0 ** rng.integers(-7, 5, (4, 35, n_actions))).astype(np.float32)
         h[0, :3, 0] = [np.nan, np.inf, -np.inf]
-        want = to_float16(np.asarray(h_mosaic(h, layout), dtype=np.float32)).view(np.uint16)
+        with np.errstate(over="ignore"):   # nan_to_num's float64 max is inf in float32
+            want = to_float16(np.asarray(h_mosaic(h, layout), dtype=np.float32)).view(np.uint16)
         assert np.array_equal(h_mosaic_half(h, layout).view(np.uint16), want)
 
 
