@@ -383,16 +383,20 @@ def wall_segments(east: np.ndarray, south: np.ndarray) -> np.ndarray:
     Collinear neighbouring walls are joined, so a 60x60 maze draws ~1,900 lines instead of ~3,200;
     the outer border is not included (drawers frame the maze themselves).
     """
-    segs = []
     n = east.shape[0]
+    if not n:
+        return np.zeros((0, 4), dtype=np.int32)
+    out = []
     for vertical, walls in ((True, east[:, :-1].T), (False, south[:-1, :])):
-        for line, row in enumerate(walls):       # one grid line at a time: x = line + 1 or y = line + 1
-            padded = np.concatenate(([0], row.astype(np.int8), [0]))
-            starts = np.flatnonzero(np.diff(padded) == 1)
-            ends = np.flatnonzero(np.diff(padded) == -1)
-            for a, b in zip(starts, ends):
-                segs.append((line + 1, a, line + 1, b) if vertical else (a, line + 1, b, line + 1))
-    return np.array(segs, dtype=np.int32).reshape(-1, 4) if n else np.zeros((0, 4), dtype=np.int32)
+        # per grid line (x = line + 1 or y = line + 1), the runs of walls: where the padded row steps up / down
+        padded = np.zeros((walls.shape[0], walls.shape[1] + 2), dtype=np.int8)
+        padded[:, 1:-1] = walls
+        step = np.diff(padded, axis=1)
+        line, start = np.nonzero(step == 1)     # row-major: line by line, runs in order
+        _, end = np.nonzero(step == -1)
+        at = line + 1
+        out.append(np.stack((at, start, at, end) if vertical else (start, at, end, at), axis=1))
+    return np.concatenate(out).astype(np.int32).reshape(-1, 4)
 
 
 def maze_document(meta) -> dict:
