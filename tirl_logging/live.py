@@ -69,7 +69,7 @@ class ProgressWriter:
 
     def chunk(self, columns) -> None:
         self.doc["steps_in_episode"] += len(columns["state"])
-        self._visited[np.asarray(columns["state"], dtype=np.int64)] = True
+        self._visited[columns["state"]] = True   # the engine's integer states index as they are (no int64 copy)
         self._publish_if_due()
 
     def episode(self, summary) -> None:

@@ -557,8 +557,11 @@ class RerunSink:
         if self._first_step is None:
             self._first_step = int(columns["global_step"][0])
         self._last_state = int(columns["next_state"][n - 1])
-        self._visited[columns["state"]] = True
-        self._visited[columns["next_state"]] = True
+        states, after = columns["state"], columns["next_state"]
+        self._visited[states] = True
+        # s' is the next row's state but where an episode ends (and at the chunk's last row): only those
+        self._visited[after[np.flatnonzero(after[:-1] != states[1:])]] = True
+        self._visited[after[n - 1]] = True
         take = min(n, self._cap - self._part_steps)
         if take > 0:  # copies: the runner's arrays are only valid during the call
             self._parts.append((columns["state"][:take].astype(np.int32), columns["chooser"][:take].copy()))
