@@ -28,12 +28,20 @@ def corrupt_parquet(root: Path, run_id: str, table: str = "episodes") -> Path:
 
 def damage_pages(root: Path, run_id: str, table: str = "steps") -> Path:
     """Overwrite the data pages of ``run_id``'s table, keeping its magic bytes and footer: the store
-    lists the run complete (the footer is whole) and the damage surfaces only when the rows are read."""
+    lists the run complete (the footer is whole) and the damage surfaces only when the rows are read.
+    The episodes' ``length`` column is kept: listing reads it (the lengths must add up to the steps)."""
+    import pyarrow.parquet as pq
     hits = list(root.glob(f"*/{run_id}/{table}.parquet"))
     assert hits, (root, run_id)
     data = bytearray(hits[0].read_bytes())
-    footer_start = len(data) - 8 - int.from_bytes(data[-8:-4], "little")
-    data[8:footer_start - 8] = b"\xa5" * (footer_start - 16)
+    meta = pq.ParquetFile(hits[0]).metadata
+    for g in range(meta.num_row_groups):
+        for c in range(meta.num_columns):
+            chunk = meta.row_group(g).column(c)
+            if table == "episodes" and chunk.path_in_schema == "length":
+                continue
+            start = min(o for o in (chunk.dictionary_page_offset, chunk.data_page_offset) if o is not None and o > 0)
+            data[start:start + chunk.total_compressed_size] = b"\xa5" * chunk.total_compressed_size
     hits[0].write_bytes(bytes(data))
     return hits[0]
 

@@ -9,7 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium
 import pytest
+from gymnasium import spaces
 
 import tirl_logging
 from tirl.cli import main
@@ -70,17 +72,24 @@ def test_cliff_walking_and_taxi_runs_store_their_shapes(tmp_path):
                       "exp4-Taxi-v4": ((1, 500), None, (1, 500), (1, 500, 6))}
 
 
-def _no_model_module(tmp_path, monkeypatch) -> str:
-    """A Discrete env without a model P, importable as ``nomodel`` (gymnasium.make('nomodel:NoModel-v0'))."""
-    (tmp_path / "nomodel.py").write_text(
-        "import gymnasium\nfrom gymnasium import spaces\n\n"
-        "class NoModel(gymnasium.Env):\n"
-        "    observation_space, action_space = spaces.Discrete(3), spaces.Discrete(2)\n"
-        "    def reset(self, *, seed=None, options=None):\n        super().reset(seed=seed)\n        return 0, {}\n"
-        "    def step(self, a):\n        return 0, 0.0, True, False, {}\n\n"
-        "gymnasium.register('NoModel-v0', entry_point=NoModel)\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    return "gym:nomodel:NoModel-v0"
+class _NoModel(gymnasium.Env):
+    """A Discrete env without a model P."""
+
+    observation_space, action_space = spaces.Discrete(3), spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return 0, {}
+
+    def step(self, action):
+        return 0, 0.0, True, False, {}
+
+
+def _no_model_env() -> str:
+    """Registered by id in this process (tirl never imports module:Name ids: the hostile-input rule)."""
+    if "NoModel-v0" not in gymnasium.registry:
+        gymnasium.register("NoModel-v0", entry_point=_NoModel)
+    return "gym:NoModel-v0"
 
 
 @pytest.mark.parametrize("case, argv, words", [
@@ -103,11 +112,10 @@ def test_an_env_tirl_cannot_use_is_one_error_line(capsys, tmp_path, case, argv, 
     _one_error_line(capsys, QUIET + ["--no-parquet"] + argv, words)
 
 
-def test_an_env_without_a_known_model_says_why(capsys, tmp_path, monkeypatch):
-    env = _no_model_module(tmp_path, monkeypatch)
-    line = _one_error_line(capsys, QUIET + ["--no-parquet", "--env", env], ("env.unwrapped.P is not known",
-                                                                           "no optimal teacher"))
-    assert "Traceback" not in line and sys.modules.get("nomodel") is not None
+def test_an_env_without_a_known_model_says_why(capsys):
+    line = _one_error_line(capsys, QUIET + ["--no-parquet", "--env", _no_model_env()],
+                           ("env.unwrapped.P is not known", "no optimal teacher"))
+    assert "Traceback" not in line
 
 
 @pytest.mark.parametrize("preset", ["none", "exp1", "exp2", "exp3", "exp4"])

@@ -198,10 +198,19 @@ def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile):
                 timeout=900)
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
     text = (root / "report" / "report.md").read_text()
+    from tirl_report.markdown import LEFT_OUT_SHOWN
     left_out = text[text.index("**Runs left out or flagged.**"):]
-    for case in fresh_hostile["cases"]:
-        assert literal(case.folder.split("/")[1], 80) in left_out, case
-    assert literal(fresh_hostile["diverged"], 80) in left_out
+    runs = tirl_logging.open_store(root).runs()
+    odd = runs.filter((pl.col("status") != "complete") | (pl.col("outcome") == "diverged")).sort("status", "run_id")
+    shown = set(odd["run_id"].head(LEFT_OUT_SHOWN).to_list())
+    odd_ids = set(odd["run_id"].to_list())
+    for case in fresh_hostile["cases"]:      # every case is left out; the table shows the first ones, the rest are counted
+        rid = case.folder.split("/")[1]
+        assert rid in odd_ids, case
+        assert (literal(rid, 80) in left_out) == (rid in shown), case
+    assert fresh_hostile["diverged"] in odd_ids
+    if odd.height > LEFT_OUT_SHOWN:
+        assert f"… and {odd.height - LEFT_OUT_SHOWN} more (`tirl runs` lists them all)" in left_out
     assert OUTSIDE_CANARY not in text and "![t](" not in text and "<!--" not in text
     assert outside_snapshot(fresh_hostile["outside"]) == fresh_hostile["before"]
 
@@ -326,8 +335,10 @@ def test_a_full_disk_is_one_line_and_leaves_only_a_failed_manifest(tmp_path, wri
         proc = tirl("run", "--preset", "exp3", "--set", "maze.size=12", "--set", "teachers.0.zones.0.edge=4",
                     "--out", disk / "runs", "--quiet", *writers)
         one_error_line(proc, "no space left on device", "its files were removed")
-        files = sorted(p.relative_to(disk) for p in disk.rglob("*") if p.is_file())
+        files = sorted(p.relative_to(disk) for p in disk.rglob("*") if p.is_file() and ".catalog" not in p.parts)
         assert len(files) == 1 and files[0].name == "run.json", files       # the attempt is gone, disk free again
+        # the catalog's delta for the failed run is at most one small file (or none, when the disk had no room)
+        assert len(list(disk.rglob(".catalog/delta-*.parquet"))) <= 1
         manifest = json.loads((disk / files[0]).read_text())
         assert manifest["status"] == "failed" and "no space left on device" in manifest["error"]
         row = tirl_logging.open_store(disk / "runs").runs().row(0, named=True)

@@ -346,10 +346,11 @@ def cmd_query(args: argparse.Namespace) -> int:
         elif args.format == "table":
             if len(results) > 1:
                 print(f"## {title}" if title else "##")
-            # Only what is shown is fetched (rows+1 says whether there is more), and the bytes are capped
-            # too: a plain `select * from steps` never materialises the store.
+            # Only what is shown is fetched (rows+1 says whether there is more), a batch at a time and
+            # capped in bytes: a plain `select * from steps` never materialises the store. (No SQL limit:
+            # DuckDB materialises a limit's input vector, 2 GB for the 10 MB x 200 link.)
             cap = Q.CLI_MAX_ROWS if args.rows < 0 else args.rows + 1
-            got = Q.fetch(title, Q.capped_fetch, rel.limit(cap), cap)
+            got = Q.fetch(title, Q.capped_fetch, rel, cap)
             more = 0 <= args.rows < got.frame.height
             with pl.Config(tbl_rows=-1, tbl_cols=-1, tbl_width_chars=200):
                 print(got.frame.head(args.rows) if more else got.frame)

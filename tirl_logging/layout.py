@@ -10,6 +10,7 @@ import datetime as _dt
 import json
 import os
 import re
+import shutil
 import socket
 import stat
 import subprocess
@@ -298,6 +299,22 @@ def writer_alive(manifest: dict) -> bool:
         return False
     start = manifest.get("pid_start")
     return start is None or _pid_start(pid) in (None, start)
+
+
+def remove_dead_attempts(root: Path, final: Path, document: str) -> None:
+    """Once ``final`` is stored, the earlier attempts at it killed mid-write (hidden
+    ``.tmp-<name>-<pid>`` folders whose ``document`` says running by a process that is gone, or
+    holds nothing) are garbage: removing them makes a resumed store the same as an uninterrupted one."""
+    for attempt in final.parent.glob(f"{TMP_PREFIX}{final.name}-*"):
+        if attempt.is_symlink():  # not ours to remove, nor to read through
+            continue
+        try:
+            doc = read_json(root, attempt / document)
+        except StoreError:
+            doc = {}
+        if doc.get("status") == STATUS_RUNNING and writer_alive(doc):
+            continue
+        shutil.rmtree(attempt, ignore_errors=True)
 
 
 # ----------------------------------------------------------------------------- provenance

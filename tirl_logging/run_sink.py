@@ -165,23 +165,9 @@ class RunSink:
         except OSError as exc:
             raise StoreError(f"cannot finalize run folder {self.work_dir}: {exc.strerror or exc}") from None
         if complete:
-            self._remove_dead_attempts()
+            L.remove_dead_attempts(self.root, self.final_dir, L.MANIFEST)
         if self.run_dir == self.final_dir:
             catalog_run(self.root, self.final_dir)
-
-    def _remove_dead_attempts(self) -> None:
-        """Once the run is stored, earlier attempts killed mid-write (hidden, writer gone) are
-        garbage: removing them makes a resumed store the same as an uninterrupted one."""
-        for attempt in self.final_dir.parent.glob(f"{L.TMP_PREFIX}{self.final_dir.name}-*"):
-            if attempt.is_symlink():  # not ours to remove, nor to read through
-                continue
-            try:
-                manifest = L.read_json(self.root, attempt / L.MANIFEST)
-            except StoreError:
-                manifest = {}
-            if manifest.get("status") == L.STATUS_RUNNING and L.writer_alive(manifest):
-                continue
-            shutil.rmtree(attempt, ignore_errors=True)
 
     def _abort_writers(self, error: str) -> None:
         for writer in self.writers.values():

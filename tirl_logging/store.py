@@ -382,9 +382,12 @@ class Store:
         stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
         if stamp is None:
             return False
-        row = C.load(self.root, CATALOG_SCHEMA).index.get(f"{experiment}/{run_id}")
+        # One load: a worker finalizing a run meanwhile changes the catalog, and a row position of one
+        # version read in another names another run's row.
+        catalog = C.load(self.root, CATALOG_SCHEMA)
+        row = catalog.index.get(f"{experiment}/{run_id}")
         if row is not None and row[0] == stamp:   # catalogued with this stamp: settled as it was listed
-            return C.load(self.root, CATALOG_SCHEMA).rows["status"][row[1]] == L.STATUS_COMPLETE
+            return catalog.rows["status"][row[1]] == L.STATUS_COMPLETE
         # corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 

@@ -63,7 +63,9 @@ class TrajectorySink:
             raise StoreError(f"cannot create trajectory folder {self.work}: {exc.strerror or exc}") from None
         self.doc = {"schema_version": S.SCHEMA_VERSION, "trajectory": meta.run_id,
                     "key": self.key, "status": L.STATUS_RUNNING, "config": to_dict(meta.config),
-                    "started": L.now_iso(), "versions": L.versions(), "git": L.git_state()}
+                    "started": L.now_iso(), "versions": L.versions(), "git": L.git_state(),
+                    **L.process_identity()}
+        L.write_json(self.work / DOCUMENT, self.doc)   # running, by this process: a resume tells it from a dead one
         self.parquet.directory = self.work
         self.parquet.start(meta)
 
@@ -84,12 +86,14 @@ class TrajectorySink:
             L.write_json(self.work / DOCUMENT, self.doc)
             if _complete(self.root, self.folder):
                 shutil.rmtree(self.work, ignore_errors=True)
+                L.remove_dead_attempts(self.root, self.folder, DOCUMENT)
                 return
             if os.path.lexists(self.folder):   # an unfinished or damaged copy: replaced, never followed
                 old = self.folder.with_name(f"{L.OLD_PREFIX}{self.folder.name}-{os.getpid()}")
                 os.replace(self.folder, old)
                 os.unlink(old) if os.path.islink(old) else shutil.rmtree(old, ignore_errors=True)
             os.replace(self.work, self.folder)
+            L.remove_dead_attempts(self.root, self.folder, DOCUMENT)
         except OSError as exc:
             raise StoreError(f"cannot store trajectory {self.folder.name}: {exc.strerror or exc}") from None
 
