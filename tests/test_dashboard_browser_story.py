@@ -93,7 +93,9 @@ def test_compare_legend_isolates_a_group_crosshair_zoom_and_readable_labels(page
     page.mouse.move(box[0] + box[2] * 0.1, box[1] + box[3] * 0.5)
     page.wait_for_timeout(700)
     tip = page.locator("#vg-tooltip-element")
-    assert tip.is_visible() and tip.inner_text().count("(n=") >= 5, tip.inner_text()
+    from tirl_report.registry import NO_CI
+    groups = tip.inner_text().count("(n=") + tip.inner_text().count(f"({NO_CI})")   # a one-run group says so
+    assert tip.is_visible() and groups >= 5, tip.inner_text()
 
     # brush zoom: a drag on the strip narrows the episode axis to 100-160, the y axis follows
     strip = page.evaluate(f"""() => {{ const rs = [...document.querySelectorAll('{CHART} svg g.curves_strip_marks')]

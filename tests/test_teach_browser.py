@@ -7,6 +7,7 @@ the same signals, bit for bit. Then resume it from the store. One browser, one p
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -23,6 +24,9 @@ pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
                                  "(apt-get install -y chromium; CI installs it)")]
 
+# The success line after Stop ("Stored run `<id>`: ..."), case-sensitive: the live counter's caption
+# says "the stored run's count", which a plain get_by_text("Stored run") also matches.
+STORED = re.compile(r"Stored run \S+: \d+ steps")
 ARROWS = {"ArrowUp": 0, "ArrowRight": 1, "ArrowDown": 2, "ArrowLeft": 3}
 
 
@@ -101,7 +105,7 @@ def test_teach_with_keys_stop_and_the_store_holds_exactly_that(page, served):
     page.keyboard.press(" ")
     page.screenshot(path=str(ARTIFACTS / "teach-session.png"), full_page=True)
     page.get_by_role("button", name="Stop and store").click()
-    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    page.get_by_text(STORED).wait_for(timeout=120_000)
     settle(page)
     assert not page.errors, page.errors
     assert "counterpart.toml --seeds 10" in page.locator("body").inner_text()    # how to compare yourself
@@ -173,7 +177,7 @@ def test_resume_the_stopped_session_from_the_store(page, served):
     page.keyboard.press(".")
     wait_idle(page, shown=before + 1)
     page.get_by_role("button", name="Stop and store").click()
-    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    page.get_by_text(STORED).wait_for(timeout=120_000)
     store = tirl_logging.open_store(served["root"])
     m = store.manifest(run_id)
     assert m["total_steps"] == before + 2 and m["teaching"]["sittings"] == 2
@@ -192,7 +196,7 @@ def test_run_the_simulated_counterparts_from_the_page(page, served):
         pytest.skip("needs the stored session of the first test")
     text = page.locator("body").inner_text()
     if "Run the simulated counterparts now" not in text:      # the page after the resume test's Stop
-        page.get_by_text("Stored run").wait_for(timeout=60_000)
+        page.get_by_text(STORED).wait_for(timeout=60_000)
     box = page.get_by_role("spinbutton", name="seeds", exact=True)
     box.fill("2")
     box.press("Enter")
@@ -227,7 +231,7 @@ def test_a_reloaded_page_reconnects_to_its_session_in_flight(page, served):
     page.keyboard.press("-")
     wait_idle(page, shown=1)
     page.get_by_role("button", name="Stop and store").click()
-    page.get_by_text("Stored run").wait_for(timeout=120_000)
+    page.get_by_text(STORED).wait_for(timeout=120_000)
     store = tirl_logging.open_store(served["root"])
     runs = store.runs()
     humans = runs.filter(runs["teachers.0.kind"] == "human")["run_id"].to_list()
