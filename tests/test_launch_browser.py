@@ -22,6 +22,7 @@ from dashboard_support import ARTIFACTS, CHROMIUM, module_page, served_empty_sto
 from store_support import store_tables
 
 import tirl_logging
+from dashboard.design import new_experiment
 from tirl.cli import main
 
 pytestmark = [pytest.mark.browser,
@@ -29,6 +30,8 @@ pytestmark = [pytest.mark.browser,
                                  "(apt-get install -y chromium; CI installs it)")]
 
 CELLS = [(2, 5), (3, 5), (4, 5)]
+# Launch names a new experiment after the preset (never the paper preset's own): the store starts empty.
+EXPERIMENT = new_experiment("exp1")
 EPISODES = 4000          # fixed episodes: each run of the 8x8 maze lasts a few seconds, long enough to watch
 SHARED: dict = {}
 
@@ -85,7 +88,7 @@ def _hold_a_run_in_flight(root: Path, timeout: float = 120) -> int:
     """SIGSTOP the sweep once one of its runs published a trust map; returns its pid (to SIGCONT)."""
     deadline = time.time() + timeout
     while time.time() < deadline:
-        for path in root.glob("exp1/.tmp-*/progress.json"):
+        for path in root.glob(f"{EXPERIMENT}/.tmp-*/progress.json"):
             try:
                 doc = json.loads(path.read_text())
             except (OSError, ValueError):
@@ -162,7 +165,7 @@ def test_draw_a_zone_launch_a_sweep_and_watch_it_live(page, served):
     pid = _hold_a_run_in_flight(served["root"])
     try:
         text = wait_text(page, r"still in flight", 60)
-        assert re.search(rf"exp1-sp0\.6-s\d-\S+\s+running\s+\d+\s+{EPISODES}", text), text
+        assert re.search(rf"{EXPERIMENT}-sp0\.6-s\d-\S+\s+running\s+\d+\s+{EPISODES}", text), text
     finally:
         os.kill(pid, signal.SIGCONT)
     first = re.search(r"refresh (\d+) · page run (\d+)", text)

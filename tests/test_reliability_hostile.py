@@ -207,7 +207,7 @@ def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile):
     for case in fresh_hostile["cases"]:      # every case is left out; the table shows the first ones, the rest are counted
         rid = case.folder.split("/")[1]
         assert rid in odd_ids, case
-        assert (literal(rid, 80) in left_out) == (rid in shown), case
+        assert (f"| {literal(rid, 80)} |" in left_out) == (rid in shown), case   # a row of the table
     assert fresh_hostile["diverged"] in odd_ids
     if odd.height > LEFT_OUT_SHOWN:
         assert f"… and {odd.height - LEFT_OUT_SHOWN} more (`tirl runs` lists them all)" in left_out
