@@ -223,6 +223,71 @@ def mtis_probabilities(instructed, trust, threshold, trust_off, out):
     return n_valid
 
 
+# ----------------------------------------------------------------------------- rows computed when read
+#
+# pi(s, .) = softmax(prefs(s, .) / tau) and Hdist_k(s, .) = softmax(H_k(s, .)) are each a function of
+# one row of a table. The replay rewrites up to batch rows of each a step and the step reads one or two
+# (the state acted in, the states whose trust is rewritten), so run_chunk marks a rewritten row stale
+# and computes its softmax when the row is read, and every stale row before it returns. A value read
+# is the one the rule "softmax after every update" holds (the same function of the same row), so the
+# results are bitwise those of computing it after every update, with ~batch times fewer exp calls.
+# ``rows``: one flag per row (ROW_*) then, after them, the list of rows marked since the last flush and
+# its length in the last slot: (n_rows flags, n_rows list entries, 1 count), int64.
+ROW_FRESH, ROW_STALE, ROW_LISTED = 0, 1, 2   # ROW_LISTED: fresh again, still in the list
+
+
+@njit(cache=True)
+def new_stale_rows(n_rows):
+    """The bookkeeping of ``n_rows`` rows, all fresh."""
+    return np.zeros(2 * n_rows + 1, dtype=np.int64)
+
+
+@njit(cache=True)
+def mark_stale(rows, i):
+    """Row i was rewritten: its softmax is computed when read (``fresh_pi`` / ``fresh_h_dist``) or flushed."""
+    if rows[i] == ROW_FRESH:
+        n = (rows.shape[0] - 1) // 2
+        rows[n + rows[2 * n]] = i
+        rows[2 * n] += 1
+    rows[i] = ROW_STALE
+
+
+@njit(cache=True)
+def fresh_pi(prefs, s, tau, pi, rows):
+    """pi[s] = softmax(prefs[s] / tau) if prefs[s] changed since it was last computed."""
+    if rows[s] == ROW_STALE:
+        softmax_at(prefs, s, tau, pi)
+        rows[s] = ROW_LISTED
+
+
+@njit(cache=True)
+def fresh_h_dist(h, k, s, h_dist, rows):
+    """h_dist[k, s] = softmax(h[k, s]) if h[k, s] changed since it was last computed (row k * S + s)."""
+    i = k * h.shape[1] + s
+    if rows[i] == ROW_STALE:
+        softmax_at3(h, k, s, h_dist)
+        rows[i] = ROW_LISTED
+
+
+@njit(cache=True)
+def flush_stale(prefs, tau, pi, pi_rows, h, h_dist, h_rows):
+    """Every stale row of pi and h_dist computed, the bookkeeping emptied: the tables as the eager rule
+    leaves them, for whoever reads them after run_chunk (the runner's summaries, a Session, tests)."""
+    n = (pi_rows.shape[0] - 1) // 2
+    for j in range(pi_rows[2 * n]):
+        s = pi_rows[n + j]
+        fresh_pi(prefs, s, tau, pi, pi_rows)
+        pi_rows[s] = ROW_FRESH
+    pi_rows[2 * n] = 0
+    n = (h_rows.shape[0] - 1) // 2
+    n_s = h.shape[1]
+    for j in range(h_rows[2 * n]):
+        i = h_rows[n + j]
+        fresh_h_dist(h, i // n_s, i % n_s, h_dist, h_rows)
+        h_rows[i] = ROW_FRESH
+    h_rows[2 * n] = 0
+
+
 # ----------------------------------------------------------------------------- advice models (agent.advice)
 #
 # TIRL's rule is the one above (H by SAFSA, trust_value, gate_passes, trusted). The others are below,
@@ -449,6 +514,8 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
     log_odds = np.empty(n_teachers, dtype=np.float64)      # advise: log(C / (1 - C)) per teacher
     valid = np.zeros(n_teachers, dtype=np.bool_)           # bayes: instructions its coins let through
     absorbed = np.zeros(n_teachers, dtype=np.int64)        # advise, bayes: trust-map writes of this step
+    pi_rows = new_stale_rows(pi.shape[0])                   # pi and h_dist rows computed when read
+    h_rows = new_stale_rows(h.shape[0] * h.shape[1])
 
     written = 0
     while written < max_steps:
@@ -484,6 +551,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                 a = instr[chosen]
             else:
                 chosen = ACTOR
+                fresh_pi(prefs, s, tau, pi, pi_rows)
                 a = sample_index(pi[s], rng_uniform(rng))
         elif advice == ADVICE_BAYES:   # an instruction followed with probability its posterior mean
             for k in range(n_teachers):
@@ -499,13 +567,16 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             if chosen != ACTOR:
                 a = instr[chosen]
             else:
+                fresh_pi(prefs, s, tau, pi, pi_rows)
                 a = sample_index(pi[s], rng_uniform(rng))
         elif advice == ADVICE_COACH:   # instructions unused; the plain actor's draws in its order
             x = rng_uniform(rng)
+            fresh_pi(prefs, s, tau, pi, pi_rows)
             a = sample_index(pi[s], rng_uniform(rng))
         else:   # advise, advise_online: a draw from pi times the teachers' policies
             for k in range(n_teachers):
                 log_odds[k] = advise_log_odds(teacher_c(advice, agree, k, advice_c))
+            fresh_pi(prefs, s, tau, pi, pi_rows)
             advise_combine(pi, labels, s, log_odds, row)
             a = sample_index(row, rng_uniform(rng))
             for k in range(n_teachers):   # the action an instruction named counts as followed
@@ -604,7 +675,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             if apply_mode == APPLY_SEQUENTIAL:
                 v[sj] += a_critic * d_agent[j]
                 prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
-                softmax_at(prefs, sj, tau, pi)
+                mark_stale(pi_rows, sj)
         if apply_mode == APPLY_BATCH:
             for j in range(n_batch):
                 b = idx[j]
@@ -612,8 +683,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                 v[sj] += a_critic * d_agent[j]
                 prefs[sj, rb_i[b, RB_A]] += a_actor * d_agent[j]
             for j in range(n_batch):
-                sj = rb_i[idx[j], RB_S]
-                softmax_at(prefs, sj, tau, pi)
+                mark_stale(pi_rows, rb_i[idx[j], RB_S])
 
         # ---- Algorithms 3 and 4, per teacher: H by SAFSA, then trust (TIRL only)
         for k in range(n_teachers if advice == ADVICE_TIRL else 0):
@@ -626,7 +696,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                 d_teacher[j] = safsa_td(rb_f[k, b], h[k, rb_i[b, RB_S], rb_i[b, RB_A]], h[k, sp, ap], g_teacher)
                 if apply_mode == APPLY_SEQUENTIAL:
                     h[k, sp, ap] += a_teacher * d_teacher[j]
-                    softmax_at3(h, k, sp, h_dist)
+                    mark_stale(h_rows, k * h.shape[1] + sp)
             if apply_mode == APPLY_BATCH:
                 for j in range(n_batch):
                     if usable[j]:
@@ -634,8 +704,7 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                         h[k, rb_i[b, RB_SPREV], rb_i[b, RB_APREV]] += a_teacher * d_teacher[j]
                 for j in range(n_batch):
                     if usable[j]:
-                        sp = rb_i[idx[j], RB_SPREV]
-                        softmax_at3(h, k, sp, h_dist)
+                        mark_stale(h_rows, k * h.shape[1] + rb_i[idx[j], RB_SPREV])
             fired = 0
             for j in range(n_batch):
                 if not usable[j]:
@@ -643,6 +712,8 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
                 if gate_passes(gate, d_agent[j], d_teacher[j], da_thr, dt_thr):
                     b = idx[j]
                     st = rb_i[b, RB_S] if trust_state == TRUST_AT_S else rb_i[b, RB_SPREV]
+                    fresh_pi(prefs, st, tau, pi, pi_rows)
+                    fresh_h_dist(h, k, st, h_dist, h_rows)
                     trust[k, st] = trust_at(h_dist, k, pi, st)
                     fired += 1
             o_trust_upd[k, written] = fired
@@ -662,8 +733,10 @@ def run_chunk(env, teachers, learned, replay, context, out, tout, max_steps):
             for k in range(n_teachers):
                 ctx_f[k] = 0
                 ctx_fg[k] = False
+            flush_stale(prefs, tau, pi, pi_rows, h, h_dist, h_rows)
             return written, True
         ctx[CTX_STATE] = s2
+    flush_stale(prefs, tau, pi, pi_rows, h, h_dist, h_rows)
     return written, False
 
 
