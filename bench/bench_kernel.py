@@ -23,21 +23,23 @@ from tirl_core.engine.runner import Engine, NullSink, _train  # noqa: E402
 from tirl_core.spec.config import load_config  # noqa: E402
 
 
-def one_run(cfg) -> tuple[int, float, float]:
-    """(steps, seconds inside the kernel, seconds of the whole run) of one run of ``cfg``."""
+def one_run(cfg) -> tuple[int, float, float, float]:
+    """(steps, wall seconds inside the kernel, CPU seconds of this thread inside it, wall seconds of the
+    whole run) of one run of ``cfg``. The CPU time leaves out the time the thread waited for a core."""
     eng = Engine.build(cfg)
-    kernel_step, inside = eng.step, [0.0]
+    kernel_step, inside = eng.step, [0.0, 0.0]
 
     def timed_step():
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         out = kernel_step()
         inside[0] += time.perf_counter() - t
+        inside[1] += time.thread_time() - c
         return out
 
     eng.step = timed_step
     t0 = time.perf_counter()
     result = _train(cfg, eng, NullSink(), None, "bench", t0)
-    return result.total_steps, inside[0], time.perf_counter() - t0
+    return result.total_steps, inside[0], inside[1], time.perf_counter() - t0
 
 
 def load() -> str:
@@ -52,16 +54,17 @@ def main() -> None:
     one_run(load_config("exp3", sparsity=0.6, sets=["train.max_episodes=1"]))   # compile / load the cache
     print(f"kernel benchmark: exp3 preset, 60x60 thin dfs maze, seed 0, null sink; {os.cpu_count()} cores; "
           f"load before {load()}")
-    print(f"{'case':14} {'steps':>10} {'kernel M steps/s min / median / max':>38} {'whole run M steps/s median':>28}")
+    print("M steps/s, min / median / max over the repeats: of the kernel (wall time inside run_chunk), of the "
+          "kernel per CPU second of its thread, and of the whole run (wall)")
+    print(f"{'case':14} {'steps':>10} {'kernel (wall)':>24} {'kernel (thread CPU)':>24} {'whole run (wall)':>24}")
     for sp in args.sparsity:
         cfg = load_config("exp3", sparsity=sp)
-        rates, whole = [], []
+        figures = []
         for _ in range(args.repeats):
-            steps, inside, wall = one_run(cfg)
-            rates.append(steps / inside / 1e6)
-            whole.append(steps / wall / 1e6)
-        print(f"sparsity {sp:<5g} {steps:>10,} {min(rates):12.3f} / {statistics.median(rates):6.3f} / "
-              f"{max(rates):6.3f} {statistics.median(whole):28.3f}", flush=True)
+            steps, inside, cpu, wall = one_run(cfg)
+            figures.append((steps / inside / 1e6, steps / cpu / 1e6, steps / wall / 1e6))
+        cells = [f"{min(f):.3f} / {statistics.median(f):.3f} / {max(f):.3f}" for f in zip(*figures)]
+        print(f"sparsity {sp:<5g} {steps:>10,} {cells[0]:>24} {cells[1]:>24} {cells[2]:>24}", flush=True)
     print(f"load after {load()}")
 
 

@@ -5,10 +5,11 @@ each step column (as the sink gets it), each episode summary (length, return, co
 maps) and the run's final float64 tables and RNG state, as ``DIR/<name>.npz``. ``--check DIR`` runs
 the same configs and compares every array bitwise (NaN payloads included: the bytes are compared).
 
-The set: Exp 1-4 and the no-teacher preset at sparsity 0, 0.6 and 1.0 on small mazes, three seeds;
+The set: Exp 1-4 at sparsity 0, 0.6 and 1.0 on small mazes, three seeds, and the no-teacher preset;
 every reading variant; every advice model; every level of the teachers suite's error models under
-each trust source; a FrozenLake run (an environment with several outcomes per action); a tiny chunk
-size; and the paper's 60x60 maze at sparsity 0.6 (and 0 with ``--big``, stored as hashes).
+each trust source; a FrozenLake run (an environment with several outcomes per action); chunks of 7
+and of 1 step (a kernel call per step, as a Session makes); the paper's 60x60 maze at sparsity 0.6
+(and 0 with ``--big``, stored as hashes).
 A check script, not a test: it needs a baseline saved from the commit before the change.
 """
 
@@ -63,6 +64,9 @@ def configs(big: bool) -> list[tuple[str, tuple, bool]]:
         out.append((f"teachers-{m.name.replace(' ', '_')}0-bayes", ("teachers", sets, 0.6, 2), False))
     out.append(("frozenlake-none", ("none", ["env.id=gym:FrozenLake-v1", "train.max_episodes=300"], None, 0), False))
     out.append(("exp3-chunk7", ("exp3", SMALL + ["train.chunk_steps=7"], 0.6, 3), False))
+    out.append(("exp4-chunk1", ("exp4", SMALL + ["train.chunk_steps=1", "train.max_episodes=40"], 0.6, 4), False))
+    out.append(("exp3-coach-chunk1", ("exp3", SMALL + ["train.chunk_steps=1", "train.max_episodes=40",
+                                                      "agent.advice=coach"], 0.6, 4), False))
     out.append(("paper-exp3-sp0.6", ("exp3", [], 0.6, 0), False))
     out.append(("paper-exp4-sp0.6", ("exp4", [], 0.6, 0), False))
     if big:

@@ -51,6 +51,27 @@ def reference_run(case: str):
     return _reference[case]
 
 
+@pytest.mark.parametrize("chunk", [7, 65536])
+def test_policy_and_teacher_distributions_current_after_every_call(chunk):
+    """run_chunk computes a rewritten pi / h_dist row when it is read (kernel.mark_stale): whenever it
+    returns, every row is softmax(prefs / tau) and softmax(H), bitwise, as if computed after each update."""
+    cfg = det_cfg("exp4", chunk)
+    eng = Engine.build(cfg)
+    a = eng.arrays
+    for episode in range(3):
+        eng.begin_episode(episode)
+        ended = False
+        while not ended:
+            _, ended = eng.step()
+            pi, h_dist = np.empty_like(a["pi"]), np.empty_like(a["h_dist"])
+            for s in range(pi.shape[0]):
+                K.softmax_at(a["prefs"], s, cfg.agent.tau, pi)
+                for k in range(h_dist.shape[0]):
+                    K.softmax_at3(a["h"], k, s, h_dist)
+            assert pi.tobytes() == a["pi"].tobytes() and h_dist.tobytes() == a["h_dist"].tobytes()
+    assert (a["h"] != 0).any() and (a["prefs"] != 0).any()
+
+
 @pytest.mark.parametrize("chunk", [1, 7, 64, 65536])
 @pytest.mark.parametrize("case", sorted(DET_CASES))
 def test_bitwise_identical_across_chunk_sizes(case, chunk):

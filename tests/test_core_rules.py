@@ -73,6 +73,34 @@ def test_softmax_helpers_hand_values():
     assert out[0] == pytest.approx(1.0) and np.isfinite(out).all()
 
 
+def test_stale_rows_computed_when_read_and_flushed():
+    # Three states; prefs rows 0 and 2 rewritten (row 2 twice), row 1 never: pi keeps 1/4 there.
+    prefs = np.zeros((3, 4))
+    pi, h, h_dist = np.full((3, 4), 0.25), np.zeros((1, 3, 4)), np.full((1, 3, 4), 0.25)
+    pi_rows, h_rows = K.new_stale_rows(3), K.new_stale_rows(3)
+    prefs[2, 1] = 2.5 * math.log(3.0)
+    K.mark_stale(pi_rows, 2)
+    prefs[0, 3] = 2.5 * math.log(5.0)
+    K.mark_stale(pi_rows, 0)
+    assert list(pi_rows[:3]) == [K.ROW_STALE, K.ROW_FRESH, K.ROW_STALE]
+    assert list(pi_rows[3:6][:pi_rows[6]]) == [2, 0] and (pi == 0.25).all()   # nothing computed yet
+    K.fresh_pi(prefs, 2, 2.5, pi, pi_rows)          # read: exp = (1, 3, 1, 1)
+    np.testing.assert_allclose(pi[2], np.array([1.0, 3.0, 1.0, 1.0]) / 6.0, atol=1e-15)
+    assert pi_rows[2] == K.ROW_LISTED and (pi[0] == 0.25).all()
+    prefs[2, 1] = 0.0
+    K.mark_stale(pi_rows, 2)                        # stale again, listed once
+    assert pi_rows[6] == 2 and pi_rows[2] == K.ROW_STALE
+    h[0, 1, 0] = math.log(4.0)
+    K.mark_stale(h_rows, 1)
+    K.flush_stale(prefs, 2.5, pi, pi_rows, h, h_dist, h_rows)
+    np.testing.assert_allclose(pi[0], np.array([1.0, 1.0, 1.0, 5.0]) / 8.0, atol=1e-15)
+    np.testing.assert_allclose(pi[2], 0.25, atol=0)
+    np.testing.assert_allclose(h_dist[0, 1], np.array([4.0, 1.0, 1.0, 1.0]) / 7.0, atol=1e-15)
+    assert (pi[1] == 0.25).all() and (h_dist[0, [0, 2]] == 0.25).all()
+    assert not pi_rows[:3].any() and not h_rows[:3].any()   # every row fresh, unlisted
+    assert pi_rows[6] == h_rows[6] == 0                     # the lists empty
+
+
 TRUST_CASES = {
     # identical distributions -> sum_k p_k = 1
     "identical": ([0.1, 0.2, 0.3, 0.4], [0.1, 0.2, 0.3, 0.4], 1.0),
