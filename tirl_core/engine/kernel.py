@@ -6,6 +6,11 @@ column buffers and returns when the chunk is full or an episode ended: Python ne
 
 Randomness comes from a splitmix64 generator whose state lives in a uint64 array owned by the run,
 so results depend only on (config, seed), never on chunk size, process or other numba code.
+
+Inside run_chunk a row of pi or h_dist is computed when it is read, not after every update ("rows
+computed when read" below): code added to run_chunk that reads pi[s] or h_dist[k, s] calls
+``fresh_pi`` / ``fresh_h_dist`` first, and code that rewrites prefs[s] or h[k, s] calls ``mark_stale``.
+Between calls every row is current.
 """
 
 from __future__ import annotations
