@@ -9,7 +9,8 @@ so results depend only on (config, seed), never on chunk size, process or other 
 
 Inside run_chunk a row of pi or h_dist is computed when it is read, not after every update ("rows
 computed when read" below): code added to run_chunk that reads pi[s] or h_dist[k, s] calls
-``fresh_pi`` / ``fresh_h_dist`` first, and code that rewrites prefs[s] or h[k, s] calls ``mark_stale``.
+``fresh_pi`` / ``fresh_h_dist`` first, and code that rewrites prefs[s] or h[k, s] calls ``mark_stale``
+(or computes the row itself, as ``coach_update`` does).
 Between calls every row is current.
 """
 
