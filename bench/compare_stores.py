@@ -22,7 +22,7 @@ import polars as pl
 
 TABLES = ("steps", "episodes", "maps")
 SORT = {"steps": ["run_id", "global_step"], "episodes": ["run_id", "episode"],
-        "maps": ["run_id", "episode", "cell"]}
+        "maps": ["run_id", "episode", "map", "teacher", "cell", "action"]}
 TIMING = {"wall_time_s", "wall_clock_ms", "started", "finished", "elapsed_s"}
 
 
