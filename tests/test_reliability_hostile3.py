@@ -634,14 +634,17 @@ def test_a_long_result_is_capped_in_rows_and_says_so(query_store):
 def test_the_shared_link_query_stays_within_memory_in_the_cli(query_store):
     """``tirl query`` of the issue's link: the table printed is capped, one line on stderr says so,
     and the process stays far below the 9 GB the page once reached (peak RSS measured)."""
-    script = f"""import resource, sys
+    script = f"""import sys
 sys.argv = ["tirl", "query", "select repeat('x', 10000000) as s from range(200)", "--out", {str(query_store)!r}]
 from tirl.cli import main
 try:
     code = main()
 except SystemExit as exc:
     code = exc.code
-print("RSS", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over the fork and exec from the parent (pytest, which
+# the in-process dashboard tests leave at several GB), VmHWM is this process's own memory's peak.
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print("RSS", hwm.split()[1], file=sys.stderr)
 sys.exit(code or 0)
 """
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=ENV, timeout=300)
