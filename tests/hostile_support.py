@@ -310,3 +310,12 @@ def build_hostile_store(small_store, root: Path, outside: Path) -> dict:
     run(diverged, tirl_logging.make_run_sink(root, rerun=False))
     return {"cases": cases, "genuine": genuine, "evil": run_id_for(evil), "diverged": run_id_for(diverged),
             "victims": [c.folder.split("/")[1] for c in cases[:len(VICTIM_DAMAGE)]], "outside": outside}
+
+
+def process_alive(pid: int) -> bool:
+    """Is process ``pid`` there and not a zombie (killed, not yet reaped)?"""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"

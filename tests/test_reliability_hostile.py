@@ -23,7 +23,7 @@ from pathlib import Path
 import polars as pl
 import pytest
 from hostile_support import (EVIL_TEACHER, OUTSIDE_CANARY, VICTIM_DAMAGE, VICTIM_SEED0, VICTIM_SETS,
-                             build_hostile_store)
+                             build_hostile_store, process_alive)
 
 import tirl_logging
 from tirl_logging import StoreError
@@ -376,21 +376,15 @@ time.sleep(600)
     try:
         viewer = int(server.stdout.readline())
         time.sleep(1.0)
-        assert _alive(viewer), "the viewer died with the thread that started it"
+        assert process_alive(viewer), "the viewer died with the thread that started it"
         server.send_signal(signal.SIGKILL)     # no atexit: only the parent-death signal can stop it
         server.wait(10)
         deadline = time.time() + 20
-        while time.time() < deadline and _alive(viewer):
+        while time.time() < deadline and process_alive(viewer):
             time.sleep(0.1)
-        assert not _alive(viewer), "the Rerun viewer outlived its killed server"
+        assert not process_alive(viewer), "the Rerun viewer outlived its killed server"
     finally:
         if server.poll() is None:
             server.kill()
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return False
-    return state != "Z"

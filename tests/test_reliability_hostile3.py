@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
+from hostile_support import process_alive
 
 import tirl_logging
 from dashboard import design as D
@@ -749,17 +750,9 @@ while True:
     assert time.monotonic() - started < 30
     for pid in map(int, pids.read_text().split()):
         deadline = time.time() + 10
-        while time.time() < deadline and _alive(pid):
+        while time.time() < deadline and process_alive(pid):
             time.sleep(0.1)
-        assert not _alive(pid), f"process {pid} outlived the refusal"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return False
-    return state != "Z"
+        assert not process_alive(pid), f"process {pid} outlived the refusal"
 
 
 # ----------------------------------------------------------------------------- generated hostile values
