@@ -64,7 +64,7 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> pl.DataFrame:
     shared run's manifest is read to find and check the trajectory its steps are)."""
     done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
             .sort("run_id"))
-    shared_entries = {}
+    shared_entries, zones_of = {}, {}    # zones per checked maze document (its digest): one read per maze
     if done["shared"].is_not_null().any():
         shared_entries = {str(e.path): e for e in store._entries() if e.status == L.STATUS_COMPLETE}
     rows = []
@@ -78,7 +78,11 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> pl.DataFrame:
         if r["shared"] is not None:   # its steps are the trajectory's, cut and with its silent teachers
             e = shared_entries[str(folder)]
             files["steps"] = str(store._shared_steps(e.manifest, e.grid))
-            zones = json.dumps([c.tolist() for c in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers))])
+            key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
+            if key[0] is None or key not in zones_of:
+                zones_of[key] = json.dumps([c.tolist() for c in
+                                            T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers))])
+            zones = zones_of[key]
         rows.append({"index": i, **{c.name: r.get(c.name) for c in S.KEY_COLUMNS},
                      **{c.name: r[f"{C.LABEL_PREFIX}{c.name}"] for c in LABEL_COLUMNS},
                      "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,

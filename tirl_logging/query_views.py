@@ -146,7 +146,7 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
         return empty_sql(cols)
     shared = [r for r in with_files if table is S.STEPS and r.shared_zones is not None]
     if shared:   # each a scan of its trajectory of its own (trajectories.py), beside the other runs' scan
-        own = [r for r in with_files if r not in shared]
+        own = [r for r in with_files if r.shared_zones is None]   # (not `r not in shared`: n x m dataclass compares)
         parts = [table_sql(table, own, n_all, next_state=next_state, where=where, needed=needed, by_name=by_name)] if own else []
         parts += [_shared_scan_sql(r, cols, next_state, where, needed) for r in shared]
         return " union all ".join(parts)
