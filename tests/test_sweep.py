@@ -27,7 +27,7 @@ SMALL = ["--set", "maze.size=11", "--set", "teachers.0.zones.0.edge=3", "--set",
          "--no-rerun", "--quiet"]
 GRID = ["sweep", "--preset", "exp3", "--sparsity", "0.6,1.0", "--seeds", "3", *SMALL]
 # A grid that lasts several seconds in a subprocess (sparsity 0: no teacher signal, slower learning).
-LONG_GRID = ["sweep", "--preset", "exp3", "--sparsity", "0,0.6", "--seeds", "12", "--set", "maze.size=16",
+LONG_GRID = ["sweep", "--preset", "exp3", "--sparsity", "0,0.6", "--seeds", "12", "--set", "maze.size=24",
              "--set", "teachers.0.zones.0.edge=3", "--set", "train.max_episodes=150", "--no-rerun", "--quiet",
              "--jobs", "2"]
 
@@ -232,3 +232,40 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_finishes(tmp_path):
     assert 2 <= len(partial) < len(expected)
     assert main([*LONG_GRID, "--out", str(tmp_path)]) == 0
     assert_exactly(tmp_path, expected)
+
+
+
+def _pool_workers(pid: int) -> int:
+    """Processes whose parent is ``pid`` and that run multiprocessing's spawn bootstrap."""
+    n = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            if ppid == pid and b"spawn_main" in (stat.parent / "cmdline").read_bytes():
+                n += 1
+        except (OSError, ValueError, IndexError):
+            continue
+    return n
+
+
+def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
+    """Ctrl-C in the seconds the spawned workers spend importing (before their initializer can
+    ignore it) used to kill them with tracebacks and break the pool; they are born ignoring it
+    now, and the sweep stops cleanly, nothing half-written, its sweep document saying so."""
+    proc = _sweep_process(LONG_GRID, tmp_path)
+    try:
+        t0 = time.monotonic()
+        while _pool_workers(proc.pid) < 2 and not complete_ids(tmp_path):
+            assert proc.poll() is None and time.monotonic() - t0 < 120, "the sweep ended before its workers started"
+            time.sleep(0.01)
+        assert not complete_ids(tmp_path), "a run landed before the workers were seen: poll faster"
+        _kill_group(proc, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        _kill_group(proc, signal.SIGKILL)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "re-run the same command to resume" in err
+    assert not list(tmp_path.glob("*/.tmp-*"))
+    runs = tirl_logging.open_store(tmp_path).runs()
+    assert set(runs["status"].to_list()) <= {"complete"} and len(runs) < len(grid_ids(LONG_GRID))
+    assert tirl_logging.live.read_sweeps(tmp_path)[0]["status"] == "interrupted"

@@ -26,6 +26,7 @@ from tirl_core.experiments.progress import ProgressBar
 from tirl_core.env import maze_formats
 
 MAX_JOBS = 256      # worker processes of one sweep: each holds a numba engine (~150 MB)
+INTERRUPTED = "interrupted; re-run the same command to resume"   # what a sweep says on Ctrl-C
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -169,10 +170,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     store = _store_callables(args.out, parquet=not args.no_parquet, rerun=not args.no_rerun, live=live)
     tirl_logging.check_writable(args.out, (p.experiment for p in points))
     bar = ProgressBar(len(points), "sweep", "runs", enabled=not args.quiet, eta=True)
-    with tirl_logging.live.published_sweep(args.out, points, ["tirl", *args.argv], getattr(executor, "jobs", None),
-                                           live=live, sweep_id=args.sweep_id, exclusive=args.exclusive) as published:
-        result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
-        published.finished(result)
+    try:
+        with tirl_logging.live.published_sweep(args.out, points, ["tirl", *args.argv], getattr(executor, "jobs", None),
+                                               live=live, sweep_id=args.sweep_id, exclusive=args.exclusive) as published:
+            result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
+            published.finished(result)
+    except KeyboardInterrupt:   # before the executor took Ctrl-C over: nothing ran, nothing half-written
+        print(f"sweep: {INTERRUPTED}", file=sys.stderr)
+        return 130
     ran = len(result.outcomes)
     locked = sum(o.status == "skipped_locked" for o in result.outcomes)
     done_elsewhere = sum(o.status == "skipped_complete" for o in result.outcomes)
@@ -183,7 +188,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for o in result.failed[:10]:
         print(f"  failed {o.run_id}: {one_line(o.error)}", file=sys.stderr)
     if result.interrupted:
-        print("sweep: interrupted; re-run the same command to resume", file=sys.stderr)
+        print(f"sweep: {INTERRUPTED}", file=sys.stderr)
         return 130
     return 1 if result.failed else 0
 
@@ -207,14 +212,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         print(f"reproduce: {len(points)} runs ({what})", file=sys.stderr)
     # One sweep over every block: one executor, one progress bar, one resume.
     bar = ProgressBar(len(points), "reproduce", "runs", enabled=not args.quiet, eta=True)
-    with tirl_logging.live.published_sweep(args.out, points, ["tirl", *args.argv], getattr(executor, "jobs", None)) as published:
-        result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
-        published.finished(result)
+    try:
+        with tirl_logging.live.published_sweep(args.out, points, ["tirl", *args.argv],
+                                               getattr(executor, "jobs", None)) as published:
+            result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
+            published.finished(result)
+    except KeyboardInterrupt:   # before the executor took Ctrl-C over
+        print(f"reproduce: {INTERRUPTED}", file=sys.stderr)
+        return 130
     total_runs, failed = len(points), len(result.failed)
     for o in result.failed[:5]:
         print(f"  failed {o.run_id}: {one_line(o.error)}", file=sys.stderr)
     if result.interrupted:
-        print("reproduce: interrupted; re-run the same command to resume", file=sys.stderr)
+        print(f"reproduce: {INTERRUPTED}", file=sys.stderr)
         return 130
     runs_s = time.perf_counter() - t0
     if args.suite == "teachers":

@@ -266,7 +266,11 @@ def published_sweep(root: str | Path, points: list, argv: list[str], jobs: int |
         publisher = SweepPublisher(root, sweep_id or new_sweep_id(), points, argv=argv, jobs=jobs or os.cpu_count() or 1,
                                    live=live)
         publisher.start([])
-        yield publisher
+        try:
+            yield publisher
+        except KeyboardInterrupt:   # Ctrl-C outside the executor's care (before the runs start): say so
+            publisher.finish(SWEEP_INTERRUPTED)
+            raise
 
 
 def read_sweeps(root: str | Path) -> list[dict]:
