@@ -25,13 +25,16 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import CliError
 from tirl_core.spec.config import RunConfig, from_dict, to_dict
-from tirl_core.engine.teach_session import TeachSession, now_ms, teaching_config
 from tirl_core.spec.signal_log import MAX_SIGNALS, MAX_TEACH_STEPS, signals_from_rows, valid_rows
 from tirl_core.spec.records import ACTION_NAMES      # a person teaches on the maze: its four moves
 from tirl_core.spec.text import one_line
+
+if TYPE_CHECKING:   # the engine (numba) loads when a sitting starts, not with every `tirl` command
+    from tirl_core.engine.teach_session import TeachSession
 
 JOURNAL_EVERY_S = 3.0
 MAX_EVENTS = 1000       # key presses in one request (a person gives a few per second)
@@ -71,6 +74,7 @@ def add_teach_parser(sub) -> None:
 def load_session(root: Path, run_id: str) -> tuple[TeachSession, dict]:
     """A stopped session rebuilt: from its journal when one is left (the process died), else from the
     stored run. Returns (live session in its next sitting, where it came from)."""
+    from tirl_core.engine.teach_session import TeachSession
     from tirl_logging import open_store
     from tirl_logging.human_signals import read_journal, read_signals
     journal = read_journal(root, run_id)
@@ -117,6 +121,7 @@ def store_session(root: Path, live: TeachSession) -> dict:
     """Store ``live`` as a run: its log replayed through a fresh Session into the store's sink (the
     stored tables are the replay's), the signal table beside them, the teaching summary in the
     manifest. Returns where it went and the live session's fingerprints (equal to the replay's)."""
+    from tirl_core.engine.teach_session import TeachSession, now_ms
     from tirl_logging import make_run_sink
     from tirl_logging.human_signals import HumanSignalsWriter, remove_journal
     rows, dropped = valid_rows([s.row() for s in live.signals], live.session.steps, len(ACTION_NAMES))
@@ -189,6 +194,7 @@ def cmd_teach_serve(args) -> int:
 
 
 def _serve(args, stack: contextlib.ExitStack) -> int:
+    from tirl_core.engine.teach_session import TeachSession, teaching_config
     root = Path(args.out)
     _replies()
     try:
@@ -265,6 +271,7 @@ def _serve(args, stack: contextlib.ExitStack) -> int:
 
 
 def cmd_teach_verify(args) -> int:
+    from tirl_core.engine.teach_session import TeachSession
     import tempfile
     from tirl_logging import open_store
     from tirl_logging.human_signals import differing_tables, read_signals

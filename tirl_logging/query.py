@@ -28,6 +28,7 @@ result that does not fit is a one-line error naming the limit.
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,42 +59,59 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
 SLICE_ROWS = 2_000_000
 
 
-def _catalog_frame(store: Store, listing: pl.DataFrame) -> pl.DataFrame:
+def _catalog_frame(store: Store, listing: pl.DataFrame, entries: list) -> tuple[pl.DataFrame, list[bool]]:
     """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
     what the views need (files, grid, run columns), in scan order, from the store's listing alone (a
-    shared run's manifest is read to find and check the trajectory its steps are)."""
+    shared run's manifest is read to find and check the trajectory its steps are; ``entries``: the
+    listing's run entries; ``file_episodes``: the episodes that file holds, by its footer's
+    statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
+    booleans per (maze document, teacher), read and checked once per document."""
     done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
             .sort("run_id"))
-    shared_entries, zones_of = {}, {}    # zones per checked maze document (its digest): one read per maze
+    shared_entries = {}
     if done["shared"].is_not_null().any():
-        shared_entries = {str(e.path): e for e in store._entries() if e.status == L.STATUS_COMPLETE}
+        shared_entries = {str(e.path): e for e in entries if e.status == L.STATUS_COMPLETE}
+    masks: list[bool] = []
+    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
+    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
+                                           # file and the episodes it holds
     rows = []
     for i, r in enumerate(done.iter_rows(named=True)):
         # Listing the store checked every file of a complete run (Store._verify: opened below the
         # root without following a symlink; a table is a Parquet file of this run, values in range).
-        folder = Path(r["path"])
-        files = {table: str(folder / name) for table, name in L.TABLE_FILES.items() if is_regular_file(folder / name)}
+        folder = r["path"]
+        files = {table: f"{folder}{os.sep}{name}" for table, name in L.TABLE_FILES.items()
+                 if is_regular_file(f"{folder}{os.sep}{name}")}
         size, n_rows, n_cols, n_actions = _grid(r[C.GRID], r["run_id"])
-        zones = None
+        at = held = None
         if r["shared"] is not None:   # its steps are the trajectory's, cut and with its silent teachers
-            e = shared_entries[str(folder)]
-            files["steps"] = str(store._shared_steps(e.manifest, e.grid))
+            e = shared_entries[str(Path(folder))]
+            m = e.manifest
+            ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
+            if ref not in steps_of:   # the runs of one trajectory and length read it once
+                steps_of[ref] = store._shared_file(m, e.grid)
+            files["steps"], held = str(steps_of[ref][0]), steps_of[ref][1]
             key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
-            if key[0] is None or key not in zones_of:
-                zones_of[key] = json.dumps([c.tolist() for c in
-                                            T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers))])
-            zones = zones_of[key]
+            if key[0] is None or key not in zone_at:
+                zone_at[key] = []
+                for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
+                    mask = [False] * (n_rows * n_cols)
+                    for state in states.tolist():
+                        mask[state] = True
+                    zone_at[key].append(len(masks))
+                    masks += mask
+            at = json.dumps(zone_at[key])
         rows.append({"index": i, **{c.name: r.get(c.name) for c in S.KEY_COLUMNS},
                      **{c.name: r[f"{C.LABEL_PREFIX}{c.name}"] for c in LABEL_COLUMNS},
                      "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,
                      "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": str(folder / L.MAZE) if r[C.MAZE_KEY] else None, "shared_zones": zones,
-                     "maze_key": r[C.MAZE_KEY]})
+                     "maze_file": f"{folder}{os.sep}{L.MAZE}" if r[C.MAZE_KEY] else None, "zone_at": at,
+                     "file_episodes": held, "maze_key": r[C.MAZE_KEY]})
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
-              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "shared_zones": pl.String,
-              "maze_key": pl.String}
-    return pl.DataFrame(rows, schema=schema)
+              **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
+              "file_episodes": pl.Int64, "maze_key": pl.String}
+    return pl.DataFrame(rows, schema=schema), masks
 
 
 def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
@@ -131,7 +149,7 @@ def catalog(con) -> list[QV.CatalogRun]:
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
                           r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
                           {c.name: r[c.name] for c in QV.RUN_COLUMNS},
-                          None if r["shared_zones"] is None else tuple(map(tuple, json.loads(r["shared_zones"]))))
+                          None if r["zone_at"] is None else tuple(json.loads(r["zone_at"])), r["file_episodes"])
             for r in frame.iter_rows(named=True)]
 
 
@@ -139,18 +157,16 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
                  next_state: bool = True, inner: dict[str, dict] | None = None, needed: set[str] | None = None) -> None:
     """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
     ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
-    can read; see ``query_views``). The connection's own views (no ``names``) bind one file per
-    teacher count: a statement's views (``scoped``) count rows faster, and bind only when asked."""
-    by_name = names is not None
+    can read; see ``query_views``)."""
+    kind = "temp view" if names is not None else "view"
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
-    kind = "temp view" if by_name else "view"
     sql = {"steps": lambda: QV.table_sql(S.STEPS, runs, n_all, next_state=next_state, needed=needed,
-                                         by_name=by_name, **inner.get("steps", {})),
-           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed, by_name=by_name),
-           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed, by_name=by_name),
+                                         **inner.get("steps", {})),
+           "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed),
+           "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed),
            "maps": lambda: QV.maps_sql(runs, needed=needed, **inner.get("maps", {})),
-           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed, by_name),
+           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed),
            "cells": lambda: QV.cells_sql(runs), "zone_cells": lambda: QV.zone_cells_sql(runs)}
     for view, name in names.items():
         con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")
@@ -170,9 +186,12 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     # The maps view's ASOF join: DuckDB turns one with a small estimated left side into a nested loop
     # (left x right comparisons: 23 s for one 60x60 run's first episode), whatever the right side holds.
     con.execute("set asof_loop_join_threshold = 0")
-    listing = store.listing()
+    with store.listed_once():   # the catalog's shared runs need the listing's entries: listed once
+        listing = store.listing()
+        frame, masks = _catalog_frame(store, listing, store._entries())
     _table(con, "runs", _runs_frame(listing))
-    _table(con, QV.CATALOG, _catalog_frame(store, listing))
+    _table(con, QV.CATALOG, frame)
+    con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
     lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
     con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
     runs = catalog(con)

@@ -1,9 +1,13 @@
 """The SQL of the store's DuckDB views over a set of runs (``query`` puts them in a connection).
 
-Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call (``table_sql``
-says when it is one per teacher count), so a LIMIT stops the scan early, a projection reads only its
-columns and a filter on a stored column skips row groups by their statistics. A key column a file does not hold is a per-file constant: a lookup by the
-scan's ``file_index`` in a literal list (no join, and no row-by-row work beyond an array index).
+Every view reads its runs' files with one ``read_parquet`` (or ``read_json``) call per teacher
+count (``table_sql``; and one for the shared runs' trajectories), so a LIMIT stops the scan early, a
+projection reads only its columns and a filter on a stored column skips row groups by their
+statistics. A run column (key column or label) a file does not hold is a per-file constant: a lookup
+by the scan's ``file_index`` in a list (no join, and no row-by-row work beyond an array index). A
+run column a statement never reads is a typed null, even one the file stores (``run_id``): a UNION ALL
+keeps its first column when nothing is read (``count(*)``), and a null lets DuckDB count the rows from
+the files' footers instead of reading that column.
 Derived columns are computed inside one scan in file order, never across the whole store:
 
 - ``next_state`` (``schema.NEXT_STATE``): the next row's state. A run's rows are in step order and the
@@ -12,6 +16,8 @@ Derived columns are computed inside one scan in file order, never across the who
   window (a partitioned window would sort the whole input first). A window stops filters from
   reaching the scan, so the statement scope (``query_scope``) asks for it only when a statement
   reads ``next_state`` (by name or ``*``), and then passes its run and episode filters below it.
+- a shared run's steps (``trajectories``): its trajectory's rows of its episodes, its silent
+  teachers' columns computed per row (in zone: a lookup in the zone masks of ``ZONE_MASKS``).
 - ``maps``: each map per cell at every episode it was taken at, from the change rows: an ASOF join of
   the grid (taken episodes x the run's cells, from the catalog) against the change rows.
 
@@ -76,11 +82,16 @@ class CatalogRun:
     maze: str | None        # maze.json path
     maze_key: str | None    # a digest of its bytes: runs of one condition share one document
     values: dict            # RUN_COLUMNS values
-    shared_zones: tuple | None = None   # a shared run (its steps file the trajectory's): per teacher, its zone's states
+    zone_at: tuple | None = None   # a shared run (its steps file the trajectory's): per teacher, where its
+                                   # zone mask (n_cells booleans) starts in ZONE_MASKS' list
+    file_episodes: int | None = None   # a shared run: the episodes its steps file holds (its footer's
+                                       # statistics; None: unknown): more than the run's are cut
 
 
 RUN_LISTS = "_run_lists"   # one row: per run column, the list of its values in catalog order (query.connect)
 CATALOG = "_catalog"       # one row per complete run (query.connect)
+ZONE_MASKS = "_zone_masks"  # one row, ``mask``: the shared runs' zone masks end to end (query.connect)
+RUN_NAMES = frozenset(c.name for c in RUN_COLUMNS)
 
 
 def _catalog_index(runs: list[CatalogRun], table: str) -> str:
@@ -127,51 +138,49 @@ def empty_sql(cols: list[S.Column]) -> str:
 
 
 def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state: bool = True,
-              where: str | None = None, needed: set[str] | None = None, by_name: bool = True) -> str:
+              where: str | None = None, needed: set[str] | None = None) -> str:
     """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
 
-    Runs with the same number of teachers hold the same columns: one scan of their files, and DuckDB
-    reads one file's schema to bind it. Runs of several counts: one scan ``union_by_name`` (binding
-    it reads every file's footer and keeps a reader per file: ~0.2 MB a file) or, with ``by_name``
-    false, one scan per count one after the other (cheap to bind, but a UNION ALL reads a column
-    where one scan counts rows from the files' metadata).
+    Runs with the same number of teachers hold the same columns: one scan of their files per teacher
+    count (DuckDB reads one file's schema to bind it), one after the other, then the shared runs'
+    (steps) one scan of their trajectories per teacher count.
     ``next_state``: give it back with the window (else the stored, partial column: for statements
     that never read it); ``where``: a condition on the file's columns applied in the scan (below
     the window; only whole episodes may be cut, so only conditions on ``episode``); ``needed``: the
-    run columns a statement can read (None: all), the others are typed nulls (a lookup list per
-    run column is most of a view's text over many runs)."""
+    columns a statement can read (None: all): run columns it cannot read are typed nulls (a lookup
+    list per run column is most of a view's text over many runs; a stored one is not read)."""
     cols = columns(table, n_all)
     with_files = [r for r in runs if r.files.get(table.name)]
     if not with_files:
         return empty_sql(cols)
-    shared = [r for r in with_files if table is S.STEPS and r.shared_zones is not None]
-    if shared:   # each a scan of its trajectory of its own (trajectories.py), beside the other runs' scan
-        own = [r for r in with_files if r.shared_zones is None]   # (not `r not in shared`: n x m dataclass compares)
-        parts = [table_sql(table, own, n_all, next_state=next_state, where=where, needed=needed, by_name=by_name)] if own else []
-        parts += [_shared_scan_sql(r, cols, next_state, where, needed) for r in shared]
-        return " union all ".join(parts)
-    groups: dict[int, list[CatalogRun]] = {}
+    per_teacher = any(c.per_teacher for c in table.columns)
+    groups: dict[tuple[int, int], list[CatalogRun]] = {}   # (OWN, WHOLE or CUT, teachers) -> runs
     for r in with_files:
-        groups.setdefault(r.n_teachers if any(c.per_teacher for c in table.columns) else 0, []).append(r)
-    if len(groups) == 1 or by_name:
-        return _scan_sql(table, with_files, max(groups), cols, next_state, where, needed, len(groups) > 1)
-    return " union all ".join(_scan_sql(table, group, n_k, cols, next_state, where, needed, False)
-                              for n_k, group in sorted(groups.items()))
+        kind = OWN if table is not S.STEPS or r.zone_at is None else (
+            WHOLE if r.file_episodes is not None and r.file_episodes <= r.episodes else CUT)
+        groups.setdefault((kind, r.n_teachers if per_teacher else 0), []).append(r)
+    return " union all ".join(
+        _scan_sql(table, group, n_k, cols, next_state, where, needed) if kind == OWN
+        else _shared_scan_sql(group, n_k, cols, next_state, where, needed, cut=kind == CUT)
+        for (kind, n_k), group in sorted(groups.items()))
+
+
+OWN, WHOLE, CUT = 0, 1, 2   # a run's own file; a shared run reading all of its trajectory, or its first episodes
 
 
 def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: list[S.Column], next_state: bool,
-              where: str | None, needed: set[str] | None, by_name: bool) -> str:
-    """One scan of the runs' files, whose teachers are at most ``n_teachers``."""
+              where: str | None, needed: set[str] | None) -> str:
+    """One scan of the runs' files, whose teachers are ``n_teachers``."""
     stored = {c.name for c in table.stored(n_teachers)}
     derivable = {c.name for c in table.expanded(n_teachers)}
     inner, outer = ["t.*"], []
     for c in cols:
         name = quote(c.name)
-        if c.name in stored and c.give_back is not S.NEXT_STATE:
-            outer.append(f"s.{name}")
-        elif c in RUN_COLUMNS and needed is not None and c.name not in needed:
+        if c.name in RUN_NAMES and needed is not None and c.name not in needed:
             outer.append(f"{_null(c)} as {name}")
-        elif c in RUN_COLUMNS:
+        elif c.name in stored and c.give_back is not S.NEXT_STATE:
+            outer.append(f"s.{name}")
+        elif c.name in RUN_NAMES:
             outer.append(_per_file(c, runs, "s._run") + f" as {name}")
         elif c.give_back is S.NEXT_STATE:
             inner.append(("coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state")
@@ -184,50 +193,75 @@ def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: lis
     lookups = any(e.startswith("l.") for e in outer)
     if lookups:
         inner.append(f"{_catalog_index(runs, 't')} as _run")
-    options = ", union_by_name = true" if by_name else ""
-    scan = (f"select {', '.join(inner)} from read_parquet({file_list([r.files[table.name] for r in runs])}{options}) t"
+    scan = (f"select {', '.join(inner)} from read_parquet({file_list([r.files[table.name] for r in runs])}) t"
             + (f" where {where}" if where else ""))
     return f"select {', '.join(outer)} from ({scan}) s" + (f" cross join {RUN_LISTS} l" if lookups else "")
 
 
-def _shared_scan_sql(run: CatalogRun, cols: list[S.Column], next_state: bool, where: str | None,
-                     needed: set[str] | None) -> str:
-    """A shared run's steps: its trajectory's rows of its episodes, its run columns, its silent
-    teachers' columns (``_silent_sql``), the columns of ``cols``."""
-    n_k = len(run.shared_zones)
-    own = {c.name for c in S.STEPS.stored(n_k)} - {c.name for c in RUN_COLUMNS}
-    inner, outer = ["t.*"], []
-    inner += [f"{_silent_sql(c, run.shared_zones[c.teacher], 't.state')} as {quote(c.name)}"
-              for c in S.STEPS.stored(n_k) if c.teacher is not None]
+def _per_scan_file(values: list[int], sql_type_name: str) -> str:
+    """An integer per file of a scan (``t.file_index``): a literal when every file agrees."""
+    if len(set(values)) == 1:
+        return str(int(values[0]))
+    return f"(cast([{', '.join(str(int(v)) for v in values)}] as {sql_type_name}[]))[t.file_index::BIGINT + 1]"
+
+
+def _shared_scan_sql(runs: list[CatalogRun], n_k: int, cols: list[S.Column], next_state: bool, where: str | None,
+                     needed: set[str] | None, *, cut: bool) -> str:
+    """Shared runs of ``n_k`` teachers: one scan of their trajectories' steps files (a file once per
+    run that reads it) with the runs' run columns, their silent teachers' columns (``_silent_sql``)
+    and the columns of ``cols``. ``cut``: each file is cut to its run's episodes (a condition on
+    every row; without it, runs whose file holds only their episodes, nothing is read to count)."""
+    own = {c.name for c in S.STEPS.stored(n_k)} - RUN_NAMES
+    silent = [c for c in S.STEPS.stored(n_k) if c.teacher is not None]
+    wanted = lambda c: needed is None or c.name in needed or any(  # noqa: E731 - read, or derived from it
+        d.give_back is not None and d.teacher == c.teacher and d.name in needed for d in cols)
+    inner, outer, zoned = ["t.*"], [], {}
+    for c in silent:
+        if not wanted(c):
+            continue
+        if T.silent_base(c) == T.IN_ZONE:   # looked up after the window (it copies the rows it holds)
+            at = _per_scan_file([r.zone_at[c.teacher] for r in runs], "BIGINT")
+            if not at.isdigit():
+                inner.append(f"{at} as _zone_at_{c.teacher}")
+                at = f"s._zone_at_{c.teacher}"
+            zoned[c.name] = f"z.mask[{at} + s.state + 1]"
+        else:
+            inner.append(f"{_silent_sql(c)} as {quote(c.name)}")
     for c in cols:
         name = quote(c.name)
-        if c in RUN_COLUMNS:
-            outer.append((_null(c) if needed is not None and c.name not in needed else _per_file(c, [run], "0"))
+        if c.name in zoned:
+            outer.append(f"{zoned[c.name]} as {name}")
+        elif c.name in RUN_NAMES:
+            outer.append((_null(c) if needed is not None and c.name not in needed else _per_file(c, runs, "s._run"))
                          + f" as {name}")
         elif c.give_back is S.NEXT_STATE:
             inner.append(("coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state")
                          + " as _next_state")
             outer.append(f"s._next_state as {name}")
-        elif c.name in own and c.give_back is None:
+        elif c.name in own and c.give_back is None and (c.teacher is None or wanted(c)):
             outer.append(f"s.{name}")
-        elif c.give_back is not None and c.teacher is not None and c.teacher < n_k:
+        elif c.give_back is not None and c.teacher is not None and c.teacher < n_k and wanted(c):
             outer.append(f"{c.give_back.sql.format(k=c.teacher)} as {name}")
-        else:   # a teacher this run does not have
+        else:   # a teacher these runs do not have (or a silent column nothing reads)
             outer.append(f"{_null(c)} as {name}")
-    cut = f"episode < {int(run.episodes)}" + (f" and ({where})" if where else "")
-    scan = f"select {', '.join(inner)} from read_parquet({file_list([run.files['steps']])}) t where {cut}"
-    return f"select {', '.join(outer)} from ({scan}) s"
+    lookups = any(e.startswith("l.") for e in outer)
+    if lookups:
+        inner.append(f"{_catalog_index(runs, 't')} as _run")
+    conds = ([f"t.episode < {_per_scan_file([r.episodes for r in runs], 'INTEGER')}"] if cut else []) + (
+        [f"({where})"] if where else [])
+    scan = (f"select {', '.join(inner)} from read_parquet({file_list([r.files['steps'] for r in runs])}) t"
+            + (f" where {' and '.join(conds)}" if conds else ""))
+    return (f"select {', '.join(outer)} from ({scan}) s" + (f" cross join {RUN_LISTS} l" if lookups else "")
+            + (f" cross join {ZONE_MASKS} z" if zoned else ""))
 
 
-def _silent_sql(col: S.Column, zone_cells, state: str) -> str:
-    """``trajectories.silent_value`` in SQL (``state``: the expression of the row's state)."""
-    if T.silent_base(col) == T.IN_ZONE:
-        return f"({state} in ({', '.join(str(int(s)) for s in zone_cells)}))" if len(zone_cells) else "false"
+def _silent_sql(col: S.Column) -> str:
+    """``trajectories.silent_value`` in SQL of a silent teacher's column other than in zone (that one
+    is the row's state in its run's zone mask, ``ZONE_MASKS``): a constant."""
     return f"cast({literal(T.silent_stored(col))} as {sql_type(col.dtype)})"
 
 
-def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None,
-                         by_name: bool = True) -> str:
+def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None) -> str:
     """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``."""
     per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
     lead = [c.name for c in RUN_COLUMNS] + ["episode"]
@@ -241,7 +275,7 @@ def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | 
         else:  # no run has a teacher: typed, empty
             cols += [f"{_null(c)} as {n}" for c, n in zip(per_teacher, names)]
             where = "where false"
-        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed, by_name=by_name)}) e {where}")
+        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed)}) e {where}")
     return " union all ".join(parts)
 
 
@@ -291,8 +325,8 @@ def maps_sql(runs: list[CatalogRun], *, taken: str | None = None, changes: str |
 
 
 def _mazes(runs: list[CatalogRun]) -> tuple[str, str] | None:
-    """(the distinct maze documents of ``runs`` as rows, the run -> document map as VALUES): runs of
-    one condition share their document (same bytes, ``CatalogRun.maze_key``), read once."""
+    """(the distinct maze documents of ``runs`` as rows, the run -> document map from the catalog):
+    runs of one condition share their document (same bytes, ``CatalogRun.maze_key``), read once."""
     with_maze = [r for r in runs if r.maze]
     if not with_maze:
         return None
@@ -309,9 +343,9 @@ def _mazes(runs: list[CatalogRun]) -> tuple[str, str] | None:
                m.walls, m.optimal_path, m.teachers
         from read_json({file_list([first[key] for key in docs])}, columns = {columns}, filename = true) m
         join (values {paths}) f(doc, path) on m.filename = f.path"""
-    index = {key: i for i, key in enumerate(docs)}
-    owners = ", ".join(f"({literal(r.run_id)}, {index[r.maze_key]})" for r in with_maze)
-    return mazes, f"(values {owners}) k(run_id, doc)"
+    keys = ", ".join(f"({literal(key)}, {i})" for i, key in enumerate(docs))
+    return mazes, (f"(select c.run_id, d.doc from {CATALOG} c join (values {keys}) d(maze_key, doc) on c.maze_key = d.maze_key"
+                   f" where c.maze_file is not null and c.{_catalog_runs(with_maze)}) k")
 
 
 def cells_sql(runs: list[CatalogRun]) -> str:

@@ -440,9 +440,12 @@ class Store:
 
     def _shared_steps(self, manifest: dict, grid: tuple) -> Path:
         """The checked steps file of the trajectory a shared run reads (``trajectories.reference``)."""
+        return self._shared_file(manifest, grid)[0]
+
+    def _shared_file(self, manifest: dict, grid: tuple) -> tuple[Path, int | None]:
+        """(``_shared_steps``, the episodes that file holds by its footer's statistics, None: unknown)."""
         path, doc = T.reference(self.root, manifest)
-        self._check_parquet(path, doc["trajectory"], "steps", grid, 0)
-        return path
+        return path, V.checked_parquet(self.root, path, doc["trajectory"], "steps", grid, 0)[1]
 
     def _shared_scan(self, e: RunEntry, n_max: int) -> pl.LazyFrame:
         """A shared run's steps as a scan of its own would give them (its stored columns, ``n_max`` teachers)."""

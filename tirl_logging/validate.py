@@ -430,7 +430,7 @@ def _check_schedule(path: Path, where: str, schedule: Any) -> list[dict]:
 # ----------------------------------------------------------------------------- checked once per file version
 
 CACHE_ENTRIES = 200_000
-CHECKED: dict[tuple, int] = {}                   # Parquet file versions that passed check_parquet_file: rows
+CHECKED: dict[tuple, tuple] = {}                 # Parquet file versions that passed check_parquet_file: (rows, episodes)
 MANIFESTS: dict[str, tuple[tuple, object]] = {}  # manifest path -> (version, checked manifest or its StoreError)
 VERIFIED: dict[tuple, str | None] = {}           # file versions of a complete run -> None or the reason it is corrupt
 
@@ -461,6 +461,12 @@ def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tu
     inside the store, the magic bytes and footer length, then the footer (``check_parquet_metadata``:
     schema, run_id, ranges, decompressed size). Returns its row count; damage inside a file that
     keeps an honest footer surfaces as a polars error when read."""
+    return checked_parquet(root, path, run_id, table, grid, n_teachers)[0]
+
+
+def checked_parquet(root: Path, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> tuple:
+    """``check_parquet_file``'s checks; returns (rows, episodes): the episodes its rows hold by the
+    footer's statistics (the largest ``episode`` + 1; None when a row group has no statistics)."""
     fd = L.open_in_store(root, path)
     try:
         st = os.fstat(fd)
@@ -475,13 +481,13 @@ def check_parquet_file(root: Path, path: Path, run_id: str, table: str, grid: tu
             if head != b"PAR1" or tail[4:] != b"PAR1" or not 0 < footer <= st.st_size - 12:
                 raise StoreError(f"{path}: corrupt Parquet file (truncated or not Parquet: {st.st_size} bytes)")
             fh.seek(0)
-            rows = check_parquet_metadata(fh, path, run_id, table, grid, n_teachers)
+            facts = check_parquet_metadata(fh, path, run_id, table, grid, n_teachers)
     except OSError as exc:
         raise StoreError(f"{path}: cannot read ({exc.strerror or exc})") from None
     finally:
         os.close(fd)
-    remember(CHECKED, key, rows)
-    return rows
+    remember(CHECKED, key, facts)
+    return facts
 
 
 # What one stored value can cost once decompressed, by Parquet physical type (bytes), plus the
@@ -558,11 +564,12 @@ def _bound(value, grid: tuple[int, int, int, int], n_teachers: int):
     return {"n2": rows * cols - 1, "n": size, "a": n_actions - 1, "k": n_teachers - 1}[value]
 
 
-def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> int:
+def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> tuple:
     """From the footer of an open Parquet file: its schema is the schema module's, every row group's
     ``run_id`` is ``run_id`` and never null (a copied folder keeps the rows of the run it was copied
     from), the ranged columns hold values in range and no column decompresses to more than its
-    values can hold. Returns the row count; a StoreError names the first problem."""
+    values can hold. Returns (the row count, the episodes its rows hold by the statistics: the
+    largest ``episode`` + 1, None when a row group has none); a StoreError names the first problem."""
     import pyarrow.parquet as pq
     try:
         meta = pq.read_metadata(fh)
@@ -577,13 +584,17 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
     check_schema(meta, path, table, n_teachers)
     check_decompressed_size(meta, path)
     if meta.num_row_groups == 0:
-        return meta.num_rows
+        return meta.num_rows, 0
     first = meta.row_group(0)
     index = {first.column(j).path_in_schema: j for j in range(first.num_columns)}
     if "run_id" not in index:
         raise StoreError(f"{path}: no run_id column")
+    episodes = 0 if "episode" in index else None
     for g in range(meta.num_row_groups):
         group = meta.row_group(g)
+        if episodes is not None and group.num_rows:
+            st = group.column(index["episode"]).statistics
+            episodes = max(episodes, int(st.max) + 1) if st is not None and st.has_min_max else None
         stats = group.column(index["run_id"]).statistics
         if group.num_rows and (stats is None or not stats.has_min_max or stats.null_count):
             raise StoreError(f"{path}: run_id is null (or has no statistics) in row group {g}")
@@ -603,7 +614,7 @@ def check_parquet_metadata(fh, path: Path, run_id: str, table: str, grid: tuple,
             if below or above or not_finite:
                 raise StoreError(f"{path}: column {name} holds values in [{low}, {high}], outside "
                                  f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}] for this run")
-    return meta.num_rows
+    return meta.num_rows, episodes
 
 
 def check_counts(root: Path, folder: Path, manifest: dict, rows: dict[str, int]) -> None:
