@@ -55,7 +55,10 @@ def cpu():
     return r.ru_utime + r.ru_stime
 try:
     t = time.perf_counter()
-    con = Q.connect(store)
+    try:
+        con = Q.connect(store, views=False)   # as tirl query connects
+    except TypeError:                         # a baseline without lazy views
+        con = Q.connect(store)
     out["connect_s"] = time.perf_counter() - t
     t, c = time.perf_counter(), cpu()
     results = Q.run_sql(con, sql)

@@ -421,3 +421,44 @@ def test_a_result_that_does_not_fit_is_one_line_naming_the_limit(small_store, tm
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(r"memory_limit \(1[56]\.\d MiB", err[0]) and err[0].startswith("tirl: error:"), err
     assert not list(tmp_path.iterdir())
+
+
+def test_counts_are_the_manifests_counts(small_store):
+    """count(*) (the view gives a run column nothing reads as a null, so DuckDB counts the rows from
+    the files' footers) is each manifest's step and episode count: the whole store, per run, per
+    experiment, and of one run named by its key."""
+    store = tirl_logging.open_store(small_store.root)
+    runs = store.runs(status="complete")
+    steps = dict(zip(runs["run_id"], runs["total_steps"]))
+    episodes = dict(zip(runs["run_id"], runs["episodes"]))
+    con = Q.connect(small_store.root)
+    one = lambda sql: Q.run_sql(con, sql)[-1][1].row(0)[0]  # noqa: E731
+    assert one("select count(*) from steps") == sum(steps.values())
+    assert one("select count(*) from episodes") == sum(episodes.values())
+    assert one("select count(*) from episode_teachers") == sum(   # a run without teachers has no such row
+        episodes[r] * len(cfg.teachers) for r, cfg in small_store.complete.items())
+    (_, per_run), = Q.run_sql(con, "select run_id, count(*) as n from steps group by run_id")
+    assert dict(per_run.iter_rows()) == steps
+    (_, per_exp), = Q.run_sql(con, "select experiment, count(*) as n from steps group by all")
+    assert dict(per_exp.iter_rows()) == {p: sum(steps[r] for r in ids) for p, ids in small_store.by_preset.items()}
+    for rid in small_store.by_preset["exp4"] + small_store.by_preset["none"]:
+        assert one(f"select count(*) from steps where run_id = '{rid}'") == steps[rid]
+    assert one("select count(*) from (select distinct run_id, global_step from steps)") == sum(steps.values())
+
+
+def test_tirl_query_builds_the_store_views_only_when_a_statement_needs_them(small_store):
+    """connect(views=False), as tirl query connects: a SELECT reads views of its own, a statement
+    that is no SELECT (describe, create table as) finds the store views built for it."""
+    con = Q.connect(small_store.root, views=False)
+    names = lambda: {v for (v,) in con.execute("select view_name from duckdb_views() where not internal").fetchall()}  # noqa: E731
+    (_, n), = Q.run_sql(con, "select count(*) as n from episodes")
+    (_, rows), = Q.run_sql(con, "select * from steps limit 3")
+    assert n["n"].item() > 0 and rows.height == 3
+    assert not names() & set(Q.VIEWS)
+    (_, described), = Q.run_sql(con, "describe steps")    # (DuckDB reads it as a SELECT: views of its own)
+    assert "next_state" in described["column_name"].to_list()
+    assert not names() & set(Q.VIEWS)
+    Q.run_sql(con, "create temp table n as select count(*) as n from steps")
+    assert names() >= set(Q.VIEWS) - {"runs"}
+    eager = Q.connect(small_store.root)
+    assert con.sql("select n from n").fetchall() == eager.sql("select count(*) from steps").fetchall()

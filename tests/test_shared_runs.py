@@ -9,6 +9,7 @@ import os
 import shutil
 
 import numpy as np
+import polars as pl
 import pytest
 
 import tirl_logging
@@ -166,6 +167,40 @@ def test_sql_views_read_a_shared_run_as_its_own(shared_store, fresh_store):
         one = points[3].run_id   # exp4: two teachers, one read with a filter the scope pushes down
         q = f"select count(*), sum(in_zone_t1::INT), count(td_teacher_t0) from steps where run_id = '{one}'"
         assert a.sql(q).fetchall() == b.sql(q).fetchall()
+
+
+def test_sql_counts_a_shared_runs_rows_once_per_run(shared_store):
+    """Four runs read one trajectory file (a scan lists it once per run), each cut to its own
+    episodes unless the file holds no more (its footer's statistics): every run's rows appear once,
+    as many as its manifest counts, and no row of another run's episodes leaks in."""
+    root, points = shared_store
+    store = tirl_logging.open_store(root)
+    runs = store.runs(status="complete")
+    steps = dict(zip(runs["run_id"], runs["total_steps"]))
+    episodes = dict(zip(runs["run_id"], runs["episodes"]))
+    con = query.connect(root)
+    cut = con.execute("select count(*) filter (where file_episodes > episodes), count(*) filter (where "
+                      "file_episodes = episodes) from _catalog where zone_at is not null").fetchall()[0]
+    assert cut[0] > 0 and cut[1] > 0   # both kinds of shared run are here
+    (_, per_run), = query.run_sql(con, "select run_id, count(*) as n, count(distinct global_step) as steps, "
+                                       "max(episode) + 1 as episodes from steps group by run_id")
+    assert {r: (n, s) for r, n, s, _ in per_run.iter_rows()} == {r: (n, n) for r, n in steps.items()}
+    assert {r: e for r, _, _, e in per_run.iter_rows()} == episodes
+    (_, total), = query.run_sql(con, "select count(*) as n from steps")
+    assert total["n"].item() == sum(steps.values())
+    for rid in steps:
+        (_, one), = query.run_sql(con, f"select count(*) as n from steps where run_id = '{rid}'")
+        assert one["n"].item() == steps[rid], rid
+
+
+def test_a_checked_parquet_file_says_how_many_episodes_it_holds(shared_store):
+    from tirl_logging import validate as V
+    root, _ = shared_store
+    trajectory = next((root / TRAJECTORIES).iterdir()) / "steps.parquet"
+    grid = tirl_logging.open_store(root)._entries()[0].grid
+    rows, held = V.checked_parquet(root, trajectory, trajectory.parent.name, "steps", grid, 0)
+    frame = pl.read_parquet(trajectory, columns=["episode"])
+    assert (rows, held) == (frame.height, frame["episode"].max() + 1)
 
 
 def test_resume_finds_shared_runs_complete(shared_store):

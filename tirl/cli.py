@@ -343,7 +343,7 @@ def cmd_query(args: argparse.Namespace) -> int:
             raise CliError(f"cannot read {args.sql}: {exc.strerror or exc}") from None
     if args.format == "parquet" and not args.to:
         raise CliError("--format parquet writes a file: give --to FILE")
-    con = Q.connect(args.out)
+    con = Q.connect(args.out, views=False)   # a SELECT reads views of its own (Q.statement)
     if registry.mentions_sql_view(text):      # the metric registry's per-run table: read only when asked
         registry.register_sql(con, tirl_logging.open_store(args.out))
     results = [(t, r) for t, r in Q.relations(con, text) if r is not None]

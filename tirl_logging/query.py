@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,8 +144,19 @@ def _table(con, name: str, frame: pl.DataFrame) -> None:
     con.unregister(f"{name}_frame")
 
 
+_CATALOGS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> catalog()
+
+
 def catalog(con) -> list[QV.CatalogRun]:
-    """The connection's complete runs (its ``_catalog`` table), in scan order."""
+    """The connection's complete runs (its ``_catalog`` table), in scan order: read once per
+    connection (``connect`` writes the table once; every statement's views need the list)."""
+    known = _CATALOGS.get(con)
+    if known is None:
+        known = _CATALOGS[con] = _read_catalog(con)
+    return known
+
+
+def _read_catalog(con) -> list[QV.CatalogRun]:
     frame = con.sql(f"select * from {QV.CATALOG} order by index").pl()
     return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
                           r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
@@ -166,15 +178,24 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
            "episodes": lambda: QV.table_sql(S.EPISODES, runs, n_all, needed=needed),
            "map_changes": lambda: QV.table_sql(S.MAPS, runs, n_all, needed=needed),
            "maps": lambda: QV.maps_sql(runs, needed=needed, **inner.get("maps", {})),
-           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed),
+           # the connection's reads its episodes view (a statement's may have none)
+           "episode_teachers": lambda: QV.episode_teachers_sql(runs, n_all, needed,
+                                                               None if kind == "temp view" else "episodes"),
            "cells": lambda: QV.cells_sql(runs), "zone_cells": lambda: QV.zone_cells_sql(runs)}
     for view, name in names.items():
         con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")
 
 
+_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
+STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(v for v in VIEWS if v != "runs") + r")\b", re.IGNORECASE)
+
+
 def connect(store: Store | str | Path, database: str = ":memory:", *, memory_limit: str = QUERY_MEMORY,
-            threads: int = QUERY_THREADS):
-    """A DuckDB connection with the store's views (see the module doc). Needs the ``duckdb`` package."""
+            threads: int = QUERY_THREADS, views: bool = True):
+    """A DuckDB connection with the store's views (see the module doc). Needs the ``duckdb`` package.
+    ``views`` false (``tirl query``): the store views are created when a statement ``statement`` runs
+    without views of its own names one (a SELECT reads views of its own: binding the store's seven
+    is ~0.3 s of a command that answers in a second)."""
     import duckdb
     store = store if isinstance(store, Store) else open_store(store)
     con = duckdb.connect(database, config={"autoinstall_known_extensions": "false"})
@@ -194,9 +215,18 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
     lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
     con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
+    if views:
+        store_views(con)
+    else:
+        _LATER[con] = True
+    return con
+
+
+def store_views(con) -> None:
+    """The connection's store views (``VIEWS``, over every complete run)."""
+    _LATER.pop(con, None)
     runs = catalog(con)
     create_views(con, runs, max((r.n_teachers for r in runs), default=0))
-    return con
 
 
 # ----------------------------------------------------------------------------- one statement's views
@@ -319,6 +349,8 @@ def statement(con, sql: str, *, rows: int | None = None, deadline: float | None 
     raised as they are (``relations`` makes them one line)."""
     text, scope, everything = scoped(con, sql, create=False)
     if scope is None:
+        if con in _LATER and STORE_VIEW_NAMES.search(sql):   # e.g. describe steps, create table ... as
+            store_views(con)
         return con.sql(sql)
     if scope.simple is not None:
         limit = scope.simple[1]

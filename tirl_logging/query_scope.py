@@ -131,7 +131,7 @@ def _conjuncts(expr: dict | None) -> list[dict]:
 _REFUSED = {"SUBQUERY", "WINDOW", "PARAMETER", "STAR", "LAMBDA", "COLUMN_REF_POSITIONAL"}
 
 
-def _plain(expr: dict, volatile: set[str]) -> bool:
+def _plain(expr: dict, volatile) -> bool:
     """No subquery, window, parameter or volatile function inside: a condition on one row."""
     for node in _nodes(expr):
         if node.get("class") in _REFUSED or node.get("type") in _REFUSED:
@@ -202,6 +202,17 @@ _FUNCTIONS: dict[str, set[str]] = {}   # DuckDB's own function lists, asked once
 _KINDS = {"aggregate": "function_type = 'aggregate'", "volatile": "stability = 'VOLATILE'"}
 
 
+class _Named:
+    """DuckDB's functions of one kind, asked the first time a name is looked up (listing them costs
+    ~40 ms, and most statements a scope reads call no function where it looks)."""
+
+    def __init__(self, con, kind: str) -> None:
+        self.con, self.kind = con, kind
+
+    def __contains__(self, name: str) -> bool:
+        return name in _functions(self.con, self.kind)
+
+
 def _functions(con, kind: str) -> set[str]:
     if kind not in _FUNCTIONS:
         rows = con.execute(f"select distinct lower(function_name) from duckdb_functions() where {_KINDS[kind]}").fetchall()
@@ -209,7 +220,7 @@ def _functions(con, kind: str) -> set[str]:
     return _FUNCTIONS[kind]
 
 
-def _simple(node: dict, shadowed: set[str], aggregates: set[str]) -> tuple[str, int | None, int] | None:
+def _simple(node: dict, shadowed: set[str], aggregates) -> tuple[str, int | None, int] | None:
     """(view, LIMIT, OFFSET) when the statement is a plain scan of one store view: SELECT expressions
     FROM view [WHERE ...] [LIMIT n [OFFSET m]], no aggregate, window, subquery, order or DISTINCT. Any
     n rows of such a scan are a right answer, so it may be answered a slice of runs at a time."""
@@ -339,7 +350,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
     refs = [n for n in _nodes(tree) if _store_ref(n, shadowed)]
     if not refs:
         return None
-    volatile, text = _functions(con, "volatile"), _Text(con)
+    volatile, text = _Named(con, "volatile"), _Text(con)
     uses: dict[str, ViewUse] = {}
     for ref in refs:
         uses.setdefault(_store_ref(ref, shadowed), ViewUse()).refs += 1
@@ -402,7 +413,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
         else:
             use.run_ids = found if use.run_ids is None else use.run_ids | found
     node = tree["statements"][0]["node"]
-    simple = _simple(node, shadowed, _functions(con, "aggregate")) if len(refs) == 1 else None
+    simple = _simple(node, shadowed, _Named(con, "aggregate")) if len(refs) == 1 else None
     n = next(_VIEW_IDS)
     views = {view: f"{VIEW_PREFIX}{n}_{view}" for view in uses}
     for ref in refs:

@@ -261,8 +261,10 @@ def _silent_sql(col: S.Column) -> str:
     return f"cast({literal(T.silent_stored(col))} as {sql_type(col.dtype)})"
 
 
-def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None) -> str:
-    """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``."""
+def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | None = None,
+                         source: str | None = None) -> str:
+    """Episodes with one row per (episode, teacher) and the per-teacher columns without ``_t{k}``.
+    ``source``: an episodes view over the same runs to read (else its SQL, once per teacher)."""
     per_teacher = [c for c in S.EPISODES.columns if c.per_teacher]
     lead = [c.name for c in RUN_COLUMNS] + ["episode"]
     parts = []
@@ -275,7 +277,8 @@ def episode_teachers_sql(runs: list[CatalogRun], n_all: int, needed: set[str] | 
         else:  # no run has a teacher: typed, empty
             cols += [f"{_null(c)} as {n}" for c, n in zip(per_teacher, names)]
             where = "where false"
-        parts.append(f"select {', '.join(cols)} from ({table_sql(S.EPISODES, runs, n_all, needed=needed)}) e {where}")
+        episodes = quote(source) if source else f"({table_sql(S.EPISODES, runs, n_all, needed=needed)})"
+        parts.append(f"select {', '.join(cols)} from {episodes} e {where}")
     return " union all ".join(parts)
 
 
