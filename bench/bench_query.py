@@ -9,7 +9,9 @@
 Each query runs in a fresh process, as `tirl query` would: ``connect`` (list and check the store,
 build the views) then the statement, its result fetched as a polars DataFrame. Printed per query:
 the wall and CPU time of the statement (all of DuckDB's threads: on a busy machine CPU time moves
-less than wall time), the wall time of connect, the process's peak RSS (its ``ru_maxrss``: the
+less than wall time), the wall and CPU time of connect, the whole process's CPU time (the
+interpreter's start and imports included: on an idle machine about the command's wall time), the
+process's peak RSS (its ``ru_maxrss``: the
 interpreter, polars, DuckDB and the store listing included, ~150 MB before any query), the rows. A
 process runs under an address-space cap (``--memory-cap``) and a timeout, in a temporary working
 folder that is removed after (DuckDB spills into ``<cwd>/.tmp`` when a connection lets it: the
@@ -54,12 +56,12 @@ def cpu():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
 try:
-    t = time.perf_counter()
+    t, c = time.perf_counter(), cpu()
     try:
         con = Q.connect(store, views=False)   # as tirl query connects
     except TypeError:                         # a baseline without lazy views
         con = Q.connect(store)
-    out["connect_s"] = time.perf_counter() - t
+    out["connect_s"], out["connect_cpu_s"] = time.perf_counter() - t, cpu() - c
     t, c = time.perf_counter(), cpu()
     results = Q.run_sql(con, sql)
     out["query_s"], out["query_cpu_s"] = time.perf_counter() - t, cpu() - c
@@ -103,12 +105,38 @@ def run_one(store: str, sql: str, module: str, timeout: float, cap_gb: float) ->
     return out
 
 
+def run_cli(store: str, sql: str, timeout: float) -> dict:
+    """``tirl query SQL --out STORE`` end to end (interpreter start, imports, connect, statement,
+    printing): its wall time, CPU time and peak RSS (``wait4``: this child's own), in a scratch folder."""
+    tirl = Path(sys.executable).with_name("tirl")
+    scratch = Path(tempfile.mkdtemp(prefix="bench-cli-"))
+    t = time.perf_counter()
+    proc = subprocess.Popen([str(tirl), "query", sql, "--out", store], cwd=scratch, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.monotonic() + timeout
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            break
+        if time.monotonic() > deadline:
+            proc.kill()
+            pid, status, usage = os.wait4(proc.pid, 0)
+            break
+        time.sleep(0.005)
+    wall = time.perf_counter() - t
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read().decode(errors="replace")
+    shutil.rmtree(scratch, ignore_errors=True)
+    return {"wall_s": wall, "cpu_s": usage.ru_utime + usage.ru_stime, "rss_mb": usage.ru_maxrss / 1024,
+            "status": "ok" if proc.returncode == 0 else f"exit {proc.returncode}: {' '.join(err.split())[-120:]}"}
+
+
 def cell(out: dict) -> str:
     if out["status"] != "ok":
-        return f"{'':>8} {'':>8} {'':>8} {'':>7} {'':>9}  {out['status']}"
+        return f"{'':>8} {'':>8} {'':>8} {'':>8} {'':>8} {'':>7} {'':>9}  {out['status']}"
     spill = f"  spilled {out['spilled_mb']:.0f} MB" if out["spilled_mb"] > 0.5 else ""
-    return (f"{out['query_s']:8.3f} {out['query_cpu_s']:8.2f} {out['connect_s']:8.2f} {out['rss_mb']:7.0f} "
-            f"{out['rows']:9,}{spill}")
+    return (f"{out['query_s']:8.3f} {out['query_cpu_s']:8.2f} {out['connect_s']:8.2f} {out.get('connect_cpu_s', 0):8.2f} "
+            f"{out['cpu_s']:8.2f} {out['rss_mb']:7.0f} {out['rows']:9,}{spill}")
 
 
 def queries(store: str, sql_file: Path) -> list[tuple[str, str]]:
@@ -137,12 +165,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", help="run only the queries whose name contains this")
     p.add_argument("--timeout", type=float, default=120, help="seconds per query (default 120)")
     p.add_argument("--memory-cap", type=float, default=6, help="address space per process, GB (default 6)")
+    p.add_argument("--cli", type=int, default=0, metavar="N",
+                   help="also time `tirl query` end to end, N times, on the LIMIT 20, count(*) and one-run queries")
     args = p.parse_args(argv)
     store = str(Path(args.store).resolve())
     mine = [q for q in queries(store, QUESTIONS) if not args.only or args.only in q[0]]
     theirs = dict(queries(store, Path(args.baseline_sql)) if args.baseline_sql else mine)
     print(f"store {store}; {load()}; cap {args.memory_cap:g} GB, timeout {args.timeout:g} s")
-    head = f"{'query':28} {'query s':>8} {'q. cpu s':>8} {'conn. s':>8} {'RSS MB':>7} {'rows':>9}"
+    head = (f"{'query':28} {'query s':>8} {'q. cpu s':>8} {'conn. s':>8} {'c. cpu s':>8} {'cpu s':>8} {'RSS MB':>7} "
+            f"{'rows':>9}")
     print(head + (f"   | baseline{'':20} | ratio (time, RSS)" if args.baseline else ""))
     for name, sql in mine:
         out = run_one(store, sql, "", args.timeout, args.memory_cap)
@@ -154,6 +185,18 @@ def main(argv: list[str] | None = None) -> int:
             if old["status"] == "ok" and out["status"] == "ok":
                 line += f" | {old['query_s'] / max(out['query_s'], 1e-3):.1f}x, {old['rss_mb'] / out['rss_mb']:.1f}x"
         print(line, flush=True)
+    if args.cli:
+        print(f"\ntirl query end to end (best of {args.cli}: wall s, CPU s, peak RSS MB); {load()}")
+        for name, sql in mine:
+            if "limit 20" not in name and "count(*)" not in name and not name.startswith("one run"):
+                continue
+            runs = [run_cli(store, sql, args.timeout) for _ in range(args.cli)]
+            ok = [r for r in runs if r["status"] == "ok"]
+            if not ok:
+                print(f"{name[:28]:28} {runs[0]['status']}")
+                continue
+            print(f"{name[:28]:28} {min(r['wall_s'] for r in ok):8.2f} {min(r['cpu_s'] for r in ok):8.2f} "
+                  f"{max(r['rss_mb'] for r in ok):7.0f}", flush=True)
     print(load())
     return 0
 

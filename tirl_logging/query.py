@@ -18,7 +18,10 @@ Views (complete runs only, except ``runs``); every view carries the key columns 
 - ``cells`` (run_id, cell, row, col, wall, on_optimal_path) and ``zone_cells`` (run_id, teacher,
   name, cell, row, col: the cells inside teacher k's zones), from each run's ``maze.json``.
 
-Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``).
+Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``);
+``connect`` lists the store once and keeps what the views need per run in its ``_catalog`` table
+(and the shared runs' zone masks in ``_zone_masks``). ``connect(views=False)`` (``tirl query``)
+leaves the store views for the first statement that needs them: a SELECT reads views of its own.
 ``relations`` / ``run_sql`` give each statement views over only the runs its filters can touch
 (``query_scope``); a plain scan of ``maps`` with a LIMIT is answered a slice of runs and episodes at
 a time. A connection's memory is capped (``memory_limit``, no spilling to disk, ``threads``): a
