@@ -453,7 +453,8 @@ def test_tirl_query_builds_the_store_views_only_when_a_statement_needs_them(smal
     names = lambda: {v for (v,) in con.execute("select view_name from duckdb_views() where not internal").fetchall()}  # noqa: E731
     (_, n), = Q.run_sql(con, "select count(*) as n from episodes")
     (_, rows), = Q.run_sql(con, "select * from steps limit 3")
-    assert n["n"].item() > 0 and rows.height == 3
+    (_, runs), = Q.run_sql(con, "select count(*) as n from runs where episodes > 0")   # names a column 'episodes'
+    assert n["n"].item() > 0 and rows.height == 3 and runs["n"].item() > 0
     assert not names() & set(Q.VIEWS)
     (_, described), = Q.run_sql(con, "describe steps")    # (DuckDB reads it as a SELECT: views of its own)
     assert "next_state" in described["column_name"].to_list()

@@ -225,6 +225,18 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     return con
 
 
+def _needs_store_views(con, sql: str) -> bool:
+    """Could ``sql``, run without views of its own, read a store view? A statement that is no SELECT
+    and names one; a SELECT only through a name its scope does not take (``memory.main.steps``)."""
+    if not STORE_VIEW_NAMES.search(sql):
+        return False
+    tree = QS.parse(con, sql)
+    if tree is None:
+        return True
+    return any(node.get("type") == "BASE_TABLE" and node.get("table_name", "").lower() in QS.SCOPED_VIEWS
+               for node in QS._nodes(tree))
+
+
 def store_views(con) -> None:
     """The connection's store views (``VIEWS``, over every complete run)."""
     _LATER.pop(con, None)
@@ -352,7 +364,7 @@ def statement(con, sql: str, *, rows: int | None = None, deadline: float | None 
     raised as they are (``relations`` makes them one line)."""
     text, scope, everything = scoped(con, sql, create=False)
     if scope is None:
-        if con in _LATER and STORE_VIEW_NAMES.search(sql):   # e.g. describe steps, create table ... as
+        if con in _LATER and _needs_store_views(con, sql):   # e.g. create table ... as select ... from steps
             store_views(con)
         return con.sql(sql)
     if scope.simple is not None:
