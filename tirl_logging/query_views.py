@@ -137,6 +137,9 @@ def empty_sql(cols: list[S.Column]) -> str:
     return "select " + ", ".join(f"{_null(c)} as {quote(c.name)}" for c in cols) + " where false"
 
 
+OWN, WHOLE, CUT = 0, 1, 2   # a run's own file; a shared run reading all of its trajectory, or its first episodes
+
+
 def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state: bool = True,
               where: str | None = None, needed: set[str] | None = None) -> str:
     """steps, episodes or map_changes over ``runs``: the columns of ``columns(table, n_all)``.
@@ -164,8 +167,6 @@ def table_sql(table: S.Table, runs: list[CatalogRun], n_all: int, *, next_state:
         else _shared_scan_sql(group, n_k, cols, next_state, where, needed, cut=kind == CUT)
         for (kind, n_k), group in sorted(groups.items()))
 
-
-OWN, WHOLE, CUT = 0, 1, 2   # a run's own file; a shared run reading all of its trajectory, or its first episodes
 
 
 def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: list[S.Column], next_state: bool,
