@@ -5,6 +5,8 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 RUNS    ?= runs
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.numba_cache
+# pytest-xdist workers of `make test`: much of the suite waits on servers, browsers and subprocesses
+TEST_WORKERS ?= 2
 
 .PHONY: install demo test bench dashboard clean
 
@@ -25,7 +27,7 @@ demo: install
 # lint-imports first: the rooms' import contracts (pyproject.toml) fail the suite before any test runs
 test: install
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 bench: install
 	$(BIN)/python bench/bench.py

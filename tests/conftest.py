@@ -4,11 +4,19 @@
 and 1 at sparsity 0.6, exp2 at sparsity 0.3 (seed 0), the no-teacher baseline (seed 0), one run
 that failed mid-way and one whose writer is still "running" (this process, so it stays alive).
 Every complete run is also kept in a MemorySink, for round-trip tests. ``store_root`` is its path.
+
+``quick_reproduction`` runs ``tirl reproduce --quick`` on a 20x20 maze once per session (the
+session's longest build): the report's tests read it, the hostile round copies its runs.
+
+``make test`` runs the suite on two pytest-xdist workers, one module per worker at a time (its
+module fixtures, its browser and its server are built once), a session fixture once per worker,
+except ``ONE_WORKER_FIXTURES``: the tests using one of those run on one worker, whatever their module.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 
 import pytest
@@ -16,6 +24,8 @@ import pytest
 from tirl_core.spec.config import load_config
 from tirl_core.engine.runner import MemorySink, MultiSink, run, run_id_for
 
+# Session fixtures too costly to build on both xdist workers: the tests that use one share a worker.
+ONE_WORKER_FIXTURES = ("quick_reproduction",)
 SMALL_MAZE = ["maze.size=12"]
 # The presets' 10x10 zones would cover most of a 12x12 maze.
 SMALL_ZONES = {"exp2": ["teachers.0.zones.0.edge=4"], "exp3": ["teachers.0.zones.0.edge=4"],
@@ -115,3 +125,31 @@ def story_store(small_store, tmp_path_factory) -> dict:
     from dashboard_support import build_story_store
     root = tmp_path_factory.mktemp("story") / "runs"
     return {"root": root, **build_story_store(small_store.root, root)}
+
+
+@dataclasses.dataclass
+class QuickReproduction:
+    root: Path
+    report_dir: Path
+    seconds: float
+    exit_code: int
+    argv: list[str]    # the command that made it: run again on a store holding its runs, it runs none
+
+
+@pytest.fixture(scope="session")
+def quick_reproduction(tmp_path_factory) -> QuickReproduction:
+    """``tirl reproduce --quick`` on a 20x20 maze (3 seeds, 129 runs; ~1-2 min on 2 idle cores)."""
+    from tirl.cli import main
+    argv = ["reproduce", "--quick", "--set", "maze.size=20", "--jobs", "2", "--no-rerun", "--quiet"]
+    root = tmp_path_factory.mktemp("repro") / "runs"
+    t0 = time.perf_counter()
+    code = main([*argv, "--out", str(root)])
+    return QuickReproduction(root, root / "report", time.perf_counter() - t0, code, argv)
+
+
+def pytest_collection_modifyitems(items):   # xdist reads the groups once collection is done
+    """Each test's ``xdist_group``: the one-worker fixture it uses, else its module."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            shared = next((name for name in ONE_WORKER_FIXTURES if name in item.fixturenames), None)
+            item.add_marker(pytest.mark.xdist_group(shared or item.module.__name__))

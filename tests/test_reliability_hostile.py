@@ -12,6 +12,7 @@ its status and reason, never read outside the store (the canary folder beside it
 from __future__ import annotations
 
 import json
+import shutil
 import re
 import os
 import signal
@@ -192,10 +193,14 @@ def test_a_sweep_redoes_the_damaged_runs_and_leaves_the_rest(fresh_hostile):
 
 
 @pytest.mark.slow
-def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile):
+def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile, quick_reproduction):
     root = fresh_hostile["root"]
-    proc = tirl("reproduce", "--quick", "--set", "maze.size=10", "--no-rerun", "--jobs", "2", "--quiet", "--out", root,
-                timeout=900)
+    # The quick grid's runs copied in (made once per session): this reproduce resumes past the odd
+    # folders (the sweep tests run runs among them) and writes its report over the whole store.
+    for experiment in quick_reproduction.root.iterdir():
+        if experiment.is_dir() and not experiment.name.startswith(".") and experiment != quick_reproduction.report_dir:
+            shutil.copytree(experiment, root / experiment.name, dirs_exist_ok=True)
+    proc = tirl(*quick_reproduction.argv, "--out", root, timeout=900)
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
     text = (root / "report" / "report.md").read_text()
     from tirl_report.markdown import LEFT_OUT_SHOWN

@@ -1,14 +1,14 @@
 """`tirl reproduce --quick` end to end on a small maze, and the report's numbers checked against
 direct polars queries over the same store (no tirl_report helper in the recomputation).
 
-One quick reproduction (20x20 maze, 3 seeds, 129 runs) is made per module; every test reads it.
+One quick reproduction (20x20 maze, 3 seeds, 129 runs; conftest's ``quick_reproduction``, made once per
+session) is what every test reads.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +17,10 @@ import pytest
 
 from tirl_report import build_report, claims, markdown, metrics, stats
 from tirl_report.claims.exp2 import DROP_MIN
-from tirl.cli import main
 from tirl_core.spec.config import ReadingConfig
 
 pytestmark = pytest.mark.slow
 
-QUICK = ["reproduce", "--quick", "--set", "maze.size=20", "--jobs", "2", "--no-rerun", "--quiet"]
 FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig5b", "fig5c", "fig6",
            "fig6b_exp3_trust_detection", "fig7a", "fig7b", "fig8_exp2_readings", "fig8_exp3_readings",
            "fig8_exp4_readings"]
@@ -31,27 +29,9 @@ FIGURES = ["fig4a_exp1", "fig4b_exp2", "fig4c_exp3", "fig4d_exp4", "fig5a", "fig
 MAX_SECONDS = 900
 
 
-@dataclasses.dataclass
-class Reproduction:
-    root: Path
-    report_dir: Path
-    seconds: float
-    exit_code: int
-
-
 @pytest.fixture(scope="module")
-def repro(tmp_path_factory) -> Reproduction:
-    root = tmp_path_factory.mktemp("repro") / "runs"
-    t0 = time.perf_counter()
-    code = main([*QUICK, "--out", str(root)])
-    seconds = time.perf_counter() - t0
-    print(f"\nquick reproduce (20x20): {seconds:.0f} s")
-    return Reproduction(root, root / "report", seconds, code)
-
-
-@pytest.fixture(scope="module")
-def measurements(repro) -> pl.DataFrame:
-    return claims.claim_measurements(repro.root)
+def measurements(quick_reproduction) -> pl.DataFrame:
+    return claims.claim_measurements(quick_reproduction.root)
 
 
 def paper_filter() -> pl.Expr:
@@ -79,31 +59,31 @@ def reported(meas: pl.DataFrame, claim: str, quantity: str, variant: str = "pape
 
 # ----------------------------------------------------------------------------- end to end
 
-def test_quick_reproduce_runs_end_to_end(repro):
-    assert repro.exit_code == 0
-    assert repro.seconds < MAX_SECONDS, f"quick reproduce took {repro.seconds:.0f} s"
-    assert (repro.report_dir / "report.md").is_file()
+def test_quick_reproduce_runs_end_to_end(quick_reproduction):
+    assert quick_reproduction.exit_code == 0
+    assert quick_reproduction.seconds < MAX_SECONDS, f"quick reproduce took {quick_reproduction.seconds:.0f} s"
+    assert (quick_reproduction.report_dir / "report.md").is_file()
 
 
-def test_report_says_which_runs_are_shared(repro):
+def test_report_says_which_runs_are_shared(quick_reproduction):
     """Exp 1-4 at sparsity 0 and the no-teacher run of a seed are one trajectory (3 seeds: 3 of 5 runs)."""
-    text = (repro.report_dir / "report.md").read_text()
+    text = (quick_reproduction.report_dir / "report.md").read_text()
     assert "**Shared runs**: 15 runs read 3 trajectories" in text
     assert "3 of exp1, exp2, exp3, exp4, none" in text
 
 
-def test_every_figure_is_written_as_png_and_svg_and_linked(repro):
-    text = (repro.report_dir / "report.md").read_text()
+def test_every_figure_is_written_as_png_and_svg_and_linked(quick_reproduction):
+    text = (quick_reproduction.report_dir / "report.md").read_text()
     for name in FIGURES:
-        png, svg = repro.report_dir / f"{name}.png", repro.report_dir / f"{name}.svg"
+        png, svg = quick_reproduction.report_dir / f"{name}.png", quick_reproduction.report_dir / f"{name}.svg"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert png.stat().st_size > 5_000, name
         assert "<svg" in svg.read_text()[:2000], name
         assert f"]({name}.png)" in text and f"({name}.svg)" in text, f"{name} not linked from report.md"
 
 
-def test_report_states_every_claim_with_a_verdict_per_reading(repro, measurements):
-    text = (repro.report_dir / "report.md").read_text()
+def test_report_states_every_claim_with_a_verdict_per_reading(quick_reproduction, measurements):
+    text = (quick_reproduction.report_dir / "report.md").read_text()
     verdicts = claims.claim_verdicts(measurements)
     for claim in claims.CLAIMS:
         assert f"### {claim.id} — {claim.title}" in text
@@ -115,12 +95,12 @@ def test_report_states_every_claim_with_a_verdict_per_reading(repro, measurement
     for variant in ("literal", "td_gate=abs", "trust=off", "trust=oracle"):
         assert verdicts.filter(pl.col("variant") == variant).height > 0, variant
     # grid and store size are stated
-    n_runs = len(list(repro.root.glob("*/*/run.json")))
+    n_runs = len(list(quick_reproduction.root.glob("*/*/run.json")))
     assert f"{n_runs} run folders" in text and "on disk" in text
 
 
-def test_claims_csv_is_what_claim_measurements_returns(repro, measurements):
-    written = pl.read_csv(repro.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
+def test_claims_csv_is_what_claim_measurements_returns(quick_reproduction, measurements):
+    written = pl.read_csv(quick_reproduction.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
     assert written.height == measurements.height
     for col in ("value", "lo", "hi"):
         a, b = written[col].to_numpy(), measurements[col].to_numpy()
@@ -143,8 +123,8 @@ def test_verdicts_follow_from_the_test_rows(measurements):
 
 # ----------------------------------------------------------------------------- numbers vs direct queries
 
-def test_exp1_total_steps_and_rho_match_a_direct_query(repro, measurements):
-    per_run = (scan(repro.root, "exp1", "episodes").filter(paper_filter())
+def test_exp1_total_steps_and_rho_match_a_direct_query(quick_reproduction, measurements):
+    per_run = (scan(quick_reproduction.root, "exp1", "episodes").filter(paper_filter())
                .group_by("run_id", "sparsity", "seed").agg(pl.col("length").sum().alias("total"))
                .collect().sort("sparsity", "seed"))
     assert per_run.height == 9
@@ -158,7 +138,7 @@ def test_exp1_total_steps_and_rho_match_a_direct_query(repro, measurements):
         assert (row["lo"], row["hi"]) == pytest.approx((lo, hi), rel=1e-12)
     # the manifests agree with the episode table
     manifests = pl.concat([pl.read_json(p).select("run_id", "total_steps")
-                           for p in (repro.root / "exp1").glob("*/run.json")], how="diagonal_relaxed")
+                           for p in (quick_reproduction.root / "exp1").glob("*/run.json")], how="diagonal_relaxed")
     joined = per_run.join(manifests, on="run_id")
     assert (joined["total"] == joined["total_steps"]).all()
     # Spearman's rho over all runs, ranks by polars
@@ -167,12 +147,12 @@ def test_exp1_total_steps_and_rho_match_a_direct_query(repro, measurements):
     rho = float(np.corrcoef(xs, ys)[0, 1])
     reported_rho = reported(measurements, "E1.faster", "Spearman rho(sparsity, total steps)")["value"][0]
     assert reported_rho == pytest.approx(rho, abs=1e-12)
-    text = (repro.report_dir / "report.md").read_text()
+    text = (quick_reproduction.report_dir / "report.md").read_text()
     assert markdown.fmt(reported_rho) in text
 
 
-def test_exp3_trajectory_trust_in_zone_matches_a_direct_query(repro, measurements):
-    steps = scan(repro.root, "exp3", "steps").filter(paper_filter() & (pl.col("sparsity") > 0))
+def test_exp3_trajectory_trust_in_zone_matches_a_direct_query(quick_reproduction, measurements):
+    steps = scan(quick_reproduction.root, "exp3", "steps").filter(paper_filter() & (pl.col("sparsity") > 0))
     last = steps.group_by("run_id").agg(pl.col("episode").max())
     cells = (steps.join(last, on=["run_id", "episode"], how="semi")
              .sort("run_id", "step")
@@ -195,17 +175,17 @@ def test_exp3_trajectory_trust_in_zone_matches_a_direct_query(repro, measurement
             assert row["passes"] == (row["hi"] < 0.6 if inside else row["lo"] > 0.6)
 
 
-def test_e3_avoidance_facts_match_a_direct_query(repro, measurements):
+def test_e3_avoidance_facts_match_a_direct_query(quick_reproduction, measurements):
     """E3.avoids' context rows (steps held in the zone early, the detour) recomputed from the tables and
     maze.json; the placement section has one row per zone placement, the preset's 0.5 included."""
     import json
-    steps = scan(repro.root, "exp3", "steps").filter(paper_filter() & (pl.col("sparsity") == 0.6))
+    steps = scan(quick_reproduction.root, "exp3", "steps").filter(paper_filter() & (pl.col("sparsity") == 0.6))
     held = (steps.filter(pl.col("episode") < 10).group_by("run_id")
             .agg(pl.col("in_zone_t0").cast(pl.Int64).sum()).collect())
     row = reported(measurements, "E3.avoids", "steps inside the zone in episodes 0-9 (held there early on)").filter(
         pl.col("sparsity") == 0.6).row(0, named=True)
     assert row["n"] == held.height and row["value"] == pytest.approx(float(held["in_zone_t0"].mean()), rel=1e-9)
-    doc = json.loads(next((repro.root / "exp3").glob("exp3-sp0.6-*/maze.json")).read_text())
+    doc = json.loads(next((quick_reproduction.root / "exp3").glob("exp3-sp0.6-*/maze.json")).read_text())
     detour = doc["teachers"][0]["zone_report"]["detour_cost"]
     row = measurements.filter((pl.col("claim") == "E3.avoids") & (pl.col("variant") == "paper")
                               & (pl.col("quantity") == "moves a route avoiding the zone costs more than the optimal path")
@@ -214,23 +194,23 @@ def test_e3_avoidance_facts_match_a_direct_query(repro, measurements):
         assert row.height == 0
     else:
         assert row.row(0, named=True)["value"] == detour
-    text = (repro.report_dir / "report.md").read_text()
+    text = (quick_reproduction.report_dir / "report.md").read_text()
     section = text.split("## Zone placement and E3.avoids", 1)[1].split("\n## ", 1)[0]
     table = [ln for ln in section.splitlines() if ln.startswith("| 0.")]
     assert [ln.split(" | ")[0] for ln in table] == ["| 0.2", "| 0.35", "| 0.5", "| 0.65", "| 0.8"]
     assert all(ln.split(" | ")[1] == "3 (3)" for ln in table)      # 3 runs, beside 3 Exp 1 control runs
 
 
-def test_e3_avoids_zone_share_against_the_control_matches_a_direct_query(repro, measurements):
+def test_e3_avoids_zone_share_against_the_control_matches_a_direct_query(quick_reproduction, measurements):
     """E3.avoids' last-episode comparison: the zone share of the distinct cells of each run's last
     episode (its states and the goal it reaches), Exp 3 minus Exp 1, from steps.parquet and maze.json."""
     import tirl_logging
-    store = tirl_logging.open_store(repro.root)
-    exp3_run = next((repro.root / "exp3").glob("exp3-sp0.6-*")).name
+    store = tirl_logging.open_store(quick_reproduction.root)
+    exp3_run = next((quick_reproduction.root / "exp3").glob("exp3-sp0.6-*")).name
     zone = np.asarray(store.maze(exp3_run)["teachers"][0]["zone_mask"], dtype=bool).ravel()
 
     def shares(experiment: str) -> np.ndarray:
-        steps = scan(repro.root, experiment, "steps").filter(paper_filter() & (pl.col("sparsity") == 0.6))
+        steps = scan(quick_reproduction.root, experiment, "steps").filter(paper_filter() & (pl.col("sparsity") == 0.6))
         last = steps.group_by("run_id").agg(pl.col("episode").max())
         ep = steps.join(last, on=["run_id", "episode"], how="semi").sort("run_id", "step").collect()
         out = []
@@ -251,8 +231,8 @@ def test_e3_avoids_zone_share_against_the_control_matches_a_direct_query(repro, 
     assert row["passes"] == (row["hi"] < 0 and p <= stats.ALPHA)
 
 
-def test_exp2_drop_matches_a_direct_query(repro, measurements):
-    eps = scan(repro.root, "exp2", "episodes").filter(paper_filter() & (pl.col("sparsity") > 0))
+def test_exp2_drop_matches_a_direct_query(quick_reproduction, measurements):
+    eps = scan(quick_reproduction.root, "exp2", "episodes").filter(paper_filter() & (pl.col("sparsity") > 0))
     per_run = (eps.group_by("run_id", "sparsity").agg(
         pl.col("length").filter(pl.col("episode").is_between(120, 129)).mean().alias("post"),
         pl.col("length").filter(pl.col("episode").is_between(110, 119)).mean().alias("pre"))
@@ -266,10 +246,10 @@ def test_exp2_drop_matches_a_direct_query(repro, measurements):
         assert row["passes"] == (row["lo"] > DROP_MIN)
 
 
-def test_trust_model_benefit_matches_a_direct_query(repro, measurements):
+def test_trust_model_benefit_matches_a_direct_query(quick_reproduction, measurements):
     """B.trust-model for the paper reading: mean total steps with trust off / with the trust model."""
     def totals(filter_expr: pl.Expr, experiment: str) -> np.ndarray:
-        return (scan(repro.root, experiment, "episodes").filter(filter_expr & (pl.col("sparsity") == 0.6))
+        return (scan(quick_reproduction.root, experiment, "episodes").filter(filter_expr & (pl.col("sparsity") == 0.6))
                 .group_by("run_id").agg(pl.col("length").sum()).collect()["length"].cast(pl.Float64).to_numpy())
     off = pl.col("reading_trust") == "off"
     for exp in ("exp2", "exp3", "exp4"):
@@ -279,11 +259,11 @@ def test_trust_model_benefit_matches_a_direct_query(repro, measurements):
         assert row["value"] == pytest.approx(ratio, rel=1e-12)
 
 
-def test_report_rebuilds_from_the_store_alone(repro, tmp_path):
+def test_report_rebuilds_from_the_store_alone(quick_reproduction, tmp_path):
     """A second report from the same store (no engine) gives the same claims table."""
-    path = build_report(repro.root, tmp_path / "again", quick=True)
+    path = build_report(quick_reproduction.root, tmp_path / "again", quick=True)
     again = pl.read_csv(path.parent / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
-    first = pl.read_csv(repro.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
+    first = pl.read_csv(quick_reproduction.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
     assert again.equals(first)
 
 
