@@ -1,19 +1,20 @@
 """Compare's numbers, cached: the bands per group (the report's statistics at interactive speed), the
-per-run lines and cut episodes, the summary per group, and the thinning of what the browser draws.
-Reads go through ``dashboard.data``."""
+per-run lines and cut episodes, the summary per group, the thinning of what the browser draws and
+the chart's spec (built once per look, its table sent beside it). Reads go through ``dashboard.data``."""
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
 
+import altair as alt
 import numpy as np
 import polars as pl
 import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
-from tirl_report.curves import with_smoothings
+from tirl_report.curves import curves_spec, with_smoothings
 
 
 @dataclass
@@ -129,7 +130,6 @@ def group_mean_x(frame: pl.DataFrame, label: str) -> pl.DataFrame:
     return filled.group_by(label, "episode").agg(pl.col("steps").mean().cast(pl.Float64), pl.col("wall").mean())
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
 def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str,
                  episode_range: tuple[int, int] | None, label: str,
                  converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
@@ -138,10 +138,30 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     interactive speed. ``steps`` / ``wall``: the cumulative environment steps / engine seconds at the
     end of each episode (per run), and per group their mean over the runs that reached that episode
     (the x of the steps and wall-time axes). Every drawn line carries its smoothed copies
-    (``curves.with_smoothings``): the browser switches between them. ``converged``: the runs that keep
-    their last-10-episode mean after they stop (the report's padding); the others (trapped, cut
-    short) leave the band where their episodes end. ``stopped``: runs a person stopped (their last
-    episode ended there, not at the step limit: no cut)."""
+    (``curves.with_smoothings``, along the whole line): the browser switches between them.
+    ``converged``: the runs that keep their last-10-episode mean after they stop (the report's
+    padding); the others (trapped, cut short) leave the band where their episodes end. ``stopped``:
+    runs a person stopped (their last episode ended there, not at the step limit: no cut).
+
+    ``episode_range`` keeps the episodes in it: a band at an episode is computed from that episode
+    alone (the same resamples of the same runs whatever the range), so the whole curves are computed
+    once per grouping, value and centre (``whole_curves``, cached) and a range only selects from them."""
+    whole = whole_curves(k, labels, value, estimator, label, converged, stopped)
+    if episode_range is None or whole.curves.height == 0:
+        return whole
+    inside = pl.col("episode").is_between(*episode_range)
+    per_run = whole.per_run.filter(inside) if whole.per_run.height else whole.per_run
+    cuts = whole.cuts.filter(inside) if whole.cuts.height else whole.cuts
+    flagged = (per_run.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode())) if cuts.height
+               else pl.DataFrame())
+    return Curves(whole.curves.filter(inside), per_run, flagged, cuts if cuts.height else pl.DataFrame(),
+                  whole.n_boot, whole.bad)
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
+                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
+    """``group_curves`` over every episode (cached: what a change of the episode range reuses)."""
     run_ids = tuple(r for r, _ in labels)
     frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
@@ -156,7 +176,7 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
              .filter(pl.col(value).is_not_null()))
     n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
     curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
-                                     episode_range=episode_range, n_boot=n_boot, pad_runs=converged)
+                                     n_boot=n_boot, pad_runs=converged)
     mean_x = group_mean_x(frame, label)
     one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
     curves = curves.join(mean_x, on=[label, "episode"], how="left").with_columns(
@@ -164,7 +184,7 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
-        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, 1, episode_range)
+        m, eps, runs = stats.run_matrix(parts[(g,)], value, stats.PAD_NONE, 1)
         if not runs:
             continue
         rr, ee = np.nonzero(~np.isnan(m))
@@ -176,8 +196,6 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
     if "reached_goal" in frame.columns and per_run_frame.height:
         last = pl.col("episode") == pl.col("episode").max().over("run_id")
         cut = frame.filter(~pl.col("reached_goal").fill_null(True) & ~(pl.col("run_id").is_in(list(stopped)) & last))
-        if episode_range is not None:
-            cut = cut.filter(pl.col("episode").is_between(*episode_range))
         cut_runs = cut["run_id"].unique().to_list()
         if cut_runs:
             cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
@@ -217,3 +235,18 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
     k = -(-frame.height // max_points)
     last = pl.col("episode") == pl.col("episode").max().over(by)
     return frame.filter((pl.col("episode") % k == 0) | last | pl.col("episode").is_in(list(keep))), k
+
+
+CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (ui.vega_chart_with sends it)
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
+               look: dict) -> dict:
+    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict: Altair takes ~1 s to
+    compose the layered chart (measured over 480 runs), and what it composes depends on the series,
+    the kinds of rows and the look, not on the values: a rerun that changes the values (a centre, an
+    episode range) reuses it."""
+    chart = curves_spec(alt.NamedData(name=CHART_DATA), group, list(series), kinds, n_runs=n_runs, facet=facet,
+                        **look)
+    return chart.to_dict(validate=False)

@@ -92,6 +92,14 @@ def vega_chart(chart, key: str, where=st, **kwargs):
     return where.vega_lite_chart(chart.to_dict(validate=False), key=key, **kwargs)
 
 
+def vega_chart_with(spec: dict, datasets: dict, key: str, where=st, **kwargs):
+    """A Vega-Lite spec drawn with its named datasets (name -> polars frame) sent beside it as Arrow:
+    Streamlit converts a frame in ``datasets`` straight to Arrow, where Altair's ``to_dict`` first
+    writes every row as a JSON object (and Streamlit reads them back into a table). The spec can
+    then be built once for many tables (``comparisons.chart_spec``)."""
+    return where.vega_lite_chart({**spec, "datasets": datasets}, key=key, **kwargs)
+
+
 def clicked_cell(chart_key: str, selection: str) -> tuple[int, int] | None:
     """The (row, col) last clicked on a maze chart drawn with ``on_select="rerun"`` (None: no click)."""
     state = st.session_state.get(chart_key)

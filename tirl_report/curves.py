@@ -75,20 +75,21 @@ def _log_label(on: str) -> str:
 
 
 def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts: bool, log_x: bool,
-           controls: bool) -> list:
-    """The chart's display parameters; with ``controls`` each bound to an input under the chart."""
-    def bound(binding):
-        return binding if controls else alt.Undefined
+           controls: bool, unbound: tuple[str, ...] = ()) -> list:
+    """The chart's display parameters; with ``controls`` each bound to an input under the chart but
+    those named in ``unbound`` (an input for what the chart was sent without would do nothing)."""
+    def bound(name: str, binding):
+        return binding if controls and name not in unbound else alt.Undefined
     return [
-        alt.param(name="logy", value=log_y, bind=bound(alt.binding_checkbox(name="log y "))),
-        alt.param(name="smooth", value=smooth, bind=bound(alt.binding_select(
+        alt.param(name="logy", value=log_y, bind=bound("logy", alt.binding_checkbox(name="log y "))),
+        alt.param(name="smooth", value=smooth, bind=bound("smooth", alt.binding_select(
             options=list(SMOOTHINGS), labels=list(SMOOTHINGS.values()), name="smoothing "))),
-        alt.param(name="xaxis", value=x, bind=bound(alt.binding_radio(
+        alt.param(name="xaxis", value=x, bind=bound("xaxis", alt.binding_radio(
             options=list(X_AXES), labels=list(X_AXES.values()), name="x axis "))),
-        alt.param(name="logx", value=log_x, bind=bound(alt.binding_checkbox(name="log x (steps) "))),
-        alt.param(name="seeds", value=per_seed, bind=bound(alt.binding_checkbox(name="per-seed lines "))),
-        alt.param(name="band", value=band, bind=bound(alt.binding_checkbox(name="95% band "))),
-        alt.param(name="cuts", value=cuts, bind=bound(alt.binding_checkbox(name="runs with cut episodes "))),
+        alt.param(name="logx", value=log_x, bind=bound("logx", alt.binding_checkbox(name="log x (steps) "))),
+        alt.param(name="seeds", value=per_seed, bind=bound("seeds", alt.binding_checkbox(name="per-seed lines "))),
+        alt.param(name="band", value=band, bind=bound("band", alt.binding_checkbox(name="95% band "))),
+        alt.param(name="cuts", value=cuts, bind=bound("cuts", alt.binding_checkbox(name="runs with cut episodes "))),
     ]
 
 
@@ -119,30 +120,16 @@ def _axis_y(title: str) -> alt.Axis:
     return alt.Axis(title=title, labelOverlap="greedy", labelExpr=_log_label("logy"))
 
 
-def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
-                 swap_episode: int | None = None, per_run: pl.DataFrame | None = None,
-                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
-                 x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
-                 cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
-                 columns: int = 2, legend_title: str | None = None,
-                 panel_swaps: dict[str, int] | None = None, colors: dict[str, str] | None = None,
-                 controls: bool = False, smooth: str = "off", per_seed: bool = True, band: bool = True,
-                 show_cuts: bool = True, log_x: bool = False) -> alt.Chart:
-    """Center line and 95% band per group (Fig 4); optional per-run lines, cut runs and swap rule.
+CHART_KINDS = ("curve", "run", "flagged", "cut", "swap")   # what a row of the chart's table draws
 
-    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves), optional
-    n_runs, steps, wall (the x of the other axes), ``facet`` and smoothed copies (``with_smoothings``).
-    ``per_run`` / ``flagged``: group, run_id, episode, value (thin lines, one per seed; ``flagged``
-    dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
-    episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
-    (a swap rule only in the panels that have one). ``colors``: series -> colour (the group's
-    ``records.group_color`` of its key, when the series is not the key: a legend entry with its run
-    count); a series not in it is coloured by its own text.
-    The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
-    the parameters' initial state; ``controls`` binds them to inputs. ``interactive``: a click on a
-    legend entry isolates its group, a vertical crosshair shows every group's value at the pointer.
-    ``overview``: a small chart below; brushing it zooms the main one on that x range.
-    """
+
+def chart_frame(curves: pl.DataFrame, group: str, *, per_run: pl.DataFrame | None = None,
+                flagged: pl.DataFrame | None = None, cuts: pl.DataFrame | None = None, facet: str | None = None,
+                swap_rows: dict[str | None, int] | None = None) -> pl.DataFrame:
+    """The one table every layer of the curves chart reads: a row per drawn point, ``kind`` (one of
+    ``CHART_KINDS``) says which layer draws it; series, x on each axis (x_episode, x_steps, x_wall),
+    the panel (``facet``), run_id, n_runs and the values with their smoothed copies. ``swap_rows``:
+    panel (None without panels) -> the episode of its swap rule. The inputs as in ``curves_chart``."""
     def part(frame: pl.DataFrame | None, kind: str) -> pl.DataFrame | None:
         if frame is None or frame.height == 0:
             return None
@@ -154,21 +141,69 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         if facet:
             cols.append(pl.col(facet).cast(pl.Utf8).alias("facet"))
         keep = [c for c in frame.columns if c in ("n_runs", "run_id") or c.split("__")[0] in SMOOTHED]
-        return frame.select(*cols, *keep)
+        drawn = frame.select(*cols, *keep)
+        # the data is sent once as text: digits past what a pixel or a tooltip shows only cost bytes
+        return drawn.with_columns(pl.col(c).round_sig_figs(SIGNIFICANT) for c, t in drawn.schema.items()
+                                  if t.is_float() and c != "x_episode")
 
-    series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
     # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row);
     # an episode, so drawn on the episode axis only.
-    swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
     if swap_rows:
         parts.append(pl.DataFrame({"kind": ["swap"] * len(swap_rows), "facet": list(swap_rows),
                                    "x_episode": [float(e) for e in swap_rows.values()],
                                    "run_id": [f"teacher swap (episode {e})" for e in swap_rows.values()]},
                                   schema={"kind": pl.String, "facet": pl.String, "x_episode": pl.Float64,
                                           "run_id": pl.String}))
-    frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
+    return pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
+
+def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
+    """The kinds of rows a chart table holds (the layers ``curves_spec`` draws), in ``CHART_KINDS`` order."""
+    held = set(frame["kind"].unique().to_list()) if frame.height else set()
+    return tuple(k for k in CHART_KINDS if k in held)
+
+
+def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None = None,
+                 per_run: pl.DataFrame | None = None, facet: str | None = None, flagged: pl.DataFrame | None = None,
+                 cuts: pl.DataFrame | None = None, panel_swaps: dict[str, int] | None = None,
+                 **look) -> alt.Chart:
+    """Center line and 95% band per group (Fig 4); optional per-run lines, cut runs and swap rule.
+
+    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves), optional
+    n_runs, steps, wall (the x of the other axes), ``facet`` and smoothed copies (``with_smoothings``).
+    ``per_run`` / ``flagged``: group, run_id, episode, value (thin lines, one per seed; ``flagged``
+    dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
+    episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
+    (a swap rule only in the panels that have one). ``look``: ``curves_spec``'s options.
+    The table and the spec are apart so that a page can build the spec once (it depends on the
+    series and the kinds of rows, not on the values) and send the table beside it.
+    """
+    swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
+    frame = chart_frame(curves, group, per_run=per_run, flagged=flagged, cuts=cuts, facet=facet, swap_rows=swap_rows)
+    series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
+    return curves_spec(frame, group, series, chart_kinds(frame), n_runs="n_runs" in curves.columns,
+                       facet=facet is not None, **look)
+
+
+def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *, n_runs: bool = False,
+                facet: bool = False, title: str = "", log_y: bool = True,
+                y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
+                x: str = "episode", interactive: bool = False, overview: bool = False, columns: int = 2,
+                legend_title: str | None = None, colors: dict[str, str] | None = None, controls: bool = False,
+                smooth: str = "off", per_seed: bool = True, band: bool = True, show_cuts: bool = True,
+                log_x: bool = False, unbound: tuple[str, ...] = ()) -> alt.Chart:
+    """The curves chart over ``source`` (a ``chart_frame`` table, or ``alt.NamedData`` of one sent
+    beside the spec): ``series`` in legend order, the layers of ``kinds`` (``chart_kinds``), the runs
+    per point in the tooltip (``n_runs``), one panel per ``facet`` value. ``colors``: series ->
+    colour (the group's ``records.group_color`` of its key, when the series is not the key: a
+    legend entry with its run count); a series not in it is coloured by its own text.
+    The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
+    the parameters' initial state; ``controls`` binds them to inputs (all but ``unbound``).
+    ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
+    group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
+    on that x range.
+    """
     palette = [(colors or {}).get(s) or group_color(s) for s in series]
     dashes = repeat_dashes(palette)
     title_of_legend = legend_title or group
@@ -204,11 +239,11 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     layers = [of("curve", band_only=True).mark_area(clip=True).encode(
         x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
         opacity=shown(0.2, 0.03))]
-    if parts[1] is not None:
+    if "run" in kinds:
         roles.append("runs")
         layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
-    if parts[2] is not None:
+    if "flagged" in kinds:
         roles.append("flagged")
         layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
@@ -220,12 +255,12 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
                  alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
                  alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")]
-                                                        if "n_runs" in curves.columns else []))
+                                                        if n_runs else []))
     if pick is not None:
         line = line.add_params(pick)
     roles.append("center")
     layers.append(line)
-    if parts[3] is not None:
+    if "cut" in kinds:
         roles.append("cuts")
         layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
@@ -248,10 +283,11 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         ).add_params(hover)
         roles += ["crosshair", "hover_points"]
         layers.append(hover_layer)
-        layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
-            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color,
-            opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
-    if swap_rows:
+        # the points at the pointer only: a hidden point per curve point is still a mark that every
+        # display change re-renders
+        layers.append(of("curve").transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
+            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color))
+    if "swap" in kinds:
         roles += ["swap", "swap_label"]
         layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
         layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
@@ -269,16 +305,16 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     layers = [layer.properties(name=names[id(layer)]) for layer in layers]
     if facet:
         main = alt.layer(*layers).properties(width=width // columns, height=height).facet(
-            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=frame)
+            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source)
     else:
-        main = alt.layer(*layers, data=frame).properties(width=width, height=height)
+        main = alt.layer(*layers, data=source).properties(width=width, height=height)
     display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
-                     controls=controls)
+                     controls=controls, unbound=unbound)
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
         return _own_views(main.properties(title=title, **svg).add_params(*display), owners)
     extra = {"detail": "facet:N"} if facet else {}
-    strip = alt.Chart(frame).transform_filter("datum.kind == 'curve'").transform_calculate(
+    strip = alt.Chart(source).transform_filter("datum.kind == 'curve'").transform_calculate(
         xv=X_EXPR, yc=_log_y(_pick("center"))).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),

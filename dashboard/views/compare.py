@@ -16,7 +16,7 @@ from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
 from tirl_report.metrics import STOPPED
 from tirl_report import figures, registry
-from tirl_report.curves import SMOOTHINGS, X_AXES, curves_chart
+from tirl_report.curves import SMOOTHINGS, X_AXES, chart_frame, chart_kinds, curves_chart
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -34,6 +34,12 @@ if complete.height == 0:
 # Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
 MAX_CURVE_POINTS = 4000
 MAX_SEED_POINTS = 20000
+# Every display control makes Vega recompute and redraw whatever the chart holds: by default it holds
+# the group curves (a few thousand points) and, over at most this many runs, every run's own line;
+# over more, the per-seed lines (and the dashed lines of runs with cut episodes) are sent on request
+# (measured over 480 runs: with their lines a display control took 1.5-3 s in Chromium).
+SEED_LINES_RUNS = 40
+MAX_CUT_MARKS = 2000     # an x per cut episode; past this many the marks are left out (the summary counts them)
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
@@ -141,7 +147,7 @@ url.init("compare_value", "length", "value", url.one_of(VALUES))
 value = g2.selectbox("value", list(VALUES), key="compare_value", format_func=lambda v: f"{v}: {VALUES[v]}",
                      help=" ".join(f"{v}: {registry.episode_metric(v).help}" for v in VALUES))
 
-d1, d4, d5 = st.columns([1.8, 2.6, 1.6])
+d1, d4, d5, d6 = st.columns([1.8, 2.6, 1.6, 1.6])
 url.init("compare_estimator", "mean", "center", url.one_of(CENTERS))
 estimator = d1.radio("center", list(CENTERS), horizontal=True, key="compare_estimator", format_func=CENTERS.get,
                      help="median and IQM (mean of the middle 50% of runs) are not pulled by one stuck seed")
@@ -166,6 +172,14 @@ url.init(f"compare_log_{value}", value == "length", "log", url.flag)
 url.init("compare_smooth", "off", "smooth", url.one_of(SMOOTHINGS))
 url.init("compare_per_seed", False, "seeds", url.flag)
 url.init("compare_cuts", True, "cuts", url.flag)
+# Over many runs the per-seed lines are a data control (sent on request); over few they come with the
+# chart and its own input switches them in the browser.
+lines_on_request = scope_runs.height > SEED_LINES_RUNS
+if lines_on_request:
+    d6.toggle("per-seed lines", key="compare_per_seed",
+              help=f"Sends every run's own line ({scope_runs.height} runs) and the dashed lines of runs with cut "
+                   f"episodes with the chart: the display controls then redraw them all. Off, the chart holds the "
+                   f"group curves only (over at most {SEED_LINES_RUNS} runs their lines always come with it).")
 display = {"x": st.session_state["compare_x"], "log_y": st.session_state[f"compare_log_{value}"],
            "smooth": st.session_state["compare_smooth"], "per_seed": st.session_state["compare_per_seed"],
            "show_cuts": st.session_state["compare_cuts"]}
@@ -269,12 +283,15 @@ def for_chart(frame: pl.DataFrame) -> pl.DataFrame:
 center_name = CENTERS[estimator]
 title = f"{VALUES[value]} ({center_name}, 95% bootstrap band over seeds)"
 shown_curves, every = comparisons.thin_for_display(result.curves, [label], MAX_CURVE_POINTS, keep=tuple(all_swaps))
-# Every line is sent once, shown or not: the per-seed lines and the cut runs are switched in the browser.
-shown_runs = None
-if result.per_run.height:
+# The lines sent are switched in the browser, shown or not: the per-seed lines and the dashed lines of
+# the runs with cut episodes over few runs, or when asked for (above).
+send_lines = not lines_on_request or display["per_seed"]
+shown_runs = flagged = None
+if send_lines and result.per_run.height:
     shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
-flagged = result.flagged if result.flagged.height else None
-cuts = result.cuts if result.cuts.height else None
+    if result.flagged.height:
+        flagged = shown_runs.filter(pl.col("run_id").is_in(result.flagged["run_id"].unique().implode()))
+cuts = result.cuts if 0 < result.cuts.height <= MAX_CUT_MARKS else None
 
 
 n_panels = len({f for f in facet_of.values() if f is not None})
@@ -286,25 +303,50 @@ panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None
 series_colors = {legend_label(s): group_color(s) for s in set(series_of.values())}
 
 
-def chart_of(curves, per_run, *, interactive: bool):
-    """The chart, its display parameters bound to inputs in the page (``interactive``) or fixed at the
-    state the page opened with (the PNG / SVG exports)."""
-    return curves_chart(
-        for_chart(curves), "series", title=title, swap_episode=swap_episode,
-        per_run=None if per_run is None else for_chart(per_run), y_title=VALUES[value],
-        width=640 if not facet_on else 250 * panel_columns, height=360 if not facet_on else 200,
-        facet="panel" if facet_on else None, columns=panel_columns, legend_title=" · ".join(series_cols) or "runs",
-        panel_swaps={e: v for e, v in panel_swaps.items() if v is not None},
-        flagged=None if flagged is None else for_chart(flagged), cuts=None if cuts is None else for_chart(cuts),
-        interactive=interactive, overview=interactive, colors=series_colors, controls=interactive, **display)
+def chart_parts(curves, per_run, flagged_runs, cut_marks, *, interactive: bool) -> dict:
+    """What the chart draws (``curves_chart``'s tables and look), its display parameters bound to
+    inputs in the page (``interactive``) or fixed at the state the page opened with (the PNG / SVG
+    exports). An input for lines the chart was sent without is left out."""
+    unbound = (() if per_run is not None else ("seeds",)) + \
+        (() if flagged_runs is not None or cut_marks is not None else ("cuts",))
+    look = dict(title=title, y_title=VALUES[value], width=640 if not facet_on else 250 * panel_columns,
+                height=360 if not facet_on else 200, columns=panel_columns,
+                legend_title=" · ".join(series_cols) or "runs", interactive=interactive, overview=interactive,
+                colors=series_colors, controls=interactive, unbound=unbound, **display)
+    return dict(curves=for_chart(curves), per_run=None if per_run is None else for_chart(per_run),
+                flagged=None if flagged_runs is None else for_chart(flagged_runs),
+                cuts=None if cut_marks is None else for_chart(cut_marks), facet="panel" if facet_on else None,
+                swap_rows=({e: v for e, v in panel_swaps.items() if v is not None} if facet_on
+                           else {None: swap_episode} if swap_episode is not None else {}), look=look)
 
 
-ui.vega_chart(chart_of(shown_curves, shown_runs, interactive=True), key="compare_chart", theme=None)
+def export_chart() -> object:
+    """The exports draw what the page draws, every episode of it (no thinning), as a static figure."""
+    def whole(frame: pl.DataFrame, sent: bool):
+        return frame if sent and frame.height else None
+    parts = chart_parts(result.curves, whole(result.per_run, send_lines), whole(result.flagged, send_lines),
+                        whole(result.cuts, True), interactive=False)
+    return curves_chart(parts["curves"], "series", per_run=parts["per_run"], flagged=parts["flagged"],
+                        cuts=parts["cuts"], facet=parts["facet"], swap_episode=swap_episode,
+                        panel_swaps=parts["swap_rows"] if facet_on else None, **parts["look"])
+
+
+# The page's chart: its spec built once per look (comparisons.chart_spec), its table sent beside it.
+parts = chart_parts(shown_curves, shown_runs, flagged, cuts, interactive=True)
+chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], flagged=parts["flagged"],
+                          cuts=parts["cuts"], facet=parts["facet"], swap_rows=parts["swap_rows"])
+spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
+                              chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
+ui.vega_chart_with(spec, {comparisons.CHART_DATA: chart_table}, key="compare_chart", theme=None)
+inputs = "log y, smoothing, x axis, per-seed lines, band, cut runs" if send_lines else "log y, smoothing, x axis, band"
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
-         "the inputs under the chart (log y, smoothing, x axis, per-seed lines, band, cut runs) redraw it in the "
-         "browser; smoothing smooths the drawn lines (the statistics and the CSV are not smoothed)",
+         f"the inputs under the chart ({inputs}) redraw it in the browser; smoothing smooths the drawn lines "
+         "(the statistics and the CSV are not smoothed)",
          "click a legend entry to isolate its group (shift-click for more, double-click the chart to clear)",
          "drag on the strip below to zoom on x"]
+if not send_lines:
+    notes.append(f"the chart holds the group curves only: the per-seed lines of the {len(labels)} runs come on "
+                 "request (the toggle above)")
 if len(set(series_colors.values())) < len(series_colors):
     notes.append("a group's colour is its key's: groups that share one are told apart by dashes")
 if every > 1:
@@ -313,18 +355,19 @@ if swaps:
     notes.append("teacher swap at episode " + ", ".join(f"{e} ({exp})" for exp, s in swaps.items() for e in s))
 if result.flagged.height:
     n_cut = result.flagged["run_id"].n_unique()
-    notes.append(f"{n_cut} run(s) had episodes cut at the step limit (dashed, x at each cut episode)")
+    drawn = [what for what, sent in (("dashed", flagged is not None), ("x at each cut episode", cuts is not None))
+             if sent]
+    unsent = "" if cuts is not None else f"; {result.cuts.height} cut episodes, too many to mark"
+    notes.append(f"{n_cut} run(s) had episodes cut at the step limit ({', '.join(drawn) or 'not drawn'}{unsent})")
 notes.append("a run that converged keeps its last-10-episode mean in the band after it stops; a trapped one "
              "leaves the band where its episodes end")
 st.caption("; ".join(notes) + ".")
 
 stem = f"compare_{value}_by_{'_'.join(group_cols) or 'all'}"
 x1, x2, x3, _ = st.columns([1, 1, 1, 4])
-x1.download_button("Figure PNG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run, interactive=False),
-                                                             "png"),
+x1.download_button("Figure PNG", lambda: figures.chart_bytes(export_chart(), "png"),
                    file_name=f"{stem}.png", mime="image/png", on_click="ignore", icon=":material/image:", key="compare_png")
-x2.download_button("Figure SVG", lambda: figures.chart_bytes(chart_of(result.curves, result.per_run, interactive=False),
-                                                             "svg"),
+x2.download_button("Figure SVG", lambda: figures.chart_bytes(export_chart(), "svg"),
                    file_name=f"{stem}.svg", mime="image/svg+xml", on_click="ignore", icon=":material/draw:",
                    key="compare_svg")
 x3.download_button("Curves CSV", lambda: result.curves.write_csv(), file_name=f"{stem}_curves.csv", mime="text/csv",
