@@ -9,7 +9,9 @@
 Server side: one AppTest session; the first run of Compare reads the store, later runs hit the
 caches (st.cache_data) or recompute only what a changed control needs. Browser: the real server and
 Chromium; time from navigation (or from a control change) until the script run is over and the
-chart is painted.
+chart is painted, beside the script's own time (its "computed in" caption) and the bytes the
+server sent over the websocket (the chart's data is most of them): what is left is the browser
+parsing and drawing.
 """
 
 from __future__ import annotations
@@ -80,6 +82,19 @@ def browser(root: Path) -> None:
     from playwright.sync_api import sync_playwright
     port = free_port()
     proc = start_server(root, port, Path("/tmp/bench_dashboard_streamlit.log"))
+    received = [0]
+
+    def on_socket(ws) -> None:
+        ws.on("framereceived", lambda payload: received.__setitem__(0, received[0] + len(payload)))
+
+    def script_time(page) -> str:
+        """The view's own timer (the caption at its end), "?" before it is shown."""
+        texts = page.locator('[data-testid="stCaptionContainer"]', has_text="computed in").all_inner_texts()
+        return texts[-1].split("computed in ")[1].split(" s")[0] if texts else "?"
+
+    def line(label: str, t: float, page) -> None:
+        print(f"  {label:44s} {time.perf_counter() - t:6.2f} s   (script {script_time(page)} s, "
+              f"{received[0] / 1e6:5.2f} MB received)")
     # the run is over and the curves chart is painted (Vega draws on a canvas, or an svg)
     painted = """() => { if (document.querySelector('[data-testid="stStatusWidget"]')) return false;
         const el = document.querySelector('[data-testid="stVegaLiteChart"]'); if (!el) return false;
@@ -91,23 +106,26 @@ def browser(root: Path) -> None:
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
             page = b.new_page(viewport={"width": 1400, "height": 1400})
+            page.on("websocket", on_socket)
             print(f"Compare over {root} (real server + Chromium)")
             for label in ("first load (cold server caches)", "reload (new session, warm caches)", "reload again"):
+                received[0] = 0
                 t = time.perf_counter()
                 page.goto(f"http://127.0.0.1:{port}/compare")
                 page.wait_for_timeout(150)
                 page.wait_for_function(painted, timeout=600_000, polling=50)
-                print(f"  {label:44s} {time.perf_counter() - t:6.2f} s")
+                line(label, t, page)
             # switching views inside the app (sidebar link): no page load, the usual way to arrive
             for label in ("Runs -> Compare (sidebar)", "Runs -> Compare again"):
                 page.goto(f"http://127.0.0.1:{port}/runs")
                 page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]') && "
                                        "document.querySelector('[data-testid=\"stDataFrame\"]')", timeout=600_000)
                 t = time.perf_counter()
+                received[0] = 0
                 page.locator('[data-testid="stSidebarNav"] a', has_text="Compare").click()
                 page.wait_for_timeout(100)
                 page.wait_for_function(painted, timeout=600_000, polling=50)
-                print(f"  {label:44s} {time.perf_counter() - t:6.2f} s")
+                line(label, t, page)
             # what a page load costs before any view code: the Report view without a report
             t = time.perf_counter()
             page.goto(f"http://127.0.0.1:{port}/report")
@@ -117,6 +135,19 @@ def browser(root: Path) -> None:
             page.goto(f"http://127.0.0.1:{port}/compare")
             page.wait_for_function(painted, timeout=600_000, polling=50)
             display_controls(page)
+            # Over many runs the per-seed lines are a data control (a Streamlit toggle above the chart):
+            # on, the chart is sent with every run's line and the display controls redraw them all.
+            toggle = page.locator('[data-testid="stCheckbox"]', has_text="per-seed lines")
+            if toggle.count():
+                received[0] = 0
+                t = time.perf_counter()
+                toggle.locator("label").click()
+                page.wait_for_timeout(150)
+                page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]')",
+                                       timeout=600_000, polling=50)
+                page.wait_for_function(painted, timeout=600_000, polling=50)
+                line("data: per-seed lines sent (toggle)", t, page)
+                display_controls(page, ("log y off", "smoothing: EMA 0.9", "x axis: environment steps"))
             b.close()
     finally:
         stop_server(proc)
@@ -127,25 +158,35 @@ REDRAWN = """() => { const svg = document.querySelector('[data-testid="stVegaLit
     return svg && svg.getAttribute('data-bench') === null; }"""
 
 
-def display_controls(page) -> None:
+def display_controls(page, only: tuple[str, ...] | None = None) -> None:
     """Each display control of Compare (an input under the chart, answered by Vega in the browser):
-    the time from the input's change until the chart's SVG is redrawn; a script rerun would show."""
+    the time from the input's change until the chart's SVG is redrawn; a script rerun would show.
+    An input is found by its label; one the chart does not have is said so."""
     bindings = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings')
-    controls = [("log y off", lambda: bindings.locator("input[type=checkbox]").first.uncheck()),
-                ("log y on", lambda: bindings.locator("input[type=checkbox]").first.check()),
-                ("smoothing: EMA 0.9", lambda: bindings.locator("select").select_option("ema0.9")),
-                ("smoothing: moving mean 25", lambda: bindings.locator("select").select_option("mean25")),
+
+    def bound(name: str, kind: str = "input"):
+        return bindings.locator(".vega-bind", has_text=name).locator(kind)
+    controls = [("log y off", lambda: bound("log y").uncheck()),
+                ("log y on", lambda: bound("log y").check()),
+                ("smoothing: EMA 0.9", lambda: bound("smoothing", "select").select_option("ema0.9")),
+                ("smoothing: moving mean 25", lambda: bound("smoothing", "select").select_option("mean25")),
                 ("x axis: environment steps", lambda: bindings.locator("input[type=radio][value=steps]").check()),
-                ("log x (steps)", lambda: bindings.locator("input[type=checkbox]").nth(1).check()),
+                ("log x (steps)", lambda: bound("log x").check()),
                 ("x axis: wall time", lambda: bindings.locator("input[type=radio][value=wall]").check()),
                 ("x axis: episodes", lambda: bindings.locator("input[type=radio][value=episode]").check()),
-                ("per-seed lines on", lambda: bindings.locator("input[type=checkbox]").nth(2).check()),
-                ("band off", lambda: bindings.locator("input[type=checkbox]").nth(3).uncheck())]
+                ("per-seed lines on", lambda: bound("per-seed lines").check()),
+                ("band off", lambda: bound("95% band").uncheck()),
+                ("band on", lambda: bound("95% band").check())]
+    present = {"per-seed lines on": "per-seed lines", "band off": "95% band", "log x (steps)": "log x"}
+    controls = [(label, act) for label, act in controls if only is None or label in only]
     page.evaluate("""() => { window.__reruns = 0; new MutationObserver(() => {
         if (document.querySelector('[data-testid="stStatusWidget"]')) window.__reruns++; })
         .observe(document.body, {childList: true, subtree: true}); }""")
     times = []
     for label, act in controls:
+        if label in present and not bindings.locator(".vega-bind", has_text=present[label]).count():
+            print(f"  {'display: ' + label:44s}      -   (no such input: the chart was sent without its lines)")
+            continue
         page.evaluate("""() => { const svg = document.querySelector('[data-testid="stVegaLiteChart"] svg');
             svg.setAttribute('data-bench', '1');
             new MutationObserver((m, o) => { svg.removeAttribute('data-bench'); o.disconnect(); })

@@ -225,6 +225,14 @@ def summary(k: StoreKey, labels: tuple[tuple[str, str], ...], facts: tuple[tuple
     return registry.group_summary(per_run.with_columns(metrics.episodes_to_convergence(per_run)), label)
 
 
+# Every display control makes Vega recompute and redraw whatever the chart holds: by default it holds
+# the group curves (a few thousand points) and, over at most this many runs, every run's own line;
+# over more, the per-seed lines (and the dashed lines of runs with cut episodes) are sent on request
+# (measured over 480 runs: with their lines each display control took 2.5-4 s in Chromium).
+SEED_LINES_RUNS = 40
+MAX_CUT_MARKS = 2000     # an x per cut episode; past this many the marks are left out (the caption says so)
+
+
 def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:
     """Every k-th episode of each line when the chart would draw more than ``max_points`` points
     (the browser's Vega render grows with them), keeping each line's last episode and ``keep``.

@@ -312,7 +312,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                      controls=controls, unbound=unbound)
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
-        return _own_views(main.properties(title=title, **svg).add_params(*display), owners)
+        return _own_views(_with_params(main.properties(title=title, **svg), display), owners)
     extra = {"detail": "facet:N"} if facet else {}
     strip = alt.Chart(source).transform_filter("datum.kind == 'curve'").transform_calculate(
         xv=X_EXPR, yc=_log_y(_pick("center"))).mark_line(strokeWidth=1).encode(
@@ -321,7 +321,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
-    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg).add_params(*display), owners)
+    return _own_views(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), display), owners)
 
 
 def _static_x_title(x: str, log_x: bool) -> str:
@@ -346,6 +346,15 @@ def repeat_dashes(palette: list[str]) -> list[list[int]]:
 def _field(name: str) -> str:
     """A data field whose name holds Vega-Lite's path characters (". [ ]"), escaped."""
     return name.replace("\\", "\\\\").replace(".", "\\.").replace("[", "\\[").replace("]", "\\]")
+
+
+def _with_params(chart, display: list):
+    """``chart`` with the display parameters at its top level. ``add_params`` would do the same for
+    these (variable parameters, not selections) but copies the whole composed chart to do it: ~0.6 s
+    of the ~1 s Altair took to compose Compare's chart."""
+    held = list(chart.params) if chart.params is not alt.Undefined else []
+    chart.params = held + [p.param for p in display]   # the schema objects add_params would store
+    return chart
 
 
 def _own_views(chart, owners: dict[str, str | None]):

@@ -34,12 +34,6 @@ if complete.height == 0:
 # Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
 MAX_CURVE_POINTS = 4000
 MAX_SEED_POINTS = 20000
-# Every display control makes Vega recompute and redraw whatever the chart holds: by default it holds
-# the group curves (a few thousand points) and, over at most this many runs, every run's own line;
-# over more, the per-seed lines (and the dashed lines of runs with cut episodes) are sent on request
-# (measured over 480 runs: with their lines a display control took 1.5-3 s in Chromium).
-SEED_LINES_RUNS = 40
-MAX_CUT_MARKS = 2000     # an x per cut episode; past this many the marks are left out (the summary counts them)
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
@@ -174,12 +168,12 @@ url.init("compare_per_seed", False, "seeds", url.flag)
 url.init("compare_cuts", True, "cuts", url.flag)
 # Over many runs the per-seed lines are a data control (sent on request); over few they come with the
 # chart and its own input switches them in the browser.
-lines_on_request = scope_runs.height > SEED_LINES_RUNS
+lines_on_request = scope_runs.height > comparisons.SEED_LINES_RUNS
 if lines_on_request:
     d6.toggle("per-seed lines", key="compare_per_seed",
               help=f"Sends every run's own line ({scope_runs.height} runs) and the dashed lines of runs with cut "
                    f"episodes with the chart: the display controls then redraw them all. Off, the chart holds the "
-                   f"group curves only (over at most {SEED_LINES_RUNS} runs their lines always come with it).")
+                   f"group curves only (over at most {comparisons.SEED_LINES_RUNS} runs their lines always come with it).")
 display = {"x": st.session_state["compare_x"], "log_y": st.session_state[f"compare_log_{value}"],
            "smooth": st.session_state["compare_smooth"], "per_seed": st.session_state["compare_per_seed"],
            "show_cuts": st.session_state["compare_cuts"]}
@@ -291,7 +285,7 @@ if send_lines and result.per_run.height:
     shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
     if result.flagged.height:
         flagged = shown_runs.filter(pl.col("run_id").is_in(result.flagged["run_id"].unique().implode()))
-cuts = result.cuts if 0 < result.cuts.height <= MAX_CUT_MARKS else None
+cuts = result.cuts if 0 < result.cuts.height <= comparisons.MAX_CUT_MARKS else None
 
 
 n_panels = len({f for f in facet_of.values() if f is not None})
