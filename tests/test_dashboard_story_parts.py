@@ -15,7 +15,7 @@ from dashboard import teacher_labels as TL
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
-from tirl_report.curves import curves_chart
+from tirl_report.curves import DERIVED, curves_chart
 from tirl_report import metrics as report_metrics
 
 
@@ -165,9 +165,11 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
     assert '"labelOverlap": "greedy"' in text and "b\\\\.1 (n=2)" in text   # a dotted label escaped in the tooltip
     static = _spec(curves_chart(curves, "g"))
     # the report's figure: no selections, the display parameters fixed (no input bound)
-    assert {p["name"] for p in static["params"]} == {"logy", "smooth", "xaxis", "logx", "seeds", "band", "cuts"}
+    # (and what they mean for a row, computed once per change: the columns of the x axis and the smoothing)
+    assert {p["name"] for p in static["params"]} == {"logy", "smooth", "xaxis", "logx", "seeds", "band", "cuts",
+                                                     *DERIVED}
     assert not any("bind" in p or "select" in p for p in static["params"])
-    assert all("bind" in p for p in _spec(curves_chart(curves, "g", controls=True))["params"])
+    assert all("bind" in p for p in _spec(curves_chart(curves, "g", controls=True))["params"] if p["name"] not in DERIVED)
     assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 

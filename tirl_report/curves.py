@@ -53,10 +53,9 @@ def with_smoothings(frame: pl.DataFrame, line: list[str], order: str = "episode"
 
 
 def _pick(column: str) -> str:
-    """The Vega expression of ``column`` under the chosen smoothing (the raw value when a line has no
-    smoothed copy: the report's curves)."""
-    key = f"'{column}' + (smooth == 'off' ? '' : '__' + smooth)"
-    return f"(isValid(datum[{key}]) ? datum[{key}] : datum['{column}'])"
+    """The Vega expression of ``column`` under the chosen smoothing: a look-up of the column the
+    expression parameter ``col_{column}`` names (``DERIVED``)."""
+    return f"datum[col_{column}]"
 
 
 def _log_y(expr: str) -> str:
@@ -93,11 +92,20 @@ def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts
     ]
 
 
+# What the display parameters mean for a row, computed once per change as expression parameters
+# (after ``params``, which they read): the columns of the x axis and of each smoothed value. A row's
+# own expressions then only look a column up: Streamlit draws Vega with its CSP-safe expression
+# interpreter, which walks an expression's tree for every row of every layer (measured over 480
+# runs: the nested choices per row were most of a display control's 1.5-2 s).
+DERIVED = {"xcol": "xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode'",
+           "xlog": "xaxis == 'steps' && logx",
+           **{f"col_{c}": f"smooth == 'off' ? '{c}' : '{c}__' + smooth" for c in SMOOTHED}}
 # x of each drawn point on the chosen axis: the episode; per group the mean over its runs of the
-# cumulative steps / engine seconds at the end of the episode (per run: its own).
-X_VALUE = "datum[xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode']"
-X_EXPR = f"(xaxis == 'steps' && logx ? ({X_VALUE} >= 1 ? log({X_VALUE}) / LN10 : null) : {X_VALUE})"
-X_LOG = "(xaxis == 'steps' && logx)"
+# cumulative steps / engine seconds at the end of the episode (per run: its own). X_EXPR reads X_VALUE
+# from the row (``x_shown``), computed first.
+X_VALUE = "datum[xcol]"
+X_EXPR = "(xlog ? (datum.x_shown >= 1 ? log(datum.x_shown) / LN10 : null) : datum.x_shown)"
+X_LOG = "xlog"
 X_TITLE = ("xaxis == 'steps' ? (logx ? 'environment steps (log; group mean of the cumulative steps)' : "
            "'environment steps (group mean of the cumulative steps)') : xaxis == 'wall' ? "
            "'wall time, s (group mean of the cumulative engine time)' : 'episode'")
@@ -108,6 +116,24 @@ def axis_x(field: str, title: str | None = None) -> alt.Axis:
     return alt.Axis(title=title if title is not None else X_AXES.get(field, field),
                     format="~s" if field == "steps" else "d", labelOverlap="greedy", labelSeparation=6,
                     labelFlush=True, tickMinStep=1)
+
+
+def derived_params() -> list:
+    """``DERIVED`` as Vega-Lite expression parameters."""
+    return [alt.param(name=name, expr=expr) for name, expr in DERIVED.items()]
+
+
+def _row_values(chart, brush=None):
+    """The per-row values every layer draws, computed once on the shared table (a transform of the
+    layered chart, not one per layer): x on the chosen axis (``x_shown``, and ``xv`` on its drawn
+    scale), the smoothed center, band and value (``*_shown``) and their y on the drawn scale; then
+    the rows in the ``brush``'s x range (the zoom), also tested once per row."""
+    chart = (chart.transform_calculate(x_shown=X_VALUE).transform_calculate(xv=X_EXPR)
+             .transform_calculate(center_shown=_pick("center"), lo_shown=_pick("lo"), hi_shown=_pick("hi"),
+                                  value_shown=_pick("value"))
+             .transform_calculate(yc=_log_y("datum.center_shown"), ylo=_log_y("datum.lo_shown"),
+                                  yhi=_log_y("datum.hi_shown"), yv=_log_y("datum.value_shown")))
+    return chart.transform_filter(brush) if brush is not None else chart
 
 
 def _display_axis_x(title) -> alt.Axis:
@@ -121,6 +147,9 @@ def _axis_y(title: str) -> alt.Axis:
 
 
 CHART_KINDS = ("curve", "run", "flagged", "cut", "swap")   # what a row of the chart's table draws
+# The crosshair is a rule per x that a curve has, found by the pointer through a Voronoi diagram of
+# them, both redrawn at every display change: at most this many x per curve (rows flagged ``anchor``).
+CROSSHAIR_POINTS = 60
 
 
 def chart_frame(curves: pl.DataFrame, group: str, *, per_run: pl.DataFrame | None = None,
@@ -147,6 +176,11 @@ def chart_frame(curves: pl.DataFrame, group: str, *, per_run: pl.DataFrame | Non
                                   if t.is_float() and c != "x_episode")
 
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
+    if parts[0] is not None:   # the crosshair's anchors: every k-th episode of a curve (and its last)
+        k = -(-parts[0].group_by("series", "facet" if facet else pl.lit(0)).len()["len"].max() // CROSSHAIR_POINTS)
+        order = pl.col("x_episode").rank("ordinal").over("series", *(["facet"] if facet else [])) - 1
+        last = pl.col("x_episode") == pl.col("x_episode").max().over("series", *(["facet"] if facet else []))
+        parts[0] = parts[0].with_columns(((order % k == 0) | last).alias("anchor"))
     # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row);
     # an episode, so drawn on the episode axis only.
     if swap_rows:
@@ -222,15 +256,12 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     shown_when = {"curve": "true", "run": "seeds", "flagged": "cuts", "cut": "cuts", "swap": "xaxis == 'episode'"}
 
     def of(kind: str, *, band_only: bool = False) -> alt.Chart:
+        """A layer's rows (the values are the layered chart's: ``_row_values``)."""
         c = alt.Chart().transform_filter(f"datum.kind == '{kind}' && {shown_when[kind]}"
                                          + (" && band" if band_only else ""))
-        c = c.transform_calculate(xv=X_EXPR, x_shown=X_VALUE)
-        if kind == "curve":
-            c = c.transform_calculate(yc=_log_y(_pick("center")), ylo=_log_y(_pick("lo")), yhi=_log_y(_pick("hi")),
-                                      center_shown=_pick("center"))
-        elif kind != "swap":
-            c = c.transform_calculate(yv=_log_y(_pick("value")), value_shown=_pick("value"))
-        return c.transform_filter(brush) if brush is not None else c
+        if kind == "cut":   # a cut episode's own value (the cut marks carry no smoothed copies)
+            c = c.transform_calculate(yv=_log_y("datum.value"), value_shown="datum.value")
+        return c
 
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
@@ -275,7 +306,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         hover = alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
                                     name="hover")
         keys = ["xv", "x_shown"] + (["facet"] if facet else [])
-        hover_layer = of("curve").transform_pivot("series", value="center_shown", groupby=keys).mark_rule(
+        hover_layer = of("curve").transform_filter("datum.anchor").transform_pivot(
+            "series", value="center_shown", groupby=keys).mark_rule(
             color="#555555", strokeWidth=1).encode(
             x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
             tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
@@ -295,7 +327,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
         panel_width = width // columns if facet else width
         roles.append("x_title")
-        layers.append(alt.Chart().transform_filter("datum.kind == 'curve'").transform_aggregate(n="count()")
+        # (one datum of its own: an aggregate over the table would be recounted at every change)
+        layers.append(alt.Chart(alt.InlineData(values=[{}]))
                       .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
                       .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
     # Named views, by what they draw (tests and the page's scripts find them so): a selection lives
@@ -304,18 +337,19 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
     layers = [layer.properties(name=names[id(layer)]) for layer in layers]
     if facet:
-        main = alt.layer(*layers).properties(width=width // columns, height=height).facet(
+        main = _row_values(alt.layer(*layers), brush).properties(width=width // columns, height=height).facet(
             facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source)
     else:
-        main = alt.layer(*layers, data=source).properties(width=width, height=height)
+        main = _row_values(alt.layer(*layers, data=source), brush).properties(width=width, height=height)
     display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
-                     controls=controls, unbound=unbound)
+                     controls=controls, unbound=unbound) + derived_params()
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
         return _own_views(_with_params(main.properties(title=title, **svg), display), owners)
     extra = {"detail": "facet:N"} if facet else {}
     strip = alt.Chart(source).transform_filter("datum.kind == 'curve'").transform_calculate(
-        xv=X_EXPR, yc=_log_y(_pick("center"))).mark_line(strokeWidth=1).encode(
+        x_shown=X_VALUE).transform_calculate(xv=X_EXPR, center_shown=_pick("center")).transform_calculate(
+        yc=_log_y("datum.center_shown")).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("yc:Q", scale=y_scale, axis=None),

@@ -32,7 +32,7 @@ if complete.height == 0:
     st.stop()
 
 # Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
-MAX_CURVE_POINTS = 4000
+MAX_CURVE_POINTS = 2500
 MAX_SEED_POINTS = 20000
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
@@ -172,8 +172,9 @@ lines_on_request = scope_runs.height > comparisons.SEED_LINES_RUNS
 if lines_on_request:
     d6.toggle("per-seed lines", key="compare_per_seed",
               help=f"Sends every run's own line ({scope_runs.height} runs) and the dashed lines of runs with cut "
-                   f"episodes with the chart: the display controls then redraw them all. Off, the chart holds the "
-                   f"group curves only (over at most {comparisons.SEED_LINES_RUNS} runs their lines always come with it).")
+                   "episodes with the chart: the display controls then redraw them all. Off, the chart holds the "
+                   f"group curves only (over at most {comparisons.SEED_LINES_RUNS} runs their lines always come "
+                   "with it).")
 display = {"x": st.session_state["compare_x"], "log_y": st.session_state[f"compare_log_{value}"],
            "smooth": st.session_state["compare_smooth"], "per_seed": st.session_state["compare_per_seed"],
            "show_cuts": st.session_state["compare_cuts"]}
