@@ -142,8 +142,9 @@ def browser(root: Path) -> None:
                 received[0] = 0
                 t = time.perf_counter()
                 toggle.locator("label").click()
-                page.wait_for_timeout(150)
-                page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]')",
+                # the rerun is over when the chart holds the lines: the caption's "on request" note is gone
+                page.wait_for_function("() => !document.body.innerText.includes('come on request') && "
+                                       "!document.querySelector('[data-testid=\"stStatusWidget\"]')",
                                        timeout=600_000, polling=50)
                 page.wait_for_function(painted, timeout=600_000, polling=50)
                 line("data: per-seed lines sent (toggle)", t, page)
