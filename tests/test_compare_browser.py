@@ -119,3 +119,21 @@ def test_display_controls_answer_in_the_browser_without_a_rerun(mixed_store, pag
     assert page.evaluate("window.__reruns") == 0, "a display control reran the script"
     assert page.locator('[data-testid="stStatusWidget"]').count() == 0
     page.screenshot(path=str(ARTIFACTS / "compare_display_controls.png"), full_page=True)
+
+
+def test_per_seed_lines_are_drawn_only_when_asked(mixed_store, page):
+    """Over few runs every run's own line comes with the chart, hidden until its input asks for it."""
+    page.goto(f"{mixed_store['url']}/compare?exp=exp3")
+    page.wait_for_selector('[data-testid="stVegaLiteChart"] svg', timeout=120_000)
+    wait_for_script(page)
+    # the runs layer's marks (Altair may suffix the layer's name with its view index: curves_runs_0_marks)
+    lines = page.locator('[data-testid="stVegaLiteChart"] svg g[class*="curves_runs"][class*="_marks"] path')
+    assert lines.count() == 0
+    seeds = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings .vega-bind', has_text="per-seed lines")
+    seeds.locator("input").check()
+    page.wait_for_timeout(400)
+    assert lines.count() == 4, lines.count()            # exp3's four runs, one thin line each
+    seeds.locator("input").uncheck()
+    page.wait_for_timeout(400)
+    assert lines.count() == 0
+    assert page.locator('[data-testid="stStatusWidget"]').count() == 0   # answered in the browser

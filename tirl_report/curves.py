@@ -327,8 +327,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
         panel_width = width // columns if facet else width
         roles.append("x_title")
-        # (one datum of its own: an aggregate over the table would be recounted at every change)
-        layers.append(alt.Chart(alt.InlineData(values=[{}]))
+        layers.append(alt.Chart().transform_filter("datum.kind == 'curve'").transform_aggregate(n="count()")
                       .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
                       .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
     # Named views, by what they draw (tests and the page's scripts find them so): a selection lives

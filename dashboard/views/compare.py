@@ -301,9 +301,8 @@ series_colors = {legend_label(s): group_color(s) for s in set(series_of.values()
 def chart_parts(curves, per_run, flagged_runs, cut_marks, *, interactive: bool) -> dict:
     """What the chart draws (``curves_chart``'s tables and look), its display parameters bound to
     inputs in the page (``interactive``) or fixed at the state the page opened with (the PNG / SVG
-    exports). An input for lines the chart was sent without is left out."""
-    unbound = (() if per_run is not None else ("seeds",)) + \
-        (() if flagged_runs is not None or cut_marks is not None else ("cuts",))
+    exports). The per-seed input is left out when the chart was sent without those lines."""
+    unbound = () if per_run is not None else ("seeds",)
     look = dict(title=title, y_title=VALUES[value], width=640 if not facet_on else 250 * panel_columns,
                 height=360 if not facet_on else 200, columns=panel_columns,
                 legend_title=" · ".join(series_cols) or "runs", interactive=interactive, overview=interactive,
