@@ -53,10 +53,9 @@ def with_smoothings(frame: pl.DataFrame, line: list[str], order: str = "episode"
 
 
 def _pick(column: str) -> str:
-    """The Vega expression of ``column`` under the chosen smoothing (the raw value when a line has no
-    smoothed copy: the report's curves)."""
-    key = f"'{column}' + (smooth == 'off' ? '' : '__' + smooth)"
-    return f"(isValid(datum[{key}]) ? datum[{key}] : datum['{column}'])"
+    """The Vega expression of ``column`` under the chosen smoothing: a look-up of the column the
+    expression parameter ``col_{column}`` names (``DERIVED``)."""
+    return f"datum[col_{column}]"
 
 
 def _log_y(expr: str) -> str:
@@ -75,28 +74,38 @@ def _log_label(on: str) -> str:
 
 
 def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts: bool, log_x: bool,
-           controls: bool) -> list:
-    """The chart's display parameters; with ``controls`` each bound to an input under the chart."""
-    def bound(binding):
-        return binding if controls else alt.Undefined
+           controls: bool, unbound: tuple[str, ...] = ()) -> list:
+    """The chart's display parameters; with ``controls`` each bound to an input under the chart but
+    those named in ``unbound`` (an input for what the chart was sent without would do nothing)."""
+    def bound(name: str, binding):
+        return binding if controls and name not in unbound else alt.Undefined
     return [
-        alt.param(name="logy", value=log_y, bind=bound(alt.binding_checkbox(name="log y "))),
-        alt.param(name="smooth", value=smooth, bind=bound(alt.binding_select(
+        alt.param(name="logy", value=log_y, bind=bound("logy", alt.binding_checkbox(name="log y "))),
+        alt.param(name="smooth", value=smooth, bind=bound("smooth", alt.binding_select(
             options=list(SMOOTHINGS), labels=list(SMOOTHINGS.values()), name="smoothing "))),
-        alt.param(name="xaxis", value=x, bind=bound(alt.binding_radio(
+        alt.param(name="xaxis", value=x, bind=bound("xaxis", alt.binding_radio(
             options=list(X_AXES), labels=list(X_AXES.values()), name="x axis "))),
-        alt.param(name="logx", value=log_x, bind=bound(alt.binding_checkbox(name="log x (steps) "))),
-        alt.param(name="seeds", value=per_seed, bind=bound(alt.binding_checkbox(name="per-seed lines "))),
-        alt.param(name="band", value=band, bind=bound(alt.binding_checkbox(name="95% band "))),
-        alt.param(name="cuts", value=cuts, bind=bound(alt.binding_checkbox(name="runs with cut episodes "))),
+        alt.param(name="logx", value=log_x, bind=bound("logx", alt.binding_checkbox(name="log x (steps) "))),
+        alt.param(name="seeds", value=per_seed, bind=bound("seeds", alt.binding_checkbox(name="per-seed lines "))),
+        alt.param(name="band", value=band, bind=bound("band", alt.binding_checkbox(name="95% band "))),
+        alt.param(name="cuts", value=cuts, bind=bound("cuts", alt.binding_checkbox(name="runs with cut episodes "))),
     ]
 
 
+# What the display parameters mean for a row, computed once per change as expression parameters
+# (after ``params``, which they read): the columns of the x axis and of each smoothed value. A row's
+# own expressions then only look a column up: Streamlit draws Vega with its CSP-safe expression
+# interpreter, which walks an expression's tree for every row of every layer (measured over 480
+# runs: the nested choices per row were most of a display control's 1.5-2 s).
+DERIVED = {"xcol": "xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode'",
+           "xlog": "xaxis == 'steps' && logx",
+           **{f"col_{c}": f"smooth == 'off' ? '{c}' : '{c}__' + smooth" for c in SMOOTHED}}
 # x of each drawn point on the chosen axis: the episode; per group the mean over its runs of the
-# cumulative steps / engine seconds at the end of the episode (per run: its own).
-X_VALUE = "datum[xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode']"
-X_EXPR = f"(xaxis == 'steps' && logx ? ({X_VALUE} >= 1 ? log({X_VALUE}) / LN10 : null) : {X_VALUE})"
-X_LOG = "(xaxis == 'steps' && logx)"
+# cumulative steps / engine seconds at the end of the episode (per run: its own). X_EXPR reads X_VALUE
+# from the row (``x_shown``), computed first.
+X_VALUE = "datum[xcol]"
+X_EXPR = "(xlog ? (datum.x_shown >= 1 ? log(datum.x_shown) / LN10 : null) : datum.x_shown)"
+X_LOG = "xlog"
 X_TITLE = ("xaxis == 'steps' ? (logx ? 'environment steps (log; group mean of the cumulative steps)' : "
            "'environment steps (group mean of the cumulative steps)') : xaxis == 'wall' ? "
            "'wall time, s (group mean of the cumulative engine time)' : 'episode'")
@@ -109,6 +118,24 @@ def axis_x(field: str, title: str | None = None) -> alt.Axis:
                     labelFlush=True, tickMinStep=1)
 
 
+def derived_params() -> list:
+    """``DERIVED`` as Vega-Lite expression parameters."""
+    return [alt.param(name=name, expr=expr) for name, expr in DERIVED.items()]
+
+
+def _row_values(chart, brush=None):
+    """The per-row values every layer draws, computed once on the shared table (a transform of the
+    layered chart, not one per layer): x on the chosen axis (``x_shown``, and ``xv`` on its drawn
+    scale), the smoothed center, band and value (``*_shown``) and their y on the drawn scale; then
+    the rows in the ``brush``'s x range (the zoom), also tested once per row."""
+    chart = (chart.transform_calculate(x_shown=X_VALUE).transform_calculate(xv=X_EXPR)
+             .transform_calculate(center_shown=_pick("center"), lo_shown=_pick("lo"), hi_shown=_pick("hi"),
+                                  value_shown=_pick("value"))
+             .transform_calculate(yc=_log_y("datum.center_shown"), ylo=_log_y("datum.lo_shown"),
+                                  yhi=_log_y("datum.hi_shown"), yv=_log_y("datum.value_shown")))
+    return chart.transform_filter(brush) if brush is not None else chart
+
+
 def _display_axis_x(title) -> alt.Axis:
     whole = "abs(datum.value - round(datum.value)) < 1e-9"     # an episode axis zoomed in: no "2.5"
     labels = f"xaxis == 'episode' ? ({whole} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG)})"
@@ -119,30 +146,19 @@ def _axis_y(title: str) -> alt.Axis:
     return alt.Axis(title=title, labelOverlap="greedy", labelExpr=_log_label("logy"))
 
 
-def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bool = True,
-                 swap_episode: int | None = None, per_run: pl.DataFrame | None = None,
-                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
-                 x: str = "episode", facet: str | None = None, flagged: pl.DataFrame | None = None,
-                 cuts: pl.DataFrame | None = None, interactive: bool = False, overview: bool = False,
-                 columns: int = 2, legend_title: str | None = None,
-                 panel_swaps: dict[str, int] | None = None, colors: dict[str, str] | None = None,
-                 controls: bool = False, smooth: str = "off", per_seed: bool = True, band: bool = True,
-                 show_cuts: bool = True, log_x: bool = False) -> alt.Chart:
-    """Center line and 95% band per group (Fig 4); optional per-run lines, cut runs and swap rule.
+CHART_KINDS = ("curve", "run", "flagged", "cut", "swap")   # what a row of the chart's table draws
+# The crosshair is a rule per x that a curve has, found by the pointer through a Voronoi diagram of
+# them, both redrawn at every display change: at most this many x per curve (rows flagged ``anchor``).
+CROSSHAIR_POINTS = 60
 
-    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves), optional
-    n_runs, steps, wall (the x of the other axes), ``facet`` and smoothed copies (``with_smoothings``).
-    ``per_run`` / ``flagged``: group, run_id, episode, value (thin lines, one per seed; ``flagged``
-    dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
-    episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
-    (a swap rule only in the panels that have one). ``colors``: series -> colour (the group's
-    ``records.group_color`` of its key, when the series is not the key: a legend entry with its run
-    count); a series not in it is coloured by its own text.
-    The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
-    the parameters' initial state; ``controls`` binds them to inputs. ``interactive``: a click on a
-    legend entry isolates its group, a vertical crosshair shows every group's value at the pointer.
-    ``overview``: a small chart below; brushing it zooms the main one on that x range.
-    """
+
+def chart_frame(curves: pl.DataFrame, group: str, *, per_run: pl.DataFrame | None = None,
+                flagged: pl.DataFrame | None = None, cuts: pl.DataFrame | None = None, facet: str | None = None,
+                swap_rows: dict[str | None, int] | None = None) -> pl.DataFrame:
+    """The one table every layer of the curves chart reads: a row per drawn point, ``kind`` (one of
+    ``CHART_KINDS``) says which layer draws it; series, x on each axis (x_episode, x_steps, x_wall),
+    the panel (``facet``), run_id, n_runs and the values with their smoothed copies. ``swap_rows``:
+    panel (None without panels) -> the episode of its swap rule. The inputs as in ``curves_chart``."""
     def part(frame: pl.DataFrame | None, kind: str) -> pl.DataFrame | None:
         if frame is None or frame.height == 0:
             return None
@@ -154,21 +170,74 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         if facet:
             cols.append(pl.col(facet).cast(pl.Utf8).alias("facet"))
         keep = [c for c in frame.columns if c in ("n_runs", "run_id") or c.split("__")[0] in SMOOTHED]
-        return frame.select(*cols, *keep)
+        drawn = frame.select(*cols, *keep)
+        # the data is sent once as text: digits past what a pixel or a tooltip shows only cost bytes
+        return drawn.with_columns(pl.col(c).round_sig_figs(SIGNIFICANT) for c, t in drawn.schema.items()
+                                  if t.is_float() and c != "x_episode")
 
-    series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
     parts = [part(curves, "curve"), part(per_run, "run"), part(flagged, "flagged"), part(cuts, "cut")]
+    if parts[0] is not None:   # the crosshair's anchors: every k-th episode of a curve (and its last)
+        k = -(-parts[0].group_by("series", "facet" if facet else pl.lit(0)).len()["len"].max() // CROSSHAIR_POINTS)
+        order = pl.col("x_episode").rank("ordinal").over("series", *(["facet"] if facet else [])) - 1
+        last = pl.col("x_episode") == pl.col("x_episode").max().over("series", *(["facet"] if facet else []))
+        parts[0] = parts[0].with_columns(((order % k == 0) | last).alias("anchor"))
     # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row);
     # an episode, so drawn on the episode axis only.
-    swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
     if swap_rows:
         parts.append(pl.DataFrame({"kind": ["swap"] * len(swap_rows), "facet": list(swap_rows),
                                    "x_episode": [float(e) for e in swap_rows.values()],
                                    "run_id": [f"teacher swap (episode {e})" for e in swap_rows.values()]},
                                   schema={"kind": pl.String, "facet": pl.String, "x_episode": pl.Float64,
                                           "run_id": pl.String}))
-    frame = pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
+    return pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
+
+def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
+    """The kinds of rows a chart table holds (the layers ``curves_spec`` draws), in ``CHART_KINDS`` order."""
+    held = set(frame["kind"].unique().to_list()) if frame.height else set()
+    return tuple(k for k in CHART_KINDS if k in held)
+
+
+def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None = None,
+                 per_run: pl.DataFrame | None = None, facet: str | None = None, flagged: pl.DataFrame | None = None,
+                 cuts: pl.DataFrame | None = None, panel_swaps: dict[str, int] | None = None,
+                 **look) -> alt.Chart:
+    """Center line and 95% band per group (Fig 4); optional per-run lines, cut runs and swap rule.
+
+    ``curves``: columns group, episode, center, lo, hi (tirl_report.stats.group_curves), optional
+    n_runs, steps, wall (the x of the other axes), ``facet`` and smoothed copies (``with_smoothings``).
+    ``per_run`` / ``flagged``: group, run_id, episode, value (thin lines, one per seed; ``flagged``
+    dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
+    episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
+    (a swap rule only in the panels that have one). ``look``: ``curves_spec``'s options.
+    The table and the spec are apart so that a page can build the spec once (it depends on the
+    series and the kinds of rows, not on the values) and send the table beside it.
+    """
+    swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
+    frame = chart_frame(curves, group, per_run=per_run, flagged=flagged, cuts=cuts, facet=facet, swap_rows=swap_rows)
+    series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
+    return curves_spec(frame, group, series, chart_kinds(frame), n_runs="n_runs" in curves.columns,
+                       facet=facet is not None, **look)
+
+
+def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *, n_runs: bool = False,
+                facet: bool = False, title: str = "", log_y: bool = True,
+                y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
+                x: str = "episode", interactive: bool = False, overview: bool = False, columns: int = 2,
+                legend_title: str | None = None, colors: dict[str, str] | None = None, controls: bool = False,
+                smooth: str = "off", per_seed: bool = True, band: bool = True, show_cuts: bool = True,
+                log_x: bool = False, unbound: tuple[str, ...] = ()) -> alt.Chart:
+    """The curves chart over ``source`` (a ``chart_frame`` table, or ``alt.NamedData`` of one sent
+    beside the spec): ``series`` in legend order, the layers of ``kinds`` (``chart_kinds``), the runs
+    per point in the tooltip (``n_runs``), one panel per ``facet`` value. ``colors``: series ->
+    colour (the group's ``records.group_color`` of its key, when the series is not the key: a
+    legend entry with its run count); a series not in it is coloured by its own text.
+    The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
+    the parameters' initial state; ``controls`` binds them to inputs (all but ``unbound``).
+    ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
+    group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
+    on that x range.
+    """
     palette = [(colors or {}).get(s) or group_color(s) for s in series]
     dashes = repeat_dashes(palette)
     title_of_legend = legend_title or group
@@ -187,15 +256,12 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     shown_when = {"curve": "true", "run": "seeds", "flagged": "cuts", "cut": "cuts", "swap": "xaxis == 'episode'"}
 
     def of(kind: str, *, band_only: bool = False) -> alt.Chart:
+        """A layer's rows (the values are the layered chart's: ``_row_values``)."""
         c = alt.Chart().transform_filter(f"datum.kind == '{kind}' && {shown_when[kind]}"
                                          + (" && band" if band_only else ""))
-        c = c.transform_calculate(xv=X_EXPR, x_shown=X_VALUE)
-        if kind == "curve":
-            c = c.transform_calculate(yc=_log_y(_pick("center")), ylo=_log_y(_pick("lo")), yhi=_log_y(_pick("hi")),
-                                      center_shown=_pick("center"))
-        elif kind != "swap":
-            c = c.transform_calculate(yv=_log_y(_pick("value")), value_shown=_pick("value"))
-        return c.transform_filter(brush) if brush is not None else c
+        if kind == "cut":   # a cut episode's own value (the cut marks carry no smoothed copies)
+            c = c.transform_calculate(yv=_log_y("datum.value"), value_shown="datum.value")
+        return c
 
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
@@ -204,11 +270,11 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     layers = [of("curve", band_only=True).mark_area(clip=True).encode(
         x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
         opacity=shown(0.2, 0.03))]
-    if parts[1] is not None:
+    if "run" in kinds:
         roles.append("runs")
         layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
-    if parts[2] is not None:
+    if "flagged" in kinds:
         roles.append("flagged")
         layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
@@ -220,12 +286,12 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
                  alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
                  alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")]
-                                                        if "n_runs" in curves.columns else []))
+                                                        if n_runs else []))
     if pick is not None:
         line = line.add_params(pick)
     roles.append("center")
     layers.append(line)
-    if parts[3] is not None:
+    if "cut" in kinds:
         roles.append("cuts")
         layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
@@ -240,7 +306,8 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         hover = alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
                                     name="hover")
         keys = ["xv", "x_shown"] + (["facet"] if facet else [])
-        hover_layer = of("curve").transform_pivot("series", value="center_shown", groupby=keys).mark_rule(
+        hover_layer = of("curve").transform_filter("datum.anchor").transform_pivot(
+            "series", value="center_shown", groupby=keys).mark_rule(
             color="#555555", strokeWidth=1).encode(
             x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
             tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
@@ -248,10 +315,11 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
         ).add_params(hover)
         roles += ["crosshair", "hover_points"]
         layers.append(hover_layer)
-        layers.append(of("curve").mark_point(filled=True, size=28, clip=True).encode(
-            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color,
-            opacity=alt.condition(hover, alt.value(1.0), alt.value(0.0))))
-    if swap_rows:
+        # the points at the pointer only: a hidden point per curve point is still a mark that every
+        # display change re-renders
+        layers.append(of("curve").transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
+            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color))
+    if "swap" in kinds:
         roles += ["swap", "swap_label"]
         layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
         layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
@@ -268,24 +336,25 @@ def curves_chart(curves: pl.DataFrame, group: str, *, title: str = "", log_y: bo
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
     layers = [layer.properties(name=names[id(layer)]) for layer in layers]
     if facet:
-        main = alt.layer(*layers).properties(width=width // columns, height=height).facet(
-            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=frame)
+        main = _row_values(alt.layer(*layers), brush).properties(width=width // columns, height=height).facet(
+            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source)
     else:
-        main = alt.layer(*layers, data=frame).properties(width=width, height=height)
+        main = _row_values(alt.layer(*layers, data=source), brush).properties(width=width, height=height)
     display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
-                     controls=controls)
+                     controls=controls, unbound=unbound) + derived_params()
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
-        return _own_views(main.properties(title=title, **svg).add_params(*display), owners)
+        return _own_views(_with_params(main.properties(title=title, **svg), display), owners)
     extra = {"detail": "facet:N"} if facet else {}
-    strip = alt.Chart(frame).transform_filter("datum.kind == 'curve'").transform_calculate(
-        xv=X_EXPR, yc=_log_y(_pick("center"))).mark_line(strokeWidth=1).encode(
+    strip = alt.Chart(source).transform_filter("datum.kind == 'curve'").transform_calculate(
+        x_shown=X_VALUE).transform_calculate(xv=X_EXPR, center_shown=_pick("center")).transform_calculate(
+        yc=_log_y("datum.center_shown")).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
-    return _own_views(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg).add_params(*display), owners)
+    return _own_views(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), display), owners)
 
 
 def _static_x_title(x: str, log_x: bool) -> str:
@@ -310,6 +379,15 @@ def repeat_dashes(palette: list[str]) -> list[list[int]]:
 def _field(name: str) -> str:
     """A data field whose name holds Vega-Lite's path characters (". [ ]"), escaped."""
     return name.replace("\\", "\\\\").replace(".", "\\.").replace("[", "\\[").replace("]", "\\]")
+
+
+def _with_params(chart, display: list):
+    """``chart`` with the display parameters at its top level. ``add_params`` would do the same for
+    these (variable parameters, not selections) but copies the whole composed chart to do it: ~0.6 s
+    of the ~1 s Altair took to compose Compare's chart."""
+    held = list(chart.params) if chart.params is not alt.Undefined else []
+    chart.params = held + [p.param for p in display]   # the schema objects add_params would store
+    return chart
 
 
 def _own_views(chart, owners: dict[str, str | None]):
