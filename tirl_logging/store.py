@@ -118,7 +118,11 @@ class Store:
     @contextmanager
     def listed_once(self):
         """Inside the block the run folders are listed once: an analysis of a finished store makes a
-        lookup per run, and each would list every run again (quadratic in the store size)."""
+        lookup per run, and each would list every run again (quadratic in the store size). Nested
+        blocks keep the outermost block's listing."""
+        if self._listed is not None:
+            yield self
+            return
         self._listed = self._list()
         try:
             yield self

@@ -200,30 +200,33 @@ def build_report(store_root: str | Path, report_dir: str | Path, quick: bool = F
     root, report_dir = Path(store_root), Path(report_dir)
     store = tirl_logging.open_store(root)
     make_output_folder(root, report_dir)   # never through a planted link
-    ctx = Context(store)
-    if ctx.runs.height == 0:
-        raise tirl_logging.StoreError(f"no complete runs in {root}: nothing to report")
-    meas = claim_measurements(store, context=ctx)
-    verdicts = claim_verdicts(meas)
-    figs = build_figures(ctx, report_dir)
-    _write_csv(meas, report_dir / "claims.csv")
-    _write_csv(registry.ordered(ctx.metrics), report_dir / "run_metrics.csv")
-    lines = ["# TIRL reproduction report", "",
-             f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by `tirl_report.build_report` from the run store "
-             f"`{root}`. Paper: Rutard, Sigaud, Chetouani, *TIRL: Enriching Actor-Critic RL with non-expert human "
-             "teachers and a Trust Model* (Sections IV–V).", ""]
-    lines += md.grid_section(ctx, root, report_dir, quick)
-    lines += md.summary_section(verdicts)
-    lines += md.method_section().splitlines() + [""]
-    lines += md.protocol_section().splitlines() + [""]
-    lines += md.left_out_lines(store)
-    lines += ["## Claims", ""]
-    for claim in CLAIMS:
-        lines += md.claim_section(claim, meas, verdicts, figs)
-    lines += placement_section(ctx)
-    lines += md.baselines_section(ctx)
-    lines += md.figures_section(figs)
-    lines += [f"*Report built in {time.perf_counter() - t0:.0f} s.*", ""]
+    # One listing for the whole report: it makes several lookups per run (maps, policies, mazes) and
+    # each would list every run folder again (quadratic: ~45% of the full grid's report under py-spy).
+    with store.listed_once():
+        ctx = Context(store)
+        if ctx.runs.height == 0:
+            raise tirl_logging.StoreError(f"no complete runs in {root}: nothing to report")
+        meas = claim_measurements(store, context=ctx)
+        verdicts = claim_verdicts(meas)
+        figs = build_figures(ctx, report_dir)
+        _write_csv(meas, report_dir / "claims.csv")
+        _write_csv(registry.ordered(ctx.metrics), report_dir / "run_metrics.csv")
+        lines = ["# TIRL reproduction report", "",
+                 f"Generated {time.strftime('%Y-%m-%d %H:%M:%S %Z')} by `tirl_report.build_report` from the run store "
+                 f"`{root}`. Paper: Rutard, Sigaud, Chetouani, *TIRL: Enriching Actor-Critic RL with non-expert human "
+                 "teachers and a Trust Model* (Sections IV–V).", ""]
+        lines += md.grid_section(ctx, root, report_dir, quick)
+        lines += md.summary_section(verdicts)
+        lines += md.method_section().splitlines() + [""]
+        lines += md.protocol_section().splitlines() + [""]
+        lines += md.left_out_lines(store)
+        lines += ["## Claims", ""]
+        for claim in CLAIMS:
+            lines += md.claim_section(claim, meas, verdicts, figs)
+        lines += placement_section(ctx)
+        lines += md.baselines_section(ctx)
+        lines += md.figures_section(figs)
+        lines += [f"*Report built in {time.perf_counter() - t0:.0f} s.*", ""]
     path = report_dir / "report.md"
     write_atomic(path, "\n".join(lines))          # never through a planted temporary name
     return path
