@@ -204,3 +204,21 @@ def test_damage_inside_a_map_file_is_a_store_error_in_the_map_readers(copied_run
     with pytest.raises(StoreError, match="cannot read maps") as err:
         store.trust_maps(rid, 0)
     assert "\n" not in str(err.value)
+
+
+def test_a_listed_once_block_lists_once_and_a_nested_one_keeps_its_listing(small_store, tmp_path):
+    """The report reads the store inside one ``listed_once`` block (its lookups per run would list
+    every folder again) and calls helpers that open blocks of their own: the outer listing holds
+    until the outer block ends, and the store is listed afresh after it."""
+    root = tmp_path / "runs"
+    for rid in small_store.by_preset["exp3"]:
+        shutil.copytree(small_store.root / "exp3" / rid, root / "exp3" / rid)
+    store = tirl_logging.open_store(root)
+    gone = small_store.by_preset["exp3"][0]
+    with store.listed_once():
+        before = store.runs().height
+        with store.listed_once():
+            shutil.rmtree(root / "exp3" / gone)
+        assert store.runs().height == before          # the inner block's end did not drop the listing
+        assert store.maze(small_store.by_preset["exp3"][1])["teachers"]
+    assert store.runs().height == before - 1
