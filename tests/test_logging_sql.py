@@ -463,3 +463,13 @@ def test_tirl_query_builds_the_store_views_only_when_a_statement_needs_them(smal
     assert names() >= set(Q.VIEWS) - {"runs"}
     eager = Q.connect(small_store.root)
     assert con.sql("select n from n").fetchall() == eager.sql("select count(*) from steps").fetchall()
+
+
+def test_positional_columns_and_metadata_statements_see_the_store_as_it_is(small_store):
+    """A column named by position (``#1``: run_id) is read, not left a typed null as a column the
+    statement never names; ``show tables`` on a connection that builds views on demand lists them."""
+    con = Q.connect(small_store.root, views=False)
+    (_, first), = Q.run_sql(con, "select #1 as first from steps limit 5")
+    assert set(first["first"].to_list()) <= set(small_store.complete) and first["first"].null_count() == 0
+    (_, shown), = Q.run_sql(con, "show tables")
+    assert set(Q.VIEWS) <= set(shown["name"].to_list())

@@ -191,6 +191,10 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
 
 _LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(v for v in VIEWS if v != "runs") + r")\b", re.IGNORECASE)
+# Statements that list what the connection holds (``show tables``, ``information_schema.columns``):
+# they see the store views only where the views exist, whatever names they write.
+METADATA = re.compile(r"\b(show|describe|summarize|pragma|information_schema|pg_catalog|duckdb_\w+)\b",
+                      re.IGNORECASE)
 
 
 def connect(store: Store | str | Path, database: str = ":memory:", *, memory_limit: str = QUERY_MEMORY,
@@ -227,7 +231,10 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
 
 def _needs_store_views(con, sql: str) -> bool:
     """Could ``sql``, run without views of its own, read a store view? A statement that is no SELECT
-    and names one; a SELECT only through a name its scope does not take (``memory.main.steps``)."""
+    and names one; a SELECT only through a name its scope does not take (``memory.main.steps``);
+    any statement that reads the connection's own metadata (``METADATA``)."""
+    if METADATA.search(sql):
+        return True
     if not STORE_VIEW_NAMES.search(sql):
         return False
     tree = QS.parse(con, sql)

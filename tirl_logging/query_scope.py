@@ -128,7 +128,7 @@ def _conjuncts(expr: dict | None) -> list[dict]:
     return [expr]
 
 
-_REFUSED = {"SUBQUERY", "WINDOW", "PARAMETER", "STAR", "LAMBDA", "COLUMN_REF_POSITIONAL"}
+_REFUSED = {"SUBQUERY", "WINDOW", "PARAMETER", "STAR", "LAMBDA", "POSITIONAL_REFERENCE"}
 
 
 def _plain(expr: dict, volatile) -> bool:
@@ -322,11 +322,11 @@ def _run_set(con, table: str, conds: list[str]) -> frozenset | None:
 
 def _referenced(tree: dict) -> set[str] | None:
     """The column names a statement can read: every name it writes (any table), or None when a *,
-    COLUMNS(...), a NATURAL join, a PIVOT or a table used as a value (``select s from steps s``)
-    can read columns it does not name."""
+    COLUMNS(...), a positional reference (``#1``), a NATURAL join, a PIVOT or a table used as a value
+    (``select s from steps s``) can read columns it does not name."""
     nodes = list(_nodes(tree))
-    if any(n.get("class") == "STAR" or n.get("type") in ("PIVOT", "UNPIVOT") or n.get("ref_type") == "NATURAL"
-           for n in nodes):
+    if any(n.get("class") in ("STAR", "POSITIONAL_REFERENCE") or n.get("type") in ("PIVOT", "UNPIVOT")
+           or n.get("ref_type") == "NATURAL" for n in nodes):
         return None
     tables = {(n.get("alias") or n.get("table_name") or "").lower() for n in nodes if "table_name" in n or
               n.get("type") in ("SUBQUERY", "TABLE_FUNCTION")}
