@@ -195,13 +195,17 @@ def test_a_sweep_redoes_the_damaged_runs_and_leaves_the_rest(fresh_hostile):
 @pytest.mark.slow
 def test_reproduce_skips_the_odd_runs_and_lists_them(fresh_hostile, quick_reproduction):
     root = fresh_hostile["root"]
-    # The quick grid's runs copied in (made once per session): this reproduce resumes past the odd
-    # folders (the sweep tests run runs among them) and writes its report over the whole store.
-    for experiment in quick_reproduction.root.iterdir():
-        if experiment.is_dir() and not experiment.name.startswith(".") and experiment != quick_reproduction.report_dir:
-            shutil.copytree(experiment, root / experiment.name, dirs_exist_ok=True)
+    # The quick grid's runs copied in (made once per session), with the trajectories its shared runs
+    # read: this reproduce runs none (the sweep tests run runs among odd folders) and writes its
+    # report over the whole store.
+    for folder in quick_reproduction.root.iterdir():
+        if folder.is_dir() and folder.name not in (".sweeps", ".catalog", quick_reproduction.report_dir.name):
+            shutil.copytree(folder, root / folder.name, dirs_exist_ok=True)
+    ours = [root / p.relative_to(quick_reproduction.root) for p in quick_reproduction.root.glob("*/*/run.json")]
+    before = {p: p.stat().st_mtime_ns for p in ours}
     proc = tirl(*quick_reproduction.argv, "--out", root, timeout=900)
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert {p: p.stat().st_mtime_ns for p in ours} == before, "a copied run was run again"
     text = (root / "report" / "report.md").read_text()
     from tirl_report.markdown import LEFT_OUT_SHOWN
     left_out = text[text.index("**Runs left out or flagged.**"):]

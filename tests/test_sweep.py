@@ -18,7 +18,7 @@ import polars as pl
 import pytest
 
 import tirl_logging
-from tirl.cli import main
+from tirl.cli import INTERRUPTED, main
 from tirl_core.spec.text import ConfigError
 from tirl_core.experiments.sweep import expand_grid, split_values
 
@@ -222,7 +222,7 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_finishes(tmp_path):
     finally:
         _kill_group(proc, signal.SIGKILL)
     assert proc.returncode == 130, err
-    assert "interrupted" in err and "re-run the same command to resume" in err
+    assert f"sweep: {INTERRUPTED}" in err
     assert "Traceback" not in err
     # runs in flight finished and landed whole: no folder is left half-written
     runs = tirl_logging.open_store(tmp_path).runs()
@@ -235,17 +235,17 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_finishes(tmp_path):
 
 
 
-def _pool_workers(pid: int) -> int:
-    """Processes whose parent is ``pid`` and that run multiprocessing's spawn bootstrap."""
-    n = 0
+def _pool_workers(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` and that run multiprocessing's spawn bootstrap."""
+    found = []
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
             if ppid == pid and b"spawn_main" in (stat.parent / "cmdline").read_bytes():
-                n += 1
+                found.append(int(stat.parent.name))
         except (OSError, ValueError, IndexError):
             continue
-    return n
+    return found
 
 
 def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
@@ -255,7 +255,7 @@ def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
     proc = _sweep_process(LONG_GRID, tmp_path)
     try:
         t0 = time.monotonic()
-        while _pool_workers(proc.pid) < 2 and not complete_ids(tmp_path):
+        while len(_pool_workers(proc.pid)) < 2 and not complete_ids(tmp_path):
             assert proc.poll() is None and time.monotonic() - t0 < 120, "the sweep ended before its workers started"
             time.sleep(0.01)
         assert not complete_ids(tmp_path), "a run landed before the workers were seen: poll faster"
@@ -264,8 +264,29 @@ def test_ctrl_c_while_the_workers_start_is_a_clean_interrupt(tmp_path):
     finally:
         _kill_group(proc, signal.SIGKILL)
     assert proc.returncode == 130, err
-    assert "Traceback" not in err and "re-run the same command to resume" in err
+    assert "Traceback" not in err and f"sweep: {INTERRUPTED}" in err
     assert not list(tmp_path.glob("*/.tmp-*"))
     runs = tirl_logging.open_store(tmp_path).runs()
     assert set(runs["status"].to_list()) <= {"complete"} and len(runs) < len(grid_ids(LONG_GRID))
     assert tirl_logging.live.read_sweeps(tmp_path)[0]["status"] == "interrupted"
+
+
+def test_a_worker_killed_mid_sweep_fails_the_runs_left_in_one_line_each_and_the_rerun_finishes(tmp_path):
+    """A worker killed by the OOM killer (SIGKILL) breaks the pool: the runs it held and those not
+    started are failed outcomes with the pool's reason, never a traceback; the rerun does them."""
+    expected = grid_ids(LONG_GRID)
+    proc = _sweep_process(LONG_GRID, tmp_path)
+    try:
+        t0 = time.monotonic()
+        while len(complete_ids(tmp_path)) < 2 or not _pool_workers(proc.pid):
+            assert proc.poll() is None and time.monotonic() - t0 < 120, "the sweep ended first: make LONG_GRID longer"
+            time.sleep(0.05)
+        os.kill(_pool_workers(proc.pid)[0], signal.SIGKILL)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        _kill_group(proc, signal.SIGKILL)
+    assert proc.returncode == 1, err
+    assert "Traceback" not in err and "worker process failed: BrokenProcessPool" in err, err
+    assert 2 <= len(complete_ids(tmp_path)) < len(expected)
+    assert main([*LONG_GRID, "--out", str(tmp_path)]) == 0
+    assert_exactly(tmp_path, expected)

@@ -175,7 +175,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                                                live=live, sweep_id=args.sweep_id, exclusive=args.exclusive) as published:
             result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
             published.finished(result)
-    except KeyboardInterrupt:   # before the executor took Ctrl-C over: nothing ran, nothing half-written
+    except KeyboardInterrupt:   # outside the executor's care (mostly before the runs start): nothing half-written
         print(f"sweep: {INTERRUPTED}", file=sys.stderr)
         return 130
     ran = len(result.outcomes)
@@ -217,7 +217,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                                                getattr(executor, "jobs", None)) as published:
             result = run_sweep(points, executor, **store, progress=bar, on_outcome=published.outcome)
             published.finished(result)
-    except KeyboardInterrupt:   # before the executor took Ctrl-C over
+    except KeyboardInterrupt:   # outside the executor's care (mostly before the runs start)
         print(f"reproduce: {INTERRUPTED}", file=sys.stderr)
         return 130
     total_runs, failed = len(points), len(result.failed)

@@ -268,8 +268,9 @@ def published_sweep(root: str | Path, points: list, argv: list[str], jobs: int |
         publisher.start([])
         try:
             yield publisher
-        except KeyboardInterrupt:   # Ctrl-C outside the executor's care (before the runs start): say so
-            publisher.finish(SWEEP_INTERRUPTED)
+        except KeyboardInterrupt:   # Ctrl-C outside the executor's care (mostly before the runs start)
+            if publisher.doc.get("status") == SWEEP_RUNNING:   # a sweep that said it finished stays so
+                publisher.finish(SWEEP_INTERRUPTED)
             raise
 
 

@@ -1,8 +1,10 @@
 """Sweep points in this process (``jobs=1``) or in a pool of spawned worker processes.
 
 Ctrl-C, the same in both: the first one (SIGINT) lets the runs in flight finish and land and starts
-no other; a second one stops the runs in flight where they are (their half-written attempts are
-removed by the resumed sweep). Either way ``run`` returns ``interrupted`` when points were left.
+no other (in the pool, "in flight" includes the few already handed to the pool's call queue, which
+it cannot take back: at most ``jobs + 1`` units besides the running ones); a second one stops the
+runs in flight where they are (their half-written attempts are removed by the resumed sweep). Either
+way ``run`` returns ``interrupted`` when points were left.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import os
 import signal
 import threading
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from multiprocessing import get_context
 from typing import Callable, Iterator
@@ -21,7 +24,7 @@ from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_points
 # How often the pool loop looks at the Ctrl-C flag while no run lands (a signal handler that does
 # not raise cannot wake a blocked wait).
 POLL_S = 0.2
-STOPPING = b"tirl: stopping after the runs in flight (Ctrl-C again stops them now)\n"
+STOPPING = b"tirl: stopping after the runs already started or queued (Ctrl-C again stops them now)\n"
 
 
 def _worker_init(parent_pid: int) -> None:
@@ -88,14 +91,18 @@ def _sigint_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
-def _landed(fut: Future, unit: GridPoint) -> list[RunOutcome] | RunOutcome:
-    """The unit's outcome; when the pool itself failed it (a worker killed by the OOM killer, say),
-    every point of the unit failed with the pool's reason."""
+def _failed(unit: GridPoint, exc: BaseException) -> list[RunOutcome]:
+    """Every point of ``unit`` failed with the pool's own reason (the task itself never raises)."""
+    why = f"worker process failed: {type(exc).__name__}: {exc}"
+    return [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(unit)]
+
+
+def _landed(fut: Future, unit: GridPoint) -> list[RunOutcome]:
+    """The unit's outcome, or its failure when the pool failed it (a worker killed by the OOM killer)."""
     try:
         return fut.result()
-    except Exception as exc:   # the task never raises: this is the pool's own failure
-        why = f"worker process failed: {type(exc).__name__}: {exc}"
-        return [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(unit)]
+    except Exception as exc:
+        return _failed(unit, exc)
 
 
 class LocalExecutor:
@@ -139,8 +146,14 @@ class LocalExecutor:
             while (queue and not stop.asked) or pending:
                 while queue and not stop.asked and len(pending) < 2 * jobs:   # a short queue stops soon
                     unit = queue.pop(0)
-                    with _sigint_held():
-                        pending[pool.submit(task, unit)] = unit
+                    try:
+                        with _sigint_held():
+                            pending[pool.submit(task, unit)] = unit
+                    except BrokenProcessPool as exc:   # a worker died: the pool takes nothing more
+                        for left in (unit, *queue):
+                            outcomes.append(_failed(left, exc))
+                            on_outcome(outcomes[-1])
+                        queue.clear()
                 finished, _ = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     outcomes.append(_landed(fut, pending.pop(fut)))
