@@ -52,7 +52,7 @@ from .errors import StoreError
 from .labels import LABEL_COLUMNS
 from .store import EXTRAS, Store, is_regular_file, open_store
 
-VIEWS = ("runs", "steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
+VIEWS = (QS.RUNS, *QS.SCOPED_VIEWS)   # the runs table, then the views a statement's scope narrows
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
 # the store, and no spilling (DuckDB spills into <cwd>/.tmp by default: 17 GB once, from one query).
 QUERY_MEMORY = "2GB"
@@ -190,7 +190,7 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
 
 
 _LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
-STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(v for v in VIEWS if v != "runs") + r")\b", re.IGNORECASE)
+STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
 # Statements that list what the connection holds (``show tables``, ``information_schema.columns``):
 # they see the store views only where the views exist, whatever names they write.
 METADATA = re.compile(r"\b(show|describe|summarize|pragma|information_schema|pg_catalog|duckdb_\w+)\b",
