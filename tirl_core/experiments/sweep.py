@@ -156,6 +156,11 @@ def unit_points(unit) -> list[GridPoint]:
     return unit.points if isinstance(unit, SharedGroup) else [unit]
 
 
+def unit_failed(unit, why: str) -> list[RunOutcome]:
+    """An executor's own failure report for a unit (its worker died): every point of it failed."""
+    return [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(unit)]
+
+
 def execute_unit(unit, sink_factory: Callable, is_complete: Callable[[GridPoint], bool] | None,
                  lock: Callable[[GridPoint], ContextManager[bool]],
                  trajectory_sink: Callable | None = None) -> list[RunOutcome]:

@@ -23,5 +23,5 @@ class Executor(Protocol):
 
         A "point" is a unit of work (``sweep.work_units``): a grid point, or a ``SharedGroup`` of
         points computed as one trajectory, whose task returns a list of outcomes; an executor's own
-        failure report for a unit is one outcome per ``sweep.unit_points(unit)``."""
+        failure report for a unit is ``sweep.unit_failed(unit, why)``: one outcome per point."""
         ...

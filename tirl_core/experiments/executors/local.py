@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from multiprocessing import get_context
 from typing import Callable, Iterator
 
-from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_points
+from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_failed
 
 # How often the pool loop looks at the Ctrl-C flag while no run lands (a signal handler that does
 # not raise cannot wake a blocked wait).
@@ -93,8 +93,7 @@ def _sigint_held() -> Iterator[None]:
 
 def _failed(unit: GridPoint, exc: BaseException) -> list[RunOutcome]:
     """Every point of ``unit`` failed with the pool's own reason (the task itself never raises)."""
-    why = f"worker process failed: {type(exc).__name__}: {exc}"
-    return [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(unit)]
+    return unit_failed(unit, f"worker process failed: {type(exc).__name__}: {exc}")
 
 
 def _landed(fut: Future, unit: GridPoint) -> list[RunOutcome]:

@@ -18,7 +18,7 @@ import os
 from typing import Callable
 
 from tirl_core.spec.text import ConfigError
-from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_points
+from tirl_core.experiments.sweep import GridPoint, RunOutcome, unit_failed
 
 
 def _ray():
@@ -69,8 +69,7 @@ class RayExecutor:
                         outcome = ray.get(ref)
                     except Exception as exc:  # the worker died or the task raised: report, go on
                         why = f"ray: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-                        # every point of the unit (a shared group: several) failed
-                        outcome = [RunOutcome(p.run_id, "failed", error=why) for p in unit_points(by_ref[ref])]
+                        outcome = unit_failed(by_ref[ref], why)   # a shared group: several points
                     outcomes.append(outcome)
                     on_outcome(outcome)
         except KeyboardInterrupt:
