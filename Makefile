@@ -24,10 +24,11 @@ demo: install
 	@echo "Look at it:  make dashboard                     (Streamlit on http://127.0.0.1:8501: trust maps, curves, replay)"
 	@echo "             $(BIN)/tirl runs --out $(RUNS)      (list the store; tirl open <run_id> opens the Rerun viewer)"
 
-# lint-imports first: the rooms' import contracts (pyproject.toml) fail the suite before any test runs
+# lint-imports first: the rooms' import contracts (pyproject.toml) fail the suite before any test runs;
+# the 20 slowest tests close every run's output, so what a change costs the suite is seen where it lands
 test: install
 	$(BIN)/lint-imports --no-cache
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=20
 
 bench: install
 	$(BIN)/python bench/bench.py
