@@ -14,9 +14,10 @@ so the store lists and validates every copy as a complete run (``Store`` checks 
 rows belong to its folder's run). Recordings are hard links (``--recordings``) or left out.
 
 ``--small`` (a store of many runs in minutes: ``bench/bench_store.py``'s 100,000) takes any template
-store's complete runs as they are, each copied under N new seeds (run ids of its own config), its
-tables read once and written again per copy with the copy's key columns (~5 ms a run), its maze
-document hard-linked. The shape is the template's (a 12x12 quick store: ~100 KB a run).
+store's complete runs as they are, copy i under seed 1000 + i (run ids of its own config), its tables
+the template's bytes with the copy's run id and seed put in (``PatchTemplate``: ~1 ms a run, ``--jobs``
+worker processes; 100,000 runs in ~5 minutes on two cores), its maze document hard-linked. The shape
+is the template's (a 12x12 quick store: ~170 KB a run, 17 GB for 100,000).
 
 A copy's numbers are its template's: the shape (runs per condition, rows per table, row groups,
 bytes) is the real grid's, the answers to a question are not. A sparsity the template store lacks
@@ -173,48 +174,112 @@ def copy_run(point, template, out: Path, recordings: bool) -> None:
     _finish(point, template, tmp, key)
 
 
-def small_copies(templates_: list, n: int):
-    """n (point-like, template) pairs: the templates in turn, each under seeds 1000, 1001, ..."""
+def small_copies(templates_: list, start: int, stop: int):
+    """(point-like, template) pairs ``start`` to ``stop`` of the small store: the templates in turn,
+    copy i under seed 1000 + i (templates that differ only in their seed are one config: a seed per
+    copy keeps every run id distinct)."""
     import dataclasses
     from types import SimpleNamespace
 
     from tirl_core.engine.runner import run_id_for
     from tirl_core.spec.config import RunConfig, from_dict, validate
     configs = [validate(from_dict(RunConfig, e.manifest["config"])) for e in templates_]
-    for i in range(n):
-        cfg = dataclasses.replace(configs[i % len(configs)], seed=EXTRA_SEED + i // len(configs))
+    for i in range(start, stop):
+        cfg = dataclasses.replace(configs[i % len(configs)], seed=EXTRA_SEED + i)
         yield SimpleNamespace(run_id=run_id_for(cfg), config=cfg), templates_[i % len(templates_)]
 
 
-def write_small(point, template, tables: dict, out: Path) -> None:
-    """The template's run as ``point`` (tables from ``tables``, the template's pa.Tables), renamed into place."""
-    tmp = _start(point, out)
-    if tmp is None:
-        return
-    key = S.key_values(point.config, point.run_id)
-    for name, rows in tables.items():
-        spec = S.TABLES[name]
-        for c in spec.keys_in_file:
-            if c in rows.schema.names:
-                i = rows.schema.get_field_index(c)
-                rows = rows.set_column(i, rows.schema.field(i), _column(key[c], rows.num_rows, rows.schema.field(i)))
-        pq.write_table(rows, tmp / L.TABLE_FILES[name], compression="zstd", compression_level=1, store_schema=False,
-                       **S.writer_options(spec, template.n_teachers))
-    os.link(template.path / L.MAZE, tmp / L.MAZE)
-    _finish(point, template, tmp, key)
+# A small store's tables are its template's bytes with two values swapped: each template table is
+# written once per run-id length with a placeholder run id and seed whose columns are left
+# uncompressed (their values then stand in the file as plain bytes: the dictionary page, the
+# statistics), and every copy is those bytes with the copy's run id and seed put in their place.
+# A copy is then what pyarrow would write for it (the same pages, one uncompressed page of one
+# value more), at ~1 ms a run instead of ~17 ms of encoding.
+SEED_PLACEHOLDER = 0x5A17C0DE5EED0001   # an int64 no table holds by chance (checked: it occurs as often as expected)
+PATCHED = ("run_id", "seed")
 
 
-def make_small(source: Path, out: Path, n: int) -> None:
+class PatchTemplate:
+    """One template run's tables, ready to be stamped with a copy's run id and seed."""
+
+    def __init__(self, template) -> None:
+        self.template = template
+        self.tables = {name: pq.read_table(template.path / file) for name, file in L.TABLE_FILES.items()
+                       if (template.path / file).is_file()}
+        self.manifest = json.loads((template.path / L.MANIFEST).read_text())
+        self._bytes: dict[int, tuple[str, dict[str, bytes]]] = {}   # run-id length -> (placeholder, tables)
+
+    def _written(self, length: int) -> tuple[str, dict[str, bytes]]:
+        if length not in self._bytes:
+            placeholder = os.urandom(length).hex()[:length]
+            out = {}
+            for name, rows in self.tables.items():
+                spec = S.TABLES[name]
+                for c in PATCHED:
+                    if c in rows.schema.names:
+                        i = rows.schema.get_field_index(c)
+                        value = placeholder if c == "run_id" else SEED_PLACEHOLDER
+                        rows = rows.set_column(i, rows.schema.field(i), _column(value, rows.num_rows, rows.schema.field(i)))
+                compression = {c: ("none" if c in PATCHED else "zstd") for c in rows.schema.names}
+                buffer = pa.BufferOutputStream()
+                pq.write_table(rows, buffer, compression=compression, store_schema=False,
+                               **S.writer_options(spec, self.template.n_teachers))
+                data = buffer.getvalue().to_pybytes()
+                if data.count(placeholder.encode()) < 2 or ("seed" in rows.schema.names
+                                                            and data.count(_seed_bytes(SEED_PLACEHOLDER)) < 2):
+                    raise SystemExit(f"make_store: the {name} table's run id or seed is not stored as plain bytes")
+                out[name] = data
+            self._bytes[length] = (placeholder, out)
+        return self._bytes[length]
+
+    def write(self, point, out: Path) -> None:
+        """The template's run as ``point``'s, written into a hidden folder and renamed into place."""
+        tmp = _start(point, out)
+        if tmp is None:
+            return
+        placeholder, tables = self._written(len(point.run_id))
+        rid, seed = point.run_id.encode(), _seed_bytes(int(point.config.seed))
+        for name, data in tables.items():
+            data = data.replace(placeholder.encode(), rid).replace(_seed_bytes(SEED_PLACEHOLDER), seed)
+            (tmp / L.TABLE_FILES[name]).write_bytes(data)
+        os.link(self.template.path / L.MAZE, tmp / L.MAZE)   # identical in every copy
+        cfg = point.config
+        key = S.key_values(cfg, point.run_id)
+        manifest = dict(self.manifest, run_id=point.run_id, experiment=cfg.experiment, seed=int(cfg.seed), key=key,
+                        config=to_dict(cfg))
+        (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
+        os.replace(tmp, tmp.with_name(point.run_id))
+
+
+def _seed_bytes(seed: int) -> bytes:
+    return seed.to_bytes(8, "little", signed=True)
+
+
+def _small_chunk(source: str, out: str, start: int, stop: int) -> int:
+    """Write runs ``start`` to ``stop`` of the small store (one worker's share)."""
     runs = open_store(source)._results(None)
-    if not runs:
+    patches = {e.run_id: PatchTemplate(e) for e in runs}
+    for point, template in small_copies(runs, start, stop):
+        patches[template.run_id].write(point, Path(out))
+    return stop - start
+
+
+def make_small(source: Path, out: Path, n: int, jobs: int = 1, chunk: int = 2000) -> None:
+    if not open_store(source)._results(None):
         raise SystemExit(f"make_store: no complete run in {source}")
-    tables = {e.run_id: {name: pq.read_table(e.path / file) for name, file in L.TABLE_FILES.items()
-                         if (e.path / file).is_file()} for e in runs}
-    t0 = time.perf_counter()
-    for i, (point, template) in enumerate(small_copies(runs, n), 1):
-        write_small(point, template, tables[template.run_id], out)
-        if i % 5000 == 0 or i == n:
-            print(f"{i}/{n} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    t0, done = time.perf_counter(), 0
+    chunks = [(str(source), str(out), a, min(n, a + chunk)) for a in range(0, n, chunk)]
+    if jobs <= 1:
+        results = (_small_chunk(*c) for c in chunks)
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        # spawned, not forked: a fork of a process whose polars / pyarrow thread pools ran deadlocks
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"))
+        results = (f.result() for f in [pool.submit(_small_chunk, *c) for c in chunks])
+    for made in results:
+        done += made
+        print(f"{done}/{n} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -224,14 +289,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from", dest="source", default=str(QUICK_STORE), help="template store (real runs)")
     p.add_argument("--recordings", action="store_true", help="hard-link the templates' recording.rrd")
     p.add_argument("--small", action="store_true", help="copies of the template store's runs under new seeds "
-                                                        "(~5 ms a run: 100,000 runs in minutes)")
+                                                        "(~1 ms a run: 100,000 runs in minutes)")
+    p.add_argument("--jobs", type=int, default=1, help="--small: worker processes")
     args = p.parse_args(argv)
     if args.runs < 1:
         p.error("runs must be >= 1")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.small:
-        make_small(Path(args.source), out, args.runs)
+        make_small(Path(args.source), out, args.runs, args.jobs)
         print(f"{out}: {args.runs} runs written (not yet listed: the first listing checks and catalogues them)")
         return 0
     by_shape = templates(Path(args.source))
