@@ -3,7 +3,6 @@ and a catalog that lies, is damaged or is planted elsewhere never changes what a
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 
@@ -78,9 +77,17 @@ def test_a_catalog_that_lies_is_caught_and_the_runs_checked_again(copied):
     (copied / C.CATALOG_DIR / "delta-0-0-1.parquet").write_bytes(b"PAR1 truncated")   # a damaged delta
     after = Store(copied).runs()
     assert gone not in after["path"].to_list()
+    assert after.filter(pl.col("experiment") == "by-hand").height == 1
+    # A file rewritten in place (no rename: its folder is the catalogued one) is found by the reader
+    # that uses the run: one line, the run checked again, and every later listing shows it corrupt.
+    rid = after.filter(pl.col("path") == damaged)["run_id"][0]
+    assert rid not in Store(copied).episodes().collect()["run_id"].unique().to_list()
+    with pytest.raises(tirl_logging.StoreError) as err:
+        Store(copied).episodes(rid)
+    assert "\n" not in str(err.value) and "Parquet" in str(err.value)
+    after = Store(copied).runs()
     row = after.filter(pl.col("path") == damaged)
     assert row["status"][0] == "corrupt" and "\n" not in row["error"][0] and "Parquet" in row["error"][0]
-    assert after.filter(pl.col("experiment") == "by-hand").height == 1
     assert_frame_equal(after, _uncatalogued(copied))
     assert C.compact(copied, RUN_COLUMNS, {f"{p.parent.name}/{p.name}" for p in copied.glob("*/*")})
     assert not (copied / C.CATALOG_DIR / "delta-0-0-1.parquet").exists(), "a damaged delta is removed"
@@ -88,22 +95,23 @@ def test_a_catalog_that_lies_is_caught_and_the_runs_checked_again(copied):
     assert not any(gone.endswith(f) for f in folders), "a deleted run's row is dropped"
 
 
-def test_a_forged_row_with_a_true_stamp_is_checked_when_its_manifest_is_used(copied):
+def test_a_forged_row_with_a_true_stamp_is_caught_when_a_reader_uses_it(copied):
     table = Store(copied).runs()
     C.compact(copied, RUN_COLUMNS)
-    rid = table.filter(pl.col("status") == "complete")["run_id"][0]
+    complete = table.filter(pl.col("status") == "complete")
+    rid, other = complete["run_id"][0], complete["run_id"][1]
     index = copied / C.CATALOG_DIR / C.INDEX
-    rows = pl.read_parquet(index)
-    forged = {"run_id": "someone-else", "schema_version": 1, "key": {"maze_size": -5}}
-    rows = rows.with_columns(pl.when(pl.col("run_id") == rid).then(pl.lit(json.dumps(forged)))
-                             .otherwise(pl.col(C.MANIFEST_TEXT)).alias(C.MANIFEST_TEXT))
+    rows = pl.read_parquet(index)   # the row of rid's folder claims it holds the run `other`
+    rows = rows.with_columns(pl.when(pl.col("run_id") == rid).then(pl.lit(other)).otherwise(pl.col("run_id"))
+                             .alias("run_id"))
     rows.write_parquet(index)
     store = Store(copied)
-    with pytest.raises(tirl_logging.StoreError) as err:
-        store.episodes(rid)
-    assert "\n" not in str(err.value) and "catalog row" in str(err.value)
-    assert rid not in store.episodes().collect()["run_id"].unique().to_list()   # the other runs still read
-    assert store.episodes().collect().height > 0
+    assert store.runs().filter(pl.col("run_id") == other).height == 2   # the listing shows what the row says
+    # a reader proves the row against its folder's run.json: the forged row is caught, the folder checked again
+    assert store.episodes(other).collect()["run_id"].unique().to_list() == [other]
+    assert store.episodes(rid).collect().height == complete.filter(pl.col("run_id") == rid)["episodes"][0]
+    after = Store(copied).runs()
+    assert after.filter(pl.col("run_id") == other).height == 1 and after.filter(pl.col("run_id") == rid).height == 1
 
 
 def test_a_symlinked_catalog_is_never_followed_nor_written(copied, tmp_path):

@@ -51,9 +51,11 @@ DELTA_PREFIX = "delta-"
 LOCK = ".lock"
 CATALOG_MAX_BYTES = 4 << 30       # 100,000 runs: ~30 MB
 COMPACT_AFTER = 16                # deltas a listing tolerates before it folds them into the index
-FOLDER, STAMP, MANIFEST_TEXT, GRID, MAZE_KEY = "_folder", "_stamp", "_manifest", "_grid", "_maze_key"
+FOLDER, STAMP, GRID, MAZE_KEY = "_folder", "_stamp", "_grid", "_maze_key"
 LABEL_PREFIX = "_label_"
-HIDDEN = (FOLDER, STAMP, MANIFEST_TEXT, GRID, MAZE_KEY)
+HIDDEN = (FOLDER, STAMP, GRID, MAZE_KEY)
+ROW_INODE = "_inode"              # the folder's inode, from the stamp (``Catalog.keyed``, never written)
+LEFT_OUT = ("_manifest",)         # columns of older catalogs no reader needs (a manifest's text: ~4 KB a row)
 
 
 STAMPED = (L.MANIFEST, L.MAZE, L.RECORDING, *L.TABLE_FILES.values())   # every file a reader opens
@@ -115,7 +117,9 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
     """One catalog file with ``schema``'s columns in its types, or None when it is not a catalog
     table (truncated, foreign, mistyped: it is then left to compaction)."""
     try:
-        frame = pl.read_parquet(io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES)))
+        data = io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES))
+        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c != ROW_INODE]
+        frame = pl.read_parquet(data, columns=columns)
         if any(c not in frame.columns or frame.schema[c] != pl.String for c in HIDDEN):
             return None
         return frame.with_columns([pl.col(c).cast(t, strict=True) for c, t in schema.items() if c in frame.columns])
@@ -125,19 +129,32 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
 
 @dataclass
 class Catalog:
-    """The rows of a catalog (the last of each folder wins) and, per folder, (stamp, row)."""
+    """The rows of a catalog (the last of each folder wins), made once per version of its files."""
 
     rows: pl.DataFrame
     files: list[Path]                  # the catalog files read (the index first, then the deltas)
     broken: list[Path]                 # of those, the ones that are no catalog table
-    _index: dict | None = None
+    _keyed: pl.DataFrame | None = None
+    _settled: dict | None = None
 
     @property
-    def index(self) -> dict[str, tuple[str, int]]:
-        if self._index is None:
-            self._index = {f: (s, i) for i, (f, s) in enumerate(zip(self.rows[FOLDER].to_list(),
-                                                                     self.rows[STAMP].to_list()))}
-        return self._index
+    def keyed(self) -> pl.DataFrame:
+        """``rows`` with ``ROW_INODE``, the inode of the folder each row was catalogued from (null
+        when its stamp holds none: the row stands for no folder)."""
+        if self._keyed is None:
+            inode = pl.col(STAMP).str.extract(r"^(\d+):", 1).cast(pl.Int64, strict=False)
+            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE))
+        return self._keyed
+
+    @property
+    def settled(self) -> dict[str, tuple[str, str]]:
+        """Per folder, ("inode:mtime" of the folder it was catalogued from, status): what a sweep's
+        resume asks of each of 100,000 runs."""
+        if self._settled is None:
+            prefix = pl.col(STAMP).str.extract(r"^(\d+:\d+)", 1)
+            frame = self.rows.select(FOLDER, prefix.alias("p"), "status")
+            self._settled = {f: (p, s) for f, p, s in frame.iter_rows()}
+        return self._settled
 
 
 _LOADED: dict[str, tuple[tuple, Catalog]] = {}   # root -> (the catalog files' versions, what they hold)

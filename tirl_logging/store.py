@@ -14,7 +14,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -61,13 +63,22 @@ CATALOG_SCHEMA = RUN_COLUMNS | LABELS   # the typed columns of a catalog row (th
 
 class RunEntry:
     """One run folder as listed: its run id, folder, status, checked manifest, the reason it is
-    corrupt and (complete runs) the (size, rows, cols, actions) grid its tables were checked on. A
-    catalogued run's manifest is the catalog's text, parsed and checked when first used."""
+    corrupt and (complete runs) the (size, rows, cols, actions) grid its tables were checked on.
 
-    def __init__(self, run_id: str, path: Path, status: str, manifest: dict | None, error: str | None = None,
-                 grid: tuple | str | None = None, *, manifest_text: str | None = None) -> None:
-        self.run_id, self.path, self.status, self.error, self._grid = run_id, path, status, error, grid
-        self._manifest, self._text = manifest, manifest_text
+    A catalogued run (``stamp``: its row's) is proven when a reader first uses it (``checked``): the
+    folder's stamp now (every file a reader opens) must be the row's and its run.json must say what
+    the row says, else the run is checked afresh from its folder and catalogued again."""
+
+    def __init__(self, run_id: str, path: Path | str, status: str, manifest: dict | None, error: str | None = None,
+                 grid: tuple | str | None = None, *, stamp: str | None = None, store: "Store | None" = None) -> None:
+        self.run_id, self._path, self.status, self.error, self._grid = run_id, path, status, error, grid
+        self._manifest, self._stamp, self._store = manifest, stamp, store
+
+    @property
+    def path(self) -> Path:
+        if not isinstance(self._path, Path):   # a catalogued row's folder: a Path only when asked for
+            self._path = Path(self._path)
+        return self._path
 
     @property
     def grid(self) -> tuple | None:
@@ -80,14 +91,35 @@ class RunEntry:
         return self.checked()._manifest
 
     def checked(self) -> "RunEntry":
-        """The entry with its catalogued manifest parsed and checked as a run.json is: a text that
-        fails the checks makes the run corrupt, with the reason."""
-        if self._manifest is None:
+        """The entry proven for a reader: a catalogued run's folder still has the row's stamp and its
+        run.json (read and checked as ever) the row's run id and status; otherwise (a file rewritten
+        in place, replaced, removed or added, a forged row) the run is checked again from its folder,
+        which the catalog then records (a corrupt run: read from its folder at every listing)."""
+        if self._manifest is not None:
+            return self
+        store, path = self._store, self.path
+        try:
+            st = os.lstat(path)
+            now = C.stamp(str(path), st.st_ino, st.st_mtime_ns)
+        except OSError:
+            now = None
+        manifest = None
+        if now is not None and now == self._stamp:
             try:
-                self._manifest = V.check_manifest(json.loads(self._text or ""), self.path / L.MANIFEST)
-            except (StoreError, ValueError, TypeError, RecursionError) as exc:
-                self._manifest, self.status = {}, STATUS_CORRUPT
-                self.error = one_line(f"{self.path}: its catalog row does not hold a valid manifest ({exc})")
+                manifest = store._read_manifest(path / L.MANIFEST)
+            except StoreError:
+                manifest = None
+            if manifest is not None and (manifest.get("run_id") != self.run_id or
+                                         _status(manifest, path.name.startswith("."), None) != self.status):
+                manifest = None   # the row says another run or status than its folder: a forged row
+        if manifest is not None:
+            self._manifest = manifest
+            return self
+        fresh = store._recheck(path, now)
+        self.run_id, self.status, self.error, self._grid, self._manifest = (fresh.run_id, fresh.status, fresh.error,
+                                                                            fresh._grid, fresh._manifest)
+        if self.status == STATUS_CORRUPT:
+            self.error = one_line(f"{self.error} (changed since the catalog listed it: checked again)")
         return self
 
     @property
@@ -97,6 +129,42 @@ class RunEntry:
     @property
     def maze_size(self) -> int:
         return int(self.manifest["key"]["maze_size"])      # checked: 3..MAX_MAZE_SIZE, 0 for a gym env
+
+
+@dataclass
+class Listing:
+    """One listing of the store: the catalog rows that stand for listed folders (``rows``, with the
+    ``_exp`` / ``_name`` of their folder) and the folders checked now (``checked``: experiment,
+    folder name, entry). Entries of catalogued runs are made only when a reader asks for them."""
+
+    store: "Store"
+    rows: pl.DataFrame
+    checked: list[tuple[str, str, RunEntry]]
+    _entries: list[RunEntry] | None = None
+
+    def _of_rows(self, rows: pl.DataFrame) -> list[tuple[str, str, RunEntry]]:
+        root = str(self.store.root) + os.sep
+        return [(exp, name, RunEntry(rid, root + folder.replace("/", os.sep), status, None, None, grid, stamp=stamp,
+                                     store=self.store))
+                for exp, name, rid, status, grid, stamp, folder in
+                zip(*(rows[c].to_list() for c in ("_exp", "_name", "run_id", "status", C.GRID, C.STAMP, C.FOLDER)))]
+
+    def entries(self) -> list[RunEntry]:
+        """Every listed run folder's entry, in folder order (experiment, then folder name)."""
+        if self._entries is None:
+            both = self._of_rows(self.rows) + self.checked
+            both.sort(key=lambda t: (t[0], t[1]))
+            self._entries = [e for _, _, e in both]
+        return self._entries
+
+    def by_id(self, run_ids) -> dict[str, list[RunEntry]]:
+        """The entries of the given run ids (every listed folder of each), without making the others'."""
+        if self._entries is not None:
+            return _by_id([e for e in self._entries if e.run_id in run_ids])
+        rows = self.rows.filter(pl.col("run_id").is_in(list(run_ids)))
+        both = self._of_rows(rows) + [t for t in self.checked if t[2].run_id in run_ids]
+        both.sort(key=lambda t: (t[0], t[1]))
+        return _by_id([e for _, _, e in both])
 
 
 class Store:
@@ -112,7 +180,7 @@ class Store:
         # Checks are kept per file version for the whole process: a dashboard opens a new Store for
         # every new store signature and must not re-check 500 unchanged runs each time.
         self._manifests = V.MANIFESTS
-        self._listed: list[RunEntry] | None = None           # set inside listed_once()
+        self._listed: Listing | None = None                  # set inside listed_once()
 
     # ------------------------------------------------------------------ listing
     @contextmanager
@@ -130,71 +198,85 @@ class Store:
             self._listed = None
 
     def _entries(self) -> list[RunEntry]:
-        return self._list()[0]
+        return self._list().entries()
 
-    def _list(self) -> tuple[list[RunEntry], pl.DataFrame]:
+    def _list(self) -> Listing:
         """Every run folder (``<root>/<experiment>/<folder>`` with a run.json; an experiment never
-        starts with a dot), never through a symlink (a symlinked experiment or run folder is listed corrupt, not followed), and the
-        catalog rows that stood for some of them (``catalog``: each with ``_pos``, its entry's index).
+        starts with a dot), never through a symlink (a symlinked experiment or run folder is listed
+        corrupt, not followed).
 
-        A settled folder whose catalog row has its stamp is taken from the row; every other folder is
-        checked (manifest, maze, tables, recording) and, once settled, catalogued for the next listing."""
+        One ``scandir`` per experiment gives each folder's name, type and inode: a settled folder
+        whose catalog row has its inode is taken from the row (a folder added, removed or replaced
+        changes what the scan finds; what changed inside a folder is found by the reader that uses
+        it, ``RunEntry.checked``). Every other folder is checked (manifest, maze, tables, recording)
+        and, once settled, catalogued for the next listing."""
         if self._listed is not None:
             return self._listed
         catalog = C.load(self.root, CATALOG_SCHEMA)
-        index = catalog.index
-        entries: list[RunEntry] = []
-        listed: set[str] = set()
-        from_catalog, positions, fresh = [], [], []
-        run_ids, statuses, grids, texts = None, None, None, None
+        exps: list[str] = []
+        names: list[str] = []
+        inodes: list[int] = []
+        checked: list[tuple[str, str, RunEntry]] = []
         for exp in _listing(self.root):
             if exp.name.startswith("."):   # the store's own folders (.catalog, .trajectories, .locks...)
                 continue
             if exp.is_symlink():
-                entries.append(_refused(Path(exp.path), exp.name))
+                checked.append((exp.name, "", _refused(Path(exp.path), exp.name)))
                 continue
             if not exp.is_dir(follow_symlinks=False):
                 continue
-            for run in _listing(Path(exp.path)):
-                folder = Path(run.path)
-                if run.is_symlink():
-                    entries.append(_refused(folder, exp.name))
-                    continue
-                if not run.is_dir(follow_symlinks=False):
-                    continue
-                try:
-                    stamp = C.stamp(run.path, run.inode(), run.stat(follow_symlinks=False).st_mtime_ns)
-                except OSError:
-                    continue
-                if stamp is None:
-                    continue
-                name = f"{exp.name}/{run.name}"
-                listed.add(name)
-                row = index.get(name)
-                if row is not None and row[0] == stamp:
-                    if run_ids is None:
-                        run_ids, statuses = catalog.rows["run_id"].to_list(), catalog.rows["status"].to_list()
-                        grids, texts = catalog.rows[C.GRID].to_list(), catalog.rows[C.MANIFEST_TEXT].to_list()
-                    i = row[1]
-                    from_catalog.append(i)
-                    positions.append(len(entries))
-                    entries.append(RunEntry(run_ids[i], folder, statuses[i], None, None, grids[i], manifest_text=texts[i]))
-                else:
-                    entry = self._entry_of(folder)
-                    if entry.status in CATALOGUED:
-                        fresh.append((name, stamp, entry))
-                    entries.append(entry)
-        rows = catalog.rows[from_catalog].with_columns(pl.Series("_pos", positions, dtype=pl.Int64))
+            try:
+                with os.scandir(exp.path) as it:
+                    for run in it:
+                        if run.is_symlink():
+                            checked.append((exp.name, run.name, _refused(Path(run.path), exp.name)))
+                        elif run.is_dir(follow_symlinks=False):
+                            exps.append(exp.name)
+                            names.append(run.name)
+                            inodes.append(run.inode())
+            except OSError:
+                continue
+        found = pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes},
+                             schema={"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64})
+        found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
+        keyed = catalog.keyed   # the rows with their folder's inode (``C.ROW_INODE``)
+        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, "status"), on=C.FOLDER, how="left")
+        trusted = (pl.col(C.ROW_INODE) == pl.col("_ino")) & pl.col("status").is_in(list(CATALOGUED))
+        taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
+        rows = keyed.join(taken, on=C.FOLDER, how="inner").drop(C.ROW_INODE)
+        fresh = []
+        for exp_name, name in joined.filter(~trusted.fill_null(False)).select("_exp", "_name").iter_rows():
+            folder = self.root / exp_name / name
+            try:
+                st = os.lstat(folder)
+                stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
+            except OSError:
+                continue
+            if stamp is None:
+                continue
+            entry = self._entry_of(folder)
+            if entry.status in CATALOGUED:
+                fresh.append((f"{exp_name}/{name}", stamp, entry))
+            checked.append((exp_name, name, entry))
         if fresh:
             C.append(self.root, self._catalog_rows(fresh))
-        if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or len(index) > len(listed) + C.COMPACT_AFTER:
-            C.compact(self.root, CATALOG_SCHEMA, listed)
-        return entries, rows
+        if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or keyed.height > found.height + C.COMPACT_AFTER:
+            C.compact(self.root, CATALOG_SCHEMA, set(found[C.FOLDER].to_list()))
+        return Listing(self, rows, checked)
+
+    def _recheck(self, folder: Path, stamp: str | None) -> RunEntry:
+        """A catalogued run whose folder no longer matches its row, checked afresh and recorded: a
+        settled run gets a row of its stamp now, any other one a row no listing trusts (it is then
+        checked at every listing, as an uncatalogued corrupt run is)."""
+        entry = self._entry_of(folder)
+        if stamp is not None:
+            C.append(self.root, self._catalog_rows([(f"{folder.parent.name}/{folder.name}", stamp, entry)]))
+        return entry
 
     def _catalog_rows(self, settled: list[tuple[str, str, RunEntry]]) -> pl.DataFrame:
-        """The catalog rows of checked, settled run folders: (``experiment/folder``, stamp, entry)."""
-        rows = [self._row(e, extras=True) | {C.FOLDER: name, C.STAMP: stamp, C.MANIFEST_TEXT: json.dumps(e.manifest)}
-                for name, stamp, e in settled]
+        """The catalog rows of checked run folders: (``experiment/folder``, stamp, entry); a row of a
+        status outside ``CATALOGUED`` is never trusted by a listing (``_recheck``)."""
+        rows = [self._row(e, extras=True) | {C.FOLDER: name, C.STAMP: stamp} for name, stamp, e in settled]
         return self._runs_frame(rows, hidden=True)
 
     def _entry_of(self, folder: Path) -> RunEntry:
@@ -284,20 +366,20 @@ class Store:
         return self._table(extras=True)
 
     def _table(self, extras: bool) -> pl.DataFrame:
-        entries, catalogued = self._list()
-        by_pos = set(catalogued["_pos"].to_list())
-        rows = [self._row(e, extras) | {"_pos": pos} for pos, e in enumerate(entries) if pos not in by_pos]
-        fresh = self._runs_frame(rows, hidden=extras)
+        listing = self._list()
+        rows = [self._row(e, extras) | {"_exp": exp, "_name": name} for exp, name, e in listing.checked]
+        fresh = self._runs_frame(rows, hidden=extras, sort_keys=True)
         kept = list(EXTRAS) if extras else []
+        catalogued = listing.rows
+        hidden = [C.STAMP, C.FOLDER]
         if not catalogued.height:
-            return fresh.drop("_pos", C.FOLDER, C.STAMP, C.MANIFEST_TEXT, strict=False).select(
-                *RUN_COLUMNS, *kept, *sorted(set(fresh.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS)
-                                             - {"_pos"}))
-        catalogued = catalogued.drop(C.STAMP, C.MANIFEST_TEXT).with_columns(
-            path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
-        table = pl.concat([fresh.drop(C.STAMP, C.MANIFEST_TEXT, C.FOLDER, strict=False), catalogued.drop(C.FOLDER)],
-                          how="diagonal_relaxed").sort("_pos")
-        config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS) - {"_pos"})
+            table = fresh.drop(*hidden, strict=False).sort("_exp", "_name")
+        else:
+            catalogued = catalogued.drop(C.STAMP).with_columns(
+                path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
+            table = pl.concat([fresh.drop(*hidden, strict=False), catalogued.drop(C.FOLDER)],
+                              how="diagonal_relaxed").sort("_exp", "_name")
+        config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS) - {"_exp", "_name"})
         return table.select(*RUN_COLUMNS, *kept, *config)
 
     def _row(self, e: RunEntry, extras: bool = False) -> dict:
@@ -328,11 +410,11 @@ class Store:
         return row
 
     @staticmethod
-    def _runs_frame(rows: list[dict], *, hidden: bool = False) -> pl.DataFrame:
+    def _runs_frame(rows: list[dict], *, hidden: bool = False, sort_keys: bool = False) -> pl.DataFrame:
         """``runs()``' table of rows (``hidden``: with the catalog's own columns, as text)."""
         fixed_schema = RUN_COLUMNS | ({c: pl.String for c in C.HIDDEN} | EXTRAS if hidden else {})
-        if rows and "_pos" in rows[0]:
-            fixed_schema = fixed_schema | {"_pos": pl.Int64}
+        if sort_keys:   # the folder's (experiment, name): the listing's order
+            fixed_schema = fixed_schema | {"_exp": pl.String, "_name": pl.String}
         if not rows:
             return pl.DataFrame(schema=fixed_schema)
         extra = sorted({k for r in rows for k in r} - set(fixed_schema))
@@ -351,7 +433,9 @@ class Store:
         if not isinstance(run_id, str):
             raise StoreError(f"run id must be a string, got {type(run_id).__name__}")
         L.check_name(run_id, "run id")
-        matches = [e.checked() for e in (by_id if by_id is not None else _by_id(self._entries())).get(run_id, ())]
+        listed = (by_id if by_id is not None else self._list().by_id({run_id})).get(run_id, ())
+        # a catalogued entry is proven when first used: a forged row may turn out to be another run
+        matches = [e for e in (e.checked() for e in listed) if e.run_id == run_id]
         if not matches:
             raise StoreError(f"no run {run_id!r} in {self.root}")
         entry = min(matches, key=lambda e: STATUS_PREFERENCE.index(e.status))
@@ -381,18 +465,15 @@ class Store:
             st = os.lstat(folder)
         except OSError:
             return False
-        if not os.path.isdir(folder) or os.path.islink(folder) or os.path.islink(folder.parent):
+        if not stat.S_ISDIR(st.st_mode) or os.path.islink(folder.parent):
             return False
-        stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
-        if stamp is None:
-            return False
-        # One load: a worker finalizing a run meanwhile changes the catalog, and a row position of one
-        # version read in another names another run's row.
-        catalog = C.load(self.root, CATALOG_SCHEMA)
-        row = catalog.index.get(f"{experiment}/{run_id}")
-        if row is not None and row[0] == stamp:   # catalogued with this stamp: settled as it was listed
-            return catalog.rows["status"][row[1]] == L.STATUS_COMPLETE
-        # corrupt or of another schema version: redone by a resumed sweep, not counted as done
+        # One load: a worker finalizing a run meanwhile changes the catalog. A settled row stands for
+        # the folder while the folder is the one it was catalogued from (inode) and holds the entries
+        # it held then (mtime); a file rewritten in place is found by the reader that uses the run.
+        known = C.load(self.root, CATALOG_SCHEMA).settled.get(f"{experiment}/{run_id}")
+        if known is not None and known[0] == f"{st.st_ino}:{st.st_mtime_ns}":
+            return known[1] == L.STATUS_COMPLETE
+        # uncatalogued, corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 
     def progress(self, run_id: str) -> dict | None:
@@ -436,8 +517,9 @@ class Store:
             return [best[k] for k in sorted(best)]
         if isinstance(run_ids, str):
             run_ids = [run_ids]
-        by_id = _by_id(self._entries())  # one listing for all ids
-        return [self._entry(rid, result=True, by_id=by_id) for rid in dict.fromkeys(run_ids)]
+        run_ids = list(dict.fromkeys(run_ids))
+        by_id = self._list().by_id(set(run_ids))  # one listing for all ids
+        return [self._entry(rid, result=True, by_id=by_id) for rid in run_ids]
 
     def _check_parquet(self, path: Path, run_id: str, table: str, grid: tuple, n_teachers: int) -> int:
         return V.check_parquet_file(self.root, path, run_id, table, grid, n_teachers)
@@ -730,7 +812,7 @@ def reindex(root: str | Path) -> tuple[int, int]:
     of them catalogued)."""
     store = Store(root)
     C.clear(store.root)
-    entries, _ = store._list()
+    entries = store._entries()
     C.compact(store.root, CATALOG_SCHEMA)
     return len(entries), C.load(store.root, CATALOG_SCHEMA).rows.height
 
