@@ -176,6 +176,25 @@ def test_a_sweep_refuses_a_symlinked_lock_folder(tmp_path):
 
 # ----------------------------------------------------------------------------- sweep and reproduce
 
+def test_damage_to_a_catalogued_run_is_found_by_the_reader_that_uses_it(fresh_hostile):
+    """Every victim damaged after its writer catalogued it (a file rewritten in place, replaced by a
+    symlink or a FIFO, grown): the listing takes it from its row (its folder is the catalogued one),
+    the first reader that uses it finds the damage (one line, the case's reason) and checks it again,
+    and every later listing lists it with its status and reason."""
+    root = fresh_hostile["root"]
+    shutil.copytree(fresh_hostile["catalog_at_finalize"], root / ".catalog")
+    victims = fresh_hostile["cases"][:len(VICTIM_DAMAGE)]
+    store = tirl_logging.open_store(root)
+    for case in victims:
+        with pytest.raises(StoreError) as err:
+            store.episodes(case.folder.split("/")[1])
+        assert "\n" not in str(err.value) and case.reason in str(err.value), (case, str(err.value))
+    after = listed(root)
+    for case in victims:
+        row = after[("exp1", case.folder.split("/")[1])]
+        assert row["status"] == case.status and case.reason in row["error"] and "\n" not in row["error"], (case, row)
+
+
 def test_a_sweep_redoes_the_damaged_runs_and_leaves_the_rest(fresh_hostile):
     n = len(VICTIM_DAMAGE)
     grid = ["--preset", "exp1", "--seeds", n, "--seed-start", VICTIM_SEED0, *sum((["--set", s] for s in VICTIM_SETS), []),

@@ -6,24 +6,37 @@ every manifest and every Parquet footer (~3 ms a run: 100,000 runs would take mi
                                                per listing that checked folders the index lacked
 
 A row holds what ``Store.runs()`` shows of the run (status, key columns, counts, the flattened config)
-and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the checked
-manifest's text, the grid its tables were checked against, the maze document's hash, the run's labels).
+and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the grid its
+tables were checked against, the maze document's hash, the run's labels). Only settled folders are
+catalogued (complete, failed, of another schema version); running, stale and corrupt runs are read
+from their folders at every listing (a corrupt run repaired in place is then seen at once).
 
-**Trust.** A row stands for its folder only while the folder's ``stamp`` is unchanged: the folder's
-(inode, mtime) and the (inode, size, mtime, type) of every file a reader opens (a file renamed into
-the folder, removed, or rewritten in place changes it). A folder whose stamp differs, or that the index
-lacks (copied in by hand, written by an older version), is checked as without a catalog and catalogued
-again. The stamp costs a stat per file (~7 per run) instead of reading the manifest and every Parquet
-footer. Only settled folders are catalogued
-(complete, failed, of another schema version); running, stale and corrupt runs are read from their
-folders at every listing (a corrupt run repaired in place is then seen at once).
+**Trust.** Every legitimate write in the store is a rename into place: a run folder added, removed or
+replaced changes what its experiment folder lists, and a file put into a run folder changes that
+folder's mtime. So a listing proves membership and a reader proves content:
+
+- the listing scans each experiment folder once (``os.scandir``: names, types, inodes; no stat per
+  run: 100,000 stats cost more than the whole listing may) and takes a settled folder from its row
+  while the row's ``stamp`` was taken of that very folder (its inode, ``ROW_INODE``); a folder the
+  index lacks or whose inode differs is checked as without a catalog and catalogued again;
+- a reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL views before DuckDB
+  opens a run's files) compares the folder's ``stamp`` now (the folder's (inode, mtime) and the
+  (inode, size, mtime, type) of every file a reader opens) with the row's, and the folder's run.json
+  with the row (run id, status). A file rewritten in place, replaced, removed or added fails it: the
+  run is checked again from its folder (a one-line reason if it is no longer a result) and catalogued
+  so; a row of a status outside the catalogued ones is never trusted by a listing;
+- a sweep's resume (``Store.is_complete``) takes a complete row while its folder has the row's inode
+  and mtime (``Catalog.settled``).
+
+Until a reader uses it, a run damaged in place (no rename) is listed as its row says; it is never read
+as a result.
 
 **Hostile catalogs.** The catalog is store content like any other: read without following a symlink
 (a symlinked ``.catalog`` folder or file is ignored and never written), capped, and a file that is
 not a Parquet table of ``COLUMNS`` (truncated, foreign) is skipped and removed at the next
 compaction; its runs are then checked from their folders. A row names a folder only by the listing's
-own names (``folder`` must be a folder the listing found), and its manifest text is checked
-(``validate.check_manifest``) when a reader first uses it, as a run.json would be.
+own names (``folder`` must be a folder the listing's scan found), and what it says of its run is
+proven by the reader that first uses it, as above.
 
 **Writes.** A delta is written under a unique hidden name and renamed into place; compaction folds
 the index and every delta into a new ``catalog.parquet`` (write, rename) and only then removes those
@@ -77,6 +90,26 @@ def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
             continue
         parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
     return ":".join(map(str, parts))
+
+
+def regular_files(stamp: str | None) -> set[str]:
+    """The names of ``STAMPED`` that were regular files when ``stamp`` was taken (a reader's file list
+    from a catalog row, proven against the folder when the reader uses it)."""
+    out: set[str] = set()
+    if not stamp:
+        return out
+    parts, i = stamp.split(":"), 2
+    try:
+        for name in STAMPED:
+            if parts[i] == "-1":
+                i += 1
+                continue
+            if int(parts[i + 3]) & 0o170000 == 0o100000:
+                out.add(name)
+            i += 4
+    except (IndexError, ValueError):
+        return set()
+    return out
 
 
 def catalog_dir(root: Path) -> Path | None:

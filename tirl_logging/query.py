@@ -80,12 +80,14 @@ def _catalog_frame(store: Store, listing: pl.DataFrame, entries: list) -> tuple[
     steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
                                            # file and the episodes it holds
     rows = []
-    for i, r in enumerate(done.iter_rows(named=True)):
-        # Listing the store checked every file of a complete run (Store._verify: opened below the
-        # root without following a symlink; a table is a Parquet file of this run, values in range).
+    keep = ["run_id", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
+            *(c.name for c in S.KEY_COLUMNS if c.name != "run_id"), *(f"{C.LABEL_PREFIX}{c.name}" for c in LABEL_COLUMNS)]
+    for i, r in enumerate(done.select(keep).iter_rows(named=True)):
+        # The row's files as the listing checked them (its stamp): ``create_views`` proves them
+        # against the folder before a statement reads them (``_proven``).
         folder = r["path"]
-        files = {table: f"{folder}{os.sep}{name}" for table, name in L.TABLE_FILES.items()
-                 if is_regular_file(f"{folder}{os.sep}{name}")}
+        present = C.regular_files(r[C.STAMP])
+        files = {table: f"{folder}{os.sep}{name}" for table, name in L.TABLE_FILES.items() if name in present}
         size, n_rows, n_cols, n_actions = _grid(r[C.GRID], r["run_id"])
         at = held = None
         if r["shared"] is not None:   # its steps are the trajectory's, cut and with its silent teachers
@@ -110,11 +112,11 @@ def _catalog_frame(store: Store, listing: pl.DataFrame, entries: list) -> tuple[
                      "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,
                      "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
                      "maze_file": f"{folder}{os.sep}{L.MAZE}" if r[C.MAZE_KEY] else None, "zone_at": at,
-                     "file_episodes": held, "maze_key": r[C.MAZE_KEY]})
+                     "file_episodes": held, "maze_key": r[C.MAZE_KEY], "folder": folder, "stamp": r[C.STAMP]})
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
-              "file_episodes": pl.Int64, "maze_key": pl.String}
+              "file_episodes": pl.Int64, "maze_key": pl.String, "folder": pl.String, "stamp": pl.String}
     return pl.DataFrame(rows, schema=schema), masks
 
 
@@ -168,11 +170,43 @@ def _read_catalog(con) -> list[QV.CatalogRun]:
             for r in frame.iter_rows(named=True)]
 
 
+_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> (store, {index: folder, stamp}, proven)
+
+
+def _proven(con, runs: list[QV.CatalogRun]) -> None:
+    """The catalog's trust rule for the SQL reader (DuckDB opens the files itself): before a view
+    reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
+    per connection. A run that changed is checked again (and catalogued so); one that is no longer
+    a complete result stops the statement with one line."""
+    store, stamps, proven = _PROVEN[con]
+    if stamps is None:
+        frame = con.sql(f"select index, folder, stamp from {QV.CATALOG}").fetchall()
+        stamps = {i: (f, s) for i, f, s in frame}
+        _PROVEN[con] = (store, stamps, proven)
+    for r in runs:
+        if r.index in proven:
+            continue
+        folder, listed = stamps[r.index]
+        try:
+            st = os.lstat(folder)
+            now = C.stamp(folder, st.st_ino, st.st_mtime_ns)
+        except OSError:
+            now = None
+        if now != listed:
+            entry = store._recheck(Path(folder), now)
+            if entry.status != L.STATUS_COMPLETE:
+                why = f" ({entry.error})" if entry.error else ""
+                raise StoreError(one_line(f"run {r.run_id!r} changed since the store was listed and is {entry.status} "
+                                          f"now{why}: connect again to query the store as it is"))
+        proven.add(r.index)
+
+
 def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, str] | None = None, *,
                  next_state: bool = True, inner: dict[str, dict] | None = None, needed: set[str] | None = None) -> None:
     """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
     ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
-    can read; see ``query_views``)."""
+    can read; see ``query_views``), once their folders are proven (``_proven``)."""
+    _proven(con, runs)
     kind = "temp view" if names is not None else "view"
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
@@ -219,6 +253,7 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
         frame, masks = _catalog_frame(store, listing, store._entries())
     _table(con, "runs", _runs_frame(listing))
     _table(con, QV.CATALOG, frame)
+    _PROVEN[con] = (store, None, set())
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
     lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
     con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")

@@ -55,9 +55,10 @@ RUN_COLUMNS: dict[str, pl.DataType] = {
 }
 
 # What a listing knows of each folder beyond runs() (``Store.listing``, the SQL views): the run labels,
-# the grid its tables were checked on (JSON list) and its maze document's digest (complete runs).
+# the grid its tables were checked on (JSON list), its maze document's digest (complete runs) and the
+# stamp it was checked at (``catalog.stamp``: which files it holds, proven again by a reader).
 LABELS = {f"{C.LABEL_PREFIX}{c.name}": c.dtype for c in LABEL_COLUMNS}
-EXTRAS = {C.GRID: pl.String, C.MAZE_KEY: pl.String} | LABELS
+EXTRAS = {C.GRID: pl.String, C.MAZE_KEY: pl.String, C.STAMP: pl.String} | LABELS
 CATALOG_SCHEMA = RUN_COLUMNS | LABELS   # the typed columns of a catalog row (the rest: config columns, text)
 
 
@@ -255,6 +256,7 @@ class Store:
             if stamp is None:
                 continue
             entry = self._entry_of(folder)
+            entry._stamp = stamp
             if entry.status in CATALOGUED:
                 fresh.append((f"{exp_name}/{name}", stamp, entry))
             checked.append((exp_name, name, entry))
@@ -371,15 +373,15 @@ class Store:
         fresh = self._runs_frame(rows, hidden=extras, sort_keys=True)
         kept = list(EXTRAS) if extras else []
         catalogued = listing.rows
-        hidden = [C.STAMP, C.FOLDER]
+        hidden = [C.FOLDER] + ([] if extras else [C.STAMP])
         if not catalogued.height:
             table = fresh.drop(*hidden, strict=False).sort("_exp", "_name")
         else:
-            catalogued = catalogued.drop(C.STAMP).with_columns(
+            catalogued = catalogued.drop(hidden[1:]).with_columns(
                 path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
             table = pl.concat([fresh.drop(*hidden, strict=False), catalogued.drop(C.FOLDER)],
                               how="diagonal_relaxed").sort("_exp", "_name")
-        config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(LABELS) - {"_exp", "_name"})
+        config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(EXTRAS) - {"_exp", "_name"})
         return table.select(*RUN_COLUMNS, *kept, *config)
 
     def _row(self, e: RunEntry, extras: bool = False) -> dict:
@@ -403,6 +405,7 @@ class Store:
         if extras:
             maze = e.path / L.MAZE
             row[C.GRID] = json.dumps(list(e.grid)) if e.grid else None
+            row[C.STAMP] = e._stamp
             row[C.MAZE_KEY] = (hashlib.blake2b(L.read_in_store(self.root, maze, L.MAZE_MAX_BYTES)).hexdigest()
                                if e.status == L.STATUS_COMPLETE and is_regular_file(maze) else None)
             if e.status != STATUS_CORRUPT:
