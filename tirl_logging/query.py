@@ -50,7 +50,7 @@ from . import trajectories as T
 from . import validate as V
 from .errors import StoreError
 from .labels import LABEL_COLUMNS
-from .store import EXTRAS, Store, is_regular_file, open_store
+from .store import EXTRAS, Store, open_store
 
 VIEWS = (QS.RUNS, *QS.SCOPED_VIEWS)   # the runs table, then the views a statement's scope narrows
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
@@ -63,61 +63,94 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
 SLICE_ROWS = 2_000_000
 
 
-def _catalog_frame(store: Store, listing: pl.DataFrame, entries: list) -> tuple[pl.DataFrame, list[bool]]:
+def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, list[bool]]:
     """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
     what the views need (files, grid, run columns), in scan order, from the store's listing alone (a
-    shared run's manifest is read to find and check the trajectory its steps are; ``entries``: the
-    listing's run entries; ``file_episodes``: the episodes that file holds, by its footer's
+    shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``: the episodes that file holds, by its footer's
     statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
     booleans per (maze document, teacher), read and checked once per document."""
     done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
-            .sort("run_id"))
-    shared_entries = {}
-    if done["shared"].is_not_null().any():
-        shared_entries = {str(e.path): e for e in entries if e.status == L.STATUS_COMPLETE}
-    masks: list[bool] = []
-    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
-    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
-                                           # file and the episodes it holds
-    rows = []
-    keep = ["run_id", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
-            *(c.name for c in S.KEY_COLUMNS if c.name != "run_id"), *(f"{C.LABEL_PREFIX}{c.name}" for c in LABEL_COLUMNS)]
-    for i, r in enumerate(done.select(keep).iter_rows(named=True)):
-        # The row's files as the listing checked them (its stamp): ``create_views`` proves them
-        # against the folder before a statement reads them (``_proven``).
-        folder = r["path"]
-        present = C.regular_files(r[C.STAMP])
-        files = {table: f"{folder}{os.sep}{name}" for table, name in L.TABLE_FILES.items() if name in present}
-        size, n_rows, n_cols, n_actions = _grid(r[C.GRID], r["run_id"])
-        at = held = None
-        if r["shared"] is not None:   # its steps are the trajectory's, cut and with its silent teachers
-            e = shared_entries[str(Path(folder))]
-            m = e.manifest
-            ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
-            if ref not in steps_of:   # the runs of one trajectory and length read it once
-                steps_of[ref] = store._shared_file(m, e.grid)
-            files["steps"], held = str(steps_of[ref][0]), steps_of[ref][1]
-            key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
-            if key[0] is None or key not in zone_at:
-                zone_at[key] = []
-                for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
-                    mask = [False] * (n_rows * n_cols)
-                    for state in states.tolist():
-                        mask[state] = True
-                    zone_at[key].append(len(masks))
-                    masks += mask
-            at = json.dumps(zone_at[key])
-        rows.append({"index": i, **{c.name: r.get(c.name) for c in S.KEY_COLUMNS},
-                     **{c.name: r[f"{C.LABEL_PREFIX}{c.name}"] for c in LABEL_COLUMNS},
-                     "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,
-                     "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": f"{folder}{os.sep}{L.MAZE}" if r[C.MAZE_KEY] else None, "zone_at": at,
-                     "file_episodes": held, "maze_key": r[C.MAZE_KEY], "folder": folder, "stamp": r[C.STAMP]})
+            .sort("run_id").with_row_index("index"))
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
               "file_episodes": pl.Int64, "maze_key": pl.String, "folder": pl.String, "stamp": pl.String}
-    return pl.DataFrame(rows, schema=schema), masks
+    masks: list[bool] = []
+    # Every run at once: its grid (checked in the bounds any checked maze has: a catalog row is store
+    # content) and its files as the listing checked them (its stamp; ``create_views`` proves them
+    # against the folder before a statement reads them, ``_proven``).
+    grid = pl.col(C.GRID).str.json_decode(pl.List(pl.Int64))
+    sep = pl.col("path") + os.sep
+    frame = done.with_columns(
+        grid.list.get(0, null_on_oob=True).alias("size"), grid.list.get(1, null_on_oob=True).alias("_rows"),
+        grid.list.get(2, null_on_oob=True).alias("_cols"), grid.list.get(3, null_on_oob=True).alias("n_actions"),
+        grid.list.len().alias("_len"), pl.col("episodes").fill_null(0), *_stamped_files(sep))
+    frame = frame.with_columns((pl.col("_rows") * pl.col("_cols")).alias("n_cells"))
+    bad = frame.filter(~((pl.col("_len") == 4) & pl.col("size").is_between(0, V.MAX_MAZE_SIZE)
+                         & pl.col("n_cells").is_between(1, V.MAX_STATES) & pl.col("n_actions").is_between(1, V.MAX_ACTIONS))
+                       .fill_null(False))
+    if bad.height:
+        _grid(bad[C.GRID][0], bad["run_id"][0])   # raises: names the first run without a valid grid
+    frame = frame.with_columns(
+        pl.when(pl.col(C.MAZE_KEY).is_not_null()).then(sep + L.MAZE).alias("maze_file"),
+        pl.lit(None, pl.String).alias("zone_at"), pl.lit(None, pl.Int64).alias("file_episodes"),
+        pl.col("path").alias("folder"), pl.col(C.STAMP).alias("stamp"), pl.col(C.MAZE_KEY).alias("maze_key"),
+        *(pl.col(f"{C.LABEL_PREFIX}{c.name}").alias(c.name) for c in LABEL_COLUMNS))
+    shared = frame.filter(pl.col("shared").is_not_null())
+    if shared.height:
+        frame = _shared_rows(store, frame, shared, masks)
+    return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
+
+
+def _stamped_files(sep: pl.Expr) -> list[pl.Expr]:
+    """``<table>_file`` per table: the path of the run's table when its stamp (``catalog.stamp``)
+    recorded a regular file there, else null. The stamp is the folder's inode and mtime, then per
+    ``catalog.STAMPED`` name either -1 (absent) or inode, size, mtime and mode."""
+    parts = pl.col(C.STAMP).str.split(":")
+    at = pl.lit(2)
+    out = []
+    for name in C.STAMPED:
+        token = parts.list.get(at, null_on_oob=True)
+        absent = (token == "-1").fill_null(True)
+        mode = parts.list.get(at + 3, null_on_oob=True).cast(pl.Int64, strict=False)
+        regular = (~absent) & ((mode // 4096) % 16 == 8).fill_null(False)
+        table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
+        if table is not None:
+            out.append(pl.when(regular).then(sep + name).alias(f"{table}_file"))
+        at = at + pl.when(absent).then(1).otherwise(4)
+    return out
+
+
+def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks: list[bool]) -> pl.DataFrame:
+    """The rows of shared runs (their steps are a trajectory's, cut, with its silent teachers): the
+    trajectory's checked steps file and the episodes it holds, and where their zone masks start in
+    ``masks`` (one mask of n_cells booleans per (maze document, teacher), read and checked once)."""
+    by_path = {str(e.path): e for e in store._entries() if e.status == L.STATUS_COMPLETE}   # the listing's
+    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
+    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
+                                           # file and the episodes it holds
+    fixed = []
+    for r in shared.select("index", "path", C.MAZE_KEY, "_rows", "_cols").iter_rows(named=True):
+        e = by_path[str(Path(r["path"]))]
+        m = e.manifest
+        ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
+        if ref not in steps_of:   # the runs of one trajectory and length read it once
+            steps_of[ref] = store._shared_file(m, e.grid)
+        key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
+        if key[0] is None or key not in zone_at:
+            zone_at[key] = []
+            for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
+                mask = [False] * (r["_rows"] * r["_cols"])
+                for state in states.tolist():
+                    mask[state] = True
+                zone_at[key].append(len(masks))
+                masks += mask
+        fixed.append({"index": r["index"], "steps_file": str(steps_of[ref][0]), "file_episodes": steps_of[ref][1],
+                      "zone_at": json.dumps(zone_at[key])})
+    patch = pl.DataFrame(fixed, schema={"index": frame.schema["index"], "steps_file": pl.String,
+                                        "file_episodes": pl.Int64, "zone_at": pl.String})
+    return frame.update(patch, on="index")
+
 
 
 def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
@@ -152,25 +185,55 @@ def _table(con, name: str, frame: pl.DataFrame) -> None:
 _CATALOGS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> catalog()
 
 
-def catalog(con) -> list[QV.CatalogRun]:
-    """The connection's complete runs (its ``_catalog`` table), in scan order: read once per
+class Catalog:
+    """A connection's complete runs (its ``_catalog`` table) in scan order, made into
+    ``CatalogRun``s only as far as asked: a statement whose scope names a few runs of 100,000
+    builds those few (``of_ids``); iterating builds them all, once."""
+
+    def __init__(self, con) -> None:
+        self._con = con
+        self._all: list[QV.CatalogRun] | None = None
+        self.n_teachers = int(con.execute(f"select coalesce(max(n_teachers), 0) from {QV.CATALOG}").fetchall()[0][0])
+
+    def _runs(self, where: str = "", params: list | None = None) -> list[QV.CatalogRun]:
+        frame = self._con.sql(f"select * from {QV.CATALOG} {where} order by index", params=params or None).pl()
+        return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"],
+                              r["n_cells"], r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"],
+                              r["maze_key"], {c.name: r[c.name] for c in QV.RUN_COLUMNS},
+                              None if r["zone_at"] is None else tuple(json.loads(r["zone_at"])), r["file_episodes"])
+                for r in frame.iter_rows(named=True)]
+
+    def every(self) -> list[QV.CatalogRun]:
+        if self._all is None:
+            self._all = self._runs()
+        return self._all
+
+    def of_ids(self, run_ids) -> list[QV.CatalogRun]:
+        """The runs of ``run_ids`` in scan order."""
+        if self._all is not None:
+            return [r for r in self._all if r.run_id in run_ids]
+        return self._runs("where run_id in (select unnest(?::VARCHAR[]))", [sorted(run_ids)])
+
+    def __iter__(self):
+        return iter(self.every())
+
+    def __len__(self) -> int:
+        return len(self.every())
+
+    def __getitem__(self, i):
+        return self.every()[i]
+
+
+def catalog(con) -> Catalog:
+    """The connection's complete runs (its ``_catalog`` table), in scan order: one ``Catalog`` per
     connection (``connect`` writes the table once; every statement's views need the list)."""
     known = _CATALOGS.get(con)
     if known is None:
-        known = _CATALOGS[con] = _read_catalog(con)
+        known = _CATALOGS[con] = Catalog(con)
     return known
 
 
-def _read_catalog(con) -> list[QV.CatalogRun]:
-    frame = con.sql(f"select * from {QV.CATALOG} order by index").pl()
-    return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
-                          r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
-                          {c.name: r[c.name] for c in QV.RUN_COLUMNS},
-                          None if r["zone_at"] is None else tuple(json.loads(r["zone_at"])), r["file_episodes"])
-            for r in frame.iter_rows(named=True)]
-
-
-_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> (store, {index: folder, stamp}, proven)
+_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> (store, the run indices proven)
 
 
 def _proven(con, runs: list[QV.CatalogRun]) -> None:
@@ -178,14 +241,14 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
     reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
     per connection. A run that changed is checked again (and catalogued so); one that is no longer
     a complete result stops the statement with one line."""
-    store, stamps, proven = _PROVEN[con]
-    if stamps is None:
-        frame = con.sql(f"select index, folder, stamp from {QV.CATALOG}").fetchall()
-        stamps = {i: (f, s) for i, f, s in frame}
-        _PROVEN[con] = (store, stamps, proven)
-    for r in runs:
-        if r.index in proven:
-            continue
+    store, proven = _PROVEN[con]
+    todo = [r for r in runs if r.index not in proven]
+    if not todo:
+        return
+    stamps = dict(((i, (f, s)) for i, f, s in con.execute(
+        f"select index, folder, stamp from {QV.CATALOG} where index in (select unnest(?::INTEGER[]))",
+        [[r.index for r in todo]]).fetchall()))
+    for r in todo:
         folder, listed = stamps[r.index]
         try:
             st = os.lstat(folder)
@@ -250,10 +313,10 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     con.execute("set asof_loop_join_threshold = 0")
     with store.listed_once():   # the catalog's shared runs need the listing's entries: listed once
         listing = store.listing()
-        frame, masks = _catalog_frame(store, listing, store._entries())
+        frame, masks = _catalog_frame(store, listing)
     _table(con, "runs", _runs_frame(listing))
     _table(con, QV.CATALOG, frame)
-    _PROVEN[con] = (store, None, set())
+    _PROVEN[con] = (store, set())
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
     lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
     con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
@@ -283,16 +346,16 @@ def store_views(con) -> None:
     """The connection's store views (``VIEWS``, over every complete run)."""
     _LATER.pop(con, None)
     runs = catalog(con)
-    create_views(con, runs, max((r.n_teachers for r in runs), default=0))
+    create_views(con, runs.every(), runs.n_teachers)
 
 
 # ----------------------------------------------------------------------------- one statement's views
 
-def _pruned(use: QS.ViewUse, everything: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
+def _pruned(use: QS.ViewUse, everything: Catalog) -> list[QV.CatalogRun]:
     """The runs a view's references may read (every run unless the scope narrowed them)."""
     if use.run_ids is None or use.run_ids is QS.ALL:
-        return everything
-    return [r for r in everything if r.run_id in use.run_ids]
+        return everything.every()
+    return everything.of_ids(use.run_ids)
 
 
 def _inner(view: str, use: QS.ViewUse, lo_hi: tuple[int, int] | None = None) -> dict:
@@ -327,8 +390,8 @@ def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> t
     return scope.sql, scope, everything
 
 
-def create_scope_views(con, scope: QS.Scope, everything: list[QV.CatalogRun]) -> None:
-    n_all = max((r.n_teachers for r in everything), default=0)
+def create_scope_views(con, scope: QS.Scope, everything: Catalog) -> None:
+    n_all = everything.n_teachers
     for view, name in scope.views.items():
         use = scope.uses[view]
         create_views(con, _pruned(use, everything), n_all, {view: name}, next_state=scope.next_state,
@@ -379,7 +442,7 @@ def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int, dea
     view, limit, offset = scope.simple
     name, use = scope.views[view], scope.uses[view]
     runs = _pruned(use, everything)
-    n_all = max((r.n_teachers for r in everything), default=0)
+    n_all = everything.n_teachers
     want = offset + rows
     unlimited = QS.without_limit(con, scope.sql)
     parts, got = [], 0
