@@ -84,7 +84,8 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     frame = done.with_columns(
         grid.list.get(0, null_on_oob=True).alias("size"), grid.list.get(1, null_on_oob=True).alias("_rows"),
         grid.list.get(2, null_on_oob=True).alias("_cols"), grid.list.get(3, null_on_oob=True).alias("n_actions"),
-        grid.list.len().alias("_len"), pl.col("episodes").fill_null(0), *_stamped_files(sep))
+        grid.list.len().alias("_len"), pl.col("episodes").fill_null(0))
+    frame = _stamped_files(frame)
     frame = frame.with_columns((pl.col("_rows") * pl.col("_cols")).alias("n_cells"))
     bad = frame.filter(~((pl.col("_len") == 4) & pl.col("size").is_between(0, V.MAX_MAZE_SIZE)
                          & pl.col("n_cells").is_between(1, V.MAX_STATES) & pl.col("n_actions").is_between(1, V.MAX_ACTIONS))
@@ -102,23 +103,23 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
 
 
-def _stamped_files(sep: pl.Expr) -> list[pl.Expr]:
-    """``<table>_file`` per table: the path of the run's table when its stamp (``catalog.stamp``)
-    recorded a regular file there, else null. The stamp is the folder's inode and mtime, then per
-    ``catalog.STAMPED`` name either -1 (absent) or inode, size, mtime and mode."""
-    parts = pl.col(C.STAMP).str.split(":")
-    at = pl.lit(2)
-    out = []
-    for name in C.STAMPED:
-        token = parts.list.get(at, null_on_oob=True)
+def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
+    """``frame`` with ``<table>_file`` per table: the path of the run's table when its stamp
+    (``catalog.stamp``) recorded a regular file there, else null. The stamp is the folder's inode and
+    mtime, then per ``catalog.STAMPED`` name either -1 (absent) or inode, size, mtime and mode."""
+    sep = pl.col("path") + os.sep
+    frame = frame.with_columns(pl.col(C.STAMP).str.split(":").alias("_parts"), pl.lit(2, pl.Int64).alias("_at"))
+    for name in C.STAMPED:   # one step per file, each materialized (the position depends on the ones before)
+        token = pl.col("_parts").list.get(pl.col("_at"), null_on_oob=True)
         absent = (token == "-1").fill_null(True)
-        mode = parts.list.get(at + 3, null_on_oob=True).cast(pl.Int64, strict=False)
-        regular = (~absent) & ((mode // 4096) % 16 == 8).fill_null(False)
+        mode = pl.col("_parts").list.get(pl.col("_at") + 3, null_on_oob=True).cast(pl.Int64, strict=False)
+        regular = (~absent) & ((mode // 4096) % 16 == 8).fill_null(False)   # S_ISREG
         table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
+        step = [(pl.col("_at") + pl.when(absent).then(1).otherwise(4)).alias("_at")]
         if table is not None:
-            out.append(pl.when(regular).then(sep + name).alias(f"{table}_file"))
-        at = at + pl.when(absent).then(1).otherwise(4)
-    return out
+            step.append(pl.when(regular).then(sep + name).alias(f"{table}_file"))
+        frame = frame.with_columns(step)
+    return frame.drop("_parts", "_at")
 
 
 def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks: list[bool]) -> pl.DataFrame:
