@@ -139,3 +139,21 @@ def test_a_finished_run_is_catalogued_by_its_writer_and_reindex_rebuilds(tmp_pat
     assert main(["store", "reindex", "--out", str(root)]) == 0
     assert capsys.readouterr().out.startswith("catalogued 1 of 1 run folders")
     assert (root / C.CATALOG_DIR / C.INDEX).is_file() and C.deltas(root) == 0
+
+
+def test_the_sql_reader_proves_the_runs_a_statement_reads(copied):
+    from tirl_logging import query
+    complete = Store(copied).runs().filter(pl.col("status") == "complete")
+    rid, other, damaged = complete["run_id"][0], complete["run_id"][1], complete["path"][0]
+    episodes = complete.filter(pl.col("run_id") == other)["episodes"][0]
+    con = query.connect(copied, views=False)
+    # rewritten in place after the listing (its folder is the catalogued one): found before DuckDB reads it
+    with open(os.path.join(damaged, "episodes.parquet"), "r+b") as f:
+        f.write(b"not parquet at all")
+    with pytest.raises(tirl_logging.StoreError) as err:
+        query.run_sql(con, f"select count(*) as n from episodes where run_id = '{rid}'")
+    assert "\n" not in str(err.value) and rid in str(err.value) and "corrupt" in str(err.value)
+    [(_, answer)] = query.run_sql(con, f"select count(*) as n from episodes where run_id = '{other}'")
+    assert answer["n"][0] == episodes   # the runs a statement reads are proven, the others untouched
+    runs = query.run_sql(query.connect(copied, views=False), "select run_id, status from runs")[0][1]
+    assert runs.filter(pl.col("run_id") == rid)["status"].to_list() == ["corrupt"]   # catalogued so
