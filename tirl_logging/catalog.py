@@ -4,6 +4,7 @@ every manifest and every Parquet footer (~3 ms a run: 100,000 runs would take mi
     <root>/.catalog/catalog.parquet            the compacted index, one row per run folder
     <root>/.catalog/delta-<pid>-<ns>.parquet   rows added since: one per finalized run, and one file
                                                per listing that checked folders the index lacked
+    <root>/.catalog/experiments.json           per experiment folder, its (inode, mtime) when proven
 
 A row holds what ``Store.runs()`` shows of the run (status, key columns, counts, the flattened config)
 and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the grid its
@@ -15,10 +16,15 @@ from their folders at every listing (a corrupt run repaired in place is then see
 replaced changes what its experiment folder lists, and a file put into a run folder changes that
 folder's mtime. So a listing proves membership and a reader proves content:
 
-- the listing scans each experiment folder once (``os.scandir``: names, types, inodes; no stat per
-  run: 100,000 stats cost more than the whole listing may) and takes a settled folder from its row
-  while the row's ``stamp`` was taken of that very folder (its inode, ``ROW_INODE``); a folder the
-  index lacks or whose inode differs is checked as without a catalog and catalogued again;
+- the listing scans each experiment folder once (``os.scandir``: names, types, inodes). An experiment
+  folder whose (inode, mtime) is the one recorded when a listing last proved all its run folders
+  (``EXPERIMENTS``) has the same folders as then: a settled folder is taken from its row while the
+  row was catalogued from that very folder (its inode, ``ROW_INODE``), no stat per run (100,000
+  stats cost more than the whole listing may). In an experiment folder that changed since (a run
+  added, removed, replaced: an inode may be reused), each run folder is stat'ed and a row stands
+  for it only while the folder's (inode, mtime) is the row's. A folder the index lacks or that fails
+  this is checked as without a catalog and catalogued again; the experiment is then recorded, unless
+  it changed within ``RACY_NS`` (a change in the same tick of its mtime would go unseen);
 - a reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL views before DuckDB
   opens a run's files) compares the folder's ``stamp`` now (the folder's (inode, mtime) and the
   (inode, size, mtime, type) of every file a reader opens) with the row's, and the folder's run.json
@@ -67,7 +73,10 @@ COMPACT_AFTER = 16                # deltas a listing tolerates before it folds t
 FOLDER, STAMP, GRID, MAZE_KEY = "_folder", "_stamp", "_grid", "_maze_key"
 LABEL_PREFIX = "_label_"
 HIDDEN = (FOLDER, STAMP, GRID, MAZE_KEY)
-ROW_INODE = "_inode"              # the folder's inode, from the stamp (``Catalog.keyed``, never written)
+ROW_INODE, ROW_MTIME = "_inode", "_mtime"   # the folder's inode and mtime, from the stamp (``Catalog.keyed``)
+EXPERIMENTS = "experiments.json"  # per experiment folder, "inode:mtime" when a listing last proved all its folders
+EXPERIMENTS_MAX_BYTES = 1 << 20
+RACY_NS = 2_000_000_000           # an experiment folder changed this recently may change again within its mtime's tick
 LEFT_OUT = ("_manifest",)         # columns of older catalogs no reader needs (a manifest's text: ~4 KB a row)
 
 
@@ -151,7 +160,7 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
     table (truncated, foreign, mistyped: it is then left to compaction)."""
     try:
         data = io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES))
-        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c != ROW_INODE]
+        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c not in (ROW_INODE, ROW_MTIME)]
         frame = pl.read_parquet(data, columns=columns)
         if any(c not in frame.columns or frame.schema[c] != pl.String for c in HIDDEN):
             return None
@@ -172,11 +181,12 @@ class Catalog:
 
     @property
     def keyed(self) -> pl.DataFrame:
-        """``rows`` with ``ROW_INODE``, the inode of the folder each row was catalogued from (null
-        when its stamp holds none: the row stands for no folder)."""
+        """``rows`` with ``ROW_INODE`` and ``ROW_MTIME``, the inode and mtime of the folder each row
+        was catalogued from (null when its stamp holds none: the row stands for no folder)."""
         if self._keyed is None:
             inode = pl.col(STAMP).str.extract(r"^(\d+):", 1).cast(pl.Int64, strict=False)
-            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE))
+            mtime = pl.col(STAMP).str.extract(r"^\d+:(\d+)", 1).cast(pl.Int64, strict=False)
+            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE), mtime.alias(ROW_MTIME))
         return self._keyed
 
     @property
@@ -303,15 +313,51 @@ def compact(root: Path, schema: dict[str, pl.DataType], keep_folders: set[str] |
         os.close(fd)
 
 
+def experiments(root: Path) -> dict[str, str]:
+    """Per experiment folder, the "inode:mtime" it had when a listing last proved every run folder in
+    it (``store.Store._list``); empty when there is no such record or it is damaged (every experiment
+    folder is then proven again)."""
+    folder = Path(root) / CATALOG_DIR
+    try:
+        import json
+        doc = json.loads(L.read_in_store(Path(root), folder / EXPERIMENTS, EXPERIMENTS_MAX_BYTES))
+    except Exception:  # noqa: BLE001 - missing, symlinked, damaged: no experiment is taken as proven
+        return {}
+    if not isinstance(doc, dict):
+        return {}
+    return {k: v for k, v in doc.items() if isinstance(k, str) and isinstance(v, str)}
+
+
+def record_experiments(root: Path, proven: dict[str, str]) -> None:
+    """Write ``experiments``' record (hidden temp name, then rename); nothing when the store gives no
+    usable catalog folder."""
+    import json
+    folder = catalog_dir(root)
+    if folder is None:
+        return
+    tmp = folder / f"{L.TMP_PREFIX}{EXPERIMENTS}-{os.urandom(6).hex()}"
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        with os.fdopen(fd, "w") as out:
+            json.dump(proven, out, sort_keys=True)
+        os.replace(tmp, folder / EXPERIMENTS)
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
 def deltas(root: Path) -> int:
     """How many delta files wait to be folded into the index."""
     return len(_files(root)[1])
 
 
 def clear(root: Path) -> None:
-    """Remove the index and every delta (``tirl store reindex`` rebuilds them from the folders)."""
+    """Remove the index, every delta and the experiments' record (``tirl store reindex`` rebuilds
+    them from the folders)."""
     index, deltas = _files(root)
-    for path in ([index] if index else []) + deltas:
+    for path in ([index] if index else []) + deltas + [Path(root) / CATALOG_DIR / EXPERIMENTS]:
         try:
             os.unlink(path)
         except OSError:

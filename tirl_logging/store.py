@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import stat
+import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,18 +207,23 @@ class Store:
         starts with a dot), never through a symlink (a symlinked experiment or run folder is listed
         corrupt, not followed).
 
-        One ``scandir`` per experiment gives each folder's name, type and inode: a settled folder
-        whose catalog row has its inode is taken from the row (a folder added, removed or replaced
-        changes what the scan finds; what changed inside a folder is found by the reader that uses
-        it, ``RunEntry.checked``). Every other folder is checked (manifest, maze, tables, recording)
-        and, once settled, catalogued for the next listing."""
+        One ``scandir`` per experiment gives each folder's name, type and inode. In an experiment
+        folder unchanged since a listing proved it (``catalog.experiments``) a settled folder whose
+        row has its inode is taken from the row; in one that changed, a folder whose (inode, mtime)
+        is its row's (``catalog``'s trust rule). What changed inside a folder is found by the reader
+        that uses it (``RunEntry.checked``). Every other folder is checked (manifest, maze, tables,
+        recording) and, once settled, catalogued for the next listing."""
         if self._listed is not None:
             return self._listed
         catalog = C.load(self.root, CATALOG_SCHEMA)
+        recorded = C.experiments(self.root)
+        proven: dict[str, str] = {}
         exps: list[str] = []
         names: list[str] = []
         inodes: list[int] = []
+        mtimes: list[int | None] = []
         checked: list[tuple[str, str, RunEntry]] = []
+        now = time.time_ns()
         for exp in _listing(self.root):
             if exp.name.startswith("."):   # the store's own folders (.catalog, .trajectories, .locks...)
                 continue
@@ -227,6 +233,9 @@ class Store:
             if not exp.is_dir(follow_symlinks=False):
                 continue
             try:
+                est = exp.stat(follow_symlinks=False)   # before the scan: a change during it is seen next time
+                version = f"{est.st_ino}:{est.st_mtime_ns}"
+                same = recorded.get(exp.name) == version   # the same run folders as when last proven
                 with os.scandir(exp.path) as it:
                     for run in it:
                         if run.is_symlink():
@@ -235,16 +244,20 @@ class Store:
                             exps.append(exp.name)
                             names.append(run.name)
                             inodes.append(run.inode())
+                            mtimes.append(None if same else run.stat(follow_symlinks=False).st_mtime_ns)
             except OSError:
                 continue
-        found = pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes},
-                             schema={"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64})
+            if now - est.st_mtime_ns > C.RACY_NS:
+                proven[exp.name] = version
+        found = pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes},
+                             schema={"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64})
         found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
-        keyed = catalog.keyed   # the rows with their folder's inode (``C.ROW_INODE``)
-        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, "status"), on=C.FOLDER, how="left")
-        trusted = (pl.col(C.ROW_INODE) == pl.col("_ino")) & pl.col("status").is_in(list(CATALOGUED))
+        keyed = catalog.keyed   # the rows with their folder's inode and mtime (``C.ROW_INODE``, ``C.ROW_MTIME``)
+        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, C.ROW_MTIME, "status"), on=C.FOLDER, how="left")
+        trusted = ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col("_mt").is_null() | (pl.col(C.ROW_MTIME) == pl.col("_mt")))
+                   & pl.col("status").is_in(list(CATALOGUED)))
         taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
-        rows = keyed.join(taken, on=C.FOLDER, how="inner").drop(C.ROW_INODE)
+        rows = keyed.join(taken, on=C.FOLDER, how="inner").drop(C.ROW_INODE, C.ROW_MTIME)
         fresh = []
         for exp_name, name in joined.filter(~trusted.fill_null(False)).select("_exp", "_name").iter_rows():
             folder = self.root / exp_name / name
@@ -264,6 +277,8 @@ class Store:
             C.append(self.root, self._catalog_rows(fresh))
         if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or keyed.height > found.height + C.COMPACT_AFTER:
             C.compact(self.root, CATALOG_SCHEMA, set(found[C.FOLDER].to_list()))
+        if proven != recorded:
+            C.record_experiments(self.root, proven)
         return Listing(self, rows, checked)
 
     def _recheck(self, folder: Path, stamp: str | None) -> RunEntry:
