@@ -186,6 +186,9 @@ def test_a_run_of_another_schema_version_is_listed_not_read(store_copy, small_st
     manifest = json.loads(manifest_path.read_text())
     manifest["schema_version"] = 99
     manifest_path.write_text(json.dumps(manifest))
+    # rewritten in place in a catalogued folder: found by the reader that uses the run (catalog.py)
+    with pytest.raises(tirl_logging.StoreError, match="schema version 99"):
+        tirl_logging.open_store(store_copy).episodes(run_id)
     runs = tirl_logging.open_store(store_copy).runs()
     assert runs.filter(runs["run_id"] == run_id)["status"].to_list() == [STATUS_INCOMPATIBLE]
     with pytest.raises(tirl_logging.StoreError, match="schema version 99"):
@@ -199,8 +202,11 @@ def test_a_run_folder_without_manifest_is_not_a_run(store_copy, small_store, cap
     run_id = small_store.by_preset["exp1"][0]
     (tirl_logging.open_store(store_copy).run_dir(run_id) / "run.json").unlink()
     store = tirl_logging.open_store(store_copy)
-    assert run_id not in store.runs()["run_id"].to_list()
     assert not store.is_complete(run_id, "exp1")
+    # removed from a catalogued folder: found by the reader that uses the run (catalog.py)
+    with pytest.raises(tirl_logging.StoreError, match="run.json: missing"):
+        store.manifest(run_id)
+    assert run_id not in store.runs()["run_id"].to_list()
     assert main(["open", run_id, "--out", str(store_copy), "--print-only"]) != 0
     assert run_id in _one_error(capsys)
 

@@ -286,8 +286,8 @@ class Store:
         settled run gets a row of its stamp now, any other one a row no listing trusts (it is then
         checked at every listing, as an uncatalogued corrupt run is)."""
         entry = self._entry_of(folder)
-        if stamp is not None:
-            C.append(self.root, self._catalog_rows([(f"{folder.parent.name}/{folder.name}", stamp, entry)]))
+        # a folder without run.json has no stamp: its row gets one no folder has, so no listing trusts it
+        C.append(self.root, self._catalog_rows([(f"{folder.parent.name}/{folder.name}", stamp or "-", entry)]))
         return entry
 
     def _catalog_rows(self, settled: list[tuple[str, str, RunEntry]]) -> pl.DataFrame:
