@@ -113,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     print(f"load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f}; wall seconds, median of {args.repeat}")
     cols = ("runs", "reindex_s", "cold_listing_s", "warm_listing_s", "tirl_runs_s", "query_s", "resume_s",
-            "runs_view_s", "signature_s", "metrics_s")
+            "runs_view_s", "signature_s", "metrics_s", "import_s")
     print(" ".join(f"{c:>14}" for c in cols))
     for root in args.stores:
         row = bench(Path(root), args.repeat, not args.no_reindex, args.metrics)
