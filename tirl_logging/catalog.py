@@ -241,6 +241,29 @@ def load(root: Path, schema: dict[str, pl.DataType]) -> Catalog:
     return catalog
 
 
+_SETTLED: dict[str, tuple[tuple, dict]] = {}   # root -> (the catalog folder's (inode, mtime), Catalog.settled)
+
+
+def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str]]:
+    """``Catalog.settled`` of the store at ``root``, loaded again only when the catalog folder's
+    (inode, mtime) changed (every catalog write is a rename in it): a sweep's resume asks it once per
+    grid point. A row this misses (two writes in one tick of the mtime) only sends that run to a
+    check from its folder."""
+    try:
+        st = os.lstat(Path(root) / CATALOG_DIR)
+        key = (st.st_ino, st.st_mtime_ns)
+    except OSError:
+        key = ()
+    known = _SETTLED.get(str(root))
+    if known is not None and key and known[0] == key:
+        return known[1]
+    out = load(root, schema).settled
+    if len(_SETTLED) > 16:
+        _SETTLED.clear()
+    _SETTLED[str(root)] = (key, out)
+    return out
+
+
 def _version(path: Path) -> tuple:
     try:
         st = os.lstat(path)

@@ -488,7 +488,7 @@ class Store:
         # One load: a worker finalizing a run meanwhile changes the catalog. A settled row stands for
         # the folder while the folder is the one it was catalogued from (inode) and holds the entries
         # it held then (mtime); a file rewritten in place is found by the reader that uses the run.
-        known = C.load(self.root, CATALOG_SCHEMA).settled.get(f"{experiment}/{run_id}")
+        known = C.settled(self.root, CATALOG_SCHEMA).get(f"{experiment}/{run_id}")
         if known is not None and known[0] == f"{st.st_ino}:{st.st_mtime_ns}":
             return known[1] == L.STATUS_COMPLETE
         # uncatalogued, corrupt or of another schema version: redone by a resumed sweep, not counted as done
@@ -841,7 +841,13 @@ def is_complete_in(root: str | Path, point) -> bool:
     A module-level function so sweeps can hand ``functools.partial(is_complete_in, root)`` to
     worker processes, which ask again under the run's lock.
     """
-    return Store(root).is_complete(point.run_id, point.experiment)
+    store = _RESUMING.get(str(root))
+    if store is None:   # a sweep asks for each of its grid points: one Store per root (resolving it costs)
+        store = _RESUMING[str(root)] = Store(root)
+    return store.is_complete(point.run_id, point.experiment)
+
+
+_RESUMING: dict[str, Store] = {}
 
 
 def open_store(root: str | Path, *, create: bool = False) -> Store:
