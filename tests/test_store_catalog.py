@@ -157,3 +157,22 @@ def test_the_sql_reader_proves_the_runs_a_statement_reads(copied):
     assert answer["n"][0] == episodes   # the runs a statement reads are proven, the others untouched
     runs = query.run_sql(query.connect(copied, views=False), "select run_id, status from runs")[0][1]
     assert runs.filter(pl.col("run_id") == rid)["status"].to_list() == ["corrupt"]   # catalogued so
+
+
+def test_an_experiment_folder_proven_once_is_proven_again_when_it_changes(copied):
+    import json
+    import time
+    old = time.time() - 60   # past the racy window: the first listing records each experiment as proven
+    for exp in copied.iterdir():
+        if exp.is_dir() and not exp.name.startswith("."):
+            os.utime(exp, (old, old))
+    first = Store(copied).runs()
+    assert "exp3" in json.loads((copied / C.CATALOG_DIR / C.EXPERIMENTS).read_text())
+    complete = first.filter((pl.col("status") == "complete") & (pl.col("experiment") == "exp3"))
+    a, b = complete["path"][0], complete["path"][1]
+    shutil.rmtree(a)
+    shutil.copytree(b, a)   # another run's files under a's name (its inode may be a's again)
+    row = Store(copied).runs().filter(pl.col("path") == a)
+    assert row["status"][0] == "corrupt" and "is not its folder's run id" in row["error"][0]
+    (copied / C.CATALOG_DIR / C.EXPERIMENTS).write_text("{not json")   # a damaged record: proven again
+    assert_frame_equal(Store(copied).runs(), _uncatalogued(copied))
