@@ -259,7 +259,9 @@ class Store:
         taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
         rows = keyed.join(taken, on=C.FOLDER, how="inner").drop(C.ROW_INODE, C.ROW_MTIME)
         fresh = []
-        for exp_name, name in joined.filter(~trusted.fill_null(False)).select("_exp", "_name").iter_rows():
+        for exp_name, name, had_row in (joined.filter(~trusted.fill_null(False))
+                                        .select("_exp", "_name", pl.col("status").is_in(list(CATALOGUED)).fill_null(False))
+                                        .iter_rows()):
             folder = self.root / exp_name / name
             try:
                 st = os.lstat(folder)
@@ -270,7 +272,9 @@ class Store:
                 continue
             entry = self._entry_of(folder)
             entry._stamp = stamp
-            if entry.status in CATALOGUED:
+            # settled: catalogued; otherwise a settled row it had is replaced by one no listing trusts
+            # (a later listing that finds its experiment unchanged must not take the old row)
+            if entry.status in CATALOGUED or had_row:
                 fresh.append((f"{exp_name}/{name}", stamp, entry))
             checked.append((exp_name, name, entry))
         if fresh:
