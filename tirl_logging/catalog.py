@@ -16,15 +16,16 @@ from their folders at every listing (a corrupt run repaired in place is then see
 replaced changes what its experiment folder lists, and a file put into a run folder changes that
 folder's mtime. So a listing proves membership and a reader proves content:
 
-- the listing scans each experiment folder once (``os.scandir``: names, types, inodes). An experiment
-  folder whose (inode, mtime) is the one recorded when a listing last proved all its run folders
-  (``EXPERIMENTS``) has the same folders as then: a settled folder is taken from its row while the
-  row was catalogued from that very folder (its inode, ``ROW_INODE``), no stat per run (100,000
-  stats cost more than the whole listing may). In an experiment folder that changed since (a run
-  added, removed, replaced: an inode may be reused), each run folder is stat'ed and a row stands
-  for it only while the folder's (inode, mtime) is the row's. A folder the index lacks or that fails
-  this is checked as without a catalog and catalogued again; the experiment is then recorded, unless
-  it changed within ``RACY_NS`` (a change in the same tick of its mtime would go unseen);
+- the listing reads each experiment folder once. One whose (inode, mtime) is the one recorded when
+  a listing last proved all its run folders (``EXPERIMENTS``) holds the entries it held then (names,
+  types, inodes): its names suffice (``os.listdir``) and a settled row stands for its folder, with
+  no stat per run (100,000 stats cost more than the whole listing may). In an experiment folder that
+  changed since (a run added, removed, replaced: an inode may be reused), ``os.scandir`` and a stat
+  per run folder: a row stands for a folder only while the folder's (inode, mtime) is the row's
+  (``ROW_INODE``, ``ROW_MTIME``). A folder the index lacks or that fails this is checked as without
+  a catalog and catalogued again (an unsettled one that had a settled row gets a row no listing
+  trusts); the experiment is then recorded, unless it changed within ``RACY_NS`` (a change in the
+  same tick of its mtime would go unseen);
 - a reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL views before DuckDB
   opens a run's files) compares the folder's ``stamp`` now (the folder's (inode, mtime) and the
   (inode, size, mtime, type) of every file a reader opens) with the row's, and the folder's run.json
@@ -322,6 +323,8 @@ def compact(root: Path, schema: dict[str, pl.DataType], keep_folders: set[str] |
         rows = catalog.rows
         if keep_folders is not None:
             rows = rows.filter(pl.col(FOLDER).is_in(list(keep_folders)))
+        parts = pl.col(FOLDER).str.split_exact("/", 1)
+        rows = rows.sort(parts.struct.field("field_0"), parts.struct.field("field_1"))   # the listing's order
         if _write(folder, INDEX, rows) is None:
             return False
         for path in catalog.files:   # folded into the new index (or unreadable)

@@ -207,10 +207,10 @@ class Store:
         starts with a dot), never through a symlink (a symlinked experiment or run folder is listed
         corrupt, not followed).
 
-        One ``scandir`` per experiment gives each folder's name, type and inode. In an experiment
-        folder unchanged since a listing proved it (``catalog.experiments``) a settled folder whose
-        row has its inode is taken from the row; in one that changed, a folder whose (inode, mtime)
-        is its row's (``catalog``'s trust rule). What changed inside a folder is found by the reader
+        An experiment folder unchanged since a listing proved it (``catalog.experiments``) holds the
+        entries it held then: its names (``listdir``) suffice and a settled folder is taken from its
+        row; in one that changed, a ``scandir`` and a stat per run folder: a folder whose (inode,
+        mtime) is its row's (``catalog``'s trust rule). What changed inside a folder is found by the reader
         that uses it (``RunEntry.checked``). Every other folder is checked (manifest, maze, tables,
         recording) and, once settled, catalogued for the next listing."""
         if self._listed is not None:
@@ -221,7 +221,8 @@ class Store:
         exps: list[str] = []
         names: list[str] = []
         inodes: list[int] = []
-        mtimes: list[int | None] = []
+        mtimes: list[int] = []
+        unchanged: list[pl.DataFrame] = []   # the names in experiment folders unchanged since proven
         checked: list[tuple[str, str, RunEntry]] = []
         now = time.time_ns()
         for exp in _listing(self.root):
@@ -235,29 +236,37 @@ class Store:
             try:
                 est = exp.stat(follow_symlinks=False)   # before the scan: a change during it is seen next time
                 version = f"{est.st_ino}:{est.st_mtime_ns}"
-                same = recorded.get(exp.name) == version   # the same run folders as when last proven
-                with os.scandir(exp.path) as it:
-                    for run in it:
-                        if run.is_symlink():
-                            checked.append((exp.name, run.name, _refused(Path(run.path), exp.name)))
-                        elif run.is_dir(follow_symlinks=False):
-                            exps.append(exp.name)
-                            names.append(run.name)
-                            inodes.append(run.inode())
-                            mtimes.append(None if same else run.stat(follow_symlinks=False).st_mtime_ns)
+                if recorded.get(exp.name) == version:
+                    # the same entries (names, types, inodes) as when a listing proved each of them:
+                    # their names suffice, and a settled row stands for its folder
+                    unchanged.append(pl.DataFrame({"_name": os.listdir(exp.path)}, schema={"_name": pl.String})
+                                     .with_columns(pl.lit(exp.name).alias("_exp")))
+                else:
+                    with os.scandir(exp.path) as it:
+                        for run in it:
+                            if run.is_symlink():
+                                checked.append((exp.name, run.name, _refused(Path(run.path), exp.name)))
+                            elif run.is_dir(follow_symlinks=False):
+                                exps.append(exp.name)
+                                names.append(run.name)
+                                inodes.append(run.inode())
+                                mtimes.append(run.stat(follow_symlinks=False).st_mtime_ns)
             except OSError:
                 continue
             if now - est.st_mtime_ns > C.RACY_NS:
                 proven[exp.name] = version
-        found = pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes},
-                             schema={"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64})
+        kinds = {"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64}
+        found = pl.concat([pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes}, schema=kinds),
+                           *(f.select("_exp", "_name", pl.lit(None, pl.Int64).alias("_ino"),
+                                      pl.lit(None, pl.Int64).alias("_mt")) for f in unchanged)])
         found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
         keyed = catalog.keyed   # the rows with their folder's inode and mtime (``C.ROW_INODE``, ``C.ROW_MTIME``)
         joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, C.ROW_MTIME, "status"), on=C.FOLDER, how="left")
-        trusted = ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col("_mt").is_null() | (pl.col(C.ROW_MTIME) == pl.col("_mt")))
+        same = pl.col("_ino").is_null()   # in an experiment folder unchanged since proven
+        trusted = ((same | ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col(C.ROW_MTIME) == pl.col("_mt"))))
                    & pl.col("status").is_in(list(CATALOGUED)))
         taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
-        rows = keyed.join(taken, on=C.FOLDER, how="inner").drop(C.ROW_INODE, C.ROW_MTIME)
+        rows = keyed.join(taken, on=C.FOLDER, how="inner", maintain_order="left").drop(C.ROW_INODE, C.ROW_MTIME)
         fresh = []
         for exp_name, name, had_row in (joined.filter(~trusted.fill_null(False))
                                         .select("_exp", "_name", pl.col("status").is_in(list(CATALOGUED)).fill_null(False))
@@ -265,6 +274,14 @@ class Store:
             folder = self.root / exp_name / name
             try:
                 st = os.lstat(folder)
+            except OSError:
+                continue
+            if stat.S_ISLNK(st.st_mode):   # (an unchanged experiment's names come without their types)
+                checked.append((exp_name, name, _refused(folder, exp_name)))
+                continue
+            if not stat.S_ISDIR(st.st_mode):
+                continue
+            try:
                 stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
             except OSError:
                 continue
@@ -398,8 +415,10 @@ class Store:
         else:
             catalogued = catalogued.drop(hidden[1:]).with_columns(
                 path=pl.lit(str(self.root) + os.sep) + pl.col(C.FOLDER).str.replace_all("/", os.sep, literal=True))
-            table = pl.concat([fresh.drop(*hidden, strict=False), catalogued.drop(C.FOLDER)],
-                              how="diagonal_relaxed").sort("_exp", "_name")
+            table = pl.concat([fresh.drop(*hidden, strict=False), catalogued.drop(C.FOLDER)], how="diagonal_relaxed")
+            order = table.select(pl.arg_sort_by("_exp", "_name")).to_series()
+            if not (order == pl.int_range(0, table.height, eager=True, dtype=order.dtype)).all():
+                table = table[order]   # (a compacted catalog is in folder order: no gather of every column)
         config = sorted(set(table.columns) - set(RUN_COLUMNS) - set(C.HIDDEN) - set(EXTRAS) - {"_exp", "_name"})
         return table.select(*RUN_COLUMNS, *kept, *config)
 
