@@ -21,7 +21,8 @@ Views (complete runs only, except ``runs``); every view carries the key columns 
 Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``);
 ``connect`` lists the store once and keeps what the views need per run in its ``_catalog`` table
 (and the shared runs' zone masks in ``_zone_masks``). ``connect(views=False)`` (``tirl query``)
-leaves the store views for the first statement that needs them: a SELECT reads views of its own.
+leaves the store views, and the ``runs`` table, for the first statement that needs them: a SELECT
+reads views of its own.
 ``relations`` / ``run_sql`` give each statement views over only the runs its filters can touch
 (``query_scope``); a plain scan of ``maps`` with a LIMIT is answered a slice of runs and episodes at
 a time. A connection's memory is capped (``memory_limit``, no spilling to disk, ``threads``): a
@@ -288,6 +289,16 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
 
 
 _LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
+_RUNS_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its runs table's frame, waiting
+RUNS_NAME = re.compile(rf"\b{QS.RUNS}\b", re.IGNORECASE)
+
+
+def _runs_table(con, sql: str) -> None:
+    """The connection's ``runs`` table, made when a statement of a ``views=False`` connection could
+    read it (names it, or reads the connection's metadata): a copy of every run folder's row and
+    config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs."""
+    if con in _RUNS_LATER and (RUNS_NAME.search(sql) or METADATA.search(sql)):
+        _table(con, QS.RUNS, _RUNS_LATER.pop(con))
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
 # Statements that list what the connection holds (``show tables``, ``information_schema.columns``):
 # they see the store views only where the views exist, whatever names they write.
@@ -300,7 +311,8 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     """A DuckDB connection with the store's views (see the module doc). Needs the ``duckdb`` package.
     ``views`` false (``tirl query``): the store views are created when a statement ``statement`` runs
     without views of its own names one (a SELECT reads views of its own: binding the store's seven
-    is ~0.3 s of a command that answers in a second)."""
+    is ~0.3 s of a command that answers in a second), and the ``runs`` table when a statement may
+    read it (``_runs_table``)."""
     import duckdb
     store = store if isinstance(store, Store) else open_store(store)
     con = duckdb.connect(database, config={"autoinstall_known_extensions": "false"})
@@ -315,7 +327,10 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     with store.listed_once():   # the catalog's shared runs need the listing's entries: listed once
         listing = store.listing()
         frame, masks = _catalog_frame(store, listing)
-    _table(con, "runs", _runs_frame(listing))
+    if views:
+        _table(con, QS.RUNS, _runs_frame(listing))
+    else:   # 100,000 folders x every config column: copied into DuckDB only for a statement that may read it
+        _RUNS_LATER[con] = _runs_frame(listing)
     _table(con, QV.CATALOG, frame)
     _PROVEN[con] = (store, set())
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
@@ -382,6 +397,7 @@ def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> t
     """``sql`` rewritten on views of its own over the runs it can touch (created here unless
     ``create`` is false: ``create_scope_views``), its scope and the catalog; ``sql`` itself when it
     names no store view."""
+    _runs_table(con, sql)
     scope = QS.scope(con, sql, count_only=count_only)
     if scope is None:
         return sql, None, []
