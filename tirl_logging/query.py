@@ -70,8 +70,11 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``: the episodes that file holds, by its footer's
     statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
     booleans per (maze document, teacher), read and checked once per document."""
-    done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
-            .sort("run_id").with_row_index("index"))
+    keep = ["run_id", "status", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
+            *(c.name for c in QV.RUN_COLUMNS if c.name != "run_id" and c.name in listing.columns),
+            *(f"{C.LABEL_PREFIX}{c.name}" for c in LABEL_COLUMNS)]
+    done = (listing.select(keep).filter(pl.col("status") == L.STATUS_COMPLETE)   # the columns it needs, not ~140
+            .unique("run_id", keep="first", maintain_order=True).sort("run_id").with_row_index("index"))
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
@@ -104,23 +107,23 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
 
 
+# A stamp (``catalog.stamp``): the folder's inode and mtime, then per ``catalog.STAMPED`` name either -1
+# (absent) or its inode, size, mtime and mode; one group per name holds the mode.
+STAMP_MODES = r"^\d+:\d+" + "".join(r":(?:-1|\d+:\d+:\d+:(\d+))" for _ in C.STAMPED) + "$"
+
+
 def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
     """``frame`` with ``<table>_file`` per table: the path of the run's table when its stamp
-    (``catalog.stamp``) recorded a regular file there, else null. The stamp is the folder's inode and
-    mtime, then per ``catalog.STAMPED`` name either -1 (absent) or inode, size, mtime and mode."""
+    recorded a regular file there (``STAMP_MODES``), else null."""
     sep = pl.col("path") + os.sep
-    frame = frame.with_columns(pl.col(C.STAMP).str.split(":").alias("_parts"), pl.lit(2, pl.Int64).alias("_at"))
-    for name in C.STAMPED:   # one step per file, each materialized (the position depends on the ones before)
-        token = pl.col("_parts").list.get(pl.col("_at"), null_on_oob=True)
-        absent = (token == "-1").fill_null(True)
-        mode = pl.col("_parts").list.get(pl.col("_at") + 3, null_on_oob=True).cast(pl.Int64, strict=False)
-        regular = (~absent) & ((mode // 4096) % 16 == 8).fill_null(False)   # S_ISREG
+    modes = pl.col(C.STAMP).str.extract_groups(STAMP_MODES)
+    files = []
+    for i, name in enumerate(C.STAMPED, 1):
         table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
-        step = [(pl.col("_at") + pl.when(absent).then(1).otherwise(4)).alias("_at")]
         if table is not None:
-            step.append(pl.when(regular).then(sep + name).alias(f"{table}_file"))
-        frame = frame.with_columns(step)
-    return frame.drop("_parts", "_at")
+            mode = modes.struct.field(str(i)).cast(pl.Int64, strict=False)
+            files.append(pl.when(((mode // 4096) % 16 == 8).fill_null(False)).then(sep + name).alias(f"{table}_file"))
+    return frame.with_columns(files)
 
 
 def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks: list[bool]) -> pl.DataFrame:
@@ -235,7 +238,8 @@ def catalog(con) -> Catalog:
     return known
 
 
-_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> (store, the run indices proven)
+# connection -> (store, each run's (index, folder, stamp) as listed, the run indices proven)
+_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def _proven(con, runs: list[QV.CatalogRun]) -> None:
@@ -243,13 +247,11 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
     reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
     per connection. A run that changed is checked again (and catalogued so); one that is no longer
     a complete result stops the statement with one line."""
-    store, proven = _PROVEN[con]
+    store, listed, proven = _PROVEN[con]
     todo = [r for r in runs if r.index not in proven]
     if not todo:
         return
-    stamps = dict(((i, (f, s)) for i, f, s in con.execute(
-        f"select index, folder, stamp from {QV.CATALOG} where index in (select unnest(?::INTEGER[]))",
-        [[r.index for r in todo]]).fetchall()))
+    stamps = {i: (f, s) for i, f, s in listed.filter(pl.col("index").is_in([r.index for r in todo])).iter_rows()}
     for r in todo:
         folder, listed = stamps[r.index]
         try:
@@ -331,11 +333,12 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
         _table(con, QS.RUNS, _runs_frame(listing))
     else:   # 100,000 folders x every config column: copied into DuckDB only for a statement that may read it
         _RUNS_LATER[con] = _runs_frame(listing)
-    _table(con, QV.CATALOG, frame)
-    _PROVEN[con] = (store, set())
+    _table(con, QV.CATALOG, frame.drop("folder", "stamp"))   # (the stamps stay here: ~150 bytes a run)
+    _PROVEN[con] = (store, frame.select("index", "folder", "stamp"), set())
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
-    lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
-    con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
+    # one row: per run column its values in catalog order (the frame is in it), made by polars (DuckDB's
+    # list(... order by index) of 100,000 runs took 0.25 s)
+    _table(con, QV.RUN_LISTS, frame.sort("index").select([pl.col(c.name).implode() for c in QV.RUN_COLUMNS]))
     if views:
         store_views(con)
     else:
