@@ -4,26 +4,46 @@ every manifest and every Parquet footer (~3 ms a run: 100,000 runs would take mi
     <root>/.catalog/catalog.parquet            the compacted index, one row per run folder
     <root>/.catalog/delta-<pid>-<ns>.parquet   rows added since: one per finalized run, and one file
                                                per listing that checked folders the index lacked
+    <root>/.catalog/experiments.json           per experiment folder, its (inode, mtime) when proven
 
 A row holds what ``Store.runs()`` shows of the run (status, key columns, counts, the flattened config)
-and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the checked
-manifest's text, the grid its tables were checked against, the maze document's hash, the run's labels).
+and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the grid its
+tables were checked against, the maze document's hash, the run's labels). Only settled folders are
+catalogued (complete, failed, of another schema version); running, stale and corrupt runs are read
+from their folders at every listing (a corrupt run repaired in place is then seen at once).
 
-**Trust.** A row stands for its folder only while the folder's ``stamp`` is unchanged: the folder's
-(inode, mtime) and the (inode, size, mtime, type) of every file a reader opens (a file renamed into
-the folder, removed, or rewritten in place changes it). A folder whose stamp differs, or that the index
-lacks (copied in by hand, written by an older version), is checked as without a catalog and catalogued
-again. The stamp costs a stat per file (~7 per run) instead of reading the manifest and every Parquet
-footer. Only settled folders are catalogued
-(complete, failed, of another schema version); running, stale and corrupt runs are read from their
-folders at every listing (a corrupt run repaired in place is then seen at once).
+**Trust.** Every legitimate write in the store is a rename into place: a run folder added, removed or
+replaced changes what its experiment folder lists, and a file put into a run folder changes that
+folder's mtime. So a listing proves membership and a reader proves content:
+
+- the listing reads each experiment folder once. One whose (inode, mtime) is the one recorded when
+  a listing last proved all its run folders (``EXPERIMENTS``) holds the entries it held then (names,
+  types, inodes): its names suffice (``os.listdir``) and a settled row stands for its folder, with
+  no stat per run (100,000 stats cost more than the whole listing may). In an experiment folder that
+  changed since (a run added, removed, replaced: an inode may be reused), ``os.scandir`` and a stat
+  per run folder: a row stands for a folder only while the folder's (inode, mtime) is the row's
+  (``ROW_INODE``, ``ROW_MTIME``). A folder the index lacks or that fails this is checked as without
+  a catalog and catalogued again (an unsettled one that had a settled row gets a row no listing
+  trusts); the experiment is then recorded, unless it changed within ``RACY_NS`` (a change in the
+  same tick of its mtime would go unseen);
+- a reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL views before DuckDB
+  opens a run's files) compares the folder's ``stamp`` now (the folder's (inode, mtime) and the
+  (inode, size, mtime, type) of every file a reader opens) with the row's, and the folder's run.json
+  with the row (run id, status). A file rewritten in place, replaced, removed or added fails it: the
+  run is checked again from its folder (a one-line reason if it is no longer a result) and catalogued
+  so; a row of a status outside the catalogued ones is never trusted by a listing;
+- a sweep's resume (``Store.is_complete``) takes a complete row while its folder has the row's inode
+  and mtime (``Catalog.settled``).
+
+Until a reader uses it, a run damaged in place (no rename) is listed as its row says; it is never read
+as a result.
 
 **Hostile catalogs.** The catalog is store content like any other: read without following a symlink
 (a symlinked ``.catalog`` folder or file is ignored and never written), capped, and a file that is
 not a Parquet table of ``COLUMNS`` (truncated, foreign) is skipped and removed at the next
 compaction; its runs are then checked from their folders. A row names a folder only by the listing's
-own names (``folder`` must be a folder the listing found), and its manifest text is checked
-(``validate.check_manifest``) when a reader first uses it, as a run.json would be.
+own names (``folder`` must be a folder the listing's scan found), and what it says of its run is
+proven by the reader that first uses it, as above.
 
 **Writes.** A delta is written under a unique hidden name and renamed into place; compaction folds
 the index and every delta into a new ``catalog.parquet`` (write, rename) and only then removes those
@@ -51,9 +71,14 @@ DELTA_PREFIX = "delta-"
 LOCK = ".lock"
 CATALOG_MAX_BYTES = 4 << 30       # 100,000 runs: ~30 MB
 COMPACT_AFTER = 16                # deltas a listing tolerates before it folds them into the index
-FOLDER, STAMP, MANIFEST_TEXT, GRID, MAZE_KEY = "_folder", "_stamp", "_manifest", "_grid", "_maze_key"
+FOLDER, STAMP, GRID, MAZE_KEY = "_folder", "_stamp", "_grid", "_maze_key"
 LABEL_PREFIX = "_label_"
-HIDDEN = (FOLDER, STAMP, MANIFEST_TEXT, GRID, MAZE_KEY)
+HIDDEN = (FOLDER, STAMP, GRID, MAZE_KEY)
+ROW_INODE, ROW_MTIME = "_inode", "_mtime"   # the folder's inode and mtime, from the stamp (``Catalog.keyed``)
+EXPERIMENTS = "experiments.json"  # per experiment folder, "inode:mtime" when a listing last proved all its folders
+EXPERIMENTS_MAX_BYTES = 1 << 20
+RACY_NS = 2_000_000_000           # an experiment folder changed this recently may change again within its mtime's tick
+LEFT_OUT = ("_manifest",)         # columns of older catalogs no reader needs (a manifest's text: ~4 KB a row)
 
 
 STAMPED = (L.MANIFEST, L.MAZE, L.RECORDING, *L.TABLE_FILES.values())   # every file a reader opens
@@ -75,6 +100,26 @@ def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
             continue
         parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
     return ":".join(map(str, parts))
+
+
+def regular_files(stamp: str | None) -> set[str]:
+    """The names of ``STAMPED`` that were regular files when ``stamp`` was taken (a reader's file list
+    from a catalog row, proven against the folder when the reader uses it)."""
+    out: set[str] = set()
+    if not stamp:
+        return out
+    parts, i = stamp.split(":"), 2
+    try:
+        for name in STAMPED:
+            if parts[i] == "-1":
+                i += 1
+                continue
+            if int(parts[i + 3]) & 0o170000 == 0o100000:
+                out.add(name)
+            i += 4
+    except (IndexError, ValueError):
+        return set()
+    return out
 
 
 def catalog_dir(root: Path) -> Path | None:
@@ -115,7 +160,9 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
     """One catalog file with ``schema``'s columns in its types, or None when it is not a catalog
     table (truncated, foreign, mistyped: it is then left to compaction)."""
     try:
-        frame = pl.read_parquet(io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES)))
+        data = io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES))
+        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c not in (ROW_INODE, ROW_MTIME)]
+        frame = pl.read_parquet(data, columns=columns)
         if any(c not in frame.columns or frame.schema[c] != pl.String for c in HIDDEN):
             return None
         return frame.with_columns([pl.col(c).cast(t, strict=True) for c, t in schema.items() if c in frame.columns])
@@ -125,19 +172,33 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
 
 @dataclass
 class Catalog:
-    """The rows of a catalog (the last of each folder wins) and, per folder, (stamp, row)."""
+    """The rows of a catalog (the last of each folder wins), made once per version of its files."""
 
     rows: pl.DataFrame
     files: list[Path]                  # the catalog files read (the index first, then the deltas)
     broken: list[Path]                 # of those, the ones that are no catalog table
-    _index: dict | None = None
+    _keyed: pl.DataFrame | None = None
+    _settled: dict | None = None
 
     @property
-    def index(self) -> dict[str, tuple[str, int]]:
-        if self._index is None:
-            self._index = {f: (s, i) for i, (f, s) in enumerate(zip(self.rows[FOLDER].to_list(),
-                                                                     self.rows[STAMP].to_list()))}
-        return self._index
+    def keyed(self) -> pl.DataFrame:
+        """``rows`` with ``ROW_INODE`` and ``ROW_MTIME``, the inode and mtime of the folder each row
+        was catalogued from (null when its stamp holds none: the row stands for no folder)."""
+        if self._keyed is None:
+            inode = pl.col(STAMP).str.extract(r"^(\d+):", 1).cast(pl.Int64, strict=False)
+            mtime = pl.col(STAMP).str.extract(r"^\d+:(\d+)", 1).cast(pl.Int64, strict=False)
+            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE), mtime.alias(ROW_MTIME))
+        return self._keyed
+
+    @property
+    def settled(self) -> dict[str, tuple[str, str]]:
+        """Per folder, ("inode:mtime" of the folder it was catalogued from, status): what a sweep's
+        resume asks of each of 100,000 runs."""
+        if self._settled is None:
+            prefix = pl.col(STAMP).str.extract(r"^(\d+:\d+)", 1)
+            frame = self.rows.select(FOLDER, prefix.alias("p"), "status")
+            self._settled = {f: (p, s) for f, p, s in frame.iter_rows()}
+        return self._settled
 
 
 _LOADED: dict[str, tuple[tuple, Catalog]] = {}   # root -> (the catalog files' versions, what they hold)
@@ -179,6 +240,29 @@ def load(root: Path, schema: dict[str, pl.DataType]) -> Catalog:
         _LOADED.clear()
     _LOADED[str(root)] = (versions, catalog)
     return catalog
+
+
+_SETTLED: dict[str, tuple[tuple, dict]] = {}   # root -> (the catalog folder's (inode, mtime), Catalog.settled)
+
+
+def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str]]:
+    """``Catalog.settled`` of the store at ``root``, loaded again only when the catalog folder's
+    (inode, mtime) changed (every catalog write is a rename in it): a sweep's resume asks it once per
+    grid point. A row this misses (two writes in one tick of the mtime) only sends that run to a
+    check from its folder."""
+    try:
+        st = os.lstat(Path(root) / CATALOG_DIR)
+        key = (st.st_ino, st.st_mtime_ns)
+    except OSError:
+        key = ()
+    known = _SETTLED.get(str(root))
+    if known is not None and key and known[0] == key:
+        return known[1]
+    out = load(root, schema).settled
+    if len(_SETTLED) > 16:
+        _SETTLED.clear()
+    _SETTLED[str(root)] = (key, out)
+    return out
 
 
 def _version(path: Path) -> tuple:
@@ -239,6 +323,8 @@ def compact(root: Path, schema: dict[str, pl.DataType], keep_folders: set[str] |
         rows = catalog.rows
         if keep_folders is not None:
             rows = rows.filter(pl.col(FOLDER).is_in(list(keep_folders)))
+        parts = pl.col(FOLDER).str.split_exact("/", 1)
+        rows = rows.sort(parts.struct.field("field_0"), parts.struct.field("field_1"))   # the listing's order
         if _write(folder, INDEX, rows) is None:
             return False
         for path in catalog.files:   # folded into the new index (or unreadable)
@@ -253,15 +339,51 @@ def compact(root: Path, schema: dict[str, pl.DataType], keep_folders: set[str] |
         os.close(fd)
 
 
+def experiments(root: Path) -> dict[str, str]:
+    """Per experiment folder, the "inode:mtime" it had when a listing last proved every run folder in
+    it (``store.Store._list``); empty when there is no such record or it is damaged (every experiment
+    folder is then proven again)."""
+    folder = Path(root) / CATALOG_DIR
+    try:
+        import json
+        doc = json.loads(L.read_in_store(Path(root), folder / EXPERIMENTS, EXPERIMENTS_MAX_BYTES))
+    except Exception:  # noqa: BLE001 - missing, symlinked, damaged: no experiment is taken as proven
+        return {}
+    if not isinstance(doc, dict):
+        return {}
+    return {k: v for k, v in doc.items() if isinstance(k, str) and isinstance(v, str)}
+
+
+def record_experiments(root: Path, proven: dict[str, str]) -> None:
+    """Write ``experiments``' record (hidden temp name, then rename); nothing when the store gives no
+    usable catalog folder."""
+    import json
+    folder = catalog_dir(root)
+    if folder is None:
+        return
+    tmp = folder / f"{L.TMP_PREFIX}{EXPERIMENTS}-{os.urandom(6).hex()}"
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        with os.fdopen(fd, "w") as out:
+            json.dump(proven, out, sort_keys=True)
+        os.replace(tmp, folder / EXPERIMENTS)
+    except OSError:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+
+
 def deltas(root: Path) -> int:
     """How many delta files wait to be folded into the index."""
     return len(_files(root)[1])
 
 
 def clear(root: Path) -> None:
-    """Remove the index and every delta (``tirl store reindex`` rebuilds them from the folders)."""
+    """Remove the index, every delta and the experiments' record (``tirl store reindex`` rebuilds
+    them from the folders)."""
     index, deltas = _files(root)
-    for path in ([index] if index else []) + deltas:
+    for path in ([index] if index else []) + deltas + [Path(root) / CATALOG_DIR / EXPERIMENTS]:
         try:
             os.unlink(path)
         except OSError:

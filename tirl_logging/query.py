@@ -21,7 +21,8 @@ Views (complete runs only, except ``runs``); every view carries the key columns 
 Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``);
 ``connect`` lists the store once and keeps what the views need per run in its ``_catalog`` table
 (and the shared runs' zone masks in ``_zone_masks``). ``connect(views=False)`` (``tirl query``)
-leaves the store views for the first statement that needs them: a SELECT reads views of its own.
+leaves the store views, and the ``runs`` table, for the first statement that needs them: a SELECT
+reads views of its own.
 ``relations`` / ``run_sql`` give each statement views over only the runs its filters can touch
 (``query_scope``); a plain scan of ``maps`` with a LIMIT is answered a slice of runs and episodes at
 a time. A connection's memory is capped (``memory_limit``, no spilling to disk, ``threads``): a
@@ -50,7 +51,7 @@ from . import trajectories as T
 from . import validate as V
 from .errors import StoreError
 from .labels import LABEL_COLUMNS
-from .store import EXTRAS, Store, is_regular_file, open_store
+from .store import EXTRAS, Store, open_store
 
 VIEWS = (QS.RUNS, *QS.SCOPED_VIEWS)   # the runs table, then the views a statement's scope narrows
 # DuckDB's caps for every connection (tirl query, the dashboard): memory bounded by the result, not
@@ -63,59 +64,98 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
 SLICE_ROWS = 2_000_000
 
 
-def _catalog_frame(store: Store, listing: pl.DataFrame, entries: list) -> tuple[pl.DataFrame, list[bool]]:
+def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, list[bool]]:
     """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
     what the views need (files, grid, run columns), in scan order, from the store's listing alone (a
-    shared run's manifest is read to find and check the trajectory its steps are; ``entries``: the
-    listing's run entries; ``file_episodes``: the episodes that file holds, by its footer's
+    shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``: the episodes that file holds, by its footer's
     statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
     booleans per (maze document, teacher), read and checked once per document."""
-    done = (listing.filter(pl.col("status") == L.STATUS_COMPLETE).unique("run_id", keep="first", maintain_order=True)
-            .sort("run_id"))
-    shared_entries = {}
-    if done["shared"].is_not_null().any():
-        shared_entries = {str(e.path): e for e in entries if e.status == L.STATUS_COMPLETE}
-    masks: list[bool] = []
-    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
-    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
-                                           # file and the episodes it holds
-    rows = []
-    for i, r in enumerate(done.iter_rows(named=True)):
-        # Listing the store checked every file of a complete run (Store._verify: opened below the
-        # root without following a symlink; a table is a Parquet file of this run, values in range).
-        folder = r["path"]
-        files = {table: f"{folder}{os.sep}{name}" for table, name in L.TABLE_FILES.items()
-                 if is_regular_file(f"{folder}{os.sep}{name}")}
-        size, n_rows, n_cols, n_actions = _grid(r[C.GRID], r["run_id"])
-        at = held = None
-        if r["shared"] is not None:   # its steps are the trajectory's, cut and with its silent teachers
-            e = shared_entries[str(Path(folder))]
-            m = e.manifest
-            ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
-            if ref not in steps_of:   # the runs of one trajectory and length read it once
-                steps_of[ref] = store._shared_file(m, e.grid)
-            files["steps"], held = str(steps_of[ref][0]), steps_of[ref][1]
-            key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
-            if key[0] is None or key not in zone_at:
-                zone_at[key] = []
-                for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
-                    mask = [False] * (n_rows * n_cols)
-                    for state in states.tolist():
-                        mask[state] = True
-                    zone_at[key].append(len(masks))
-                    masks += mask
-            at = json.dumps(zone_at[key])
-        rows.append({"index": i, **{c.name: r.get(c.name) for c in S.KEY_COLUMNS},
-                     **{c.name: r[f"{C.LABEL_PREFIX}{c.name}"] for c in LABEL_COLUMNS},
-                     "episodes": int(r["episodes"] or 0), "size": size, "n_cells": n_rows * n_cols,
-                     "n_actions": n_actions, **{f"{t}_file": files.get(t) for t in L.TABLE_FILES},
-                     "maze_file": f"{folder}{os.sep}{L.MAZE}" if r[C.MAZE_KEY] else None, "zone_at": at,
-                     "file_episodes": held, "maze_key": r[C.MAZE_KEY]})
+    keep = ["run_id", "status", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
+            *(c.name for c in QV.RUN_COLUMNS if c.name != "run_id" and c.name in listing.columns),
+            *(f"{C.LABEL_PREFIX}{c.name}" for c in LABEL_COLUMNS)]
+    done = (listing.select(keep).filter(pl.col("status") == L.STATUS_COMPLETE)   # the columns it needs, not ~140
+            .unique("run_id", keep="first", maintain_order=True).sort("run_id").with_row_index("index"))
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
-              "file_episodes": pl.Int64, "maze_key": pl.String}
-    return pl.DataFrame(rows, schema=schema), masks
+              "file_episodes": pl.Int64, "maze_key": pl.String, "folder": pl.String, "stamp": pl.String}
+    masks: list[bool] = []
+    # Every run at once: its grid (checked in the bounds any checked maze has: a catalog row is store
+    # content) and its files as the listing checked them (its stamp; ``create_views`` proves them
+    # against the folder before a statement reads them, ``_proven``).
+    grid = pl.col(C.GRID).str.json_decode(pl.List(pl.Int64))
+    sep = pl.col("path") + os.sep
+    frame = done.with_columns(
+        grid.list.get(0, null_on_oob=True).alias("size"), grid.list.get(1, null_on_oob=True).alias("_rows"),
+        grid.list.get(2, null_on_oob=True).alias("_cols"), grid.list.get(3, null_on_oob=True).alias("n_actions"),
+        grid.list.len().alias("_len"), pl.col("episodes").fill_null(0))
+    frame = _stamped_files(frame)
+    frame = frame.with_columns((pl.col("_rows") * pl.col("_cols")).alias("n_cells"))
+    bad = frame.filter(~((pl.col("_len") == 4) & pl.col("size").is_between(0, V.MAX_MAZE_SIZE)
+                         & pl.col("n_cells").is_between(1, V.MAX_STATES) & pl.col("n_actions").is_between(1, V.MAX_ACTIONS))
+                       .fill_null(False))
+    if bad.height:
+        _grid(bad[C.GRID][0], bad["run_id"][0])   # raises: names the first run without a valid grid
+    frame = frame.with_columns(
+        pl.when(pl.col(C.MAZE_KEY).is_not_null()).then(sep + L.MAZE).alias("maze_file"),
+        pl.lit(None, pl.String).alias("zone_at"), pl.lit(None, pl.Int64).alias("file_episodes"),
+        pl.col("path").alias("folder"), pl.col(C.STAMP).alias("stamp"), pl.col(C.MAZE_KEY).alias("maze_key"),
+        *(pl.col(f"{C.LABEL_PREFIX}{c.name}").alias(c.name) for c in LABEL_COLUMNS))
+    shared = frame.filter(pl.col("shared").is_not_null())
+    if shared.height:
+        frame = _shared_rows(store, frame, shared, masks)
+    return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
+
+
+# A stamp (``catalog.stamp``): the folder's inode and mtime, then per ``catalog.STAMPED`` name either -1
+# (absent) or its inode, size, mtime and mode; one group per name holds the mode.
+STAMP_MODES = r"^\d+:\d+" + "".join(r":(?:-1|\d+:\d+:\d+:(\d+))" for _ in C.STAMPED) + "$"
+
+
+def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
+    """``frame`` with ``<table>_file`` per table: the path of the run's table when its stamp
+    recorded a regular file there (``STAMP_MODES``), else null."""
+    sep = pl.col("path") + os.sep
+    modes = pl.col(C.STAMP).str.extract_groups(STAMP_MODES)
+    files = []
+    for i, name in enumerate(C.STAMPED, 1):
+        table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
+        if table is not None:
+            mode = modes.struct.field(str(i)).cast(pl.Int64, strict=False)
+            files.append(pl.when(((mode // 4096) % 16 == 8).fill_null(False)).then(sep + name).alias(f"{table}_file"))
+    return frame.with_columns(files)
+
+
+def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks: list[bool]) -> pl.DataFrame:
+    """The rows of shared runs (their steps are a trajectory's, cut, with its silent teachers): the
+    trajectory's checked steps file and the episodes it holds, and where their zone masks start in
+    ``masks`` (one mask of n_cells booleans per (maze document, teacher), read and checked once)."""
+    by_path = {str(e.path): e for e in store._entries() if e.status == L.STATUS_COMPLETE}   # the listing's
+    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
+    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
+                                           # file and the episodes it holds
+    fixed = []
+    for r in shared.select("index", "path", C.MAZE_KEY, "_rows", "_cols").iter_rows(named=True):
+        e = by_path[str(Path(r["path"]))]
+        m = e.manifest
+        ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
+        if ref not in steps_of:   # the runs of one trajectory and length read it once
+            steps_of[ref] = store._shared_file(m, e.grid)
+        key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
+        if key[0] is None or key not in zone_at:
+            zone_at[key] = []
+            for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
+                mask = [False] * (r["_rows"] * r["_cols"])
+                for state in states.tolist():
+                    mask[state] = True
+                zone_at[key].append(len(masks))
+                masks += mask
+        fixed.append({"index": r["index"], "steps_file": str(steps_of[ref][0]), "file_episodes": steps_of[ref][1],
+                      "zone_at": json.dumps(zone_at[key])})
+    patch = pl.DataFrame(fixed, schema={"index": frame.schema["index"], "steps_file": pl.String,
+                                        "file_episodes": pl.Int64, "zone_at": pl.String})
+    return frame.update(patch, on="index")
+
 
 
 def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
@@ -150,29 +190,90 @@ def _table(con, name: str, frame: pl.DataFrame) -> None:
 _CATALOGS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> catalog()
 
 
-def catalog(con) -> list[QV.CatalogRun]:
-    """The connection's complete runs (its ``_catalog`` table), in scan order: read once per
+class Catalog:
+    """A connection's complete runs (its ``_catalog`` table) in scan order, made into
+    ``CatalogRun``s only as far as asked: a statement whose scope names a few runs of 100,000
+    builds those few (``of_ids``); iterating builds them all, once."""
+
+    def __init__(self, con) -> None:
+        self._con = con
+        self._all: list[QV.CatalogRun] | None = None
+        self.n_teachers = int(con.execute(f"select coalesce(max(n_teachers), 0) from {QV.CATALOG}").fetchall()[0][0])
+
+    def _runs(self, where: str = "", params: list | None = None) -> list[QV.CatalogRun]:
+        frame = self._con.sql(f"select * from {QV.CATALOG} {where} order by index", params=params or None).pl()
+        return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"],
+                              r["n_cells"], r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"],
+                              r["maze_key"], {c.name: r[c.name] for c in QV.RUN_COLUMNS},
+                              None if r["zone_at"] is None else tuple(json.loads(r["zone_at"])), r["file_episodes"])
+                for r in frame.iter_rows(named=True)]
+
+    def every(self) -> list[QV.CatalogRun]:
+        if self._all is None:
+            self._all = self._runs()
+        return self._all
+
+    def of_ids(self, run_ids) -> list[QV.CatalogRun]:
+        """The runs of ``run_ids`` in scan order."""
+        if self._all is not None:
+            return [r for r in self._all if r.run_id in run_ids]
+        return self._runs("where run_id in (select unnest(?::VARCHAR[]))", [sorted(run_ids)])
+
+    def __iter__(self):
+        return iter(self.every())
+
+    def __len__(self) -> int:
+        return len(self.every())
+
+    def __getitem__(self, i):
+        return self.every()[i]
+
+
+def catalog(con) -> Catalog:
+    """The connection's complete runs (its ``_catalog`` table), in scan order: one ``Catalog`` per
     connection (``connect`` writes the table once; every statement's views need the list)."""
     known = _CATALOGS.get(con)
     if known is None:
-        known = _CATALOGS[con] = _read_catalog(con)
+        known = _CATALOGS[con] = Catalog(con)
     return known
 
 
-def _read_catalog(con) -> list[QV.CatalogRun]:
-    frame = con.sql(f"select * from {QV.CATALOG} order by index").pl()
-    return [QV.CatalogRun(r["index"], r["run_id"], int(r["n_teachers"] or 0), r["episodes"], r["size"], r["n_cells"],
-                          r["n_actions"], {t: r[f"{t}_file"] for t in L.TABLE_FILES}, r["maze_file"], r["maze_key"],
-                          {c.name: r[c.name] for c in QV.RUN_COLUMNS},
-                          None if r["zone_at"] is None else tuple(json.loads(r["zone_at"])), r["file_episodes"])
-            for r in frame.iter_rows(named=True)]
+# connection -> (store, each run's (index, folder, stamp) as listed, the run indices proven)
+_PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _proven(con, runs: list[QV.CatalogRun]) -> None:
+    """The catalog's trust rule for the SQL reader (DuckDB opens the files itself): before a view
+    reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
+    per connection. A run that changed is checked again (and catalogued so); one that is no longer
+    a complete result stops the statement with one line."""
+    store, listed, proven = _PROVEN[con]
+    todo = [r for r in runs if r.index not in proven]
+    if not todo:
+        return
+    stamps = {i: (f, s) for i, f, s in listed.filter(pl.col("index").is_in([r.index for r in todo])).iter_rows()}
+    for r in todo:
+        folder, listed = stamps[r.index]
+        try:
+            st = os.lstat(folder)
+            now = C.stamp(folder, st.st_ino, st.st_mtime_ns)
+        except OSError:
+            now = None
+        if now != listed:
+            entry = store._recheck(Path(folder), now)
+            if entry.status != L.STATUS_COMPLETE:
+                why = f" ({entry.error})" if entry.error else ""
+                raise StoreError(one_line(f"run {r.run_id!r} changed since the store was listed and is {entry.status} "
+                                          f"now{why}: connect again to query the store as it is"))
+        proven.add(r.index)
 
 
 def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, str] | None = None, *,
                  next_state: bool = True, inner: dict[str, dict] | None = None, needed: set[str] | None = None) -> None:
     """The store views over ``runs`` (``names``: view -> the name to create it under, as temp views;
     ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
-    can read; see ``query_views``)."""
+    can read; see ``query_views``), once their folders are proven (``_proven``)."""
+    _proven(con, runs)
     kind = "temp view" if names is not None else "view"
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
@@ -190,6 +291,16 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
 
 
 _LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
+_RUNS_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its runs table's frame, waiting
+RUNS_NAME = re.compile(rf"\b{QS.RUNS}\b", re.IGNORECASE)
+
+
+def _runs_table(con, sql: str) -> None:
+    """The connection's ``runs`` table, made when a statement of a ``views=False`` connection could
+    read it (names it, or reads the connection's metadata): a copy of every run folder's row and
+    config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs."""
+    if con in _RUNS_LATER and (RUNS_NAME.search(sql) or METADATA.search(sql)):
+        _table(con, QS.RUNS, _RUNS_LATER.pop(con))
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
 # Statements that list what the connection holds (``show tables``, ``information_schema.columns``):
 # they see the store views only where the views exist, whatever names they write.
@@ -202,7 +313,8 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     """A DuckDB connection with the store's views (see the module doc). Needs the ``duckdb`` package.
     ``views`` false (``tirl query``): the store views are created when a statement ``statement`` runs
     without views of its own names one (a SELECT reads views of its own: binding the store's seven
-    is ~0.3 s of a command that answers in a second)."""
+    is ~0.3 s of a command that answers in a second), and the ``runs`` table when a statement may
+    read it (``_runs_table``)."""
     import duckdb
     store = store if isinstance(store, Store) else open_store(store)
     con = duckdb.connect(database, config={"autoinstall_known_extensions": "false"})
@@ -216,12 +328,17 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     con.execute("set asof_loop_join_threshold = 0")
     with store.listed_once():   # the catalog's shared runs need the listing's entries: listed once
         listing = store.listing()
-        frame, masks = _catalog_frame(store, listing, store._entries())
-    _table(con, "runs", _runs_frame(listing))
-    _table(con, QV.CATALOG, frame)
+        frame, masks = _catalog_frame(store, listing)
+    if views:
+        _table(con, QS.RUNS, _runs_frame(listing))
+    else:   # 100,000 folders x every config column: copied into DuckDB only for a statement that may read it
+        _RUNS_LATER[con] = _runs_frame(listing)
+    _table(con, QV.CATALOG, frame.drop("folder", "stamp"))   # (the stamps stay here: ~150 bytes a run)
+    _PROVEN[con] = (store, frame.select("index", "folder", "stamp"), set())
     con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
-    lists = ", ".join(f"list({QV.quote(c.name)} order by index) as {QV.quote(c.name)}" for c in QV.RUN_COLUMNS)
-    con.execute(f"create table {QV.RUN_LISTS} as select {lists} from {QV.CATALOG}")
+    # one row: per run column its values in catalog order (the frame is in it), made by polars (DuckDB's
+    # list(... order by index) of 100,000 runs took 0.25 s)
+    _table(con, QV.RUN_LISTS, frame.sort("index").select([pl.col(c.name).implode() for c in QV.RUN_COLUMNS]))
     if views:
         store_views(con)
     else:
@@ -248,16 +365,16 @@ def store_views(con) -> None:
     """The connection's store views (``VIEWS``, over every complete run)."""
     _LATER.pop(con, None)
     runs = catalog(con)
-    create_views(con, runs, max((r.n_teachers for r in runs), default=0))
+    create_views(con, runs.every(), runs.n_teachers)
 
 
 # ----------------------------------------------------------------------------- one statement's views
 
-def _pruned(use: QS.ViewUse, everything: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
+def _pruned(use: QS.ViewUse, everything: Catalog) -> list[QV.CatalogRun]:
     """The runs a view's references may read (every run unless the scope narrowed them)."""
     if use.run_ids is None or use.run_ids is QS.ALL:
-        return everything
-    return [r for r in everything if r.run_id in use.run_ids]
+        return everything.every()
+    return everything.of_ids(use.run_ids)
 
 
 def _inner(view: str, use: QS.ViewUse, lo_hi: tuple[int, int] | None = None) -> dict:
@@ -283,6 +400,7 @@ def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> t
     """``sql`` rewritten on views of its own over the runs it can touch (created here unless
     ``create`` is false: ``create_scope_views``), its scope and the catalog; ``sql`` itself when it
     names no store view."""
+    _runs_table(con, sql)
     scope = QS.scope(con, sql, count_only=count_only)
     if scope is None:
         return sql, None, []
@@ -292,8 +410,8 @@ def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> t
     return scope.sql, scope, everything
 
 
-def create_scope_views(con, scope: QS.Scope, everything: list[QV.CatalogRun]) -> None:
-    n_all = max((r.n_teachers for r in everything), default=0)
+def create_scope_views(con, scope: QS.Scope, everything: Catalog) -> None:
+    n_all = everything.n_teachers
     for view, name in scope.views.items():
         use = scope.uses[view]
         create_views(con, _pruned(use, everything), n_all, {view: name}, next_state=scope.next_state,
@@ -344,7 +462,7 @@ def sliced(con, scope: QS.Scope, everything: list[QV.CatalogRun], rows: int, dea
     view, limit, offset = scope.simple
     name, use = scope.views[view], scope.uses[view]
     runs = _pruned(use, everything)
-    n_all = max((r.n_teachers for r in everything), default=0)
+    n_all = everything.n_teachers
     want = offset + rows
     unlimited = QS.without_limit(con, scope.sql)
     parts, got = [], 0
