@@ -21,8 +21,8 @@ folder's mtime. So a listing proves membership and a reader proves content:
   types, inodes): its names suffice (``os.listdir``) and a settled row stands for its folder, with
   no stat per run (100,000 stats cost more than the whole listing may). In an experiment folder that
   changed since (a run added, removed, replaced: an inode may be reused), ``os.scandir`` and a stat
-  per run folder: a row stands for a folder only while the folder's (inode, mtime) is the row's
-  (``ROW_INODE``, ``ROW_MTIME``). A folder the index lacks or that fails this is checked as without
+  per run folder and its run.json: a row stands for a folder only while the folder's (inode, mtime)
+  and its run.json's version are the row's (``ROW_INODE``, ``ROW_MTIME``, ``ROW_RECORD``). A folder the index lacks or that fails this is checked as without
   a catalog and catalogued again (an unsettled one that had a settled row gets a row no listing
   trusts); the experiment is then recorded, unless it changed within ``RACY_NS`` (a change in the
   same tick of its mtime would go unseen);
@@ -33,10 +33,11 @@ folder's mtime. So a listing proves membership and a reader proves content:
   run is checked again from its folder (a one-line reason if it is no longer a result) and catalogued
   so; a row of a status outside the catalogued ones is never trusted by a listing;
 - a sweep's resume (``Store.is_complete``) takes a complete row while its folder has the row's inode
-  and mtime (``Catalog.settled``).
+  and mtime and its run.json the row's version (``Catalog.settled``): a record torn or edited in place
+  is redone.
 
-Until a reader uses it, a run damaged in place (no rename) is listed as its row says; it is never read
-as a result.
+Until a reader uses it, a run damaged in place (no rename) in an experiment folder that did not change
+is listed as its row says; it is never read as a result.
 
 **Hostile catalogs.** The catalog is store content like any other: read without following a symlink
 (a symlinked ``.catalog`` folder or file is ignored and never written), capped, and a file that is
@@ -75,6 +76,7 @@ FOLDER, STAMP, GRID, MAZE_KEY = "_folder", "_stamp", "_grid", "_maze_key"
 LABEL_PREFIX = "_label_"
 HIDDEN = (FOLDER, STAMP, GRID, MAZE_KEY)
 ROW_INODE, ROW_MTIME = "_inode", "_mtime"   # the folder's inode and mtime, from the stamp (``Catalog.keyed``)
+ROW_RECORD = "_record"   # its run.json's "inode:size:mtime", from the stamp (``Catalog.keyed``, ``record_version``)
 EXPERIMENTS = "experiments.json"  # per experiment folder, "inode:mtime" when a listing last proved all its folders
 EXPERIMENTS_MAX_BYTES = 1 << 20
 RACY_NS = 2_000_000_000           # an experiment folder changed this recently may change again within its mtime's tick
@@ -100,6 +102,17 @@ def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
             continue
         parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
     return ":".join(map(str, parts))
+
+
+# run.json is STAMPED's first file: a stamp starts "<folder inode>:<folder mtime>:<inode>:<size>:<mtime>:..."
+RECORD_IN_STAMP = r"^\d+:\d+:(\d+:\d+:\d+):"
+
+
+def record_version(st: os.stat_result) -> str:
+    """A run.json's version as a stamp holds it ("inode:size:mtime"): the run's record, which a
+    listing that stats a run folder and a sweep's resume prove beside the folder (a run.json
+    rewritten in place, torn or marked failed by hand, changes no folder's mtime)."""
+    return f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}"
 
 
 def regular_files(stamp: str | None) -> set[str]:
@@ -161,7 +174,7 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
     table (truncated, foreign, mistyped: it is then left to compaction)."""
     try:
         data = io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES))
-        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c not in (ROW_INODE, ROW_MTIME)]
+        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c not in (ROW_INODE, ROW_MTIME, ROW_RECORD)]
         frame = pl.read_parquet(data, columns=columns)
         if any(c not in frame.columns or frame.schema[c] != pl.String for c in HIDDEN):
             return None
@@ -183,21 +196,24 @@ class Catalog:
     @property
     def keyed(self) -> pl.DataFrame:
         """``rows`` with ``ROW_INODE`` and ``ROW_MTIME``, the inode and mtime of the folder each row
-        was catalogued from (null when its stamp holds none: the row stands for no folder)."""
+        was catalogued from, and ``ROW_RECORD``, its run.json's version then (null when its stamp
+        holds none: the row stands for no folder)."""
         if self._keyed is None:
             inode = pl.col(STAMP).str.extract(r"^(\d+):", 1).cast(pl.Int64, strict=False)
             mtime = pl.col(STAMP).str.extract(r"^\d+:(\d+)", 1).cast(pl.Int64, strict=False)
-            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE), mtime.alias(ROW_MTIME))
+            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE), mtime.alias(ROW_MTIME),
+                                                 pl.col(STAMP).str.extract(RECORD_IN_STAMP, 1).alias(ROW_RECORD))
         return self._keyed
 
     @property
-    def settled(self) -> dict[str, tuple[str, str]]:
-        """Per folder, ("inode:mtime" of the folder it was catalogued from, status): what a sweep's
-        resume asks of each of 100,000 runs."""
+    def settled(self) -> dict[str, tuple[str, str, str]]:
+        """Per folder, ("inode:mtime" of the folder it was catalogued from, its run.json's
+        ``record_version`` then, status): what a sweep's resume asks of each of 100,000 runs."""
         if self._settled is None:
             prefix = pl.col(STAMP).str.extract(r"^(\d+:\d+)", 1)
-            frame = self.rows.select(FOLDER, prefix.alias("p"), "status")
-            self._settled = {f: (p, s) for f, p, s in frame.iter_rows()}
+            frame = self.rows.select(FOLDER, prefix.alias("p"), pl.col(STAMP).str.extract(RECORD_IN_STAMP, 1).alias("r"),
+                                     "status")
+            self._settled = {f: (p, r, s) for f, p, r, s in frame.iter_rows()}
         return self._settled
 
 
@@ -245,7 +261,7 @@ def load(root: Path, schema: dict[str, pl.DataType]) -> Catalog:
 _SETTLED: dict[str, tuple[tuple, dict]] = {}   # root -> (the catalog folder's (inode, mtime), Catalog.settled)
 
 
-def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str]]:
+def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str, str]]:
     """``Catalog.settled`` of the store at ``root``, loaded again only when the catalog folder's
     (inode, mtime) changed (every catalog write is a rename in it): a sweep's resume asks it once per
     grid point. A row this misses (two writes in one tick of the mtime) only sends that run to a

@@ -222,6 +222,7 @@ class Store:
         names: list[str] = []
         inodes: list[int] = []
         mtimes: list[int] = []
+        records: list[str | None] = []   # each scanned folder's run.json version (``catalog.record_version``)
         unchanged: list[pl.DataFrame] = []   # the names in experiment folders unchanged since proven
         checked: list[tuple[str, str, RunEntry]] = []
         now = time.time_ns()
@@ -251,22 +252,29 @@ class Store:
                                 names.append(run.name)
                                 inodes.append(run.inode())
                                 mtimes.append(run.stat(follow_symlinks=False).st_mtime_ns)
+                                records.append(_record(run.path))
             except OSError:
                 continue
             if now - est.st_mtime_ns > C.RACY_NS:
                 proven[exp.name] = version
-        kinds = {"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64}
-        found = pl.concat([pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes}, schema=kinds),
+        kinds = {"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64, "_rec": pl.String}
+        found = pl.concat([pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes, "_rec": records},
+                                        schema=kinds),
                            *(f.select("_exp", "_name", pl.lit(None, pl.Int64).alias("_ino"),
-                                      pl.lit(None, pl.Int64).alias("_mt")) for f in unchanged)])
+                                      pl.lit(None, pl.Int64).alias("_mt"), pl.lit(None, pl.String).alias("_rec"))
+                             for f in unchanged)])
         found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
         keyed = catalog.keyed   # the rows with their folder's inode and mtime (``C.ROW_INODE``, ``C.ROW_MTIME``)
-        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, C.ROW_MTIME, "status"), on=C.FOLDER, how="left")
+        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, C.ROW_MTIME, C.ROW_RECORD, "status"), on=C.FOLDER,
+                            how="left")
         same = pl.col("_ino").is_null()   # in an experiment folder unchanged since proven
-        trusted = ((same | ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col(C.ROW_MTIME) == pl.col("_mt"))))
-                   & pl.col("status").is_in(list(CATALOGUED)))
+        # a stat'ed folder: its (inode, mtime) and its run.json's version must be the row's
+        as_catalogued = ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col(C.ROW_MTIME) == pl.col("_mt"))
+                         & (pl.col(C.ROW_RECORD) == pl.col("_rec")))
+        trusted = (same | as_catalogued) & pl.col("status").is_in(list(CATALOGUED))
         taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
-        rows = keyed.join(taken, on=C.FOLDER, how="inner", maintain_order="left").drop(C.ROW_INODE, C.ROW_MTIME)
+        rows = keyed.join(taken, on=C.FOLDER, how="inner", maintain_order="left").drop(C.ROW_INODE, C.ROW_MTIME,
+                                                                                       C.ROW_RECORD)
         fresh = []
         for exp_name, name, had_row in (joined.filter(~trusted.fill_null(False))
                                         .select("_exp", "_name", pl.col("status").is_in(list(CATALOGUED)).fill_null(False))
@@ -509,11 +517,12 @@ class Store:
         if not stat.S_ISDIR(st.st_mode) or os.path.islink(folder.parent):
             return False
         # One load: a worker finalizing a run meanwhile changes the catalog. A settled row stands for
-        # the folder while the folder is the one it was catalogued from (inode) and holds the entries
-        # it held then (mtime); a file rewritten in place is found by the reader that uses the run.
+        # the folder while the folder is the one it was catalogued from (inode), holds the entries
+        # it held then (mtime) and its run.json is the one catalogued (a torn or hand-edited record is
+        # redone); any other file rewritten in place is found by the reader that uses the run.
         known = C.settled(self.root, CATALOG_SCHEMA).get(f"{experiment}/{run_id}")
-        if known is not None and known[0] == f"{st.st_ino}:{st.st_mtime_ns}":
-            return known[1] == L.STATUS_COMPLETE
+        if known is not None and known[0] == f"{st.st_ino}:{st.st_mtime_ns}" and known[1] == _record(folder):
+            return known[2] == L.STATUS_COMPLETE
         # uncatalogued, corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 
@@ -856,6 +865,14 @@ def reindex(root: str | Path) -> tuple[int, int]:
     entries = store._entries()
     C.compact(store.root, CATALOG_SCHEMA)
     return len(entries), C.load(store.root, CATALOG_SCHEMA).rows.height
+
+
+def _record(folder: str | Path) -> str | None:
+    """The version of a run folder's run.json (``catalog.record_version``), None without one."""
+    try:
+        return C.record_version(os.lstat(os.path.join(folder, L.MANIFEST)))
+    except OSError:
+        return None
 
 
 def is_complete_in(root: str | Path, point) -> bool:
