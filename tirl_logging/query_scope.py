@@ -31,7 +31,7 @@ from .query_views import CATALOG, RUN_COLUMNS
 SCOPED_VIEWS = ("steps", "episodes", "maps", "map_changes", "episode_teachers", "cells", "zone_cells")
 RUNS = "runs"   # the table of every run folder (query.connect)
 # Per view: the run columns its rows carry (conditions on them prune runs).
-RUN_NAMES = {view: {c.name for c in RUN_COLUMNS} for view in SCOPED_VIEWS} | {
+VIEW_RUN_COLUMNS = {view: {c.name for c in RUN_COLUMNS} for view in SCOPED_VIEWS} | {
     "cells": {"run_id"}, "zone_cells": {"run_id"}}
 # Per view: columns whose conditions may be applied inside the view's scans (whole episodes only for
 # steps: the next_state window must see every row of an episode it keeps).
@@ -368,7 +368,7 @@ def scope(con, sql: str, *, count_only: bool = False) -> Scope | None:
             view = _store_ref(entry, shadowed)
             if view is None and not _runs_ref(entry, shadowed):
                 continue
-            mine, allowed = _entry_name(entry), RUN_NAMES.get(view) if view else None
+            mine, allowed = _entry_name(entry), VIEW_RUN_COLUMNS.get(view) if view else None
             run_conds, inner, bound, mine_conds = [], [], None, []
             for cond in _conjuncts(node.get("where_clause")):
                 cols = _columns(cond)

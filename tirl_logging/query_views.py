@@ -91,7 +91,7 @@ class CatalogRun:
 RUN_LISTS = "_run_lists"   # one row: per run column, the list of its values in catalog order (query.connect)
 CATALOG = "_catalog"       # one row per complete run (query.connect)
 ZONE_MASKS = "_zone_masks"  # one row, ``mask``: the shared runs' zone masks end to end (query.connect)
-RUN_NAMES = frozenset(c.name for c in RUN_COLUMNS)
+RUN_COLUMN_NAMES = frozenset(c.name for c in RUN_COLUMNS)   # the names of the run columns (RUN_COLUMNS)
 
 
 def _catalog_index(runs: list[CatalogRun], table: str) -> str:
@@ -177,11 +177,11 @@ def _scan_sql(table: S.Table, runs: list[CatalogRun], n_teachers: int, cols: lis
     inner, outer = ["t.*"], []
     for c in cols:
         name = quote(c.name)
-        if c.name in RUN_NAMES and needed is not None and c.name not in needed:
+        if c.name in RUN_COLUMN_NAMES and needed is not None and c.name not in needed:
             outer.append(f"{_null(c)} as {name}")
         elif c.name in stored and c.give_back is not S.NEXT_STATE:
             outer.append(f"s.{name}")
-        elif c.name in RUN_NAMES:
+        elif c.name in RUN_COLUMN_NAMES:
             outer.append(_per_file(c, runs, "s._run") + f" as {name}")
         elif c.give_back is S.NEXT_STATE:
             inner.append(("coalesce(t.next_state, lead(t.state) over ())" if next_state else "t.next_state")
@@ -212,7 +212,7 @@ def _shared_scan_sql(runs: list[CatalogRun], n_k: int, cols: list[S.Column], nex
     run that reads it) with the runs' run columns, their silent teachers' columns (``_silent_sql``)
     and the columns of ``cols``. ``cut``: each file is cut to its run's episodes (a condition on
     every row; without it, runs whose file holds only their episodes, nothing is read to count)."""
-    own = {c.name for c in S.STEPS.stored(n_k)} - RUN_NAMES
+    own = {c.name for c in S.STEPS.stored(n_k)} - RUN_COLUMN_NAMES
     silent = [c for c in S.STEPS.stored(n_k) if c.teacher is not None]
     wanted = lambda c: needed is None or c.name in needed or any(  # noqa: E731 - read, or derived from it
         d.give_back is not None and d.teacher == c.teacher and d.name in needed for d in cols)
@@ -232,7 +232,7 @@ def _shared_scan_sql(runs: list[CatalogRun], n_k: int, cols: list[S.Column], nex
         name = quote(c.name)
         if c.name in zoned:
             outer.append(f"{zoned[c.name]} as {name}")
-        elif c.name in RUN_NAMES:
+        elif c.name in RUN_COLUMN_NAMES:
             outer.append((_null(c) if needed is not None and c.name not in needed else _per_file(c, runs, "s._run"))
                          + f" as {name}")
         elif c.give_back is S.NEXT_STATE:
