@@ -233,6 +233,12 @@ SEED_LINES_RUNS = 40
 MAX_CUT_MARKS = 2000     # an x per cut episode; past this many the marks are left out (the caption says so)
 
 
+def cut_marks(cuts: pl.DataFrame) -> pl.DataFrame | None:
+    """The cut marks a Compare chart draws, the page's and the exports' alike: every cut episode, or
+    none when there are more than ``MAX_CUT_MARKS`` (or none at all)."""
+    return cuts if 0 < cuts.height <= MAX_CUT_MARKS else None
+
+
 def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: tuple[int, ...] = ()) -> tuple[pl.DataFrame, int]:
     """Every k-th episode of each line when the chart would draw more than ``max_points`` points
     (the browser's Vega render grows with them), keeping each line's last episode and ``keep``.

@@ -124,3 +124,45 @@ def test_an_episode_range_selects_from_the_same_curves_and_keeps_the_spec(four_r
     expected = whole.filter(pl.col("x_episode").is_between(2, 6)).sort(key)
     assert inside.sort(key).select(*key, "center", "lo", "hi").equals(expected.select(*key, "center", "lo", "hi"))
     assert spec(at) == before          # only the data changed: the chart's spec is the one built before
+
+
+@pytest.fixture(scope="module")
+def cut_runs(tmp_path_factory) -> dict:
+    """exp3 on a 12x12 maze with the step limit at one maze's worth of steps: seeds 0 and 1 have
+    episodes cut at the step limit."""
+    root = tmp_path_factory.mktemp("cut") / "runs"
+    configs = [small_config("exp3", s, 0.6, ["train.step_cut_factor=1"]) for s in (0, 1)]
+    for cfg in configs:
+        run(cfg, tirl_logging.make_run_sink(root, rerun=False, progress=False))
+    cut = sum(pl.read_parquet(p).filter(~pl.col("reached_goal")).height for p in root.glob("*/*/episodes.parquet"))
+    return {"root": root, "cut_episodes": cut}
+
+
+def caption(at: AppTest) -> str:
+    return " ".join(c.value for c in at.caption)
+
+
+def test_the_caption_lists_the_cut_runs_input_when_the_lines_come_on_request(cut_runs, monkeypatch):
+    assert cut_runs["cut_episodes"] >= 2
+    monkeypatch.setattr(comparisons, "SEED_LINES_RUNS", 1)      # 2 runs are "many" here
+    at = open_compare(cut_runs["root"], monkeypatch)
+    assert set(chart_table(at)["kind"]) == {"curve", "cut"}      # no lines, the cut marks
+    assert bound_inputs(at) == {"logy", "smooth", "xaxis", "logx", "band", "cuts"}
+    # the caption names every input under the chart by its label, the cut runs' too
+    assert ("the inputs under the chart (log y, smoothing, x axis, log x (steps), 95% band, runs with cut "
+            "episodes) redraw it") in caption(at)
+
+
+def test_cut_marks_past_the_cap_are_left_out_of_the_chart_and_the_exports(cut_runs, monkeypatch):
+    at = open_compare(cut_runs["root"], monkeypatch)
+    marks = chart_table(at).filter(pl.col("kind") == "cut")
+    assert marks.height == cut_runs["cut_episodes"]              # under the cap: an x per cut episode
+    assert comparisons.cut_marks(marks).height == marks.height
+    monkeypatch.setattr(comparisons, "MAX_CUT_MARKS", cut_runs["cut_episodes"] - 1)
+    at.run()
+    assert not at.exception
+    assert "cut" not in set(chart_table(at)["kind"])
+    # the exports draw the page's cut marks (comparisons.cut_marks): none past the cap either
+    assert comparisons.cut_marks(marks) is None
+    assert (f"{cut_runs['cut_episodes']} cut episodes, too many to mark on the chart or in the exports"
+            in caption(at))

@@ -16,7 +16,7 @@ from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
 from tirl_report.metrics import STOPPED
 from tirl_report import figures, registry
-from tirl_report.curves import SMOOTHINGS, X_AXES, chart_frame, chart_kinds, curves_chart
+from tirl_report.curves import INPUTS, SMOOTHINGS, X_AXES, chart_frame, chart_kinds, curves_chart
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -286,7 +286,7 @@ if send_lines and result.per_run.height:
     shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
     if result.flagged.height:
         flagged = shown_runs.filter(pl.col("run_id").is_in(result.flagged["run_id"].unique().implode()))
-cuts = result.cuts if 0 < result.cuts.height <= comparisons.MAX_CUT_MARKS else None
+cuts = comparisons.cut_marks(result.cuts)
 
 
 n_panels = len({f for f in facet_of.values() if f is not None})
@@ -315,11 +315,12 @@ def chart_parts(curves, per_run, flagged_runs, cut_marks, *, interactive: bool) 
 
 
 def export_chart() -> object:
-    """The exports draw what the page draws, every episode of it (no thinning), as a static figure."""
+    """The exports draw what the page draws, every episode of it (no thinning), as a static figure:
+    the same cut marks (none past comparisons.MAX_CUT_MARKS, as on the page)."""
     def whole(frame: pl.DataFrame, sent: bool):
         return frame if sent and frame.height else None
     parts = chart_parts(result.curves, whole(result.per_run, send_lines), whole(result.flagged, send_lines),
-                        whole(result.cuts, True), interactive=False)
+                        comparisons.cut_marks(result.cuts), interactive=False)
     return curves_chart(parts["curves"], "series", per_run=parts["per_run"], flagged=parts["flagged"],
                         cuts=parts["cuts"], facet=parts["facet"], swap_episode=swap_episode,
                         panel_swaps=parts["swap_rows"] if facet_on else None, **parts["look"])
@@ -332,7 +333,7 @@ chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], f
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
                               chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
 ui.vega_chart_with(spec, {comparisons.CHART_DATA: chart_table}, key="compare_chart", theme=None)
-inputs = "log y, smoothing, x axis, per-seed lines, band, cut runs" if send_lines else "log y, smoothing, x axis, band"
+inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          f"the inputs under the chart ({inputs}) redraw it in the browser; smoothing smooths the drawn lines "
          "(the statistics and the CSV are not smoothed)",
@@ -351,7 +352,8 @@ if result.flagged.height:
     n_cut = result.flagged["run_id"].n_unique()
     drawn = [what for what, sent in (("dashed", flagged is not None), ("x at each cut episode", cuts is not None))
              if sent]
-    unsent = "" if cuts is not None else f"; {result.cuts.height} cut episodes, too many to mark"
+    unsent = "" if cuts is not None else (f"; {result.cuts.height} cut episodes, too many to mark on the chart "
+                                          "or in the exports")
     notes.append(f"{n_cut} run(s) had episodes cut at the step limit ({', '.join(drawn) or 'not drawn'}{unsent})")
 notes.append("a run that converged keeps its last-10-episode mean in the band after it stops; a trapped one "
              "leaves the band where its episodes end")
