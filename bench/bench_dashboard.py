@@ -154,15 +154,29 @@ def browser(root: Path) -> None:
         stop_server(proc)
 
 
-# The chart's SVG changed since the mark was set: Vega redrew it (a display control answered).
-REDRAWN = """() => { const svg = document.querySelector('[data-testid="stVegaLiteChart"] svg');
-    return svg && svg.getAttribute('data-bench') === null; }"""
+# Timing a display control in the page itself: from the input's own event (a listener in the capture
+# phase, before Vega's) to the frame after the chart's last SVG change (a requestAnimationFrame after
+# the mutation, then a task: the browser has laid out and painted it), read once the SVG has been
+# quiet for QUIET_MS. The bench's own waiting (Playwright's click with its actionability checks,
+# polling) is outside the figure: it was ~0.15 s of the 0.4-0.7 s this bench used to print.
+QUIET_MS = 400
+WATCH = """() => { const root = document.querySelector('[data-testid="stVegaLiteChart"]');
+    const svg = root.querySelector('svg'); const w = window.__bench = {t0: null, painted: null, last: null};
+    const first = () => { if (w.t0 === null) w.t0 = performance.now(); };
+    for (const kind of ['pointerdown', 'input', 'change']) root.addEventListener(kind, first, true);
+    w.observer = new MutationObserver(() => { w.last = performance.now();
+        requestAnimationFrame(() => setTimeout(() => { w.painted = performance.now(); }, 0)); });
+    w.observer.observe(svg, {childList: true, subtree: true, attributes: true}); }"""
+QUIET = f"""() => {{ const w = window.__bench; return w.painted !== null && w.painted >= w.last
+    && performance.now() - w.last > {QUIET_MS}; }}"""
+TAKEN = """() => { const w = window.__bench; w.observer.disconnect(); return w.painted - w.t0; }"""
 
 
 def display_controls(page, only: tuple[str, ...] | None = None) -> None:
     """Each display control of Compare (an input under the chart, answered by Vega in the browser):
-    the time from the input's change until the chart's SVG is redrawn; a script rerun would show.
-    An input is found by its label; one the chart does not have is said so."""
+    the time from the input's event until the chart's redraw is painted, measured in the page (see
+    WATCH); a script rerun would show. An input is found by its label; one the chart does not have is
+    said so."""
     bindings = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings')
 
     def bound(name: str, kind: str = "input"):
@@ -188,17 +202,16 @@ def display_controls(page, only: tuple[str, ...] | None = None) -> None:
         if label in present and not bindings.locator(".vega-bind", has_text=present[label]).count():
             print(f"  {'display: ' + label:44s}      -   (no such input: the chart was sent without its lines)")
             continue
-        page.evaluate("""() => { const svg = document.querySelector('[data-testid="stVegaLiteChart"] svg');
-            svg.setAttribute('data-bench', '1');
-            new MutationObserver((m, o) => { svg.removeAttribute('data-bench'); o.disconnect(); })
-              .observe(svg, {childList: true, subtree: true, attributes: true, attributeFilter: ['d', 'transform']}); }""")
+        page.evaluate(WATCH)
         t = time.perf_counter()
         act()
-        page.wait_for_function(REDRAWN, timeout=60_000, polling=10)
-        page.wait_for_timeout(50)
-        times.append(time.perf_counter() - t)
-        print(f"  {'display: ' + label:44s} {times[-1]:6.2f} s")
-    print(f"  display controls: max {max(times):.2f} s, script reruns {page.evaluate('window.__reruns')}")
+        page.wait_for_function(QUIET, timeout=60_000, polling=20)
+        outside = time.perf_counter() - t - QUIET_MS / 1000
+        times.append(page.evaluate(TAKEN) / 1000)
+        print(f"  {'display: ' + label:44s} {times[-1]:6.2f} s   (with the bench's own clicking and waiting "
+              f"{outside:.2f} s)")
+    print(f"  display controls: median {statistics.median(times):.2f} s, max {max(times):.2f} s, "
+          f"script reruns {page.evaluate('window.__reruns')}")
 
 
 # What each view's first picture is: a chart with marks, a figure image, the trust player's first frame
@@ -212,6 +225,9 @@ PICTURE = """() => {
     for (const f of document.querySelectorAll('iframe')) {
       try { const w = f.contentWindow; if (w.tirlPlayer && w.tirlPlayer.framesDrawn > 0) return true; } catch (e) {} }
     return false; }"""
+# The script is over and the page says why it draws nothing (an alert): no picture will come.
+NO_PICTURE = """() => !document.querySelector('[data-testid="stStatusWidget"]')
+    && !!document.querySelector('[data-testid="stMain"] [data-testid="stAlert"]')"""
 VIEWS = ("teachers", "report", "replay", "trust", "compare")
 
 
@@ -229,16 +245,22 @@ def first_pictures(root: Path) -> None:
             print(f"First picture of each view over {root} (real server + Chromium; cold: the first visit, "
                   "warm: a new page load after it)")
             for view in VIEWS:
-                out = []
+                out, said = [], ""
                 for _ in ("cold", "warm"):
                     t = time.perf_counter()
                     page.goto(f"http://127.0.0.1:{port}/{view}")
                     page.wait_for_timeout(100)
-                    page.wait_for_function(PICTURE, timeout=120_000, polling=50)
+                    page.wait_for_function(f"() => ({PICTURE})() || ({NO_PICTURE})()", timeout=120_000, polling=50)
                     out.append(time.perf_counter() - t)
                     page.wait_for_function("() => !document.querySelector('[data-testid=\"stStatusWidget\"]')",
                                            timeout=600_000, polling=100)
                     out.append(time.perf_counter() - t)
+                    if not page.evaluate(PICTURE):
+                        said = page.locator('[data-testid="stAlert"]').first.inner_text()[:80].replace("\n", " ")
+                if said:   # a view with nothing to draw over this store (the Report view without a report)
+                    print(f"  {view:10s} no picture (the view says: {said!r}); page: cold {out[1]:6.2f} s, "
+                          f"warm {out[3]:6.2f} s")
+                    continue
                 print(f"  {view:10s} first picture: cold {out[0]:6.2f} s, warm {out[2]:6.2f} s   "
                       f"(whole page: cold {out[1]:6.2f} s, warm {out[3]:6.2f} s)")
             b.close()

@@ -73,22 +73,30 @@ def _log_label(on: str) -> str:
     return f"{on} ? ({decade} ? {_number('pow(10, round(datum.value))')} : '') : {_number('datum.value')}"
 
 
+# The display parameters and the label of each one's input under the chart (a page that lists the
+# inputs takes their labels from here).
+INPUTS = {"logy": "log y", "smooth": "smoothing", "xaxis": "x axis", "logx": "log x (steps)",
+          "seeds": "per-seed lines", "band": "95% band", "cuts": "runs with cut episodes"}
+
+
 def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts: bool, log_x: bool,
            controls: bool, unbound: tuple[str, ...] = ()) -> list:
     """The chart's display parameters; with ``controls`` each bound to an input under the chart but
     those named in ``unbound`` (an input for what the chart was sent without would do nothing)."""
-    def bound(name: str, binding):
-        return binding if controls and name not in unbound else alt.Undefined
+    def bound(name: str, binding=None):
+        if not controls or name in unbound:
+            return alt.Undefined
+        return binding or alt.binding_checkbox(name=INPUTS[name] + " ")
     return [
-        alt.param(name="logy", value=log_y, bind=bound("logy", alt.binding_checkbox(name="log y "))),
+        alt.param(name="logy", value=log_y, bind=bound("logy")),
         alt.param(name="smooth", value=smooth, bind=bound("smooth", alt.binding_select(
-            options=list(SMOOTHINGS), labels=list(SMOOTHINGS.values()), name="smoothing "))),
+            options=list(SMOOTHINGS), labels=list(SMOOTHINGS.values()), name=INPUTS["smooth"] + " "))),
         alt.param(name="xaxis", value=x, bind=bound("xaxis", alt.binding_radio(
-            options=list(X_AXES), labels=list(X_AXES.values()), name="x axis "))),
-        alt.param(name="logx", value=log_x, bind=bound("logx", alt.binding_checkbox(name="log x (steps) "))),
-        alt.param(name="seeds", value=per_seed, bind=bound("seeds", alt.binding_checkbox(name="per-seed lines "))),
-        alt.param(name="band", value=band, bind=bound("band", alt.binding_checkbox(name="95% band "))),
-        alt.param(name="cuts", value=cuts, bind=bound("cuts", alt.binding_checkbox(name="runs with cut episodes "))),
+            options=list(X_AXES), labels=list(X_AXES.values()), name=INPUTS["xaxis"] + " "))),
+        alt.param(name="logx", value=log_x, bind=bound("logx")),
+        alt.param(name="seeds", value=per_seed, bind=bound("seeds")),
+        alt.param(name="band", value=band, bind=bound("band")),
+        alt.param(name="cuts", value=cuts, bind=bound("cuts")),
     ]
 
 
@@ -281,24 +289,19 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
             tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
                      alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
                      alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
+    # A tooltip is an object built per drawn point at every display change; over the interactive
+    # chart the crosshair's Voronoi cells cover the lines (its tooltip lists every group at the
+    # pointer), so a point's own would never show: only the static chart has them.
+    line_tip = {} if interactive else {"tooltip": [
+        alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+        alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
+        alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")] if n_runs else [])}
     line = of("curve").mark_line(strokeWidth=2, clip=True).encode(
-        x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1),
-        tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
-                 alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
-                 alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")]
-                                                        if n_runs else []))
+        x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1), **line_tip)
     if pick is not None:
         line = line.add_params(pick)
     roles.append("center")
     layers.append(line)
-    if "cut" in kinds:
-        roles.append("cuts")
-        layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
-            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
-            shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
-                            legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
-            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
-                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
     hover_layer = None
     if interactive and series:
         # One rule per (panel, x) with every group's center pivoted into its own field: the
@@ -319,6 +322,14 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         # display change re-renders
         layers.append(of("curve").transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
             x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color))
+    if "cut" in kinds:   # above the crosshair's Voronoi cells: a cut mark's tooltip (its run) shows
+        roles.append("cuts")
+        layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
+            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
+            shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
+                            legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
+            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
     if "swap" in kinds:
         roles += ["swap", "swap_label"]
         layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
@@ -344,17 +355,19 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                      controls=controls, unbound=unbound) + derived_params()
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
-        return _own_views(_with_params(main.properties(title=title, **svg), display), owners)
+        return _own_views(_with_aria(_with_params(main.properties(title=title, **svg), display), interactive), owners)
     extra = {"detail": "facet:N"} if facet else {}
-    strip = alt.Chart(source).transform_filter("datum.kind == 'curve'").transform_calculate(
-        x_shown=X_VALUE).transform_calculate(xv=X_EXPR, center_shown=_pick("center")).transform_calculate(
-        yc=_log_y("datum.center_shown")).mark_line(strokeWidth=1).encode(
+    # The strip is where to drag, not a reading: the crosshair's anchors of each curve (at most
+    # CROSSHAIR_POINTS), unsmoothed, so a change of smoothing or band leaves it alone.
+    strip = alt.Chart(source).transform_filter("datum.kind == 'curve' && datum.anchor").transform_calculate(
+        x_shown=X_VALUE).transform_calculate(xv=X_EXPR, yc=_log_y("datum.center")).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
-    return _own_views(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg), display), owners)
+    return _own_views(_with_aria(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg),
+                                              display), interactive), owners)
 
 
 def _static_x_title(x: str, log_x: bool) -> str:
@@ -387,6 +400,16 @@ def _with_params(chart, display: list):
     of the ~1 s Altair took to compose Compare's chart."""
     held = list(chart.params) if chart.params is not alt.Undefined else []
     chart.params = held + [p.param for p in display]   # the schema objects add_params would store
+    return chart
+
+
+def _with_aria(chart, interactive: bool):
+    """The interactive chart without ARIA descriptions: Vega-Lite gives every drawn point one (a
+    string of formatted values built at every display change, for every point of every layer;
+    measured over 480 runs, a quarter of a display control's time in Chromium). A screen reader gets
+    nothing from two thousand of them; the static figures keep theirs."""
+    if interactive:
+        chart.config = alt.Config(aria=False)   # set, not .configure(): that copies the whole chart
     return chart
 
 
