@@ -31,8 +31,12 @@ if complete.height == 0:
     st.warning("No complete run yet: curves are drawn from complete runs only (see Runs for the others).")
     st.stop()
 
-# Points the curves chart sends to the browser; above, lines are drawn every k-th episode.
-MAX_CURVE_POINTS = 2500
+# Points the curves chart sends to the browser; above, lines are drawn every k-th episode. A display
+# control's time in Chromium grows with them (Vega encodes every drawn point of every layer anew with
+# Streamlit's CSP-safe expression interpreter; measured over 480 runs in 24 groups: 1,939 points
+# ~0.18 s median, 668 points ~0.085 s): 1,500 keeps every 4th episode of 24 groups of 240 episodes,
+# and thins nothing for six groups of 240.
+MAX_CURVE_POINTS = 1500
 MAX_SEED_POINTS = 20000
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
