@@ -256,7 +256,7 @@ def first_pictures(root: Path) -> None:
                                            timeout=600_000, polling=100)
                     out.append(time.perf_counter() - t)
                     if not page.evaluate(PICTURE):
-                        said = page.locator('[data-testid="stAlert"]').first.inner_text()[:80].replace("\n", " ")
+                        said = page.locator('[data-testid="stAlert"] [data-testid="stMarkdownContainer"]').first.inner_text()[:80].replace("\n", " ")
                 if said:   # a view with nothing to draw over this store (the Report view without a report)
                     print(f"  {view:10s} no picture (the view says: {said!r}); page: cold {out[1]:6.2f} s, "
                           f"warm {out[3]:6.2f} s")
