@@ -250,7 +250,10 @@ def load(root: Path, schema: dict[str, pl.DataType]) -> Catalog:
             rows = pl.concat(frames, how="diagonal_relaxed")
         except pl.exceptions.PolarsError:   # config columns of clashing types across files: newest alone
             rows = frames[-1]
-        rows = rows.unique(FOLDER, keep="last", maintain_order=True)
+        # the last row of a folder wins; a compacted index alone already holds one row a folder (its
+        # check is one pass over one column; the unique() gathers all ~130 columns of 100,000 rows)
+        if len(frames) > 1 or not rows[FOLDER].is_unique().all():
+            rows = rows.unique(FOLDER, keep="last", maintain_order=True)
     catalog = Catalog(rows, files, broken)
     if len(_LOADED) > 16:
         _LOADED.clear()
