@@ -308,15 +308,8 @@ def build_hostile_store(small_store, root: Path, outside: Path) -> dict:
     diverged = load_config("exp3", sets=["maze.size=12", "reading.replay_apply='batch'",
                                          "train.max_episodes=150"], seed=1)
     run(diverged, tirl_logging.make_run_sink(root, rerun=False))
-    # Each run's writer catalogued it before it was damaged. A listing trusts a catalogued folder
-    # (the one it catalogued: its inode) and the reader that uses the run finds what changed inside
-    # (test_damage_to_a_catalogued_run_is_found_by_the_reader_that_uses_it, with this catalog); the
-    # store is listed here as one copied in without its catalog, every folder checked by the listing.
-    at_finalize = root.parent / "catalog-at-finalize"
-    os.replace(root / ".catalog", at_finalize)
     return {"cases": cases, "genuine": genuine, "evil": run_id_for(evil), "diverged": run_id_for(diverged),
-            "victims": [c.folder.split("/")[1] for c in cases[:len(VICTIM_DAMAGE)]], "outside": outside,
-            "catalog_at_finalize": at_finalize}
+            "victims": [c.folder.split("/")[1] for c in cases[:len(VICTIM_DAMAGE)]], "outside": outside}
 
 
 def process_alive(pid: int) -> bool:

@@ -58,7 +58,9 @@ def page_text(page) -> str:
 
 
 def grid_text(page) -> str:
-    """The cells of the page's dataframes (Glide draws them on a canvas and lists them for screen readers)."""
+    """The cells of the page's dataframes (Glide draws them on a canvas and lists them for screen readers,
+    a frame or more after the script run ends: waited for)."""
+    page.wait_for_selector('[data-testid="stDataFrame"] [role="gridcell"]', state="attached", timeout=60_000)
     return " ".join(page.locator('[data-testid="stDataFrame"] [role="gridcell"]').all_inner_texts())
 
 
@@ -103,6 +105,10 @@ def test_display_controls_answer_in_the_browser_without_a_rerun(mixed_store, pag
           .observe(document.body, {childList: true, subtree: true}); }""")
     bindings = page.locator('[data-testid="stVegaLiteChart"] .vega-bindings')
     before = chart_state(page)
+    # the axes keep their ARIA labels (chart_state finds them by it); no drawn point carries one
+    # (rebuilt for every point at every control: a quarter of a control's time over 480 runs)
+    assert before["y"] and before["x"]
+    assert page.locator('[data-testid="stVegaLiteChart"] svg .role-mark [aria-label]').count() == 0
     bindings.locator("input[type=checkbox]").first.uncheck()                       # log y off
     page.wait_for_timeout(400)
     linear = chart_state(page)

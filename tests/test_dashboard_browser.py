@@ -323,10 +323,10 @@ def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
         assert r.status == 200
     page.wait_for_timeout(3000)   # software WebGL: give the viewer a moment before the screenshot
     shot(page, "replay_viewer", full_page=False)   # a full-page capture re-renders the WebGL canvas: ~20 s
-    # the same recording again: the viewer process is reused, not started once more. (The page's "load"
-    # waits for the viewer's wasm in its iframe too, over 30 s with software WebGL on a loaded machine:
-    # the iframe is waited for below.)
-    page.reload(wait_until="domcontentloaded")
+    # the same recording again: the viewer process is reused, not started once more. (The running
+    # viewer's software WebGL holds the page's renderer: a reload beside the other test worker took
+    # over 30 s to reach even DOMContentLoaded twice: it gets 120 s.)
+    page.reload(wait_until="domcontentloaded", timeout=120_000)
     page.wait_for_selector('iframe[title^="Rerun web viewer"]', timeout=60_000)
     assert page.wait_for_selector('iframe[title^="Rerun web viewer"]').get_attribute("src") == src
     page.get_by_role("button", name="Stop the viewer").click()

@@ -178,11 +178,10 @@ def test_a_sweep_refuses_a_symlinked_lock_folder(tmp_path):
 
 def test_damage_to_a_catalogued_run_is_found_by_the_reader_that_uses_it(fresh_hostile):
     """Every victim damaged after its writer catalogued it (a file rewritten in place, replaced by a
-    symlink or a FIFO, grown): the listing takes it from its row (its folder is the catalogued one),
-    the first reader that uses it finds the damage (one line, the case's reason) and checks it again,
-    and every later listing lists it with its status and reason."""
+    symlink or a FIFO, grown), read first: the read finds that the folder's stamp is no longer its
+    row's, checks the run again and refuses it (one line, the case's reason), and every later listing
+    lists it with its status and reason."""
     root = fresh_hostile["root"]
-    shutil.copytree(fresh_hostile["catalog_at_finalize"], root / ".catalog")
     victims = fresh_hostile["cases"][:len(VICTIM_DAMAGE)]
     store = tirl_logging.open_store(root)
     for case in victims:

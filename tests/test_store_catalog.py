@@ -159,47 +159,36 @@ def test_the_sql_reader_proves_the_runs_a_statement_reads(copied):
     assert runs.filter(pl.col("run_id") == rid)["status"].to_list() == ["corrupt"]   # catalogued so
 
 
-def test_an_experiment_folder_proven_once_is_proven_again_when_it_changes(copied):
-    import json
-    import time
-    old = time.time() - 60   # past the racy window: the first listing records each experiment as proven
-    for exp in copied.iterdir():
-        if exp.is_dir() and not exp.name.startswith("."):
-            os.utime(exp, (old, old))
+def test_a_folder_replaced_by_another_runs_copy_is_found_by_the_listing(copied):
     first = Store(copied).runs()
-    assert "exp3" in json.loads((copied / C.CATALOG_DIR / C.EXPERIMENTS).read_text())
     complete = first.filter((pl.col("status") == "complete") & (pl.col("experiment") == "exp3"))
     a, b = complete["path"][0], complete["path"][1]
     shutil.rmtree(a)
     shutil.copytree(b, a)   # another run's files under a's name (its inode may be a's again)
     row = Store(copied).runs().filter(pl.col("path") == a)
     assert row["status"][0] == "corrupt" and "is not its folder's run id" in row["error"][0]
-    (copied / C.CATALOG_DIR / C.EXPERIMENTS).write_text("{not json")   # a damaged record: proven again
     assert_frame_equal(Store(copied).runs(), _uncatalogued(copied))
 
 
-def test_a_record_edited_in_place_is_redone_by_a_resume_and_seen_where_its_folder_is_stated(copied):
-    """run.json is the run's record: rewritten in place (torn, or marked failed by hand) it changes
-    no folder's mtime, so a resume and a listing that stats the folder compare its version too."""
+def test_a_run_changed_in_place_is_listed_as_it_is_and_redone_by_a_resume(copied):
+    """Rewritten in place (no rename: no folder's mtime changes), a torn run.json, a run.json marked
+    failed by hand and a truncated steps table are each seen by the next listing and by a resume."""
     import json
-    import time
-    old = time.time() - 60   # past the racy window: the first listing records each experiment as proven
-    for exp in copied.iterdir():
-        if exp.is_dir() and not exp.name.startswith("."):
-            os.utime(exp, (old, old))
     first = Store(copied).runs()
     complete = first.filter((pl.col("status") == "complete") & (pl.col("experiment") == "exp2"))
-    torn, failed = (copied / "exp2" / rid for rid in complete["run_id"][:2])
-    kept = complete["run_id"][2]
+    torn, failed, truncated = (copied / "exp2" / rid for rid in complete["run_id"][:3])
     exp_mtime = os.stat(copied / "exp2").st_mtime_ns
     (torn / "run.json").write_text('{"status": "compl')
     manifest = json.loads((failed / "run.json").read_text())
     (failed / "run.json").write_text(json.dumps({**manifest, "status": "failed", "error": "marked by hand"}))
+    with open(truncated / "steps.parquet", "r+b") as f:
+        f.truncate(100)
     assert os.stat(copied / "exp2").st_mtime_ns == exp_mtime        # in place: the experiment folder unchanged
     store = Store(copied)
-    assert not store.is_complete(torn.name, "exp2") and not store.is_complete(failed.name, "exp2")
-    assert store.is_complete(kept, "exp2")
-    os.utime(copied / "exp2")   # the experiment changes (a run added, removed): its folders are stat'ed
-    rows = {r["run_id"]: r for r in Store(copied).runs().iter_rows(named=True)}
-    assert rows[failed.name]["status"] == "failed" and rows[kept]["status"] == "complete"
-    assert [r for r in rows.values() if r["path"] == str(torn)][0]["status"] == "corrupt"
+    assert not any(store.is_complete(f.name, "exp2") for f in (torn, failed, truncated))
+    kept = first.filter((pl.col("status") == "complete") & (pl.col("experiment") == "exp1"))["run_id"][0]
+    assert store.is_complete(kept, "exp1")
+    rows = {r["path"]: r for r in Store(copied).runs().iter_rows(named=True)}
+    assert rows[str(failed)]["status"] == "failed"
+    assert rows[str(torn)]["status"] == "corrupt" and rows[str(truncated)]["status"] == "corrupt"
+    assert_frame_equal(Store(copied).runs(), _uncatalogued(copied))

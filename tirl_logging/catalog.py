@@ -4,7 +4,6 @@ every manifest and every Parquet footer (~3 ms a run: 100,000 runs would take mi
     <root>/.catalog/catalog.parquet            the compacted index, one row per run folder
     <root>/.catalog/delta-<pid>-<ns>.parquet   rows added since: one per finalized run, and one file
                                                per listing that checked folders the index lacked
-    <root>/.catalog/experiments.json           per experiment folder, its (inode, mtime) when proven
 
 A row holds what ``Store.runs()`` shows of the run (status, key columns, counts, the flattened config)
 and what the readers need without opening the run (``HIDDEN``: the folder, its stamp, the grid its
@@ -12,32 +11,20 @@ tables were checked against, the maze document's hash, the run's labels). Only s
 catalogued (complete, failed, of another schema version); running, stale and corrupt runs are read
 from their folders at every listing (a corrupt run repaired in place is then seen at once).
 
-**Trust.** Every legitimate write in the store is a rename into place: a run folder added, removed or
-replaced changes what its experiment folder lists, and a file put into a run folder changes that
-folder's mtime. So a listing proves membership and a reader proves content:
+**Trust.** A row stands for its folder only while the folder's ``stamp`` is unchanged: the folder's
+(inode, mtime) and the (inode, size, mtime, type) of every file a reader opens (a file renamed into
+the folder, removed, or rewritten in place changes it). The listing computes each folder's stamp (a
+stat per file, ~8 per run, instead of reading the manifest and every Parquet footer); a folder the
+index lacks or whose stamp differs (copied in by hand, changed, written by an older version) is
+checked as without a catalog and catalogued again (an unsettled one that had a settled row gets a row
+no listing trusts). A reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL
+views before DuckDB opens a run's files) proves the stamp again, and the folder's run.json against the
+row (run id, status): the folder may have changed since it was listed. A sweep's resume
+(``Store.is_complete``) takes a complete row while its folder's stamp is the row's (``Catalog.settled``).
 
-- the listing reads each experiment folder once. One whose (inode, mtime) is the one recorded when
-  a listing last proved all its run folders (``EXPERIMENTS``) holds the entries it held then (names,
-  types, inodes): its names suffice (``os.listdir``) and a settled row stands for its folder, with
-  no stat per run (100,000 stats cost more than the whole listing may). In an experiment folder that
-  changed since (a run added, removed, replaced: an inode may be reused), ``os.scandir`` and a stat
-  per run folder and its run.json: a row stands for a folder only while the folder's (inode, mtime)
-  and its run.json's version are the row's (``ROW_INODE``, ``ROW_MTIME``, ``ROW_RECORD``). A folder the index lacks or that fails this is checked as without
-  a catalog and catalogued again (an unsettled one that had a settled row gets a row no listing
-  trusts); the experiment is then recorded, unless it changed within ``RACY_NS`` (a change in the
-  same tick of its mtime would go unseen);
-- a reader's first use of a catalogued run (``store.RunEntry.checked``; the SQL views before DuckDB
-  opens a run's files) compares the folder's ``stamp`` now (the folder's (inode, mtime) and the
-  (inode, size, mtime, type) of every file a reader opens) with the row's, and the folder's run.json
-  with the row (run id, status). A file rewritten in place, replaced, removed or added fails it: the
-  run is checked again from its folder (a one-line reason if it is no longer a result) and catalogued
-  so; a row of a status outside the catalogued ones is never trusted by a listing;
-- a sweep's resume (``Store.is_complete``) takes a complete row while its folder has the row's inode
-  and mtime and its run.json the row's version (``Catalog.settled``): a record torn or edited in place
-  is redone.
-
-Until a reader uses it, a run damaged in place (no rename) in an experiment folder that did not change
-is listed as its row says; it is never read as a result.
+(A listing that trusted each experiment folder's (inode, mtime) instead, with no stat per run, was
+built and measured at 0.56 s for 100,000 runs; it left a table damaged in place listed ``complete``
+until a reader used it, and a report over the store then failed on that run: not kept.)
 
 **Hostile catalogs.** The catalog is store content like any other: read without following a symlink
 (a symlinked ``.catalog`` folder or file is ignored and never written), capped, and a file that is
@@ -75,11 +62,6 @@ COMPACT_AFTER = 16                # deltas a listing tolerates before it folds t
 FOLDER, STAMP, GRID, MAZE_KEY = "_folder", "_stamp", "_grid", "_maze_key"
 LABEL_PREFIX = "_label_"
 HIDDEN = (FOLDER, STAMP, GRID, MAZE_KEY)
-ROW_INODE, ROW_MTIME = "_inode", "_mtime"   # the folder's inode and mtime, from the stamp (``Catalog.keyed``)
-ROW_RECORD = "_record"   # its run.json's "inode:size:mtime", from the stamp (``Catalog.keyed``, ``record_version``)
-EXPERIMENTS = "experiments.json"  # per experiment folder, "inode:mtime" when a listing last proved all its folders
-EXPERIMENTS_MAX_BYTES = 1 << 20
-RACY_NS = 2_000_000_000           # an experiment folder changed this recently may change again within its mtime's tick
 LEFT_OUT = ("_manifest",)         # columns of older catalogs no reader needs (a manifest's text: ~4 KB a row)
 
 
@@ -102,37 +84,6 @@ def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
             continue
         parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
     return ":".join(map(str, parts))
-
-
-# run.json is STAMPED's first file: a stamp starts "<folder inode>:<folder mtime>:<inode>:<size>:<mtime>:..."
-RECORD_IN_STAMP = r"^\d+:\d+:(\d+:\d+:\d+):"
-
-
-def record_version(st: os.stat_result) -> str:
-    """A run.json's version as a stamp holds it ("inode:size:mtime"): the run's record, which a
-    listing that stats a run folder and a sweep's resume prove beside the folder (a run.json
-    rewritten in place, torn or marked failed by hand, changes no folder's mtime)."""
-    return f"{st.st_ino}:{st.st_size}:{st.st_mtime_ns}"
-
-
-def regular_files(stamp: str | None) -> set[str]:
-    """The names of ``STAMPED`` that were regular files when ``stamp`` was taken (a reader's file list
-    from a catalog row, proven against the folder when the reader uses it)."""
-    out: set[str] = set()
-    if not stamp:
-        return out
-    parts, i = stamp.split(":"), 2
-    try:
-        for name in STAMPED:
-            if parts[i] == "-1":
-                i += 1
-                continue
-            if int(parts[i + 3]) & 0o170000 == 0o100000:
-                out.add(name)
-            i += 4
-    except (IndexError, ValueError):
-        return set()
-    return out
 
 
 def catalog_dir(root: Path) -> Path | None:
@@ -174,7 +125,7 @@ def _read(root: Path, path: Path, schema: dict[str, pl.DataType]) -> pl.DataFram
     table (truncated, foreign, mistyped: it is then left to compaction)."""
     try:
         data = io.BytesIO(L.read_in_store(Path(root), path, CATALOG_MAX_BYTES))
-        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT and c not in (ROW_INODE, ROW_MTIME, ROW_RECORD)]
+        columns = [c for c in pl.read_parquet_schema(data) if c not in LEFT_OUT]
         frame = pl.read_parquet(data, columns=columns)
         if any(c not in frame.columns or frame.schema[c] != pl.String for c in HIDDEN):
             return None
@@ -190,30 +141,14 @@ class Catalog:
     rows: pl.DataFrame
     files: list[Path]                  # the catalog files read (the index first, then the deltas)
     broken: list[Path]                 # of those, the ones that are no catalog table
-    _keyed: pl.DataFrame | None = None
     _settled: dict | None = None
 
     @property
-    def keyed(self) -> pl.DataFrame:
-        """``rows`` with ``ROW_INODE`` and ``ROW_MTIME``, the inode and mtime of the folder each row
-        was catalogued from, and ``ROW_RECORD``, its run.json's version then (null when its stamp
-        holds none: the row stands for no folder)."""
-        if self._keyed is None:
-            inode = pl.col(STAMP).str.extract(r"^(\d+):", 1).cast(pl.Int64, strict=False)
-            mtime = pl.col(STAMP).str.extract(r"^\d+:(\d+)", 1).cast(pl.Int64, strict=False)
-            self._keyed = self.rows.with_columns(inode.alias(ROW_INODE), mtime.alias(ROW_MTIME),
-                                                 pl.col(STAMP).str.extract(RECORD_IN_STAMP, 1).alias(ROW_RECORD))
-        return self._keyed
-
-    @property
-    def settled(self) -> dict[str, tuple[str, str, str]]:
-        """Per folder, ("inode:mtime" of the folder it was catalogued from, its run.json's
-        ``record_version`` then, status): what a sweep's resume asks of each of 100,000 runs."""
+    def settled(self) -> dict[str, tuple[str, str]]:
+        """Per folder, (the stamp it was catalogued at, status): what a sweep's resume asks of each of
+        100,000 runs."""
         if self._settled is None:
-            prefix = pl.col(STAMP).str.extract(r"^(\d+:\d+)", 1)
-            frame = self.rows.select(FOLDER, prefix.alias("p"), pl.col(STAMP).str.extract(RECORD_IN_STAMP, 1).alias("r"),
-                                     "status")
-            self._settled = {f: (p, r, s) for f, p, r, s in frame.iter_rows()}
+            self._settled = {f: (p, st) for f, p, st in self.rows.select(FOLDER, STAMP, "status").iter_rows()}
         return self._settled
 
 
@@ -264,7 +199,7 @@ def load(root: Path, schema: dict[str, pl.DataType]) -> Catalog:
 _SETTLED: dict[str, tuple[tuple, dict]] = {}   # root -> (the catalog folder's (inode, mtime), Catalog.settled)
 
 
-def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str, str]]:
+def settled(root: Path, schema: dict[str, pl.DataType]) -> dict[str, tuple[str, str]]:
     """``Catalog.settled`` of the store at ``root``, loaded again only when the catalog folder's
     (inode, mtime) changed (every catalog write is a rename in it): a sweep's resume asks it once per
     grid point. A row this misses (two writes in one tick of the mtime) only sends that run to a
@@ -358,51 +293,15 @@ def compact(root: Path, schema: dict[str, pl.DataType], keep_folders: set[str] |
         os.close(fd)
 
 
-def experiments(root: Path) -> dict[str, str]:
-    """Per experiment folder, the "inode:mtime" it had when a listing last proved every run folder in
-    it (``store.Store._list``); empty when there is no such record or it is damaged (every experiment
-    folder is then proven again)."""
-    folder = Path(root) / CATALOG_DIR
-    try:
-        import json
-        doc = json.loads(L.read_in_store(Path(root), folder / EXPERIMENTS, EXPERIMENTS_MAX_BYTES))
-    except Exception:  # noqa: BLE001 - missing, symlinked, damaged: no experiment is taken as proven
-        return {}
-    if not isinstance(doc, dict):
-        return {}
-    return {k: v for k, v in doc.items() if isinstance(k, str) and isinstance(v, str)}
-
-
-def record_experiments(root: Path, proven: dict[str, str]) -> None:
-    """Write ``experiments``' record (hidden temp name, then rename); nothing when the store gives no
-    usable catalog folder."""
-    import json
-    folder = catalog_dir(root)
-    if folder is None:
-        return
-    tmp = folder / f"{L.TMP_PREFIX}{EXPERIMENTS}-{os.urandom(6).hex()}"
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
-        with os.fdopen(fd, "w") as out:
-            json.dump(proven, out, sort_keys=True)
-        os.replace(tmp, folder / EXPERIMENTS)
-    except OSError:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-
-
 def deltas(root: Path) -> int:
     """How many delta files wait to be folded into the index."""
     return len(_files(root)[1])
 
 
 def clear(root: Path) -> None:
-    """Remove the index, every delta and the experiments' record (``tirl store reindex`` rebuilds
-    them from the folders)."""
+    """Remove the index and every delta (``tirl store reindex`` rebuilds them from the folders)."""
     index, deltas = _files(root)
-    for path in ([index] if index else []) + deltas + [Path(root) / CATALOG_DIR / EXPERIMENTS]:
+    for path in ([index] if index else []) + deltas:
         try:
             os.unlink(path)
         except OSError:

@@ -15,7 +15,6 @@ import hashlib
 import json
 import os
 import stat
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,25 +206,18 @@ class Store:
         starts with a dot), never through a symlink (a symlinked experiment or run folder is listed
         corrupt, not followed).
 
-        An experiment folder unchanged since a listing proved it (``catalog.experiments``) holds the
-        entries it held then: its names (``listdir``) suffice and a settled folder is taken from its
-        row; in one that changed, a ``scandir`` and a stat per run folder: a folder whose (inode,
-        mtime) is its row's (``catalog``'s trust rule). What changed inside a folder is found by the reader
-        that uses it (``RunEntry.checked``). Every other folder is checked (manifest, maze, tables,
-        recording) and, once settled, catalogued for the next listing."""
+        A settled folder whose stamp now (``catalog.stamp``: the folder's (inode, mtime) and the
+        version of every file a reader opens) is its catalog row's is taken from the row; every other
+        folder is checked (manifest, maze, tables, recording) and, once settled, catalogued for the
+        next listing. A reader proves a row again when it first uses the run (``RunEntry.checked``):
+        a folder may change between the listing and the read."""
         if self._listed is not None:
             return self._listed
         catalog = C.load(self.root, CATALOG_SCHEMA)
-        recorded = C.experiments(self.root)
-        proven: dict[str, str] = {}
         exps: list[str] = []
         names: list[str] = []
-        inodes: list[int] = []
-        mtimes: list[int] = []
-        records: list[str | None] = []   # each scanned folder's run.json version (``catalog.record_version``)
-        unchanged: list[pl.DataFrame] = []   # the names in experiment folders unchanged since proven
+        stamps: list[str] = []
         checked: list[tuple[str, str, RunEntry]] = []
-        now = time.time_ns()
         for exp in _listing(self.root):
             if exp.name.startswith("."):   # the store's own folders (.catalog, .trajectories, .locks...)
                 continue
@@ -234,80 +226,44 @@ class Store:
                 continue
             if not exp.is_dir(follow_symlinks=False):
                 continue
-            try:
-                est = exp.stat(follow_symlinks=False)   # before the scan: a change during it is seen next time
-                version = f"{est.st_ino}:{est.st_mtime_ns}"
-                if recorded.get(exp.name) == version:
-                    # the same entries (names, types, inodes) as when a listing proved each of them:
-                    # their names suffice, and a settled row stands for its folder
-                    unchanged.append(pl.DataFrame({"_name": os.listdir(exp.path)}, schema={"_name": pl.String})
-                                     .with_columns(pl.lit(exp.name).alias("_exp")))
-                else:
-                    with os.scandir(exp.path) as it:
-                        for run in it:
-                            if run.is_symlink():
-                                checked.append((exp.name, run.name, _refused(Path(run.path), exp.name)))
-                            elif run.is_dir(follow_symlinks=False):
-                                exps.append(exp.name)
-                                names.append(run.name)
-                                inodes.append(run.inode())
-                                mtimes.append(run.stat(follow_symlinks=False).st_mtime_ns)
-                                records.append(_record(run.path))
-            except OSError:
-                continue
-            if now - est.st_mtime_ns > C.RACY_NS:
-                proven[exp.name] = version
-        kinds = {"_exp": pl.String, "_name": pl.String, "_ino": pl.Int64, "_mt": pl.Int64, "_rec": pl.String}
-        found = pl.concat([pl.DataFrame({"_exp": exps, "_name": names, "_ino": inodes, "_mt": mtimes, "_rec": records},
-                                        schema=kinds),
-                           *(f.select("_exp", "_name", pl.lit(None, pl.Int64).alias("_ino"),
-                                      pl.lit(None, pl.Int64).alias("_mt"), pl.lit(None, pl.String).alias("_rec"))
-                             for f in unchanged)])
+            for run in _listing(Path(exp.path)):
+                try:
+                    if run.is_symlink():
+                        checked.append((exp.name, run.name, _refused(Path(run.path), exp.name)))
+                        continue
+                    if not run.is_dir(follow_symlinks=False):
+                        continue
+                    stamp = C.stamp(run.path, run.inode(), run.stat(follow_symlinks=False).st_mtime_ns)
+                except OSError:   # gone while listed (a finalizer's .old- folder, a dead attempt removed)
+                    continue
+                if stamp is None:   # no run.json: no run folder
+                    continue
+                exps.append(exp.name)
+                names.append(run.name)
+                stamps.append(stamp)
+        found = pl.DataFrame({"_exp": exps, "_name": names, "_now": stamps},
+                             schema={"_exp": pl.String, "_name": pl.String, "_now": pl.String})
         found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
-        keyed = catalog.keyed   # the rows with their folder's inode and mtime (``C.ROW_INODE``, ``C.ROW_MTIME``)
-        joined = found.join(keyed.select(C.FOLDER, C.ROW_INODE, C.ROW_MTIME, C.ROW_RECORD, "status"), on=C.FOLDER,
-                            how="left")
-        same = pl.col("_ino").is_null()   # in an experiment folder unchanged since proven
-        # a stat'ed folder: its (inode, mtime) and its run.json's version must be the row's
-        as_catalogued = ((pl.col(C.ROW_INODE) == pl.col("_ino")) & (pl.col(C.ROW_MTIME) == pl.col("_mt"))
-                         & (pl.col(C.ROW_RECORD) == pl.col("_rec")))
-        trusted = (same | as_catalogued) & pl.col("status").is_in(list(CATALOGUED))
-        taken = joined.filter(trusted.fill_null(False)).select(C.FOLDER, "_exp", "_name")
-        rows = keyed.join(taken, on=C.FOLDER, how="inner", maintain_order="left").drop(C.ROW_INODE, C.ROW_MTIME,
-                                                                                       C.ROW_RECORD)
+        joined = found.join(catalog.rows.select(C.FOLDER, C.STAMP, "status"), on=C.FOLDER, how="left")
+        trusted = ((pl.col(C.STAMP) == pl.col("_now")) & pl.col("status").is_in(list(CATALOGUED))).fill_null(False)
+        taken = joined.filter(trusted).select(C.FOLDER, "_exp", "_name")
+        rows = catalog.rows.join(taken, on=C.FOLDER, how="inner", maintain_order="left")
         fresh = []
-        for exp_name, name, had_row in (joined.filter(~trusted.fill_null(False))
-                                        .select("_exp", "_name", pl.col("status").is_in(list(CATALOGUED)).fill_null(False))
-                                        .iter_rows()):
-            folder = self.root / exp_name / name
-            try:
-                st = os.lstat(folder)
-            except OSError:
-                continue
-            if stat.S_ISLNK(st.st_mode):   # (an unchanged experiment's names come without their types)
-                checked.append((exp_name, name, _refused(folder, exp_name)))
-                continue
-            if not stat.S_ISDIR(st.st_mode):
-                continue
-            try:
-                stamp = C.stamp(str(folder), st.st_ino, st.st_mtime_ns)
-            except OSError:
-                continue
-            if stamp is None:
-                continue
-            entry = self._entry_of(folder)
+        for exp_name, name, stamp, had_row in (joined.filter(~trusted)
+                                               .select("_exp", "_name", "_now",
+                                                       pl.col("status").is_in(list(CATALOGUED)).fill_null(False))
+                                               .iter_rows()):
+            entry = self._entry_of(self.root / exp_name / name)
             entry._stamp = stamp
             # settled: catalogued; otherwise a settled row it had is replaced by one no listing trusts
-            # (a later listing that finds its experiment unchanged must not take the old row)
             if entry.status in CATALOGUED or had_row:
                 fresh.append((f"{exp_name}/{name}", stamp, entry))
             checked.append((exp_name, name, entry))
         if fresh:
             C.append(self.root, self._catalog_rows(fresh))
-        if catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER or keyed.height > found.height + C.COMPACT_AFTER:
+        if (catalog.broken or C.deltas(self.root) > C.COMPACT_AFTER
+                or catalog.rows.height > found.height + C.COMPACT_AFTER):
             C.compact(self.root, CATALOG_SCHEMA, set(found[C.FOLDER].to_list()))
-        if proven != recorded:
-            C.record_experiments(self.root, proven)
         return Listing(self, rows, checked)
 
     def _recheck(self, folder: Path, stamp: str | None) -> RunEntry:
@@ -517,12 +473,16 @@ class Store:
         if not stat.S_ISDIR(st.st_mode) or os.path.islink(folder.parent):
             return False
         # One load: a worker finalizing a run meanwhile changes the catalog. A settled row stands for
-        # the folder while the folder is the one it was catalogued from (inode), holds the entries
-        # it held then (mtime) and its run.json is the one catalogued (a torn or hand-edited record is
-        # redone); any other file rewritten in place is found by the reader that uses the run.
+        # the folder while the folder's stamp is the row's (a table damaged or a record torn in place
+        # changes it: the run is redone), as in a listing.
         known = C.settled(self.root, CATALOG_SCHEMA).get(f"{experiment}/{run_id}")
-        if known is not None and known[0] == f"{st.st_ino}:{st.st_mtime_ns}" and known[1] == _record(folder):
-            return known[2] == L.STATUS_COMPLETE
+        if known is not None:
+            try:
+                same = C.stamp(str(folder), st.st_ino, st.st_mtime_ns) == known[0]
+            except OSError:
+                same = False
+            if same:
+                return known[1] == L.STATUS_COMPLETE
         # uncatalogued, corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 
@@ -865,14 +825,6 @@ def reindex(root: str | Path) -> tuple[int, int]:
     entries = store._entries()
     C.compact(store.root, CATALOG_SCHEMA)
     return len(entries), C.load(store.root, CATALOG_SCHEMA).rows.height
-
-
-def _record(folder: str | Path) -> str | None:
-    """The version of a run folder's run.json (``catalog.record_version``), None without one."""
-    try:
-        return C.record_version(os.lstat(os.path.join(folder, L.MANIFEST)))
-    except OSError:
-        return None
 
 
 def is_complete_in(root: str | Path, point) -> bool:

@@ -407,9 +407,10 @@ def _with_aria(chart, interactive: bool):
     """The interactive chart without ARIA descriptions: Vega-Lite gives every drawn point one (a
     string of formatted values built at every display change, for every point of every layer;
     measured over 480 runs, a quarter of a display control's time in Chromium). A screen reader gets
-    nothing from two thousand of them; the static figures keep theirs."""
-    if interactive:
-        chart.config = alt.Config(aria=False)   # set, not .configure(): that copies the whole chart
+    nothing from two thousand of them; the axes and legends keep theirs (a handful, and what names the
+    chart's scales), and the static figures keep every one."""
+    if interactive:   # set, not .configure(): that copies the whole chart
+        chart.config = alt.Config(mark=alt.MarkConfig(aria=False))
     return chart
 
 
