@@ -101,10 +101,10 @@ class _SnapshotStore(tirl_logging.Store):
     here lives for one signature (the manifests it would re-read have not changed), so one listing
     is the same answer."""
 
-    def _entries(self):
-        cached = getattr(self, "_dashboard_entries", None)
+    def _list(self):   # every reader lists through it (runs(), episodes(ids), one run's entry)
+        cached = getattr(self, "_dashboard_listing", None)
         if cached is None:
-            cached = self._dashboard_entries = super()._entries()
+            cached = self._dashboard_listing = super()._list()
         return cached
 
 

@@ -15,6 +15,8 @@ import polars as pl
 import pytest
 from dashboard_support import damage_pages
 
+import tirl_logging
+
 from dashboard import data
 from dashboard.components import trust_frames as tf
 from dashboard.components import trust_player as tp
@@ -208,3 +210,17 @@ def test_runs_table_adds_the_variant_label(store_root, small_store):
     assert all(labels[r] == "paper" for r in small_store.by_preset["exp2"])
     assert all(labels[r] == "no-teacher" for r in small_store.by_preset["none"])
     assert runs.filter(pl.col("status") == "running")["run_id"].to_list() == [small_store.running_id]
+
+
+def test_the_dashboards_store_lists_the_folders_once_for_every_reader(small_store, monkeypatch):
+    """A page's store lives for one signature: runs(), a many-run read and a run's own entry share
+    one listing (each read listed the store again: ~0.2 s a call over 100,000 runs)."""
+    listings = []
+    original = tirl_logging.Store._list
+    monkeypatch.setattr(tirl_logging.Store, "_list", lambda self: listings.append(1) or original(self))
+    store = data._SnapshotStore(small_store.root)
+    ids = store.runs(status="complete")["run_id"].to_list()[:3]
+    assert store.episodes(ids).collect().height > 0
+    assert store.manifest(ids[0])["run_id"] == ids[0]
+    store.recording_path(ids[1])
+    assert len(listings) == 1
