@@ -10,6 +10,7 @@ import numpy as np
 
 from tirl_core.spec.signal_log import SIGNAL_COLUMNS
 
+from .catalog import COMPACT_AFTER
 from .query import QUERY_MEMORY, QUERY_THREADS
 from .schema import (KEY_COLUMNS, MANIFEST_FIELDS, MAP_KINDS, MAZE_FIELDS, RERUN_ENTITIES, SCHEMA_HISTORY,
                      SCHEMA_VERSION, TABLES, Column, Table)
@@ -108,7 +109,7 @@ LAYOUT = [
     "`Store.runs()` shows of it and its grid, and the folder's *stamp* when it was checked (the inode and "
     "mtime of the folder and the inode, size, mtime and type of every file a reader opens). Each finalized "
     "run appends a one-row `delta-*.parquet` (write, rename), a listing that checked folders the index "
-    "lacked appends theirs, and past 16 deltas a listing folds them into `catalog.parquet` under "
+    f"lacked appends theirs, and past {COMPACT_AFTER} deltas a listing folds them into `catalog.parquet` under "
     "`.catalog/.lock` (taken without waiting). **The trust rule.** A row stands for its folder only "
     "while the folder's stamp now is the row's: a listing stats each run folder and every file a reader "
     "opens (~8 calls a run instead of reading the manifest and every footer), and a folder the index "
