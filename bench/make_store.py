@@ -16,7 +16,7 @@ rows belong to its folder's run). Recordings are hard links (``--recordings``) o
 ``--small`` (a store of many runs in minutes: ``bench/bench_store.py``'s 100,000) takes any template
 store's complete runs as they are, copy i under seed 1000 + i (run ids of its own config), its tables
 the template's bytes with the copy's run id and seed put in (``PatchTemplate``: ~1 ms a run, ``--jobs``
-worker processes; 100,000 runs in ~5 minutes on two cores), its maze document hard-linked. The shape
+worker processes; 100,000 runs in 139 s with --jobs 2, measured), its maze document hard-linked. The shape
 is the template's (a 12x12 quick store: ~170 KB a run, 17 GB for 100,000).
 
 A copy's numbers are its template's: the shape (runs per condition, rows per table, row groups,
