@@ -145,7 +145,7 @@ def test_garbage_in_place_of_parquet_and_missing_tables(copied_run):
     assert store.steps().collect().height == 0  # "all complete runs" skips a run without the table
     (root / "exp3" / rid / "episodes.parquet").write_text("not parquet at all")
     store = tirl_logging.open_store(root)
-    # rewritten in place in a catalogued folder: found by the reader that uses the run (catalog.py)
+    # rewritten in place in a catalogued folder: its stamp changed, the next read refuses the run
     with pytest.raises(StoreError, match="corrupt Parquet file"):
         store.episodes(rid)
     runs = store.runs()  # a damaged table makes the run corrupt, with the reason

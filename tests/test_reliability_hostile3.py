@@ -681,17 +681,15 @@ def _episodes_of_other(folder: Path, other: Path) -> None:
     os.replace(tmp, folder / "episodes.parquet")
 
 
-# (swap, what finds it first): a folder replaced changes what its experiment folder lists, so the next
-# listing sees it; a file changed inside a catalogued folder is found by the next reader of the run
-# (the catalog's trust rule), and every listing after that lists the run corrupt.
-SWAPS = {"the folder replaced by a copy of another run": (_copy_of_other, "listing"),
-         "the folder replaced by a symlink": (_symlink_to_copy, "listing"),
-         "steps.parquet truncated in place": (_steps_truncated, "reader"),
-         "episodes.parquet renamed over by another run's": (_episodes_of_other, "reader")}
+# Each changes the folder's stamp (catalog.py), so the run's catalog row no longer stands for it.
+SWAPS = {"the folder replaced by a copy of another run": _copy_of_other,
+         "the folder replaced by a symlink": _symlink_to_copy,
+         "steps.parquet truncated in place": _steps_truncated,
+         "episodes.parquet renamed over by another run's": _episodes_of_other}
 
 
-@pytest.mark.parametrize("swap, first", SWAPS.values(), ids=SWAPS.keys())
-def test_a_run_folder_swapped_under_a_reader_is_seen_at_the_next_read(small_store, tmp_path, swap, first):
+@pytest.mark.parametrize("swap", SWAPS.values(), ids=SWAPS.keys())
+def test_a_run_folder_swapped_under_a_reader_is_seen_at_the_next_read(small_store, tmp_path, swap):
     import polars as pl
     root = tmp_path / "runs"
     shutil.copytree(small_store.root, root, symlinks=True)
@@ -700,10 +698,9 @@ def test_a_run_folder_swapped_under_a_reader_is_seen_at_the_next_read(small_stor
     assert store.episodes(a).collect().height > 0                # read once: validated and cached
     tirl_logging.open_store(root).runs()                         # and listed: catalogued as it was
     swap(root / "exp3" / a, root / "exp3" / b)
-    if first == "reader":
-        with pytest.raises(StoreError) as err:
-            store.episodes(a).collect()
-        assert "\n" not in str(err.value) and "corrupt" in str(err.value)
+    with pytest.raises(StoreError) as err:                       # the first read after the swap
+        store.episodes(a).collect()
+    assert "\n" not in str(err.value) and "corrupt" in str(err.value)
     runs = store.runs()
     row = runs.filter(pl.col("run_id") == a).row(0, named=True)
     assert row["status"] == "corrupt" and "\n" not in row["error"], row

@@ -186,7 +186,7 @@ def test_a_run_of_another_schema_version_is_listed_not_read(store_copy, small_st
     manifest = json.loads(manifest_path.read_text())
     manifest["schema_version"] = 99
     manifest_path.write_text(json.dumps(manifest))
-    # rewritten in place in a catalogued folder: found by the reader that uses the run (catalog.py)
+    # rewritten in place in a catalogued folder: its stamp changed, the next read refuses the run
     with pytest.raises(tirl_logging.StoreError, match="schema version 99"):
         tirl_logging.open_store(store_copy).episodes(run_id)
     runs = tirl_logging.open_store(store_copy).runs()
@@ -203,9 +203,8 @@ def test_a_run_folder_without_manifest_is_not_a_run(store_copy, small_store, cap
     (tirl_logging.open_store(store_copy).run_dir(run_id) / "run.json").unlink()
     store = tirl_logging.open_store(store_copy)
     assert not store.is_complete(run_id, "exp1")
-    # removed from a catalogued folder (its mtime changed): found by the listing when its experiment
-    # folder is not proven unchanged (within 2 s of a change), else by the reader that uses the run
-    with pytest.raises(tirl_logging.StoreError, match="run.json: missing|no run"):
+    # removed from a catalogued folder: no run.json, no stamp, no run folder for any reader
+    with pytest.raises(tirl_logging.StoreError, match="no run"):
         store.manifest(run_id)
     assert run_id not in store.runs()["run_id"].to_list()
     assert main(["open", run_id, "--out", str(store_copy), "--print-only"]) != 0

@@ -22,9 +22,7 @@ views before DuckDB opens a run's files) proves the stamp again, and the folder'
 row (run id, status): the folder may have changed since it was listed. A sweep's resume
 (``Store.is_complete``) takes a complete row while its folder's stamp is the row's (``Catalog.settled``).
 
-(A listing that trusted each experiment folder's (inode, mtime) instead, with no stat per run, was
-built and measured at 0.56 s for 100,000 runs; it left a table damaged in place listed ``complete``
-until a reader used it, and a report over the store then failed on that run: not kept.)
+(Why not trust each experiment folder's (inode, mtime) instead, with no stat per run: docs/cluster.md.)
 
 **Hostile catalogs.** The catalog is store content like any other: read without following a symlink
 (a symlinked ``.catalog`` folder or file is ignored and never written), capped, and a file that is
@@ -84,6 +82,21 @@ def stamp(folder: str, folder_inode: int, folder_mtime_ns: int) -> str | None:
             continue
         parts += (st.st_ino, st.st_size, st.st_mtime_ns, st.st_mode)
     return ":".join(map(str, parts))
+
+
+def stamp_now(folder: str | Path) -> str | None:
+    """``stamp`` of ``folder`` as it is now (None when it is gone or holds no run.json): what a
+    reader proves a listed run's row against before it opens the run's files."""
+    try:
+        st = os.lstat(folder)
+    except OSError:
+        return None
+    return stamp(str(folder), st.st_ino, st.st_mtime_ns)
+
+
+# The layout ``stamp`` writes, read back: the folder's inode and mtime, then per ``STAMPED`` name either
+# -1 (absent) or its inode, size, mtime and mode; group i holds the mode of the i-th name.
+STAMP_MODES = r"^\d+:\d+" + "".join(r":(?:-1|\d+:\d+:\d+:(\d+))" for _ in STAMPED) + "$"
 
 
 def catalog_dir(root: Path) -> Path | None:

@@ -67,8 +67,8 @@ SLICE_ROWS = 2_000_000
 def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, list[bool]]:
     """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
     what the views need (files, grid, run columns), in scan order, from the store's listing alone (a
-    shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``: the episodes that file holds, by its footer's
-    statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
+    shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``:
+    the episodes that file holds, by its footer's statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
     booleans per (maze document, teacher), read and checked once per document."""
     keep = ["run_id", "status", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
             *(c.name for c in QV.RUN_COLUMNS if c.name != "run_id" and c.name in listing.columns),
@@ -107,16 +107,11 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
 
 
-# A stamp (``catalog.stamp``): the folder's inode and mtime, then per ``catalog.STAMPED`` name either -1
-# (absent) or its inode, size, mtime and mode; one group per name holds the mode.
-STAMP_MODES = r"^\d+:\d+" + "".join(r":(?:-1|\d+:\d+:\d+:(\d+))" for _ in C.STAMPED) + "$"
-
-
 def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
     """``frame`` with ``<table>_file`` per table: the path of the run's table when its stamp
-    recorded a regular file there (``STAMP_MODES``), else null."""
+    recorded a regular file there (``catalog.STAMP_MODES``), else null."""
     sep = pl.col("path") + os.sep
-    modes = pl.col(C.STAMP).str.extract_groups(STAMP_MODES)
+    modes = pl.col(C.STAMP).str.extract_groups(C.STAMP_MODES)
     files = []
     for i, name in enumerate(C.STAMPED, 1):
         table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
@@ -155,7 +150,6 @@ def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks:
     patch = pl.DataFrame(fixed, schema={"index": frame.schema["index"], "steps_file": pl.String,
                                         "file_episodes": pl.Int64, "zone_at": pl.String})
     return frame.update(patch, on="index")
-
 
 
 def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
@@ -253,13 +247,9 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
         return
     stamps = {i: (f, s) for i, f, s in listed.filter(pl.col("index").is_in([r.index for r in todo])).iter_rows()}
     for r in todo:
-        folder, listed = stamps[r.index]
-        try:
-            st = os.lstat(folder)
-            now = C.stamp(folder, st.st_ino, st.st_mtime_ns)
-        except OSError:
-            now = None
-        if now != listed:
+        folder, as_listed = stamps[r.index]
+        now = C.stamp_now(folder)
+        if now != as_listed:
             entry = store._recheck(Path(folder), now)
             if entry.status != L.STATUS_COMPLETE:
                 why = f" ({entry.error})" if entry.error else ""
@@ -301,6 +291,8 @@ def _runs_table(con, sql: str) -> None:
     config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs."""
     if con in _RUNS_LATER and (RUNS_NAME.search(sql) or METADATA.search(sql)):
         _table(con, QS.RUNS, _RUNS_LATER.pop(con))
+
+
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
 # Statements that list what the connection holds (``show tables``, ``information_schema.columns``):
 # they see the store views only where the views exist, whatever names they write.

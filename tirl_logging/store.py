@@ -99,11 +99,7 @@ class RunEntry:
         if self._manifest is not None:
             return self
         store, path = self._store, self.path
-        try:
-            st = os.lstat(path)
-            now = C.stamp(str(path), st.st_ino, st.st_mtime_ns)
-        except OSError:
-            now = None
+        now = C.stamp_now(path)
         manifest = None
         if now is not None and now == self._stamp:
             try:
@@ -476,13 +472,8 @@ class Store:
         # the folder while the folder's stamp is the row's (a table damaged or a record torn in place
         # changes it: the run is redone), as in a listing.
         known = C.settled(self.root, CATALOG_SCHEMA).get(f"{experiment}/{run_id}")
-        if known is not None:
-            try:
-                same = C.stamp(str(folder), st.st_ino, st.st_mtime_ns) == known[0]
-            except OSError:
-                same = False
-            if same:
-                return known[1] == L.STATUS_COMPLETE
+        if known is not None and C.stamp(str(folder), st.st_ino, st.st_mtime_ns) == known[0]:
+            return known[1] == L.STATUS_COMPLETE
         # uncatalogued, corrupt or of another schema version: redone by a resumed sweep, not counted as done
         return self._entry_of(folder).status == L.STATUS_COMPLETE
 

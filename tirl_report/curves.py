@@ -404,7 +404,7 @@ def _with_params(chart, display: list):
 
 
 def _with_aria(chart, interactive: bool):
-    """The interactive chart without ARIA descriptions: Vega-Lite gives every drawn point one (a
+    """The interactive chart's marks without ARIA descriptions: Vega-Lite gives every drawn point one (a
     string of formatted values built at every display change, for every point of every layer;
     measured over 480 runs, a quarter of a display control's time in Chromium). A screen reader gets
     nothing from two thousand of them; the axes and legends keep theirs (a handful, and what names the
