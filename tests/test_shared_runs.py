@@ -19,6 +19,7 @@ from tirl_core.experiments.executors.local import LocalExecutor
 from tirl_core.experiments.sweep import GridPoint, SharedGroup, expand_grid, run_sweep, work_units
 from tirl_core.spec.records import STEP_COLUMNS
 from tirl_logging import query
+from tirl_logging.query_views import CATALOG
 from tirl_logging.trajectories import TRAJECTORIES
 
 from conftest import SMALL_MAZE, SMALL_ZONES, small_config
@@ -191,6 +192,24 @@ def test_sql_counts_a_shared_runs_rows_once_per_run(shared_store):
     for rid in steps:
         (_, one), = query.run_sql(con, f"select count(*) as n from steps where run_id = '{rid}'")
         assert one["n"].item() == steps[rid], rid
+
+
+def test_a_statement_resolves_only_the_shared_runs_it_reads(shared_store, fresh_store):
+    """A shared run's trajectory file and zone masks are found when a statement first reads it: a
+    question of one run resolves that run alone, and runs resolved later (other maze documents, two
+    teachers) get masks of their own, each run answering as its own computation does."""
+    root, points = shared_store
+    con, fresh = query.connect(root, views=False), query.connect(fresh_store, views=False)
+    resolved = f"select run_id from {CATALOG} where zone_at is not null order by run_id"
+    assert con.execute(resolved).fetchall() == []   # connect opened no shared run's manifest
+    order = [points[3].run_id, points[0].run_id, points[2].run_id, points[3].run_id, points[4].run_id]
+    for i, rid in enumerate(order):
+        q = (f"select count(*), sum(in_zone_t0::INT), sum(in_zone_t1::INT), sum(global_step) "
+             f"from steps where run_id = '{rid}'")
+        (_, got), = query.run_sql(con, q)
+        (_, want), = query.run_sql(fresh, q)
+        assert got.rows() == want.rows(), rid
+        assert {r for r, in con.execute(resolved).fetchall()} == set(order[:i + 1]), rid
 
 
 def test_a_checked_parquet_file_says_how_many_episodes_it_holds(shared_store):

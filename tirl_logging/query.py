@@ -19,8 +19,9 @@ Views (complete runs only, except ``runs``); every view carries the key columns 
   name, cell, row, col: the cells inside teacher k's zones), from each run's ``maze.json``.
 
 Only paths the store lists (manifests checked by ``Store``) go into the views (``query_views``);
-``connect`` lists the store once and keeps what the views need per run in its ``_catalog`` table
-(and the shared runs' zone masks in ``_zone_masks``). ``connect(views=False)`` (``tirl query``)
+``connect`` lists the store once and keeps what the views need per run in its ``_catalog`` table;
+a shared run's trajectory file and zone masks (``_zone_masks``) are added when a statement's views
+first read it (a question of one run never opens the 100 shared runs' manifests). ``connect(views=False)`` (``tirl query``)
 leaves the store views, and the ``runs`` table, for the first statement that needs them: a SELECT
 reads views of its own.
 ``relations`` / ``run_sql`` give each statement views over only the runs its filters can touch
@@ -35,7 +36,7 @@ import json
 import os
 import re
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import polars as pl
@@ -64,12 +65,11 @@ MEMORY_HINT = ("narrow the question (a where clause on run keys, a limit) or rai
 SLICE_ROWS = 2_000_000
 
 
-def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, list[bool]]:
+def _catalog_frame(listing: pl.DataFrame) -> pl.DataFrame:
     """One row per complete run (the first folder of each run id, as ``Store``'s readers take it):
-    what the views need (files, grid, run columns), in scan order, from the store's listing alone (a
-    shared run's manifest is read to find and check the trajectory its steps are; ``file_episodes``:
-    the episodes that file holds, by its footer's statistics). Also the shared runs' zone masks end to end (``ZONE_MASKS``): one mask of n_cells
-    booleans per (maze document, teacher), read and checked once per document."""
+    what the views need (files, grid, run columns), in scan order, from the store's listing alone. A
+    shared run (``shared``) gets its trajectory's steps file and zone masks when a statement's views
+    first read it (``_SharedRuns``): a question of a few runs never opens the others' manifests."""
     keep = ["run_id", "status", "path", "shared", "episodes", C.GRID, C.MAZE_KEY, C.STAMP,
             *(c.name for c in QV.RUN_COLUMNS if c.name != "run_id" and c.name in listing.columns),
             *(f"{C.LABEL_PREFIX}{c.name}" for c in LABEL_COLUMNS)]
@@ -78,8 +78,8 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     schema = {"index": pl.Int32, **{c.name: c.dtype for c in QV.RUN_COLUMNS}, "episodes": pl.Int64,
               "size": pl.Int32, "n_cells": pl.Int64, "n_actions": pl.Int32,
               **{f"{t}_file": pl.String for t in L.TABLE_FILES}, "maze_file": pl.String, "zone_at": pl.String,
-              "file_episodes": pl.Int64, "maze_key": pl.String, "folder": pl.String, "stamp": pl.String}
-    masks: list[bool] = []
+              "file_episodes": pl.Int64, "maze_key": pl.String, "shared": pl.Boolean, "folder": pl.String,
+              "stamp": pl.String}
     # Every run at once: its grid (checked in the bounds any checked maze has: a catalog row is store
     # content) and its files as the listing checked them (its stamp; ``create_views`` proves them
     # against the folder before a statement reads them, ``_proven``).
@@ -99,12 +99,10 @@ def _catalog_frame(store: Store, listing: pl.DataFrame) -> tuple[pl.DataFrame, l
     frame = frame.with_columns(
         pl.when(pl.col(C.MAZE_KEY).is_not_null()).then(sep + L.MAZE).alias("maze_file"),
         pl.lit(None, pl.String).alias("zone_at"), pl.lit(None, pl.Int64).alias("file_episodes"),
+        pl.col("shared").is_not_null().alias("shared"),
         pl.col("path").alias("folder"), pl.col(C.STAMP).alias("stamp"), pl.col(C.MAZE_KEY).alias("maze_key"),
         *(pl.col(f"{C.LABEL_PREFIX}{c.name}").alias(c.name) for c in LABEL_COLUMNS))
-    shared = frame.filter(pl.col("shared").is_not_null())
-    if shared.height:
-        frame = _shared_rows(store, frame, shared, masks)
-    return frame.select([pl.col(c).cast(t) for c, t in schema.items()]), masks
+    return frame.select([pl.col(c).cast(t) for c, t in schema.items()])
 
 
 def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
@@ -121,35 +119,63 @@ def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
     return frame.with_columns(files)
 
 
-def _shared_rows(store: Store, frame: pl.DataFrame, shared: pl.DataFrame, masks: list[bool]) -> pl.DataFrame:
-    """The rows of shared runs (their steps are a trajectory's, cut, with its silent teachers): the
-    trajectory's checked steps file and the episodes it holds, and where their zone masks start in
-    ``masks`` (one mask of n_cells booleans per (maze document, teacher), read and checked once)."""
-    by_path = {str(e.path): e for e in store._entries() if e.status == L.STATUS_COMPLETE}   # the listing's
-    zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
-    steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked steps
-                                           # file and the episodes it holds
-    fixed = []
-    for r in shared.select("index", "path", C.MAZE_KEY, "_rows", "_cols").iter_rows(named=True):
-        e = by_path[str(Path(r["path"]))]
-        m = e.manifest
-        ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
-        if ref not in steps_of:   # the runs of one trajectory and length read it once
-            steps_of[ref] = store._shared_file(m, e.grid)
-        key = (r[C.MAZE_KEY], e.maze_size, e.n_teachers)
-        if key[0] is None or key not in zone_at:
-            zone_at[key] = []
-            for states in T.zone_cells(store._maze_doc(e.path, e.maze_size, e.n_teachers)):
-                mask = [False] * (r["_rows"] * r["_cols"])
-                for state in states.tolist():
-                    mask[state] = True
-                zone_at[key].append(len(masks))
-                masks += mask
-        fixed.append({"index": r["index"], "steps_file": str(steps_of[ref][0]), "file_episodes": steps_of[ref][1],
-                      "zone_at": json.dumps(zone_at[key])})
-    patch = pl.DataFrame(fixed, schema={"index": frame.schema["index"], "steps_file": pl.String,
-                                        "file_episodes": pl.Int64, "zone_at": pl.String})
-    return frame.update(patch, on="index")
+class _SharedRuns:
+    """A connection's shared runs (their steps are a trajectory's, cut, with its silent teachers),
+    resolved when a statement's views first read them: the trajectory's checked steps file and the
+    episodes it holds (``steps_file``, ``file_episodes`` in ``_catalog``), and where their zone
+    masks start in ``ZONE_MASKS``' list (one mask of n_cells booleans per (maze document, teacher),
+    read and checked once; ``zone_at``). The listing the connection was made from keeps the entries."""
+
+    def __init__(self, store: Store, listing, folders: dict[int, str]) -> None:
+        self.store, self.listing = store, listing
+        self.folders = folders                      # per shared run's catalog index, its folder
+        self.done: dict[int, QV.CatalogRun] = {}    # the shared runs resolved so far
+        self.masks: list[bool] = []
+        self.zone_at: dict[tuple, list[int]] = {}   # per checked maze document (its digest): per teacher, its mask's start
+        self.steps_of: dict[tuple, tuple] = {}      # per (trajectory reference, episodes, steps, grid): its checked
+                                                    # steps file and the episodes it holds
+
+    def of(self, con, runs: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
+        """``runs`` with every shared one resolved (recorded in the connection's tables)."""
+        todo = [r for r in runs if r.index in self.folders and r.index not in self.done]
+        if todo:
+            self._resolve(con, todo)
+        return [self.done.get(r.index, r) for r in runs]
+
+    def _resolve(self, con, runs: list[QV.CatalogRun]) -> None:
+        entries = self.listing.by_id({r.run_id for r in runs})
+        fixed = []
+        for r in runs:
+            folder = Path(self.folders[r.index])
+            e = next(e for e in entries[r.run_id] if e.path == folder)
+            m = e.manifest
+            ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
+            if ref not in self.steps_of:   # the runs of one trajectory and length read it once
+                self.steps_of[ref] = self.store._shared_file(m, e.grid)
+            key = (r.maze_key, e.maze_size, e.n_teachers)
+            if key[0] is None or key not in self.zone_at:
+                self.zone_at[key] = []
+                for states in T.zone_cells(self.store._maze_doc(e.path, e.maze_size, e.n_teachers)):
+                    mask = [False] * r.n_cells
+                    for state in states.tolist():
+                        mask[state] = True
+                    self.zone_at[key].append(len(self.masks))
+                    self.masks += mask
+            steps_file, file_episodes = self.steps_of[ref]
+            fixed.append({"index": r.index, "steps_file": str(steps_file), "file_episodes": file_episodes,
+                          "zone_at": json.dumps(self.zone_at[key])})
+            self.done[r.index] = replace(r, files={**r.files, "steps": str(steps_file)},
+                                         zone_at=tuple(self.zone_at[key]), file_episodes=file_episodes)
+        patch = pl.DataFrame(fixed, schema={"index": pl.Int32, "steps_file": pl.String,
+                                            "file_episodes": pl.Int64, "zone_at": pl.String})
+        con.register("_shared_patch", patch.to_arrow())
+        con.execute(f"update {QV.CATALOG} set steps_file = p.steps_file, file_episodes = p.file_episodes, "
+                    f"zone_at = p.zone_at from _shared_patch p where {QV.CATALOG}.index = p.index")
+        con.unregister("_shared_patch")
+        con.execute(f"create or replace table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [self.masks])
+
+
+_SHARED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its _SharedRuns
 
 
 def _grid(text: str | None, run_id: str) -> tuple[int, int, int, int]:
@@ -264,6 +290,7 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
     ``inner``: per view, the conditions applied in its scans; ``needed``: the run columns a statement
     can read; see ``query_views``), once their folders are proven (``_proven``)."""
     _proven(con, runs)
+    runs = _SHARED[con].of(con, runs)
     kind = "temp view" if names is not None else "view"
     names = names if names is not None else {v: v for v in VIEWS if v != "runs"}
     inner = inner or {}
@@ -318,16 +345,18 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     # The maps view's ASOF join: DuckDB turns one with a small estimated left side into a nested loop
     # (left x right comparisons: 23 s for one 60x60 run's first episode), whatever the right side holds.
     con.execute("set asof_loop_join_threshold = 0")
-    with store.listed_once():   # the catalog's shared runs need the listing's entries: listed once
+    with store.listed_once():   # the shared runs, resolved later, keep the listing's entries
         listing = store.listing()
-        frame, masks = _catalog_frame(store, listing)
+        frame = _catalog_frame(listing)
+        shared = dict(frame.filter("shared").select("index", "folder").iter_rows())
+        _SHARED[con] = _SharedRuns(store, store._list(), shared)
     if views:
         _table(con, QS.RUNS, _runs_frame(listing))
     else:   # 100,000 folders x every config column: copied into DuckDB only for a statement that may read it
         _RUNS_LATER[con] = _runs_frame(listing)
     _table(con, QV.CATALOG, frame.drop("folder", "stamp"))   # (the stamps stay here: ~150 bytes a run)
     _PROVEN[con] = (store, frame.select("index", "folder", "stamp"), set())
-    con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
+    con.execute(f"create table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [[]])   # filled by _SharedRuns
     # one row: per run column its values in catalog order (the frame is in it), made by polars (DuckDB's
     # list(... order by index) of 100,000 runs took 0.25 s)
     _table(con, QV.RUN_LISTS, frame.sort("index").select([pl.col(c.name).implode() for c in QV.RUN_COLUMNS]))
