@@ -95,23 +95,44 @@ def test_a_catalog_that_lies_is_caught_and_the_runs_checked_again(copied):
     assert not any(gone.endswith(f) for f in folders), "a deleted run's row is dropped"
 
 
-def test_a_forged_row_with_a_true_stamp_is_caught_when_a_reader_uses_it(copied):
+def _forge(root, rows_of):
+    """The compacted catalog index rewritten by ``rows_of`` (keeping every stamp true)."""
+    index = root / C.CATALOG_DIR / C.INDEX
+    rows_of(pl.read_parquet(index)).write_parquet(index)
+
+
+def test_a_forged_row_naming_another_run_is_never_taken(copied):
     table = Store(copied).runs()
     C.compact(copied, RUN_COLUMNS)
     complete = table.filter(pl.col("status") == "complete")
     rid, other = complete["run_id"][0], complete["run_id"][1]
-    index = copied / C.CATALOG_DIR / C.INDEX
-    rows = pl.read_parquet(index)   # the row of rid's folder claims it holds the run `other`
-    rows = rows.with_columns(pl.when(pl.col("run_id") == rid).then(pl.lit(other)).otherwise(pl.col("run_id"))
-                             .alias("run_id"))
-    rows.write_parquet(index)
+    # the row of rid's folder claims, with the folder's true stamp, that it holds the run `other`
+    _forge(copied, lambda rows: rows.with_columns(
+        pl.when(pl.col("run_id") == rid).then(pl.lit(other)).otherwise(pl.col("run_id")).alias("run_id")))
     store = Store(copied)
-    assert store.runs().filter(pl.col("run_id") == other).height == 2   # the listing shows what the row says
-    # a reader proves the row against its folder's run.json: the forged row is caught, the folder checked again
-    assert store.episodes(other).collect()["run_id"].unique().to_list() == [other]
+    # the listing takes a row only for the run its folder's name stands for: rid's folder is read again
+    listed = store.runs()
+    assert listed.filter(pl.col("run_id") == other).height == 1 and listed.filter(pl.col("run_id") == rid).height == 1
+    # a reader asking for rid by id first finds it (the forged row hid it before), then `other`
     assert store.episodes(rid).collect().height == complete.filter(pl.col("run_id") == rid)["episodes"][0]
-    after = Store(copied).runs()
-    assert after.filter(pl.col("run_id") == other).height == 1 and after.filter(pl.col("run_id") == rid).height == 1
+    assert store.episodes(other).collect()["run_id"].unique().to_list() == [other]
+    assert_frame_equal(Store(copied).runs(), _uncatalogued(copied))
+
+
+def test_a_forged_row_of_its_own_run_is_caught_when_a_reader_uses_it(copied):
+    """A row that names its folder's run and its true stamp but another status (a failed run said
+    complete) is listed as the row says, and proven against the folder's run.json when first read."""
+    table = Store(copied).runs()
+    C.compact(copied, RUN_COLUMNS)
+    failed = table.filter(pl.col("status") == "failed")["run_id"][0]
+    _forge(copied, lambda rows: rows.with_columns(
+        pl.when(pl.col("run_id") == failed).then(pl.lit("complete")).otherwise(pl.col("status")).alias("status")))
+    store = Store(copied)
+    assert store.runs().filter(pl.col("run_id") == failed)["status"].to_list() == ["complete"]
+    with pytest.raises(tirl_logging.StoreError) as err:
+        store.episodes(failed).collect()
+    assert "\n" not in str(err.value) and failed in str(err.value)
+    assert Store(copied).runs().filter(pl.col("run_id") == failed)["status"].to_list() == ["failed"]
 
 
 def test_a_symlinked_catalog_is_never_followed_nor_written(copied, tmp_path):
@@ -157,6 +178,32 @@ def test_the_sql_reader_proves_the_runs_a_statement_reads(copied):
     assert answer["n"][0] == episodes   # the runs a statement reads are proven, the others untouched
     runs = query.run_sql(query.connect(copied, views=False), "select run_id, status from runs")[0][1]
     assert runs.filter(pl.col("run_id") == rid)["status"].to_list() == ["corrupt"]   # catalogued so
+
+
+def test_the_sql_reader_refuses_a_run_written_again_after_it_listed_it(copied):
+    """A run whose folder changed after ``connect`` is checked again: the same result (its run.json
+    rewritten with the same bytes) is read; another complete result than the one the views were made
+    for (here: the connection listed it with one episode more) stops the statement with one line."""
+    from tirl_logging import query
+    from tirl_logging.query_views import CATALOG
+    complete = Store(copied).runs().filter(pl.col("status") == "complete")
+    (same, same_dir, n_same), (other, other_dir, _) = complete.select("run_id", "path", "episodes").rows()[:2]
+    con = query.connect(copied, views=False)
+    con.execute(f"update {CATALOG} set episodes = episodes + 1 where run_id = ?", [other])
+    for folder in (same_dir, other_dir):   # new stamps (file versions), the same bytes
+        manifest = os.path.join(folder, "run.json")
+        data = open(manifest, "rb").read()
+        os.remove(manifest)
+        with open(manifest, "wb") as f:
+            f.write(data)
+    [(_, answer)] = query.run_sql(con, f"select count(*) as n from episodes where run_id = '{same}'")
+    assert answer["n"][0] == n_same
+    with pytest.raises(tirl_logging.StoreError) as err:
+        query.run_sql(con, f"select count(*) as n from episodes where run_id = '{other}'")
+    assert "\n" not in str(err.value) and other in str(err.value) and "connect again" in str(err.value)
+    [(_, answer)] = query.run_sql(query.connect(copied, views=False),
+                                  f"select count(*) as n from episodes where run_id = '{other}'")
+    assert answer["n"][0] == complete.filter(pl.col("run_id") == other)["episodes"][0]
 
 
 def test_a_folder_replaced_by_another_runs_copy_is_found_by_the_listing(copied):

@@ -266,7 +266,8 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
     """The catalog's trust rule for the SQL reader (DuckDB opens the files itself): before a view
     reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
     per connection. A run that changed is checked again (and catalogued so); one that is no longer
-    a complete result stops the statement with one line."""
+    a complete result, or is another one than the connection listed (its grid, teachers or episodes
+    differ: the views were made for those), stops the statement with one line."""
     store, listed, proven = _PROVEN[con]
     todo = [r for r in runs if r.index not in proven]
     if not todo:
@@ -281,6 +282,11 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
                 why = f" ({entry.error})" if entry.error else ""
                 raise StoreError(one_line(f"run {r.run_id!r} changed since the store was listed and is {entry.status} "
                                           f"now{why}: connect again to query the store as it is"))
+            listed_as = (r.run_id, (r.size, r.n_cells, r.n_actions), r.n_teachers, r.episodes)
+            size, rows, cols, actions = entry.grid
+            if (entry.run_id, (size, rows * cols, actions), entry.n_teachers, entry.manifest.get("episodes")) != listed_as:
+                raise StoreError(one_line(f"run {r.run_id!r} was written again since the store was listed (another "
+                                          "complete result): connect again to query the store as it is"))
         proven.add(r.index)
 
 

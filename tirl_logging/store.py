@@ -203,7 +203,8 @@ class Store:
         corrupt, not followed).
 
         A settled folder whose stamp now (``catalog.stamp``: the folder's (inode, mtime) and the
-        version of every file a reader opens) is its catalog row's is taken from the row; every other
+        version of every file a reader opens) is its catalog row's, and whose row names the run the
+        folder's name stands for (``validate.identity``), is taken from the row; every other
         folder is checked (manifest, maze, tables, recording) and, once settled, catalogued for the
         next listing. A reader proves a row again when it first uses the run (``RunEntry.checked``):
         a folder may change between the listing and the read."""
@@ -240,8 +241,14 @@ class Store:
         found = pl.DataFrame({"_exp": exps, "_name": names, "_now": stamps},
                              schema={"_exp": pl.String, "_name": pl.String, "_now": pl.String})
         found = found.with_columns(pl.concat_str("_exp", pl.lit("/"), "_name").alias(C.FOLDER))
-        joined = found.join(catalog.rows.select(C.FOLDER, C.STAMP, "status"), on=C.FOLDER, how="left")
-        trusted = ((pl.col(C.STAMP) == pl.col("_now")) & pl.col("status").is_in(list(CATALOGUED))).fill_null(False)
+        joined = found.join(catalog.rows.select(C.FOLDER, C.STAMP, "status", "run_id"), on=C.FOLDER, how="left")
+        # A row is taken only for its own folder's run: the run id the folder's name stands for (a
+        # forged row naming another run would hide that run from a reader asking for it by id), and
+        # never complete for a writer's hidden working folder.
+        hidden = pl.col("_name").str.starts_with(".")
+        own_id = pl.when(hidden).then(pl.col("_name").str.extract(V.ATTEMPT_NAME, 1)).otherwise(pl.col("_name"))
+        trusted = ((pl.col(C.STAMP) == pl.col("_now")) & pl.col("status").is_in(list(CATALOGUED))
+                   & (pl.col("run_id") == own_id) & ~(hidden & (pl.col("status") == L.STATUS_COMPLETE))).fill_null(False)
         taken = joined.filter(trusted).select(C.FOLDER, "_exp", "_name")
         rows = catalog.rows.join(taken, on=C.FOLDER, how="inner", maintain_order="left")
         fresh = []

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -107,15 +108,17 @@ def _int_in(path: Path, field: str, value: Any, lo: int, hi: int) -> int:
     return value
 
 
+# A writer's hidden working name: group 1 the run id it holds (``.tmp-<run_id>-<pid>``, ``.old-<run_id>-<pid>``).
+ATTEMPT_NAME = rf"^(?:{re.escape(L.TMP_PREFIX)}|{re.escape(L.OLD_PREFIX)})(.+)-[0-9]+$"
+
+
 def identity(folder: Path) -> str:
     """The run id a folder stands for: its name, or the id inside a writer's hidden working name
-    (``.tmp-<run_id>-<pid>``, ``.old-<run_id>-<pid>``). A StoreError when it names no run."""
+    (``ATTEMPT_NAME``). A StoreError when it names no run."""
     name = folder.name
-    for prefix in (L.TMP_PREFIX, L.OLD_PREFIX):
-        if name.startswith(prefix):
-            rid, _, pid = name[len(prefix):].rpartition("-")
-            if rid and pid.isdigit():
-                return L.check_name(rid, "run id")
+    attempt = re.fullmatch(ATTEMPT_NAME, name)   # (fullmatch: a "$" of re also matches before a final newline)
+    if attempt:
+        return L.check_name(attempt.group(1), "run id")
     if name.startswith("."):
         raise StoreError(f"{folder}: a hidden folder that is no run attempt ({L.TMP_PREFIX}<run_id>-<pid>)")
     return L.check_name(name, "run folder name")
