@@ -145,11 +145,11 @@ def _start(point, out: Path) -> Path | None:
     return tmp
 
 
-def _finish(point, template, tmp: Path, key: dict) -> None:
-    """The template's manifest as the point's, then the folder renamed into place."""
+def _finish(point, manifest: dict, tmp: Path) -> None:
+    """The template's manifest (``manifest``) as the point's, then the folder renamed into place."""
     cfg = point.config
-    manifest = json.loads((template.path / L.MANIFEST).read_text())
-    manifest.update(run_id=point.run_id, experiment=cfg.experiment, seed=int(cfg.seed), key=key, config=to_dict(cfg))
+    manifest = dict(manifest, run_id=point.run_id, experiment=cfg.experiment, seed=int(cfg.seed),
+                    key=S.key_values(cfg, point.run_id), config=to_dict(cfg))
     (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, tmp.with_name(point.run_id))
 
@@ -171,7 +171,7 @@ def copy_run(point, template, out: Path, recordings: bool) -> None:
     shutil.copyfile(template.path / L.MAZE, tmp / L.MAZE)
     if recordings and (template.path / L.RECORDING).is_file():
         os.link(template.path / L.RECORDING, tmp / L.RECORDING)
-    _finish(point, template, tmp, key)
+    _finish(point, json.loads((template.path / L.MANIFEST).read_text()), tmp)
 
 
 def small_copies(templates_: list, start: int, stop: int):
@@ -243,12 +243,7 @@ class PatchTemplate:
             data = data.replace(placeholder.encode(), rid).replace(_seed_bytes(SEED_PLACEHOLDER), seed)
             (tmp / L.TABLE_FILES[name]).write_bytes(data)
         os.link(self.template.path / L.MAZE, tmp / L.MAZE)   # identical in every copy
-        cfg = point.config
-        key = S.key_values(cfg, point.run_id)
-        manifest = dict(self.manifest, run_id=point.run_id, experiment=cfg.experiment, seed=int(cfg.seed), key=key,
-                        config=to_dict(cfg))
-        (tmp / L.MANIFEST).write_text(json.dumps(manifest, indent=1))
-        os.replace(tmp, tmp.with_name(point.run_id))
+        _finish(point, self.manifest, tmp)
 
 
 def _seed_bytes(seed: int) -> bytes:
