@@ -14,7 +14,7 @@ import polars as pl
 
 from tirl_core.spec.records import PLACEMENT_EXPERIMENT, PLACEMENT_SPARSITY
 
-from .claims.exp3 import control_runs, maze_groups, zone_frames
+from .claims.exp3 import control_runs, maze_groups
 from .metrics import GREEDY
 from .stats import mean_ci
 
@@ -50,8 +50,8 @@ def placement_rows(ctx) -> list[dict]:
         grp = grp.filter(pl.col("run_id").is_in(ids))
         report = doc["teachers"][0].get("zone_report") or {}
         ctrl_ids, _ = control_runs(ctx, "paper", PLACEMENT_SPARSITY, grp["seed"].to_list(), doc)
-        r3, f3 = zone_frames(ctx, ids, zone)
-        r1, f1 = zone_frames(ctx, ctrl_ids, zone)
+        r3, f3 = ctx.zone_frames(ids, zone)
+        r1, f1 = ctx.zone_frames(ctrl_ids, zone)
         dip = f3.drop_nulls(["v_zone_route", "v_before_zone"])
         held = grp["early_zone_steps"].cast(pl.Float64).to_list() if "early_zone_steps" in grp.columns else []
         rows.append({

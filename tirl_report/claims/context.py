@@ -8,8 +8,8 @@ import polars as pl
 from tirl_core.spec.records import PLACEMENT_EXPERIMENT
 
 from .. import stats
-from ..metrics import (MazeCache, RunEnd, episode_table, load_runs, run_ends, run_metrics, trajectory_cells,
-                       trajectory_summary)
+from ..metrics import (ROUTE_SCHEMA, ZONE_FACTS_SCHEMA, MazeCache, RunEnd, episode_table, load_runs, route_rows,
+                       run_ends, run_metrics, trajectory_cells, trajectory_summary, zone_facts)
 
 ROUTE_EXPERIMENTS = ("exp1", "exp3", PLACEMENT_EXPERIMENT)   # E3.avoids, its control, the zone placements
 
@@ -25,6 +25,7 @@ class Context:
         self.mazes = MazeCache(store, self.runs)
         self._exp2 = None
         self._ends = None
+        self._zone_frames: dict[tuple, tuple[pl.DataFrame, pl.DataFrame]] = {}
 
     def optimal_moves(self, run_id: str) -> int:
         return len(self.mazes(run_id)["optimal_path"]) - 1
@@ -55,6 +56,23 @@ class Context:
             eps = self.episodes.filter(pl.col("run_id").is_in(runs["run_id"].implode()))
             self._ends = run_ends(self.store, runs, eps, self.mazes)
         return self._ends
+
+    def zone_frames(self, run_ids: list[str], zone: np.ndarray) -> tuple[pl.DataFrame, pl.DataFrame]:
+        """(``ROUTE_SCHEMA`` rows, ``ZONE_FACTS_SCHEMA`` rows) of the given runs measured on ``zone``
+        (runs without a ``RunEnd``, e.g. sparsity 0, are left out); made once per runs and zone
+        (E3.trust, E3.avoids, its strict reading and the placements measure the same groups)."""
+        zone = np.asarray(zone, dtype=bool)
+        key = (tuple(run_ids), zone.shape, zone.tobytes())
+        if key not in self._zone_frames:
+            ends = self.run_ends()
+            routes, facts = [], []
+            for rid in run_ids:
+                if rid in ends:
+                    routes += route_rows(ends[rid], zone)
+                    facts.append(zone_facts(ends[rid], zone))
+            self._zone_frames[key] = (pl.DataFrame(routes, schema=ROUTE_SCHEMA),
+                                      pl.DataFrame(facts, schema=ZONE_FACTS_SCHEMA))
+        return self._zone_frames[key]
 
     def exp2_trajectories(self) -> pl.DataFrame:
         """Per Exp 2 run, the episodes just before and at its swap and its last one (``which``: before,

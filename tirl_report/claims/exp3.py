@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 
 from .. import stats
-from ..metrics import GREEDY, LAST_EPISODE, ROUTE_SCHEMA, ROUTE_SOURCES, ZONE_FACTS_SCHEMA, route_rows, zone_facts
+from ..metrics import GREEDY, LAST_EPISODE, ROUTE_SOURCES
 from .common import MIN_RUNS, Claim, early, info_levels, levels, mean_ci, row, trust_test, tthr, unit
 
 NEAR_OPTIMUM = 0.2           # "an optimum near 0.6": the argmin lies within 0.2 of 0.6, strictly inside the grid
@@ -152,18 +152,6 @@ def same_maze(a: dict, b: dict) -> bool:
     return walls and tuple(a["start"]) == tuple(b["start"]) and tuple(a["goal"]) == tuple(b["goal"])
 
 
-def zone_frames(ctx, run_ids: list[str], zone: np.ndarray) -> tuple[pl.DataFrame, pl.DataFrame]:
-    """(``ROUTE_SCHEMA`` rows, ``ZONE_FACTS_SCHEMA`` rows) of the given runs measured on ``zone``
-    (runs without a ``RunEnd``, e.g. sparsity 0, are left out)."""
-    ends = ctx.run_ends()
-    routes, facts = [], []
-    for rid in run_ids:
-        if rid in ends:
-            routes += route_rows(ends[rid], zone)
-            facts.append(zone_facts(ends[rid], zone))
-    return pl.DataFrame(routes, schema=ROUTE_SCHEMA), pl.DataFrame(facts, schema=ZONE_FACTS_SCHEMA)
-
-
 def control_runs(ctx, variant: str, s: float, seeds: list, doc: dict) -> tuple[list[str], str]:
     """The Exp 1 runs at sparsity ``s`` with the given seeds on the same maze: of the same reading
     when the store has them, else of the paper reading (the grid runs Exp 1 in the paper reading
@@ -229,7 +217,7 @@ def route_trust(ctx, variant: str, s: float, ids: list[str]) -> pl.DataFrame:
         seeds = ctx.metrics.filter(pl.col("run_id").is_in(group))["seed"].to_list()
         ctrl_ids, ctrl = control_runs(ctx, variant, s, seeds, doc)
         where = maze_label(doc, groups)
-        frames += [zone_frames(ctx, runs, zone)[1].select("run_id", pl.lit(who + where).alias("who"),
+        frames += [ctx.zone_frames(runs, zone)[1].select("run_id", pl.lit(who + where).alias("who"),
                                                            "trust_route_in", "trust_route_out").cast(schema)
                    for runs, who in ((group, "Exp 3"), (ctrl_ids, f"Exp 1 `{ctrl}`"))]
     return pl.concat(frames)
@@ -244,8 +232,8 @@ def avoids(claim, ctx, variant, m):
             where = maze_label(doc, groups)
             in_group = sub.filter(pl.col("run_id").is_in(ids))
             ctrl_ids, ctrl = control_runs(ctx, variant, s, in_group["seed"].to_list(), doc)
-            r3, f3 = zone_frames(ctx, ids, zone)
-            r1, f1 = zone_frames(ctx, ctrl_ids, zone)
+            r3, f3 = ctx.zone_frames(ids, zone)
+            r1, f1 = ctx.zone_frames(ctrl_ids, zone)
             for source in ROUTE_SOURCES:
                 for column, what, statistic, alternative, threshold, deciding in COMPARISONS:
                     rows.append(compare(claim, variant, s, _values(r3, source, column), _values(r1, source, column),
@@ -322,7 +310,7 @@ def avoids_strict(claim, ctx, variant, m):
             where = maze_label(doc, groups)
             f_opt = float(np.mean([zone[r, c] for r, c in doc["optimal_path"]]))
             rows.append(row(claim, variant, "exp3", unit(s), s, "optimal path: zone share" + where, f_opt))
-            r3, _ = zone_frames(ctx, ids, zone)
+            r3, _ = ctx.zone_frames(ids, zone)
             for source in DECIDING_SOURCES:
                 v = _values(r3, source, "zone_share")
                 label = f"{source}: zone share of the route (routes that reach the goal){where}"
