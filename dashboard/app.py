@@ -48,7 +48,7 @@ with st.sidebar:
     selected = data.selected_runs()
     st.caption(f"{len(selected)} run{'s' if len(selected) != 1 else ''} selected in Runs (kept in the URL)"
                if selected else "No runs selected: views use every run of the store.")
-    if st.button("Reload store", icon=":material/refresh:", help="forget cached reads"):
+    if st.button(data.RELOAD_LABEL, icon=":material/refresh:", help="forget cached reads"):
         st.cache_data.clear()
         data.forget_store()
 

@@ -44,6 +44,7 @@ SELECTION_KEY = "tirl_selected_runs"
 COMPLETE = "complete"
 CORRUPT = tirl_logging.store.STATUS_CORRUPT
 LIVE_REFRESH_S = 15
+RELOAD_LABEL = "Reload store"   # the sidebar button that forgets every cached read (app.py)
 # Trust reads every step of a run for its trajectories; past this steps file size it asks first.
 LARGE_STEPS_BYTES = 40_000_000
 # What a damaged or half-written store can raise while read: shown as a message, never a traceback.

@@ -25,7 +25,8 @@ from pathlib import Path
 
 import polars as pl
 
-from tirl_logging import open_store
+from dashboard import data
+from tirl_logging import StoreError, open_store
 from tirl_logging import query as store_query
 from tirl_report import registry
 
@@ -36,6 +37,8 @@ MAX_DOWNLOAD_ROWS = 1_000_000
 # A shared link runs its ?sql= on open: one question must not hold both cores or the connection for long.
 QUERY_SECONDS = 60
 COUNT_SECONDS = 10          # counting the rows of a cut result: given up after this long
+# What the page says instead of query.RELIST_HINT: its connection lists the store as the page last read it.
+RELIST = f"press {data.RELOAD_LABEL} in the sidebar to query the store as it is"
 
 # The dashboard's own questions, after docs/queries.sql's.
 DASHBOARD_EXAMPLES = [
@@ -130,7 +133,10 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
     import time
 
     import duckdb
-    c = connect(store_root, signature, store)
+    try:
+        c = connect(store_root, signature, store)
+    except StoreError as exc:
+        raise _relisted(exc) from None
     with c.lock:
         statements = check_read_only(c.con, sql)
         if not c.has_metrics and registry.mentions_sql_view(sql):
@@ -149,6 +155,8 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
                              "fewer runs) or run it with `tirl query`") from None
         except duckdb.Error as exc:
             raise QueryError(str(store_query.sql_error("", exc)).removeprefix("SQL: ")) from None
+        except StoreError as exc:
+            raise _relisted(exc) from None
         finally:
             timer.cancel()
             _forget(c.con)
@@ -157,18 +165,27 @@ def query(store_root: str | Path, sql: str, *, signature: str = "", limit: int =
     return got.frame.head(limit), got if got.frame.height > limit else None
 
 
+def _relisted(exc: StoreError) -> QueryError:
+    """A run changed since the page listed the store (found by the SQL reader's proof): one line
+    that says how to list it again here."""
+    return QueryError(str(exc).replace(store_query.RELIST_HINT, RELIST))
+
+
 def count_rows(store_root: str | Path, sql: str, *, signature: str = "", store=None) -> int | None:
     """How many rows the last statement of ``sql`` gives in full, or None when counting them takes
     longer than ``COUNT_SECONDS`` (or more memory than the cap)."""
     import duckdb
-    c = connect(store_root, signature, store)
+    try:
+        c = connect(store_root, signature, store)
+    except StoreError:   # (the query itself says so)
+        return None
     with c.lock:
         statements = check_read_only(c.con, sql)
         timer = threading.Timer(COUNT_SECONDS, c.con.interrupt)
         timer.start()
         try:
             return store_query.row_count(c.con, statements[-1].query)
-        except duckdb.Error:
+        except (duckdb.Error, StoreError):
             return None
         finally:
             timer.cancel()

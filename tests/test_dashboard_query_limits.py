@@ -48,3 +48,31 @@ def test_count_rows_counts_the_whole_result_and_gives_up_in_time(small_store, mo
     assert not cut and rows["n"].item() > 0
     views = sql.connect(root).con.execute("select view_name from duckdb_views() where not internal").fetchall()
     assert not [v for (v,) in views if v.startswith("_tirl_")]    # a statement's own views are dropped
+
+
+def test_a_run_changed_since_the_page_listed_the_store_is_one_line_naming_the_reload(small_store, tmp_path):
+    """A run damaged in place after the page listed the store (its snapshot) and before the page's
+    SQL connection proves the runs: the statement stops with one line telling to reload the store
+    (not the CLI's "connect again") and the row count gives up quietly; once listed again, the
+    store answers (the damaged run listed corrupt, out of the views)."""
+    import os
+    import shutil
+
+    import pytest
+
+    from tirl_logging import query as store_query
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    snapshot = tirl_logging.open_store(root)
+    complete = snapshot.runs(status="complete")
+    rid, folder = complete.select("run_id", "path").row(0)
+    ask = f"select count(*) as n from episodes where run_id = '{rid}'"
+    with snapshot.listed_once():   # the page's listing, then the damage
+        with open(os.path.join(folder, "episodes.parquet"), "r+b") as f:
+            f.write(b"not parquet at all")
+        with pytest.raises(sql.QueryError) as err:
+            sql.query(root, ask, store=snapshot, signature="before")
+        assert sql.count_rows(root, ask, store=snapshot, signature="before") is None
+    said = str(err.value)
+    assert "\n" not in said and rid in said and sql.RELIST in said and store_query.RELIST_HINT not in said
+    assert sql.query(root, ask, signature="after")[0]["n"][0] == 0

@@ -212,6 +212,64 @@ def test_a_statement_resolves_only_the_shared_runs_it_reads(shared_store, fresh_
         assert {r for r, in con.execute(resolved).fetchall()} == set(order[:i + 1]), rid
 
 
+ZONE_SUMS = ("select count(*), sum(in_zone_t0::INT), count(in_zone_t0), sum(global_step) from steps "
+             "where run_id = '{}'")
+
+
+def test_a_rolled_back_transaction_leaves_the_shared_runs_answering(shared_store, fresh_store):
+    """The zone masks a statement adds inside a person's transaction are rolled back with it: the
+    next statement over the same runs still answers as their own computation (not nulls)."""
+    root, points = shared_store
+    con, fresh = query.connect(root, views=False), query.connect(fresh_store, views=False)
+    rid = points[2].run_id   # exp3: a zone
+    q = ZONE_SUMS.format(rid)
+    (_, want), = query.run_sql(fresh, q)
+    results = query.run_sql(con, f"begin; {q}; rollback; {q}")   # (the second is read after the rollback)
+    assert [results[i][1].rows() for i in (1, 3)] == [want.rows(), want.rows()]
+
+
+@pytest.fixture(scope="module")
+def two_trajectories(tmp_path_factory):
+    """Exp 1 and Exp 3 at sparsity 0, seeds 0 and 1: two trajectories of two runs each."""
+    root = tmp_path_factory.mktemp("two")
+    result = run_sweep(_points(seeds=(0, 1), presets=("exp1", "exp3"), none=False), LocalExecutor(1), **_store(root))
+    assert not result.failed, result.failed
+    return root
+
+
+def test_a_resolution_that_fails_part_way_keeps_nothing(two_trajectories):
+    """A statement over runs of two trajectories, the second's file damaged after connect: it stops
+    with one line, and once the file is whole again the same connection answers every run as a new
+    connection does (the first trajectory's runs, resolved before the failure, kept no masks the
+    connection's table lacks)."""
+    root = two_trajectories
+    runs = tirl_logging.open_store(root).runs(status="complete").sort("run_id")["run_id"].to_list()
+    files = sorted((root / TRAJECTORIES).glob("*/steps.parquet"))
+    assert len(runs) == 4 and len(files) == 2
+    con = query.connect(root, views=False)
+    whole = {f: f.read_bytes() for f in files}
+    # the second run in scan order reads the trajectory the first does not
+    first = query.connect(root, views=False)
+    query.run_sql(first, ZONE_SUMS.format(runs[0]))
+    read_first = {r for r, in first.execute(f"select steps_file from {CATALOG} where zone_at is not null").fetchall()}
+    damaged = next(f for f in files if str(f) not in read_first)
+    with open(damaged, "r+b") as f:
+        f.seek(len(whole[damaged]) - 12)
+        f.write(b"broken footr")
+    everything = "select run_id, count(*), sum(in_zone_t0::INT) from steps group by run_id order by run_id"
+    with pytest.raises(tirl_logging.StoreError) as err:
+        query.run_sql(con, everything)
+    assert "\n" not in str(err.value)
+    os.remove(damaged)
+    damaged.write_bytes(whole[damaged])
+    fresh = query.connect(root, views=False)
+    for q in (ZONE_SUMS.format(runs[0]), everything):   # first the run resolved before the failure, alone
+        (_, got), = query.run_sql(con, q)
+        (_, want), = query.run_sql(fresh, q)
+        assert got.rows() == want.rows(), q
+    assert got["sum(CAST(in_zone_t0 AS INTEGER))"].null_count() == 0
+
+
 def test_a_checked_parquet_file_says_how_many_episodes_it_holds(shared_store):
     from tirl_logging import validate as V
     root, _ = shared_store

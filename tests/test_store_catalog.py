@@ -239,3 +239,26 @@ def test_a_run_changed_in_place_is_listed_as_it_is_and_redone_by_a_resume(copied
     assert rows[str(failed)]["status"] == "failed"
     assert rows[str(torn)]["status"] == "corrupt" and rows[str(truncated)]["status"] == "corrupt"
     assert_frame_equal(Store(copied).runs(), _uncatalogued(copied))
+
+
+def test_a_hidden_attempt_is_taken_from_its_row_but_never_as_complete(copied, small_store, monkeypatch):
+    """A writer's hidden working folder (``.tmp-<run_id>-<pid>``) that failed is catalogued and then
+    taken from its row like any settled folder (its run id is the one inside its name); a row that
+    says such a folder is complete is never taken: the folder is read again and listed as it is."""
+    failed = small_store.failed_id
+    source = next(copied.glob(f"*/{failed}"))
+    attempt = source.with_name(f".tmp-{failed}-4242")
+    shutil.copytree(source, attempt)
+    first = Store(copied).runs().filter(pl.col("path") == str(attempt))
+    assert first["status"].to_list() == ["failed"] and first["run_id"].to_list() == [failed]
+    C.compact(copied, RUN_COLUMNS)
+    read = []
+    original = Store._entry_of
+    monkeypatch.setattr(Store, "_entry_of", lambda self, folder: read.append(folder.name) or original(self, folder))
+    assert Store(copied).runs().filter(pl.col("path") == str(attempt))["status"].to_list() == ["failed"]
+    assert attempt.name not in read, "a settled hidden attempt is taken from its row"
+    _forge(copied, lambda rows: rows.with_columns(
+        pl.when(pl.col(C.FOLDER) == f"{attempt.parent.name}/{attempt.name}").then(pl.lit("complete"))
+        .otherwise(pl.col("status")).alias("status")))
+    assert Store(copied).runs().filter(pl.col("path") == str(attempt))["status"].to_list() == ["failed"]
+    assert attempt.name in read, "a row saying a hidden folder is complete is not taken"

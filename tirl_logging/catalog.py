@@ -43,6 +43,8 @@ from __future__ import annotations
 import fcntl
 import io
 import os
+import re
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,6 +99,15 @@ def stamp_now(folder: str | Path) -> str | None:
 # The layout ``stamp`` writes, read back: the folder's inode and mtime, then per ``STAMPED`` name either
 # -1 (absent) or its inode, size, mtime and mode; group i holds the mode of the i-th name.
 STAMP_MODES = r"^\d+:\d+" + "".join(r":(?:-1|\d+:\d+:\d+:(\d+))" for _ in STAMPED) + "$"
+
+
+def regular_files(stamp: str | None) -> frozenset[str]:
+    """The ``STAMPED`` names a stamp recorded as regular files (what a reader of the run opens)."""
+    found = re.fullmatch(STAMP_MODES, stamp or "")
+    if found is None:
+        return frozenset()
+    return frozenset(name for name, mode in zip(STAMPED, found.groups())
+                     if mode is not None and stat.S_ISREG(int(mode)))
 
 
 def catalog_dir(root: Path) -> Path | None:

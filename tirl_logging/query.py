@@ -137,42 +137,62 @@ class _SharedRuns:
 
     def of(self, con, runs: list[QV.CatalogRun]) -> list[QV.CatalogRun]:
         """``runs`` with every shared one resolved (recorded in the connection's tables)."""
-        todo = [r for r in runs if r.index in self.folders and r.index not in self.done]
+        mine = [r for r in runs if r.index in self.folders]
+        if not mine:
+            return runs
+        todo = [r for r in mine if r.index not in self.done]
         if todo:
             self._resolve(con, todo)
+        elif con.execute(f"select len(mask) from {QV.ZONE_MASKS}").fetchall()[0][0] != len(self.masks):
+            self._write_masks(con, self.masks)   # a user's transaction rolled the table back
+        if len(self.done) == len(self.folders):
+            self.listing = None   # every shared run resolved: the listing's rows are not needed again
         return [self.done.get(r.index, r) for r in runs]
 
     def _resolve(self, con, runs: list[QV.CatalogRun]) -> None:
+        """Resolve ``runs`` as one step: nothing is kept of a batch that fails part way (a trajectory
+        file that no longer passes its check, an interrupt), so the masks this object holds are always
+        the ones ``ZONE_MASKS`` holds."""
         entries = self.listing.by_id({r.run_id for r in runs})
-        fixed = []
+        masks, zone_at, steps_of = list(self.masks), dict(self.zone_at), dict(self.steps_of)
+        done, fixed = {}, []
         for r in runs:
             folder = Path(self.folders[r.index])
             e = next(e for e in entries[r.run_id] if e.path == folder)
             m = e.manifest
             ref = (json.dumps(m.get("shared"), sort_keys=True), m.get("episodes"), m.get("total_steps"), e.grid)
-            if ref not in self.steps_of:   # the runs of one trajectory and length read it once
-                self.steps_of[ref] = self.store._shared_file(m, e.grid)
+            if ref not in steps_of:   # the runs of one trajectory and length read it once
+                steps_of[ref] = self.store._shared_file(m, e.grid)
             key = (r.maze_key, e.maze_size, e.n_teachers)
-            if key[0] is None or key not in self.zone_at:
-                self.zone_at[key] = []
+            if key[0] is None or key not in zone_at:
+                starts = []
                 for states in T.zone_cells(self.store._maze_doc(e.path, e.maze_size, e.n_teachers)):
                     mask = [False] * r.n_cells
                     for state in states.tolist():
                         mask[state] = True
-                    self.zone_at[key].append(len(self.masks))
-                    self.masks += mask
-            steps_file, file_episodes = self.steps_of[ref]
+                    starts.append(len(masks))
+                    masks += mask
+                zone_at[key] = starts
+            steps_file, file_episodes = steps_of[ref]
             fixed.append({"index": r.index, "steps_file": str(steps_file), "file_episodes": file_episodes,
-                          "zone_at": json.dumps(self.zone_at[key])})
-            self.done[r.index] = replace(r, files={**r.files, "steps": str(steps_file)},
-                                         zone_at=tuple(self.zone_at[key]), file_episodes=file_episodes)
+                          "zone_at": json.dumps(zone_at[key])})
+            done[r.index] = replace(r, files={**r.files, "steps": str(steps_file)}, zone_at=tuple(zone_at[key]),
+                                    file_episodes=file_episodes)
         patch = pl.DataFrame(fixed, schema={"index": pl.Int32, "steps_file": pl.String,
                                             "file_episodes": pl.Int64, "zone_at": pl.String})
         con.register("_shared_patch", patch.to_arrow())
-        con.execute(f"update {QV.CATALOG} set steps_file = p.steps_file, file_episodes = p.file_episodes, "
-                    f"zone_at = p.zone_at from _shared_patch p where {QV.CATALOG}.index = p.index")
-        con.unregister("_shared_patch")
-        con.execute(f"create or replace table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [self.masks])
+        try:
+            con.execute(f"update {QV.CATALOG} set steps_file = p.steps_file, file_episodes = p.file_episodes, "
+                        f"zone_at = p.zone_at from _shared_patch p where {QV.CATALOG}.index = p.index")
+        finally:
+            con.unregister("_shared_patch")
+        self._write_masks(con, masks)
+        self.masks, self.zone_at, self.steps_of = masks, zone_at, steps_of
+        self.done.update(done)
+
+    @staticmethod
+    def _write_masks(con, masks: list[bool]) -> None:
+        con.execute(f"create or replace table {QV.ZONE_MASKS} as select ?::BOOLEAN[] as mask", [masks])
 
 
 _SHARED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its _SharedRuns
@@ -258,6 +278,9 @@ def catalog(con) -> Catalog:
     return known
 
 
+# How a statement refused for a run that changed since its connection listed the store ends (the
+# dashboard says its own way of listing again).
+RELIST_HINT = "connect again to query the store as it is"
 # connection -> (store, each run's (index, folder, stamp) as listed, the run indices proven)
 _PROVEN: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
@@ -266,8 +289,8 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
     """The catalog's trust rule for the SQL reader (DuckDB opens the files itself): before a view
     reads a run, its folder's stamp (every file a reader opens) is the one it was listed with, once
     per connection. A run that changed is checked again (and catalogued so); one that is no longer
-    a complete result, or is another one than the connection listed (its grid, teachers or episodes
-    differ: the views were made for those), stops the statement with one line."""
+    a complete result, or is another one than the connection listed (its grid, teachers, episodes,
+    shared trajectory or files differ: the views were made for those), stops the statement with one line."""
     store, listed, proven = _PROVEN[con]
     todo = [r for r in runs if r.index not in proven]
     if not todo:
@@ -281,12 +304,14 @@ def _proven(con, runs: list[QV.CatalogRun]) -> None:
             if entry.status != L.STATUS_COMPLETE:
                 why = f" ({entry.error})" if entry.error else ""
                 raise StoreError(one_line(f"run {r.run_id!r} changed since the store was listed and is {entry.status} "
-                                          f"now{why}: connect again to query the store as it is"))
-            listed_as = (r.run_id, (r.size, r.n_cells, r.n_actions), r.n_teachers, r.episodes)
+                                          f"now{why}: {RELIST_HINT}"))
+            listed_as = (r.run_id, (r.size, r.n_cells, r.n_actions), r.n_teachers, r.episodes,
+                         r.index in _SHARED[con].folders, C.regular_files(as_listed))
             size, rows, cols, actions = entry.grid
-            if (entry.run_id, (size, rows * cols, actions), entry.n_teachers, entry.manifest.get("episodes")) != listed_as:
+            if (entry.run_id, (size, rows * cols, actions), entry.n_teachers, entry.manifest.get("episodes"),
+                    T.shared_of(entry.manifest) is not None, C.regular_files(now)) != listed_as:
                 raise StoreError(one_line(f"run {r.run_id!r} was written again since the store was listed (another "
-                                          "complete result): connect again to query the store as it is"))
+                                          f"complete result): {RELIST_HINT}"))
         proven.add(r.index)
 
 
