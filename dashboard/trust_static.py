@@ -8,7 +8,7 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, teacher_labels, ui
+from dashboard import charts, data, teacher_labels, ui
 from tirl_logging.layout import wall_segments
 from tirl_report import figures, metrics
 
@@ -33,7 +33,7 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
             layout = doc["layout"]
             if layout.kind == "factored":     # Taxi, Minigrid: their grid first, the states' means per cell
                 layout_panels(doc, layout, tmap, first, episode, states, steps, t, name, rid, left, right)
-            ui.maze_chart(figures.state_values_chart(
+            ui.maze_chart(charts.figure(figures.state_values_chart,
                 np.full(doc["walls"].size, np.nan) if tmap is None else tmap, zone=metrics.zone_of(doc, t),
                 free=~doc["walls"], title=f"trust in {name} per state after episode {episode} "
                 f"(rings: the {len(states)} steps of the episode)",
@@ -43,14 +43,14 @@ def episode_panels(k: data.StoreKey, panels: list[tuple[str, int]], titles: tupl
         walls = _drawn_dark(doc)
         if tmap is not None:
             visited = None if first is None else ((first >= 0) & (first <= episode)).reshape(n_rows, n_cols)
-            ui.maze_chart(figures.trust_map_chart(
+            ui.maze_chart(charts.figure(figures.trust_map_chart,
                 walls, values=np.where(walls, np.nan, tmap), path=doc["optimal_path"], zones=zones,
                 title=f"trust in {name} after episode {episode} (hatched: never visited)", visited=visited,
                 segments=doc["wall_segments"], teacher_names=data.teacher_names(doc), cell=cell),
                 key=f"trust_map_{rid}_{t}", where=right)
         if steps is not None and steps.height:
             states = steps["state"].to_numpy()
-            ui.maze_chart(figures.trust_map_chart(
+            ui.maze_chart(charts.figure(figures.trust_map_chart,
                 walls, path=doc["optimal_path"], zones=zones, trajectory=list(zip(*np.divmod(states, n_cols))),
                 trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
                 title=f"trust along the trajectory of episode {episode} ({steps.height} steps)",
@@ -94,13 +94,13 @@ def layout_panels(doc: dict, layout, tmap, first, episode: int, states: np.ndarr
         seen = (np.zeros(layout.n_states, bool) if first is None
                 else ((first >= 0) & (first <= episode)).ravel()[:layout.n_states])
         values = layout.to_cells(np.asarray(tmap, np.float64).ravel(), seen if seen.any() else None)
-        ui.maze_chart(figures.trust_map_chart(
+        ui.maze_chart(charts.figure(figures.trust_map_chart,
             walls, values=np.where(walls, np.nan, values), show_path=False, segments=segments, cell=cell,
             visited=layout.cell_mask(seen), title=f"trust in {name} after episode {episode} (hatched: never visited)"),
             key=f"trust_layout_{rid}_{t}", where=right)
     if len(states):
         rows, cols = np.divmod(layout.cell[states], layout.cols)
-        ui.maze_chart(figures.trust_map_chart(
+        ui.maze_chart(charts.figure(figures.trust_map_chart,
             walls, show_path=False, segments=segments, cell=cell, trajectory=list(zip(rows, cols)),
             trajectory_values=steps[f"trust_t{t}"].cast(pl.Float64).to_numpy(),
             title=f"trust along the trajectory of episode {episode} ({len(states)} steps)"),

@@ -7,7 +7,7 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data
+from dashboard import charts, data
 
 
 def runs_with_teacher(k: data.StoreKey) -> pl.DataFrame | None:
@@ -75,14 +75,13 @@ def pick_episode(label: str, episodes: np.ndarray, default: int, key: str, *, wh
     return int(value)
 
 
-def maze_chart(chart, key: str, where=st, on_select="ignore"):
-    """A maze chart at its own pixel size. Streamlit renders Altair with autosize "fit", which squeezes
-    the cell grid to make room for the legends while the path/zone overlays keep their pixel
+def maze_chart(fig: charts.Figure, key: str, where=st, on_select="ignore"):
+    """A maze chart (``charts.figure(figures.trust_map_chart, ...)``) at its own pixel size, its spec
+    built once for its inputs (``charts``). Streamlit renders Altair with autosize "fit", which
+    squeezes the cell grid to make room for the legends while the path/zone overlays keep their pixel
     scale; "pad" keeps the chart as defined (as the report's PNG/SVG export draws it).
     ``on_select="rerun"``: the chart's selections come back (a clicked cell)."""
-    import altair as alt
-    return where.altair_chart(chart.properties(autosize=alt.AutoSizeParams(type="pad")), width="content", key=key,
-                              theme=None, on_select=on_select)
+    return charts.show(fig, key=key, where=where, pad=True, width="content", theme=None, on_select=on_select)
 
 
 def vega_chart(chart, key: str, where=st, **kwargs):

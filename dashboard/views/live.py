@@ -17,7 +17,7 @@ import polars as pl
 import streamlit as st
 
 import tirl_logging
-from dashboard import data, ui
+from dashboard import charts, data, ui
 from dashboard.launching import LIVE
 from tirl_core.spec.records import ACTOR_COLOR, group_color
 from tirl_logging.live import (decimated, progress_trust_maps, progress_visited, read_progress, read_sweeps,
@@ -132,7 +132,7 @@ def _trust_so_far(row: dict, doc: dict | None) -> None:
         visited = progress_visited(doc)     # never-visited cells hatched, as in the Trust view
     except tirl_logging.StoreError:
         visited = None
-    chart = figures.trust_map_chart(
+    chart = charts.figure(figures.trust_map_chart,
         walls, values=np.where(walls, np.nan, maps[k]), path=maze_doc["optimal_path"],
         zones=figures.zone_geometries(maze_doc), segments=maze_doc["wall_segments"], teacher_names=names,
         cell=max(4, min(24, 420 // max(walls.shape))), visited=visited,

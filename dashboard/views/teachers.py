@@ -10,7 +10,7 @@ import numpy as np
 import polars as pl
 import streamlit as st
 
-from dashboard import data, teacher_labels, ui, url
+from dashboard import charts, data, teacher_labels, ui, url
 from tirl_core.env.maze import optimal_actions_of
 from tirl_core.spec.config import ADVICE_FIELD, ADVICE_MODELS, ADVICE_TRUST_MAP
 from tirl_logging.layout import correctness_at
@@ -141,10 +141,10 @@ elif h is not None and pi is not None:
         m[2].metric("argmax H", arrows[h_best] if h_best >= 0 else "·",
                     help="· : no single best action (H ties, e.g. only disapproval so far)")
         m[3].metric("argmax π", arrows[pi_best] if pi_best >= 0 else "·")
-    st.altair_chart(figures.action_values_chart(
-        {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state], labels=labels,
-        title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} ({where} the zone); "
-              "one y scale"), key="teachers_state_chart", width="content")
+    charts.show(charts.figure(
+        figures.action_values_chart, {f"H of {names[teacher]}": h[state], "actor π(a|s)": pi[state]}, optimal[state],
+        labels=labels, title=f"H of {names[teacher]} and the actor's π at state {state} after episode {episode} "
+                             f"({where} the zone); one y scale"), key="teachers_state_chart", width="content")
     st.dataframe(pl.DataFrame({"action": labels,
                                "H(s, a)": h[state].astype(float), "π(a | s)": pi[state].astype(float),
                                "optimal": optimal[state].tolist()}), hide_index=True, key="teachers_state_table", width="content",
@@ -165,7 +165,7 @@ if h is not None and pi is not None:
     for where, actions, title, key_ in [] if kind == "states" else (
             (pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
             (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
-        ui.maze_chart(figures.policy_chart(walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
+        ui.maze_chart(charts.figure(figures.policy_chart, walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
                                            highlight=state, teacher_names=names, title=title,
                                            segments=doc["wall_segments"], select=CELL_PICK, arrows=arrows),
                       key=key_, where=where, on_select="rerun")
@@ -206,7 +206,7 @@ elif not held:
         error = doc["teachers"][teacher].get("error") or {}
         cell = max(3, min(24, 340 // max(n_rows, n_cols)))
         correct = correctness_at(correct_segments, episode).astype(np.float64)
-        ui.maze_chart(figures.trust_map_chart(walls, values=np.where(walls, np.nan, correct), path=doc["optimal_path"],
+        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, correct), path=doc["optimal_path"],
                                               zones=zones, title=f"true correctness of {names[teacher]} "
                                               f"({error.get('label', 'zone')})", value_title="correctness", cell=cell,
                                               teacher_names=names, segments=doc["wall_segments"]),
@@ -224,7 +224,7 @@ elif tmap is not None:
              "teachers_trust_map", "trust"),
             (cc[1], correct, f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
              "teachers_correct_map", "correctness")):
-        ui.maze_chart(figures.trust_map_chart(walls, values=np.where(walls, np.nan, values), path=doc["optimal_path"],
+        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, values), path=doc["optimal_path"],
                                               zones=zones, title=title, value_title=vt, cell=cell, teacher_names=names,
                                               segments=doc["wall_segments"], visited=visited if vt == "trust" else None),
                       key=key_, where=where)
@@ -234,9 +234,9 @@ elif tmap is not None:
         bins = suite_metrics.calibration_bins(trust_v, correct_v).with_columns(
             pl.lit("this run").alias("level"), pl.col("trust").alias("lo"), pl.col("trust").alias("hi"))
         dc = st.columns([1.3, 1, 1])
-        dc[0].altair_chart(suite_figures.calibration_chart(bins, title=f"visited states up to episode {episode}",
-                                                           facet=None, width=260, height=260),
-                           key="teachers_calibration", width="content", theme=None)
+        charts.show(charts.figure(suite_figures.calibration_chart, bins, title=f"visited states up to episode {episode}",
+                                  facet=None, width=260, height=260),
+                    key="teachers_calibration", where=dc[0], width="content", theme=None)
         with dc[1]:
             auc, gap = registry.metric("auc"), registry.metric("calibration_gap")
             st.metric(auc.label, auc.text(suite_metrics.soft_auc(1.0 - trust_v, 1.0 - correct_v)), help=auc.help)
@@ -278,8 +278,8 @@ if got is not None:
                         expr = expr / pl.col(f"steps_{w}_zone_t{t}").cast(pl.Float64).replace(0, None)
                     parts.append(frame.select("episode", smoothed(expr).alias("value"))
                                  .with_columns(pl.lit(labels[c]).alias("signal"), pl.lit(name).alias("where")))
-            st.altair_chart(figures.signals_chart(
-                pl.concat(parts), color="where", facet="signal", width=760, height=150,
+            charts.show(charts.figure(
+                figures.signals_chart, pl.concat(parts), color="where", facet="signal", width=760, height=150,
                 swap_episode=swaps[0] if swaps else None, y_title="per step spent there" if rate else "per episode",
                 title=f"inside vs outside the zone of {names[t]}",
                 colors={"inside the zone": figures.INSIDE_COLOR, "outside the zone": figures.OUTSIDE_COLOR}),
@@ -289,9 +289,9 @@ if got is not None:
         present = [c for c in labels if f"{c}_t{t}" in frame.columns]
         long = frame.select("episode", *[smoothed(pl.col(f"{c}_t{t}").cast(pl.Float64)).alias(labels[c]) for c in present]) \
             .unpivot(index="episode", variable_name="signal", value_name="value")
-        st.altair_chart(figures.signals_chart(long, title=f"signals of {names[t]} per episode (counts)",
-                                             swap_episode=swaps[0] if swaps else None, width=760, log_y=True),
-                        key="teachers_signals", width="content")
+        charts.show(charts.figure(figures.signals_chart, long, title=f"signals of {names[t]} per episode (counts)",
+                                  swap_episode=swaps[0] if swaps else None, width=760, log_y=True),
+                    key="teachers_signals", width="content")
         if all(c in frame.columns for c in split_cols):
             totals_ = frame.select([pl.col(c).sum() for c in split_cols]).row(0, named=True)
             st.dataframe(pl.DataFrame({"signal": [labels[c] for c in split],
