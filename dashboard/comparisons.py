@@ -45,8 +45,9 @@ NOT_A_RESULT = re.compile(r"^(train\.chunk_steps|teachers\.\d+\.name)$")   # chu
 def config_fields(runs: pl.DataFrame) -> list[str]:
     """The columns of a runs table that say what a run is: the named fields, then every scalar
     flattened config field, in name order."""
-    dotted = sorted(c for c in runs.columns if "." in c and not NOT_A_RESULT.match(c)
-                    and not runs.schema[c].is_nested() and runs.schema[c] != pl.Object)
+    schema = runs.schema     # built anew by every ``.schema``
+    dotted = sorted(c for c, dtype in schema.items() if "." in c and not NOT_A_RESULT.match(c)
+                    and not dtype.is_nested() and dtype != pl.Object)
     return [c for c in NAMED_FIELDS if c in runs.columns] + dotted
 
 
@@ -56,13 +57,11 @@ def differing_fields(runs: pl.DataFrame, group_cols: list[str]) -> dict[str, lis
     (a reading option from ``variant``, the zone edge from ``maze.size`` when it always goes with
     it) is left out."""
     keys = [pl.col(c) for c in group_cols] or [pl.lit(0)]
-    varies = []
-    for field in config_fields(runs):
-        if field in group_cols:
-            continue
-        counts = runs.group_by(keys).agg(pl.col(field).n_unique().alias("n"))
-        if counts["n"].max() > 1:
-            varies.append(field)
+    candidates = [field for field in config_fields(runs) if field not in group_cols]
+    # every field's values per group in one pass (a group_by per field cost ~0.1 s over 480 runs)
+    counts = runs.group_by(keys).agg(pl.col(f).n_unique() for f in candidates).select(candidates).max() \
+        if candidates else None
+    varies = [field for field in candidates if counts[field].item() > 1]
     kept: list[str] = []
     for field in varies:
         if not any(_follows(runs, field, other) for other in kept):
@@ -158,29 +157,36 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
                   whole.n_boot, whole.bad)
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
-def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
-                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
-    """``group_curves`` over every episode (cached: what a change of the episode range reuses)."""
+@dataclass
+class Lines:
+    """What a centre does not change, for ``whole_curves``: the episode rows the statistics resample
+    (``frame``: run_id, episode, the value, the group label, cumulative ``steps`` and ``wall``; None
+    when nothing was read or the tables lack the value), every
+    run's own line (``per_run``, with its smoothed copies), the cut episodes, the groups' mean x on
+    the steps and wall-time axes (``mean_x``) and the runs that could not be read."""
+
+    frame: pl.DataFrame | None
+    per_run: pl.DataFrame
+    cuts: pl.DataFrame
+    mean_x: pl.DataFrame
+    bad: dict
+
+
+@st.cache_data(max_entries=16, show_spinner=False)
+def run_lines(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, label: str,
+              stopped: frozenset[str] = frozenset()) -> Lines:
+    """The part of ``whole_curves`` a centre (mean, median, IQM) does not change, cached on its own:
+    a change of the centre computes the bands only."""
     run_ids = tuple(r for r, _ in labels)
     frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
-        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
-                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
-        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
+        return Lines(None, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), bad)
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
     wall = pl.col("wall_time_s") if "wall_time_s" in frame.columns else pl.lit(None, pl.Float64)
     frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
              .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"),
                            wall.cast(pl.Float64).cum_sum().over("run_id").alias("wall"))
              .filter(pl.col(value).is_not_null()))
-    n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
-    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
-                                     n_boot=n_boot, pad_runs=converged)
-    mean_x = group_mean_x(frame, label)
-    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
-    curves = curves.join(mean_x, on=[label, "episode"], how="left").with_columns(
-        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
@@ -192,7 +198,7 @@ def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
                                      "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
     per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall"),
                                              on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
-    flagged, cuts = pl.DataFrame(), pl.DataFrame()
+    cuts = pl.DataFrame()
     if "reached_goal" in frame.columns and per_run_frame.height:
         last = pl.col("episode") == pl.col("episode").max().over("run_id")
         cut = frame.filter(~pl.col("reached_goal").fill_null(True) & ~(pl.col("run_id").is_in(list(stopped)) & last))
@@ -201,11 +207,32 @@ def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
             cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
                 per_run_frame.select("run_id", "episode", "value", "steps", "wall"), on=["run_id", "episode"],
                 how="inner")
-    curves = with_smoothings(curves, [label])
     per_run_frame = with_smoothings(per_run_frame, [label, "run_id"]) if per_run_frame.height else per_run_frame
-    if cuts.height:
-        flagged = per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode()))
-    return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
+    return Lines(frame, per_run_frame, cuts, group_mean_x(frame, label), bad)
+
+
+@st.cache_data(max_entries=64, show_spinner=False)
+def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
+                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
+    """``group_curves`` over every episode (cached: what a change of the episode range reuses); what
+    the centre does not change comes from ``run_lines``."""
+    lines = run_lines(k, labels, value, label, stopped)
+    frame = lines.frame
+    if frame is None:    # nothing read, or not this value
+        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
+                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
+        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, lines.bad)
+    n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
+    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
+                                     n_boot=n_boot, pad_runs=converged)
+    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
+    curves = curves.join(lines.mean_x, on=[label, "episode"], how="left").with_columns(
+        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
+    curves = with_smoothings(curves, [label])
+    per_run_frame, cuts = lines.per_run, lines.cuts
+    flagged = (per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode())) if cuts.height
+               else pl.DataFrame())
+    return Curves(curves, per_run_frame, flagged, cuts, n_boot, lines.bad)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
@@ -254,13 +281,41 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
 CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (ui.vega_chart_with sends it)
 
 
-@st.cache_data(max_entries=32, show_spinner=False)
+# The look's texts stand in the cached spec as these tokens, put back on every use: a change of the
+# centre (the title says it) or of the value (the y title) keeps the composed chart.
+TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00"}
+
+
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
                look: dict) -> dict:
     """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict: Altair takes ~1 s to
     compose the layered chart (measured over 480 runs), and what it composes depends on the series,
     the kinds of rows and the look, not on the values: a rerun that changes the values (a centre, an
-    episode range) reuses it."""
+    episode range) reuses it. The look's free texts (``TEXT_TOKENS``) are not part of the cache key:
+    the spec is composed with tokens in their place and the texts are put back here."""
+    tokens = {TEXT_TOKENS[name]: str(look[name]) for name in TEXT_TOKENS if name in look}
+    spec = _composed_spec(group, series, kinds, n_runs, facet,
+                          {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look}})
+    return _with_texts(spec, tokens)
+
+
+def _with_texts(node, tokens: dict[str, str]):
+    """``node`` (a spec's dicts, lists and strings) with every token replaced by its text."""
+    if isinstance(node, str):
+        for token, text in tokens.items():
+            if token in node:
+                node = node.replace(token, text)
+        return node
+    if isinstance(node, dict):
+        return {key: _with_texts(value, tokens) for key, value in node.items()}
+    if isinstance(node, list):
+        return [_with_texts(value, tokens) for value in node]
+    return node
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def _composed_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
+                   look: dict) -> dict:
     chart = curves_spec(alt.NamedData(name=CHART_DATA), group, list(series), kinds, n_runs=n_runs, facet=facet,
                         **look)
     return chart.to_dict(validate=False)
