@@ -4,6 +4,7 @@ the chart's spec (built once per look, its table sent beside it). Reads go throu
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 
@@ -14,7 +15,8 @@ import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
-from tirl_report.curves import curves_spec, with_smoothings
+from tirl_core.spec.records import group_color
+from tirl_report.curves import LEGEND_RIGHT_CHARS, _field, curves_spec, repeat_dashes, with_smoothings
 
 
 @dataclass
@@ -281,35 +283,85 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
 CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (ui.vega_chart_with sends it)
 
 
-# The look's texts stand in the cached spec as these tokens, put back on every use: a change of the
-# centre (the title says it) or of the value (the y title) keeps the composed chart.
+# The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
+# free texts as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
+# series in the crosshair), their colours and dashes, and the texts. A change of the grouping, the
+# centre (the title says it) or the value (the y title) then keeps the composed chart: composing it
+# is Altair's ~1 s, measured over 480 runs.
 TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00"}
+STAND_INS = 2
+
+
+def _series_tokens(long_labels: bool) -> tuple[str, ...]:
+    """Stand-in series names (no Vega-Lite path character: a field of the same name), long enough to
+    put the legend where the real labels put it (``curves.LEGEND_RIGHT_CHARS``)."""
+    pad = "_" * (LEGEND_RIGHT_CHARS + 1) if long_labels else ""
+    return tuple(f"\x00series{i}{pad}\x00" for i in range(STAND_INS))
+
+
+COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(STAND_INS))
 
 
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
                look: dict) -> dict:
-    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict: Altair takes ~1 s to
-    compose the layered chart (measured over 480 runs), and what it composes depends on the series,
-    the kinds of rows and the look, not on the values: a rerun that changes the values (a centre, an
-    episode range) reuses it. The look's free texts (``TEXT_TOKENS``) are not part of the cache key:
-    the spec is composed with tokens in their place and the texts are put back here."""
-    tokens = {TEXT_TOKENS[name]: str(look[name]) for name in TEXT_TOKENS if name in look}
-    spec = _composed_spec(group, series, kinds, n_runs, facet,
-                          {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look}})
-    return _with_texts(spec, tokens)
+    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict. What Altair composes
+    depends on the kinds of rows and the look, not on the values: the composed spec is cached with
+    stand-ins for the series, their colours and the look's texts (above), and a rerun that changes
+    the values (a centre, an episode range, a grouping) only puts them back."""
+    colors = look.get("colors") or {}
+    palette = [colors.get(s) or group_color(s) for s in series]       # as curves_spec colours them
+    long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
+    stand_ins = _series_tokens(long_labels)
+    texts = {TEXT_TOKENS[name]: str(look[name]) for name in TEXT_TOKENS if name in look}
+    if series:
+        composed = _composed_spec(group, stand_ins, kinds, n_runs, facet,
+                                  {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look},
+                                   "colors": dict(zip(stand_ins, COLOR_TOKENS))})
+        spec = _put_back(composed, _Fill(stand_ins, tuple(series), palette, repeat_dashes(palette), texts))
+        if "\\u0000" not in json.dumps(spec):
+            return spec
+    # no series, or a token the fill did not reach (a chart this fill does not know): composed as it is
+    return _put_back(_composed_spec(group, series, kinds, n_runs, facet,
+                                    {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look}}),
+                     _Fill((), (), [], [], texts))
 
 
-def _with_texts(node, tokens: dict[str, str]):
-    """``node`` (a spec's dicts, lists and strings) with every token replaced by its text."""
+@dataclass
+class _Fill:
+    stand_ins: tuple[str, ...]
+    series: tuple[str, ...]
+    palette: list[str]
+    dashes: list[list[int]]
+    texts: dict[str, str]
+
+
+def _put_back(node, fill: _Fill):
+    """``node`` (a composed spec's dicts, lists and strings) with the real series, colours, dashes and
+    texts in place of the stand-ins."""
     if isinstance(node, str):
-        for token, text in tokens.items():
+        for token, text in fill.texts.items():
             if token in node:
                 node = node.replace(token, text)
         return node
     if isinstance(node, dict):
-        return {key: _with_texts(value, tokens) for key, value in node.items()}
+        out = {key: _put_back(value, fill) for key, value in node.items()}
+        if fill.stand_ins and node.get("domain") == list(fill.stand_ins):       # a series scale
+            out["domain"] = list(fill.series)
+            if node.get("range") == list(COLOR_TOKENS[:len(fill.stand_ins)]):
+                out["range"] = list(fill.palette)
+            elif node.get("range") == repeat_dashes(list(COLOR_TOKENS[:len(fill.stand_ins)])):
+                out["range"] = [list(d) for d in fill.dashes]
+        return out
     if isinstance(node, list):
-        return [_with_texts(value, tokens) for value in node]
+        out = []
+        for item in node:
+            if fill.stand_ins and isinstance(item, dict) and item.get("title") in fill.stand_ins \
+                    and item.get("field") == item["title"]:                     # the crosshair's tooltip per series
+                if item["title"] == fill.stand_ins[0]:
+                    out.extend({**item, "field": _field(s), "title": s} for s in fill.series)
+                continue
+            out.append(_put_back(item, fill))
+        return out
     return node
 
 
