@@ -56,7 +56,8 @@ def figure(build: Callable[..., alt.TopLevelMixin], *args, **kwargs) -> Figure:
 
 
 @st.cache_data(max_entries=256, show_spinner=False)
-def spec_of(_build: Callable[..., alt.TopLevelMixin], name: str, args: tuple, kwargs: dict, pad: bool = False) -> dict:
+def spec_of(_build: Callable[..., alt.TopLevelMixin], name: str, args: tuple, kwargs: dict,
+            pad: bool = False) -> dict:
     """``_build(*args, **kwargs)`` as a Vega-Lite spec (``pad``: autosize "pad", the maze charts' own
     pixel size), once per distinct input: the function by its ``name`` (module and qualified name:
     Streamlit hashes no function), the arguments by content."""
@@ -69,4 +70,5 @@ def spec_of(_build: Callable[..., alt.TopLevelMixin], name: str, args: tuple, kw
 def show(fig: Figure, *, key: str, where=st, pad: bool = False, **options):
     """``where.altair_chart(<the chart>, key=key, **options)`` (width, theme, on_select as there), the
     chart built once for its inputs."""
-    return where.vega_lite_chart(spec_of(fig.build, f"{fig.build.__module__}.{fig.build.__qualname__}", fig.args, fig.kwargs, pad), key=key, **options)
+    name = f"{fig.build.__module__}.{fig.build.__qualname__}"
+    return where.vega_lite_chart(spec_of(fig.build, name, fig.args, fig.kwargs, pad), key=key, **options)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 from dataclasses import dataclass
 
 import altair as alt
@@ -285,21 +286,16 @@ CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (
 
 # The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
 # free texts as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
-# series in the crosshair), their colours and dashes, and the texts. A change of the grouping, the
-# centre (the title says it) or the value (the y title) then keeps the composed chart: composing it
-# is Altair's ~1 s, measured over 480 runs.
-TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00"}
-STAND_INS = 2
-
-
-def _series_tokens(long_labels: bool) -> tuple[str, ...]:
-    """Stand-in series names (no Vega-Lite path character: a field of the same name), long enough to
-    put the legend where the real labels put it (``curves.LEGEND_RIGHT_CHARS``)."""
-    pad = "_" * (LEGEND_RIGHT_CHARS + 1) if long_labels else ""
-    return tuple(f"\x00series{i}{pad}\x00" for i in range(STAND_INS))
-
-
-COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(STAND_INS))
+# series in the crosshair), their colours and dashes, the texts, and the legend under the chart when
+# the labels are long (``curves.LEGEND_RIGHT_CHARS``). A change of the grouping, the centre (the
+# title says it) or the value (the y title) then keeps the composed chart: composing it is Altair's
+# ~1 s, measured over 480 runs.
+TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00", "legend_title": "\x00legend_title\x00"}
+STAND_INS = tuple(f"\x00series{i}\x00" for i in range(2))    # no Vega-Lite path character: field = name
+COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))
+# curves_spec's legend for short labels (at the right), and what long ones change in it (under the chart)
+LEGEND_RIGHT = {"labelLimit": 360, "orient": "right"}
+LEGEND_UNDER = {"labelLimit": 0, "orient": "bottom", "direction": "vertical"}
 
 
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
@@ -311,19 +307,18 @@ def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_ru
     colors = look.get("colors") or {}
     palette = [colors.get(s) or group_color(s) for s in series]       # as curves_spec colours them
     long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
-    stand_ins = _series_tokens(long_labels)
-    texts = {TEXT_TOKENS[name]: str(look[name]) for name in TEXT_TOKENS if name in look}
+    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}   # an empty one stays
+    texts = {token: str(look[name]) for name, token in tokens.items()}
     if series:
-        composed = _composed_spec(group, stand_ins, kinds, n_runs, facet,
-                                  {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look},
-                                   "colors": dict(zip(stand_ins, COLOR_TOKENS))})
-        spec = _put_back(composed, _Fill(stand_ins, tuple(series), palette, repeat_dashes(palette), texts))
+        composed = _composed_spec(group, STAND_INS, kinds, n_runs, facet,
+                                  {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+        spec = _put_back(composed, _Fill(STAND_INS, tuple(series), palette, repeat_dashes(palette), texts,
+                                         long_labels))
         if "\\u0000" not in json.dumps(spec):
             return spec
     # no series, or a token the fill did not reach (a chart this fill does not know): composed as it is
-    return _put_back(_composed_spec(group, series, kinds, n_runs, facet,
-                                    {**look, **{name: TEXT_TOKENS[name] for name in TEXT_TOKENS if name in look}}),
-                     _Fill((), (), [], [], texts))
+    return _put_back(_composed_spec(group, series, kinds, n_runs, facet, {**look, **tokens}),
+                     _Fill((), (), [], [], texts, False))
 
 
 @dataclass
@@ -333,6 +328,7 @@ class _Fill:
     palette: list[str]
     dashes: list[list[int]]
     texts: dict[str, str]
+    legend_under: bool
 
 
 def _put_back(node, fill: _Fill):
@@ -345,6 +341,9 @@ def _put_back(node, fill: _Fill):
         return node
     if isinstance(node, dict):
         out = {key: _put_back(value, fill) for key, value in node.items()}
+        legend = node.get("legend")
+        if fill.legend_under and isinstance(legend, dict) and legend.items() >= LEGEND_RIGHT.items():
+            out["legend"] = dict(sorted({**out["legend"], **LEGEND_UNDER}.items()))   # Altair's key order
         if fill.stand_ins and node.get("domain") == list(fill.stand_ins):       # a series scale
             out["domain"] = list(fill.series)
             if node.get("range") == list(COLOR_TOKENS[:len(fill.stand_ins)]):
@@ -363,6 +362,17 @@ def _put_back(node, fill: _Fill):
             out.append(_put_back(item, fill))
         return out
     return node
+
+
+def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, facet: bool, look: dict) -> threading.Thread:
+    """Compose, in a thread of its own, the spec ``chart_spec`` will ask for with this layout (the
+    other one of the page: one panel per experiment or one chart), so that the control that switches
+    to it finds it composed; at most once per server for each layout (``_composed_spec`` is cached)."""
+    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}
+    args = (group, STAND_INS, kinds, n_runs, facet, {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+    thread = threading.Thread(target=_composed_spec, args=args, name="tirl-compose-ahead", daemon=True)
+    thread.start()
+    return thread
 
 
 @st.cache_data(max_entries=32, show_spinner=False)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import json
+import threading
 from pathlib import Path
 
 import altair as alt
@@ -150,3 +151,21 @@ def test_differing_fields_over_several_groupings():
     assert comparisons.differing_fields(runs, ["sparsity"]) == {"maze.size": [12, 60]}
     assert comparisons.differing_fields(runs, ["sparsity", "maze.size"]) == {}
     assert comparisons.differing_fields(runs, []) == {"sparsity": [0.2, 0.6], "maze.size": [12, 60]}
+
+
+def test_the_other_layout_is_composed_ahead(store_root, monkeypatch):
+    """Over several experiments the page composes the other layout (one panel per experiment, or one
+    chart) in a thread of its own: the toggle that switches to it composes nothing."""
+    st.cache_data.clear()
+    composed = counted(monkeypatch, comparisons, "curves_spec")
+    at = session(store_root, "compare", monkeypatch)
+    assert "experiment" in at.multiselect(key="compare_group").value
+    for thread in threading.enumerate():
+        if thread.name == "tirl-compose-ahead":
+            thread.join(60)
+    facet = at.toggle(key="compare_facet")
+    n, spec_before = len(composed), json.loads(at.get("vega_lite_chart")[0].proto.spec)
+    facet.set_value(not facet.value).run()
+    assert not at.exception
+    spec = json.loads(at.get("vega_lite_chart")[0].proto.spec)
+    assert len(composed) == n and ("facet" in json.dumps(spec)) != ("facet" in json.dumps(spec_before))

@@ -302,13 +302,17 @@ panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None
 series_colors = {legend_label(s): group_color(s) for s in set(series_of.values())}
 
 
+def layout(facet: bool, columns: int) -> dict:
+    """The chart's size: one chart, or ``columns`` panels a row (one per experiment)."""
+    return dict(width=250 * columns if facet else 640, height=200 if facet else 360, columns=columns)
+
+
 def chart_parts(curves, per_run, flagged_runs, cut_marks, *, interactive: bool) -> dict:
     """What the chart draws (``curves_chart``'s tables and look), its display parameters bound to
     inputs in the page (``interactive``) or fixed at the state the page opened with (the PNG / SVG
     exports). The per-seed input is left out when the chart was sent without those lines."""
     unbound = () if per_run is not None else ("seeds",)
-    look = dict(title=title, y_title=VALUES[value], width=640 if not facet_on else 250 * panel_columns,
-                height=360 if not facet_on else 200, columns=panel_columns,
+    look = dict(title=title, y_title=VALUES[value], **layout(facet_on, panel_columns),
                 legend_title=" · ".join(series_cols) or "runs", interactive=interactive, overview=interactive,
                 colors=series_colors, controls=interactive, unbound=unbound, **display)
     return dict(curves=for_chart(curves), per_run=None if per_run is None else for_chart(per_run),
@@ -337,6 +341,10 @@ chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], f
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
                               chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
 ui.vega_chart_with(spec, {comparisons.CHART_DATA: chart_table}, key="compare_chart", theme=None)
+if shown_exps > 1 and "experiment" in group_cols:   # the other layout, ready for the control that switches to it
+    other = layout(True, 3 if shown_exps > 4 else 2) if not facet_on else layout(False, 2)   # as panel_columns
+    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns, not facet_on,
+                              {**parts["look"], **other})
 inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          f"the inputs under the chart ({inputs}) redraw it in the browser; smoothing smooths the drawn lines "

@@ -165,9 +165,9 @@ if h is not None and pi is not None:
     for where, actions, title, key_ in [] if kind == "states" else (
             (pc[0], h_actions, f"argmax H of {names[teacher]} (episode {episode})", "teachers_h_policy"),
             (pc[1], pi_actions, f"argmax π, the actor (episode {episode})", "teachers_pi_policy")):
-        ui.maze_chart(charts.figure(figures.policy_chart, walls, actions, optimal, zones=zones, path=doc["optimal_path"], cell=cell,
-                                           highlight=state, teacher_names=names, title=title,
-                                           segments=doc["wall_segments"], select=CELL_PICK, arrows=arrows),
+        ui.maze_chart(charts.figure(figures.policy_chart, walls, actions, optimal, zones=zones,
+                                    path=doc["optimal_path"], cell=cell, highlight=state, teacher_names=names,
+                                    title=title, segments=doc["wall_segments"], select=CELL_PICK, arrows=arrows),
                       key=key_, where=where, on_select="rerun")
 
     def share(actions: np.ndarray, mask: np.ndarray) -> str:
@@ -206,10 +206,11 @@ elif not held:
         error = doc["teachers"][teacher].get("error") or {}
         cell = max(3, min(24, 340 // max(n_rows, n_cols)))
         correct = correctness_at(correct_segments, episode).astype(np.float64)
-        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, correct), path=doc["optimal_path"],
-                                              zones=zones, title=f"true correctness of {names[teacher]} "
-                                              f"({error.get('label', 'zone')})", value_title="correctness", cell=cell,
-                                              teacher_names=names, segments=doc["wall_segments"]),
+        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, correct),
+                                    path=doc["optimal_path"], zones=zones,
+                                    title=f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
+                                    value_title="correctness", cell=cell,
+                                    teacher_names=names, segments=doc["wall_segments"]),
                       key="teachers_correct_map")
 elif tmap is not None:
     correct = correctness_at(correct_segments, episode).astype(np.float64)
@@ -224,9 +225,10 @@ elif tmap is not None:
              "teachers_trust_map", "trust"),
             (cc[1], correct, f"true correctness of {names[teacher]} ({error.get('label', 'zone')})",
              "teachers_correct_map", "correctness")):
-        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, values), path=doc["optimal_path"],
-                                              zones=zones, title=title, value_title=vt, cell=cell, teacher_names=names,
-                                              segments=doc["wall_segments"], visited=visited if vt == "trust" else None),
+        ui.maze_chart(charts.figure(figures.trust_map_chart, walls, values=np.where(walls, np.nan, values),
+                                    path=doc["optimal_path"], zones=zones, title=title, value_title=vt, cell=cell,
+                                    teacher_names=names, segments=doc["wall_segments"],
+                                    visited=visited if vt == "trust" else None),
                       key=key_, where=where)
     if first is not None:
         seen = np.flatnonzero((first >= 0) & (first <= episode))
@@ -234,8 +236,8 @@ elif tmap is not None:
         bins = suite_metrics.calibration_bins(trust_v, correct_v).with_columns(
             pl.lit("this run").alias("level"), pl.col("trust").alias("lo"), pl.col("trust").alias("hi"))
         dc = st.columns([1.3, 1, 1])
-        charts.show(charts.figure(suite_figures.calibration_chart, bins, title=f"visited states up to episode {episode}",
-                                  facet=None, width=260, height=260),
+        charts.show(charts.figure(suite_figures.calibration_chart, bins,
+                                  title=f"visited states up to episode {episode}", facet=None, width=260, height=260),
                     key="teachers_calibration", where=dc[0], width="content", theme=None)
         with dc[1]:
             auc, gap = registry.metric("auc"), registry.metric("calibration_gap")
