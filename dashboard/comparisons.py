@@ -175,7 +175,10 @@ class Lines:
     bad: dict
 
 
-@st.cache_data(max_entries=16, show_spinner=False)
+# The curves are shared, not copied: st.cache_resource hands every session the same frames (none of
+# them is ever changed in place), where st.cache_data pickles a result when it is stored and unpickles
+# it on every use (~15% of a new grouping's time over 480 runs, and again at every rerun).
+@st.cache_resource(max_entries=16, show_spinner=False)
 def run_lines(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, label: str,
               stopped: frozenset[str] = frozenset()) -> Lines:
     """The part of ``whole_curves`` a centre (mean, median, IQM) does not change, cached on its own:
@@ -214,7 +217,7 @@ def run_lines(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, labe
     return Lines(frame, per_run_frame, cuts, group_mean_x(frame, label), bad)
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
+@st.cache_resource(max_entries=64, show_spinner=False)
 def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
                  converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
     """``group_curves`` over every episode (cached: what a change of the episode range reuses); what

@@ -420,8 +420,9 @@ def action_arrows(maze_doc: dict) -> tuple[str, ...]:
 
 
 def forget_store() -> None:
-    """Drop the opened stores (the Reload button); the Rerun viewer process is not a cache entry."""
-    _open_store.clear()
+    """Drop the opened stores and every shared result (the Reload button: ``st.cache_resource``, beside
+    the ``st.cache_data`` reads it clears); the Rerun viewer process is not a cache entry."""
+    st.cache_resource.clear()
 
 
 # ----------------------------------------------------------------------------- trust player

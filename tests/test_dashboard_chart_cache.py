@@ -24,6 +24,12 @@ from tirl_report.curves import curves_spec
 APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
 
 
+def fresh() -> None:
+    """A server's caches emptied (the Reload button's)."""
+    st.cache_data.clear()
+    data.forget_store()
+
+
 def counted(monkeypatch, owner, name: str) -> list:
     """Replace ``owner.name`` by itself counting its calls (the real function still runs)."""
     real, calls = getattr(owner, name), []
@@ -66,7 +72,7 @@ def test_a_chart_is_sent_as_st_altair_chart_sends_it():
 
 def test_a_new_teachers_session_builds_no_chart_again(store_root, small_store, monkeypatch):
     exp4 = next(r for r in small_store.by_preset["exp4"] if "-s0-" in r)
-    st.cache_data.clear()
+    fresh()
     built = {name: counted(monkeypatch, figures, name)
              for name in ("policy_chart", "trust_map_chart", "signals_chart", "action_values_chart")}
     first = session(store_root, "teachers", monkeypatch, {"run": exp4})
@@ -85,7 +91,7 @@ def test_a_new_teachers_session_builds_no_chart_again(store_root, small_store, m
     assert len(built["policy_chart"]) == before["policy_chart"] + 2
 
 def test_a_change_of_centre_recomputes_the_bands_only(store_root, monkeypatch):
-    st.cache_data.clear()
+    fresh()
     lines = counted(monkeypatch, comparisons, "group_mean_x")      # run_lines: once per read of the lines
     bands = counted(monkeypatch, stats, "group_curves_fast")
     composed = counted(monkeypatch, comparisons, "curves_spec")
@@ -123,7 +129,7 @@ def direct(series: tuple, kinds: tuple, facet: bool, look: dict) -> dict:
 def test_the_composed_spec_with_the_series_put_back_is_the_direct_one(facet, kinds):
     """One composed spec serves every grouping: with its series, colours, dashes and texts put back it
     is the spec Altair composes for them."""
-    st.cache_data.clear()
+    fresh()
     for name, colored in SERIES.items():
         series = tuple(colored)
         look = {**LOOK, "colors": {s: c for s, c in colored.items() if c}, "title": f"{name} (median, 95%)"}
@@ -135,7 +141,7 @@ def test_the_composed_spec_with_the_series_put_back_is_the_direct_one(facet, kin
 
 
 def test_a_new_grouping_composes_no_chart_again(monkeypatch):
-    st.cache_data.clear()
+    fresh()
     composed = counted(monkeypatch, comparisons, "curves_spec")
     for colored in SERIES.values():
         if not any(len(s) > 24 for s in colored):
@@ -156,7 +162,7 @@ def test_differing_fields_over_several_groupings():
 def test_the_other_layout_is_composed_ahead(store_root, monkeypatch):
     """Over several experiments the page composes the other layout (one panel per experiment, or one
     chart) in a thread of its own: the toggle that switches to it composes nothing."""
-    st.cache_data.clear()
+    fresh()
     composed = counted(monkeypatch, comparisons, "curves_spec")
     at = session(store_root, "compare", monkeypatch)
     assert "experiment" in at.multiselect(key="compare_group").value
