@@ -30,6 +30,13 @@ def fresh() -> None:
     data.forget_store()
 
 
+def composed_ahead() -> None:
+    """Wait for the threads composing Compare's other layout (comparisons.compose_ahead)."""
+    for thread in threading.enumerate():
+        if thread.name == "tirl-compose-ahead":
+            thread.join(60)
+
+
 def counted(monkeypatch, owner, name: str) -> list:
     """Replace ``owner.name`` by itself counting its calls (the real function still runs)."""
     real, calls = getattr(owner, name), []
@@ -96,10 +103,12 @@ def test_a_change_of_centre_recomputes_the_bands_only(store_root, monkeypatch):
     bands = counted(monkeypatch, stats, "group_curves_fast")
     composed = counted(monkeypatch, comparisons, "curves_spec")
     at = session(store_root, "compare", monkeypatch)
+    composed_ahead()
     assert lines and bands and composed
     n_lines, n_bands, n_composed = len(lines), len(bands), len(composed)
     title = json.loads(at.get("vega_lite_chart")[0].proto.spec)["title"]
     at.radio(key="compare_estimator").set_value("median").run()
+    composed_ahead()
     assert not at.exception
     assert len(lines) == n_lines and len(composed) == n_composed      # the run lines and the chart's spec kept
     assert len(bands) == n_bands + 1                                  # the median's bands computed
@@ -166,12 +175,11 @@ def test_the_other_layout_is_composed_ahead(store_root, monkeypatch):
     composed = counted(monkeypatch, comparisons, "curves_spec")
     at = session(store_root, "compare", monkeypatch)
     assert "experiment" in at.multiselect(key="compare_group").value
-    for thread in threading.enumerate():
-        if thread.name == "tirl-compose-ahead":
-            thread.join(60)
+    composed_ahead()
     facet = at.toggle(key="compare_facet")
     n, spec_before = len(composed), json.loads(at.get("vega_lite_chart")[0].proto.spec)
     facet.set_value(not facet.value).run()
+    composed_ahead()
     assert not at.exception
     spec = json.loads(at.get("vega_lite_chart")[0].proto.spec)
     assert len(composed) == n and ("facet" in json.dumps(spec)) != ("facet" in json.dumps(spec_before))

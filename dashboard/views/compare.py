@@ -341,10 +341,6 @@ chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], f
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
                               chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
 ui.vega_chart_with(spec, {comparisons.CHART_DATA: chart_table}, key="compare_chart", theme=None)
-if shown_exps > 1 and "experiment" in group_cols:   # the other layout, ready for the control that switches to it
-    other = layout(True, 3 if shown_exps > 4 else 2) if not facet_on else layout(False, 2)   # as panel_columns
-    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns, not facet_on,
-                              {**parts["look"], **other})
 inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          f"the inputs under the chart ({inputs}) redraw it in the browser; smoothing smooths the drawn lines "
@@ -417,3 +413,10 @@ elif table is not None:
     st.info("No summary: these runs have no readable episodes.")
 
 st.caption(f"computed in {time.perf_counter() - t_start:.2f} s (server side); the URL holds these settings")
+
+# The other layout (one panel per experiment, or one chart), composed once the page is out, for the
+# control that switches to it (a thread of its own: the page's own rerun does not wait for it).
+if shown_exps > 1 and "experiment" in group_cols:
+    other = layout(True, 3 if shown_exps > 4 else 2) if not facet_on else layout(False, 2)   # as panel_columns
+    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns, not facet_on,
+                              {**parts["look"], **other})
