@@ -4,7 +4,9 @@ the chart's spec (built once per look, its table sent beside it). Reads go throu
 
 from __future__ import annotations
 
+import json
 import re
+import threading
 from dataclasses import dataclass
 
 import altair as alt
@@ -14,7 +16,8 @@ import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
-from tirl_report.curves import curves_spec, with_smoothings
+from tirl_core.spec.records import group_color
+from tirl_report.curves import LEGEND_RIGHT_CHARS, _field, curves_spec, repeat_dashes, with_smoothings
 
 
 @dataclass
@@ -45,8 +48,9 @@ NOT_A_RESULT = re.compile(r"^(train\.chunk_steps|teachers\.\d+\.name)$")   # chu
 def config_fields(runs: pl.DataFrame) -> list[str]:
     """The columns of a runs table that say what a run is: the named fields, then every scalar
     flattened config field, in name order."""
-    dotted = sorted(c for c in runs.columns if "." in c and not NOT_A_RESULT.match(c)
-                    and not runs.schema[c].is_nested() and runs.schema[c] != pl.Object)
+    schema = runs.schema     # built anew by every ``.schema``
+    dotted = sorted(c for c, dtype in schema.items() if "." in c and not NOT_A_RESULT.match(c)
+                    and not dtype.is_nested() and dtype != pl.Object)
     return [c for c in NAMED_FIELDS if c in runs.columns] + dotted
 
 
@@ -56,13 +60,11 @@ def differing_fields(runs: pl.DataFrame, group_cols: list[str]) -> dict[str, lis
     (a reading option from ``variant``, the zone edge from ``maze.size`` when it always goes with
     it) is left out."""
     keys = [pl.col(c) for c in group_cols] or [pl.lit(0)]
-    varies = []
-    for field in config_fields(runs):
-        if field in group_cols:
-            continue
-        counts = runs.group_by(keys).agg(pl.col(field).n_unique().alias("n"))
-        if counts["n"].max() > 1:
-            varies.append(field)
+    candidates = [field for field in config_fields(runs) if field not in group_cols]
+    # every field's values per group in one pass (a group_by per field cost ~0.1 s over 480 runs)
+    counts = runs.group_by(keys).agg(pl.col(f).n_unique() for f in candidates).select(candidates).max() \
+        if candidates else None
+    varies = [field for field in candidates if counts[field].item() > 1]
     kept: list[str] = []
     for field in varies:
         if not any(_follows(runs, field, other) for other in kept):
@@ -158,29 +160,39 @@ def group_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
                   whole.n_boot, whole.bad)
 
 
-@st.cache_data(max_entries=64, show_spinner=False)
-def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
-                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
-    """``group_curves`` over every episode (cached: what a change of the episode range reuses)."""
+@dataclass
+class Lines:
+    """What a centre does not change, for ``whole_curves``: the episode rows the statistics resample
+    (``frame``: run_id, episode, the value, the group label, cumulative ``steps`` and ``wall``; None
+    when nothing was read or the tables lack the value), every
+    run's own line (``per_run``, with its smoothed copies), the cut episodes, the groups' mean x on
+    the steps and wall-time axes (``mean_x``) and the runs that could not be read."""
+
+    frame: pl.DataFrame | None
+    per_run: pl.DataFrame
+    cuts: pl.DataFrame
+    mean_x: pl.DataFrame
+    bad: dict
+
+
+# The curves are shared, not copied: st.cache_resource hands every session the same frames (none of
+# them is ever changed in place), where st.cache_data pickles a result when it is stored and unpickles
+# it on every use (~15% of a new grouping's time over 480 runs, and again at every rerun).
+@st.cache_resource(max_entries=16, show_spinner=False)
+def run_lines(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, label: str,
+              stopped: frozenset[str] = frozenset()) -> Lines:
+    """The part of ``whole_curves`` a centre (mean, median, IQM) does not change, cached on its own:
+    a change of the centre computes the bands only."""
     run_ids = tuple(r for r, _ in labels)
     frame, bad = episodes(k, run_ids, ("length", "success", "reached_goal", "wall_time_s", value))
     if frame.height == 0 or value not in frame.columns:
-        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
-                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
-        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, bad)
+        return Lines(None, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), bad)
     groups = pl.DataFrame({"run_id": [r for r, _ in labels], label: [g for _, g in labels]})
     wall = pl.col("wall_time_s") if "wall_time_s" in frame.columns else pl.lit(None, pl.Float64)
     frame = (frame.join(groups, on="run_id", how="inner").sort("run_id", "episode")
              .with_columns(pl.col("length").cast(pl.Int64).cum_sum().over("run_id").alias("steps"),
                            wall.cast(pl.Float64).cum_sum().over("run_id").alias("wall"))
              .filter(pl.col(value).is_not_null()))
-    n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
-    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
-                                     n_boot=n_boot, pad_runs=converged)
-    mean_x = group_mean_x(frame, label)
-    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
-    curves = curves.join(mean_x, on=[label, "episode"], how="left").with_columns(
-        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
     per_run = []
     parts = frame.partition_by(label, as_dict=True)
     for g in sorted(frame[label].unique().to_list()):
@@ -192,7 +204,7 @@ def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
                                      "episode": eps[ee].astype(np.int64), "value": m[rr, ee]}))
     per_run_frame = (pl.concat(per_run).join(frame.select("run_id", pl.col("episode").cast(pl.Int64), "steps", "wall"),
                                              on=["run_id", "episode"], how="left") if per_run else pl.DataFrame())
-    flagged, cuts = pl.DataFrame(), pl.DataFrame()
+    cuts = pl.DataFrame()
     if "reached_goal" in frame.columns and per_run_frame.height:
         last = pl.col("episode") == pl.col("episode").max().over("run_id")
         cut = frame.filter(~pl.col("reached_goal").fill_null(True) & ~(pl.col("run_id").is_in(list(stopped)) & last))
@@ -201,11 +213,32 @@ def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, e
             cuts = cut.select(label, "run_id", pl.col("episode").cast(pl.Int64)).join(
                 per_run_frame.select("run_id", "episode", "value", "steps", "wall"), on=["run_id", "episode"],
                 how="inner")
-    curves = with_smoothings(curves, [label])
     per_run_frame = with_smoothings(per_run_frame, [label, "run_id"]) if per_run_frame.height else per_run_frame
-    if cuts.height:
-        flagged = per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode()))
-    return Curves(curves, per_run_frame, flagged, cuts, n_boot, bad)
+    return Lines(frame, per_run_frame, cuts, group_mean_x(frame, label), bad)
+
+
+@st.cache_resource(max_entries=64, show_spinner=False)
+def whole_curves(k: StoreKey, labels: tuple[tuple[str, str], ...], value: str, estimator: str, label: str,
+                 converged: frozenset[str] | None = None, stopped: frozenset[str] = frozenset()) -> Curves:
+    """``group_curves`` over every episode (cached: what a change of the episode range reuses); what
+    the centre does not change comes from ``run_lines``."""
+    lines = run_lines(k, labels, value, label, stopped)
+    frame = lines.frame
+    if frame is None:    # nothing read, or not this value
+        empty = pl.DataFrame(schema={label: pl.String, "episode": pl.Int64, "center": pl.Float64,
+                                     "lo": pl.Float64, "hi": pl.Float64, "n_runs": pl.Int64, "steps": pl.Float64})
+        return Curves(empty, pl.DataFrame(), pl.DataFrame(), pl.DataFrame(), 0, lines.bad)
+    n_boot = resamples_for(estimator, frame["run_id"].n_unique(), int(frame["episode"].max()) + 1)
+    curves = stats.group_curves_fast(frame, label, value=value, estimator=estimator,
+                                     n_boot=n_boot, pad_runs=converged)
+    one_run = pl.col("n_runs") <= 1          # no band over one run: its CI is not a CI
+    curves = curves.join(lines.mean_x, on=[label, "episode"], how="left").with_columns(
+        pl.when(~one_run).then(pl.col(c)).alias(c) for c in ("lo", "hi"))
+    curves = with_smoothings(curves, [label])
+    per_run_frame, cuts = lines.per_run, lines.cuts
+    flagged = (per_run_frame.filter(pl.col("run_id").is_in(cuts["run_id"].unique().implode())) if cuts.height
+               else pl.DataFrame())
+    return Curves(curves, per_run_frame, flagged, cuts, n_boot, lines.bad)
 
 
 @st.cache_data(max_entries=64, show_spinner=False)
@@ -254,13 +287,100 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
 CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (ui.vega_chart_with sends it)
 
 
-@st.cache_data(max_entries=32, show_spinner=False)
+# The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
+# free texts as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
+# series in the crosshair), their colours and dashes, the texts, and the legend under the chart when
+# the labels are long (``curves.LEGEND_RIGHT_CHARS``). A change of the grouping, the centre (the
+# title says it) or the value (the y title) then keeps the composed chart: composing it is Altair's
+# ~1 s, measured over 480 runs.
+TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00", "legend_title": "\x00legend_title\x00"}
+STAND_INS = tuple(f"\x00series{i}\x00" for i in range(2))    # no Vega-Lite path character: field = name
+COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))
+# curves_spec's legend for short labels (at the right), and what long ones change in it (under the chart)
+LEGEND_RIGHT = {"labelLimit": 360, "orient": "right"}
+LEGEND_UNDER = {"labelLimit": 0, "orient": "bottom", "direction": "vertical"}
+
+
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
                look: dict) -> dict:
-    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict: Altair takes ~1 s to
-    compose the layered chart (measured over 480 runs), and what it composes depends on the series,
-    the kinds of rows and the look, not on the values: a rerun that changes the values (a centre, an
-    episode range) reuses it."""
+    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict. What Altair composes
+    depends on the kinds of rows and the look, not on the values: the composed spec is cached with
+    stand-ins for the series, their colours and the look's texts (above), and a rerun that changes
+    the values (a centre, an episode range, a grouping) only puts them back."""
+    colors = look.get("colors") or {}
+    palette = [colors.get(s) or group_color(s) for s in series]       # as curves_spec colours them
+    long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
+    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}   # an empty one stays
+    texts = {token: str(look[name]) for name, token in tokens.items()}
+    if series:
+        composed = _composed_spec(group, STAND_INS, kinds, n_runs, facet,
+                                  {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+        spec = _put_back(composed, _Fill(STAND_INS, tuple(series), palette, repeat_dashes(palette), texts,
+                                         long_labels))
+        if "\\u0000" not in json.dumps(spec):
+            return spec
+    # no series, or a token the fill did not reach (a chart this fill does not know): composed as it is
+    return _put_back(_composed_spec(group, series, kinds, n_runs, facet, {**look, **tokens}),
+                     _Fill((), (), [], [], texts, False))
+
+
+@dataclass
+class _Fill:
+    stand_ins: tuple[str, ...]
+    series: tuple[str, ...]
+    palette: list[str]
+    dashes: list[list[int]]
+    texts: dict[str, str]
+    legend_under: bool
+
+
+def _put_back(node, fill: _Fill):
+    """``node`` (a composed spec's dicts, lists and strings) with the real series, colours, dashes and
+    texts in place of the stand-ins."""
+    if isinstance(node, str):
+        for token, text in fill.texts.items():
+            if token in node:
+                node = node.replace(token, text)
+        return node
+    if isinstance(node, dict):
+        out = {key: _put_back(value, fill) for key, value in node.items()}
+        legend = node.get("legend")
+        if fill.legend_under and isinstance(legend, dict) and legend.items() >= LEGEND_RIGHT.items():
+            out["legend"] = dict(sorted({**out["legend"], **LEGEND_UNDER}.items()))   # Altair's key order
+        if fill.stand_ins and node.get("domain") == list(fill.stand_ins):       # a series scale
+            out["domain"] = list(fill.series)
+            if node.get("range") == list(COLOR_TOKENS[:len(fill.stand_ins)]):
+                out["range"] = list(fill.palette)
+            elif node.get("range") == repeat_dashes(list(COLOR_TOKENS[:len(fill.stand_ins)])):
+                out["range"] = [list(d) for d in fill.dashes]
+        return out
+    if isinstance(node, list):
+        out = []
+        for item in node:
+            if fill.stand_ins and isinstance(item, dict) and item.get("title") in fill.stand_ins \
+                    and item.get("field") == item["title"]:                     # the crosshair's tooltip per series
+                if item["title"] == fill.stand_ins[0]:
+                    out.extend({**item, "field": _field(s), "title": s} for s in fill.series)
+                continue
+            out.append(_put_back(item, fill))
+        return out
+    return node
+
+
+def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, facet: bool, look: dict) -> threading.Thread:
+    """Compose, in a thread of its own, the spec ``chart_spec`` will ask for with this layout (the
+    other one of the page: one panel per experiment or one chart), so that the control that switches
+    to it finds it composed; at most once per server for each layout (``_composed_spec`` is cached)."""
+    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}
+    args = (group, STAND_INS, kinds, n_runs, facet, {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+    thread = threading.Thread(target=_composed_spec, args=args, name="tirl-compose-ahead", daemon=True)
+    thread.start()
+    return thread
+
+
+@st.cache_data(max_entries=32, show_spinner=False)
+def _composed_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
+                   look: dict) -> dict:
     chart = curves_spec(alt.NamedData(name=CHART_DATA), group, list(series), kinds, n_runs=n_runs, facet=facet,
                         **look)
     return chart.to_dict(validate=False)

@@ -302,13 +302,17 @@ panel_swaps = {exp: next((e for e in s if ep_range[0] <= e <= ep_range[1]), None
 series_colors = {legend_label(s): group_color(s) for s in set(series_of.values())}
 
 
+def layout(facet: bool, columns: int) -> dict:
+    """The chart's size: one chart, or ``columns`` panels a row (one per experiment)."""
+    return dict(width=250 * columns if facet else 640, height=200 if facet else 360, columns=columns)
+
+
 def chart_parts(curves, per_run, flagged_runs, cut_marks, *, interactive: bool) -> dict:
     """What the chart draws (``curves_chart``'s tables and look), its display parameters bound to
     inputs in the page (``interactive``) or fixed at the state the page opened with (the PNG / SVG
     exports). The per-seed input is left out when the chart was sent without those lines."""
     unbound = () if per_run is not None else ("seeds",)
-    look = dict(title=title, y_title=VALUES[value], width=640 if not facet_on else 250 * panel_columns,
-                height=360 if not facet_on else 200, columns=panel_columns,
+    look = dict(title=title, y_title=VALUES[value], **layout(facet_on, panel_columns),
                 legend_title=" · ".join(series_cols) or "runs", interactive=interactive, overview=interactive,
                 colors=series_colors, controls=interactive, unbound=unbound, **display)
     return dict(curves=for_chart(curves), per_run=None if per_run is None else for_chart(per_run),
@@ -409,3 +413,10 @@ elif table is not None:
     st.info("No summary: these runs have no readable episodes.")
 
 st.caption(f"computed in {time.perf_counter() - t_start:.2f} s (server side); the URL holds these settings")
+
+# The other layout (one panel per experiment, or one chart), composed once the page is out, for the
+# control that switches to it (a thread of its own: the page's own rerun does not wait for it).
+if shown_exps > 1 and "experiment" in group_cols:
+    other = layout(True, 3 if shown_exps > 4 else 2) if not facet_on else layout(False, 2)   # as panel_columns
+    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns, not facet_on,
+                              {**parts["look"], **other})
