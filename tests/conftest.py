@@ -11,6 +11,7 @@ session's longest build): the report's tests read it, the hostile round copies i
 ``make test`` runs the suite on two pytest-xdist workers, one module per worker at a time (its
 module fixtures, its browser and its server are built once), a session fixture once per worker,
 except ``ONE_WORKER_FIXTURES``: the tests using one of those run on one worker, whatever their module.
+The longest groups (``LONG_GROUPS``) are handed out first.
 """
 
 from __future__ import annotations
@@ -147,9 +148,34 @@ def quick_reproduction(tmp_path_factory) -> QuickReproduction:
     return QuickReproduction(root, root / "report", time.perf_counter() - t0, code, argv)
 
 
+# The groups that take longest (the suite's --durations=0 on 2 cores, Dec 2026: a minute or more each),
+# longest first. The two workers take groups in the collection's order, one after the other: begun
+# first, the long ones run side by side and the many short groups even the workers out at the end;
+# begun last (xdist's default order is by number of tests), one worker ran a browser module for
+# minutes while the other had finished. Only the order depends on this list, never a result.
+LONG_GROUPS = ("test_dashboard_browser_story", "test_dashboard_browser", "test_sweep", "quick_reproduction",
+               "test_reliability_hostile", "test_launch_browser", "test_reliability_hostile3",
+               "test_report_teachers", "test_gym_browser", "test_sweep_ray", "test_teach_browser",
+               "test_compare_browser", "test_reliability_crash", "test_dashboard_views")
+
+
+def pytest_configure(config):
+    # --dist loadgroup would sort the groups by their number of tests: keep the collection's order
+    config.option.loadscopereorder = False
+
+
+def xdist_group(item) -> str:
+    marker = item.get_closest_marker("xdist_group")
+    return marker.args[0] if marker.args else marker.kwargs["name"]
+
+
 def pytest_collection_modifyitems(items):   # xdist reads the groups once collection is done
-    """Each test's ``xdist_group``: the one-worker fixture it uses, else its module."""
+    """Each test's ``xdist_group``: the one-worker fixture it uses, else its module; the groups of
+    LONG_GROUPS first, longest first, then the others in the collection's order (a group's tests
+    keep theirs)."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
             shared = next((name for name in ONE_WORKER_FIXTURES if name in item.fixturenames), None)
             item.add_marker(pytest.mark.xdist_group(shared or item.module.__name__))
+    rank = {name: i for i, name in enumerate(LONG_GROUPS)}
+    items.sort(key=lambda item: rank.get(xdist_group(item), len(LONG_GROUPS)))
