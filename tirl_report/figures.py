@@ -272,18 +272,24 @@ def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("
     """Write ``base.png`` / ``base.svg`` offline (vl-convert), each atomically; returns the paths."""
     base = Path(base)
     base.parent.mkdir(parents=True, exist_ok=True)
+    # One spec for every format: serialising it (altair validates it) was half a figure's cost, done twice.
+    spec = chart.to_json()
     written = []
     for fmt in formats:
         final = base.with_suffix(f".{fmt}")
-        write_atomic(final, chart_bytes(chart, fmt, scale))    # never through a planted temporary name
+        write_atomic(final, spec_bytes(spec, fmt, scale))    # never through a planted temporary name
         written.append(final)
     return written
 
 
 def chart_bytes(chart: alt.Chart, fmt: str, scale: float = 2.0) -> bytes:
     """PNG or SVG bytes of a chart (dashboard download buttons and the report share this)."""
+    return spec_bytes(chart.to_json(), fmt, scale)
+
+
+def spec_bytes(spec: str, fmt: str, scale: float = 2.0) -> bytes:
+    """PNG or SVG bytes of a Vega-Lite spec (a chart's ``to_json()``)."""
     import vl_convert as vlc
-    spec = chart.to_json()
     if fmt == "svg":
         return vlc.vegalite_to_svg(spec).encode()
     if fmt == "png":
