@@ -321,9 +321,10 @@ def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
     assert src.startswith("http://127.0.0.1:") and "url=rerun%2Bhttp%3A%2F%2F127.0.0.1" in src
     with urllib.request.urlopen(src.split("?")[0], timeout=10) as r:
         assert r.status == 200
-    page.wait_for_timeout(3000)   # software WebGL: give the viewer a moment before the screenshot
-    shot(page, "replay_viewer", full_page=False)   # a full-page capture re-renders the WebGL canvas: ~20 s
-    # the same recording again: the viewer process is reused, not started once more. (The running
+    # No screenshot of the viewer: the capture waits until the viewer, loading the recording in
+    # software WebGL, lets the page's renderer draw a frame (30-40 s of the test on 2 cores, measured),
+    # and showed it half-drawn even then. The iframe's address and the viewer's answer above are what is checked.
+    # The same recording again: the viewer process is reused, not started once more. (The running
     # viewer's software WebGL holds the page's renderer: a reload beside the other test worker took
     # over 30 s to reach even DOMContentLoaded twice: it gets 120 s.)
     page.reload(wait_until="domcontentloaded", timeout=120_000)
