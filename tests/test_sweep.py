@@ -26,8 +26,9 @@ REPO = Path(__file__).resolve().parents[1]
 SMALL = ["--set", "maze.size=11", "--set", "teachers.0.zones.0.edge=3", "--set", "train.max_episodes=150",
          "--no-rerun", "--quiet"]
 GRID = ["sweep", "--preset", "exp3", "--sparsity", "0.6,1.0", "--seeds", "3", *SMALL]
-# A grid that lasts several seconds in a subprocess (sparsity 0: no teacher signal, slower learning).
-LONG_GRID = ["sweep", "--preset", "exp3", "--sparsity", "0,0.6", "--seeds", "12", "--set", "maze.size=24",
+# A grid that lasts several seconds in a subprocess (sparsity 0: no teacher signal, slower learning;
+# 16 runs: a kill after the first two or three leaves most of them to the rerun).
+LONG_GRID = ["sweep", "--preset", "exp3", "--sparsity", "0,0.6", "--seeds", "8", "--set", "maze.size=24",
              "--set", "teachers.0.zones.0.edge=3", "--set", "train.max_episodes=150", "--no-rerun", "--quiet",
              "--jobs", "2"]
 
