@@ -44,7 +44,7 @@ def ray_cluster(tmp_path_factory):
 
 
 
-def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster):
+def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster, capsys):
     local, remote = tmp_path / "local", tmp_path / "ray"
     assert main(["sweep", *GRID, "--out", str(local), "--jobs", "2"]) == 0
     assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
@@ -53,9 +53,9 @@ def test_ray_sweep_matches_local_sweep(tmp_path, ray_cluster):
     for name in a:
         assert a[name].equals(b[name]), f"{name} differs between the local and the Ray executor"
     # resuming a complete sweep on Ray runs nothing
-    t0 = time.perf_counter()
+    capsys.readouterr()
     assert main(["sweep", *GRID, "--out", str(remote), "--executor", "ray", "--address", ray_cluster]) == 0
-    assert time.perf_counter() - t0 < 30
+    assert "8 runs in grid, 8 already complete, 0 run" in capsys.readouterr().out
     assert store_tables(remote)["runs"].height == 8
 
 
