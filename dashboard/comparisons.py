@@ -16,8 +16,8 @@ import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
-from tirl_core.spec.records import group_color
-from tirl_report.curves import LEGEND_RIGHT_CHARS, _field, curves_spec, repeat_dashes, with_smoothings
+from tirl_report.curves import (LEGEND_RIGHT, LEGEND_UNDER, curves_spec, legend_under, repeat_dashes, series_field,
+                                series_palette, with_smoothings)
 
 
 @dataclass
@@ -290,15 +290,12 @@ CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (
 # The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
 # free texts as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
 # series in the crosshair), their colours and dashes, the texts, and the legend under the chart when
-# the labels are long (``curves.LEGEND_RIGHT_CHARS``). A change of the grouping, the centre (the
+# the labels are long (``curves.legend_under``). A change of the grouping, the centre (the
 # title says it) or the value (the y title) then keeps the composed chart: composing it is Altair's
 # ~1 s, measured over 480 runs.
 TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00", "legend_title": "\x00legend_title\x00"}
 STAND_INS = tuple(f"\x00series{i}\x00" for i in range(2))    # no Vega-Lite path character: field = name
 COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))
-# curves_spec's legend for short labels (at the right), and what long ones change in it (under the chart)
-LEGEND_RIGHT = {"labelLimit": 360, "orient": "right"}
-LEGEND_UNDER = {"labelLimit": 0, "orient": "bottom", "direction": "vertical"}
 
 
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
@@ -307,21 +304,25 @@ def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_ru
     depends on the kinds of rows and the look, not on the values: the composed spec is cached with
     stand-ins for the series, their colours and the look's texts (above), and a rerun that changes
     the values (a centre, an episode range, a grouping) only puts them back."""
-    colors = look.get("colors") or {}
-    palette = [colors.get(s) or group_color(s) for s in series]       # as curves_spec colours them
-    long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
-    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}   # an empty one stays
+    palette = series_palette(series, look.get("colors"))   # as curves_spec colours them
+    tokens, stand_in_look = _stand_ins(look)
     texts = {token: str(look[name]) for name, token in tokens.items()}
     if series:
-        composed = _composed_spec(group, STAND_INS, kinds, n_runs, facet,
-                                  {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+        composed = _composed_spec(group, STAND_INS, kinds, n_runs, facet, stand_in_look)
         spec = _put_back(composed, _Fill(STAND_INS, tuple(series), palette, repeat_dashes(palette), texts,
-                                         long_labels))
+                                         legend_under(series)))
         if "\\u0000" not in json.dumps(spec):
             return spec
     # no series, or a token the fill did not reach (a chart this fill does not know): composed as it is
     return _put_back(_composed_spec(group, series, kinds, n_runs, facet, {**look, **tokens}),
                      _Fill((), (), [], [], texts, False))
+
+
+def _stand_ins(look: dict) -> tuple[dict[str, str], dict]:
+    """The look's free texts as tokens (an empty one stays) and the look ``_composed_spec`` is asked
+    for: those tokens and the stand-in series' stand-in colours."""
+    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}
+    return tokens, {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))}
 
 
 @dataclass
@@ -360,7 +361,7 @@ def _put_back(node, fill: _Fill):
             if fill.stand_ins and isinstance(item, dict) and item.get("title") in fill.stand_ins \
                     and item.get("field") == item["title"]:                     # the crosshair's tooltip per series
                 if item["title"] == fill.stand_ins[0]:
-                    out.extend({**item, "field": _field(s), "title": s} for s in fill.series)
+                    out.extend({**item, "field": series_field(s), "title": s} for s in fill.series)
                 continue
             out.append(_put_back(item, fill))
         return out
@@ -371,8 +372,7 @@ def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, facet: bool,
     """Compose, in a thread of its own, the spec ``chart_spec`` will ask for with this layout (the
     other one of the page: one panel per experiment or one chart), so that the control that switches
     to it finds it composed; at most once per server for each layout (``_composed_spec`` is cached)."""
-    tokens = {name: token for name, token in TEXT_TOKENS.items() if look.get(name)}
-    args = (group, STAND_INS, kinds, n_runs, facet, {**look, **tokens, "colors": dict(zip(STAND_INS, COLOR_TOKENS))})
+    args = (group, STAND_INS, kinds, n_runs, facet, _stand_ins(look)[1])
     thread = threading.Thread(target=_composed_spec, args=args, name="tirl-compose-ahead", daemon=True)
     thread.start()
     return thread

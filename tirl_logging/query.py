@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import stat
 import weakref
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -115,7 +116,8 @@ def _stamped_files(frame: pl.DataFrame) -> pl.DataFrame:
         table = next((t for t, f in L.TABLE_FILES.items() if f == name), None)
         if table is not None:
             mode = modes.struct.field(str(i)).cast(pl.Int64, strict=False)
-            files.append(pl.when(((mode // 4096) % 16 == 8).fill_null(False)).then(sep + name).alias(f"{table}_file"))
+            regular = ((mode & 0o170000) == stat.S_IFREG).fill_null(False)   # stat.S_ISREG (its S_IFMT mask), per row
+            files.append(pl.when(regular).then(sep + name).alias(f"{table}_file"))
     return frame.with_columns(files)
 
 

@@ -244,7 +244,7 @@ class Store:
         joined = found.join(catalog.rows.select(C.FOLDER, C.STAMP, "status", "run_id"), on=C.FOLDER, how="left")
         # A row is taken only for its own folder's run: the run id the folder's name stands for (a
         # forged row naming another run would hide that run from a reader asking for it by id), and
-        # never complete for a writer's hidden working folder.
+        # never complete for a writer's hidden working folder (``_status``: a hidden folder is no result).
         hidden = pl.col("_name").str.starts_with(".")
         own_id = pl.when(hidden).then(pl.col("_name").str.extract(V.ATTEMPT_NAME, 1)).otherwise(pl.col("_name"))
         trusted = ((pl.col(C.STAMP) == pl.col("_now")) & pl.col("status").is_in(list(CATALOGUED))

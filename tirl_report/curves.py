@@ -30,6 +30,8 @@ SMOOTHINGS = {"off": "off", "mean5": "moving mean, 5 episodes", "mean11": "movin
 SMOOTHED = ("center", "lo", "hi", "value")   # the columns that get a smoothed copy per smoothing
 SIGNIFICANT = 6                               # digits kept of the drawn numbers (the data sent once)
 LEGEND_RIGHT_CHARS = 24                       # longer legend labels: the legend goes under the chart
+LEGEND_RIGHT = {"labelLimit": 360, "orient": "right"}                        # the legend beside the chart
+LEGEND_UNDER = {"labelLimit": 0, "orient": "bottom", "direction": "vertical"}  # and under it (long labels)
 
 
 def smoothing_expr(name: str, column: str) -> pl.Expr:
@@ -246,14 +248,11 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     group's value at the pointer. ``overview``: a small chart below; brushing it zooms the main one
     on that x range.
     """
-    palette = [(colors or {}).get(s) or group_color(s) for s in series]
+    palette = series_palette(series, colors)
     dashes = repeat_dashes(palette)
     title_of_legend = legend_title or group
-    # long group labels (config fields with their values) go under the chart, where they have the width
-    long_labels = max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
-    legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, labelLimit=0 if long_labels else 360,
-                        title=title_of_legend, orient="bottom" if long_labels else "right",
-                        direction="vertical" if long_labels else alt.Undefined)
+    legend = alt.Legend(symbolType="stroke", symbolOpacity=1.0, symbolStrokeWidth=3, title=title_of_legend,
+                        **(LEGEND_UNDER if legend_under(series) else LEGEND_RIGHT))
     color = alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=legend, title=title_of_legend)
     dash = alt.StrokeDash("series:N", scale=alt.Scale(domain=series, range=dashes), legend=None)
     y_scale = alt.Scale(zero=False)
@@ -314,7 +313,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
             color="#555555", strokeWidth=1).encode(
             x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
             tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
-            + [alt.Tooltip(_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
+            + [alt.Tooltip(series_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
         ).add_params(hover)
         roles += ["crosshair", "hover_points"]
         layers.append(hover_layer)
@@ -389,7 +388,17 @@ def repeat_dashes(palette: list[str]) -> list[list[int]]:
     return out
 
 
-def _field(name: str) -> str:
+def series_palette(series, colors: dict | None = None) -> list[str]:
+    """Each series' colour: the one given for it, else its stable colour (``group_color``)."""
+    return [(colors or {}).get(s) or group_color(s) for s in series]
+
+
+def legend_under(series) -> bool:
+    """Long group labels (config fields with their values) go under the chart, where they have the width."""
+    return max((len(s) for s in series), default=0) > LEGEND_RIGHT_CHARS
+
+
+def series_field(name: str) -> str:
     """A data field whose name holds Vega-Lite's path characters (". [ ]"), escaped."""
     return name.replace("\\", "\\\\").replace(".", "\\.").replace("[", "\\[").replace("]", "\\]")
 
