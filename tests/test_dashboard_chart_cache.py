@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import json
+import shutil
 import threading
 from pathlib import Path
 
@@ -22,6 +23,16 @@ from tirl_report import figures, stats
 from tirl_report.curves import curves_spec
 
 APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
+
+
+@pytest.fixture(scope="module")
+def settled_root(store_root, tmp_path_factory) -> Path:
+    """The session store without its run still being written (a hidden working folder): a store with
+    one is read anew every ``data.LIVE_REFRESH_S`` (its signature changes), so two script runs
+    astride that tick would recompute what these tests count as cached."""
+    root = tmp_path_factory.mktemp("settled") / "runs"
+    shutil.copytree(store_root, root, symlinks=True, ignore=shutil.ignore_patterns(".tmp-*"))
+    return root
 
 
 def fresh() -> None:
@@ -77,16 +88,16 @@ def test_a_chart_is_sent_as_st_altair_chart_sends_it():
     assert charts.vega_lite_spec(bars) == _convert_altair_to_vega_lite_spec(bars)
 
 
-def test_a_new_teachers_session_builds_no_chart_again(store_root, small_store, monkeypatch):
+def test_a_new_teachers_session_builds_no_chart_again(settled_root, small_store, monkeypatch):
     exp4 = next(r for r in small_store.by_preset["exp4"] if "-s0-" in r)
     fresh()
     built = {name: counted(monkeypatch, figures, name)
              for name in ("policy_chart", "trust_map_chart", "signals_chart", "action_values_chart")}
-    first = session(store_root, "teachers", monkeypatch, {"run": exp4})
+    first = session(settled_root, "teachers", monkeypatch, {"run": exp4})
     assert len(built["policy_chart"]) == 2 and built["trust_map_chart"] and built["signals_chart"], \
         {name: len(c) for name, c in built.items()}
     before = {name: len(c) for name, c in built.items()}
-    second = session(store_root, "teachers", monkeypatch, {"run": exp4})
+    second = session(settled_root, "teachers", monkeypatch, {"run": exp4})
     assert {name: len(c) for name, c in built.items()} == before      # every chart from the cache
     assert sent(second) == sent(first) and len(sent(first)) >= 6
     # another episode: its charts are built for it (the cache keys on the inputs, not the page)
@@ -97,12 +108,12 @@ def test_a_new_teachers_session_builds_no_chart_again(store_root, small_store, m
     assert not second.exception
     assert len(built["policy_chart"]) == before["policy_chart"] + 2
 
-def test_a_change_of_centre_recomputes_the_bands_only(store_root, monkeypatch):
+def test_a_change_of_centre_recomputes_the_bands_only(settled_root, monkeypatch):
     fresh()
     lines = counted(monkeypatch, comparisons, "group_mean_x")      # run_lines: once per read of the lines
     bands = counted(monkeypatch, stats, "group_curves_fast")
     composed = counted(monkeypatch, comparisons, "curves_spec")
-    at = session(store_root, "compare", monkeypatch)
+    at = session(settled_root, "compare", monkeypatch)
     composed_ahead()
     assert lines and bands and composed
     n_lines, n_bands, n_composed = len(lines), len(bands), len(composed)
@@ -168,12 +179,12 @@ def test_differing_fields_over_several_groupings():
     assert comparisons.differing_fields(runs, []) == {"sparsity": [0.2, 0.6], "maze.size": [12, 60]}
 
 
-def test_the_other_layout_is_composed_ahead(store_root, monkeypatch):
+def test_the_other_layout_is_composed_ahead(settled_root, monkeypatch):
     """Over several experiments the page composes the other layout (one panel per experiment, or one
     chart) in a thread of its own: the toggle that switches to it composes nothing."""
     fresh()
     composed = counted(monkeypatch, comparisons, "curves_spec")
-    at = session(store_root, "compare", monkeypatch)
+    at = session(settled_root, "compare", monkeypatch)
     assert "experiment" in at.multiselect(key="compare_group").value
     composed_ahead()
     facet = at.toggle(key="compare_facet")
