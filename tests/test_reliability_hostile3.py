@@ -815,21 +815,50 @@ def test_generated_sweep_outcomes_are_ranged(outcome, jobs):
     json.dumps(sweep_counts(ranged, {"a": "complete"}), allow_nan=False)
 
 
-def test_feedback_costs_the_same_late_in_a_session_as_early():
+class _CountedPasses(list):
+    """A signal log that counts the passes over it (iteration, slices, searches)."""
+    passes = 0
+
+    def _pass(self):
+        self.passes += 1
+
+    def __iter__(self):
+        self._pass()
+        return super().__iter__()
+
+    def __reversed__(self):
+        self._pass()
+        return super().__reversed__()
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            self._pass()
+        return super().__getitem__(index)
+
+    def index(self, *args):
+        self._pass()
+        return super().index(*args)
+
+    def count(self, value):
+        self._pass()
+        return super().count(value)
+
+
+def test_feedback_never_scans_the_earlier_signals():
     """100 requests of 1,000 feedback events (the issue's case: once ~7 s each, every feedback
-    scanning every earlier signal): the last requests take no longer than a few times the first."""
+    scanning every earlier signal): no request passes over the log, and the counts kept as it grows
+    give the rates a scan of the whole log gives."""
     from tirl_core.engine.teach_session import TeachSession, teaching_config
+    from tirl_core.spec.signal_log import measured_sparsity
     live = TeachSession(teaching_config("exp1", ["maze.size=8"]), 0)
+    live.signals = _CountedPasses()
     batch = [{"kind": "feedback", "value": 1, "t": 1}] * 1000
-    times = []
     for _ in range(100):
-        t0 = time.perf_counter()
-        live.advance(batch, 1)
-        times.append(time.perf_counter() - t0)
-    early, late = sorted(times[5:15])[5], sorted(times[-10:])[5]      # medians of ten
-    assert len(live.signals) == 100_000
-    assert late < max(5 * early, 0.05), (early, late)
-    print(f"feedback: {early * 1e3:.1f} ms early, {late * 1e3:.1f} ms late per 1,000 events")
+        shown = live.advance(batch, 1)
+    assert live.signals.passes == 0
+    assert shown["signals"] == len(live.signals) == 100_000
+    assert live.rates() == measured_sparsity(list(live.signals), live.session.steps)   # a pass, after the count
+    assert live.rates()["feedback_sparsity"] > 0
 
 
 # ----------------------------------------------------------------------------- the report folder of the store
