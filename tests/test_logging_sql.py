@@ -465,6 +465,21 @@ def test_tirl_query_builds_the_store_views_only_when_a_statement_needs_them(smal
     assert con.sql("select n from n").fetchall() == eager.sql("select count(*) from steps").fetchall()
 
 
+def test_a_rolled_back_transaction_leaves_the_tables_made_on_demand(small_store):
+    """The runs table and the store views that connect(views=False) makes when a statement first
+    needs them are made again when a person's transaction rolled them back (it said "Table with
+    name runs does not exist")."""
+    con = Q.connect(small_store.root, views=False)
+    eager = Q.connect(small_store.root)
+    want_runs = eager.sql("select count(*) from runs").fetchall()
+    want_steps = eager.sql("select count(*) from steps").fetchall()
+    results = Q.run_sql(con, "begin; select count(*) as n from runs; "
+                             "create temp table t as select count(*) as n from steps; rollback; "
+                             "select count(*) as n from runs; create temp table t as select count(*) as n from steps")
+    assert results[1][1].rows() == results[4][1].rows() == want_runs
+    assert con.sql("select n from t").fetchall() == want_steps
+
+
 def test_positional_columns_and_metadata_statements_see_the_store_as_it_is(small_store):
     """A column named by position (``#1``: run_id) is read, not left a typed null as a column the
     statement never names; ``show tables`` on a connection that builds views on demand lists them."""
