@@ -18,6 +18,7 @@ import logging
 import os
 import re
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -340,15 +341,28 @@ def trust_map(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarra
     return np.asarray(_store_for(k).trust_map(run_id, episode, teacher), dtype=np.float32)
 
 
-@st.cache_data(max_entries=4, show_spinner="computing the per-run metrics (once per store change)…")
+@st.cache_resource(show_spinner=False)
+def _kept_metrics() -> dict:
+    """Per store root, the per-run metrics computed last (each row with its run's version) and the
+    lock its updates take: the sessions of one server share them."""
+    return {"lock": threading.Lock()}
+
+
+@st.cache_data(max_entries=4, show_spinner="computing the per-run metrics of the new and changed runs…")
 def run_metrics(k: StoreKey) -> pl.DataFrame:
     """Per complete run, every registry metric (``tirl_report.registry.run_table``: the report's
-    run_metrics.csv and the SQL view ``run_metrics``), without the final actor's greedy routes."""
+    run_metrics.csv and the SQL view ``run_metrics``), without the final actor's greedy routes. A
+    store that changed (a sweep's next run) computes its new and changed runs only
+    (``registry.kept_run_table``)."""
     store_ = _store_for(k)
-    runs = report_metrics.load_runs(store_)
-    if runs.height == 0:
-        return pl.DataFrame(schema={"run_id": pl.String})
-    return registry.run_table(store_, runs, greedy=False)
+    kept = _kept_metrics()
+    with kept["lock"], store_.listed_once():
+        runs = report_metrics.load_runs(store_)
+        if runs.height == 0:
+            return pl.DataFrame(schema={"run_id": pl.String})
+        table = registry.kept_run_table(store_, runs, kept.get(k.root), greedy=False)
+        kept[k.root] = table          # the runs listed now only: what is kept never outgrows the store
+    return table.drop(registry.VERSION)
 
 
 @st.cache_data(max_entries=32, show_spinner=False)

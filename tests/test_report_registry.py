@@ -171,3 +171,32 @@ def test_exp2_runs_say_fixed_episodes_for_convergence(small_store, consumers, mo
     at = open_view(small_store.root, "runs", monkeypatch, query={"experiment": "exp2"})
     table = next(f.value for f in at.dataframe if "episodes_to_converge" in f.value.columns)
     assert set(table["episodes_to_converge"]) == {f"fixed {int(n)} episodes" for n in exp2["n_episodes"].unique()}
+
+
+def test_the_kept_run_table_computes_new_and_changed_runs_only_and_equals_run_table(small_store, tmp_path, monkeypatch):
+    """``kept_run_table`` over a store that grew (three runs kept, the rest new) and then changed (one
+    run's episodes file rewritten, its values the same) computes the new runs, then the changed run,
+    and gives the rows ``run_table`` gives for the whole store, in its order."""
+    import shutil
+    from polars.testing import assert_frame_equal
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    store = tirl_logging.open_store(root)
+    runs = metrics.load_runs(store)
+    whole = registry.run_table(store, runs, greedy=False)
+    computed, real = [], metrics.run_metrics
+    monkeypatch.setattr(metrics, "run_metrics",
+                        lambda s, r, greedy=True: computed.append(sorted(r["run_id"])) or real(s, r, greedy=greedy))
+    first = registry.kept_run_table(store, runs.head(3), None, greedy=False)
+    grown = registry.kept_run_table(store, runs, first, greedy=False)
+    assert computed == [sorted(runs["run_id"][:3]), sorted(runs["run_id"][3:])]
+    assert_frame_equal(grown.drop(registry.VERSION), whole)
+    victim = runs["run_id"][4]
+    episodes = next(root.glob(f"*/{victim}/episodes.parquet"))
+    episodes.write_bytes(episodes.read_bytes())          # rewritten in place: another version, the same rows
+    computed.clear()
+    changed = registry.kept_run_table(tirl_logging.open_store(root), runs, grown, greedy=False)
+    assert computed == [[victim]]
+    assert_frame_equal(changed.drop(registry.VERSION), whole)
+    assert changed.filter(pl.col("run_id") != victim)[registry.VERSION].equals(
+        grown.filter(pl.col("run_id") != victim)[registry.VERSION])

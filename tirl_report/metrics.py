@@ -271,8 +271,11 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
                                                **AVOIDANCE_SCHEMA})
         out = out.join(greedy_df, on="run_id", how="left").join(
             early_zone_steps(store, e3["run_id"].to_list()), on="run_id", how="left")
-    return out.sort("experiment", "variant", "sparsity", "seed", nulls_last=True)
+    return out.sort(*RUN_ORDER, nulls_last=True)
 
+
+# The per-run table's row order (run_id last: runs alike in the others keep one order).
+RUN_ORDER = ("experiment", "variant", "sparsity", "seed", "run_id")
 
 AVOIDANCE_SCHEMA = {"detour_cost": pl.Int64, "v_zone": pl.Float64, "v_same_distance": pl.Float64}
 EARLY_EPISODES = 10          # "how long the agent was held in the zone early on": episodes 0-9
@@ -419,7 +422,14 @@ def trajectory_summary(cells: pl.DataFrame, runs: pl.DataFrame, n_teachers: int)
                  pl.col(t).filter(~any_zone).mean().alias(f"traj_free_t{k}"),
                  pl.col(z).sum().cast(pl.Int64).alias(f"traj_own_cells_t{k}"),
                  in_other.sum().cast(pl.Int64).alias(f"traj_other_cells_t{k}")]
-    return cells.group_by(keys).agg(aggs).sort(keys)
+    out = cells.group_by(keys).agg(aggs)
+    # The table has a column per teacher of its widest run: a run without teacher k counts no cells
+    # of k's zone (null, as its trust there), whatever else the table holds.
+    counts = [c for k in range(n_teachers) for c in (f"traj_own_cells_t{k}", f"traj_other_cells_t{k}")
+              if c in out.columns]
+    out = out.join(runs.select("run_id", pl.col("n_teachers").alias("_own")), on="run_id", how="left").with_columns(
+        pl.when(pl.col("_own") > int(c.rsplit("_t", 1)[1])).then(pl.col(c)).alias(c) for c in counts)
+    return out.drop("_own").sort(keys)
 
 
 # ----------------------------------------------------------------------------- E3.avoids: a run's routes on a zone
