@@ -365,6 +365,83 @@ def run_metrics(k: StoreKey) -> pl.DataFrame:
     return table.drop(registry.VERSION)
 
 
+# Over many runs to compute (a first visit to a large store, a cluster's week of runs) the Runs view
+# shows its table at once, with the metrics kept so far, while a thread computes the others in
+# batches (the full grid's 1,370 runs take ~40 s); fewer are computed before the page is drawn.
+METRICS_IN_BACKGROUND_FROM = 100     # runs whose metrics are not kept
+METRICS_BATCH = 50
+
+
+@dataclass
+class MetricsProgress:
+    """Where a store's per-run metrics are: the complete runs listed and, while a thread computes
+    them, how many are still to come (``error``: why it stopped)."""
+
+    runs: int
+    pending: int = 0
+    error: str | None = None
+
+
+def run_metrics_progress(k: StoreKey) -> tuple[pl.DataFrame, MetricsProgress]:
+    """The per-run metrics as ``run_metrics`` gives them, and their progress: computed before it
+    returns when fewer than ``METRICS_IN_BACKGROUND_FROM`` runs need computing, else the rows kept
+    so far while one thread per store computes the rest (``METRICS_BATCH`` runs at a time)."""
+    kept = _kept_metrics()
+    with kept["lock"]:
+        job = kept.get(("job", k.root))
+        # a job at work, or one that failed on this very store (not started again at every rerun)
+        if job is not None and (job["thread"].is_alive() or (job["progress"].error and job["signature"] == k.signature)):
+            return _kept_rows(kept.get(k.root)), job["progress"]
+    store_ = _store_for(k)
+    with store_.listed_once():
+        runs = report_metrics.load_runs(store_)
+        if runs.height == 0:
+            return pl.DataFrame(schema={"run_id": pl.String}), MetricsProgress(0)
+        versions = store_.versions(runs["run_id"]).select("run_id", pl.col("version").alias(registry.VERSION))
+    with kept["lock"]:
+        have = kept.get(k.root)
+        todo = versions.join(have.select("run_id", registry.VERSION), on=["run_id", registry.VERSION], how="anti") \
+            if have is not None and have.height else versions
+        if todo.height < METRICS_IN_BACKGROUND_FROM:
+            job = None
+        else:
+            job = {"progress": MetricsProgress(runs.height, todo["run_id"].n_unique()), "signature": k.signature}
+            job["thread"] = threading.Thread(target=_compute_metrics, args=(k.root, runs, todo["run_id"].unique().to_list(),
+                                                                          job["progress"]), daemon=True, name="run-metrics")
+            kept[("job", k.root)] = job
+            job["thread"].start()
+            return _kept_rows(have), job["progress"]
+    return run_metrics(k), MetricsProgress(runs.height)
+
+
+def _compute_metrics(root: str, runs: pl.DataFrame, todo: list[str], progress: MetricsProgress) -> None:
+    """The background computation of ``run_metrics_progress``: ``todo``'s runs, a batch at a time,
+    each batch's rows kept at once. Its own store object (the page's is not shared across threads)."""
+    kept = _kept_metrics()
+    store_ = _SnapshotStore(root)
+    try:
+        with store_.listed_once():
+            done = set(runs["run_id"].to_list()) - set(todo)
+            for start in range(0, len(todo), METRICS_BATCH):
+                done.update(todo[start:start + METRICS_BATCH])
+                with kept["lock"]:
+                    have = kept.get(root)
+                part = registry.kept_run_table(store_, runs.filter(pl.col("run_id").is_in(list(done))), have,
+                                               greedy=False)
+                with kept["lock"]:
+                    kept[root] = part
+                    progress.pending = max(0, len(todo) - start - METRICS_BATCH)
+    except Exception as exc:  # noqa: BLE001 - shown in the page, one line; the traceback goes to the log
+        _log.exception("computing the per-run metrics of %s failed", root)
+        progress.error = error_line(exc)
+    finally:
+        progress.pending = 0 if progress.error is None else progress.pending
+
+
+def _kept_rows(table: pl.DataFrame | None) -> pl.DataFrame:
+    return pl.DataFrame(schema={"run_id": pl.String}) if table is None else table.drop(registry.VERSION)
+
+
 @st.cache_data(max_entries=32, show_spinner=False)
 def run_metrics_of(k: StoreKey, run_id: str) -> dict:
     """The registry metrics of one run (a view that shows one run needs no whole-store pass); {} for

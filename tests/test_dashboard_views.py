@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -118,6 +119,73 @@ def test_runs_view_counts_filters_and_selection(store_root, small_store, monkeyp
     assert f"1 of {total} runs" in texts(at, "subheader")
     at.button(key="clear_selection").click().run()
     assert at.session_state[data.SELECTION_KEY] == []
+
+
+def test_runs_view_draws_its_table_at_once_while_many_runs_metrics_are_computed(small_store, tmp_path, monkeypatch):
+    """Over many runs to compute, the first script run draws the table (the listing's columns) and
+    says how many runs' metrics are to come, while a thread computes them a batch at a time; the
+    reruns after it show the values ``run_table`` gives."""
+    import threading
+    import tirl_logging
+    from tirl_report import metrics as report_metrics, registry
+    root = tmp_path / "runs"              # a store of its own: the kept metrics are per store root
+    shutil.copytree(small_store.root, root, symlinks=True)
+    monkeypatch.setattr(data, "METRICS_IN_BACKGROUND_FROM", 3)
+    monkeypatch.setattr(data, "METRICS_BATCH", 4)
+    go, batches, real = threading.Event(), [], registry.kept_run_table
+
+    def held(*args, **kwargs):            # the thread's batches wait until the first page is drawn
+        assert go.wait(60)
+        batches.append(args[1].height)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(registry, "kept_run_table", held)
+    at = open_view(root, "runs", monkeypatch)
+    n = len(small_store.complete)
+    assert f"Computing the per-run metrics of {n} runs: {n} to go" in texts(at, "info")
+    assert "final10" not in table_with(at, "id").columns and table_with(at, "id").shape[0] == int(
+        {m.label: m.value for m in at.metric}["runs"])
+    go.set()
+    for _ in range(120):
+        at.run()
+        if not at.info:
+            break
+        time.sleep(0.5)
+    assert not at.info and not at.error and not at.exception
+    # the thread's batches, each 4 more runs than those kept; then the page's own call, every row kept
+    assert batches == [*range(4, n, 4), n, n]
+    store = tirl_logging.open_store(root)
+    want = registry.run_table(store, report_metrics.load_runs(store), greedy=False)
+    main = table_with(at, "final10")
+    shown = dict(zip(main["id"], main["final10"]))
+    from dashboard import url
+    for run_id, value in want.select("run_id", "final10").iter_rows():
+        assert shown[url.short_id(run_id)] == pytest.approx(value), run_id
+
+
+def test_runs_view_says_in_one_line_why_the_background_metrics_stopped_and_does_not_retry_each_rerun(
+        small_store, tmp_path, monkeypatch):
+    import tirl_logging
+    from tirl_report import registry
+    root = tmp_path / "runs"
+    shutil.copytree(small_store.root, root, symlinks=True)
+    monkeypatch.setattr(data, "METRICS_IN_BACKGROUND_FROM", 3)
+    calls = []
+
+    def broken(*args, **kwargs):
+        calls.append(1)
+        raise tirl_logging.StoreError("a table\nthat broke")
+
+    monkeypatch.setattr(registry, "kept_run_table", broken)
+    at = open_view(root, "runs", monkeypatch)
+    for _ in range(60):
+        at.run()
+        if at.error:
+            break
+        time.sleep(0.5)
+    assert "The per-run metrics stopped: StoreError\\: a table that broke" in texts(at, "error")   # (markdown-escaped)
+    at.run()
+    assert calls == [1] and not at.exception
 
 
 def test_selection_persists_into_the_other_views(store_root, small_store, monkeypatch):

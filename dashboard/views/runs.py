@@ -15,6 +15,8 @@ from dashboard import data, url
 from tirl_core.spec.text import TEXT_CAP
 from tirl_report import registry
 
+METRICS_REFRESH_S = 2.0   # how often the page looks for more per-run metrics while they are computed
+
 st.title("Runs")
 k = data.key()
 runs = data.runs_or_stop(k, f"Make some with `tirl run --preset exp2 --out {k.root}`, "
@@ -33,7 +35,21 @@ cols[5].metric("stale", status_counts.get("stale", 0),
                help="a run whose writing process is gone before it finished (killed)")
 
 # ----------------------------------------------------------------------------- per-run metrics
-metrics = data.attempt("the per-run metrics", data.run_metrics, k)
+metrics, progress = data.attempt("the per-run metrics", data.run_metrics_progress, k) or (None, None)
+if progress is not None and progress.error:
+    st.error(f"The per-run metrics stopped: {data.md_escape(progress.error)} (the table shows those computed; "
+             "*Reload store* tries again)", icon=":material/error:")
+elif progress is not None and progress.pending:
+    st.info(f"Computing the per-run metrics of {progress.runs:,} runs: {progress.pending:,} to go. The table fills in "
+            "as they come; the rest of the page works meanwhile.", icon=":material/hourglass_top:")
+
+    @st.fragment(run_every=METRICS_REFRESH_S)
+    def metrics_arriving(pending: int = progress.pending) -> None:
+        """The page again once another batch of metrics is in (this fragment alone reruns till then)."""
+        if progress.pending != pending:
+            st.rerun()
+
+    metrics_arriving()
 n_teachers = int(runs["n_teachers"].fill_null(0).max() or 0)
 # The registry metrics shown, in this order (every column: the expander at the end). Three trust
 # numbers per teacher, three names: along the trajectory, the map over the visited zone cells, over all.
