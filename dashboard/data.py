@@ -348,7 +348,7 @@ def _kept_metrics() -> dict:
     return {"lock": threading.Lock()}
 
 
-@st.cache_data(max_entries=4, show_spinner="computing the per-run metrics of the new and changed runs…")
+@st.cache_data(max_entries=4, show_spinner="computing the per-run metrics…")
 def run_metrics(k: StoreKey) -> pl.DataFrame:
     """Per complete run, every registry metric (``tirl_report.registry.run_table``: the report's
     run_metrics.csv and the SQL view ``run_metrics``), without the final actor's greedy routes. A
@@ -399,12 +399,13 @@ def run_metrics_progress(k: StoreKey) -> tuple[pl.DataFrame, MetricsProgress]:
             return pl.DataFrame(schema={"run_id": pl.String}), MetricsProgress(0)
         versions = store_.versions(runs["run_id"]).select("run_id", pl.col("version").alias(registry.VERSION))
     with kept["lock"]:
+        job = kept.get(("job", k.root))
+        if job is not None and job["thread"].is_alive():   # another session's, started since the look above
+            return _kept_rows(kept.get(k.root)), job["progress"]
         have = kept.get(k.root)
         todo = versions.join(have.select("run_id", registry.VERSION), on=["run_id", registry.VERSION], how="anti") \
             if have is not None and have.height else versions
-        if todo.height < METRICS_IN_BACKGROUND_FROM:
-            job = None
-        else:
+        if todo.height >= METRICS_IN_BACKGROUND_FROM:
             job = {"progress": MetricsProgress(runs.height, todo["run_id"].n_unique()), "signature": k.signature}
             job["thread"] = threading.Thread(target=_compute_metrics, args=(k.root, runs, todo["run_id"].unique().to_list(),
                                                                           job["progress"]), daemon=True, name="run-metrics")

@@ -843,6 +843,18 @@ class _CountedPasses(list):
         self._pass()
         return super().count(value)
 
+    def __contains__(self, value):
+        self._pass()
+        return super().__contains__(value)
+
+    def remove(self, value):
+        self._pass()
+        return super().remove(value)
+
+    def copy(self):
+        self._pass()
+        return super().copy()
+
 
 def test_feedback_never_scans_the_earlier_signals():
     """100 requests of 1,000 feedback events (the issue's case: once ~7 s each, every feedback

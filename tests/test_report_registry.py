@@ -173,10 +173,11 @@ def test_exp2_runs_say_fixed_episodes_for_convergence(small_store, consumers, mo
     assert set(table["episodes_to_converge"]) == {f"fixed {int(n)} episodes" for n in exp2["n_episodes"].unique()}
 
 
-def test_the_kept_run_table_computes_new_and_changed_runs_only_and_equals_run_table(small_store, tmp_path, monkeypatch):
-    """``kept_run_table`` over a store that grew (three runs kept, the rest new) and then changed (one
-    run's episodes file rewritten, its values the same) computes the new runs, then the changed run,
-    and gives the rows ``run_table`` gives for the whole store, in its order."""
+def test_the_kept_run_table_reuses_unchanged_runs_and_equals_run_table(small_store, tmp_path):
+    """``kept_run_table`` over a store that grew (three runs kept), then changed (one run's episodes
+    file rewritten, its rows the same), then lost its two-teacher runs: each kept row of an unchanged
+    run is reused (a mark planted in it survives), a changed run is computed again, and the table is
+    the one ``run_table`` gives, its columns those of its widest run."""
     import shutil
     from polars.testing import assert_frame_equal
     root = tmp_path / "runs"
@@ -184,19 +185,36 @@ def test_the_kept_run_table_computes_new_and_changed_runs_only_and_equals_run_ta
     store = tirl_logging.open_store(root)
     runs = metrics.load_runs(store)
     whole = registry.run_table(store, runs, greedy=False)
-    computed, real = [], metrics.run_metrics
-    monkeypatch.setattr(metrics, "run_metrics",
-                        lambda s, r, greedy=True: computed.append(sorted(r["run_id"])) or real(s, r, greedy=greedy))
-    first = registry.kept_run_table(store, runs.head(3), None, greedy=False)
+    mark = pl.when(pl.col("run_id") == runs["run_id"][0]).then(-1.0).otherwise(pl.col("final10")).alias("final10")
+    first = registry.kept_run_table(store, runs.head(3), None, greedy=False).with_columns(mark)
     grown = registry.kept_run_table(store, runs, first, greedy=False)
-    assert computed == [sorted(runs["run_id"][:3]), sorted(runs["run_id"][3:])]
-    assert_frame_equal(grown.drop(registry.VERSION), whole)
-    victim = runs["run_id"][4]
+    assert grown.filter(pl.col("run_id") == runs["run_id"][0])["final10"].item() == -1.0      # reused
+    assert_frame_equal(grown.drop(registry.VERSION).with_columns(final10=whole["final10"]), whole)
+    victim = runs["run_id"][0]
     episodes = next(root.glob(f"*/{victim}/episodes.parquet"))
     episodes.write_bytes(episodes.read_bytes())          # rewritten in place: another version, the same rows
-    computed.clear()
-    changed = registry.kept_run_table(tirl_logging.open_store(root), runs, grown, greedy=False)
-    assert computed == [[victim]]
-    assert_frame_equal(changed.drop(registry.VERSION), whole)
-    assert changed.filter(pl.col("run_id") != victim)[registry.VERSION].equals(
-        grown.filter(pl.col("run_id") != victim)[registry.VERSION])
+    mark_other = pl.when(pl.col("run_id") == runs["run_id"][1]).then(-2.0).otherwise(pl.col("final10")).alias("final10")
+    changed = registry.kept_run_table(tirl_logging.open_store(root), runs, grown.with_columns(mark_other), greedy=False)
+    assert changed.filter(pl.col("run_id") == runs["run_id"][1])["final10"].item() == -2.0    # reused
+    assert_frame_equal(changed.drop(registry.VERSION).with_columns(final10=whole["final10"]), whole)
+    assert changed.filter(pl.col("run_id") == victim)["final10"].item() == whole.filter(
+        pl.col("run_id") == victim)["final10"].item()                                            # computed again
+    narrow = runs.filter(pl.col("n_teachers") < 2)
+    assert narrow.height < runs.height
+    fewer, want = registry.kept_run_table(store, narrow, changed, greedy=False), registry.run_table(store, narrow, greedy=False)
+    assert not [c for c in fewer.columns if c.endswith("_t1")]          # no column of a teacher no run has
+    assert_frame_equal(fewer.drop(registry.VERSION).with_columns(final10=want["final10"]), want)
+
+
+def test_a_run_without_a_teacher_counts_no_cells_of_its_zone():
+    """Trajectory counts per teacher in a table of a one- and a two-teacher run: the one-teacher run
+    has none for teacher 1 (null, not 0), the two-teacher run its own (hand-counted)."""
+    cells = pl.DataFrame({"run_id": ["a", "a", "b", "b", "b"], "trust_t0": [0.9, 0.8, 0.5, 0.6, 0.7],
+                          "in_zone_t0": [True, False, True, False, False],
+                          "trust_t1": [None, None, 0.4, 0.3, 0.2], "in_zone_t1": [None, None, False, True, True]},
+                         schema_overrides={"trust_t1": pl.Float64, "in_zone_t1": pl.Boolean})
+    out = metrics.trajectory_summary(cells, pl.DataFrame({"run_id": ["a", "b"], "n_teachers": [1, 2]}), 2)
+    a, b = out.row(0, named=True), out.row(1, named=True)
+    assert a["traj_own_cells_t0"] == 1 and a["traj_own_cells_t1"] is None and a["traj_other_cells_t1"] is None
+    assert b["traj_own_cells_t0"] == 1 and b["traj_own_cells_t1"] == 2 and b["traj_other_cells_t0"] == 2
+    assert b["traj_other_cells_t1"] == 1

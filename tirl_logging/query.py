@@ -340,29 +340,24 @@ def create_views(con, runs: list[QV.CatalogRun], n_all: int, names: dict[str, st
         con.execute(f"create or replace {kind} {QV.quote(name)} as {sql[view]()}")
 
 
-# A ``views=False`` connection's runs table and store views, made when a statement first needs them,
-# and again when a person's transaction rolled them back: the connection keeps what makes them.
 _LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its store views wait
-_RUNS_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its runs table's frame
+_RUNS_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # connection -> its runs table's frame, waiting
 RUNS_NAME = re.compile(rf"\b{QS.RUNS}\b", re.IGNORECASE)
-
-
-def _held(con, listing: str, column: str, names: tuple[str, ...]) -> bool:
-    """Does the connection hold every one of ``names`` (``listing``: duckdb_tables or duckdb_views),
-    persistent, in its own database?"""
-    marks = ", ".join("?" * len(names))
-    (n,), = con.execute(f"select count(distinct {column}) from {listing}() where not temporary and "
-                        f"database_name = current_database() and {column} in ({marks})", list(names)).fetchall()
-    return n == len(names)
 
 
 def _runs_table(con, sql: str) -> None:
     """The connection's ``runs`` table, made when a statement of a ``views=False`` connection could
     read it (names it, or reads the connection's metadata): a copy of every run folder's row and
-    config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs."""
-    if (con in _RUNS_LATER and (RUNS_NAME.search(sql) or METADATA.search(sql))
-            and not _held(con, "duckdb_tables", "table_name", (QS.RUNS,))):
-        _table(con, QS.RUNS, _RUNS_LATER[con])
+    config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs.
+    Before a person's transaction begins, the runs table and the store views are made at once: made
+    inside it, a rollback would take them back (and the connection has let go of what makes them)."""
+    if con in _RUNS_LATER and (RUNS_NAME.search(sql) or METADATA.search(sql) or TRANSACTION_START.match(sql)):
+        _table(con, QS.RUNS, _RUNS_LATER.pop(con))
+    if con in _LATER and TRANSACTION_START.match(sql):
+        store_views(con)
+
+
+TRANSACTION_START = re.compile(r"\s*(begin|start\s+transaction)\b", re.IGNORECASE)
 
 
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
@@ -429,6 +424,7 @@ def _needs_store_views(con, sql: str) -> bool:
 
 def store_views(con) -> None:
     """The connection's store views (``VIEWS``, over every complete run)."""
+    _LATER.pop(con, None)
     runs = catalog(con)
     create_views(con, runs.every(), runs.n_teachers)
 
@@ -554,8 +550,7 @@ def statement(con, sql: str, *, rows: int | None = None, deadline: float | None 
     raised as they are (``relations`` makes them one line)."""
     text, scope, everything = scoped(con, sql, create=False)
     if scope is None:
-        if (con in _LATER and _needs_store_views(con, sql)   # e.g. create table ... as select ... from steps
-                and not _held(con, "duckdb_views", "view_name", QS.SCOPED_VIEWS)):
+        if con in _LATER and _needs_store_views(con, sql):   # e.g. create table ... as select ... from steps
             store_views(con)
         return con.sql(sql)
     if scope.simple is not None:

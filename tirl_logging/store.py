@@ -373,12 +373,12 @@ class Store:
     def versions(self, run_ids: Iterable[str] | None = None) -> pl.DataFrame:
         """Per complete run (run_id, its folder ``path``), the ``version`` of every file a reader of it
         opens: its folder's stamp (``catalog.stamp``) and, for a shared run, its trajectory's files
-        (``trajectories.versions``). What is computed from a run's files holds while its version is
-        unchanged (the dashboard keeps each run's metrics so)."""
+        (``trajectories.versions`` less the folder that holds them all: a new trajectory changes
+        it). What is computed from a run's files holds while its version is unchanged."""
         table = self.listing().filter(pl.col("status") == L.STATUS_COMPLETE)
         if run_ids is not None:
             table = table.filter(pl.col("run_id").is_in(list(run_ids)))
-        trajectories = {t: repr(T.versions(self.root, {"shared": {"trajectory": t}}))
+        trajectories = {t: repr(T.versions(self.root, {"shared": {"trajectory": t}})[1:])
                         for t in table["shared"].drop_nulls().unique().to_list()}
         shared = pl.col("shared").replace_strict(trajectories, default=None, return_dtype=pl.String).fill_null("")
         return table.select("run_id", "path", pl.concat_str(pl.col(C.STAMP), shared, separator="|").alias("version"))

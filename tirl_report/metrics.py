@@ -48,6 +48,11 @@ def swap_episode(runs: pl.DataFrame) -> pl.Expr:
     return (pl.min_horizontal(later) if later else pl.lit(None, pl.Int64)).alias("swap_episode")
 
 
+# The runs' order: the claims resample them in this order; the per-run table breaks its ties by run id.
+RUN_KEYS = ("experiment", "variant", "sparsity", "seed")
+RUN_ORDER = (*RUN_KEYS, "run_id")
+
+
 def load_runs(store) -> pl.DataFrame:
     """Complete runs, one row each, with ``variant``, the trust threshold ``tthr`` and ``swap_episode``.
 
@@ -65,7 +70,7 @@ def load_runs(store) -> pl.DataFrame:
     tthr = (pl.col("agent.trust_threshold").cast(pl.Float64) if "agent.trust_threshold" in runs.columns
             else pl.lit(0.6))
     return runs.with_columns(pl.Series("variant", variants, pl.String), tthr.alias("tthr"), swap_episode(runs)).sort(
-        "experiment", "variant", "sparsity", "seed", nulls_last=True)
+        *RUN_KEYS, nulls_last=True)
 
 
 def _maze_key(row: dict) -> str:
@@ -274,9 +279,6 @@ def run_metrics(store, runs: pl.DataFrame | None = None, *, greedy: bool = True)
     return out.sort(*RUN_ORDER, nulls_last=True)
 
 
-# The per-run table's row order (run_id last: runs alike in the others keep one order).
-RUN_ORDER = ("experiment", "variant", "sparsity", "seed", "run_id")
-
 AVOIDANCE_SCHEMA = {"detour_cost": pl.Int64, "v_zone": pl.Float64, "v_same_distance": pl.Float64}
 EARLY_EPISODES = 10          # "how long the agent was held in the zone early on": episodes 0-9
 
@@ -423,12 +425,11 @@ def trajectory_summary(cells: pl.DataFrame, runs: pl.DataFrame, n_teachers: int)
                  pl.col(z).sum().cast(pl.Int64).alias(f"traj_own_cells_t{k}"),
                  in_other.sum().cast(pl.Int64).alias(f"traj_other_cells_t{k}")]
     out = cells.group_by(keys).agg(aggs)
-    # The table has a column per teacher of its widest run: a run without teacher k counts no cells
-    # of k's zone (null, as its trust there), whatever else the table holds.
-    counts = [c for k in range(n_teachers) for c in (f"traj_own_cells_t{k}", f"traj_other_cells_t{k}")
-              if c in out.columns]
-    out = out.join(runs.select("run_id", pl.col("n_teachers").alias("_own")), on="run_id", how="left").with_columns(
-        pl.when(pl.col("_own") > int(c.rsplit("_t", 1)[1])).then(pl.col(c)).alias(c) for c in counts)
+    # The table has a column per teacher of its widest run: a run without teacher k has no zone k, so
+    # its counts there are null, not 0 (as its trust there), whatever else the table holds.
+    out = out.join(runs.select("run_id", pl.col("n_teachers").alias("_own")), on="run_id", how="left")
+    out = out.with_columns(pl.when(pl.col("_own") > k).then(pl.col(c)).alias(c) for k in range(n_teachers)
+                           for c in (f"traj_own_cells_t{k}", f"traj_other_cells_t{k}") if c in out.columns)
     return out.drop("_own").sort(keys)
 
 

@@ -283,10 +283,9 @@ VERSION = "_version"   # a kept row's run version (``Store.versions``): the file
 def kept_run_table(store, runs: pl.DataFrame, kept: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:
     """``run_table(store, runs)`` with each row's ``VERSION``, reusing the rows of ``kept`` (an earlier
     result) whose run's files are unchanged: a store that grew computes its new and changed runs
-    only (~30 ms a run; the full grid's 1,370 runs at once took the Runs view 41 s). A run's metrics
-    are its own (no row reads another run), so the rows are the ones ``run_table`` gives."""
-    versions = store.versions(runs["run_id"]).select("run_id", pl.col("version").alias(VERSION)).unique(
-        "run_id", keep="first")
+    only. A run's row depends on its own files and its maze configuration alone, so reused rows are
+    the rows ``run_table`` gives; the table has the teacher columns of its widest run, as there."""
+    versions = store.versions(runs["run_id"]).select("run_id", pl.col("version").alias(VERSION))
     reused = (kept.join(versions, on=["run_id", VERSION], how="semi") if kept is not None and kept.height
               else pl.DataFrame(schema={"run_id": pl.String}))
     todo = runs.join(reused.select("run_id"), on="run_id", how="anti")
@@ -295,7 +294,10 @@ def kept_run_table(store, runs: pl.DataFrame, kept: pl.DataFrame | None = None, 
         parts.append(M.run_metrics(store, todo, greedy=greedy).join(versions, on="run_id", how="left"))
     if not parts:
         return pl.DataFrame(schema={"run_id": pl.String, VERSION: pl.String})
-    return ordered(pl.concat(parts, how="diagonal_relaxed").sort(*M.RUN_ORDER, nulls_last=True))
+    table = pl.concat(parts, how="diagonal_relaxed")
+    widest = int(runs["n_teachers"].max() or 0)
+    gone = [c for c in table.columns if (m := _TEACHER_ID.match(c)) and int(m.group(2)) >= widest]
+    return ordered(table.drop(gone).sort(*M.RUN_ORDER, nulls_last=True))
 
 
 def ordered(table: pl.DataFrame) -> pl.DataFrame:
