@@ -5,6 +5,7 @@
     .venv/bin/tirl run --preset exp2 --seed 0 --out /tmp/exp2-60      # a 60x60 Exp 2 run (python -m tirl.cli)
     .venv/bin/python bench/bench_dashboard.py /tmp/exp2-60 --trust    # the trust animation's frame rate
     .venv/bin/python bench/bench_dashboard.py /work/store-quick-readonly --first   # each view's first picture
+    .venv/bin/python bench/bench_dashboard.py /tmp/store500 --runs-view   # Runs: first visit, its metrics, a new run
 
 Server side: one AppTest session; the first run of Compare reads the store, later runs hit the
 caches (st.cache_data) or recompute only what a changed control needs. Browser: the real server and
@@ -303,16 +304,57 @@ def trust_player(root: Path) -> None:
         stop_server(proc)
 
 
+def runs_view(root: Path) -> None:
+    """The Runs view on a server of its own (AppTest) over a hard-link copy of ``root``: the first
+    visit (the table drawn; over many runs the per-run metrics follow from a thread), the time until
+    every metric is in, and the script run after a new run lands in the store (only it is computed)."""
+    import shutil
+    import subprocess
+    import tempfile
+    from streamlit.testing.v1 import AppTest
+    copy = Path(tempfile.mkdtemp(prefix="bench-runs-", dir=root.parent)) / "runs"
+    subprocess.run(["cp", "-al", str(root), str(copy)], check=True)
+    import tirl_logging
+    tirl_logging.open_store(copy).runs()    # the copy's folders are new: catalogued again before the timing
+    try:
+        os.environ["TIRL_RUNS"] = str(copy)
+        sys.argv[1:] = []      # the app reads its own arguments (--runs) from the command line
+        at = AppTest.from_file(str(REPO / "dashboard" / "app.py"), default_timeout=3600)
+        at.switch_page("views/runs.py")
+        print(f"Runs over a copy of {root} (AppTest, server side)")
+        t0 = time.perf_counter()
+        at.run()
+        print(f"  first visit, the table drawn                 {time.perf_counter() - t0:6.2f} s"
+              + (f"   ({at.info[0].value.split('.')[0]})" if at.info else ""))
+        while at.info:
+            time.sleep(1.0)
+            at.run()
+        print(f"  every per-run metric in                      {time.perf_counter() - t0:6.2f} s")
+        subprocess.run([sys.executable, "-m", "tirl", "run", "--preset", "exp1", "--set", "maze.size=12", "--set",
+                        "train.episodes=3", "--out", str(copy), "--no-rerun", "--quiet"], check=True,
+                       capture_output=True, cwd=REPO)
+        t = time.perf_counter()
+        at.run()
+        print(f"  the script run after a new run               {time.perf_counter() - t:6.2f} s")
+    finally:
+        shutil.rmtree(copy.parent)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("root", type=Path)
     ap.add_argument("--browser", action="store_true", help="also time the real server in Chromium")
     ap.add_argument("--trust", action="store_true", help="only time the trust animation in Chromium")
     ap.add_argument("--first", action="store_true", help="only time each view's first picture in Chromium")
+    ap.add_argument("--runs-view", action="store_true", help="only time the Runs view: first visit, metrics, a new run")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     if args.trust:
         trust_player(args.root)
+        sys.exit(0)
+    if args.runs_view:
+        runs_view(args.root)
+        print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
         sys.exit(0)
     if args.first:
         first_pictures(args.root)
