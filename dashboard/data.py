@@ -191,6 +191,26 @@ def md_escape(text: object, cap: int = TEXT_CAP) -> str:
 RUN_ID_COLUMNS = ("run_id", "experiment", "status", "variant", "sparsity", "seed", "teacher_setup", "n_teachers")
 
 
+@st.cache_data(max_entries=4, show_spinner=False)
+def repeated_columns(k: StoreKey) -> list[str]:
+    """The config fields of the store's runs table that repeat a key column over every run (a
+    ``reading.td_gate`` of ``reading_td_gate``, a ``teachers.0.sparsity`` of ``sparsity``): a table of
+    all its columns shows the key column only. Two fields that merely hold equal values
+    (``agent.ifr`` and ``agent.alpha_critic``, both 0.6) are both shown. Per store, not per page."""
+    runs = runs_table(k)
+    keys = [c for c in runs.columns if "." not in c]
+
+    def named_by(key: str, field: str) -> bool:
+        last = field.rsplit(".", 1)[-1]
+        return key in (field.replace(".", "_"), last) or key.endswith("_" + last)
+
+    def same(a: str, b: str) -> bool:
+        return runs[a].cast(pl.String).equals(runs[b].cast(pl.String), null_equal=True)
+
+    return [c for c in runs.columns if "." in c and not runs.schema[c].is_nested()
+            and any(named_by(key, c) and same(key, c) for key in keys)]
+
+
 @st.cache_data(max_entries=8, show_spinner=False)
 def runs_table(k: StoreKey) -> pl.DataFrame:
     """One row per run of any status, plus ``variant`` (the reproduction label of its reading)."""

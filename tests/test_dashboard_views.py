@@ -188,6 +188,16 @@ def test_runs_view_says_in_one_line_why_the_background_metrics_stopped_and_does_
     assert calls == [1] and not at.exception
 
 
+def test_runs_views_every_column_table_shows_each_column_once(store_root, monkeypatch):
+    """The expander's table: every registry metric and config column; a config field that repeats its
+    key column (``reading.td_gate`` / ``reading_td_gate``, ``maze.size`` / ``maze_size``) once, two
+    fields that only hold equal values (``agent.ifr``, ``agent.trust_threshold``: 0.6) both."""
+    at = open_view(store_root, "runs", monkeypatch)
+    every = next(f.value for f in at.dataframe if "run_id" in f.value.columns and "final10" in f.value.columns)
+    assert {"maze_size", "reading_td_gate", "agent.ifr", "agent.trust_threshold", "agent.tau"} <= set(every.columns)
+    assert not {"maze.size", "reading.td_gate"} & set(every.columns)
+
+
 def test_selection_persists_into_the_other_views(store_root, small_store, monkeypatch):
     chosen = small_store.by_preset["exp4"]
     at = open_view(store_root, "compare", monkeypatch, session={data.SELECTION_KEY: chosen})

@@ -218,3 +218,41 @@ def test_a_run_without_a_teacher_counts_no_cells_of_its_zone():
     assert a["traj_own_cells_t0"] == 1 and a["traj_own_cells_t1"] is None and a["traj_other_cells_t1"] is None
     assert b["traj_own_cells_t0"] == 1 and b["traj_own_cells_t1"] == 2 and b["traj_other_cells_t0"] == 2
     assert b["traj_other_cells_t1"] == 1
+
+
+class _Reads(dict):
+    """A run's row that records the fields read from it."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.read = set()
+
+    def get(self, key, default=None):
+        self.read.add(key)
+        return super().get(key, default)
+
+    def __getitem__(self, key):
+        self.read.add(key)
+        return super().__getitem__(key)
+
+
+def test_every_metrics_reason_reads_only_the_fields_texts_hands_it(small_store):
+    """``texts`` gives a metric's ``undefined`` the ``REASON_FIELDS`` of a row, not the whole row:
+    over every run of the small store (fixed-length, converged, failed-to-converge, no teacher) and
+    rows made to reach every reason, each reads no other field."""
+    store = tirl_logging.open_store(small_store.root)
+    rows = registry.run_table(store, greedy=False).to_dicts()
+    rows += [{"outcome": o, "person": p, "converged": c, "n_teachers": 0, "n_episodes": 3}
+             for o in ("fixed_episodes", "stopped", "trapped", "converged") for p in (True, False) for c in (True, False)]
+    read = set()
+    for m in registry.METRICS:
+        if m.undefined is None:
+            continue
+        for row in rows:
+            probe = _Reads(row)
+            m.undefined(probe)
+            read |= probe.read
+    assert read and read <= set(registry.REASON_FIELDS), read - set(registry.REASON_FIELDS)
+    texts = registry.texts(pl.DataFrame(rows[:-16]), ["episodes_to_converge"])
+    assert texts["episodes_to_converge"].to_list() == [
+        registry.metric("episodes_to_converge").text(r.get("episodes_to_converge"), r) for r in rows[:-16]]

@@ -82,6 +82,10 @@ class Metric:
         return "localized" if self.fmt == "%d" else self.fmt
 
 
+# Every field of a run's row that a metric's ``undefined`` reads (``texts`` hands them only these).
+REASON_FIELDS = ("outcome", "n_episodes", "episodes", "person", "converged", "n_teachers", "swap_episode")
+
+
 def _convergence_undefined(row: dict) -> str | None:
     """Episodes to convergence: a fixed-length run plays its episodes whatever it learns; a person
     stops when they like; a trapped or capped run never converged."""
@@ -313,9 +317,9 @@ def ordered(table: pl.DataFrame) -> pl.DataFrame:
 def texts(table: pl.DataFrame, metric_ids: list[str], n_teachers: int = 1) -> pl.DataFrame:
     """``table`` with each of ``metric_ids`` replaced by its text (``Metric.text``: the value in the
     metric's format, or why it is undefined for that run)."""
-    rows = table.to_dicts()
-    cols = {mid: [metric(mid, n_teachers).text(row.get(mid), row) for row in rows] for mid in metric_ids
-            if mid in table.columns}
+    metric_ids = [mid for mid in metric_ids if mid in table.columns]
+    rows = table.select(list(dict.fromkeys(c for c in (*metric_ids, *REASON_FIELDS) if c in table.columns))).to_dicts()
+    cols = {mid: [metric(mid, n_teachers).text(row.get(mid), row) for row in rows] for mid in metric_ids}
     return table.with_columns(pl.Series(mid, vals, dtype=pl.String) for mid, vals in cols.items())
 
 

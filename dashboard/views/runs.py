@@ -248,19 +248,9 @@ if problems.height:
             hide_index=True, width="stretch", key="runs_problems")
 
 
-def distinct_columns(frame: pl.DataFrame) -> pl.DataFrame:
-    """The frame without columns that repeat an earlier one (a key column and its config field)."""
-    keep: list[str] = []
-    for name in frame.columns:
-        col = frame[name]
-        if not any(frame.schema[o] == col.dtype and frame[o].equals(col, null_equal=True) for o in keep):
-            keep.append(name)
-    return frame.select(keep)
-
-
 with st.expander("Every column (every registry metric, the flattened config; repeated config columns dropped)"):
     metric_ids = [m.id for m in EVERY_METRIC if m.id in filtered.columns]
-    rest = distinct_columns(filtered.drop("path", "id", "flag", *metric_ids, strict=False))
+    rest = filtered.drop("path", "id", "flag", *metric_ids, *data.repeated_columns(k), strict=False)
     everything = filtered.select("run_id", *metric_ids).join(rest, on="run_id", how="left", maintain_order="left")
     st.dataframe(everything, hide_index=True, width="stretch", key="runs_every_column",
                  column_config={m.id: metric_column(m) for m in EVERY_METRIC if m.id in metric_ids})
