@@ -14,6 +14,7 @@ A test fails when the file and this module disagree.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -143,30 +144,43 @@ class Table:
     def expanded(self, n_teachers: int) -> list[Column]:
         """Columns for n teachers; each run of per-teacher columns is grouped by teacher
         (instruction_t0, feedback_t0, ..., instruction_t1, ...), the order of records.py."""
-        out, block = [], []
-        for col in self.columns + (None,):
-            if col is not None and col.per_teacher:
-                block.append(col)
-                continue
-            for k in range(n_teachers):
-                out += [dataclasses.replace(b, name=b.name.format(k=k), teacher=k) for b in block]
-            block = []
-            if col is not None:
-                out.append(col)
-        return out
+        return list(_expanded(self, n_teachers))
 
     def names(self, n_teachers: int) -> list[str]:
-        return [c.name for c in self.expanded(n_teachers)]
+        return [c.name for c in _expanded(self, n_teachers)]
 
     def stored(self, n_teachers: int) -> list[Column]:
         """The columns in the file, in file order."""
-        return [c for c in self.expanded(n_teachers)
-                if c.on_disk and (c not in KEY_COLUMNS or c.name in self.keys_in_file)]
+        return list(_stored(self, n_teachers))
 
     @property
     def joined_keys(self) -> list[Column]:
         """Key columns readers give back from the runs' manifests."""
         return [c for c in KEY_COLUMNS if c.name not in self.keys_in_file]
+
+
+# A table's columns for n teachers, made once: every read of a run's file asks for them (its check,
+# its scan's schema), and building them compares and copies column records (~a fifth of the per-run
+# metrics of a store read afresh).
+@functools.lru_cache(maxsize=None)
+def _expanded(table: Table, n_teachers: int) -> tuple[Column, ...]:
+    out, block = [], []
+    for col in table.columns + (None,):
+        if col is not None and col.per_teacher:
+            block.append(col)
+            continue
+        for k in range(n_teachers):
+            out += [dataclasses.replace(b, name=b.name.format(k=k), teacher=k) for b in block]
+        block = []
+        if col is not None:
+            out.append(col)
+    return tuple(out)
+
+
+@functools.lru_cache(maxsize=None)
+def _stored(table: Table, n_teachers: int) -> tuple[Column, ...]:
+    return tuple(c for c in _expanded(table, n_teachers)
+                 if c.on_disk and (c not in KEY_COLUMNS or c.name in table.keys_in_file))
 
 
 # ----------------------------------------------------------------------------- key columns
