@@ -354,6 +354,26 @@ def zone_of(doc: dict, teacher: int) -> np.ndarray:
     return np.zeros(shape, dtype=bool)
 
 
+VISITED_BATCH = 64   # runs whose steps are decoded at once (polars reads the files of a batch in parallel)
+
+
+def visited_states(store, run_ids: list[str]) -> dict[str, np.ndarray]:
+    """Per run, the states its steps were taken from (each state it visited), sorted: each run's
+    ``state`` column marked in a mask. (A unique over all runs' (run_id, state) pairs hashed every
+    step: 17 s of the full grid's 0.95 G steps, against 9 s.)"""
+    out = {}
+    for start in range(0, len(run_ids), VISITED_BATCH):
+        batch = run_ids[start:start + VISITED_BATCH]
+        frames = pl.collect_all([store.steps([rid], sort=False).select("state") for rid in batch])
+        for rid, frame in zip(batch, frames):
+            states = frame["state"].to_numpy()
+            if len(states):
+                mask = np.zeros(int(states.max()) + 1, dtype=bool)
+                mask[states] = True
+                out[rid] = np.flatnonzero(mask)
+    return out
+
+
 def visited_trust(store, taught: pl.DataFrame, mazes, n_teachers: int) -> pl.DataFrame:
     """Per taught run (run_id, n_teachers): map_visited_in_t{k} / map_visited_out_t{k}, the mean of
     the last stored trust map in teacher k over the free cells in / out of k's zone that the agent
@@ -367,17 +387,16 @@ def visited_trust(store, taught: pl.DataFrame, mazes, n_teachers: int) -> pl.Dat
     last = (store.maps(ids, sort=False).filter(pl.col("map") == "trust")
             .group_by("run_id", "teacher", "cell")
             .agg(pl.col("value").sort_by("episode").last()).collect())
-    seen = store.steps(ids, sort=False).select("run_id", "state").unique().collect()
+    seen_of = visited_states(store, ids)
     maps_of = last.partition_by("run_id", "teacher", as_dict=True)
-    seen_of = seen.partition_by("run_id", as_dict=True)
     rows = []
     for rid, n_k in taught.iter_rows():
         doc, row = mazes(rid), {"run_id": rid}
         walls = np.asarray(doc["walls"], dtype=bool)
         first = np.full(walls.size, NEVER, dtype=np.int32)
-        states = seen_of.get((rid,))
+        states = seen_of.get(rid)
         if states is not None:
-            first[states["state"].to_numpy()] = 0
+            first[states] = 0
         for k in range(int(n_k or 0)):
             part = maps_of.get((rid, k))
             if part is None:
