@@ -12,6 +12,8 @@ Per store, each in a fresh process (what a person waits for), in this order:
   query         ``tirl query`` of one experiment and seed (pruned by its key filters), whole command
   resume        ``is_complete_in`` of every complete run of the store, as a resumed sweep of that complete
                 grid asks it (``tirl sweep``: one call per grid point, a new ``Store`` each)
+  stat floor    a bare loop of the ``lstat`` calls a listing's proof makes (``catalog.STAMPED`` of every run
+                folder), nothing else: the least a listing that proves every run's files can cost
   runs view     the dashboard Runs view's data through ``Store``: ``data.store_signature`` and the runs
                 table (``Store.runs()``) in a new process; its per-run metrics (every episodes file) are
                 left out (``--metrics``: measured too, minutes at 100,000 runs)
@@ -73,6 +75,23 @@ print(json.dumps(out))
 """
 
 
+STAT_FLOOR = r"""
+import json, os, sys, time
+from tirl_logging.catalog import STAMPED
+root = sys.argv[1]
+folders = [r.path + os.sep for e in os.scandir(root) if e.is_dir(follow_symlinks=False) and not e.name.startswith(".")
+           for r in os.scandir(e.path) if r.is_dir(follow_symlinks=False)]
+t = time.perf_counter()
+for prefix in folders:
+    for name in STAMPED:
+        try:
+            os.lstat(prefix + name)
+        except OSError:
+            pass
+print(json.dumps({"stat_floor": time.perf_counter() - t}))
+"""
+
+
 def _wall(cmd: list[str]) -> float:
     t = time.perf_counter()
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
@@ -95,8 +114,10 @@ def bench(root: Path, repeat: int, reindex: bool = True, metrics: bool = False) 
     query = [_wall([py, "-m", "tirl", "query", sql, "--out", str(root)]) for _ in range(repeat)]
     view = [json.loads(subprocess.run([py, "-c", RUNS_VIEW, str(root), "1" if metrics else "0"], cwd=ROOT,
                                       capture_output=True, text=True, check=True).stdout) for _ in range(repeat)]
+    floor = [json.loads(subprocess.run([py, "-c", STAT_FLOOR, str(root)], cwd=ROOT, capture_output=True, text=True,
+                                       check=True).stdout)["stat_floor"] for _ in range(repeat)]
     med = statistics.median
-    return {"runs_view_s": med(v["signature"] + v["runs_table"] for v in view),
+    return {"runs_view_s": med(v["signature"] + v["runs_table"] for v in view), "stat_floor_s": med(floor),
             "signature_s": med(v["signature"] for v in view), "metrics_s": med(v.get("metrics", float("nan")) for v in view),
             "store": str(root), "runs": one["runs"], "reindex_s": reindex,
             "cold_listing_s": med(r["cold"] for r in inner), "warm_listing_s": med(r["warm"] for r in inner),
@@ -112,8 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--metrics", action="store_true", help="also the Runs view's per-run metrics (every episodes file)")
     args = p.parse_args(argv)
     print(f"load average {os.getloadavg()[0]:.1f} {os.getloadavg()[1]:.1f}; wall seconds, median of {args.repeat}")
-    cols = ("runs", "reindex_s", "cold_listing_s", "warm_listing_s", "tirl_runs_s", "query_s", "resume_s",
-            "runs_view_s", "signature_s", "metrics_s", "import_s")
+    cols = ("runs", "reindex_s", "cold_listing_s", "warm_listing_s", "stat_floor_s", "tirl_runs_s", "query_s",
+            "resume_s", "runs_view_s", "signature_s", "metrics_s", "import_s")
     print(" ".join(f"{c:>14}" for c in cols))
     for root in args.stores:
         row = bench(Path(root), args.repeat, not args.no_reindex, args.metrics)
