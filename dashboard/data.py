@@ -31,7 +31,7 @@ import streamlit as st
 import tirl_logging
 from dashboard import teacher_labels
 from tirl_core.spec.config import ADVICE_FIELD, ADVICE_MODELS
-from tirl_core.spec.records import ACTION_NAMES, ARROW_OF, variant_of
+from tirl_core.spec.records import ACTION_NAMES, ARROW_OF
 from tirl_core.spec.signal_log import HUMAN_TEACHER, sparsity_text
 from tirl_core.spec.text import TEXT_CAP, one_line
 from tirl_report import metrics as report_metrics
@@ -217,13 +217,8 @@ def runs_table(k: StoreKey) -> pl.DataFrame:
     runs = _store_for(k).runs()
     if runs.height == 0:
         return runs
-    reading_cols = [c for c in runs.columns if c.startswith("reading_")]
     if "variant" not in runs.columns:
-        variants = []
-        for row in runs.select(reading_cols + ["n_teachers"]).iter_rows(named=True):
-            reading = {c.removeprefix("reading_"): row[c] for c in reading_cols if row[c] is not None}
-            variants.append(variant_of(reading, int(row["n_teachers"] or 0)))
-        runs = runs.with_columns(pl.Series("variant", variants, dtype=pl.String))
+        runs = report_metrics.with_variant(runs)
     if ADVICE_FIELD in runs.columns:   # a run stored before the advice models is TIRL's: one group with the new
         runs = runs.with_columns(pl.col(ADVICE_FIELD).fill_null(ADVICE_MODELS[0]))
     first = [c for c in RUN_ID_COLUMNS if c in runs.columns]

@@ -256,3 +256,14 @@ def test_every_metrics_reason_reads_only_the_fields_texts_hands_it(small_store):
     texts = registry.texts(pl.DataFrame(rows[:-16]), ["episodes_to_converge"])
     assert texts["episodes_to_converge"].to_list() == [
         registry.metric("episodes_to_converge").text(r.get("episodes_to_converge"), r) for r in rows[:-16]]
+
+
+def test_a_runs_variant_reads_an_unrecorded_reading_option_as_its_default():
+    """One label per reading for the report and the dashboard (``metrics.with_variant``): a run stored
+    before an option existed (its column null) is the paper's reading, as one that records the
+    default; the rows keep their order."""
+    runs = pl.DataFrame({"run_id": ["a", "b", "c", "d", "e"],
+                         "reading_td_gate": [None, "signed", "abs", "signed", "weird"],
+                         "n_teachers": [1, 1, 1, 0, 1]})
+    assert metrics.with_variant(runs).select("run_id", "variant").rows() == [
+        ("a", "paper"), ("b", "paper"), ("c", "td_gate=abs"), ("d", "no-teacher"), ("e", "custom")]

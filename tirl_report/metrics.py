@@ -64,13 +64,22 @@ def load_runs(store) -> pl.DataFrame:
     if runs.height == 0:
         return runs.with_columns(pl.lit(None, pl.String).alias("variant"), pl.lit(None, pl.Float64).alias("tthr"),
                                  pl.lit(None, pl.Int64).alias("swap_episode"))
-    reading_cols = [c for c in runs.columns if c.startswith("reading_")]
-    variants = [variant_of({c.removeprefix("reading_"): row[c] for c in reading_cols}, int(row["n_teachers"] or 0))
-                for row in runs.select(reading_cols + ["n_teachers"]).iter_rows(named=True)]
     tthr = (pl.col("agent.trust_threshold").cast(pl.Float64) if "agent.trust_threshold" in runs.columns
             else pl.lit(0.6))
-    return runs.with_columns(pl.Series("variant", variants, pl.String), tthr.alias("tthr"), swap_episode(runs)).sort(
-        *RUN_KEYS, nulls_last=True)
+    return with_variant(runs).with_columns(tthr.alias("tthr"), swap_episode(runs)).sort(*RUN_KEYS, nulls_last=True)
+
+
+def with_variant(runs: pl.DataFrame) -> pl.DataFrame:
+    """``runs`` with ``variant``, the reproduction label of each run's reading (``records.variant_of``),
+    made once per distinct reading: a reading option a run does not record (stored before the option
+    existed) is the option's default."""
+    reading_cols = [c for c in runs.columns if c.startswith("reading_")]
+    keys = [*reading_cols, "n_teachers"]
+    readings = runs.select(keys).unique(maintain_order=True)
+    labels = [variant_of({c.removeprefix("reading_"): row[c] for c in reading_cols if row[c] is not None},
+                         int(row["n_teachers"] or 0)) for row in readings.iter_rows(named=True)]
+    return runs.join(readings.with_columns(pl.Series("variant", labels, pl.String)), on=keys, how="left",
+                     nulls_equal=True, maintain_order="left")
 
 
 def _maze_key(row: dict) -> str:
