@@ -358,8 +358,9 @@ def trust_map(k: StoreKey, run_id: str, episode: int, teacher: int) -> np.ndarra
 
 @st.cache_resource(show_spinner=False)
 def _kept_metrics() -> dict:
-    """Per store root, the per-run metrics computed last (each row with its run's version) and the
-    lock its updates take: the sessions of one server share them."""
+    """Per store root, the per-run metrics computed last (each row with its run's version), the
+    signature of the store they were last made whole for (``("whole", root)``), its background job
+    (``("job", root)``) and the lock every update takes: the sessions of one server share them."""
     return {"lock": threading.Lock()}
 
 
@@ -377,6 +378,7 @@ def run_metrics(k: StoreKey) -> pl.DataFrame:
             return pl.DataFrame(schema={"run_id": pl.String})
         table = registry.kept_run_table(store_, runs, kept.get(k.root), greedy=False)
         kept[k.root] = table          # the runs listed now only: what is kept never outgrows the store
+        kept[("whole", k.root)] = k.signature
     return table.drop(registry.VERSION)
 
 
@@ -407,23 +409,26 @@ def run_metrics_progress(k: StoreKey) -> tuple[pl.DataFrame, MetricsProgress]:
         # a job at work, or one that failed on this very store (not started again at every rerun)
         if job is not None and (job["thread"].is_alive() or (job["progress"].error and job["signature"] == k.signature)):
             return _kept_rows(kept.get(k.root)), job["progress"]
+        whole = kept.get(("whole", k.root)) == k.signature
+    if whole:   # this store's table is made (``run_metrics``' cache): no listing of its runs again
+        table = run_metrics(k)
+        return table, MetricsProgress(table.height)
     store_ = _store_for(k)
     with store_.listed_once():
         runs = report_metrics.load_runs(store_)
         if runs.height == 0:
             return pl.DataFrame(schema={"run_id": pl.String}), MetricsProgress(0)
-        versions = store_.versions(runs["run_id"]).select("run_id", pl.col("version").alias(registry.VERSION))
+        versions = registry.run_versions(store_, runs)
     with kept["lock"]:
         job = kept.get(("job", k.root))
         if job is not None and job["thread"].is_alive():   # another session's, started since the look above
             return _kept_rows(kept.get(k.root)), job["progress"]
         have = kept.get(k.root)
-        todo = versions.join(have.select("run_id", registry.VERSION), on=["run_id", registry.VERSION], how="anti") \
-            if have is not None and have.height else versions
-        if todo.height >= METRICS_IN_BACKGROUND_FROM:
-            job = {"progress": MetricsProgress(runs.height, todo["run_id"].n_unique()), "signature": k.signature}
-            job["thread"] = threading.Thread(target=_compute_metrics, args=(k.root, runs, todo["run_id"].unique().to_list(),
-                                                                          job["progress"]), daemon=True, name="run-metrics")
+        todo = versions.join(registry.still_true(have, versions).select("run_id"), on="run_id", how="anti")["run_id"]
+        if todo.len() >= METRICS_IN_BACKGROUND_FROM:
+            job = {"progress": MetricsProgress(runs.height, todo.len()), "signature": k.signature}
+            job["thread"] = threading.Thread(target=_compute_metrics, args=(k.root, runs, todo.to_list(), job["progress"]),
+                                             daemon=True, name="run-metrics")
             kept[("job", k.root)] = job
             job["thread"].start()
             return _kept_rows(have), job["progress"]
@@ -450,8 +455,6 @@ def _compute_metrics(root: str, runs: pl.DataFrame, todo: list[str], progress: M
     except Exception as exc:  # noqa: BLE001 - shown in the page, one line; the traceback goes to the log
         _log.exception("computing the per-run metrics of %s failed", root)
         progress.error = error_line(exc)
-    finally:
-        progress.pending = 0 if progress.error is None else progress.pending
 
 
 def _kept_rows(table: pl.DataFrame | None) -> pl.DataFrame:

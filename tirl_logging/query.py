@@ -345,7 +345,10 @@ _RUNS_LATER: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()   # conne
 RUNS_NAME = re.compile(rf"\b{QS.RUNS}\b", re.IGNORECASE)
 
 
-def _runs_table(con, sql: str) -> None:
+TRANSACTION_START = re.compile(r"\s*(begin|start\s+transaction)\b", re.IGNORECASE)
+
+
+def _on_demand_tables(con, sql: str) -> None:
     """The connection's ``runs`` table, made when a statement of a ``views=False`` connection could
     read it (names it, or reads the connection's metadata): a copy of every run folder's row and
     config columns (~1 s at 100,000 runs) that a question of episodes or steps never needs.
@@ -355,9 +358,6 @@ def _runs_table(con, sql: str) -> None:
         _table(con, QS.RUNS, _RUNS_LATER.pop(con))
     if con in _LATER and TRANSACTION_START.match(sql):
         store_views(con)
-
-
-TRANSACTION_START = re.compile(r"\s*(begin|start\s+transaction)\b", re.IGNORECASE)
 
 
 STORE_VIEW_NAMES = re.compile(r"\b(" + "|".join(QS.SCOPED_VIEWS) + r")\b", re.IGNORECASE)
@@ -373,7 +373,7 @@ def connect(store: Store | str | Path, database: str = ":memory:", *, memory_lim
     ``views`` false (``tirl query``): the store views are created when a statement ``statement`` runs
     without views of its own names one (a SELECT reads views of its own: binding the store's seven
     is ~0.3 s of a command that answers in a second), and the ``runs`` table when a statement may
-    read it (``_runs_table``)."""
+    read it (``_on_demand_tables``)."""
     import duckdb
     store = store if isinstance(store, Store) else open_store(store)
     con = duckdb.connect(database, config={"autoinstall_known_extensions": "false"})
@@ -461,7 +461,7 @@ def scoped(con, sql: str, *, count_only: bool = False, create: bool = True) -> t
     """``sql`` rewritten on views of its own over the runs it can touch (created here unless
     ``create`` is false: ``create_scope_views``), its scope and the catalog; ``sql`` itself when it
     names no store view."""
-    _runs_table(con, sql)
+    _on_demand_tables(con, sql)
     scope = QS.scope(con, sql, count_only=count_only)
     if scope is None:
         return sql, None, []

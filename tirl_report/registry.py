@@ -284,14 +284,26 @@ def run_table(store, runs: pl.DataFrame | None = None, *, greedy: bool = True) -
 VERSION = "_version"   # a kept row's run version (``Store.versions``): the files it was computed from
 
 
+def run_versions(store, runs: pl.DataFrame) -> pl.DataFrame:
+    """run_id and ``VERSION`` of each of ``runs`` as the store lists it now."""
+    return store.versions(runs["run_id"]).select("run_id", pl.col("version").alias(VERSION))
+
+
+def still_true(kept: pl.DataFrame | None, versions: pl.DataFrame) -> pl.DataFrame:
+    """The rows of ``kept`` (a ``kept_run_table``) whose run's files are unchanged (``versions``:
+    ``run_versions``): what a new table reuses."""
+    if kept is None or not kept.height:
+        return pl.DataFrame(schema={"run_id": pl.String, VERSION: pl.String})
+    return kept.join(versions, on=["run_id", VERSION], how="semi")
+
+
 def kept_run_table(store, runs: pl.DataFrame, kept: pl.DataFrame | None = None, *, greedy: bool = True) -> pl.DataFrame:
     """``run_table(store, runs)`` with each row's ``VERSION``, reusing the rows of ``kept`` (an earlier
     result) whose run's files are unchanged: a store that grew computes its new and changed runs
     only. A run's row depends on its own files and its maze configuration alone, so reused rows are
     the rows ``run_table`` gives; the table has the teacher columns of its widest run, as there."""
-    versions = store.versions(runs["run_id"]).select("run_id", pl.col("version").alias(VERSION))
-    reused = (kept.join(versions, on=["run_id", VERSION], how="semi") if kept is not None and kept.height
-              else pl.DataFrame(schema={"run_id": pl.String}))
+    versions = run_versions(store, runs)
+    reused = still_true(kept, versions)
     todo = runs.join(reused.select("run_id"), on="run_id", how="anti")
     parts = [reused] if reused.height else []
     if todo.height:
