@@ -330,7 +330,8 @@ def test_replay_embeds_the_rerun_web_viewer(page, served_store, small_store):
     page.reload(wait_until="domcontentloaded", timeout=120_000)
     page.wait_for_selector('iframe[title^="Rerun web viewer"]', timeout=60_000)
     assert page.wait_for_selector('iframe[title^="Rerun web viewer"]').get_attribute("src") == src
-    page.get_by_role("button", name="Stop the viewer").click()
+    # (a click waits on that renderer too: it took over 30 s once in make test)
+    page.get_by_role("button", name="Stop the viewer").click(timeout=120_000)
     settle(page)
     assert page.locator('iframe[title^="Rerun web viewer"]').count() == 0
     # the buttons follow the stopped viewer at once: no "Restart", no "Stop", the start button again

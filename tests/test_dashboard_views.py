@@ -121,6 +121,15 @@ def test_runs_view_counts_filters_and_selection(store_root, small_store, monkeyp
     assert at.session_state[data.SELECTION_KEY] == []
 
 
+def settled_copy(root: Path, tmp_path: Path) -> Path:
+    """A store of its own (the kept metrics are per store root) without the session store's run still
+    being written: a store with one changes its signature every ``data.LIVE_REFRESH_S``, and these
+    tests count what one signature computes."""
+    copy = tmp_path / "runs"
+    shutil.copytree(root, copy, symlinks=True, ignore=shutil.ignore_patterns(".tmp-*"))
+    return copy
+
+
 def test_runs_view_draws_its_table_at_once_while_many_runs_metrics_are_computed(small_store, tmp_path, monkeypatch):
     """Over many runs to compute, the first script run draws the table (the listing's columns) and
     says how many runs' metrics are to come, while a thread computes them a batch at a time; the
@@ -128,8 +137,7 @@ def test_runs_view_draws_its_table_at_once_while_many_runs_metrics_are_computed(
     import threading
     import tirl_logging
     from tirl_report import metrics as report_metrics, registry
-    root = tmp_path / "runs"              # a store of its own: the kept metrics are per store root
-    shutil.copytree(small_store.root, root, symlinks=True)
+    root = settled_copy(small_store.root, tmp_path)
     monkeypatch.setattr(data, "METRICS_IN_BACKGROUND_FROM", 3)
     monkeypatch.setattr(data, "METRICS_BATCH", 4)
     go, batches, real = threading.Event(), [], registry.kept_run_table
@@ -167,8 +175,7 @@ def test_runs_view_says_in_one_line_why_the_background_metrics_stopped_and_does_
         small_store, tmp_path, monkeypatch):
     import tirl_logging
     from tirl_report import registry
-    root = tmp_path / "runs"
-    shutil.copytree(small_store.root, root, symlinks=True)
+    root = settled_copy(small_store.root, tmp_path)
     monkeypatch.setattr(data, "METRICS_IN_BACKGROUND_FROM", 3)
     calls = []
 
