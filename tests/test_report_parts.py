@@ -3,6 +3,8 @@ report's band), zone geometries for drawing, and the swap episode read from each
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import polars as pl
 import pytest
@@ -66,6 +68,22 @@ def test_zone_geometries_draw_any_geometry():
     rects = figures.zone_rects(zones, n)
     assert rects.filter(pl.col("teacher") == 1).height == n          # one rectangle per diagonal cell
     assert rects.filter(pl.col("teacher") == 2).rows() == [(2, 2, 3, 1, 2)]
+
+
+def test_a_saved_figure_is_the_bytes_each_format_gives_alone(tmp_path):
+    # save_chart draws the PNG from the SVG it wrote: both files must be what each format gives alone
+    from tirl_report.curves import curves_chart
+    chart = curves_chart(stats.group_curves(pl.DataFrame({
+        "run_id": ["a"] * 3 + ["b"] * 3, "g": ["x"] * 3 + ["y"] * 3, "episode": [0, 1, 2] * 2,
+        "length": [9, 5, 4, 8, 6, 3]}), "g"), "g", title="saved")
+    png, svg = figures.save_chart(chart, tmp_path / "fig")
+    spec = chart.to_json()
+    assert png.read_bytes() == figures.spec_bytes(spec, "png")
+    def clip_ids_renumbered(svg: bytes) -> bytes:      # Vega numbers clip paths across the process's charts
+        return re.sub(rb"clip\d+", b"clip", svg)
+    assert clip_ids_renumbered(svg.read_bytes()) == clip_ids_renumbered(figures.spec_bytes(spec, "svg"))
+    with pytest.raises(ValueError, match="unknown chart format"):
+        figures.save_chart(chart, tmp_path / "bad", formats=("gif",))
 
 
 SWAP = 30

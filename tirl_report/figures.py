@@ -272,12 +272,21 @@ def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("
     """Write ``base.png`` / ``base.svg`` offline (vl-convert), each atomically; returns the paths."""
     base = Path(base)
     base.parent.mkdir(parents=True, exist_ok=True)
-    # One spec for every format: serialising it (altair validates it) was half a figure's cost, done twice.
+    # One spec and one Vega run for every format: serialising the spec (altair validates it) was half a
+    # figure's cost, and the PNG is drawn from the SVG (vl-convert's own resvg, the bytes its
+    # vegalite_to_png gives: checked on the report's figures) instead of running Vega a second time.
     spec = chart.to_json()
+    svg = spec_bytes(spec, "svg")
     written = []
     for fmt in formats:
+        if fmt == "svg":
+            data = svg
+        elif fmt == "png":
+            data = png_of_svg(svg, scale)
+        else:
+            raise ValueError(f"unknown chart format {fmt!r} (png or svg)")
         final = base.with_suffix(f".{fmt}")
-        write_atomic(final, spec_bytes(spec, fmt, scale))    # never through a planted temporary name
+        write_atomic(final, data)    # never through a planted temporary name
         written.append(final)
     return written
 
@@ -295,6 +304,12 @@ def spec_bytes(spec: str, fmt: str, scale: float = 2.0) -> bytes:
     if fmt == "png":
         return vlc.vegalite_to_png(spec, scale=scale)
     raise ValueError(f"unknown chart format {fmt!r} (png or svg)")
+
+
+def png_of_svg(svg: bytes, scale: float = 2.0) -> bytes:
+    """The PNG of a chart's SVG (``spec_bytes(spec, "svg")``): the bytes ``spec_bytes(spec, "png")`` gives."""
+    import vl_convert as vlc
+    return vlc.svg_to_png(svg.decode(), scale=scale)
 
 
 # ----------------------------------------------------------------------------- teachers (dashboard)
