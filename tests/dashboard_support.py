@@ -183,13 +183,18 @@ def module_page(viewport: dict):
             browser.close()
 
 
-def wait_for_script(page, timeout: float = 60.0, after: int = 200) -> None:
-    """Until Streamlit's script run is over (no status widget), then ``after`` ms; no exception shown."""
-    import time
-    page.wait_for_timeout(300)
-    deadline = time.time() + timeout
-    while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
-        page.wait_for_timeout(150)
+# Streamlit's own end-to-end tests wait this way (e2e_playwright/conftest.py, wait_for_app_run): the
+# app's root element carries the script run's state, set the moment the server reports it, whereas the
+# "Running..." status widget shows only after a delay (so waiting on the widget needed a quiet window).
+APP_IDLE = "[data-testid='stApp'][data-test-connection-state='CONNECTED'][data-test-script-state='notRunning']"
+DEBOUNCE_MS = 210   # a widget's change reaches the server after its debounce: the run it asks for starts later
+
+
+def wait_for_script(page, timeout: float = 60.0, after: int = 100) -> None:
+    """Until the script run the last action asked for is over (the app says notRunning), then
+    ``after`` ms for the page to draw it; no exception shown."""
+    page.wait_for_timeout(DEBOUNCE_MS)
+    page.locator(APP_IDLE).wait_for(state="attached", timeout=timeout * 1000)
     page.wait_for_timeout(after)
     exc = page.locator('[data-testid="stException"]')
     assert not exc.count(), exc.first.inner_text()

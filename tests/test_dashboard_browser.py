@@ -5,12 +5,12 @@ checked, screenshots saved to test-artifacts/dashboard/ (git-ignored; CI keeps t
 from __future__ import annotations
 
 import shutil
-import time
 import urllib.request
 from pathlib import Path
 
 import pytest
-from dashboard_support import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, drop_recording, free_port, start_server, stop_server
+from dashboard_support import (ARTIFACTS, CHROMIUM, CHROMIUM_ARGS, drop_recording, free_port, start_server, stop_server,
+                               wait_for_script)
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
@@ -66,20 +66,7 @@ def open_view(page, served, path: str, ready: str, timeout: float = 60_000) -> N
 
 
 def settle(page, timeout: float = 30.0) -> None:
-    """Wait until the script run is over (no 'Running...' status) and the page stopped changing."""
-    deadline = time.time() + timeout
-    page.wait_for_timeout(300)
-    quiet_since = None   # a rerun may start a moment after the click: settled = no status for 600 ms
-    while time.time() < deadline:
-        if page.locator('[data-testid="stStatusWidget"]').count() == 0:
-            quiet_since = quiet_since or time.time()
-            if time.time() - quiet_since >= 0.6:
-                break
-        else:
-            quiet_since = None
-        page.wait_for_timeout(100)
-    page.wait_for_timeout(200)
-    assert not page.locator('[data-testid="stException"]').count(), page.locator('[data-testid="stException"]').first.inner_text()
+    wait_for_script(page, timeout)
 
 
 def shot(page, name: str, full_page: bool = True) -> Path:
