@@ -287,7 +287,7 @@ def test_every_view_survives_the_hostile_store(hostile, view, monkeypatch):
 
 @pytest.mark.browser
 def test_chromium_pass_over_the_hostile_store(hostile, tmp_path):
-    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server
+    from dashboard_support import CHROMIUM, CHROMIUM_ARGS, free_port, start_server, stop_server, wait_for_script
     if not CHROMIUM.exists():
         pytest.skip(f"{CHROMIUM} is not installed")
     from playwright.sync_api import sync_playwright
@@ -310,12 +310,7 @@ def test_chromium_pass_over_the_hostile_store(hostile, tmp_path):
             for path in ("", "runs", "compare", f"trust?run={hostile['evil']}", "teachers", "query", "replay", "report"):
                 page.goto(f"http://127.0.0.1:{port}/{path}")
                 page.wait_for_selector('[data-testid="stMain"]', timeout=60_000)
-                deadline = time.time() + 60
-                page.wait_for_timeout(800)
-                while time.time() < deadline and page.locator('[data-testid="stStatusWidget"]').count():
-                    page.wait_for_timeout(200)
-                page.wait_for_timeout(500)
-                assert not page.locator('[data-testid="stException"]').count(), path
+                wait_for_script(page, 60, after=500)      # and no exception shown
                 if path == "runs":
                     page.get_by_text("not complete or not plain results").click()
                     page.wait_for_timeout(800)
