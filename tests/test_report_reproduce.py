@@ -15,7 +15,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from tirl_report import build_report, claims, markdown, metrics, stats
+from tirl_report import claims, markdown, metrics, stats
 from tirl_report.claims.exp2 import DROP_MIN
 from tirl_core.spec.config import ReadingConfig
 
@@ -95,12 +95,13 @@ def test_report_states_every_claim_with_a_verdict_per_reading(quick_reproduction
     assert f"{n_runs} run folders" in text and "on disk" in text
 
 
-def test_claims_csv_is_what_claim_measurements_returns(quick_reproduction, measurements):
+def test_claims_csv_is_what_claim_measurements_returns(quick_reproduction, measurements, tmp_path):
+    """The report's claims table, measured again from the store alone (no engine, no report), column
+    for column through the same CSV writer."""
     written = pl.read_csv(quick_reproduction.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
-    assert written.height == measurements.height
-    for col in ("value", "lo", "hi"):
-        a, b = written[col].to_numpy(), measurements[col].to_numpy()
-        assert np.allclose(np.nan_to_num(a, nan=-1e300), np.nan_to_num(b, nan=-1e300), rtol=1e-12, atol=0), col
+    again = tmp_path / "claims.csv"
+    measurements.select([c for c in measurements.columns if measurements.schema[c] != pl.Object]).write_csv(again)
+    assert pl.read_csv(again, schema_overrides=claims.MEASUREMENT_SCHEMA).equals(written)
 
 
 def test_verdicts_follow_from_the_test_rows(measurements):
@@ -253,14 +254,6 @@ def test_trust_model_benefit_matches_a_direct_query(quick_reproduction, measurem
         row = measurements.filter((pl.col("claim") == "B.trust-model") & (pl.col("variant") == "paper")
                                   & (pl.col("experiment") == exp)).row(0, named=True)
         assert row["value"] == pytest.approx(ratio, rel=1e-12)
-
-
-def test_report_rebuilds_from_the_store_alone(quick_reproduction, tmp_path):
-    """A second report from the same store (no engine) gives the same claims table."""
-    path = build_report(quick_reproduction.root, tmp_path / "again", quick=True)
-    again = pl.read_csv(path.parent / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
-    first = pl.read_csv(quick_reproduction.report_dir / "claims.csv", schema_overrides=claims.MEASUREMENT_SCHEMA)
-    assert again.equals(first)
 
 
 def test_trajectory_metrics_handle_a_run_that_never_enters_the_zone():
