@@ -32,7 +32,7 @@ pytestmark = [pytest.mark.browser,
 CELLS = [(2, 5), (3, 5), (4, 5)]
 # Launch names a new experiment after the preset (never the paper preset's own): the store starts empty.
 EXPERIMENT = new_experiment("exp1")
-EPISODES = 4000          # fixed episodes: each run of the 8x8 maze lasts a few seconds, long enough to watch
+EPISODES = 2000          # fixed episodes: each run of the 8x8 maze lasts seconds, long enough to be caught in flight
 SHARED: dict = {}
 
 
