@@ -284,7 +284,7 @@ def save_chart(chart: alt.Chart, base: str | Path, formats: tuple[str, ...] = ("
         elif fmt == "png":
             data = png_of_svg(svg, scale)
         else:
-            raise ValueError(f"unknown chart format {fmt!r} (png or svg)")
+            raise unknown_format(fmt)
         final = base.with_suffix(f".{fmt}")
         write_atomic(final, data)    # never through a planted temporary name
         written.append(final)
@@ -303,7 +303,11 @@ def spec_bytes(spec: str, fmt: str, scale: float = 2.0) -> bytes:
         return vlc.vegalite_to_svg(spec).encode()
     if fmt == "png":
         return vlc.vegalite_to_png(spec, scale=scale)
-    raise ValueError(f"unknown chart format {fmt!r} (png or svg)")
+    raise unknown_format(fmt)
+
+
+def unknown_format(fmt: str) -> ValueError:
+    return ValueError(f"unknown chart format {fmt!r} (png or svg)")
 
 
 def png_of_svg(svg: bytes, scale: float = 2.0) -> bytes:
