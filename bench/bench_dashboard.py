@@ -354,13 +354,10 @@ if __name__ == "__main__":
         sys.exit(0)
     if args.runs_view:
         runs_view(args.root)
-        print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
-        sys.exit(0)
-    if args.first:
+    elif args.first:
         first_pictures(args.root)
-        print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")
-        sys.exit(0)
-    server_side(args.root, args.repeats)
-    if args.browser:
-        browser(args.root)
+    else:
+        server_side(args.root, args.repeats)
+        if args.browser:
+            browser(args.root)
     print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())} ({os.cpu_count()} CPUs)")

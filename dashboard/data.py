@@ -375,7 +375,7 @@ def run_metrics(k: StoreKey) -> pl.DataFrame:
     with kept["lock"], store_.listed_once():
         runs = report_metrics.load_runs(store_)
         if runs.height == 0:
-            return pl.DataFrame(schema={"run_id": pl.String})
+            return _no_metrics()
         table = registry.kept_run_table(store_, runs, kept.get(k.root), greedy=False)
         kept[k.root] = table          # the runs listed now only: what is kept never outgrows the store
         kept[("whole", k.root)] = k.signature
@@ -417,7 +417,7 @@ def run_metrics_progress(k: StoreKey) -> tuple[pl.DataFrame, MetricsProgress]:
     with store_.listed_once():
         runs = report_metrics.load_runs(store_)
         if runs.height == 0:
-            return pl.DataFrame(schema={"run_id": pl.String}), MetricsProgress(0)
+            return _no_metrics(), MetricsProgress(0)
         versions = registry.run_versions(store_, runs)
     with kept["lock"]:
         job = kept.get(("job", k.root))
@@ -458,7 +458,12 @@ def _compute_metrics(root: str, runs: pl.DataFrame, todo: list[str], progress: M
 
 
 def _kept_rows(table: pl.DataFrame | None) -> pl.DataFrame:
-    return pl.DataFrame(schema={"run_id": pl.String}) if table is None else table.drop(registry.VERSION)
+    return _no_metrics() if table is None else table.drop(registry.VERSION)
+
+
+def _no_metrics() -> pl.DataFrame:
+    """The per-run metrics of a store without complete runs (or before any is computed)."""
+    return pl.DataFrame(schema={"run_id": pl.String})
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
