@@ -73,6 +73,11 @@ def set_number(page, name: str, value: int) -> None:
     settle(page)
 
 
+# Live's panel is a fragment whose last element is its refresh caption. Read while the fragment redraws,
+# the page can hold the new status line before the caption is drawn again (CI saw exactly that once).
+DRAWN_WHOLE = r"(?s:.*)refresh \d+ · page run \d+"
+
+
 def wait_text(page, pattern: str, timeout: float) -> str:
     """The page's text once it matches ``pattern`` (a regular expression)."""
     deadline = time.time() + timeout
@@ -164,7 +169,7 @@ def test_draw_a_zone_launch_a_sweep_and_watch_it_live(page, served):
     # 'running'), so the page is seen showing that run's trust map so far, then let it go on.
     pid = _hold_a_run_in_flight(served["root"])
     try:
-        text = wait_text(page, r"still in flight", 60)
+        text = wait_text(page, r"still in flight" + DRAWN_WHOLE, 60)
         assert re.search(rf"{EXPERIMENT}-sp0\.6-s\d-\S+\s+running\s+\d+\s+{EPISODES}", text), text
     finally:
         os.kill(pid, signal.SIGCONT)
@@ -175,7 +180,7 @@ def test_draw_a_zone_launch_a_sweep_and_watch_it_live(page, served):
     SHARED["live_web_port"] = int(href.split("http://127.0.0.1:")[1].split("/")[0])
     assert _answers(SHARED["live_web_port"])
     page.screenshot(path=str(ARTIFACTS / "live-running.png"), full_page=True)
-    text = wait_text(page, r"sweep launch-\S+ · complete · 4 done · 0 running · 0 failed · 0 to go", 240)
+    text = wait_text(page, r"sweep launch-\S+ · complete · 4 done · 0 running · 0 failed · 0 to go" + DRAWN_WHOLE, 240)
     last = re.search(r"refresh (\d+) · page run (\d+)", text)
     assert int(last.group(1)) > int(first.group(1)) and last.group(2) == first.group(2) == "1"  # fragments only
     page.screenshot(path=str(ARTIFACTS / "live-complete.png"), full_page=True)
