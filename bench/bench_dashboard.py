@@ -138,8 +138,16 @@ def browser(root: Path) -> None:
             display_controls(page)
             # Over many runs the per-seed lines are a data control (a Streamlit toggle above the chart):
             # on, the chart is sent with every run's line and the display controls redraw them all.
-            toggle = page.locator('[data-testid="stCheckbox"]', has_text="per-seed lines")
-            if toggle.count():
+            # Over many groups of several experiments the page opens with a panel per experiment (one
+            # table that Vega-Lite's facet partitions); one chart reads a table per kind of row.
+            for layout, query in (("the page's layout", ""), ("one chart", "?facet=0")):
+                if query:
+                    page.goto(f"http://127.0.0.1:{port}/compare{query}")
+                    page.wait_for_function(painted, timeout=600_000, polling=50)
+                panels = page.locator('[data-testid="stVegaLiteChart"] svg g[class*="cell"]').count()
+                toggle = page.locator('[data-testid="stCheckbox"]', has_text="per-seed lines")
+                if not toggle.count():
+                    break
                 received[0] = 0
                 t = time.perf_counter()
                 toggle.locator("label").click()
@@ -148,7 +156,7 @@ def browser(root: Path) -> None:
                                        "!document.querySelector('[data-testid=\"stStatusWidget\"]')",
                                        timeout=600_000, polling=50)
                 page.wait_for_function(painted, timeout=600_000, polling=50)
-                line("data: per-seed lines sent (toggle)", t, page)
+                line(f"data: per-seed lines sent, {layout} ({'panels' if panels else 'one chart'})", t, page)
                 display_controls(page, ("log y off", "smoothing: EMA 0.9", "x axis: environment steps"))
             b.close()
     finally:

@@ -9,15 +9,14 @@ import re
 import threading
 from dataclasses import dataclass
 
-import altair as alt
 import numpy as np
 import polars as pl
 import streamlit as st
 
 from dashboard.data import StoreKey, episodes
 from tirl_report import metrics, registry, stats
-from tirl_report.curves import (LEGEND_RIGHT, LEGEND_UNDER, curves_spec, legend_under, repeat_dashes, series_field,
-                                series_palette, with_smoothings)
+from tirl_report.curves import (LEGEND_RIGHT, LEGEND_UNDER, curves_spec, legend_under, named_tables, repeat_dashes,
+                                series_field, series_palette, with_smoothings)
 
 
 @dataclass
@@ -284,7 +283,7 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
     return frame.filter((pl.col("episode") % k == 0) | last | pl.col("episode").is_in(list(keep))), k
 
 
-CHART_DATA = "compare_curves"   # the name the chart's spec reads its table by (ui.vega_chart_with sends it)
+CHART_DATA = "compare_curves"   # the chart's tables are sent by this name and their key (curves.table_name)
 
 
 # The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
@@ -300,7 +299,7 @@ COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))
 
 def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
                look: dict) -> dict:
-    """``curves_spec`` over the table named ``CHART_DATA``, as a Vega-Lite dict. What Altair composes
+    """``curves_spec`` over the tables named after ``CHART_DATA`` (``curves.named_tables``), as a Vega-Lite dict. What Altair composes
     depends on the kinds of rows and the look, not on the values: the composed spec is cached with
     stand-ins for the series, their colours and the look's texts (above), and a rerun that changes
     the values (a centre, an episode range, a grouping) only puts them back."""
@@ -381,6 +380,6 @@ def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, facet: bool,
 @st.cache_data(max_entries=32, show_spinner=False)
 def _composed_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
                    look: dict) -> dict:
-    chart = curves_spec(alt.NamedData(name=CHART_DATA), group, list(series), kinds, n_runs=n_runs, facet=facet,
+    chart = curves_spec(named_tables(CHART_DATA, kinds, facet), group, list(series), kinds, n_runs=n_runs, facet=facet,
                         **look)
     return chart.to_dict(validate=False)

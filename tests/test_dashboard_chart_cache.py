@@ -10,7 +10,6 @@ import shutil
 import threading
 from pathlib import Path
 
-import altair as alt
 import numpy as np
 import polars as pl
 import pytest
@@ -20,7 +19,7 @@ from streamlit.testing.v1 import AppTest
 
 from dashboard import charts, comparisons, data
 from tirl_report import figures, stats
-from tirl_report.curves import curves_spec
+from tirl_report.curves import curves_spec, named_tables
 
 APP = Path(__file__).resolve().parent.parent / "dashboard" / "app.py"
 
@@ -140,7 +139,7 @@ SERIES = {   # series -> colour (None: the series' own, records.group_color)
 
 
 def direct(series: tuple, kinds: tuple, facet: bool, look: dict) -> dict:
-    return curves_spec(alt.NamedData(name=comparisons.CHART_DATA), "series", list(series), kinds, n_runs=True,
+    return curves_spec(named_tables(comparisons.CHART_DATA, kinds, facet), "series", list(series), kinds, n_runs=True,
                        facet=facet, **look).to_dict(validate=False)
 
 

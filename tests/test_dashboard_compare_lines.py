@@ -43,10 +43,12 @@ def open_compare(root, monkeypatch) -> AppTest:
 
 
 def chart_table(at: AppTest) -> pl.DataFrame:
-    """The table the chart was sent beside its spec (Arrow), as polars."""
+    """The tables the chart was sent beside its spec (Arrow, one per kind of row), as one polars frame."""
     chart = at.get("vega_lite_chart")[0].proto
-    [dataset] = [d for d in chart.datasets if d.name == comparisons.CHART_DATA]
-    return pl.from_arrow(pa.ipc.open_stream(dataset.data.data).read_all())
+    sent = [pl.from_arrow(pa.ipc.open_stream(d.data.data).read_all()) for d in chart.datasets
+            if d.name.startswith(comparisons.CHART_DATA + "_")]
+    assert sent
+    return pl.concat(sent, how="diagonal_relaxed")
 
 
 def spec(at: AppTest) -> dict:

@@ -5,6 +5,7 @@ the read-only SQL connection, the recording's trust colours, the Compare chart's
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import polars as pl
@@ -15,7 +16,7 @@ from dashboard import teacher_labels as TL
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
-from tirl_report.curves import DERIVED, curves_chart
+from tirl_report.curves import ALL_KINDS, DERIVED, chart_frame, chart_tables, curves_chart, curves_spec, named_tables
 from tirl_report import metrics as report_metrics
 
 
@@ -171,6 +172,48 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
     assert not any("bind" in p or "select" in p for p in static["params"])
     assert all("bind" in p for p in _spec(curves_chart(curves, "g", controls=True))["params"] if p["name"] not in DERIVED)
     assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
+
+
+def _layers(node) -> list[dict]:
+    """Every view of a Vega-Lite spec that draws a mark."""
+    if isinstance(node, list):
+        return [v for item in node for v in _layers(item)]
+    if not isinstance(node, dict):
+        return []
+    return ([node] if "mark" in node else []) + [v for value in node.values() for v in _layers(value)]
+
+
+def test_one_chart_reads_a_table_per_kind_and_computes_only_what_each_layer_draws():
+    """Vega copies every row a layer reads before the layer sets a field: one chart sends a table per
+    kind of row, without the columns that kind leaves empty, and each layer computes only the values
+    it draws; a chart with panels reads the one table (Vega-Lite's facet partitions its own data)."""
+    eps = pl.DataFrame({"run_id": [f"r{i}" for i in range(4) for _ in range(30)],
+                        "episode": list(range(30)) * 4, "length": np.linspace(500, 50, 120).tolist(),
+                        "g": ["a (n=2)"] * 60 + ["b (n=2)"] * 60})
+    curves = stats.group_curves(eps, "g")
+    per_run = eps.rename({"length": "value"})
+    frame = chart_frame(curves, "g", per_run=per_run, cuts=per_run.filter(pl.col("episode") == 3))
+    tables = chart_tables(frame, facet=False)
+    assert set(tables) == {"curve", "run", "cut"} and sum(t.height for t in tables.values()) == frame.height
+    assert {"center", "lo", "hi"} <= set(tables["curve"].columns) and "value" not in tables["curve"].columns
+    assert "value" in tables["run"].columns and not {"center", "lo", "hi", "n_runs"} & set(tables["run"].columns)
+    assert tables["run"].sort("run_id", "x_episode").equals(
+        frame.filter(pl.col("kind") == "run").select(tables["run"].columns).sort("run_id", "x_episode"))
+    assert set(chart_tables(frame, facet=True)) == {ALL_KINDS}
+
+    kinds = ("curve", "run", "cut")
+    spec = curves_spec(named_tables("t", kinds, False), "g", ["a (n=2)", "b (n=2)"], kinds,
+                       interactive=True, overview=True, controls=True).to_dict(validate=False)
+    drawn = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec) if "name" in v}
+    assert drawn["curves_runs"]["data"] == {"name": "t_run"} and drawn["curves_cuts"]["data"] == {"name": "t_cut"}
+    assert drawn["curves_center"]["data"] == {"name": "t_curve"}
+    computed = {name: {t["as"] for t in v.get("transform", []) if "calculate" in t} for name, v in drawn.items()}
+    assert computed["curves_runs"] == {"x_shown", "xv", "value_shown", "yv"}
+    assert computed["curves_band"] == {"x_shown", "xv", "lo_shown", "hi_shown", "ylo", "yhi"}
+    assert computed["curves_center"] == {"x_shown", "xv", "center_shown", "yc"}
+    panels = curves_spec(named_tables("t", kinds, True), "g", ["a (n=2)", "b (n=2)"], kinds, facet=True,
+                         interactive=True, controls=True).to_dict(validate=False)
+    assert panels["data"] == {"name": "t_all"} and "yv" in {t.get("as") for t in panels["spec"]["transform"]}
 
 
 def test_policy_arrows_point_where_each_greedy_action_goes():

@@ -133,16 +133,22 @@ def derived_params() -> list:
     return [alt.param(name=name, expr=expr) for name, expr in DERIVED.items()]
 
 
-def _row_values(chart, brush=None):
-    """The per-row values every layer draws, computed once on the shared table (a transform of the
-    layered chart, not one per layer): x on the chosen axis (``x_shown``, and ``xv`` on its drawn
-    scale), the smoothed center, band and value (``*_shown``) and their y on the drawn scale; then
-    the rows in the ``brush``'s x range (the zoom), also tested once per row."""
-    chart = (chart.transform_calculate(x_shown=X_VALUE).transform_calculate(xv=X_EXPR)
-             .transform_calculate(center_shown=_pick("center"), lo_shown=_pick("lo"), hi_shown=_pick("hi"),
-                                  value_shown=_pick("value"))
-             .transform_calculate(yc=_log_y("datum.center_shown"), ylo=_log_y("datum.lo_shown"),
-                                  yhi=_log_y("datum.hi_shown"), yv=_log_y("datum.value_shown")))
+# The y fields a layer draws, by the value they show: y on the drawn scale of each ``SMOOTHED`` value.
+Y_OF = {"center": "yc", "lo": "ylo", "hi": "yhi", "value": "yv"}
+
+
+def _values(chart, ys: tuple[str, ...] = (), brush=None):
+    """``chart``'s rows with the values its layer draws: x on the chosen axis (``x_shown``, and ``xv``
+    on its drawn scale), and for each of ``ys`` (``SMOOTHED`` names) the value under the chosen
+    smoothing (``{y}_shown``) and its y on the drawn scale (``Y_OF``); then the rows in the ``brush``'s
+    x range (the zoom). A display control makes Vega's interpreter walk each expression once per row,
+    so each layer computes them for its own table and only the values it draws: over 480 runs the
+    per-seed lines' rows are most of the chart, and they need x and one value. With panels the
+    layered chart computes them once for its one table (``chart_tables``), every value for every row."""
+    chart = chart.transform_calculate(x_shown=X_VALUE).transform_calculate(xv=X_EXPR)
+    if ys:
+        chart = (chart.transform_calculate(**{f"{y}_shown": _pick(y) for y in ys})
+                 .transform_calculate(**{Y_OF[y]: _log_y(f"datum.{y}_shown") for y in ys}))
     return chart.transform_filter(brush) if brush is not None else chart
 
 
@@ -208,6 +214,43 @@ def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
     return tuple(k for k in CHART_KINDS if k in held)
 
 
+# The tables the chart reads. Without panels, one per kind of row, each with only its kind's columns:
+# Vega copies every row a layer reads before its first transform that sets a field (a Relay, so that
+# the layer's values do not write into the table the other layers read), so a layer that filtered
+# one shared table copied all of it; over 480 runs a copy per layer was 1.4 s of the chart's first
+# draw. With panels, the one table: Vega-Lite's facet partitions its own data only.
+ALL_KINDS = "all"                      # the key of that one table
+KEPT_EMPTY = ("series", "x_episode", "x_steps", "x_wall")   # kept in a kind's table even when empty
+
+
+def chart_tables(frame: pl.DataFrame, facet: bool) -> dict[str, pl.DataFrame]:
+    """``frame`` (a ``chart_frame`` table) as the tables ``curves_spec`` reads: the kind of row ->
+    its rows (``curve`` always, the others it holds), without the columns that kind leaves empty;
+    with panels (``facet``) the whole table under ``ALL_KINDS``."""
+    if facet:
+        return {ALL_KINDS: frame}
+    out = {}
+    for kind in table_keys(chart_kinds(frame), facet):
+        rows = frame.filter(pl.col("kind") == kind) if frame.height else frame
+        out[kind] = rows.select(c for c in rows.columns if c in KEPT_EMPTY or rows[c].null_count() < rows.height)
+    return out
+
+
+def table_keys(kinds: tuple[str, ...], facet: bool) -> tuple[str, ...]:
+    """The keys of the tables a chart of ``kinds`` reads (``chart_tables``)."""
+    return (ALL_KINDS,) if facet else ("curve",) + tuple(k for k in kinds if k != "curve")
+
+
+def named_tables(name: str, kinds: tuple[str, ...], facet: bool) -> dict[str, alt.NamedData]:
+    """The chart's tables as data sent beside the spec: each key -> the dataset ``table_name``."""
+    return {key: alt.NamedData(name=table_name(name, key)) for key in table_keys(kinds, facet)}
+
+
+def table_name(name: str, key: str) -> str:
+    """The name of the dataset that holds the chart's table ``key`` (a page sends them by it)."""
+    return f"{name}_{key}"
+
+
 def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None = None,
                  per_run: pl.DataFrame | None = None, facet: str | None = None, flagged: pl.DataFrame | None = None,
                  cuts: pl.DataFrame | None = None, panel_swaps: dict[str, int] | None = None,
@@ -226,8 +269,8 @@ def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None =
     swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
     frame = chart_frame(curves, group, per_run=per_run, flagged=flagged, cuts=cuts, facet=facet, swap_rows=swap_rows)
     series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
-    return curves_spec(frame, group, series, chart_kinds(frame), n_runs="n_runs" in curves.columns,
-                       facet=facet is not None, **look)
+    return curves_spec(chart_tables(frame, facet is not None), group, series, chart_kinds(frame),
+                       n_runs="n_runs" in curves.columns, facet=facet is not None, **look)
 
 
 def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *, n_runs: bool = False,
@@ -237,8 +280,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                 legend_title: str | None = None, colors: dict[str, str] | None = None, controls: bool = False,
                 smooth: str = "off", per_seed: bool = True, band: bool = True, show_cuts: bool = True,
                 log_x: bool = False, unbound: tuple[str, ...] = ()) -> alt.Chart:
-    """The curves chart over ``source`` (a ``chart_frame`` table, or ``alt.NamedData`` of one sent
-    beside the spec): ``series`` in legend order, the layers of ``kinds`` (``chart_kinds``), the runs
+    """The curves chart over ``source`` (``chart_tables``, or ``named_tables`` of them sent beside
+    the spec): ``series`` in legend order, the layers of ``kinds`` (``chart_kinds``), the runs
     per point in the tooltip (``n_runs``), one panel per ``facet`` value. ``colors``: series ->
     colour (the group's ``records.group_color`` of its key, when the series is not the key: a
     legend entry with its run count); a series not in it is coloured by its own text.
@@ -262,28 +305,35 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     brush = alt.selection_interval(encodings=["x"], name="brush") if overview else None
     shown_when = {"curve": "true", "run": "seeds", "flagged": "cuts", "cut": "cuts", "swap": "xaxis == 'episode'"}
 
-    def of(kind: str, *, band_only: bool = False) -> alt.Chart:
-        """A layer's rows (the values are the layered chart's: ``_row_values``)."""
-        c = alt.Chart().transform_filter(f"datum.kind == '{kind}' && {shown_when[kind]}"
-                                         + (" && band" if band_only else ""))
+    def of(kind: str, ys: tuple[str, ...] = (), *, band_only: bool = False, where: str = "") -> alt.Chart:
+        """A layer's rows (those of ``kind`` while its parameter shows them, and ``where``) with the
+        values it draws (``_values``): the filter reads the table as sent, so only a change of its
+        own parameter runs it again."""
+        tests = [t for t in (shown_when[kind], "band" if band_only else "", where) if t and t != "true"]
+        if facet:   # the one table: the values are the layered chart's (below), for every row
+            c = alt.Chart().transform_filter(" && ".join([f"datum.kind == '{kind}'", *tests]))
+        else:
+            c = alt.Chart(source[kind])
+            c = c.transform_filter(" && ".join(tests)) if tests else c
         if kind == "cut":   # a cut episode's own value (the cut marks carry no smoothed copies)
-            c = c.transform_calculate(yv=_log_y("datum.value"), value_shown="datum.value")
-        return c
+            c = c.transform_calculate(value_shown="datum.value").transform_calculate(yv=_log_y("datum.value"))
+            ys = ()
+        return c if facet else _values(c, ys, brush)
 
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
 
     roles = ["band"]
-    layers = [of("curve", band_only=True).mark_area(clip=True).encode(
+    layers = [of("curve", ("lo", "hi"), band_only=True).mark_area(clip=True).encode(
         x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
         opacity=shown(0.2, 0.03))]
     if "run" in kinds:
         roles.append("runs")
-        layers.append(of("run").mark_line(strokeWidth=0.6, clip=True).encode(
+        layers.append(of("run", ("value",)).mark_line(strokeWidth=0.6, clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
     if "flagged" in kinds:
         roles.append("flagged")
-        layers.append(of("flagged").mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
+        layers.append(of("flagged", ("value",)).mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
             x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
             tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
                      alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
@@ -295,7 +345,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
         alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
         alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")] if n_runs else [])}
-    line = of("curve").mark_line(strokeWidth=2, clip=True).encode(
+    line = of("curve", ("center",)).mark_line(strokeWidth=2, clip=True).encode(
         x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1), **line_tip)
     if pick is not None:
         line = line.add_params(pick)
@@ -308,7 +358,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         hover = alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
                                     name="hover")
         keys = ["xv", "x_shown"] + (["facet"] if facet else [])
-        hover_layer = of("curve").transform_filter("datum.anchor").transform_pivot(
+        hover_layer = of("curve", ("center",), where="datum.anchor").transform_pivot(
             "series", value="center_shown", groupby=keys).mark_rule(
             color="#555555", strokeWidth=1).encode(
             x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
@@ -319,7 +369,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         layers.append(hover_layer)
         # the points at the pointer only: a hidden point per curve point is still a mark that every
         # display change re-renders
-        layers.append(of("curve").transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
+        layers.append(of("curve", ("center",)).transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
             x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color))
     if "cut" in kinds:   # above the crosshair's Voronoi cells: a cut mark's tooltip (its run) shows
         roles.append("cuts")
@@ -337,7 +387,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
         panel_width = width // columns if facet else width
         roles.append("x_title")
-        layers.append(alt.Chart().transform_filter("datum.kind == 'curve'").transform_aggregate(n="count()")
+        counted = alt.Chart().transform_filter("datum.kind == 'curve'") if facet else alt.Chart(source["curve"])
+        layers.append(counted.transform_aggregate(n="count()")
                       .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
                       .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
     # Named views, by what they draw (tests and the page's scripts find them so): a selection lives
@@ -346,10 +397,10 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
     layers = [layer.properties(name=names[id(layer)]) for layer in layers]
     if facet:
-        main = _row_values(alt.layer(*layers), brush).properties(width=width // columns, height=height).facet(
-            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source)
+        main = _values(alt.layer(*layers), SMOOTHED, brush).properties(width=width // columns, height=height).facet(
+            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source[ALL_KINDS])
     else:
-        main = _row_values(alt.layer(*layers, data=source), brush).properties(width=width, height=height)
+        main = alt.layer(*layers).properties(width=width, height=height)
     display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
                      controls=controls, unbound=unbound) + derived_params()
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
@@ -358,7 +409,9 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     extra = {"detail": "facet:N"} if facet else {}
     # The strip is where to drag, not a reading: the crosshair's anchors of each curve (at most
     # CROSSHAIR_POINTS), unsmoothed, so a change of smoothing or band leaves it alone.
-    strip = alt.Chart(source).transform_filter("datum.kind == 'curve' && datum.anchor").transform_calculate(
+    anchors = (alt.Chart(source[ALL_KINDS]).transform_filter("datum.kind == 'curve' && datum.anchor") if facet
+               else alt.Chart(source["curve"]).transform_filter("datum.anchor"))
+    strip = anchors.transform_calculate(
         x_shown=X_VALUE).transform_calculate(xv=X_EXPR, yc=_log_y("datum.center")).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),

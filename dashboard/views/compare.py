@@ -16,7 +16,8 @@ from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
 from tirl_report.metrics import STOPPED
 from tirl_report import figures, registry
-from tirl_report.curves import INPUTS, SMOOTHINGS, X_AXES, chart_frame, chart_kinds, curves_chart
+from tirl_report.curves import (INPUTS, SMOOTHINGS, X_AXES, chart_frame, chart_kinds, chart_tables, curves_chart,
+                                table_name)
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -334,13 +335,14 @@ def export_chart() -> object:
                         panel_swaps=parts["swap_rows"] if facet_on else None, **parts["look"])
 
 
-# The page's chart: its spec built once per look (comparisons.chart_spec), its table sent beside it.
+# The page's chart: its spec built once per look (comparisons.chart_spec), its tables sent beside it.
 parts = chart_parts(shown_curves, shown_runs, flagged, cuts, interactive=True)
 chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], flagged=parts["flagged"],
                           cuts=parts["cuts"], facet=parts["facet"], swap_rows=parts["swap_rows"])
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
                               chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
-ui.vega_chart_with(spec, {comparisons.CHART_DATA: chart_table}, key="compare_chart", theme=None)
+sent = {table_name(comparisons.CHART_DATA, key): table for key, table in chart_tables(chart_table, facet_on).items()}
+ui.vega_chart_with(spec, sent, key="compare_chart", theme=None)
 inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
          f"the inputs under the chart ({inputs}) redraw it in the browser; smoothing smooths the drawn lines "
