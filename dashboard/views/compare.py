@@ -36,9 +36,12 @@ if complete.height == 0:
 # control's time in Chromium grows with them (Vega encodes every drawn point of every layer anew with
 # Streamlit's CSP-safe expression interpreter; measured over 480 runs in 24 groups: 1,939 points
 # ~0.18 s median, 668 points ~0.085 s): 1,500 keeps every 4th episode of 24 groups of 240 episodes,
-# and thins nothing for six groups of 240.
+# and thins nothing for six groups of 240. The per-seed lines likewise: measured over 480 runs with
+# their lines in one chart (bench_dashboard --browser), 20,000 points took 2.16 s to send and 0.50 s
+# per display control, 10,000 points 1.17 s and 0.31 s; 10,000 draws 100 runs of 240 episodes every
+# 3rd episode, 480 runs every 12th.
 MAX_CURVE_POINTS = 1500
-MAX_SEED_POINTS = 20000
+MAX_SEED_POINTS = 10000
 FACET_FROM = 12          # more groups than this over several experiments: one panel per experiment
 NOT_GROUPABLE = {"run_id", "path", "status", "episodes", "total_steps", "converged", "wall_time_s", "error",
                  "outcome", "started", "finished", "final_streak", "host", "pid", "pid_start", "schema_version",
@@ -287,8 +290,9 @@ shown_curves, every = comparisons.thin_for_display(result.curves, [label], MAX_C
 # the runs with cut episodes over few runs, or when asked for (above).
 send_lines = not lines_on_request or display["per_seed"]
 shown_runs = flagged = None
+seed_every = 1
 if send_lines and result.per_run.height:
-    shown_runs, _ = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
+    shown_runs, seed_every = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
     if result.flagged.height:
         flagged = shown_runs.filter(pl.col("run_id").is_in(result.flagged["run_id"].unique().implode()))
 cuts = comparisons.cut_marks(result.cuts)
@@ -356,6 +360,8 @@ if len(set(series_colors.values())) < len(series_colors):
     notes.append("a group's colour is its key's: groups that share one are told apart by dashes")
 if every > 1:
     notes.append(f"drawn every {every} episodes (statistics use all; the exports and the curves CSV have every one)")
+if seed_every > 1:
+    notes.append(f"per-seed lines drawn every {seed_every} episodes, each run's last kept (the exports have every one)")
 if swaps:
     notes.append("teacher swap at episode " + ", ".join(f"{e} ({exp})" for exp, s in swaps.items() for e in s))
 if result.flagged.height:
