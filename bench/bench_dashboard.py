@@ -138,13 +138,12 @@ def browser(root: Path) -> None:
             display_controls(page)
             # Over many runs the per-seed lines are a data control (a Streamlit toggle above the chart):
             # on, the chart is sent with every run's line and the display controls redraw them all.
-            # Over many groups of several experiments the page opens with a panel per experiment (one
-            # table that Vega-Lite's facet partitions); one chart reads a table per kind of row.
+            # Over many groups of several experiments the page opens with a panel per experiment.
             for layout, query in (("the page's layout", ""), ("one chart", "?facet=0")):
                 if query:
                     page.goto(f"http://127.0.0.1:{port}/compare{query}")
                     page.wait_for_function(painted, timeout=600_000, polling=50)
-                panels = page.locator('[data-testid="stVegaLiteChart"] svg g[class*="cell"]').count()
+                panels = page.locator('[data-testid="stVegaLiteChart"] svg g[class*="curves_center_p"]').count()
                 toggle = page.locator('[data-testid="stCheckbox"]', has_text="per-seed lines")
                 if not toggle.count():
                     break

@@ -287,7 +287,7 @@ CHART_DATA = "compare_curves"   # the chart's tables are sent by this name and t
 
 
 # The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
-# free texts as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
+# free texts and its panels' titles as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
 # series in the crosshair), their colours and dashes, the texts, and the legend under the chart when
 # the labels are long (``curves.legend_under``). A change of the grouping, the centre (the
 # title says it) or the value (the y title) then keeps the composed chart: composing it is Altair's
@@ -297,23 +297,30 @@ STAND_INS = tuple(f"\x00series{i}\x00" for i in range(2))    # no Vega-Lite path
 COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))
 
 
-def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
+def panel_tokens(n_panels: int) -> tuple[str, ...]:
+    """The stand-ins of ``n_panels`` panel titles in a composed spec."""
+    return tuple(f"\x00panel{i}\x00" for i in range(n_panels))
+
+
+def chart_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, panels: tuple[str, ...],
                look: dict) -> dict:
-    """``curves_spec`` over the tables named after ``CHART_DATA`` (``curves.named_tables``), as a Vega-Lite dict. What Altair composes
-    depends on the kinds of rows and the look, not on the values: the composed spec is cached with
-    stand-ins for the series, their colours and the look's texts (above), and a rerun that changes
-    the values (a centre, an episode range, a grouping) only puts them back."""
+    """``curves_spec`` over the tables named after ``CHART_DATA`` (``curves.named_tables``), one panel
+    per entry of ``panels`` (its title), as a Vega-Lite dict. What Altair composes depends on the
+    kinds of rows, the number of panels and the look, not on the values: the composed spec is cached
+    with stand-ins for the series, their colours, the look's texts and the panels' titles (above),
+    and a rerun that changes the values (a centre, an episode range, a grouping) only puts them back."""
     palette = series_palette(series, look.get("colors"))   # as curves_spec colours them
     tokens, stand_in_look = _stand_ins(look)
     texts = {token: str(look[name]) for name, token in tokens.items()}
+    texts.update(zip(panel_tokens(len(panels)), panels))
     if series:
-        composed = _composed_spec(group, STAND_INS, kinds, n_runs, facet, stand_in_look)
+        composed = _composed_spec(group, STAND_INS, kinds, n_runs, panel_tokens(len(panels)), stand_in_look)
         spec = _put_back(composed, _Fill(STAND_INS, tuple(series), palette, repeat_dashes(palette), texts,
                                          legend_under(series)))
         if "\\u0000" not in json.dumps(spec):
             return spec
     # no series, or a token the fill did not reach (a chart this fill does not know): composed as it is
-    return _put_back(_composed_spec(group, series, kinds, n_runs, facet, {**look, **tokens}),
+    return _put_back(_composed_spec(group, series, kinds, n_runs, panel_tokens(len(panels)), {**look, **tokens}),
                      _Fill((), (), [], [], texts, False))
 
 
@@ -367,19 +374,20 @@ def _put_back(node, fill: _Fill):
     return node
 
 
-def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, facet: bool, look: dict) -> threading.Thread:
+def compose_ahead(group: str, kinds: tuple[str, ...], n_runs: bool, n_panels: int, look: dict) -> threading.Thread:
     """Compose, in a thread of its own, the spec ``chart_spec`` will ask for with this layout (the
-    other one of the page: one panel per experiment or one chart), so that the control that switches
-    to it finds it composed; at most once per server for each layout (``_composed_spec`` is cached)."""
-    args = (group, STAND_INS, kinds, n_runs, facet, _stand_ins(look)[1])
+    other one of the page: ``n_panels`` panels, one per experiment, or one chart), so that the control
+    that switches to it finds it composed; at most once per server for each layout (``_composed_spec``
+    is cached)."""
+    args = (group, STAND_INS, kinds, n_runs, panel_tokens(n_panels), _stand_ins(look)[1])
     thread = threading.Thread(target=_composed_spec, args=args, name="tirl-compose-ahead", daemon=True)
     thread.start()
     return thread
 
 
 @st.cache_data(max_entries=32, show_spinner=False)
-def _composed_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, facet: bool,
+def _composed_spec(group: str, series: tuple[str, ...], kinds: tuple[str, ...], n_runs: bool, panels: tuple[str, ...],
                    look: dict) -> dict:
-    chart = curves_spec(named_tables(CHART_DATA, kinds, facet), group, list(series), kinds, n_runs=n_runs, facet=facet,
-                        **look)
+    chart = curves_spec(named_tables(CHART_DATA, kinds, len(panels)), group, list(series), kinds, n_runs=n_runs,
+                        panels=panels, **look)
     return chart.to_dict(validate=False)

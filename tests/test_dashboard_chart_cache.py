@@ -138,25 +138,25 @@ SERIES = {   # series -> colour (None: the series' own, records.group_color)
 }
 
 
-def direct(series: tuple, kinds: tuple, facet: bool, look: dict) -> dict:
-    return curves_spec(named_tables(comparisons.CHART_DATA, kinds, facet), "series", list(series), kinds, n_runs=True,
-                       facet=facet, **look).to_dict(validate=False)
+def direct(series: tuple, kinds: tuple, panels: tuple, look: dict) -> dict:
+    return curves_spec(named_tables(comparisons.CHART_DATA, kinds, len(panels)), "series", list(series), kinds,
+                       n_runs=True, panels=panels, **look).to_dict(validate=False)
 
 
-@pytest.mark.parametrize("facet", [False, True])
+@pytest.mark.parametrize("panels", [(), ("exp1", "exp2 · a.b [0]", "exp3")])
 @pytest.mark.parametrize("kinds", [("curve", "swap"), ("curve", "run", "flagged", "cut")])
-def test_the_composed_spec_with_the_series_put_back_is_the_direct_one(facet, kinds):
-    """One composed spec serves every grouping: with its series, colours, dashes and texts put back it
-    is the spec Altair composes for them."""
+def test_the_composed_spec_with_the_series_put_back_is_the_direct_one(panels, kinds):
+    """One composed spec serves every grouping: with its series, colours, dashes, texts and panel
+    titles put back it is the spec Altair composes for them."""
     fresh()
     for name, colored in SERIES.items():
         series = tuple(colored)
         look = {**LOOK, "colors": {s: c for s, c in colored.items() if c}, "title": f"{name} (median, 95%)"}
-        assert comparisons.chart_spec("series", series, kinds, True, facet, look) == direct(series, kinds, facet, look), name
+        assert comparisons.chart_spec("series", series, kinds, True, panels, look) == direct(series, kinds, panels, look), name
     other = {**LOOK, "y_title": "return"}
     series = ("0.2 (n=3)", "0.6 (n=3)")
-    assert comparisons.chart_spec("series", series, kinds, True, facet, other) == direct(series, kinds, facet, other)
-    assert "\\u0000" not in json.dumps(comparisons.chart_spec("series", series, kinds, True, facet, other))
+    assert comparisons.chart_spec("series", series, kinds, True, panels, other) == direct(series, kinds, panels, other)
+    assert "\\u0000" not in json.dumps(comparisons.chart_spec("series", series, kinds, True, panels, other))
 
 
 def test_a_new_grouping_composes_no_chart_again(monkeypatch):
@@ -164,7 +164,7 @@ def test_a_new_grouping_composes_no_chart_again(monkeypatch):
     composed = counted(monkeypatch, comparisons, "curves_spec")
     for colored in SERIES.values():
         if not any(len(s) > 24 for s in colored):
-            comparisons.chart_spec("series", tuple(colored), ("curve",), True, False, {**LOOK, "colors": {}})
+            comparisons.chart_spec("series", tuple(colored), ("curve",), True, (), {**LOOK, "colors": {}})
     assert len(composed) == 1
 
 
@@ -192,4 +192,4 @@ def test_the_other_layout_is_composed_ahead(settled_root, monkeypatch):
     composed_ahead()
     assert not at.exception
     spec = json.loads(at.get("vega_lite_chart")[0].proto.spec)
-    assert len(composed) == n and ("facet" in json.dumps(spec)) != ("facet" in json.dumps(spec_before))
+    assert len(composed) == n and ("concat" in spec["vconcat"][0]) != ("concat" in spec_before["vconcat"][0])

@@ -16,7 +16,7 @@ from dashboard import teacher_labels as TL
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
-from tirl_report.curves import ALL_KINDS, DERIVED, chart_frame, chart_tables, curves_chart, curves_spec, named_tables
+from tirl_report.curves import DERIVED, chart_frame, chart_panels, chart_tables, curves_chart, curves_spec, named_tables
 from tirl_report import metrics as report_metrics
 
 
@@ -183,26 +183,25 @@ def _layers(node) -> list[dict]:
     return ([node] if "mark" in node else []) + [v for value in node.values() for v in _layers(value)]
 
 
-def test_one_chart_reads_a_table_per_kind_and_computes_only_what_each_layer_draws():
-    """Vega copies every row a layer reads before the layer sets a field: one chart sends a table per
-    kind of row, without the columns that kind leaves empty, and each layer computes only the values
-    it draws; a chart with panels reads the one table (Vega-Lite's facet partitions its own data)."""
+def test_the_chart_reads_a_table_per_kind_and_panel_and_computes_only_what_each_layer_draws():
+    """Vega copies every row a layer reads before the layer sets a field: the chart sends a table per
+    kind of row (and per panel), without the columns that kind leaves empty, and each layer computes
+    only the values it draws."""
     eps = pl.DataFrame({"run_id": [f"r{i}" for i in range(4) for _ in range(30)],
                         "episode": list(range(30)) * 4, "length": np.linspace(500, 50, 120).tolist(),
-                        "g": ["a (n=2)"] * 60 + ["b (n=2)"] * 60})
+                        "g": ["a (n=2)"] * 60 + ["b (n=2)"] * 60, "exp": ["e1"] * 30 + ["e2"] * 30 + ["e1"] * 60})
     curves = stats.group_curves(eps, "g")
     per_run = eps.rename({"length": "value"})
     frame = chart_frame(curves, "g", per_run=per_run, cuts=per_run.filter(pl.col("episode") == 3))
-    tables = chart_tables(frame, facet=False)
+    tables = chart_tables(frame)
     assert set(tables) == {"curve", "run", "cut"} and sum(t.height for t in tables.values()) == frame.height
     assert {"center", "lo", "hi"} <= set(tables["curve"].columns) and "value" not in tables["curve"].columns
     assert "value" in tables["run"].columns and not {"center", "lo", "hi", "n_runs"} & set(tables["run"].columns)
     assert tables["run"].sort("run_id", "x_episode").equals(
         frame.filter(pl.col("kind") == "run").select(tables["run"].columns).sort("run_id", "x_episode"))
-    assert set(chart_tables(frame, facet=True)) == {ALL_KINDS}
 
     kinds = ("curve", "run", "cut")
-    spec = curves_spec(named_tables("t", kinds, False), "g", ["a (n=2)", "b (n=2)"], kinds,
+    spec = curves_spec(named_tables("t", kinds), "g", ["a (n=2)", "b (n=2)"], kinds,
                        interactive=True, overview=True, controls=True).to_dict(validate=False)
     drawn = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec) if "name" in v}
     assert drawn["curves_runs"]["data"] == {"name": "t_run"} and drawn["curves_cuts"]["data"] == {"name": "t_cut"}
@@ -211,9 +210,25 @@ def test_one_chart_reads_a_table_per_kind_and_computes_only_what_each_layer_draw
     assert computed["curves_runs"] == {"x_shown", "xv", "value_shown", "yv"}
     assert computed["curves_band"] == {"x_shown", "xv", "lo_shown", "hi_shown", "ylo", "yhi"}
     assert computed["curves_center"] == {"x_shown", "xv", "center_shown", "yc"}
-    panels = curves_spec(named_tables("t", kinds, True), "g", ["a (n=2)", "b (n=2)"], kinds, facet=True,
-                         interactive=True, controls=True).to_dict(validate=False)
-    assert panels["data"] == {"name": "t_all"} and "yv" in {t.get("as") for t in panels["spec"]["transform"]}
+
+    # panels: a table per kind and panel (the rows of that panel only), charts side by side on shared axes
+    curves_p = pl.concat([stats.group_curves(eps.filter(pl.col("exp") == e), "g").with_columns(exp=pl.lit(e))
+                          for e in ("e1", "e2")])
+    frame_p = chart_frame(curves_p, "g", per_run=per_run, facet="exp")
+    panels = chart_panels(frame_p)
+    assert panels == ("e1", "e2")
+    tables_p = chart_tables(frame_p, panels)
+    assert set(tables_p) == {"curve", "curve_p0", "curve_p1", "run_p0", "run_p1"}
+    assert set(tables_p["run_p1"]["run_id"]) == {"r1"} and set(tables_p["curve_p1"]["facet"]) == {"e2"}
+    assert tables_p["curve"].height == tables_p["curve_p0"].height + tables_p["curve_p1"].height
+    spec_p = curves_spec(named_tables("t", ("curve", "run"), 2), "g", ["a (n=2)", "b (n=2)"], ("curve", "run"),
+                         panels=panels, interactive=True, overview=True, controls=True).to_dict(validate=False)
+    main = spec_p["vconcat"][0]
+    assert [p["title"] for p in main["concat"]] == ["e1", "e2"] and main["resolve"]["scale"] == {"x": "shared", "y": "shared"}
+    drawn_p = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec_p) if "name" in v}
+    assert drawn_p["curves_runs_p1"]["data"] == {"name": "t_run_p1"}
+    params = {p["name"]: p for p in spec_p["params"] if "select" in p}
+    assert sorted(re.sub(r"_\d+$", "", v) for v in params["pick"]["views"]) == ["curves_center_p0", "curves_center_p1"]
 
 
 def test_policy_arrows_point_where_each_greedy_action_goes():

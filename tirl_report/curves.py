@@ -13,6 +13,8 @@ so a log axis is a linear one over log10 of the values with decade ticks labelle
 
 from __future__ import annotations
 
+import re
+
 import altair as alt
 import polars as pl
 
@@ -143,8 +145,7 @@ def _values(chart, ys: tuple[str, ...] = (), brush=None):
     smoothing (``{y}_shown``) and its y on the drawn scale (``Y_OF``); then the rows in the ``brush``'s
     x range (the zoom). A display control makes Vega's interpreter walk each expression once per row,
     so each layer computes them for its own table and only the values it draws: over 480 runs the
-    per-seed lines' rows are most of the chart, and they need x and one value. With panels the
-    layered chart computes them once for its one table (``chart_tables``), every value for every row."""
+    per-seed lines' rows are most of the chart, and they need x and one value."""
     chart = chart.transform_calculate(x_shown=X_VALUE).transform_calculate(xv=X_EXPR)
     if ys:
         chart = (chart.transform_calculate(**{f"{y}_shown": _pick(y) for y in ys})
@@ -214,36 +215,51 @@ def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
     return tuple(k for k in CHART_KINDS if k in held)
 
 
-# The tables the chart reads. Without panels, one per kind of row, each with only its kind's columns:
+# The tables the chart reads: one per kind of row (and per panel), each with only its kind's columns.
 # Vega copies every row a layer reads before its first transform that sets a field (a Relay, so that
-# the layer's values do not write into the table the other layers read), so a layer that filtered
-# one shared table copied all of it; over 480 runs a copy per layer was 1.4 s of the chart's first
-# draw. With panels, the one table: Vega-Lite's facet partitions its own data only.
-ALL_KINDS = "all"                      # the key of that one table
+# the layer's values do not write into the table the other layers read), and a display control makes
+# its interpreter walk every such field of every row again: a layer that filtered one shared table
+# copied all of it and computed its values for all of it (over 480 runs, most of the time of a first
+# draw and of a display control with the per-seed lines). Panels are charts side by side, not
+# Vega-Lite's facet, which partitions one table of its own.
 KEPT_EMPTY = ("series", "x_episode", "x_steps", "x_wall")   # kept in a kind's table even when empty
 
 
-def chart_tables(frame: pl.DataFrame, facet: bool) -> dict[str, pl.DataFrame]:
-    """``frame`` (a ``chart_frame`` table) as the tables ``curves_spec`` reads: the kind of row ->
-    its rows (``curve`` always, the others it holds), without the columns that kind leaves empty;
-    with panels (``facet``) the whole table under ``ALL_KINDS``."""
-    if facet:
-        return {ALL_KINDS: frame}
-    out = {}
-    for kind in table_keys(chart_kinds(frame), facet):
-        rows = frame.filter(pl.col("kind") == kind) if frame.height else frame
-        out[kind] = rows.select(c for c in rows.columns if c in KEPT_EMPTY or rows[c].null_count() < rows.height)
+def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = ()) -> dict[str, pl.DataFrame]:
+    """``frame`` (a ``chart_frame`` table) as the tables ``curves_spec`` reads, by ``table_keys``:
+    the rows of each kind (``curve`` always, the others it holds) and, with ``panels`` (values of
+    its ``facet`` column, in the order drawn), of each panel, without the columns they leave empty.
+    With panels, ``curve`` is every panel's curves (the zoom strip under them draws them all)."""
+    def part(rows: pl.DataFrame) -> pl.DataFrame:
+        return rows.select(c for c in rows.columns if c in KEPT_EMPTY or rows[c].null_count() < rows.height)
+    kinds = chart_kinds(frame)
+    of_kind = {kind: frame.filter(pl.col("kind") == kind) if frame.height else frame
+               for kind in table_keys(kinds)}
+    if not panels:
+        return {kind: part(rows) for kind, rows in of_kind.items()}
+    out = {"curve": part(of_kind["curve"])}
+    for kind, rows in of_kind.items():
+        for i, panel in enumerate(panels):
+            out[panel_key(kind, i)] = part(rows.filter(pl.col("facet") == panel) if rows.height else rows)
     return out
 
 
-def table_keys(kinds: tuple[str, ...], facet: bool) -> tuple[str, ...]:
-    """The keys of the tables a chart of ``kinds`` reads (``chart_tables``)."""
-    return (ALL_KINDS,) if facet else ("curve",) + tuple(k for k in kinds if k != "curve")
+def table_keys(kinds: tuple[str, ...], n_panels: int = 0) -> tuple[str, ...]:
+    """The keys of the tables a chart of ``kinds`` reads (``chart_tables``) over ``n_panels`` panels."""
+    of_kinds = ("curve",) + tuple(k for k in kinds if k != "curve")
+    if not n_panels:
+        return of_kinds
+    return ("curve",) + tuple(panel_key(kind, i) for kind in of_kinds for i in range(n_panels))
 
 
-def named_tables(name: str, kinds: tuple[str, ...], facet: bool) -> dict[str, alt.NamedData]:
+def panel_key(kind: str, panel: int) -> str:
+    """The key of the table of ``kind``'s rows in the ``panel``-th panel."""
+    return f"{kind}_p{panel}"
+
+
+def named_tables(name: str, kinds: tuple[str, ...], n_panels: int = 0) -> dict[str, alt.NamedData]:
     """The chart's tables as data sent beside the spec: each key -> the dataset ``table_name``."""
-    return {key: alt.NamedData(name=table_name(name, key)) for key in table_keys(kinds, facet)}
+    return {key: alt.NamedData(name=table_name(name, key)) for key in table_keys(kinds, n_panels)}
 
 
 def table_name(name: str, key: str) -> str:
@@ -269,12 +285,22 @@ def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None =
     swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
     frame = chart_frame(curves, group, per_run=per_run, flagged=flagged, cuts=cuts, facet=facet, swap_rows=swap_rows)
     series = curves[group].cast(pl.Utf8).unique(maintain_order=True).to_list()
-    return curves_spec(chart_tables(frame, facet is not None), group, series, chart_kinds(frame),
-                       n_runs="n_runs" in curves.columns, facet=facet is not None, **look)
+    panels = chart_panels(frame)
+    return curves_spec(chart_tables(frame, panels), group, series, chart_kinds(frame),
+                       n_runs="n_runs" in curves.columns, panels=panels, **look)
+
+
+def chart_panels(frame: pl.DataFrame) -> tuple[str, ...]:
+    """The panels of a ``chart_frame`` table (its ``facet`` values, in the order its curves have
+    them); none when it has no panels."""
+    if "facet" not in frame.columns or frame.height == 0:
+        return ()
+    return tuple(v for v in frame.filter(pl.col("kind") == "curve")["facet"].unique(maintain_order=True).to_list()
+                 if v is not None)
 
 
 def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *, n_runs: bool = False,
-                facet: bool = False, title: str = "", log_y: bool = True,
+                panels: tuple[str, ...] = (), title: str = "", log_y: bool = True,
                 y_title: str = "steps to complete the episode", width: int = 520, height: int = 300,
                 x: str = "episode", interactive: bool = False, overview: bool = False, columns: int = 2,
                 legend_title: str | None = None, colors: dict[str, str] | None = None, controls: bool = False,
@@ -282,9 +308,10 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                 log_x: bool = False, unbound: tuple[str, ...] = ()) -> alt.Chart:
     """The curves chart over ``source`` (``chart_tables``, or ``named_tables`` of them sent beside
     the spec): ``series`` in legend order, the layers of ``kinds`` (``chart_kinds``), the runs
-    per point in the tooltip (``n_runs``), one panel per ``facet`` value. ``colors``: series ->
-    colour (the group's ``records.group_color`` of its key, when the series is not the key: a
-    legend entry with its run count); a series not in it is coloured by its own text.
+    per point in the tooltip (``n_runs``), one panel per entry of ``panels`` (its title), ``columns``
+    a row, on shared axes. ``colors``: series -> colour (the group's ``records.group_color`` of its
+    key, when the series is not the key: a legend entry with its run count); a series not in it is
+    coloured by its own text.
     The display (``log_y``, ``x``, ``smooth``, ``per_seed``, ``band``, ``show_cuts``, ``log_x``) is
     the parameters' initial state; ``controls`` binds them to inputs (all but ``unbound``).
     ``interactive``: a click on a legend entry isolates its group, a vertical crosshair shows every
@@ -303,121 +330,110 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     xenc = alt.X("xv:Q", axis=_display_axis_x(x_title), scale=alt.Scale(zero=False, nice=False))
     pick = alt.selection_point(fields=["series"], bind="legend", name="pick") if interactive else None
     brush = alt.selection_interval(encodings=["x"], name="brush") if overview else None
+    hover = (alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
+                                 name="hover") if interactive and series else None)
     shown_when = {"curve": "true", "run": "seeds", "flagged": "cuts", "cut": "cuts", "swap": "xaxis == 'episode'"}
-
-    def of(kind: str, ys: tuple[str, ...] = (), *, band_only: bool = False, where: str = "") -> alt.Chart:
-        """A layer's rows (those of ``kind`` while its parameter shows them, and ``where``) with the
-        values it draws (``_values``): the filter reads the table as sent, so only a change of its
-        own parameter runs it again."""
-        tests = [t for t in (shown_when[kind], "band" if band_only else "", where) if t and t != "true"]
-        if facet:   # the one table: the values are the layered chart's (below), for every row
-            c = alt.Chart().transform_filter(" && ".join([f"datum.kind == '{kind}'", *tests]))
-        else:
-            c = alt.Chart(source[kind])
-            c = c.transform_filter(" && ".join(tests)) if tests else c
-        if kind == "cut":   # a cut episode's own value (the cut marks carry no smoothed copies)
-            c = c.transform_calculate(value_shown="datum.value").transform_calculate(yv=_log_y("datum.value"))
-            ys = ()
-        return c if facet else _values(c, ys, brush)
+    panel_width = width // columns if panels else width
 
     def shown(on: float, off: float):
         return alt.condition(pick, alt.value(on), alt.value(off)) if pick is not None else alt.value(on)
 
-    roles = ["band"]
-    layers = [of("curve", ("lo", "hi"), band_only=True).mark_area(clip=True).encode(
-        x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
-        opacity=shown(0.2, 0.03))]
-    if "run" in kinds:
-        roles.append("runs")
-        layers.append(of("run", ("value",)).mark_line(strokeWidth=0.6, clip=True).encode(
-            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.35, 0.04)))
-    if "flagged" in kinds:
-        roles.append("flagged")
-        layers.append(of("flagged", ("value",)).mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
-            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
-            tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
-                     alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
-                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
-    # A tooltip is an object built per drawn point at every display change; over the interactive
-    # chart the crosshair's Voronoi cells cover the lines (its tooltip lists every group at the
-    # pointer), so a point's own would never show: only the static chart has them.
-    line_tip = {} if interactive else {"tooltip": [
-        alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
-        alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
-        alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")] if n_runs else [])}
-    line = of("curve", ("center",)).mark_line(strokeWidth=2, clip=True).encode(
-        x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1), **line_tip)
-    if pick is not None:
-        line = line.add_params(pick)
-    roles.append("center")
-    layers.append(line)
-    hover_layer = None
-    if interactive and series:
-        # One rule per (panel, x) with every group's center pivoted into its own field: the
-        # crosshair's tooltip lists all groups at the pointer.
-        hover = alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
-                                    name="hover")
-        keys = ["xv", "x_shown"] + (["facet"] if facet else [])
-        hover_layer = of("curve", ("center",), where="datum.anchor").transform_pivot(
-            "series", value="center_shown", groupby=keys).mark_rule(
-            color="#555555", strokeWidth=1).encode(
-            x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
-            tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
-            + [alt.Tooltip(series_field(name), type="quantitative", title=name, format=",.3~f") for name in series]
-        ).add_params(hover)
-        roles += ["crosshair", "hover_points"]
-        layers.append(hover_layer)
-        # the points at the pointer only: a hidden point per curve point is still a mark that every
-        # display change re-renders
-        layers.append(of("curve", ("center",)).transform_filter(hover).mark_point(filled=True, size=28, clip=True).encode(
-            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color))
-    if "cut" in kinds:   # above the crosshair's Voronoi cells: a cut mark's tooltip (its run) shows
-        roles.append("cuts")
-        layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
-            x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
-            shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
-                            legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
-            tooltip=[alt.Tooltip("run_id:N", title="cut episode of"), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
-                     alt.Tooltip("value_shown:Q", title="value", format=",.0f")]))
-    if "swap" in kinds:
-        roles += ["swap", "swap_label"]
-        layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q"))
-        layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
-            x="xv:Q", y=alt.value(8), text="run_id:N"))
-    if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
-        panel_width = width // columns if facet else width
-        roles.append("x_title")
-        counted = alt.Chart().transform_filter("datum.kind == 'curve'") if facet else alt.Chart(source["curve"])
-        layers.append(counted.transform_aggregate(n="count()")
-                      .mark_text(fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE))
-                      .encode(x=alt.value(panel_width / 2), y=alt.value(height + 22)))
-    # Named views, by what they draw (tests and the page's scripts find them so): a selection lives
-    # in one layer (see _own_views).
-    names = {id(layer): f"curves_{role}" for layer, role in zip(layers, roles)}
-    owners = {"pick": names[id(line)], "hover": names[id(hover_layer)] if hover_layer is not None else None}
-    layers = [layer.properties(name=names[id(layer)]) for layer in layers]
-    if facet:
-        main = _values(alt.layer(*layers), SMOOTHED, brush).properties(width=width // columns, height=height).facet(
-            facet=alt.Facet("facet:N", title=None, sort=None), columns=columns, data=source[ALL_KINDS])
+    def drawn(table, name: str) -> alt.LayerChart:
+        """One chart's layers over its tables (``table``: kind -> data), named ``name(role)``."""
+        def of(kind: str, ys: tuple[str, ...] = (), *, band_only: bool = False, where: str = "") -> alt.Chart:
+            """A layer's rows (those of its table while its parameter shows them, and ``where``)
+            with the values it draws (``_values``): the filter reads the table as sent, so only a
+            change of its own parameter runs it again."""
+            tests = [t for t in (shown_when[kind], "band" if band_only else "", where) if t and t != "true"]
+            c = alt.Chart(table(kind))
+            c = c.transform_filter(" && ".join(tests)) if tests else c
+            if kind == "cut":   # a cut episode's own value (the cut marks carry no smoothed copies)
+                c = c.transform_calculate(value_shown="datum.value").transform_calculate(yv=_log_y("datum.value"))
+                ys = ()
+            return _values(c, ys, brush)
+
+        layers = [of("curve", ("lo", "hi"), band_only=True).mark_area(clip=True).encode(
+            x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
+            opacity=shown(0.2, 0.03)).properties(name=name("band"))]
+        if "run" in kinds:
+            layers.append(of("run", ("value",)).mark_line(strokeWidth=0.6, clip=True).encode(
+                x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N",
+                opacity=shown(0.35, 0.04)).properties(name=name("runs")))
+        if "flagged" in kinds:
+            layers.append(of("flagged", ("value",)).mark_line(strokeWidth=1.1, strokeDash=[4, 3], clip=True).encode(
+                x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, detail="run_id:N", opacity=shown(0.9, 0.06),
+                tooltip=[alt.Tooltip("series:N", title=group), alt.Tooltip("run_id:N", title="run with cut episodes"),
+                         alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                         alt.Tooltip("value_shown:Q", title="value", format=",.0f")]).properties(name=name("flagged")))
+        # A tooltip is an object built per drawn point at every display change; over the interactive
+        # chart the crosshair's Voronoi cells cover the lines (its tooltip lists every group at the
+        # pointer), so a point's own would never show: only the static chart has them.
+        line_tip = {} if interactive else {"tooltip": [
+            alt.Tooltip("series:N", title=group), alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+            alt.Tooltip("center_shown:Q", format=",.3~f", title="center"), alt.Tooltip("lo:Q", format=",.3~f"),
+            alt.Tooltip("hi:Q", format=",.3~f")] + ([alt.Tooltip("n_runs:Q", title="runs")] if n_runs else [])}
+        line = of("curve", ("center",)).mark_line(strokeWidth=2, clip=True).encode(
+            x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color, strokeDash=dash, opacity=shown(1.0, 0.1),
+            **line_tip).properties(name=name("center"))
+        layers.append(line.add_params(pick) if pick is not None else line)
+        if hover is not None:
+            # One rule per x with every group's center pivoted into its own field: the crosshair's
+            # tooltip lists all groups at the pointer.
+            layers.append(of("curve", ("center",), where="datum.anchor").transform_pivot(
+                "series", value="center_shown", groupby=["xv", "x_shown"]).mark_rule(
+                color="#555555", strokeWidth=1).encode(
+                x="xv:Q", opacity=alt.condition(hover, alt.value(0.7), alt.value(0.0)),
+                tooltip=[alt.Tooltip("x_shown:Q", title="x", format=",.4~g")]
+                + [alt.Tooltip(series_field(s), type="quantitative", title=s, format=",.3~f") for s in series]
+            ).add_params(hover).properties(name=name("crosshair")))
+            # the points at the pointer only: a hidden point per curve point is still a mark that every
+            # display change re-renders
+            layers.append(of("curve", ("center",)).transform_filter(hover).mark_point(
+                filled=True, size=28, clip=True).encode(
+                x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color).properties(name=name("hover_points")))
+        if "cut" in kinds:   # above the crosshair's Voronoi cells: a cut mark's tooltip (its run) shows
+            layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
+                x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
+                shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
+                                legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),
+                tooltip=[alt.Tooltip("run_id:N", title="cut episode of"),
+                         alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
+                         alt.Tooltip("value_shown:Q", title="value", format=",.0f")]).properties(name=name("cuts")))
+        if "swap" in kinds:
+            layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q")
+                          .properties(name=name("swap")))
+            layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
+                x="xv:Q", y=alt.value(8), text="run_id:N").properties(name=name("swap_label")))
+        if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
+            layers.append(alt.Chart(table("curve")).transform_aggregate(n="count()").mark_text(
+                fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE)).encode(
+                x=alt.value(panel_width / 2), y=alt.value(height + 22)).properties(name=name("x_title")))
+        return alt.layer(*layers).properties(width=panel_width, height=height)
+
+    # Named views, by what they draw and their panel (tests and the page's scripts find them so): a
+    # selection lives in the layers that define it (see _own_views).
+    if panels:
+        main = alt.concat(*(drawn(lambda kind, i=i: source[panel_key(kind, i)],
+                                  lambda role, i=i: f"curves_{role}_p{i}").properties(title=panel)
+                            for i, panel in enumerate(panels)), columns=columns).resolve_scale(x="shared", y="shared")
     else:
-        main = alt.layer(*layers).properties(width=width, height=height)
+        main = drawn(lambda kind: source[kind], lambda role: f"curves_{role}")
+    owners = {"pick": "curves_center", "hover": "curves_crosshair"}
     display = params(log_y=log_y, x=x, smooth=smooth, per_seed=per_seed, band=band, cuts=show_cuts, log_x=log_x,
                      controls=controls, unbound=unbound) + derived_params()
     svg = {"usermeta": {"embedOptions": {"renderer": "svg"}}} if interactive else {}   # text and marks in the DOM
     if brush is None:
         return _own_views(_with_aria(_with_params(main.properties(title=title, **svg), display), interactive), owners)
-    extra = {"detail": "facet:N"} if facet else {}
     # The strip is where to drag, not a reading: the crosshair's anchors of each curve (at most
-    # CROSSHAIR_POINTS), unsmoothed, so a change of smoothing or band leaves it alone.
-    anchors = (alt.Chart(source[ALL_KINDS]).transform_filter("datum.kind == 'curve' && datum.anchor") if facet
-               else alt.Chart(source["curve"]).transform_filter("datum.anchor"))
-    strip = anchors.transform_calculate(
+    # CROSSHAIR_POINTS, of every panel), unsmoothed, so a change of smoothing or band leaves it alone.
+    strip = alt.Chart(source["curve"]).transform_filter("datum.anchor").transform_calculate(
         x_shown=X_VALUE).transform_calculate(xv=X_EXPR, yc=_log_y("datum.center")).mark_line(strokeWidth=1).encode(
         x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
-        **extra).add_params(brush).properties(width=width, height=56, name="curves_strip")
+        **({"detail": "facet:N"} if panels else {})).add_params(brush).properties(
+        width=width, height=56, name="curves_strip")
     return _own_views(_with_aria(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg),
                                               display), interactive), owners)
 
@@ -476,15 +492,26 @@ def _with_aria(chart, interactive: bool):
     return chart
 
 
-def _own_views(chart, owners: dict[str, str | None]):
+def _own_views(chart, owners: dict[str, str]):
     """Altair hoists a layer's selection to the top level with *every* layer of the chart as its
     views: the legend binding is then defined once per layer ("Duplicate signal name") and the
-    nearest-point crosshair listens on every mark. Keep each selection on the layer that defined it
-    (Altair may have suffixed the layer's name with its view index)."""
+    nearest-point crosshair listens on every mark. Keep each selection on the layers that defined
+    it: the one named ``owners[selection]``, or that name's layer in each panel (``_p{i}``), by the
+    names Altair left them (it may suffix a name with its view index)."""
+    held = _view_names(chart)
     for param in chart.params if chart.params is not alt.Undefined else []:
         owner = owners.get(getattr(param, "name", None))
-        views = getattr(param, "views", alt.Undefined)
-        if owner and views is not alt.Undefined:
-            # in a faceted chart Altair lists only the first layer (renamed): the owner keeps its name
-            param.views = [v for v in views if v == owner or v.startswith(owner + "_")] or [owner]
+        if owner and getattr(param, "views", alt.Undefined) is not alt.Undefined:
+            param.views = [v for v in held if re.fullmatch(re.escape(owner) + r"(_p\d+)?(_\d+)?", v)] or [owner]
     return chart
+
+
+def _view_names(chart) -> list[str]:
+    """The names of ``chart``'s views and of all the views it composes."""
+    name = getattr(chart, "name", alt.Undefined)
+    out = [name] if isinstance(name, str) else []
+    for part in ("layer", "vconcat", "hconcat", "concat"):
+        subs = getattr(chart, part, alt.Undefined)
+        for sub in (subs if subs is not alt.Undefined else ()):
+            out += _view_names(sub)
+    return out

@@ -16,8 +16,8 @@ from tirl_core.spec.records import NO_TEACHER, PAPER, group_color, variant_order
 from tirl_core.spec.signal_log import KIND_COLUMN, sparsity_text
 from tirl_report.metrics import STOPPED
 from tirl_report import figures, registry
-from tirl_report.curves import (INPUTS, SMOOTHINGS, X_AXES, chart_frame, chart_kinds, chart_tables, curves_chart,
-                                table_name)
+from tirl_report.curves import (CHART_KINDS, INPUTS, SMOOTHINGS, X_AXES, chart_frame, chart_kinds, chart_panels,
+                                chart_tables, curves_chart, table_name)
 
 t_start = time.perf_counter()
 st.title("Compare")
@@ -343,9 +343,10 @@ def export_chart() -> object:
 parts = chart_parts(shown_curves, shown_runs, flagged, cuts, interactive=True)
 chart_table = chart_frame(parts["curves"], "series", per_run=parts["per_run"], flagged=parts["flagged"],
                           cuts=parts["cuts"], facet=parts["facet"], swap_rows=parts["swap_rows"])
+panels = chart_panels(chart_table)
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
-                              chart_kinds(chart_table), "n_runs" in parts["curves"].columns, facet_on, parts["look"])
-sent = {table_name(comparisons.CHART_DATA, key): table for key, table in chart_tables(chart_table, facet_on).items()}
+                              chart_kinds(chart_table), "n_runs" in parts["curves"].columns, panels, parts["look"])
+sent = {table_name(comparisons.CHART_DATA, key): table for key, table in chart_tables(chart_table, panels).items()}
 ui.vega_chart_with(spec, sent, key="compare_chart", theme=None)
 inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
@@ -426,5 +427,12 @@ st.caption(f"computed in {time.perf_counter() - t_start:.2f} s (server side); th
 # control that switches to it (a thread of its own: the page's own rerun does not wait for it).
 if shown_exps > 1 and "experiment" in group_cols:
     other = layout(True, 3 if shown_exps > 4 else 2) if not facet_on else layout(False, 2)   # as panel_columns
-    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns, not facet_on,
-                              {**parts["look"], **other})
+    comparisons.compose_ahead("series", chart_kinds(chart_table), "n_runs" in parts["curves"].columns,
+                              0 if facet_on else shown_exps, {**parts["look"], **other})
+# And this layout with the per-seed lines, when they come on request: composing it was ~1 s of the
+# toggle's rerun (measured over 480 runs).
+if not send_lines and result.per_run.height:
+    with_lines = {"run", *(["flagged"] if result.flagged.height else []), *chart_kinds(chart_table)}
+    comparisons.compose_ahead("series", tuple(k for k in CHART_KINDS if k in with_lines),
+                              "n_runs" in parts["curves"].columns, len(panels),
+                              {**parts["look"], "unbound": (), "per_seed": True})
