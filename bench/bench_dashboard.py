@@ -136,6 +136,7 @@ def browser(root: Path) -> None:
             page.goto(f"http://127.0.0.1:{port}/compare")
             page.wait_for_function(painted, timeout=600_000, polling=50)
             display_controls(page)
+            data_controls(page)
             # Over many runs the per-seed lines are a data control (a Streamlit toggle above the chart):
             # on, the chart is sent with every run's line and the display controls redraw them all.
             # Over many groups of several experiments the page opens with a panel per experiment.
@@ -178,6 +179,39 @@ WATCH = """() => { const root = document.querySelector('[data-testid="stVegaLite
 QUIET = f"""() => {{ const w = window.__bench; return w.painted !== null && w.painted >= w.last
     && performance.now() - w.last > {QUIET_MS}; }}"""
 TAKEN = """() => { const w = window.__bench; w.observer.disconnect(); return w.painted - w.t0; }"""
+
+
+# Timing a data control in the page: from just before the click to the frame after the page's last
+# change (the script's rerun drawn, the chart redrawn), read once the script is over and the page has
+# been quiet for QUIET_MS.
+DATA_WATCH = """() => { const w = window.__bench = {t0: performance.now(), painted: null, last: null};
+    w.observer = new MutationObserver(() => { w.last = performance.now();
+        requestAnimationFrame(() => setTimeout(() => { w.painted = performance.now(); }, 0)); });
+    w.observer.observe(document.querySelector('[data-testid="stMain"]') || document.body,
+                       {childList: true, subtree: true, attributes: true}); }"""
+
+
+def data_controls(page) -> None:
+    """Compare's controls that change which runs or statistics the chart shows (a script rerun each):
+    the time from the click until the rerun and the chart's redraw are painted."""
+    from dashboard_support import wait_for_script
+    radio = page.locator('[data-testid="stRadio"]', has_text="center")
+    layout = page.locator('[data-testid="stCheckbox"]', has_text="one panel per experiment")
+    controls = [("center: median", lambda: radio.get_by_text("median", exact=True).click()),
+                ("center: IQM", lambda: radio.get_by_text("IQM", exact=True).click()),
+                ("center: mean", lambda: radio.get_by_text("mean", exact=True).click())]
+    if layout.count():
+        controls += [("layout: panels <-> one chart", lambda: layout.locator("label").click()),
+                     ("layout: back", lambda: layout.locator("label").click())]
+    times = []
+    for label, act in controls:
+        page.evaluate(DATA_WATCH)
+        act()
+        wait_for_script(page, timeout=600, after=0)
+        page.wait_for_function(QUIET, timeout=60_000, polling=20)
+        times.append(page.evaluate(TAKEN) / 1000)
+        print(f"  {'data: ' + label:44s} {times[-1]:6.2f} s")
+    print(f"  data controls: median {statistics.median(times):.2f} s, max {max(times):.2f} s")
 
 
 def display_controls(page, only: tuple[str, ...] | None = None) -> None:
