@@ -124,11 +124,16 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
     assert "Page not found" not in page.locator("body").inner_text()
     assert page.get_by_text("Filters (empty = all)").count() == 1
     assert page.locator('[data-testid="stMetric"]').count() >= 4
-    # tick the first two rows of the table (the grid is a canvas: click its row-marker column)
-    box = page.locator('[data-testid="stDataFrame"]').first.bounding_box()
+    # tick the first two rows of the table (the grid is a canvas: click its row-marker column), found
+    # where it is at each click: it can still move while the page above it is drawn (a click once
+    # missed in make test), so a click the page did not count is made again
     for row in (0, 1):
-        page.mouse.click(box["x"] + 18, box["y"] + 35 * (row + 1) + 17)
-        settle(page)
+        for _ in range(3):
+            box = page.locator('[data-testid="stDataFrame"]').first.bounding_box()
+            page.mouse.click(box["x"] + 18, box["y"] + 35 * (row + 1) + 17)
+            settle(page)
+            if f"{row + 1} selected" in page.locator("body").inner_text():
+                break
     page.wait_for_function("() => document.body.innerText.includes('2 selected')", timeout=30_000)
     shot(page, "runs")
     open_view(page, served_store, "compare", '[data-testid="stVegaLiteChart"]')
