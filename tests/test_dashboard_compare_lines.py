@@ -100,12 +100,15 @@ def test_per_seed_lines_are_sent_only_when_asked_for_over_many_runs(four_runs, m
     assert set(table["kind"]) == {"curve"}, "the group curves only"
     assert "seeds" not in bound_inputs(at)                      # no input for lines the chart does not hold
     assert "come on request" in " ".join(c.value for c in at.caption)
+    without = spec(at)
     at.toggle(key="compare_per_seed").set_value(True).run()
     assert not at.exception
     table = chart_table(at)
     runs = table.filter(pl.col("kind") == "run")
     assert set(runs["run_id"]) == set(four_runs["0.6"] + four_runs["0.3"])
-    assert "seeds" in bound_inputs(at) and at.query_params["seeds"] == "1"
+    assert at.query_params["seeds"] == "1" and "seeds" not in bound_inputs(at)   # the toggle is their control
+    # the same spec with the lines or without: Streamlit replaces the chart's tables, it does not draw it anew
+    assert spec(at) == without
     # each line is the run's own stored lengths
     rid = four_runs["0.6"][1]
     own = lengths(four_runs["root"], [rid])[0]

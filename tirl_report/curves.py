@@ -225,14 +225,16 @@ def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
 KEPT_EMPTY = ("series", "x_episode", "x_steps", "x_wall")   # kept in a kind's table even when empty
 
 
-def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = ()) -> dict[str, pl.DataFrame]:
+def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = (),
+                 kinds: tuple[str, ...] | None = None) -> dict[str, pl.DataFrame]:
     """``frame`` (a ``chart_frame`` table) as the tables ``curves_spec`` reads, by ``table_keys``:
-    the rows of each kind (``curve`` always, the others it holds) and, with ``panels`` (values of
-    its ``facet`` column, in the order drawn), of each panel, without the columns they leave empty.
-    With panels, ``curve`` is every panel's curves (the zoom strip under them draws them all)."""
+    the rows of each kind (``curve`` always, the others ``kinds``, by default those it holds) and,
+    with ``panels`` (values of its ``facet`` column, in the order drawn), of each panel, without the
+    columns they leave empty. With panels, ``curve`` is every panel's curves (the zoom strip under
+    them draws them all)."""
     def part(rows: pl.DataFrame) -> pl.DataFrame:
         return rows.select(c for c in rows.columns if c in KEPT_EMPTY or rows[c].null_count() < rows.height)
-    kinds = chart_kinds(frame)
+    kinds = chart_kinds(frame) if kinds is None else kinds
     of_kind = {kind: frame.filter(pl.col("kind") == kind) if frame.height else frame
                for kind in table_keys(kinds)}
     if not panels:
