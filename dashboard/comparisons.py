@@ -286,12 +286,12 @@ def thin_for_display(frame: pl.DataFrame, by: list[str], max_points: int, keep: 
 CHART_DATA = "compare_curves"   # the chart's tables are sent by this name and their key (curves.table_name)
 
 
-# The cached spec is composed for two stand-in series (tokens, with stand-in colours) and the look's
-# free texts and its panels' titles as tokens; each use puts back the real series (a scale's domain and range, a tooltip per
-# series in the crosshair), their colours and dashes, the texts, and the legend under the chart when
-# the labels are long (``curves.legend_under``). A change of the grouping, the centre (the
-# title says it) or the value (the y title) then keeps the composed chart: composing it is Altair's
-# ~1 s, measured over 480 runs.
+# The cached spec is composed for two stand-in series (tokens, with stand-in colours), the look's free
+# texts and its panels' titles as tokens; each use puts back the real series (a scale's domain and
+# range, a tooltip per series in the crosshair), their colours and dashes, the texts, and the legend
+# under the chart when the labels are long (``curves.legend_under``). A change of the grouping, the
+# centre (the title says it) or the value (the y title) then keeps the composed chart: composing it is
+# Altair's ~1 s, measured over 480 runs.
 TEXT_TOKENS = {"title": "\x00title\x00", "y_title": "\x00y_title\x00", "legend_title": "\x00legend_title\x00"}
 STAND_INS = tuple(f"\x00series{i}\x00" for i in range(2))    # no Vega-Lite path character: field = name
 COLOR_TOKENS = tuple(f"\x00color{i}\x00" for i in range(2))

@@ -224,7 +224,8 @@ def test_the_chart_reads_a_table_per_kind_and_panel_and_computes_only_what_each_
     spec_p = curves_spec(named_tables("t", ("curve", "run"), 2), "g", ["a (n=2)", "b (n=2)"], ("curve", "run"),
                          panels=panels, interactive=True, overview=True, controls=True).to_dict(validate=False)
     main = spec_p["vconcat"][0]
-    assert [p["title"] for p in main["concat"]] == ["e1", "e2"] and main["resolve"]["scale"] == {"x": "shared", "y": "shared"}
+    assert [p["title"] for p in main["concat"]] == ["e1", "e2"]
+    assert main["resolve"]["scale"] == {"x": "shared", "y": "shared"}
     drawn_p = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec_p) if "name" in v}
     assert drawn_p["curves_runs_p1"]["data"] == {"name": "t_run_p1"}
     params = {p["name"]: p for p in spec_p["params"] if "select" in p}

@@ -281,8 +281,8 @@ def curves_chart(curves: pl.DataFrame, group: str, *, swap_episode: int | None =
     dashed: runs with cut episodes); ``cuts``: group, run_id, episode, value (an x mark per cut
     episode). ``facet``: one panel per value of that column; ``panel_swaps``: panel -> swap episode
     (a swap rule only in the panels that have one). ``look``: ``curves_spec``'s options.
-    The table and the spec are apart so that a page can build the spec once (it depends on the
-    series and the kinds of rows, not on the values) and send the table beside it.
+    The tables and the spec are apart so that a page can build the spec once (it depends on the
+    series, the kinds of rows and the panels, not on the values) and send the tables beside it.
     """
     swap_rows = (panel_swaps or {}) if facet else ({None: swap_episode} if swap_episode is not None else {})
     frame = chart_frame(curves, group, per_run=per_run, flagged=flagged, cuts=cuts, facet=facet, swap_rows=swap_rows)
@@ -394,7 +394,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                 filled=True, size=28, clip=True).encode(
                 x="xv:Q", y=alt.Y("yc:Q", scale=y_scale), color=color).properties(name=name("hover_points")))
         if "cut" in kinds:   # above the crosshair's Voronoi cells: a cut mark's tooltip (its run) shows
-            layers.append(of("cut").mark_point(shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
+            layers.append(of("cut").mark_point(
+                shape=CUT_SHAPE, size=36, strokeWidth=1.6, filled=False, clip=True).encode(
                 x="xv:Q", y=alt.Y("yv:Q", scale=y_scale), color=color, opacity=shown(1.0, 0.08),
                 shape=alt.Shape("kind:N", scale=alt.Scale(domain=["cut"], range=[CUT_SHAPE]),
                                 legend=alt.Legend(title=None, labelExpr="'episode cut at the step limit'")),

@@ -292,7 +292,8 @@ send_lines = not lines_on_request or display["per_seed"]
 shown_runs = flagged = None
 seed_every = 1
 if send_lines and result.per_run.height:
-    shown_runs, seed_every = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS, keep=tuple(all_swaps))
+    shown_runs, seed_every = comparisons.thin_for_display(result.per_run, [label, "run_id"], MAX_SEED_POINTS,
+                                                          keep=tuple(all_swaps))
     if result.flagged.height:
         flagged = shown_runs.filter(pl.col("run_id").is_in(result.flagged["run_id"].unique().implode()))
 cuts = comparisons.cut_marks(result.cuts)
@@ -355,7 +356,8 @@ lines_kinds = ({"run", *(["flagged"] if result.flagged.height else [])} if lines
 kinds = tuple(k for k in CHART_KINDS if k in lines_kinds | set(chart_kinds(chart_table)))
 spec = comparisons.chart_spec("series", tuple(parts["curves"]["series"].unique(maintain_order=True).to_list()),
                               kinds, "n_runs" in parts["curves"].columns, panels, parts["look"])
-sent = {table_name(comparisons.CHART_DATA, key): table for key, table in chart_tables(chart_table, panels, kinds).items()}
+sent = {table_name(comparisons.CHART_DATA, key): table
+        for key, table in chart_tables(chart_table, panels, kinds).items()}
 ui.vega_chart_with(spec, sent, key="compare_chart", theme=None)
 inputs = ", ".join(label for name, label in INPUTS.items() if name not in parts["look"]["unbound"])
 notes = [f"{len(labels)} runs in {len(n_of)} group(s); bands from {result.n_boot} bootstrap resamples of the runs",
