@@ -171,3 +171,17 @@ def test_cut_marks_past_the_cap_are_left_out_of_the_chart_and_the_exports(cut_ru
     assert comparisons.cut_marks(marks) is None
     assert (f"{cut_runs['cut_episodes']} cut episodes, too many to mark on the chart or in the exports"
             in caption(at))
+
+
+def test_lines_are_thinned_to_every_kth_episode_keeping_each_last_and_the_swap():
+    """Over the point budget each line keeps every k-th episode, its last and the episodes asked for
+    (the swap); k is what the caption states. Under the budget nothing is left out."""
+    frame = pl.DataFrame({"run_id": ["a"] * 240 + ["b"] * 100, "episode": list(range(240)) + list(range(100)),
+                          "value": np.arange(340.0)})
+    same, k = comparisons.thin_for_display(frame, ["run_id"], 340)
+    assert k == 1 and same.equals(frame)
+    thin, k = comparisons.thin_for_display(frame, ["run_id"], 40, keep=(121,))
+    assert k == 9 and thin.height <= 40 + 2 * 2
+    kept = {r: set(thin.filter(pl.col("run_id") == r)["episode"]) for r in ("a", "b")}
+    assert kept["a"] == set(range(0, 240, 9)) | {239, 121}
+    assert kept["b"] == set(range(0, 100, 9)) | {99}
