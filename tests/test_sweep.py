@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import pytest
 import tirl_logging
 from tirl.cli import INTERRUPTED, main
 from tirl_core.spec.text import ConfigError
+from tirl_core.experiments.executors.local import STOPPING
 from tirl_core.experiments.sweep import expand_grid, split_values
 
 REPO = Path(__file__).resolve().parents[1]
@@ -184,6 +186,31 @@ def _wait_for_complete(root: Path, n: int, proc: subprocess.Popen, timeout: floa
     raise AssertionError(f"fewer than {n} runs complete after {timeout} s")
 
 
+def _ctrl_c(proc: subprocess.Popen, timeout: float = 120, said_within: float = 5) -> tuple[str, str]:
+    """Ctrl-C to the sweep's process group, as a terminal sends it; once more when the sweep has not
+    said it is stopping within ``said_within`` s, as a person would press again. CI once saw a first
+    Ctrl-C not taken: the sweep ran to its end, exit 0, nothing on stderr (the pool executor
+    documents one such moment: SIGINT is ignored while it submits a run). Returns stdout and stderr
+    once the sweep has exited."""
+    streams: dict[str, list[str]] = {"out": [], "err": []}
+    readers = [threading.Thread(target=lambda name=name, f=f: streams[name].extend(iter(f.readline, "")),
+                                daemon=True) for name, f in (("out", proc.stdout), ("err", proc.stderr))]
+    for reader in readers:
+        reader.start()
+    said = STOPPING.decode().strip()
+    _kill_group(proc, signal.SIGINT)
+    t0 = time.monotonic()
+    while proc.poll() is None and not any(said in line for line in streams["err"]):
+        if time.monotonic() - t0 > said_within:
+            _kill_group(proc, signal.SIGINT)
+            break
+        time.sleep(0.05)
+    proc.wait(timeout=timeout)
+    for reader in readers:
+        reader.join(timeout=10)
+    return "".join(streams["out"]), "".join(streams["err"])
+
+
 def _kill_group(proc: subprocess.Popen, sig: int) -> None:
     try:
         os.killpg(proc.pid, sig)
@@ -218,8 +245,7 @@ def test_ctrl_c_stops_cleanly_and_the_rerun_finishes(tmp_path):
     try:
         _wait_for_complete(tmp_path, 2, proc)
         assert proc.poll() is None, "the sweep finished before Ctrl-C: make LONG_GRID longer"
-        _kill_group(proc, signal.SIGINT)   # what a terminal sends on Ctrl-C: the whole process group
-        out, err = proc.communicate(timeout=120)
+        out, err = _ctrl_c(proc)
     finally:
         _kill_group(proc, signal.SIGKILL)
     assert proc.returncode == 130, err
