@@ -9,6 +9,7 @@ Streamlit server for the browser tests.
 from __future__ import annotations
 
 import os
+import re
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -252,3 +253,14 @@ if __name__ == "__main__":  # python tests/dashboard_support.py /tmp/store500 [s
     sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parent.parent)]
     where = Path(sys.argv[1])
     print(build_big_store(where, int(sys.argv[2]) if len(sys.argv) > 2 else 20), "runs in", where)
+
+
+def spec_views(node) -> dict[str, dict]:
+    """The views of a Vega-Lite spec that draw a mark, by name without the view index Altair may
+    suffix it with (``curves_center_0`` -> ``curves_center``)."""
+    if isinstance(node, list):
+        return {k: v for item in node for k, v in spec_views(item).items()}
+    if not isinstance(node, dict):
+        return {}
+    own = {re.sub(r"_\d+$", "", node["name"]): node} if "mark" in node and "name" in node else {}
+    return {**own, **{k: v for value in node.values() for k, v in spec_views(value).items()}}

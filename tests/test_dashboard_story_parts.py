@@ -16,7 +16,9 @@ from dashboard import teacher_labels as TL
 from tirl_core.spec.records import TRUST_SCALE, UNVISITED_COLOR, rgb
 from tirl_logging.rerun_sink import trust_rgb
 from tirl_report import figures, stats
-from tirl_report.curves import DERIVED, chart_frame, chart_panels, chart_tables, curves_chart, curves_spec, named_tables
+from dashboard_support import spec_views
+from tirl_report.curves import (DERIVED, KEPT_EMPTY, chart_frame, chart_panels, chart_tables, curves_chart,
+                                curves_spec, named_tables)
 from tirl_report import metrics as report_metrics
 
 
@@ -174,15 +176,6 @@ def test_the_compare_chart_isolates_groups_crosshairs_and_zooms():
     assert figures.chart_bytes(curves_chart(curves, "g", interactive=True, overview=True), "png")
 
 
-def _layers(node) -> list[dict]:
-    """Every view of a Vega-Lite spec that draws a mark."""
-    if isinstance(node, list):
-        return [v for item in node for v in _layers(item)]
-    if not isinstance(node, dict):
-        return []
-    return ([node] if "mark" in node else []) + [v for value in node.values() for v in _layers(value)]
-
-
 def test_the_chart_reads_a_table_per_kind_and_panel_and_computes_only_what_each_layer_draws():
     """Vega copies every row a layer reads before the layer sets a field: the chart sends a table per
     kind of row (and per panel), without the columns that kind leaves empty, and each layer computes
@@ -203,7 +196,7 @@ def test_the_chart_reads_a_table_per_kind_and_panel_and_computes_only_what_each_
     kinds = ("curve", "run", "cut")
     spec = curves_spec(named_tables("t", kinds), "g", ["a (n=2)", "b (n=2)"], kinds,
                        interactive=True, overview=True, controls=True).to_dict(validate=False)
-    drawn = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec) if "name" in v}
+    drawn = spec_views(spec)
     assert drawn["curves_runs"]["data"] == {"name": "t_run"} and drawn["curves_cuts"]["data"] == {"name": "t_cut"}
     assert drawn["curves_center"]["data"] == {"name": "t_curve"}
     computed = {name: {t["as"] for t in v.get("transform", []) if "calculate" in t} for name, v in drawn.items()}
@@ -220,13 +213,15 @@ def test_the_chart_reads_a_table_per_kind_and_panel_and_computes_only_what_each_
     tables_p = chart_tables(frame_p, panels)
     assert set(tables_p) == {"curve", "curve_p0", "curve_p1", "run_p0", "run_p1"}
     assert set(tables_p["run_p1"]["run_id"]) == {"r1"} and set(tables_p["curve_p1"]["facet"]) == {"e2"}
-    assert tables_p["curve"].height == tables_p["curve_p0"].height + tables_p["curve_p1"].height
+    # the zoom strip's table: every panel's crosshair anchors, and only the columns the strip draws
+    assert tables_p["curve"].height == tables_p["curve_p0"]["anchor"].sum() + tables_p["curve_p1"]["anchor"].sum()
+    assert set(tables_p["curve"].columns) == {*KEPT_EMPTY, "center", "anchor", "facet"}
     spec_p = curves_spec(named_tables("t", ("curve", "run"), 2), "g", ["a (n=2)", "b (n=2)"], ("curve", "run"),
                          panels=panels, interactive=True, overview=True, controls=True).to_dict(validate=False)
     main = spec_p["vconcat"][0]
     assert [p["title"] for p in main["concat"]] == ["e1", "e2"]
     assert main["resolve"]["scale"] == {"x": "shared", "y": "shared"}
-    drawn_p = {re.sub(r"_\d+$", "", v["name"]): v for v in _layers(spec_p) if "name" in v}
+    drawn_p = spec_views(spec_p)
     assert drawn_p["curves_runs_p1"]["data"] == {"name": "t_run_p1"}
     params = {p["name"]: p for p in spec_p["params"] if "select" in p}
     assert sorted(re.sub(r"_\d+$", "", v) for v in params["pick"]["views"]) == ["curves_center_p0", "curves_center_p1"]

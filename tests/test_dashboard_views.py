@@ -8,13 +8,12 @@ Parquet, missing recording, empty or missing root) must give a message, never a 
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import time
 from pathlib import Path
 
 import pytest
-from dashboard_support import corrupt_parquet, damage_pages, drop_recording, write_report
+from dashboard_support import corrupt_parquet, damage_pages, drop_recording, spec_views, write_report
 from streamlit.testing.v1 import AppTest
 
 from dashboard import data
@@ -219,16 +218,6 @@ def test_selection_persists_into_the_other_views(store_root, small_store, monkey
 
 # ----------------------------------------------------------------------------- Compare
 
-def layers_named(node, name: str) -> list[dict]:
-    """The views of a Vega-Lite spec named ``name`` (Altair may suffix it with a view index)."""
-    if isinstance(node, list):
-        return [v for item in node for v in layers_named(item, name)]
-    if not isinstance(node, dict):
-        return []
-    own = [node] if re.fullmatch(re.escape(name) + r"(_\d+)?", str(node.get("name", ""))) and "mark" in node else []
-    return own + [v for value in node.values() for v in layers_named(value, name)]
-
-
 def test_compare_view_curves_bands_summary_and_controls(store_root, small_store, monkeypatch):
     at = open_view(store_root, "compare", monkeypatch)
     specs = charts(at)
@@ -243,7 +232,7 @@ def test_compare_view_curves_bands_summary_and_controls(store_root, small_store,
     assert {"Figure PNG", "Figure SVG", "Table CSV"} <= {b.proto.label for b in at.get("download_button")}
 
     assert {"logy", "smooth", "xaxis", "seeds", "band", "cuts"} <= set(display)   # answered in the browser
-    [runs] = layers_named(specs[0], "curves_runs")   # every run's thin line, drawn when seeds is on
+    runs = spec_views(specs[0])["curves_runs"]   # every run's thin line, drawn when seeds is on
     assert runs["encoding"]["detail"]["field"] == "run_id" and any("seeds" in t.get("filter", "") for t in runs["transform"])
     at.multiselect(key="compare_group").set_value(["teacher_setup"]).run()
     assert not at.exception

@@ -223,6 +223,7 @@ def chart_kinds(frame: pl.DataFrame) -> tuple[str, ...]:
 # draw and of a display control with the per-seed lines). Panels are charts side by side, not
 # Vega-Lite's facet, which partitions one table of its own.
 KEPT_EMPTY = ("series", "x_episode", "x_steps", "x_wall")   # kept in a kind's table even when empty
+STRIP_COLUMNS = (*KEPT_EMPTY, "center", "anchor", "facet")   # what the zoom strip reads of the curves
 
 
 def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = (),
@@ -230,8 +231,8 @@ def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = (),
     """``frame`` (a ``chart_frame`` table) as the tables ``curves_spec`` reads, by ``table_keys``:
     the rows of each kind (``curve`` always, the others ``kinds``, by default those it holds) and,
     with ``panels`` (values of its ``facet`` column, in the order drawn), of each panel, without the
-    columns they leave empty. With panels, ``curve`` is every panel's curves (the zoom strip under
-    them draws them all)."""
+    columns they leave empty. With panels, ``curve`` is what the zoom strip under them draws: every
+    panel's crosshair anchors (``STRIP_COLUMNS``)."""
     def part(rows: pl.DataFrame) -> pl.DataFrame:
         return rows.select(c for c in rows.columns if c in KEPT_EMPTY or rows[c].null_count() < rows.height)
     kinds = chart_kinds(frame) if kinds is None else kinds
@@ -239,7 +240,8 @@ def chart_tables(frame: pl.DataFrame, panels: tuple[str, ...] = (),
                for kind in table_keys(kinds)}
     if not panels:
         return {kind: part(rows) for kind, rows in of_kind.items()}
-    out = {"curve": part(of_kind["curve"])}
+    curves = of_kind["curve"]
+    out = {"curve": curves.filter("anchor").select(STRIP_COLUMNS) if "anchor" in curves.columns else part(curves)}
     for kind, rows in of_kind.items():
         for i, panel in enumerate(panels):
             out[panel_key(kind, i)] = part(rows.filter(pl.col("facet") == panel) if rows.height else rows)
@@ -417,7 +419,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     # selection lives in the layers that define it (see _own_views).
     if panels:
         main = alt.concat(*(drawn(lambda kind, i=i: source[panel_key(kind, i)],
-                                  lambda role, i=i: f"curves_{role}_p{i}").properties(title=panel)
+                                  lambda role, i=i: panel_key(f"curves_{role}", i)).properties(title=panel)
                             for i, panel in enumerate(panels)), columns=columns).resolve_scale(x="shared", y="shared")
     else:
         main = drawn(lambda kind: source[kind], lambda role: f"curves_{role}")
