@@ -228,7 +228,7 @@ def test_report_contents_icons_and_figure_links(page, served):
     text = main.inner_text()
     assert "<a id" not in text and "✅" not in text and "❌" not in text and "◐" not in text
     assert main.locator('[data-testid="stIconMaterial"]').count() >= 4     # the verdict marks, in the app's font
-    assert main.locator("img").count() >= 2
+    main.locator("img").nth(1).wait_for(state="attached", timeout=30_000)   # two figures (drawn after the text)
     main.get_by_role("link", name="E2.trust — Exp 2: trust is low in the zone at the end").first.click()
     page.wait_for_timeout(800)
     heading = main.locator("h3", has_text="E2.trust").first
