@@ -180,7 +180,10 @@ def test_draw_a_zone_launch_a_sweep_and_watch_it_live(page, served):
     SHARED["live_web_port"] = int(href.split("http://127.0.0.1:")[1].split("/")[0])
     assert _answers(SHARED["live_web_port"])
     page.screenshot(path=str(ARTIFACTS / "live-running.png"), full_page=True)
-    text = wait_text(page, r"sweep launch-\S+ · complete · 4 done · 0 running · 0 failed · 0 to go" + DRAWN_WHOLE, 240)
+    # the caption of a later refresh than the first read's: one drawn whole (a redraw keeps the old
+    # caption on screen, stale, until the fragment reaches it; a fast sweep ends within one refresh)
+    text = wait_text(page, r"sweep launch-\S+ · complete · 4 done · 0 running · 0 failed · 0 to go"
+                     rf"(?s:.*)refresh (?!{first.group(1)} )\d+ · page run \d+", 240)
     last = re.search(r"refresh (\d+) · page run (\d+)", text)
     assert int(last.group(1)) > int(first.group(1)) and last.group(2) == first.group(2) == "1"  # fragments only
     page.screenshot(path=str(ARTIFACTS / "live-complete.png"), full_page=True)
