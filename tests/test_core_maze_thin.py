@@ -91,6 +91,18 @@ def test_thin_dfs_is_a_spanning_tree_then_loops(size, seed):
     assert extra == round(loops * (size - 1) ** 2), "each knocked-down wall closes one cycle"
 
 
+def test_a_maze_built_again_is_its_own_copy():
+    # the walk is made once per process and seed: a maze edited in place never reaches the next one
+    first = build_maze(MazeConfig(size=9, loops=0.2, seed=11))
+    walk = generate_thin_dfs(9, 0.2, np.random.default_rng(11))
+    np.testing.assert_array_equal(first.east[:, :-1], walk[0][:, :-1])
+    first.east[:, :-1] = ~first.east[:, :-1]
+    first.south[:] = False
+    again = build_maze(MazeConfig(size=9, loops=0.2, seed=11))
+    np.testing.assert_array_equal(again.east[:, :-1], walk[0][:, :-1])
+    np.testing.assert_array_equal(again.south[:-1], walk[1][:-1])
+
+
 def test_thin_dfs_is_seeded_and_the_default_maze():
     a, b, c = (build_maze(MazeConfig(size=11, seed=s)) for s in (3, 3, 4))
     assert a.model == "thin" and not a.walls.any()

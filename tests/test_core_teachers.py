@@ -145,6 +145,23 @@ def test_wrong_action_tables():
     assert not np.array_equal(t1.wrong_action[0], t1.wrong_action[1])
 
 
+
+@pytest.mark.parametrize("seed", range(5))
+def test_wrong_actions_draw_as_one_call_per_state(seed):
+    # the table is one draw per state with a wrong action, in state order, among its non-optimal
+    # actions in action order (what every stored run was made with); the generator is left where
+    # those calls leave it, so what the teacher draws next is unchanged too
+    env = maze_env(build_maze(MazeConfig(size=15, loops=0.3, seed=seed)))
+    ours, theirs = np.random.default_rng(seed), np.random.default_rng(seed)
+    expected = np.full(env.n_states, -1, np.int8)
+    for s in range(env.n_states):
+        candidates = np.flatnonzero(~env.opt[s])
+        if len(candidates):
+            expected[s] = candidates[theirs.integers(len(candidates))]
+    np.testing.assert_array_equal(fixed_wrong_actions(env, ours), expected)
+    assert ours.integers(1 << 62) == theirs.integers(1 << 62)
+
+
 # ----------------------------------------------------------------------------- schedules
 
 SWAP = 3

@@ -14,6 +14,8 @@ file       a maze file (``maze_io``); the file's format says which model it is.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from tirl_core.spec.config import MazeConfig
@@ -58,6 +60,16 @@ def generate_thin_dfs(size: int, loops: float, rng: np.random.Generator) -> tupl
             kind, r, c = candidates[i]
             (east if kind == "e" else south)[r, c] = False
     return east, south
+
+
+@functools.lru_cache(maxsize=8)
+def carved_thin_dfs(size: int, loops: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``generate_thin_dfs`` of a seed, once per process (read-only arrays): every run of a sweep
+    builds the same maze, and the walk is ~40 ms of Python on 60x60 (a third of a short run)."""
+    walls = generate_thin_dfs(size, loops, np.random.default_rng(seed))
+    for edges in walls:
+        edges.setflags(write=False)
+    return walls
 
 
 def generate_dfs(size: int, loops: float, rng: np.random.Generator) -> np.ndarray:
@@ -133,7 +145,7 @@ def generate(cfg: MazeConfig) -> Maze:
     if cfg.model == "thin":
         if cfg.generator != "dfs":
             raise MazeError(f"maze.generator={cfg.generator!r} builds wall cells: use it with maze.model='cells'")
-        east, south = generate_thin_dfs(size, cfg.loops, rng)
+        east, south = carved_thin_dfs(size, cfg.loops, cfg.seed)   # Maze takes copies
         return Maze(no_cells, *corners, east=east, south=south)
     if cfg.generator == "dfs":
         return Maze(generate_dfs(size, cfg.loops, rng), *corners)

@@ -106,12 +106,15 @@ def fixed_wrong_actions(env: TabularEnv, rng: np.random.Generator) -> np.ndarray
     Table-I agent for the 100*size^2 step cut in most episodes; we measured it, see docs/readings.md.)
     A state where every action is optimal gets -1: the teacher gives no instruction there.
     """
-    opt = env.opt
+    wrong_actions = ~env.opt
+    n_wrong = wrong_actions.sum(axis=1)
+    speaks = np.flatnonzero(n_wrong)
+    # one draw per state that has a wrong action, in state order: an array of bounds gives the same
+    # numbers and leaves the generator where one call per state would (a loop took 15 ms on 60x60)
+    pick = rng.integers(n_wrong[speaks])
+    rank = np.cumsum(wrong_actions[speaks], axis=1)    # each wrong action's 1-based rank in its state
     wrong = np.full(env.n_states, -1, dtype=np.int8)
-    for s in range(env.n_states):
-        candidates = np.flatnonzero(~opt[s])
-        if len(candidates):
-            wrong[s] = candidates[rng.integers(len(candidates))]
+    wrong[speaks] = np.argmax(wrong_actions[speaks] & (rank == (pick + 1)[:, None]), axis=1)
     return wrong
 
 
