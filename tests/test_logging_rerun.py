@@ -191,6 +191,31 @@ def test_agent_positions_follow_the_steps(small_store):
     assert np.array_equal(classes.astype(np.int64), mem.steps["chooser"].astype(np.int64) + 1)
 
 
+def test_trajectories_are_the_steps_path_without_the_bumps(small_store):
+    """Each episode's line strip is its states then the goal, as cell centres, with no point where
+    the agent stayed put (a bump draws nothing): the same line with fewer points."""
+    store = tirl_logging.open_store(small_store.root)
+    rid = small_store.by_preset["exp3"][0]
+    mem = small_store.memory[rid]
+    n = mem.meta.env.maze.size
+    chunks = [c for c in rc.RrdReader(store.recording_path(rid)).stream().to_chunks()
+              if c.entity_path == "/maze/trajectory" and not c.is_static]
+    import pyarrow as pa
+    table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
+    strips = dict(zip(table.column("episode").to_pylist(),
+                      (strip[0] for strip in table.column("LineStrips2D:strips").to_pylist())))
+    episode, state, next_state = (mem.steps[name] for name in ("episode", "state", "next_state"))
+    assert sorted(strips) == sorted(set(episode.tolist()))
+    bumps = 0
+    for e, strip in strips.items():
+        path = np.append(state[episode == e], next_state[episode == e][-1])
+        moved = np.append(True, path[1:] != path[:-1])
+        bumps += int((~moved).sum())
+        want = np.stack([path[moved] % n + 0.5, path[moved] // n + 0.5], axis=1)
+        np.testing.assert_array_equal(np.asarray(strip, dtype=np.float64), want)
+    assert bumps > 0, "the run never bumped into a wall: nothing was left out"
+
+
 def test_step_selection_rule():
     sel = StepSelection(100)
 

@@ -6,8 +6,8 @@ else goes through ``send_columns`` in batches: per-episode data (maps, curves) e
 never ``log`` per step. Entity paths are documented in ``schema.RERUN_ENTITIES``. Every Rerun call
 runs on one background thread, beside the compiled kernel (which releases the GIL).
 
-Size budgets (see ``StepSelection``): the trajectory of an episode (one line strip, ~2 B per step)
-is kept for at most ``step_budget`` steps, the agent's position per step (one row each, ~18 B per
+Size budgets (see ``StepSelection``): the trajectory of an episode (one line strip, ~2 B per step
+that moves the agent) is kept for at most ``step_budget`` steps, the agent's position per step (one row each, ~18 B per
 step: Rerun's row id and step index cost more than the point) for at most ``agent_budget`` steps;
 per-episode data (maps as float16 images, curves) is kept for every episode. The selections are
 written into the recording (/notes).
@@ -472,13 +472,21 @@ def log_agent(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> N
 
 
 def log_trajectories(rec, episodes: list[EpisodeSteps], layout: StateLayout | int) -> None:
-    """One line strip per episode: its states, then s' of its last step unless the episode was cut."""
+    """One line strip per episode: its states, then s' of its last step unless the episode was cut,
+    without a point where the agent stayed put (a bump into a wall: 35-59 % of an Exp 3 run's
+    steps), which draws the same line."""
     import rerun as rr
     if not episodes:
         return
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
-    strips = line_strips(cell_centres(paths, layout), [ep.kept + (ep.kept == ep.length) for ep in episodes])
+    lengths = np.array([ep.kept + (ep.kept == ep.length) for ep in episodes], dtype=np.int64)
+    points = cell_centres(paths, layout)
+    starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+    moved = np.ones(len(points), dtype=bool)
+    moved[1:] = (points[1:] != points[:-1]).any(axis=1)
+    moved[starts] = True                       # every strip keeps its first point
+    strips = line_strips(points[moved], np.add.reduceat(moved, starts))
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
                               rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],

@@ -527,7 +527,7 @@ RERUN_ENTITIES: tuple[tuple[str, str, str, str], ...] = (
      "trust map of teacher k at the end of the episode on the dashboard's red-yellow-green scale "
      "(records.TRUST_SCALE, 0 red to 1 green), cells not visited yet grey"),
     ("/maze/value", "DepthImage (F16)", "episode, step", "critic V at the end of the episode, viridis in [0, 1]"),
-    ("/maze/trajectory", "LineStrips2D", "episode, step", "the episode's path (episodes within step_budget)"),
+    ("/maze/trajectory", "LineStrips2D", "episode, step", "the episode's path (episodes within step_budget; a step that bumps into a wall adds no point)"),
     ("/maze/agent", "Points2D", "step",
      "agent cell per step (episodes within agent_budget); class id = who chose the action (0 actor, k+1 teacher k)"),
     ("/h/t{k}/values", "DepthImage (2n x 2n, F16)", "episode, step",

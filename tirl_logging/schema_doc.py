@@ -339,7 +339,7 @@ def render_markdown() -> str:
         "| entity | archetype | timelines | content |", "|---|---|---|---|",
         *[f"| `{p}` | {a} | {t} | {c} |" for p, a, t, c in RERUN_ENTITIES],
         "",
-        "Size budgets: trajectories (`/maze/trajectory`, one line strip per episode, ~2 B per step) are kept "
+        "Size budgets: trajectories (`/maze/trajectory`, one line strip per episode, ~2 B per step that moves the agent: a bump into a wall adds no point) are kept "
         "for at most `RerunSink(step_budget=500_000)` steps, the agent's position per step (`/maze/agent`, "
         "one row per step, ~18 B: Rerun's row id and step index cost more than the point) for at most "
         "`RerunSink(agent_budget=16_384)` steps. A run within a budget keeps every step; a longer one keeps "
