@@ -3,6 +3,7 @@
     python bench/bench_logging.py                 # Exp 3 sp0.6 and the no-teacher preset on 60x60, 100-run scan
     python bench/bench_logging.py --repeats 5 --scan-runs 0 --keep /tmp/bench-store
     python bench/bench_logging.py --repeats 5 --scan-runs 0 --presets --sweep-runs 24   # the sweep case only
+    python bench/bench_logging.py --repeats 7 --scan-runs 0 --sweep-runs 0 --breakdown   # where the CPU goes
 
 A sweep case (``--sweep-runs``, default 24 Exp 3 runs: sparsities 0.2-0.8 x seeds, ``--jobs 2``) runs the
 same grid through ``run_sweep`` on a pool of worker processes with the null sink and with Parquet + Rerun
@@ -93,6 +94,53 @@ def compare(preset: str, repeats: int, root: Path) -> dict:
             "bytes": sizes(cfg, root.with_name(root.name + "-sizes"))}
 
 
+# Where a logged run's CPU goes: each sink of make_run_sink with parts of it off, against the null run
+# of the same repeat. Every part is the difference of two neighbours below (``PARTS``).
+SINK_PARTS = {
+    "null": None,
+    "run folder": dict(parquet=False, rerun=False),   # manifest, maze.json, progress.json, rename, catalog
+    "parquet, no maps": dict(rerun=False, parquet_options={"tables": ("steps", "episodes")}),
+    "parquet": dict(rerun=False),
+    "rerun, no step data": dict(parquet=False, rerun_options={"step_budget": 0, "agent_budget": 0}),
+    "rerun, no trajectories": dict(parquet=False, rerun_options={"step_budget": 0}),
+    "rerun": dict(parquet=False),
+    "both": {},
+}
+PARTS = (   # (what, the variant with it, the variant without it)
+    ("run folder: manifest, maze.json, progress.json, rename, catalog", "run folder", "null"),
+    ("Parquet steps + episodes tables", "parquet, no maps", "run folder"),
+    ("Parquet maps table", "parquet", "parquet, no maps"),
+    ("Rerun: recording start, per-episode maps and curves", "rerun, no step data", "run folder"),
+    ("Rerun: agent points per step", "rerun, no trajectories", "rerun, no step data"),
+    ("Rerun: trajectories", "rerun", "rerun, no trajectories"),
+    ("both at once beyond the sum of the two (contention)", "both", "parquet"),
+)
+
+
+def breakdown(preset: str, repeats: int, root: Path) -> dict[str, tuple[float, float]]:
+    """Median (wall, process CPU) of each SINK_PARTS variant over interleaved repeats."""
+    cfg = load_config(PRESETS[preset][0], sparsity=PRESETS[preset][1])
+    rows: dict[str, list] = {name: [] for name in SINK_PARTS}
+    for i in range(repeats):
+        for name, options in SINK_PARTS.items():
+            sink = NullSink() if options is None else tirl_logging.make_run_sink(root / f"{i}-{len(rows[name])}-"
+                                                                                 f"{name.replace(' ', '')}", **options)
+            wall, cpu, _, _ = timed(cfg, sink)
+            rows[name].append((wall, cpu))
+    return {name: (statistics.median(r[0] for r in v), statistics.median(r[1] for r in v)) for name, v in rows.items()}
+
+
+def print_breakdown(preset: str, parts: dict[str, tuple[float, float]]) -> None:
+    null_wall, null_cpu = parts["null"]
+    print(f"\nwhere the logged CPU goes, {preset} (medians; null run {null_wall * 1e3:.0f} ms wall, "
+          f"{null_cpu * 1e3:.0f} ms CPU; both sinks +{(parts['both'][1] - null_cpu) * 1e3:.0f} ms CPU)")
+    for what, with_it, without in PARTS:
+        extra = parts[with_it][1] - parts[without][1]
+        if with_it == "both":   # both - parquet - (rerun - run folder): what neither sink costs alone
+            extra -= parts["rerun"][1] - parts["run folder"][1]
+        print(f"  {what:58}{extra * 1e3:>+8.1f} ms CPU{extra / null_cpu * 100:>+7.0f} % of the null run")
+
+
 SWEEP_SPARSITIES = (0.2, 0.4, 0.6, 0.8)
 
 
@@ -172,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="worker processes of the sweep case")
     p.add_argument("--scan-runs", type=int, default=100)
     p.add_argument("--keep", help="folder for the scan store (reused when it exists; default: a temp folder)")
+    p.add_argument("--breakdown", action="store_true",
+                   help="also time each preset with parts of the sinks off: where the logged CPU goes")
     args = p.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench-logging-"))
     try:
@@ -195,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
               "median over repeats of (logged / null) of the same repeat; cpu = best "
               "process CPU (all threads), cpu med = on medians, p.cpu = paired; main = main-thread CPU, what the "
               "ratio tends to when the writer threads have a core of their own")
+        if args.breakdown:
+            for preset in args.presets:
+                print_breakdown(preset, breakdown(preset, args.repeats, tmp / f"parts-{preset.replace(' ', '')}"))
         if args.sweep_runs:
             sw = sweep_case(args.sweep_runs, args.jobs, args.repeats, tmp)
             (nw, nc), (bw, bc) = sw["median"]["null"], sw["median"]["both"]
