@@ -346,7 +346,7 @@ def render_markdown() -> str:
         "the first episodes while they fit in half the budget (episode 0 always, cut to half the budget if "
         "longer) and the last episodes that fit in the rest. Per-episode data (maps as float16 images, curves) "
         "is kept for every episode. The selections are written into the recording (`/notes`) and the manifest "
-        "(`writers.rerun`). Default Exp 3: 9.0 B per step.",
+        "(`writers.rerun`). Default Exp 3 at sparsity 0.6: 8.8 B per step (`bench/bench_logging.py`).",
         "",
     ]
     return "\n".join(lines)
