@@ -32,7 +32,10 @@ pytestmark = [pytest.mark.browser,
 CELLS = [(2, 5), (3, 5), (4, 5)]
 # Launch names a new experiment after the preset (never the paper preset's own): the store starts empty.
 EXPERIMENT = new_experiment("exp1")
-EPISODES = 2000          # fixed episodes: each run of the 8x8 maze lasts seconds, long enough to be caught in flight
+# Fixed episodes: each run of the 8x8 maze lasts seconds (~0.25 ms an episode), several of progress.json's
+# 1 s publishing intervals, so the test can catch one in flight (2,000 episodes ran in 0.5 s: none published).
+EPISODES = 10_000
+EPISODES_SHOWN = f"{EPISODES:,}".replace(",", ",?")   # the table may group the digits
 SHARED: dict = {}
 
 
@@ -170,7 +173,7 @@ def test_draw_a_zone_launch_a_sweep_and_watch_it_live(page, served):
     pid = _hold_a_run_in_flight(served["root"])
     try:
         text = wait_text(page, r"still in flight" + DRAWN_WHOLE, 60)
-        assert re.search(rf"{EXPERIMENT}-sp0\.6-s\d-\S+\s+running\s+\d+\s+{EPISODES}", text), text
+        assert re.search(rf"{EXPERIMENT}-sp0\.6-s\d-\S+\s+running\s+\d+\s+{EPISODES_SHOWN}", text), text
     finally:
         os.kill(pid, signal.SIGCONT)
     first = re.search(r"refresh (\d+) · page run (\d+)", text)
