@@ -142,8 +142,52 @@ def test_runs_and_compare_views_draw_the_table_and_curves(page, served_store):
     assert vega_drawn(page) >= 1, "the curves are not drawn"
     assert page.get_by_text("Summary per group").count() == 1
     assert page.get_by_text("teacher swap at episode 120", exact=False).count() >= 1
+    assert _swap_labels_in_their_panels(page)
     shot(page, "compare")
+    # a zoom (a drag on the strip under the chart) to episodes ~80-125 puts the swap at the right edge:
+    # its label is then written left of the rule, in the panel (it ran past it, widening the chart)
+    zoom_on_episodes(page, 80, 125)
+    page.wait_for_timeout(1000)
+    labels = _swap_labels_in_their_panels(page)
+    assert labels and all(label["right_of_rule"] is False for label in labels), labels
+    shot(page, "compare_zoomed_on_the_swap")
     assert not page.errors
+
+
+# The zoom strip under the Compare chart: its lines together span episodes 0 to the longest run's last.
+STRIP_BOX_JS = """() => { const rs = [...document.querySelectorAll('[data-testid=stVegaLiteChart] svg g.curves_strip_marks')]
+    .map(g => g.getBoundingClientRect()); const l = Math.min(...rs.map(r => r.left)), r = Math.max(...rs.map(r => r.right));
+    const t = Math.min(...rs.map(r => r.top)), b = Math.max(...rs.map(r => r.bottom));
+    return [l, t, r - l, b - t]; }"""
+
+
+def zoom_on_episodes(page, first: float, last: float, strip_last: int = 239) -> None:
+    """Drag on the Compare chart's strip from episode ``first`` to ``last`` (the strip spans 0 to
+    ``strip_last``, Exp 2's last episode in the test stores)."""
+    x0, y0, w, h = page.evaluate(STRIP_BOX_JS)
+    page.mouse.move(x0 + w * first / strip_last, y0 + h / 2)
+    page.mouse.down()
+    page.mouse.move(x0 + w * last / strip_last, y0 + h / 2, steps=10)
+    page.mouse.up()
+
+
+SWAP_LABELS_JS = """() => [...document.querySelectorAll('[data-testid=stVegaLiteChart] svg text')]
+  .filter(t => t.textContent.startsWith('teacher swap (episode')).map(t => {
+    const panel = t.closest('g.role-scope').querySelector('path.background').getBoundingClientRect();
+    const label = t.getBoundingClientRect();
+    return {label: [label.left, label.right], panel: [panel.left, panel.right],
+            right_of_rule: t.getAttribute('text-anchor') !== 'end'};
+  })"""
+
+
+def _swap_labels_in_their_panels(page) -> list[dict]:
+    """The swap labels drawn, each asserted to lie inside its panel's plot area."""
+    page.wait_for_function(f"({SWAP_LABELS_JS})().length > 0", timeout=30_000)
+    labels = page.evaluate(SWAP_LABELS_JS)
+    for label in labels:
+        (left, right), (panel_left, panel_right) = label["label"], label["panel"]
+        assert panel_left - 1 <= left and right <= panel_right + 1, label
+    return labels
 
 
 TRAJ, MAP = 'canvas.trustmap[data-view="primary"]', 'canvas.trustmap[data-view="secondary"]'

@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 from dashboard_support import CHROMIUM, free_port, start_server, stop_server
-from test_dashboard_browser import PLAYER, browser, open_view, page, player_frame, settle, shot  # noqa: F401 (fixtures)
+from test_dashboard_browser import PLAYER, browser, open_view, page, player_frame, settle, shot, zoom_on_episodes  # noqa: F401 (fixtures)
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed")]
@@ -98,16 +98,8 @@ def test_compare_legend_isolates_a_group_crosshair_zoom_and_readable_labels(page
     assert tip.is_visible() and groups >= 5, tip.inner_text()
 
     # brush zoom: a drag on the strip narrows the episode axis to 100-160, the y axis follows
-    strip = page.evaluate(f"""() => {{ const rs = [...document.querySelectorAll('{CHART} svg g.curves_strip_marks')]
-        .map(g => g.getBoundingClientRect()); const l = Math.min(...rs.map(r => r.left)), r = Math.max(...rs.map(r => r.right));
-        const t = Math.min(...rs.map(r => r.top)), b = Math.max(...rs.map(r => r.bottom));
-        return [l, t, r - l, b - t]; }}""")   # the strip's lines together span episodes 0 to the last
     y_before = page.evaluate(AXIS_LABELS)[-1]
-    x0, y0, w, h = strip
-    page.mouse.move(x0 + w * 100 / 239, y0 + h / 2)
-    page.mouse.down()
-    page.mouse.move(x0 + w * 160 / 239, y0 + h / 2, steps=10)
-    page.mouse.up()
+    zoom_on_episodes(page, 100, 160)
     page.wait_for_timeout(1200)
     axes = page.evaluate(AXIS_LABELS)
     x_ticks = [float(t[0].replace(",", "")) for t in axes[-2]]

@@ -199,13 +199,16 @@ def chart_frame(curves: pl.DataFrame, group: str, *, per_run: pl.DataFrame | Non
         last = pl.col("x_episode") == pl.col("x_episode").max().over("series", *(["facet"] if facet else []))
         parts[0] = parts[0].with_columns(((order % k == 0) | last).alias("anchor"))
     # The swap rule: one row per panel that has one (a datum rule would be drawn once per data row);
-    # an episode, so drawn on the episode axis only.
+    # an episode, so drawn on the episode axis only. ``x_mid``: the middle of the curves' episodes
+    # (the panels share the axis), the side of the rule its label is written on when nothing is zoomed.
     if swap_rows:
+        episodes = parts[0]["x_episode"] if parts[0] is not None else pl.Series([float(e) for e in swap_rows.values()])
         parts.append(pl.DataFrame({"kind": ["swap"] * len(swap_rows), "facet": list(swap_rows),
                                    "x_episode": [float(e) for e in swap_rows.values()],
+                                   "x_mid": [(episodes.min() + episodes.max()) / 2] * len(swap_rows),
                                    "run_id": [f"teacher swap (episode {e})" for e in swap_rows.values()]},
                                   schema={"kind": pl.String, "facet": pl.String, "x_episode": pl.Float64,
-                                          "run_id": pl.String}))
+                                          "x_mid": pl.Float64, "run_id": pl.String}))
     return pl.concat([p for p in parts if p is not None], how="diagonal_relaxed")
 
 
@@ -405,10 +408,16 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
                          alt.Tooltip("x_shown:Q", title="x", format=",.4~g"),
                          alt.Tooltip("value_shown:Q", title="value", format=",.0f")]).properties(name=name("cuts")))
         if "swap" in kinds:
-            layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4]).encode(x="xv:Q")
+            layers.append(of("swap").mark_rule(color=SWAP_COLOR, strokeDash=[5, 4], clip=True).encode(x="xv:Q")
                           .properties(name=name("swap")))
-            layers.append(of("swap").mark_text(align="left", dx=4, dy=-6, color=SWAP_COLOR, fontSize=11).encode(
-                x="xv:Q", y=alt.value(8), text="run_id:N").properties(name=name("swap_label")))
+            # The label goes on the side of the rule with room: to its left in the right half of the
+            # episodes shown (the zoom's, or all of them), so a swap near the right edge keeps its label
+            # in the panel instead of widening the chart past the page.
+            middle = "(isArray(brush.xv) ? (brush.xv[0] + brush.xv[1]) / 2 : datum.x_mid)" if brush is not None else "datum.x_mid"
+            for side, align, dx in (("<=", "left", 4), (">", "right", -4)):
+                layers.append(of("swap", where=f"datum.x_episode {side} {middle}").mark_text(
+                    align=align, baseline="top", dx=dx, color=SWAP_COLOR, fontSize=11, clip=True).encode(
+                    x="xv:Q", y=alt.value(3), text="run_id:N").properties(name=name(f"swap_label_{align}")))
         if controls:   # the x axis title follows the x parameter (an axis title cannot): a text under the axis
             layers.append(alt.Chart(table("curve")).transform_aggregate(n="count()").mark_text(
                 fontWeight="bold", fontSize=11, baseline="top", text=alt.ExprRef(X_TITLE)).encode(
