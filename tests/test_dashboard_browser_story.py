@@ -104,7 +104,7 @@ def test_compare_legend_isolates_a_group_crosshair_zoom_and_readable_labels(page
     axes = page.evaluate(AXIS_LABELS)
     x_ticks = [float(t[0].replace(",", "")) for t in axes[-2]]
     assert x_ticks and 95 <= min(x_ticks) and max(x_ticks) <= 165, x_ticks
-    assert [t[0] for t in axes[-1]] != [t[0] for t in y_before]
+    assert len(axes[-1]) >= 2 and [t[0] for t in axes[-1]] != [t[0] for t in y_before], axes[-1]   # labelled, anew
     for axis in axes:
         assert not overlapping(axis), overlapping(axis)
     shot(page, "story_compare_zoomed", full_page=False)

@@ -8,11 +8,13 @@ log or linear y, the smoothing of the drawn lines (moving means and EMAs, ``SMOO
 axis (episodes, steps with an optional log scale, wall time), per-seed lines, the band and the cut
 runs. With ``controls`` they are bound to inputs under the chart (no server round trip); without,
 they are constants (the report's figures, the exports). Vega scale types cannot follow a parameter,
-so a log axis is a linear one over log10 of the values with decade ticks labelled 10^k.
+so a log axis is a linear one over log10 of the values, its ticks chosen by the decades in view
+(``LOG_BANDS``).
 """
 
 from __future__ import annotations
 
+import math
 import re
 
 import altair as alt
@@ -70,11 +72,46 @@ def _number(value: str) -> str:
     return f"(abs({value}) >= 1000 ? format({value}, '~s') : format({value}, '~g'))"
 
 
-def _log_label(on: str) -> str:
-    """Axis labels of a log axis drawn linear over log10: 10^k at whole k (the ticks between are
-    grid lines only), the value itself otherwise."""
+# A log axis is a linear one over log10, so its ticks are chosen here, by the decades in view (a zoom,
+# or an episode range, can leave less than one, where decade labels alone left the axis bare): over
+# LOG_WIDE decades or more Vega's ticks with the decades labelled; below, the values of LOG_MANTISSAS
+# of the widest band the view is narrower than, each labelled; a sliver, Vega's ticks, each labelled.
+LOG_WIDE = 2.0
+LOG_BANDS = ((0.6, LOG_WIDE, (1, 2, 5)), (0.2, 0.6, (1, 2, 3, 4, 5, 6, 7, 8)))   # decades in view: from, to, mantissas
+LOG_DECADES = range(-4, 11)   # 1e-4 .. 1e10: trust and rates, steps and wall times
+
+
+def log_ticks_param(mantissas: tuple[int, ...]) -> str:
+    """The expression parameter (``DERIVED``) that holds the log10 of ``mantissas`` x 10^k, every k of LOG_DECADES."""
+    return "log_ticks_" + "".join(map(str, mantissas))
+
+
+def _log_ticks(mantissas: tuple[int, ...]) -> str:
+    return "[" + ", ".join(f"{math.log10(m) + k:.6f}" for k in LOG_DECADES for m in mantissas) + "]"
+
+
+def _decades_in_view(scale: str) -> str:
+    return f"abs(domain('{scale}')[1] - domain('{scale}')[0])"
+
+
+def _log_label(on: str, scale: str) -> str:
+    """Axis labels of an axis drawn on ``scale``, log10 while ``on``: 10^k at whole k, and under
+    LOG_WIDE decades in view every tick's value (3 digits); the value itself on a linear axis."""
     decade = "abs(datum.value - round(datum.value)) < 1e-9"
-    return f"{on} ? ({decade} ? {_number('pow(10, round(datum.value))')} : '') : {_number('datum.value')}"
+    value = "pow(10, datum.value)"
+    tick = f"(abs({value}) >= 1000 ? format({value}, '.3~s') : format({value}, '.3~g'))"
+    return (f"{on} ? ({decade} ? {_number('pow(10, round(datum.value))')} : "
+            f"({_decades_in_view(scale)} < {LOG_WIDE} ? {tick} : '')) : {_number('datum.value')}")
+
+
+def _log_values(on: str, scale: str) -> alt.ExprRef:
+    """The tick values of an axis drawn on ``scale`` while ``on`` (log10): ``LOG_BANDS``'s mantissas
+    by the decades in view, else (null) Vega's own ticks."""
+    span = _decades_in_view(scale)
+    expr = "null"
+    for least, below, mantissas in LOG_BANDS:
+        expr = f"({on} && {span} >= {least} && {span} < {below} ? {log_ticks_param(mantissas)} : {expr})"
+    return alt.ExprRef(expr)
 
 
 # The display parameters and the label of each one's input under the chart (a page that lists the
@@ -105,13 +142,15 @@ def params(*, log_y: bool, x: str, smooth: str, per_seed: bool, band: bool, cuts
 
 
 # What the display parameters mean for a row, computed once per change as expression parameters
-# (after ``params``, which they read): the columns of the x axis and of each smoothed value. A row's
+# (after ``params``, which they read): the columns of the x axis and of each smoothed value, and the
+# tick values of a log axis (``LOG_BANDS``, sent once rather than in every axis of every panel). A row's
 # own expressions then only look a column up: Streamlit draws Vega with its CSP-safe expression
 # interpreter, which walks an expression's tree for every row of every layer (measured over 480
 # runs: the nested choices per row were most of a display control's 1.5-2 s).
 DERIVED = {"xcol": "xaxis == 'steps' ? 'x_steps' : xaxis == 'wall' ? 'x_wall' : 'x_episode'",
            "xlog": "xaxis == 'steps' && logx",
-           **{f"col_{c}": f"smooth == 'off' ? '{c}' : '{c}__' + smooth" for c in SMOOTHED}}
+           **{f"col_{c}": f"smooth == 'off' ? '{c}' : '{c}__' + smooth" for c in SMOOTHED},
+           **{log_ticks_param(mantissas): _log_ticks(mantissas) for _, _, mantissas in LOG_BANDS}}
 # x of each drawn point on the chosen axis: the episode; per group the mean over its runs of the
 # cumulative steps / engine seconds at the end of the episode (per run: its own). X_EXPR reads X_VALUE
 # from the row (``x_shown``), computed first.
@@ -153,14 +192,26 @@ def _values(chart, ys: tuple[str, ...] = (), brush=None):
     return chart.transform_filter(brush) if brush is not None else chart
 
 
-def _display_axis_x(title) -> alt.Axis:
+def _display_axis_x(title, scale: str) -> alt.Axis:
+    """The x axis (episodes, or steps / wall time, log or not) of a chart drawn on the x scale ``scale``."""
     whole = "abs(datum.value - round(datum.value)) < 1e-9"     # an episode axis zoomed in: no "2.5"
-    labels = f"xaxis == 'episode' ? ({whole} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG)})"
-    return alt.Axis(title=title, labelOverlap="greedy", labelSeparation=6, labelFlush=True, labelExpr=labels)
+    labels = f"xaxis == 'episode' ? ({whole} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG, scale)})"
+    return alt.Axis(title=title, labelOverlap="greedy", labelSeparation=6, labelFlush=True, labelExpr=labels,
+                    values=_log_values(X_LOG, scale))
 
 
-def _axis_y(title: str) -> alt.Axis:
-    return alt.Axis(title=title, labelOverlap="greedy", labelExpr=_log_label("logy"))
+def _axis_y(title: str, scale: str) -> alt.Axis:
+    return alt.Axis(title=title, labelOverlap="greedy", labelExpr=_log_label("logy", scale),
+                    values=_log_values("logy", scale))
+
+
+def scale_names(overview: bool) -> dict[str, str]:
+    """The Vega scale names of the main chart's x and y, as Vega-Lite names them: the root's (``x``,
+    ``y``), or under a zoom strip the first of the vertical concat's (``concat_0_x``); the panels share
+    theirs, so it is theirs too. The axes read their domains by these names (``tests`` compile the
+    chart to Vega and check they exist)."""
+    prefix = "concat_0_" if overview else ""
+    return {"x": f"{prefix}x", "y": f"{prefix}y", "strip_x": "curves_strip_x"}
 
 
 CHART_KINDS = ("curve", "run", "flagged", "cut", "swap")   # what a row of the chart's table draws
@@ -334,7 +385,8 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     dash = alt.StrokeDash("series:N", scale=alt.Scale(domain=series, range=dashes), legend=None)
     y_scale = alt.Scale(zero=False)
     x_title = None if controls else _static_x_title(x, log_x)     # with controls: a text that follows the axis
-    xenc = alt.X("xv:Q", axis=_display_axis_x(x_title), scale=alt.Scale(zero=False, nice=False))
+    scales = scale_names(overview)
+    xenc = alt.X("xv:Q", axis=_display_axis_x(x_title, scales["x"]), scale=alt.Scale(zero=False, nice=False))
     pick = alt.selection_point(fields=["series"], bind="legend", name="pick") if interactive else None
     brush = alt.selection_interval(encodings=["x"], name="brush") if overview else None
     hover = (alt.selection_point(fields=["xv"], nearest=True, on="pointerover", clear="pointerout", empty=False,
@@ -360,7 +412,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
             return _values(c, ys, brush)
 
         layers = [of("curve", ("lo", "hi"), band_only=True).mark_area(clip=True).encode(
-            x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title)), y2="yhi:Q", color=color,
+            x=xenc, y=alt.Y("ylo:Q", scale=y_scale, axis=_axis_y(y_title, scales["y"])), y2="yhi:Q", color=color,
             opacity=shown(0.2, 0.03)).properties(name=name("band"))]
         if "run" in kinds:
             layers.append(of("run", ("value",)).mark_line(strokeWidth=0.6, clip=True).encode(
@@ -442,7 +494,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
     # CROSSHAIR_POINTS, of every panel), unsmoothed, so a change of smoothing or band leaves it alone.
     strip = alt.Chart(source["curve"]).transform_filter("datum.anchor").transform_calculate(
         x_shown=X_VALUE).transform_calculate(xv=X_EXPR, yc=_log_y("datum.center")).mark_line(strokeWidth=1).encode(
-        x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x"),
+        x=alt.X("xv:Q", axis=_display_axis_x("drag here to zoom on a range of x", scales["strip_x"]),
                 scale=alt.Scale(zero=False, nice=False)),
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
