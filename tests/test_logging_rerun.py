@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 import rerun.chunk as rc
 
@@ -143,7 +144,6 @@ def test_a_run_over_the_budgets_keeps_documented_selections(tmp_path):
 def test_trust_images_are_the_stored_maps_on_the_dashboard_scale(small_store):
     """Every episode's trust image in the recording is the maps table's trust of that episode coloured
     by ``trust_rgb`` (the dashboard's scale), with the cells the stored steps never reached by then grey."""
-    import pyarrow as pa
     import polars as pl
 
     from tirl_logging.rerun_sink import trust_rgb
@@ -177,7 +177,6 @@ def test_agent_positions_follow_the_steps(small_store):
     mem = small_store.memory[rid]
     reader = rc.RrdReader(store.recording_path(rid))
     chunks = [c for c in reader.stream().to_chunks() if c.entity_path == "/maze/agent" and not c.is_static]
-    import pyarrow as pa
     table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
     steps = table.column("step").to_numpy()
     order = np.argsort(steps)
@@ -200,7 +199,6 @@ def test_trajectories_are_the_steps_path_without_the_bumps(small_store):
     n = mem.meta.env.maze.size
     chunks = [c for c in rc.RrdReader(store.recording_path(rid)).stream().to_chunks()
               if c.entity_path == "/maze/trajectory" and not c.is_static]
-    import pyarrow as pa
     table = pa.Table.from_batches([c.to_record_batch() for c in chunks])
     strips = dict(zip(table.column("episode").to_pylist(),
                       (strip[0] for strip in table.column("LineStrips2D:strips").to_pylist())))

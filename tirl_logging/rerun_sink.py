@@ -7,10 +7,10 @@ never ``log`` per step. Entity paths are documented in ``schema.RERUN_ENTITIES``
 runs on one background thread, beside the compiled kernel (which releases the GIL).
 
 Size budgets (see ``StepSelection``): the trajectory of an episode (one line strip, ~2 B per step
-that moves the agent) is kept for at most ``step_budget`` steps, the agent's position per step (one row each, ~18 B per
-step: Rerun's row id and step index cost more than the point) for at most ``agent_budget`` steps;
-per-episode data (maps as float16 images, curves) is kept for every episode. The selections are
-written into the recording (/notes).
+that moves the agent) is kept for at most ``step_budget`` steps, the agent's position per step (one
+row each, ~18 B per step: Rerun's row id and step index cost more than the point) for at most
+``agent_budget`` steps; per-episode data (maps as float16 images, curves) is kept for every
+episode. The selections are written into the recording (/notes).
 """
 
 from __future__ import annotations
@@ -481,12 +481,11 @@ def log_trajectories(rec, episodes: list[EpisodeSteps], layout: StateLayout | in
     paths = np.concatenate([np.append(ep.states, ep.last_state) if ep.kept == ep.length else ep.states
                             for ep in episodes])
     lengths = np.array([ep.kept + (ep.kept == ep.length) for ep in episodes], dtype=np.int64)
-    points = cell_centres(paths, layout)
     starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
-    moved = np.ones(len(points), dtype=bool)
-    moved[1:] = (points[1:] != points[:-1]).any(axis=1)
+    moved = np.ones(len(paths), dtype=bool)
+    moved[1:] = paths[1:] != paths[:-1]
     moved[starts] = True                       # every strip keeps its first point
-    strips = line_strips(points[moved], np.add.reduceat(moved, starts))
+    strips = line_strips(cell_centres(paths[moved], layout), np.add.reduceat(moved, starts))
     rec.send_columns("/maze/trajectory",
                      indexes=[rr.TimeColumn("episode", sequence=[ep.episode for ep in episodes]),
                               rr.TimeColumn("step", sequence=[ep.first_step for ep in episodes])],

@@ -68,14 +68,18 @@ def _log_y(expr: str) -> str:
     return f"(logy ? ({expr} > 0 ? log({expr}) / LN10 : null) : {expr})"
 
 
-def _number(value: str) -> str:
-    return f"(abs({value}) >= 1000 ? format({value}, '~s') : format({value}, '~g'))"
+def _number(value: str, digits: int | None = None) -> str:
+    """A label of ``value``: SI-prefixed from 1000 (``1k``), to ``digits`` significant digits if given."""
+    precision = f".{digits}" if digits else ""
+    return f"(abs({value}) >= 1000 ? format({value}, '{precision}~s') : format({value}, '{precision}~g'))"
 
+
+WHOLE = "abs(datum.value - round(datum.value)) < 1e-9"   # a tick at a whole number (an episode, a decade)
 
 # A log axis is a linear one over log10, so its ticks are chosen here, by the decades in view (a zoom,
 # or an episode range, can leave less than one, where decade labels alone left the axis bare): over
-# LOG_WIDE decades or more Vega's ticks with the decades labelled; below, the values of LOG_MANTISSAS
-# of the widest band the view is narrower than, each labelled; a sliver, Vega's ticks, each labelled.
+# LOG_WIDE decades or more Vega's ticks with the decades labelled; below, the mantissas of the
+# LOG_BANDS band the view falls in, each labelled; a sliver, Vega's ticks, each labelled.
 LOG_WIDE = 2.0
 LOG_BANDS = ((0.6, LOG_WIDE, (1, 2, 5)), (0.2, 0.6, (1, 2, 3, 4, 5, 6, 7, 8)))   # decades in view: from, to, mantissas
 LOG_DECADES = range(-4, 11)   # 1e-4 .. 1e10: trust and rates, steps and wall times
@@ -97,11 +101,9 @@ def _decades_in_view(scale: str) -> str:
 def _log_label(on: str, scale: str) -> str:
     """Axis labels of an axis drawn on ``scale``, log10 while ``on``: 10^k at whole k, and under
     LOG_WIDE decades in view every tick's value (3 digits); the value itself on a linear axis."""
-    decade = "abs(datum.value - round(datum.value)) < 1e-9"
-    value = "pow(10, datum.value)"
-    tick = f"(abs({value}) >= 1000 ? format({value}, '.3~s') : format({value}, '.3~g'))"
-    return (f"{on} ? ({decade} ? {_number('pow(10, round(datum.value))')} : "
-            f"({_decades_in_view(scale)} < {LOG_WIDE} ? {tick} : '')) : {_number('datum.value')}")
+    return (f"{on} ? ({WHOLE} ? {_number('pow(10, round(datum.value))')} : "
+            f"({_decades_in_view(scale)} < {LOG_WIDE} ? {_number('pow(10, datum.value)', 3)} : '')) : "
+            f"{_number('datum.value')}")
 
 
 def _log_values(on: str, scale: str) -> alt.ExprRef:
@@ -194,8 +196,8 @@ def _values(chart, ys: tuple[str, ...] = (), brush=None):
 
 def _display_axis_x(title, scale: str) -> alt.Axis:
     """The x axis (episodes, or steps / wall time, log or not) of a chart drawn on the x scale ``scale``."""
-    whole = "abs(datum.value - round(datum.value)) < 1e-9"     # an episode axis zoomed in: no "2.5"
-    labels = f"xaxis == 'episode' ? ({whole} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG, scale)})"
+    # an episode axis zoomed in labels whole episodes only (no "2.5")
+    labels = f"xaxis == 'episode' ? ({WHOLE} ? format(datum.value, 'd') : '') : ({_log_label(X_LOG, scale)})"
     return alt.Axis(title=title, labelOverlap="greedy", labelSeparation=6, labelFlush=True, labelExpr=labels,
                     values=_log_values(X_LOG, scale))
 
@@ -205,13 +207,16 @@ def _axis_y(title: str, scale: str) -> alt.Axis:
                     values=_log_values("logy", scale))
 
 
+STRIP_VIEW = "curves_strip"   # the zoom strip's view (Vega-Lite names its scales after it)
+
+
 def scale_names(overview: bool) -> dict[str, str]:
     """The Vega scale names of the main chart's x and y, as Vega-Lite names them: the root's (``x``,
     ``y``), or under a zoom strip the first of the vertical concat's (``concat_0_x``); the panels share
     theirs, so it is theirs too. The axes read their domains by these names (``tests`` compile the
     chart to Vega and check they exist)."""
     prefix = "concat_0_" if overview else ""
-    return {"x": f"{prefix}x", "y": f"{prefix}y", "strip_x": "curves_strip_x"}
+    return {"x": f"{prefix}x", "y": f"{prefix}y", "strip_x": f"{STRIP_VIEW}_x"}
 
 
 CHART_KINDS = ("curve", "run", "flagged", "cut", "swap")   # what a row of the chart's table draws
@@ -499,7 +504,7 @@ def curves_spec(source, group: str, series: list[str], kinds: tuple[str, ...], *
         y=alt.Y("yc:Q", scale=y_scale, axis=None),
         color=alt.Color("series:N", scale=alt.Scale(domain=series, range=palette), legend=None),
         **({"detail": "facet:N"} if panels else {})).add_params(brush).properties(
-        width=width, height=56, name="curves_strip")
+        width=width, height=56, name=STRIP_VIEW)
     return _own_views(_with_aria(_with_params(alt.vconcat(main, strip, spacing=8).properties(title=title, **svg),
                                               display), interactive), owners)
 
